@@ -1,0 +1,39 @@
+cmake_minimum_required(VERSION 3.18)
+project(pcnmpc LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "" FORCE)
+endif()
+option(PCNMPC_NATIVE "Compile with -march=native (benchmarks only; the wheel stays portable)" OFF)
+
+find_package(Python COMPONENTS Interpreter Development.Module REQUIRED)
+find_package(pybind11 CONFIG REQUIRED)
+
+# Eigen: a system install (Debian's libeigen3-dev) or the cmeel-eigen wheel.
+find_package(Eigen3 3.3 CONFIG QUIET)
+if(NOT Eigen3_FOUND)
+  execute_process(
+    COMMAND "${Python_EXECUTABLE}" -c
+            "import cmeel, os; print(os.path.join(os.path.dirname(list(cmeel.__path__)[0]), 'cmeel.prefix'))"
+    OUTPUT_VARIABLE CMEEL_PREFIX OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET)
+  find_package(Eigen3 3.3 CONFIG REQUIRED HINTS "${CMEEL_PREFIX}")
+endif()
+
+# The core: Eigen only, no Python.
+file(GLOB PCNMPC_CORE_SOURCES CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/cpp/src/*.cpp")
+add_library(pcnmpc_core STATIC ${PCNMPC_CORE_SOURCES})
+target_include_directories(pcnmpc_core PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}/cpp/include")
+target_link_libraries(pcnmpc_core PUBLIC Eigen3::Eigen)
+set_target_properties(pcnmpc_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
+target_compile_options(pcnmpc_core PRIVATE -Wall -Wextra)
+if(PCNMPC_NATIVE)
+  target_compile_options(pcnmpc_core PUBLIC -march=native)
+endif()
+
+# The bindings: the only place that knows pybind11.
+file(GLOB PCNMPC_BIND_SOURCES CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/cpp/bindings/*.cpp")
+pybind11_add_module(_core ${PCNMPC_BIND_SOURCES})
+target_link_libraries(_core PRIVATE pcnmpc_core)
+install(TARGETS _core DESTINATION pcnmpc)

@@ -1,0 +1,10 @@
+#include "bindings.hpp"
+
+PYBIND11_MODULE(_core, m) {
+  m.doc() = "pcnmpc private C++ core (use the public pcnmpc package instead)";
+  pcnmpc::bindings::bind_platform(m);
+  pcnmpc::bindings::bind_qp(m);
+  pcnmpc::bindings::bind_camera(m);
+  pcnmpc::bindings::bind_eskf(m);
+  pcnmpc::bindings::bind_controller(m);
+}

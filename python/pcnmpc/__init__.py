@@ -1,0 +1,12 @@
+"""pcnmpc: perception-constrained N-MPC and ESKF-SLAM for generic multirotors.
+
+The public API is this package; ``pcnmpc._core`` is the private C++ extension.
+"""
+
+from __future__ import annotations
+
+from .errors import ConfigError, PcnmpcError
+
+__version__ = "0.1.0"
+
+__all__ = ["ConfigError", "PcnmpcError", "__version__"]
