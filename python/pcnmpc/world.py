@@ -1,0 +1,209 @@
+"""The MuJoCo world: physics, motors with first-order lag, a noisy IMU and the ground truth.
+
+``World.step(thrust_cmd)`` advances one physics step. IMU samples are produced at the platform's rate
+with the platform's white noise added by us (MuJoCo's sensor ``noise`` attribute adds none) and are
+stamped with the time of the state they were computed from: after ``mj_step`` the sensor data belongs
+to the state before the step.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402  (MUJOCO_GL must be set before the import)
+
+from .config import MarkersConfig, PlatformConfig  # noqa: E402
+from .errors import PcnmpcError  # noqa: E402
+from .mjcf import CAMERA_NAME, build_mjcf, yaw_quaternion  # noqa: E402
+
+__all__ = ["ImuSample", "World", "WorldWarning"]
+
+
+class WorldWarning(PcnmpcError):
+    """MuJoCo reported a warning (instability, bad contact...) while stepping."""
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    t: float
+    gyro: np.ndarray  # rad/s, body frame
+    accel: np.ndarray  # specific force, m/s^2, body frame
+
+
+class World:
+    """A platform (and optionally the markers of a scenario) simulated in MuJoCo."""
+
+    def __init__(
+        self,
+        platform: PlatformConfig,
+        markers: MarkersConfig | None = None,
+        *,
+        timestep: float = 0.001,
+        seed: int = 0,
+        imu_noise: bool = True,
+        initial_position: Iterable[float] = (0.0, 0.0, 1.0),
+        initial_yaw_deg: float = 0.0,
+    ) -> None:
+        self.platform = platform
+        self.markers = markers
+        assets, bodies = "", ""
+        if markers is not None and markers.items:
+            from . import markers as marker_scene
+
+            assets, bodies = marker_scene.mjcf_fragments(markers)
+        self.xml = build_mjcf(
+            platform,
+            timestep=timestep,
+            initial_position=initial_position,
+            initial_yaw_deg=initial_yaw_deg,
+            extra_assets=assets,
+            extra_worldbody=bodies,
+        )
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        if markers is not None and markers.items:
+            from . import markers as marker_scene
+
+            marker_scene.apply_textures(self.model, markers)
+        self.data = mujoco.MjData(self.model)
+        self.np = platform.num_propellers
+        self.timestep = timestep
+        self._rng = np.random.default_rng(seed)
+        self._imu_noise = imu_noise
+        self._imu_period = 1.0 / platform.imu.rate
+        self._gyro_adr = self.model.sensor_adr[self.model.sensor("gyro").id]
+        self._accel_adr = self.model.sensor_adr[self.model.sensor("accel").id]
+        self._vehicle_id = self.model.body("vehicle").id
+        self._ground_id = self.model.geom("ground").id
+        self.camera_id = self.model.camera(CAMERA_NAME).id
+        self._lo = platform.thrust.min
+        self._hi = platform.thrust.max
+        self._cmd = np.zeros(self.np)
+        self._imu: list[ImuSample] = []
+        self._next_imu = 0.0
+        self.reset(position=initial_position, yaw_deg=initial_yaw_deg)
+
+    # ------------------------------------------------------------------ state
+    def reset(
+        self,
+        position: Iterable[float] = (0.0, 0.0, 1.0),
+        yaw_deg: float = 0.0,
+        *,
+        quaternion: Iterable[float] | None = None,
+        velocity: Iterable[float] | None = None,
+        angular_velocity: Iterable[float] | None = None,
+        thrusts: Iterable[float] | None = None,
+        seed: int | None = None,
+    ) -> None:
+        """Put the vehicle at a pose (world velocity, body angular velocity) with given thrusts
+        (default: hover thrusts), at time 0."""
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        q = yaw_quaternion(yaw_deg) if quaternion is None else np.asarray(list(quaternion), float)
+        q = q / np.linalg.norm(q)
+        d.qpos[:3] = np.asarray(list(position), dtype=float)
+        d.qpos[3:7] = q
+        d.qvel[:3] = 0.0 if velocity is None else np.asarray(list(velocity), dtype=float)
+        d.qvel[3:6] = 0.0 if angular_velocity is None else np.asarray(list(angular_velocity), float)
+        g = self.platform.hover_thrusts() if thrusts is None else np.asarray(list(thrusts), float)
+        g = np.clip(g, self._lo, self._hi)
+        if m.na:
+            d.act[:] = g
+        d.ctrl[:] = g
+        self._cmd = g.copy()
+        mujoco.mj_forward(m, d)
+        self._imu = []
+        self._next_imu = 0.0
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    def thrusts(self) -> np.ndarray:
+        """Thrusts the motors actually produce now (after the lag), N."""
+        return (self.data.act.copy() if self.model.na else self.data.ctrl.copy()).astype(float)
+
+    def command(self) -> np.ndarray:
+        return self._cmd.copy()
+
+    def state(self) -> np.ndarray:
+        """Ground truth in the controller layout: [p, q (wxyz), v (world), w (body), gamma]."""
+        d = self.data
+        return np.concatenate([d.qpos[:3], d.qpos[3:7], d.qvel[:3], d.qvel[3:6], self.thrusts()])
+
+    def position(self) -> np.ndarray:
+        return self.data.qpos[:3].copy()
+
+    def quaternion(self) -> np.ndarray:
+        return self.data.qpos[3:7].copy()
+
+    def camera_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World position and MuJoCo frame (x right, y up, looking along -z) of the onboard camera."""
+        return self.data.cam_xpos[self.camera_id].copy(), self.data.cam_xmat[
+            self.camera_id
+        ].reshape(3, 3).copy()
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, thrust_cmd: Iterable[float] | None = None, n: int = 1) -> None:
+        """Advance ``n`` physics steps with the given thrust commands (clipped to the bounds;
+        non-finite commands keep the previous one)."""
+        if thrust_cmd is not None:
+            cmd = np.asarray(
+                list(thrust_cmd) if not isinstance(thrust_cmd, np.ndarray) else thrust_cmd, float
+            )
+            if cmd.shape != (self.np,):
+                raise ValueError(f"thrust command must have shape ({self.np},), got {cmd.shape}")
+            cmd = np.where(np.isfinite(cmd), cmd, self._cmd)
+            self._cmd = np.clip(cmd, self._lo, self._hi)
+        m, d = self.model, self.data
+        d.ctrl[:] = self._cmd
+        eps = 1e-9
+        for _ in range(n):
+            t_before = float(d.time)
+            mujoco.mj_step(m, d)
+            if t_before + eps >= self._next_imu:
+                self._record_imu(t_before)
+                self._next_imu += self._imu_period
+                if self._next_imu <= t_before:  # never fall behind by more than one sample
+                    self._next_imu = t_before + self._imu_period
+        self._check_warnings()
+
+    def _record_imu(self, t: float) -> None:
+        s = self.data.sensordata
+        gyro = s[self._gyro_adr : self._gyro_adr + 3].copy()
+        accel = s[self._accel_adr : self._accel_adr + 3].copy()
+        if self._imu_noise:
+            gyro += self._rng.normal(0.0, self.platform.imu.gyro_noise, 3)
+            accel += self._rng.normal(0.0, self.platform.imu.accel_noise, 3)
+        self._imu.append(ImuSample(t, gyro, accel))
+
+    def pop_imu(self) -> list[ImuSample]:
+        """IMU samples produced since the last call, oldest first."""
+        out, self._imu = self._imu, []
+        return out
+
+    def _check_warnings(self) -> None:
+        w = self.data.warning
+        for i in range(len(w)):
+            if w[i].number > 0:
+                name = mujoco.mjtWarning(i).name
+                raise WorldWarning(f"MuJoCo warning {name} at t = {self.time:.3f} s")
+
+    def touching_ground(self) -> bool:
+        """Whether any vehicle geom is in contact with the ground plane."""
+        d = self.data
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if self._ground_id in (g1, g2):
+                other = g2 if g1 == self._ground_id else g1
+                if self.model.geom_bodyid[other] == self._vehicle_id:
+                    return True
+        return False

@@ -1,0 +1,161 @@
+"""C++ platform model: allocation, dynamics (paper eq. 2), RK4 sensitivities, hover."""
+
+import numpy as np
+import pytest
+
+from pcnmpc import _core
+from pcnmpc.config import load_platform
+
+from conftest import PLATFORM_FILES
+
+
+def random_state(rng, np_, unit_quat=True):
+    q = rng.normal(size=4)
+    if unit_quat:
+        q /= np.linalg.norm(q)
+    return np.concatenate(
+        [rng.normal(size=3), q, rng.normal(size=3), rng.normal(size=3), rng.uniform(0.5, 5, np_)]
+    )
+
+
+def central_diff(f, x, h=1e-6):
+    y0 = f(x)
+    J = np.zeros((y0.size, x.size))
+    for i in range(x.size):
+        e = np.zeros_like(x)
+        e[i] = h
+        J[:, i] = (f(x + e) - f(x - e)) / (2 * h)
+    return J
+
+
+def rel_err(A, B):
+    return np.abs(A - B).max() / max(1.0, np.abs(B).max())
+
+
+@pytest.mark.parametrize("path", PLATFORM_FILES, ids=lambda p: p.stem)
+def test_dynamics_jacobians_match_finite_differences(path):
+    plat = load_platform(path)
+    m = plat.model()
+    rng = np.random.default_rng(1)
+    for unit in (True, False):
+        x = random_state(rng, m.nu, unit)
+        u = rng.normal(size=m.nu)
+        _, Jx, Ju = m.dynamics(x, u)
+        assert rel_err(Jx, central_diff(lambda z: m.dynamics(z, u)[0], x)) < 1e-7
+        assert rel_err(Ju, central_diff(lambda z: m.dynamics(x, z)[0], u)) < 1e-7
+
+
+@pytest.mark.parametrize("path", PLATFORM_FILES, ids=lambda p: p.stem)
+def test_rk4_sensitivities_match_finite_differences(path):
+    plat = load_platform(path)
+    m = plat.model()
+    data = _core.PlatformData(m)
+    rng = np.random.default_rng(2)
+    for dt in (0.001, 0.08):
+        x = random_state(rng, m.nu)
+        u = rng.normal(size=m.nu) * 10
+        _, Jx, Ju = m.rk4(data, x, u, dt)
+        Jx_fd = central_diff(lambda z: m.rk4(data, z, u, dt)[0], x)
+        Ju_fd = central_diff(lambda z: m.rk4(data, x, z, dt)[0], u)
+        assert rel_err(Jx, Jx_fd) < 1e-6
+        assert rel_err(Ju, Ju_fd) < 1e-6
+
+
+def test_rk4_is_fourth_order(quadrotor):
+    m = quadrotor.model()
+    data = _core.PlatformData(m)
+    rng = np.random.default_rng(3)
+    x0 = random_state(rng, m.nu)
+    x0[10:13] *= 0.5
+    u = rng.normal(size=m.nu)
+
+    def integrate(n):
+        x = x0.copy()
+        for _ in range(n):
+            x = m.rk4(data, x, u, 0.4 / n)[0]
+        return x
+
+    ref = integrate(512)
+    e1 = np.linalg.norm(integrate(8) - ref)
+    e2 = np.linalg.norm(integrate(16) - ref)
+    assert 12.0 < e1 / e2 < 20.0  # 2^4 = 16
+
+
+@pytest.mark.parametrize("path", PLATFORM_FILES, ids=lambda p: p.stem)
+def test_hover_thrusts_balance_weight_with_zero_moment(path):
+    plat = load_platform(path)
+    m = plat.model()
+    g = plat.hover_thrusts()
+    assert np.all(g >= plat.thrust.min) and np.all(g <= plat.thrust.max)
+    np.testing.assert_allclose(m.Gf @ g, [0, 0, plat.mass * 9.81], atol=1e-9)
+    np.testing.assert_allclose(m.Gt @ g, 0.0, atol=1e-9)
+    x = np.concatenate([[0, 0, 1], [1, 0, 0, 0], np.zeros(6), g])
+    xdot = m.dynamics(x, np.zeros(m.nu))[0]
+    np.testing.assert_allclose(xdot, 0.0, atol=1e-9)
+
+
+def test_quadrotor_yaw_moment_follows_spin(quadrotor):
+    """Spin +1 (counter-clockwise about d_i) drags the body clockwise: negative yaw moment."""
+    m = quadrotor.model()
+    spins = np.array([p.spin for p in quadrotor.propellers])
+    c = quadrotor.drag_coefficient
+    for i in range(4):
+        assert m.Gt[2, i] == pytest.approx(-spins[i] * c)
+    # Speeding up the counter-clockwise pair yaws the vehicle clockwise, and the opposite for the other.
+    g = quadrotor.hover_thrusts() + 0.3 * (spins > 0)
+    assert (m.Gt @ g)[2] < 0
+    g = quadrotor.hover_thrusts() + 0.3 * (spins < 0)
+    assert (m.Gt @ g)[2] > 0
+    # Flipping every spin flips the yaw moment.
+    flipped = quadrotor.params()
+    flipped.spins = -flipped.spins
+    assert np.allclose(_core.Platform(flipped).Gt[2], -m.Gt[2])
+
+
+def test_allocation_ranks(quadrotor, hexarotor):
+    assert quadrotor.allocation_rank() == 4
+    assert hexarotor.allocation_rank() == 6
+
+
+def test_generic_platforms_load():
+    """Any np >= 4 and any controllable geometry: an octorotor and a tilted quadrotor."""
+    base = {
+        "mass": 2.0,
+        "inertia": [0.05, 0.05, 0.09],
+        "drag_coefficient": 0.02,
+        "thrust": {"min": 0.0, "max": 8.0, "rate_min": -50, "rate_max": 50},
+    }
+    octo = dict(
+        base,
+        name="octo",
+        propellers=[
+            {"position": [0.4 * np.cos(a), 0.4 * np.sin(a), 0.0], "direction": [0, 0, 1], "spin": s}
+            for a, s in zip(np.linspace(0, 2 * np.pi, 8, endpoint=False), [1, -1] * 4, strict=True)
+        ],
+    )
+    cfg = load_platform(octo)
+    assert cfg.num_propellers == 8 and cfg.allocation_rank() == 4
+    tilted4 = dict(
+        base,
+        name="tilted4",
+        propellers=[
+            {
+                "position": [0.3 * np.cos(a), 0.3 * np.sin(a), 0.0],
+                "tilt_deg": 15,
+                "tilt_azimuth_deg": float(np.degrees(a) + 90 * s),
+                "spin": s,
+            }
+            for a, s in zip(np.linspace(0, 2 * np.pi, 4, endpoint=False), [1, -1] * 2, strict=True)
+        ],
+    )
+    cfg = load_platform(tilted4)
+    assert cfg.allocation_rank() >= 4
+    np.testing.assert_allclose(cfg.model().Gt @ cfg.hover_thrusts(), 0.0, atol=1e-8)
+
+
+def test_hover_infeasible_detected():
+    cfg = load_platform(PLATFORM_FILES[0])
+    params = cfg.params()
+    params.thrust_max = 2.0  # 4 x 2 N < 9.81 N
+    check = _core.Platform(params).check()
+    assert not check.ok and "hover infeasible" in check.message

@@ -1,0 +1,114 @@
+"""MuJoCo world against the C++ model; IMU; every generated scene steps without warnings."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from pcnmpc import _core
+from pcnmpc.config import load_platform
+from pcnmpc.world import World
+
+from conftest import PLATFORM_FILES
+
+
+def quat_angle_deg(q1, q2):
+    return np.degrees(2 * np.arccos(min(1.0, abs(float(np.dot(q1, q2))))))
+
+
+def thrust_sequence(plat, t):
+    """Steps and ramps around hover, with a differential part that rotates the vehicle."""
+    h = plat.hover_thrusts()
+    n = len(h)
+    diff = np.array([(-1) ** i for i in range(n)], dtype=float)
+    lateral = np.cos(2 * np.pi * np.arange(n) / n)
+    g = h * (1.0 + 0.15 * (t > 0.2) - 0.1 * (t > 0.6))
+    g = g + 0.05 * min(t, 0.5) * diff + 0.04 * (0.3 < t < 0.5) * lateral
+    return np.clip(g, plat.thrust.min, plat.thrust.max)
+
+
+@pytest.mark.parametrize("path", PLATFORM_FILES, ids=lambda p: p.stem)
+def test_cpp_model_agrees_with_mujoco(path):
+    plat = load_platform(path)
+    world = World(plat, imu_noise=False)
+    world.reset(position=[0.0, 0.0, 2.0], yaw_deg=30.0)
+    m = plat.model()
+    data = _core.PlatformData(m)
+    x = world.state()
+    dt = world.timestep
+    for k in range(1000):
+        x[13:] = world.thrusts()  # thrust acting during this step (piecewise constant in MuJoCo)
+        x = m.rk4(data, x, np.zeros(m.nu), dt)[0]
+        x[3:7] /= np.linalg.norm(x[3:7])
+        world.step(thrust_sequence(plat, k * dt))
+    s = world.state()
+    moved = np.linalg.norm(s[:3] - [0.0, 0.0, 2.0])
+    assert moved > 0.1, "the sequence must actually move the vehicle"
+    assert np.linalg.norm(s[:3] - x[:3]) < 0.01
+    assert quat_angle_deg(s[3:7], x[3:7]) < 0.5
+    assert quat_angle_deg(s[3:7], [np.cos(np.radians(15)), 0, 0, np.sin(np.radians(15))]) > 0.5
+
+
+@pytest.mark.parametrize("path", PLATFORM_FILES, ids=lambda p: p.stem)
+def test_accelerometer_reads_plus_g_at_hover(path):
+    plat = load_platform(path)
+    world = World(plat, imu_noise=False)
+    world.step(plat.hover_thrusts(), n=200)
+    samples = world.pop_imu()
+    acc = np.array([s.accel for s in samples])
+    gyro = np.array([s.gyro for s in samples])
+    np.testing.assert_allclose(acc, np.tile([0.0, 0.0, 9.81], (len(samples), 1)), atol=1e-6)
+    np.testing.assert_allclose(gyro, 0.0, atol=1e-9)
+
+
+def test_imu_rate_timestamps_and_noise(quadrotor):
+    world = World(quadrotor, seed=4)
+    world.step(quadrotor.hover_thrusts(), n=2000)
+    samples = world.pop_imu()
+    t = np.array([s.t for s in samples])
+    assert len(samples) == 1000  # 500 Hz over 2 s
+    np.testing.assert_allclose(np.diff(t), 1.0 / quadrotor.imu.rate, atol=1e-9)
+    assert t[0] == 0.0
+    acc = np.array([s.accel for s in samples]) - [0.0, 0.0, 9.81]
+    gyro = np.array([s.gyro for s in samples])
+    assert acc.std() == pytest.approx(quadrotor.imu.accel_noise, rel=0.1)
+    assert gyro.std() == pytest.approx(quadrotor.imu.gyro_noise, rel=0.1)
+
+
+def test_imu_sample_belongs_to_the_state_before_the_step(quadrotor):
+    """A sample stamped t must match the angular velocity at time t, not t + dt."""
+    world = World(quadrotor, imu_noise=False)
+    w0 = np.array([0.3, -0.2, 0.5])
+    world.reset(angular_velocity=w0)
+    world.step(quadrotor.hover_thrusts())
+    (sample,) = world.pop_imu()
+    assert sample.t == 0.0
+    np.testing.assert_allclose(sample.gyro, w0, atol=1e-12)
+
+
+@pytest.mark.parametrize("path", PLATFORM_FILES, ids=lambda p: p.stem)
+def test_scene_steps_under_random_thrusts_without_warnings(path):
+    plat = load_platform(path)
+    world = World(plat, seed=0)
+    rng = np.random.default_rng(0)
+    h = plat.hover_thrusts()
+    for _ in range(100):
+        world.step(np.clip(h + rng.normal(0, 0.3, h.size), plat.thrust.min, plat.thrust.max), n=10)
+    assert all(world.data.warning[i].number == 0 for i in range(len(world.data.warning)))
+    assert np.isfinite(world.state()).all()
+
+
+def test_thrust_commands_are_clipped_and_nan_ignored(quadrotor):
+    world = World(quadrotor)
+    world.step([100.0, -5.0, np.nan, 3.0])
+    cmd = world.command()
+    assert cmd[0] == quadrotor.thrust.max and cmd[1] == quadrotor.thrust.min
+    assert np.isfinite(cmd).all()
+
+
+def test_hover_keyframe(quadrotor):
+    world = World(quadrotor)
+    key = world.model.key("hover").id
+    mujoco.mj_resetDataKeyframe(world.model, world.data, key)
+    np.testing.assert_allclose(world.thrusts(), quadrotor.hover_thrusts())
+    world.step(None, n=500)
+    assert np.linalg.norm(world.state()[7:13]) < 1e-6
