@@ -37,3 +37,8 @@ file(GLOB PCNMPC_BIND_SOURCES CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/cpp
 pybind11_add_module(_core ${PCNMPC_BIND_SOURCES})
 target_link_libraries(_core PRIVATE pcnmpc_core)
 install(TARGETS _core DESTINATION pcnmpc)
+
+# Platform files and the paper's scenarios ship with the package, so that `pcnmpc demo` and the
+# examples work after `pip install` too (pcnmpc.resources finds them, or the source tree's copies).
+install(DIRECTORY models/ DESTINATION pcnmpc/data/models FILES_MATCHING PATTERN "*.yaml" PATTERN "*.xml" PATTERN "*.md")
+install(DIRECTORY examples/ DESTINATION pcnmpc/data/examples FILES_MATCHING PATTERN "*.yaml")

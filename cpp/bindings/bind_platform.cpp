@@ -3,6 +3,7 @@
 
 #include "bindings.hpp"
 #include "pcnmpc/platform.hpp"
+#include "pcnmpc/timing.hpp"
 
 namespace py = pybind11;
 
@@ -72,6 +73,38 @@ void bind_platform(py::module_& m) {
           },
           py::arg("data"), py::arg("x"), py::arg("u"), py::arg("dt"),
           "Returns (x_next, J_next_x, J_next_u).")
+      .def(
+          "benchmark",
+          [](const Platform& p, const std::string& what, int samples, int batch, double dt) {
+            // Times in C++ (no Python call overhead): one sample = mean of `batch` calls, in us.
+            PlatformData d(p);
+            VectorXd x = VectorXd::Zero(p.nx()), u = VectorXd::Zero(p.nu()), y(p.nx());
+            x[StateIndex::q] = 1.0;
+            x.tail(p.nu()).setConstant(0.5 * (p.params().thrust_min + p.params().thrust_max));
+            MatrixXd Jx(p.nx(), p.nx()), Ju(p.nx(), p.nu());
+            std::vector<double> out;
+            out.reserve(samples);
+            py::gil_scoped_release release;
+            for (int s = 0; s < samples; ++s) {
+              Stopwatch sw;
+              for (int b = 0; b < batch; ++b) {
+                x[0] += 1e-12;  // keep the compiler from hoisting the call
+                if (what == "dynamics") {
+                  p.dynamics(x, u, y);
+                } else if (what == "dynamics_jacobians") {
+                  p.dynamics(x, u, y, &Jx, &Ju);
+                } else if (what == "rk4") {
+                  p.rk4(d, x, u, dt, y);
+                } else {
+                  p.rk4(d, x, u, dt, y, &Jx, &Ju);
+                }
+              }
+              out.push_back(sw.elapsed_us() / batch);
+            }
+            return out;
+          },
+          py::arg("what"), py::arg("samples") = 200, py::arg("batch") = 50, py::arg("dt") = 0.08,
+          "Per-call times (us) of 'dynamics', 'dynamics_jacobians', 'rk4' or 'rk4_sensitivities'.")
       .def("hover_thrusts", &Platform::hover_thrusts)
       .def("check", &Platform::check);
 }

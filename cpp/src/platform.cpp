@@ -99,44 +99,57 @@ void Platform::dynamics(const Eigen::Ref<const VectorXd>& x, const Eigen::Ref<co
   }
 }
 
+namespace {
+
+// out = J * K for the sparsity of J_xdot_x (eq. 2): p depends on v; q on (q, w); v on (q, gamma);
+// w on (w, gamma); gamma on nothing. About 4x fewer flops than the dense product.
+void structured_product(const MatrixXd& J, const MatrixXd& K, Index np, MatrixXd& out) {
+  using I = StateIndex;
+  out.middleRows<3>(I::p) = K.middleRows<3>(I::v);
+  out.middleRows<4>(I::q).noalias() = J.block<4, 4>(I::q, I::q) * K.middleRows<4>(I::q);
+  out.middleRows<4>(I::q).noalias() += J.block<4, 3>(I::q, I::w) * K.middleRows<3>(I::w);
+  out.middleRows<3>(I::v).noalias() = J.block<3, 4>(I::v, I::q) * K.middleRows<4>(I::q);
+  out.middleRows<3>(I::v).noalias() += J.block(I::v, I::gamma, 3, np) * K.middleRows(I::gamma, np);
+  out.middleRows<3>(I::w).noalias() = J.block<3, 3>(I::w, I::w) * K.middleRows<3>(I::w);
+  out.middleRows<3>(I::w).noalias() += J.block(I::w, I::gamma, 3, np) * K.middleRows(I::gamma, np);
+  out.middleRows(I::gamma, np).setZero();
+}
+
+}  // namespace
+
 void Platform::rk4(PlatformData& d, const Eigen::Ref<const VectorXd>& x,
                    const Eigen::Ref<const VectorXd>& u, double dt, Eigen::Ref<VectorXd> x_next,
                    MatrixXd* J_next_x, MatrixXd* J_next_u) const {
   const bool sens = J_next_x != nullptr || J_next_u != nullptr;
   const double h2 = 0.5 * dt;
   MatrixXd* Jx = sens ? &d.Jx : nullptr;
-  MatrixXd* Ju = sens ? &d.Ju : nullptr;
 
-  dynamics(x, u, d.k1, Jx, Ju);
+  // Stage sensitivities: K_{i+1} = J(x_{i+1}) (I + c h K_i) in x, J(x_{i+1}) c h K_i + B in u,
+  // where B = d xdot / d u = [0; I] is constant and added by hand.
+  auto stage = [&](MatrixXd& Kx_prev, MatrixXd& Ku_prev, double ch, MatrixXd& Kx, MatrixXd& Ku) {
+    structured_product(d.Jx, Kx_prev, np_, Kx);
+    Kx *= ch;
+    Kx += d.Jx;
+    structured_product(d.Jx, Ku_prev, np_, Ku);
+    Ku *= ch;
+    Ku.bottomRows(np_).diagonal().array() += 1.0;
+  };
+
+  dynamics(x, u, d.k1, Jx, nullptr);
   if (sens) {
     d.K1x = d.Jx;
-    d.K1u = d.Ju;
+    d.K1u.setZero();
+    d.K1u.bottomRows(np_).setIdentity();
   }
   d.xs = x + h2 * d.k1;
-  dynamics(d.xs, u, d.k2, Jx, Ju);
-  if (sens) {
-    // K2 = J(x2) (I + h/2 K1): chain rule through the stage point.
-    d.K2x = d.Jx;
-    d.K2x.noalias() += h2 * d.Jx * d.K1x;
-    d.K2u = d.Ju;
-    d.K2u.noalias() += h2 * d.Jx * d.K1u;
-  }
+  dynamics(d.xs, u, d.k2, Jx, nullptr);
+  if (sens) stage(d.K1x, d.K1u, h2, d.K2x, d.K2u);
   d.xs = x + h2 * d.k2;
-  dynamics(d.xs, u, d.k3, Jx, Ju);
-  if (sens) {
-    d.K3x = d.Jx;
-    d.K3x.noalias() += h2 * d.Jx * d.K2x;
-    d.K3u = d.Ju;
-    d.K3u.noalias() += h2 * d.Jx * d.K2u;
-  }
+  dynamics(d.xs, u, d.k3, Jx, nullptr);
+  if (sens) stage(d.K2x, d.K2u, h2, d.K3x, d.K3u);
   d.xs = x + dt * d.k3;
-  dynamics(d.xs, u, d.k4, Jx, Ju);
-  if (sens) {
-    d.K4x = d.Jx;
-    d.K4x.noalias() += dt * d.Jx * d.K3x;
-    d.K4u = d.Ju;
-    d.K4u.noalias() += dt * d.Jx * d.K3u;
-  }
+  dynamics(d.xs, u, d.k4, Jx, nullptr);
+  if (sens) stage(d.K3x, d.K3u, dt, d.K4x, d.K4u);
   x_next = x + (dt / 6.0) * (d.k1 + 2.0 * d.k2 + 2.0 * d.k3 + d.k4);
   if (J_next_x) {
     J_next_x->setIdentity(nx(), nx());
