@@ -53,10 +53,14 @@ class World:
         self.platform = platform
         self.markers = markers
         assets, bodies = "", ""
+        self.marker_specs: list = []
         if markers is not None and markers.items:
             from . import markers as marker_scene
 
-            assets, bodies = marker_scene.mjcf_fragments(markers)
+            self.marker_specs = [
+                marker_scene.MarkerSpec(m.id, tuple(m.position), tuple(m.rpy_deg)) for m in markers.items
+            ]
+            assets, bodies = marker_scene.mjcf_fragments(self.marker_specs, markers.size)
         self.xml = build_mjcf(
             platform,
             timestep=timestep,
@@ -66,10 +70,10 @@ class World:
             extra_worldbody=bodies,
         )
         self.model = mujoco.MjModel.from_xml_string(self.xml)
-        if markers is not None and markers.items:
+        if self.marker_specs:
             from . import markers as marker_scene
 
-            marker_scene.apply_textures(self.model, markers)
+            marker_scene.apply_textures(self.model)
         self.data = mujoco.MjData(self.model)
         self.np = platform.num_propellers
         self.timestep = timestep

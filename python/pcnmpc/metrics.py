@@ -1,0 +1,125 @@
+"""Ground-truth metrics of a run: markers truly in view, tracking and estimation errors, summary."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+__all__ = ["quat_angle_deg", "quat_to_matrix", "true_visible", "summarize"]
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion [w, x, y, z] (body to world)."""
+    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def quat_angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Angle of the rotation between two (arrays of) unit quaternions, degrees."""
+    d = np.abs(np.sum(np.atleast_2d(q1) * np.atleast_2d(q2), axis=-1))
+    return np.degrees(2.0 * np.arccos(np.clip(d, 0.0, 1.0)))
+
+
+def true_visible(
+    position: np.ndarray,
+    quaternion: np.ndarray,
+    p_BC: np.ndarray,
+    R_BC: np.ndarray,
+    tan_half_h: float,
+    tan_half_v: float,
+    markers: np.ndarray,
+) -> np.ndarray:
+    """Boolean mask of the markers (centres, shape (m, 3)) truly inside the FoV and in front."""
+    if len(markers) == 0:
+        return np.zeros(0, dtype=bool)
+    R = quat_to_matrix(quaternion)
+    R_WC = R @ R_BC
+    p_WC = position + R @ p_BC
+    c = (np.asarray(markers) - p_WC) @ R_WC  # rows: R_WC^T (p_m - p_WC)
+    cz = c[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inside = (np.abs(c[:, 0]) <= tan_half_h * cz) & (np.abs(c[:, 1]) <= tan_half_v * cz)
+    return (cz > 1e-6) & inside
+
+
+def _rmse(x: np.ndarray) -> float | None:
+    if x.size == 0 or not np.isfinite(x).all():
+        return None
+    return float(math.sqrt(float(np.mean(x * x))))
+
+
+def summarize(
+    log: dict[str, np.ndarray],
+    *,
+    scenario: str,
+    platform: str,
+    camera_mode: str,
+    perception: bool,
+    n_min: int,
+    duration: float,
+    completed: bool,
+    crashed: bool,
+    thrust_bounds: tuple[float, float],
+    wall_time_s: float,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The ``summary.json`` of formats.md from a run's log (controller-rate samples)."""
+    t = log.get("t", np.zeros(0))
+    n = int(t.size)
+    dt = float(np.median(np.diff(t))) if n > 1 else 0.0
+    vis = log.get("visible_count", np.zeros(0))
+    p_true = log.get("p_true", np.zeros((0, 3)))
+    p_ref = log.get("p_ref", np.zeros((0, 3)))
+    p_est = log.get("p_est", np.zeros((0, 3)))
+    q_true = log.get("q_true", np.zeros((0, 4)))
+    q_est = log.get("q_est", np.zeros((0, 4)))
+    cmd = log.get("thrust_cmd", np.zeros((0, 1)))
+    solve_ms = log.get("solve_us", np.zeros(0)) / 1000.0
+    status = log.get("qp_ok", np.ones(0, dtype=bool))
+    lo, hi = thrust_bounds
+    tol = 1e-9
+    track = np.linalg.norm(p_true - p_ref, axis=1) if n else np.zeros(0)
+    est = np.linalg.norm(p_est - p_true, axis=1) if n else np.zeros(0)
+    att = quat_angle_deg(q_est, q_true) if n else np.zeros(0)
+    goal = log.get("goal", None)
+    final_err = None
+    if n and goal is not None:
+        final_err = float(np.linalg.norm(p_true[-1] - goal))
+    summary: dict[str, Any] = {
+        "scenario": scenario,
+        "platform": platform,
+        "camera_mode": camera_mode,
+        "perception": bool(perception),
+        "duration_s": round(float(t[-1] - t[0] + dt) if n else 0.0, 6),
+        "completed": bool(completed),
+        "crashed": bool(crashed),
+        "min_visible": int(vis.min()) if n else 0,
+        "visible_time_below_min_s": round(float(np.sum(vis < n_min) * dt), 6),
+        "n_min": int(n_min),
+        "tracking_rmse_m": _rmse(track),
+        "final_position_error_m": final_err,
+        "estimation_position_rmse_m": _rmse(est),
+        "estimation_attitude_rmse_deg": _rmse(att),
+        "thrust_within_bounds": bool(
+            n == 0 or (np.isfinite(cmd).all() and cmd.min() >= lo - tol and cmd.max() <= hi + tol)
+        ),
+        "mpc_solve_ms": {
+            "median": round(float(np.median(solve_ms)), 4) if n else None,
+            "p99": round(float(np.percentile(solve_ms, 99)), 4) if n else None,
+            "max": round(float(solve_ms.max()), 4) if n else None,
+        },
+        "qp_failures": int(np.sum(~status.astype(bool))),
+        "real_time_factor": round(float((t[-1] - t[0] + dt) / wall_time_s), 3) if n and wall_time_s > 0 else None,
+        "scenario_duration_s": float(duration),
+    }
+    if extra:
+        summary.update(extra)
+    return summary

@@ -1,0 +1,543 @@
+"""The closed loop of design.md and the scenario runner.
+
+MuJoCo physics at 1 kHz with motor lag, IMU at its rate into the ESKF, camera at its rate (rendered or
+geometric) into the same filter, controller at ``controller.rate`` from the filter's estimate and
+per-marker weights, thrust commands back to the motors. Ground truth reaches the controller only with
+``estimator: ground_truth``; it is used otherwise for the metrics alone.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import ScenarioConfig, load_scenario
+from .errors import ConfigError, PcnmpcError
+from .io import atomic_write, atomic_write_json
+from .metrics import summarize, true_visible
+from .observation import MarkerObservation
+from .world import World, WorldWarning
+
+__all__ = ["ClosedLoop", "RunResult", "run_demo", "run_scenario", "run_scenario_cli"]
+
+# Envelope outside which a run counts as crashed (besides touching the ground).
+MAX_DISTANCE_M = 100.0
+MAX_ESTIMATE_ERROR_M = 2.0
+MAX_TILT_DEG = 89.0
+
+
+@dataclass
+class RunResult:
+    summary: dict[str, Any]
+    log: dict[str, np.ndarray]
+    out_dir: Path | None = None
+
+
+@dataclass
+class _Log:
+    rows: dict[str, list[Any]] = field(default_factory=dict)
+
+    def add(self, **values: Any) -> None:
+        for k, v in values.items():
+            self.rows.setdefault(k, []).append(v)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {}
+        for k, v in self.rows.items():
+            try:
+                out[k] = np.asarray(v)
+            except ValueError:  # ragged rows
+                out[k] = np.asarray(v, dtype=object)
+        return out
+
+
+class ClosedLoop:
+    """One scenario's world, camera, estimator and controller, stepped together.
+
+    Args:
+        scenario: a validated scenario (see :func:`pcnmpc.config.load_scenario`).
+        camera_mode: override of ``scenario.camera_mode``.
+        perception: override of ``controller.perception`` (False: the baseline).
+        on_control: called as ``on_control(loop, t)`` before every controller cycle; change weights,
+            ``n_min`` or markers of ``loop.controller`` there (interactive tuning).
+    """
+
+    def __init__(
+        self,
+        scenario: ScenarioConfig,
+        *,
+        camera_mode: str | None = None,
+        perception: bool | None = None,
+        on_control: Callable[[ClosedLoop, float], None] | None = None,
+    ) -> None:
+        if camera_mode is not None:
+            scenario = scenario.with_changes(camera_mode=camera_mode)
+        if perception is not None:
+            scenario = scenario.with_controller(perception=perception)
+        self.scenario = sc = scenario
+        self.platform = plat = sc.platform
+        self.on_control = on_control
+        self.rng = np.random.default_rng(sc.seed)
+        self.world = World(
+            plat,
+            sc.markers,
+            seed=int(self.rng.integers(2**31)),
+            initial_position=sc.initial_position,
+            initial_yaw_deg=sc.initial_yaw_deg,
+        )
+        self.dt = self.world.timestep
+        self.marker_positions_true = sc.markers.positions()
+        self.marker_ids_true = np.array(sc.markers.ids, dtype=int)
+        self.camera = self._make_camera()
+        self.estimator = self._make_estimator()
+        from .controller import Controller
+        from .reference import WaypointTrajectory
+
+        self.reference = WaypointTrajectory(sc.waypoints)
+        self.controller = Controller(plat, sc.controller)
+        self.ctrl_every = max(1, round(1.0 / (sc.controller.rate * self.dt)))
+        self.cam_period = 1.0 / plat.camera.rate
+        self._next_cam = 0.0
+        self._last_seen: dict[int, float] = {}
+        self.counters = {
+            "camera_frames": 0,
+            "camera_dropped_frames": 0,
+            "detections": 0,
+            "false_detections_injected": 0,
+            "imu_spikes_injected": 0,
+        }
+        self.log = _Log()
+        self._steps = 0
+        self.crashed = False
+        self.crash_reason = ""
+        self.stopped_early = False
+        cam = plat.camera
+        self._vis_args = (cam.position, cam.R_BC, cam.tan_half_h, cam.tan_half_v)
+
+    # ---------------------------------------------------------------- construction
+    def _make_camera(self) -> Any:
+        from . import camera as cam
+
+        sc = self.scenario
+        if sc.camera_mode == "rendered":
+            return cam.RenderedCamera(
+                self.world.model,
+                self.world.data,
+                params=self.platform.camera,
+                size=sc.markers.size,
+                known_ids=sc.markers.ids,
+            )
+        return cam.GeometricCamera(
+            self.platform.camera,
+            self.world.marker_specs,
+            sc.markers.size,
+            np.random.default_rng(int(self.rng.integers(2**31))),
+        )
+
+    def _make_estimator(self) -> Any:
+        if self.scenario.estimator == "ground_truth":
+            return None
+        from .estimator import Estimator
+
+        est = Estimator.from_platform(
+            self.platform, max_markers=self.scenario.estimator_settings.max_markers
+        )
+        s = self.world.state()
+        est.reset(0.0, s[0:3], s[3:7])
+        return est
+
+    # ---------------------------------------------------------------- one physics step
+    def _feed_imu(self) -> None:
+        faults = self.scenario.faults
+        for smp in self.world.pop_imu():
+            gyro, accel = smp.gyro, smp.accel
+            if faults.imu_spikes > 0.0 and self.rng.random() < faults.imu_spikes:
+                gyro, accel = gyro.copy(), accel.copy()
+                axis = int(self.rng.integers(3))
+                if self.rng.random() < 0.5:
+                    gyro[axis] += self.rng.choice([-1.0, 1.0]) * 20.0
+                else:
+                    accel[axis] += self.rng.choice([-1.0, 1.0]) * 80.0
+                self.counters["imu_spikes_injected"] += 1
+            if self.estimator is not None:
+                self.estimator.imu(smp.t, gyro, accel)
+
+    def _camera_frame(self, t: float) -> None:
+        sc = self.scenario
+        self.counters["camera_frames"] += 1
+        if any(a <= t < b for a, b in sc.faults.camera_dropout):
+            self.counters["camera_dropped_frames"] += 1
+            return
+        s = self.world.state()
+        obs = self.camera.observe(t, s[0:3], s[3:7])
+        if sc.faults.false_detections > 0.0 and self.rng.random() < sc.faults.false_detections:
+            fake = self._false_detection(t, obs)
+            if fake is not None:
+                obs = [*obs, fake]
+                self.counters["false_detections_injected"] += 1
+        self.counters["detections"] += len(obs)
+        for o in obs:
+            self._last_seen[o.id] = t
+        if self.estimator is not None and obs:
+            self.estimator.markers(t, obs)
+
+    def _false_detection(self, t: float, obs: list[MarkerObservation]) -> MarkerObservation | None:
+        """A lie of the detector: a known id with a wrong pose, or a wrong id."""
+        template = obs[0] if obs else None
+        if template is None:
+            return None
+        if self.rng.random() < 0.5:
+            # Wrong pose for a known id: displaced by 0.3-0.8 m and rotated by 20-60 degrees.
+            d = self.rng.normal(size=3)
+            d *= self.rng.uniform(0.3, 0.8) / np.linalg.norm(d)
+            axis = self.rng.normal(size=3)
+            axis /= np.linalg.norm(axis)
+            ang = math.radians(self.rng.uniform(20.0, 60.0))
+            dq = np.concatenate([[math.cos(ang / 2)], math.sin(ang / 2) * axis])
+            w1, v1 = template.q_B[0], template.q_B[1:]
+            w2, v2 = dq[0], dq[1:]
+            q = np.concatenate([[w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)])
+            return MarkerObservation(
+                template.id, t, template.p_B + d, q, template.cov, template.corners, 0.0
+            )
+        # Wrong id: an id that is not in the scene, at the pose of a real marker.
+        unused = sorted(set(range(587)) - set(self.marker_ids_true.tolist()))
+        fake_id = int(self.rng.choice(unused[:200]))
+        return MarkerObservation(
+            fake_id, t, template.p_B, template.q_B, template.cov, template.corners, 0.0
+        )
+
+    # ---------------------------------------------------------------- controller cycle
+    def _estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(state 13, marker ids, marker world positions, marker weights) for the controller."""
+        mu = self.controller.quality_decay
+        if self.estimator is None:
+            s = self.world.state()[:13]
+            t = self.world.time
+            ids = np.array(sorted(self._last_seen), dtype=int)
+            idx = [int(np.flatnonzero(self.marker_ids_true == i)[0]) for i in ids]
+            pos = self.marker_positions_true[idx].reshape(-1, 3)
+            # Ground truth has no covariance: a marker keeps full weight while it is seen, and the
+            # weight decays over a second once it is lost (as the filter's does).
+            age = np.array([t - self._last_seen[i] for i in ids])
+            w = np.exp(-np.maximum(age - 0.1, 0.0) * 3.0)
+            return s, ids, pos, w
+        est = self.estimator
+        return est.state(), est.marker_ids(), est.marker_positions(), est.marker_weights(mu)
+
+    def _control(self, t: float) -> np.ndarray:
+        if self.on_control is not None:
+            self.on_control(self, t)
+        x_est, ids, pos, weights = self._estimate()
+        ctl = self.controller
+        n_ref = ctl.nodes + 1
+        times = t + np.arange(n_ref) * ctl.dt
+        p_ref, v_ref, yaw_ref = self.reference.sample(times)
+        ctl.set_reference(p_ref, v_ref, yaw_ref)
+        ctl.set_markers(pos, weights)
+        x = np.concatenate([x_est, self.world.command()])
+        cmd = ctl.step(t, x)
+        st = ctl.stats
+        s = self.world.state()
+        vis = true_visible(s[0:3], s[3:7], *self._vis_args, self.marker_positions_true)
+        self.log.add(
+            t=t,
+            p_true=s[0:3],
+            q_true=s[3:7],
+            v_true=s[7:10],
+            w_true=s[10:13],
+            thrust_true=s[13:],
+            p_est=x_est[0:3],
+            q_est=x_est[3:7],
+            v_est=x_est[7:10],
+            w_est=x_est[10:13],
+            p_ref=p_ref[0],
+            v_ref=v_ref[0],
+            yaw_ref=yaw_ref[0],
+            thrust_cmd=cmd,
+            input=ctl.last_input(),
+            visible_count=int(vis.sum()),
+            visible_mask=vis,
+            markers_known=len(ids),
+            marker_weights=_pad(weights, len(self.marker_ids_true), ids, self.marker_ids_true),
+            qp_ok=bool(st.ok),
+            qp_status=str(st.status),
+            qp_iterations=int(st.qp_iterations),
+            solve_us=float(st.prepare_us + st.feedback_us),
+            prepare_us=float(st.prepare_us),
+            feedback_us=float(st.feedback_us),
+            slack=float(st.max_slack),
+            n_min=int(ctl.min_visible),
+        )
+        return cmd
+
+    def _check_crash(self) -> None:
+        s = self.world.state()
+        reason = ""
+        if self.world.touching_ground():
+            reason = "touched the ground"
+        elif not np.isfinite(s).all() or np.linalg.norm(s[:3]) > MAX_DISTANCE_M:
+            reason = "left the envelope"
+        elif _tilt_deg(s[3:7]) > MAX_TILT_DEG:
+            reason = "flipped over"
+        elif self.estimator is not None:
+            err = np.linalg.norm(self.estimator.state()[:3] - s[:3])
+            if not np.isfinite(err) or err > MAX_ESTIMATE_ERROR_M:
+                reason = "estimate diverged"
+        if reason:
+            self.crashed = True
+            self.crash_reason = reason
+
+    # ---------------------------------------------------------------- the loop
+    def run(self, progress: bool = False) -> RunResult:
+        """Run to the scenario's duration (or until a crash or Ctrl-C); returns summary and log."""
+        sc = self.scenario
+        n_steps = int(round(sc.duration / self.dt))
+        bar = _progress(n_steps * self.dt, sc.name) if progress else None
+        wall0 = time.perf_counter()
+        completed = False
+        cmd = self.world.command()
+        try:
+            while self._steps < n_steps:
+                t = self.world.time
+                if self._steps % self.ctrl_every == 0:
+                    cmd = self._control(t)
+                self.world.step(cmd)
+                self._steps += 1
+                self._feed_imu()
+                t = self.world.time
+                if t + 1e-9 >= self._next_cam:
+                    self._camera_frame(t)
+                    self._next_cam += self.cam_period
+                if self._steps % self.ctrl_every == 0:
+                    self._check_crash()
+                    if self.crashed:
+                        break
+                    if bar is not None and self._steps % (10 * self.ctrl_every) == 0:
+                        bar.update(10 * self.ctrl_every * self.dt)
+            completed = not self.crashed
+        except WorldWarning as exc:
+            self.crashed, self.crash_reason = True, str(exc)
+        except KeyboardInterrupt:
+            self.stopped_early = True
+            raise
+        finally:
+            if bar is not None:
+                bar.close()
+            self.wall_time_s = time.perf_counter() - wall0
+            self._completed = completed
+        return self.result()
+
+    def result(self) -> RunResult:
+        sc = self.scenario
+        log = self.log.arrays()
+        log["goal"] = np.asarray(sc.waypoints[-1].position, dtype=float)
+        log["marker_ids"] = self.marker_ids_true
+        log["marker_positions"] = self.marker_positions_true
+        extra: dict[str, Any] = {
+            "crash_reason": self.crash_reason or None,
+            "thrust_bounds": [self.platform.thrust.min, self.platform.thrust.max],
+            **self.counters,
+        }
+        if self.estimator is not None:
+            extra["estimator"] = _stats_dict(self.estimator.stats)
+        summary = summarize(
+            log,
+            scenario=sc.name,
+            platform=self.platform.name,
+            camera_mode=sc.camera_mode,
+            perception=sc.controller.perception,
+            n_min=sc.controller.min_visible,
+            duration=sc.duration,
+            completed=getattr(self, "_completed", False),
+            crashed=self.crashed,
+            thrust_bounds=(self.platform.thrust.min, self.platform.thrust.max),
+            wall_time_s=getattr(self, "wall_time_s", 0.0),
+            extra=extra,
+        )
+        return RunResult(summary, log)
+
+
+def _tilt_deg(q: np.ndarray) -> float:
+    """Angle between the body z axis and the world z axis."""
+    w, x, y, z = q / np.linalg.norm(q)
+    return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
+
+
+def _pad(values: np.ndarray, n: int, ids: np.ndarray, all_ids: np.ndarray) -> np.ndarray:
+    """Per-marker values in the scenario's marker order (0 for markers the estimator does not know)."""
+    out = np.zeros(n)
+    for v, i in zip(values, ids, strict=False):
+        j = np.flatnonzero(all_ids == i)
+        if j.size:
+            out[j[0]] = v
+    return out
+
+
+def _stats_dict(stats: Any) -> dict[str, Any]:
+    if isinstance(stats, dict):
+        return stats
+    out = {}
+    for k in dir(stats):
+        if k.startswith("_"):
+            continue
+        v = getattr(stats, k)
+        if isinstance(v, (int, float, bool, str)) and not callable(v):
+            out[k] = v
+    return out
+
+
+def _progress(total: float, name: str) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=round(total, 3), desc=name, unit="sim s", file=sys.stderr, leave=False,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
+
+
+# -------------------------------------------------------------------------------------- API
+
+
+def run_scenario(
+    scenario: ScenarioConfig | str | Path,
+    *,
+    out: str | Path | None = None,
+    camera: str | None = None,
+    perception: bool | None = None,
+    plot: bool = False,
+    progress: bool = False,
+    on_control: Callable[[ClosedLoop, float], None] | None = None,
+) -> RunResult:
+    """Run one scenario; with ``out``, write ``log.npz``, ``summary.json`` (and figures) there.
+
+    An interrupted run (Ctrl-C) still writes what it had, with ``completed: false``, then re-raises.
+    """
+    sc = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
+    loop = ClosedLoop(sc, camera_mode=camera, perception=perception, on_control=on_control)
+    out_dir = Path(out) if out is not None else None
+    try:
+        result = loop.run(progress=progress)
+    except KeyboardInterrupt:
+        result = loop.result()
+        result.summary["completed"] = False
+        result.summary["interrupted"] = True
+        if out_dir is not None:
+            write_outputs(result, out_dir, plot=False)
+        raise
+    result.out_dir = out_dir
+    if out_dir is not None:
+        write_outputs(result, out_dir, plot=plot)
+    return result
+
+
+def write_outputs(result: RunResult, out_dir: Path, *, plot: bool) -> None:
+    """``log.npz`` then ``summary.json`` (atomic), then the figures."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log = {k: v for k, v in result.log.items() if v.dtype != object}
+    atomic_write(out_dir / "log.npz", lambda fh: np.savez_compressed(fh, **log))
+    atomic_write_json(out_dir / "summary.json", _jsonable(result.summary))
+    if plot:
+        from .plots import plot_run
+
+        plot_run(result.log, result.summary, out_dir)
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    return obj
+
+
+def default_out_dir(name: str) -> Path:
+    return Path("runs") / name
+
+
+def run_scenario_cli(
+    path: str,
+    *,
+    out: str | None,
+    camera: str | None,
+    perception: bool | None,
+    plot: bool,
+    as_json: bool,
+    progress: bool,
+) -> int:
+    import json
+
+    sc = load_scenario(path)
+    if perception is False:
+        name = f"{sc.name}_baseline"
+    else:
+        name = sc.name
+    out_dir = Path(out) if out else default_out_dir(name)
+    _sigterm_as_interrupt()
+    try:
+        res = run_scenario(sc, out=out_dir, camera=camera, perception=perception, plot=plot, progress=progress)
+    except KeyboardInterrupt:
+        print(f"interrupted: partial results in {out_dir}", file=sys.stderr)
+        return 130
+    except PcnmpcError:
+        raise
+    s = res.summary
+    if as_json:
+        print(json.dumps(_jsonable(s), indent=2))
+    else:
+        print(_one_line(s, out_dir))
+    return 0
+
+
+def _one_line(s: dict[str, Any], out_dir: Path) -> str:
+    def fmt(v: Any, spec: str) -> str:
+        return "n/a" if v is None else format(v, spec)
+
+    return (
+        f"{s['scenario']} ({s['platform']}, {s['camera_mode']}, perception "
+        f"{'on' if s['perception'] else 'off'}): completed={s['completed']} crashed={s['crashed']} "
+        f"min_visible={s['min_visible']} below_min={s['visible_time_below_min_s']:.2f}s "
+        f"tracking_rmse={fmt(s['tracking_rmse_m'], '.3f')}m final_err={fmt(s['final_position_error_m'], '.3f')}m "
+        f"est_rmse={fmt(s['estimation_position_rmse_m'], '.3f')}m "
+        f"mpc={fmt(s['mpc_solve_ms']['median'], '.2f')}ms rtf={fmt(s['real_time_factor'], '.1f')} -> {out_dir}"
+    )
+
+
+def _sigterm_as_interrupt() -> None:
+    """SIGTERM ends a run like Ctrl-C: outputs are written with ``completed: false``."""
+
+    def handler(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    try:
+        signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not in the main thread
+        pass
+
+
+def run_demo(*, out: str | None = None, plot: bool = True, progress: bool = True) -> int:
+    """The default scenario (``examples/demo.yaml``) with figures, as a new user's first command."""
+    from .resources import examples_dir
+
+    path = examples_dir() / "demo.yaml"
+    if not path.is_file():
+        raise ConfigError(str(path), "", "the demo scenario is missing from this installation")
+    return run_scenario_cli(
+        str(path), out=out or str(default_out_dir("demo")), camera=None, perception=None,
+        plot=plot, as_json=False, progress=progress,
+    )
