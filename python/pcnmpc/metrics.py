@@ -117,7 +117,9 @@ def summarize(
             "max": round(float(solve_ms.max()), 4) if n else None,
         },
         "qp_failures": int(np.sum(~status.astype(bool))),
-        "real_time_factor": round(float((t[-1] - t[0] + dt) / wall_time_s), 3) if n and wall_time_s > 0 else None,
+        "real_time_factor": round(float((t[-1] - t[0] + dt) / wall_time_s), 3)
+        if n and wall_time_s > 0
+        else None,
         "scenario_duration_s": float(duration),
     }
     if extra:

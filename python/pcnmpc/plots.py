@@ -66,7 +66,9 @@ def _markers_and_ref(ax: Any, log: dict[str, np.ndarray]) -> None:
     if m is not None and len(m):
         ax.scatter(m[:, 0], m[:, 1], marker="s", s=60, color="black", label="markers")
         for mid, pos in zip(log.get("marker_ids", []), m, strict=False):
-            ax.annotate(str(int(mid)), pos[:2], textcoords="offset points", xytext=(4, 4), fontsize=7)
+            ax.annotate(
+                str(int(mid)), pos[:2], textcoords="offset points", xytext=(4, 4), fontsize=7
+            )
 
 
 def _finish_xy(ax: Any, log: dict[str, np.ndarray], extra: list[np.ndarray] | None = None) -> None:
@@ -187,7 +189,13 @@ def plot_comparison(
     fig, axs = plt.subplots(1, 2, figsize=(13, 4.8), gridspec_kw={"width_ratios": [1.3, 1]})
     ax = axs[0]
     lc = _trajectory_axes(ax, run, "perception on", cmap="viridis")
-    ax.plot(baseline["p_true"][:, 0], baseline["p_true"][:, 1], color="tab:gray", lw=1.5, label="baseline (off)")
+    ax.plot(
+        baseline["p_true"][:, 0],
+        baseline["p_true"][:, 1],
+        color="tab:gray",
+        lw=1.5,
+        label="baseline (off)",
+    )
     _markers_and_ref(ax, run)
     ax.plot(*run["p_true"][0, :2], "o", ms=10, mfc="none", mec="tab:red", mew=2, label="start")
     ax.plot(*run["p_true"][-1, :2], "*", ms=14, color="tab:red", label="end")
@@ -197,7 +205,9 @@ def plot_comparison(
     ax.set_title(title)
     ax = axs[1]
     ax.step(run["t"], run["visible_count"], where="post", label="perception on")
-    ax.step(baseline["t"], baseline["visible_count"], where="post", color="tab:gray", label="baseline")
+    ax.step(
+        baseline["t"], baseline["visible_count"], where="post", color="tab:gray", label="baseline"
+    )
     if n_min is not None:
         ax.axhline(n_min, color="tab:red", ls="--", label="n_min")
     ax.set_xlabel("t [s]")

@@ -398,8 +398,14 @@ def _stats_dict(stats: Any) -> dict[str, Any]:
 def _progress(total: float, name: str) -> Any:
     from tqdm import tqdm
 
-    return tqdm(total=round(total, 3), desc=name, unit="sim s", file=sys.stderr, leave=False,
-                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
+    return tqdm(
+        total=round(total, 3),
+        desc=name,
+        unit="sim s",
+        file=sys.stderr,
+        leave=False,
+        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]",
+    )
 
 
 # -------------------------------------------------------------------------------------- API
@@ -490,7 +496,9 @@ def run_scenario_cli(
     out_dir = Path(out) if out else default_out_dir(name)
     _sigterm_as_interrupt()
     try:
-        res = run_scenario(sc, out=out_dir, camera=camera, perception=perception, plot=plot, progress=progress)
+        res = run_scenario(
+            sc, out=out_dir, camera=camera, perception=perception, plot=plot, progress=progress
+        )
     except KeyboardInterrupt:
         print(f"interrupted: partial results in {out_dir}", file=sys.stderr)
         return 130
@@ -538,6 +546,11 @@ def run_demo(*, out: str | None = None, plot: bool = True, progress: bool = True
     if not path.is_file():
         raise ConfigError(str(path), "", "the demo scenario is missing from this installation")
     return run_scenario_cli(
-        str(path), out=out or str(default_out_dir("demo")), camera=None, perception=None,
-        plot=plot, as_json=False, progress=progress,
+        str(path),
+        out=out or str(default_out_dir("demo")),
+        camera=None,
+        perception=None,
+        plot=plot,
+        as_json=False,
+        progress=progress,
     )

@@ -58,7 +58,8 @@ class World:
             from . import markers as marker_scene
 
             self.marker_specs = [
-                marker_scene.MarkerSpec(m.id, tuple(m.position), tuple(m.rpy_deg)) for m in markers.items
+                marker_scene.MarkerSpec(m.id, tuple(m.position), tuple(m.rpy_deg))
+                for m in markers.items
             ]
             assets, bodies = marker_scene.mjcf_fragments(self.marker_specs, markers.size)
         self.xml = build_mjcf(
