@@ -1,0 +1,495 @@
+"""``pcnmpc sweep``: a scenario times a grid or list of seeds, weights and fault levels.
+
+Runs go to worker processes on this machine (one renderer per process, Mesa limited to one thread);
+each run writes its own folder with ``summary.json`` and ``log.npz``. A run that raises or whose
+process dies is recorded as failed with its error and never stops the others; a sweep started again
+on the same output folder skips the runs that already have a ``summary.json`` (resume). The table of
+all runs is written as ``table.csv`` and ``sweep.json`` (medians and worst cases) and printed.
+
+The executor is one small interface (:class:`Executor`): a distributed engine only has to implement
+``run(tasks, on_done)``. The file format is documented in ``docs/sweep.md``.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import io
+import itertools
+import json
+import math
+import multiprocessing as mp
+import os
+import sys
+import time
+import traceback
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from .config import (
+    _kind,
+    _list,
+    _mapping,
+    _number,
+    _string,
+    load_scenario,
+    load_yaml,
+)
+from .errors import ConfigError
+from .io import atomic_write_json, atomic_write_text
+
+__all__ = [
+    "Executor",
+    "LocalProcessExecutor",
+    "SerialExecutor",
+    "SweepConfig",
+    "SweepTask",
+    "aggregate",
+    "load_sweep",
+    "run_sweep",
+    "run_sweep_cli",
+]
+
+# ------------------------------------------------------------------------------------ the file
+
+
+@dataclass(frozen=True)
+class SweepTask:
+    """One run of a sweep: the scenario mapping with its overrides applied, and where it goes."""
+
+    run_id: str
+    seed: int
+    overrides: dict[str, Any]
+    scenario: dict[str, Any]
+    out_dir: str
+
+
+@dataclass(frozen=True, eq=False)
+class SweepConfig:
+    name: str
+    scenario_path: Path
+    scenario_data: dict[str, Any]
+    seeds: tuple[int, ...]
+    variants: tuple[dict[str, Any], ...]
+    workers: int | None
+    source: str
+
+    def tasks(self, out_dir: Path) -> list[SweepTask]:
+        tasks = []
+        k = 0
+        for vi, variant in enumerate(self.variants):
+            for seed in self.seeds:
+                data = copy.deepcopy(self.scenario_data)
+                for key, value in variant.items():
+                    _set_dotted(data, key, value)
+                data["seed"] = int(seed)
+                run_id = f"run{k:04d}_v{vi:02d}_seed{seed}"
+                tasks.append(
+                    SweepTask(run_id, int(seed), dict(variant), data, str(out_dir / run_id))
+                )
+                k += 1
+        return tasks
+
+    def describe(self) -> str:
+        return (
+            f"sweep {self.name}: scenario {self.scenario_data.get('name')}, {len(self.seeds)} seeds x "
+            f"{len(self.variants)} variants = {len(self.seeds) * len(self.variants)} runs"
+        )
+
+
+_SWEEP_REQUIRED = ("name", "scenario")
+_SWEEP_OPTIONAL = ("seeds", "grid", "variants", "workers")
+
+
+def load_sweep(source: str | Path | Mapping[str, Any]) -> SweepConfig:
+    """Load and validate a sweep file; every variant's scenario is validated up front."""
+    if isinstance(source, Mapping):
+        data, src, base = source, "<sweep>", Path.cwd()
+    else:
+        path = Path(source)
+        data, src, base = load_yaml(path), str(path), path.resolve().parent
+    d = _mapping(data, src, "", _SWEEP_REQUIRED, _SWEEP_OPTIONAL)
+    name = _string(d["name"], src, "name")
+    if any(c in name for c in "/\\") or name in (".", ".."):
+        raise ConfigError(src, "name", "must be a plain name (it names the output folder)")
+    sc_raw = _string(d["scenario"], src, "scenario")
+    sc_path = Path(sc_raw)
+    if not sc_path.is_absolute():
+        sc_path = base / sc_path
+    if not sc_path.is_file():
+        raise ConfigError(src, "scenario", f"scenario file not found: {sc_raw}")
+    sc_data = load_yaml(sc_path)
+    if not isinstance(sc_data, Mapping):
+        raise ConfigError(str(sc_path), "<root>", f"expected a mapping, got {_kind(sc_data)}")
+    sc_data = dict(sc_data)
+    # The platform path is relative to the scenario file: make it absolute for the workers.
+    if isinstance(sc_data.get("platform"), str) and not Path(sc_data["platform"]).is_absolute():
+        sc_data["platform"] = str((sc_path.resolve().parent / sc_data["platform"]).resolve())
+    seeds = _parse_seeds(d.get("seeds", [sc_data.get("seed", 0)]), src)
+    if "grid" in d and "variants" in d:
+        raise ConfigError(src, "grid", "give either grid or variants, not both")
+    variants: list[dict[str, Any]]
+    if "grid" in d:
+        g = _mapping(
+            d["grid"], src, "grid", (), tuple(d["grid"]) if isinstance(d["grid"], Mapping) else ()
+        )
+        keys = list(g)
+        values = []
+        for k in keys:
+            if k == "seed":
+                raise ConfigError(src, f"grid.{k}", "use seeds: for seeds")
+            values.append(_list(g[k], src, f"grid.{k}"))
+        variants = [
+            dict(zip(keys, combo, strict=True)) for combo in itertools.product(*values)
+        ] or [{}]
+    elif "variants" in d:
+        raw = _list(d["variants"], src, "variants")
+        variants = []
+        for i, v in enumerate(raw):
+            m = _mapping(v, src, f"variants[{i}]", (), tuple(v) if isinstance(v, Mapping) else ())
+            variants.append(dict(m))
+    else:
+        variants = [{}]
+    workers = None
+    if d.get("workers") is not None:
+        workers = int(_number(d["workers"], src, "workers", integer=True, lo=1, hi=256))
+    # Validate every variant now: a typo fails before any run starts.
+    for i, v in enumerate(variants):
+        data = copy.deepcopy(sc_data)
+        for key, value in v.items():
+            try:
+                _set_dotted(data, key, value)
+            except (KeyError, TypeError):
+                raise ConfigError(
+                    src, f"variant {i}: {key}", "not a field of the scenario"
+                ) from None
+        try:
+            load_scenario(data, name=f"{sc_path} (sweep variant {i}: {_short(v)})")
+        except ConfigError as exc:
+            raise ConfigError(exc.source, exc.field, exc.problem) from None
+    return SweepConfig(name, sc_path, sc_data, tuple(seeds), tuple(variants), workers, src)
+
+
+def _short(v: Mapping[str, Any]) -> str:
+    return ", ".join(f"{k}={val}" for k, val in v.items()) or "base"
+
+
+def _parse_seeds(value: Any, src: str) -> list[int]:
+    if isinstance(value, Mapping):
+        m = _mapping(value, src, "seeds", ("count",), ("start",))
+        start = int(_number(m.get("start", 0), src, "seeds.start", integer=True, nonneg=True))
+        count = int(_number(m["count"], src, "seeds.count", integer=True, lo=1, hi=100000))
+        return list(range(start, start + count))
+    raw = _list(value, src, "seeds")
+    seeds = [
+        int(_number(s, src, f"seeds[{i}]", integer=True, nonneg=True)) for i, s in enumerate(raw)
+    ]
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(src, "seeds", "duplicate seeds")
+    return seeds
+
+
+def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
+    """Set ``a.b.c`` in nested mappings, creating optional sections (``faults``, ``controller``)."""
+    parts = key.split(".")
+    node: Any = data
+    for p in parts[:-1]:
+        if isinstance(node, list):
+            node = node[int(p)]
+            continue
+        if p not in node:
+            node[p] = {}
+        node = node[p]
+    last = parts[-1]
+    if isinstance(node, list):
+        node[int(last)] = value
+    else:
+        node[last] = value
+
+
+# ------------------------------------------------------------------------------------ executors
+
+
+class Executor(Protocol):
+    """Runs tasks somewhere and reports each finished one; must never raise for a task's failure."""
+
+    def run(
+        self, tasks: Sequence[SweepTask], on_done: Callable[[SweepTask, dict[str, Any]], None]
+    ) -> None: ...
+
+
+def run_task(task: SweepTask) -> dict[str, Any]:
+    """Run one task in this process; returns its summary (``status`` ok or failed), never raises."""
+    from .runner import run_scenario
+
+    out = Path(task.out_dir)
+    t0 = time.perf_counter()
+    try:
+        sc = load_scenario(task.scenario, name=f"{task.run_id}")
+        res = run_scenario(sc, out=out)
+        summary = dict(res.summary)
+        summary["status"] = "ok"
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:  # noqa: BLE001  (a failed run is data, not a reason to stop)
+        summary = {
+            "status": "failed",
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(limit=8),
+        }
+    summary.update(
+        run_id=task.run_id,
+        seed=task.seed,
+        overrides=task.overrides,
+        wall_time_s=round(time.perf_counter() - t0, 3),
+    )
+    _write_record(out, summary)
+    return summary
+
+
+def _write_record(out: Path, summary: dict[str, Any]) -> None:
+    from .runner import _jsonable
+
+    atomic_write_json(out / "summary.json", _jsonable(summary))
+
+
+def _worker_main(task: SweepTask) -> None:
+    os.environ.setdefault("LP_NUM_THREADS", "1")  # one Mesa thread per renderer process
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    run_task(task)
+
+
+class SerialExecutor:
+    """Runs tasks one after the other in this process (debugging, tests)."""
+
+    def run(
+        self, tasks: Sequence[SweepTask], on_done: Callable[[SweepTask, dict[str, Any]], None]
+    ) -> None:
+        for t in tasks:
+            on_done(t, run_task(t))
+
+
+class LocalProcessExecutor:
+    """One fresh process per run, ``workers`` at a time: a crash (even a segfault) kills one run only."""
+
+    def __init__(self, workers: int | None = None, *, poll_s: float = 0.05) -> None:
+        self.workers = max(1, workers or os.cpu_count() or 1)
+        self.poll_s = poll_s
+        self._ctx = mp.get_context("spawn")
+
+    def run(
+        self, tasks: Sequence[SweepTask], on_done: Callable[[SweepTask, dict[str, Any]], None]
+    ) -> None:
+        pending = list(tasks)
+        running: list[tuple[SweepTask, Any]] = []
+        try:
+            while pending or running:
+                while pending and len(running) < self.workers:
+                    t = pending.pop(0)
+                    p = self._ctx.Process(target=_worker_main, args=(t,), daemon=True)
+                    p.start()
+                    running.append((t, p))
+                still = []
+                for t, p in running:
+                    if p.is_alive():
+                        still.append((t, p))
+                        continue
+                    p.join()
+                    on_done(t, self._collect(t, p.exitcode))
+                running = still
+                if running:
+                    time.sleep(self.poll_s)
+        finally:
+            for _, p in running:
+                if p.is_alive():
+                    p.terminate()
+                    p.join(5)
+
+    @staticmethod
+    def _collect(task: SweepTask, exitcode: int | None) -> dict[str, Any]:
+        path = Path(task.out_dir) / "summary.json"
+        if path.is_file():
+            try:
+                return json.loads(path.read_text())
+            except json.JSONDecodeError:
+                pass
+        summary = {
+            "status": "failed",
+            "error": f"worker process died (exit code {exitcode})",
+            "run_id": task.run_id,
+            "seed": task.seed,
+            "overrides": task.overrides,
+        }
+        _write_record(Path(task.out_dir), summary)
+        return summary
+
+
+# ------------------------------------------------------------------------------------ table
+
+# Field, direction of "worse" (+1: larger is worse, -1: smaller is worse).
+TABLE_FIELDS: list[tuple[str, int]] = [
+    ("completed", -1),
+    ("crashed", +1),
+    ("min_visible", -1),
+    ("visible_time_below_min_s", +1),
+    ("tracking_rmse_m", +1),
+    ("final_position_error_m", +1),
+    ("estimation_position_rmse_m", +1),
+    ("estimation_attitude_rmse_deg", +1),
+    ("thrust_within_bounds", -1),
+    ("mpc_solve_ms.median", +1),
+    ("mpc_solve_ms.p99", +1),
+    ("mpc_solve_ms.max", +1),
+    ("qp_failures", +1),
+    ("real_time_factor", -1),
+]
+
+
+def _get(summary: Mapping[str, Any], dotted: str) -> Any:
+    node: Any = summary
+    for p in dotted.split("."):
+        if not isinstance(node, Mapping) or p not in node:
+            return None
+        node = node[p]
+    return node
+
+
+def aggregate(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Median and worst case of every table field over the successful runs, and the failures."""
+    ok = [r for r in records if r.get("status") == "ok"]
+    failed = [r for r in records if r.get("status") != "ok"]
+    fields: dict[str, Any] = {}
+    for name, worse in TABLE_FIELDS:
+        vals = [_get(r, name) for r in ok]
+        nums = [
+            float(v)
+            for v in vals
+            if isinstance(v, (int, float)) and not (isinstance(v, float) and math.isnan(v))
+        ]
+        if not nums:
+            continue
+        nums.sort()
+        med = (
+            nums[len(nums) // 2]
+            if len(nums) % 2
+            else 0.5 * (nums[len(nums) // 2 - 1] + nums[len(nums) // 2])
+        )
+        fields[name] = {
+            "median": med,
+            "worst": max(nums) if worse > 0 else min(nums),
+            "best": min(nums) if worse > 0 else max(nums),
+        }
+    return {
+        "runs": len(records),
+        "ok": len(ok),
+        "failed": len(failed),
+        "failures": [{"run_id": r.get("run_id"), "error": r.get("error")} for r in failed],
+        "fields": fields,
+    }
+
+
+def _csv(records: Sequence[Mapping[str, Any]]) -> str:
+    override_keys = sorted({k for r in records for k in (r.get("overrides") or {})})
+    cols = ["run_id", "seed", "status", *override_keys, *[f for f, _ in TABLE_FIELDS], "error"]
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(cols)
+    for r in sorted(records, key=lambda r: str(r.get("run_id"))):
+        ov = r.get("overrides") or {}
+        row = [r.get("run_id"), r.get("seed"), r.get("status")]
+        row += [ov.get(k) for k in override_keys]
+        row += [_get(r, f) for f, _ in TABLE_FIELDS]
+        row.append(r.get("error"))
+        w.writerow(row)
+    return buf.getvalue()
+
+
+def format_table(agg: Mapping[str, Any]) -> str:
+    lines = [f"{agg['runs']} runs: {agg['ok']} ok, {agg['failed']} failed"]
+    lines.append(f"{'field':34s} {'median':>10s} {'worst':>10s} {'best':>10s}")
+    for name, v in agg["fields"].items():
+        lines.append(f"{name:34s} {v['median']:10.4g} {v['worst']:10.4g} {v['best']:10.4g}")
+    for f in agg["failures"][:10]:
+        lines.append(f"failed {f['run_id']}: {f['error']}")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------ driver
+
+
+def run_sweep(
+    sweep: SweepConfig | str | Path,
+    *,
+    out: str | Path | None = None,
+    executor: Executor | None = None,
+    workers: int | None = None,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Run (or resume) a sweep; returns the aggregate and writes ``table.csv`` and ``sweep.json``."""
+    cfg = sweep if isinstance(sweep, SweepConfig) else load_sweep(sweep)
+    out_dir = Path(out) if out is not None else Path("runs") / cfg.name
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tasks = cfg.tasks(out_dir)
+    records: dict[str, dict[str, Any]] = {}
+    todo = []
+    for t in tasks:
+        path = Path(t.out_dir) / "summary.json"
+        if path.is_file():
+            try:
+                records[t.run_id] = json.loads(path.read_text())
+                continue
+            except json.JSONDecodeError:
+                pass
+        todo.append(t)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=len(tasks),
+            initial=len(tasks) - len(todo),
+            desc=cfg.name,
+            unit="run",
+            file=sys.stderr,
+        )
+
+    def on_done(task: SweepTask, summary: dict[str, Any]) -> None:
+        records[task.run_id] = summary
+        _write_tables(out_dir, list(records.values()))
+        if bar is not None:
+            bar.update(1)
+
+    ex = executor or LocalProcessExecutor(workers or cfg.workers)
+    try:
+        ex.run(todo, on_done)
+    finally:
+        if bar is not None:
+            bar.close()
+    agg = _write_tables(out_dir, list(records.values()))
+    return agg
+
+
+def _write_tables(out_dir: Path, records: list[dict[str, Any]]) -> dict[str, Any]:
+    agg = aggregate(records)
+    atomic_write_text(out_dir / "table.csv", _csv(records))
+    atomic_write_json(out_dir / "sweep.json", agg)
+    return agg
+
+
+def run_sweep_cli(path: str, *, out: str | None, workers: int | None, progress: bool) -> int:
+    cfg = load_sweep(path)
+    out_dir = Path(out) if out else Path("runs") / cfg.name
+    try:
+        agg = run_sweep(cfg, out=out_dir, workers=workers, progress=progress)
+    except KeyboardInterrupt:
+        print(
+            f"interrupted: finished runs are kept in {out_dir}; run again to resume",
+            file=sys.stderr,
+        )
+        return 130
+    print(format_table(agg))
+    print(f"table: {out_dir / 'table.csv'}")
+    return 0
