@@ -101,8 +101,9 @@ class ClosedLoop:
         from .controller import Controller
         from .reference import WaypointTrajectory
 
-        self.reference = WaypointTrajectory(sc.waypoints)
+        self.reference = WaypointTrajectory.from_waypoints(sc.waypoints)
         self.controller = Controller(plat, sc.controller)
+        self.controller.set_reference_function(self.reference)
         self.ctrl_every = max(1, round(1.0 / (sc.controller.rate * self.dt)))
         self.cam_period = 1.0 / plat.camera.rate
         self._next_cam = 0.0
@@ -216,9 +217,12 @@ class ClosedLoop:
         )
 
     # ---------------------------------------------------------------- controller cycle
-    def _estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(state 13, marker ids, marker world positions, marker weights) for the controller."""
-        mu = self.controller.quality_decay
+    def _estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """(state 13, marker ids, world positions, weights, covariance traces) for the controller.
+
+        With the ESKF the controller gets the traces and computes lambda_i = exp(-mu tr P_i) (eq. 17)
+        itself, so a live change of ``quality_decay`` acts at once.
+        """
         if self.estimator is None:
             s = self.world.state()[:13]
             t = self.world.time
@@ -229,22 +233,24 @@ class ClosedLoop:
             # weight decays over a second once it is lost (as the filter's does).
             age = np.array([t - self._last_seen[i] for i in ids])
             w = np.exp(-np.maximum(age - 0.1, 0.0) * 3.0)
-            return s, ids, pos, w
+            return s, ids, pos, w, None
         est = self.estimator
-        return est.state(), est.marker_ids(), est.marker_positions(), est.marker_weights(mu)
+        traces = est.marker_traces()
+        mu = self.controller.quality_decay
+        return est.state(), est.marker_ids(), est.marker_positions(), np.exp(-mu * traces), traces
 
     def _control(self, t: float) -> np.ndarray:
         if self.on_control is not None:
             self.on_control(self, t)
-        x_est, ids, pos, weights = self._estimate()
+        x_est, ids, pos, weights, traces = self._estimate()
         ctl = self.controller
-        n_ref = ctl.nodes + 1
-        times = t + np.arange(n_ref) * ctl.dt
-        p_ref, v_ref, yaw_ref = self.reference.sample(times)
-        ctl.set_reference(p_ref, v_ref, yaw_ref)
-        ctl.set_markers(pos, weights)
-        x = np.concatenate([x_est, self.world.command()])
-        cmd = ctl.step(t, x)
+        if traces is not None:
+            ctl.set_markers(pos, traces=traces)
+        else:
+            ctl.set_markers(pos, lambdas=weights)
+        # The thrusts are not measured: the controller uses its last command (the paper's choice).
+        cmd = ctl.step(t, x_est)
+        p_ref, v_ref, yaw_ref = self.reference(np.array([t]))
         st = ctl.stats
         s = self.world.state()
         vis = true_visible(s[0:3], s[3:7], *self._vis_args, self.marker_positions_true)
@@ -263,7 +269,7 @@ class ClosedLoop:
             v_ref=v_ref[0],
             yaw_ref=yaw_ref[0],
             thrust_cmd=cmd,
-            input=ctl.last_input(),
+            input=ctl.input,
             visible_count=int(vis.sum()),
             visible_mask=vis,
             markers_known=len(ids),
@@ -271,10 +277,12 @@ class ClosedLoop:
             qp_ok=bool(st.ok),
             qp_status=str(st.status),
             qp_iterations=int(st.qp_iterations),
+            fallback=bool(st.fallback),
             solve_us=float(st.prepare_us + st.feedback_us),
             prepare_us=float(st.prepare_us),
             feedback_us=float(st.feedback_us),
-            slack=float(st.max_slack),
+            slack=float(st.slack_max),
+            visible_predicted_min=float(st.visible_predicted_min),
             n_min=int(ctl.min_visible),
         )
         return cmd
