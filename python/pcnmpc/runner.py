@@ -315,22 +315,25 @@ class ClosedLoop:
         cmd = self.world.command()
         try:
             while self._steps < n_steps:
-                t = self.world.time
                 if self._steps % self.ctrl_every == 0:
-                    cmd = self._control(t)
-                self.world.step(cmd)
-                self._steps += 1
+                    if self._steps:
+                        self._check_crash()
+                        if self.crashed:
+                            break
+                    cmd = self._control(self.world.time)
+                    if bar is not None and self._steps % (10 * self.ctrl_every) == 0:
+                        bar.update(round(10 * self.ctrl_every * self.dt, 6))
+                # Step in one go up to the next event: a controller tick or a camera frame.
+                to_ctrl = self.ctrl_every - self._steps % self.ctrl_every
+                to_cam = max(1, math.ceil((self._next_cam - self.world.time) / self.dt - 1e-6))
+                n = min(to_ctrl, to_cam, n_steps - self._steps)
+                self.world.step(cmd, n)
+                self._steps += n
                 self._feed_imu()
                 t = self.world.time
                 if t + 1e-9 >= self._next_cam:
                     self._camera_frame(t)
                     self._next_cam += self.cam_period
-                if self._steps % self.ctrl_every == 0:
-                    self._check_crash()
-                    if self.crashed:
-                        break
-                    if bar is not None and self._steps % (10 * self.ctrl_every) == 0:
-                        bar.update(10 * self.ctrl_every * self.dt)
             completed = not self.crashed
         except WorldWarning as exc:
             self.crashed, self.crash_reason = True, str(exc)

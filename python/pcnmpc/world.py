@@ -89,7 +89,8 @@ class World:
         self._lo = platform.thrust.min
         self._hi = platform.thrust.max
         self._cmd = np.zeros(self.np)
-        self._imu: list[ImuSample] = []
+        self._imu_t: list[float] = []
+        self._imu_raw: list[np.ndarray] = []
         self._next_imu = 0.0
         self.reset(position=initial_position, yaw_deg=initial_yaw_deg)
 
@@ -124,7 +125,7 @@ class World:
         d.ctrl[:] = g
         self._cmd = g.copy()
         mujoco.mj_forward(m, d)
-        self._imu = []
+        self._imu_t, self._imu_raw = [], []
         self._next_imu = 0.0
 
     @property
@@ -160,38 +161,41 @@ class World:
         """Advance ``n`` physics steps with the given thrust commands (clipped to the bounds;
         non-finite commands keep the previous one)."""
         if thrust_cmd is not None:
-            cmd = np.asarray(
-                list(thrust_cmd) if not isinstance(thrust_cmd, np.ndarray) else thrust_cmd, float
-            )
+            cmd = np.asarray(thrust_cmd, dtype=float).reshape(-1)
             if cmd.shape != (self.np,):
                 raise ValueError(f"thrust command must have shape ({self.np},), got {cmd.shape}")
             cmd = np.where(np.isfinite(cmd), cmd, self._cmd)
             self._cmd = np.clip(cmd, self._lo, self._hi)
         m, d = self.model, self.data
         d.ctrl[:] = self._cmd
-        eps = 1e-9
+        step = mujoco.mj_step
+        sens = d.sensordata
+        g0, a0 = self._gyro_adr, self._accel_adr
+        raw_t, raw = self._imu_t, self._imu_raw
         for _ in range(n):
-            t_before = float(d.time)
-            mujoco.mj_step(m, d)
-            if t_before + eps >= self._next_imu:
-                self._record_imu(t_before)
+            t_before = d.time
+            step(m, d)
+            if t_before + 1e-9 >= self._next_imu:
+                raw_t.append(t_before)
+                raw.append(np.concatenate([sens[g0 : g0 + 3], sens[a0 : a0 + 3]]))
                 self._next_imu += self._imu_period
                 if self._next_imu <= t_before:  # never fall behind by more than one sample
                     self._next_imu = t_before + self._imu_period
         self._check_warnings()
 
-    def _record_imu(self, t: float) -> None:
-        s = self.data.sensordata
-        gyro = s[self._gyro_adr : self._gyro_adr + 3].copy()
-        accel = s[self._accel_adr : self._accel_adr + 3].copy()
-        if self._imu_noise:
-            gyro += self._rng.normal(0.0, self.platform.imu.gyro_noise, 3)
-            accel += self._rng.normal(0.0, self.platform.imu.accel_noise, 3)
-        self._imu.append(ImuSample(t, gyro, accel))
-
     def pop_imu(self) -> list[ImuSample]:
-        """IMU samples produced since the last call, oldest first."""
-        out, self._imu = self._imu, []
+        """IMU samples produced since the last call, oldest first, with the platform's noise."""
+        if not self._imu_t:
+            return []
+        data = np.array(self._imu_raw)
+        if self._imu_noise:
+            imu = self.platform.imu
+            noise = self._rng.normal(size=data.shape)
+            noise[:, :3] *= imu.gyro_noise
+            noise[:, 3:] *= imu.accel_noise
+            data += noise
+        out = [ImuSample(t, row[:3], row[3:]) for t, row in zip(self._imu_t, data, strict=True)]
+        self._imu_t, self._imu_raw = [], []
         return out
 
     def _check_warnings(self) -> None:
