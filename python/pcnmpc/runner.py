@@ -439,6 +439,11 @@ def run_scenario(
     sc = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
     loop = ClosedLoop(sc, camera_mode=camera, perception=perception, on_control=on_control)
     out_dir = Path(out) if out is not None else None
+    if out_dir is not None:
+        # A run killed before its end leaves this valid summary (completed: false), never a torn file.
+        out_dir.mkdir(parents=True, exist_ok=True)
+        started = {"scenario": sc.name, "platform": sc.platform.name, "completed": False, "running": True}
+        atomic_write_json(out_dir / "summary.json", started)
     try:
         result = loop.run(progress=progress)
     except KeyboardInterrupt:
