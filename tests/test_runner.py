@@ -113,7 +113,7 @@ def test_sigterm_is_handled_like_ctrl_c(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.Popen(
         [sys.executable, "-m", "pcnmpc", "run", str(EXAMPLES / "fig2_upper.yaml"), "--out", str(out), "--quiet"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**os.environ},
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ},
     )
     deadline = time.time() + 60
     while time.time() < deadline and not (out / "summary.json").exists():
