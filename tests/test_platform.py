@@ -159,3 +159,19 @@ def test_hover_infeasible_detected():
     params.thrust_max = 2.0  # 4 x 2 N < 9.81 N
     check = _core.Platform(params).check()
     assert not check.ok and "hover infeasible" in check.message
+
+
+def test_true_visible_log_matches_single_evaluations():
+    from pcnmpc.metrics import true_visible, true_visible_log
+
+    rng = np.random.default_rng(5)
+    q = rng.normal(size=(50, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    p = rng.normal(size=(50, 3)) + [0, 0, 1.5]
+    markers = rng.uniform(-2, 2, size=(12, 3)) * [1, 1, 0]
+    R_BC = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    args = (np.array([0, 0, -0.05]), R_BC, 1.0, 0.75)
+    mask = true_visible_log(p, q, *args, markers)
+    for i in range(50):
+        np.testing.assert_array_equal(mask[i], true_visible(p[i], q[i], *args, markers))
+    assert 0 < mask.sum() < mask.size

@@ -26,17 +26,43 @@ def test_outputs_and_summary_fields(tmp_path):
     res = run_scenario(short(duration=1.5), out=tmp_path, plot=True)
     s = json.loads((tmp_path / "summary.json").read_text())
     for k in [
-        "scenario", "platform", "camera_mode", "perception", "duration_s", "completed", "crashed",
-        "min_visible", "visible_time_below_min_s", "tracking_rmse_m", "final_position_error_m",
-        "estimation_position_rmse_m", "estimation_attitude_rmse_deg", "thrust_within_bounds",
-        "mpc_solve_ms", "qp_failures", "real_time_factor",
+        "scenario",
+        "platform",
+        "camera_mode",
+        "perception",
+        "duration_s",
+        "completed",
+        "crashed",
+        "min_visible",
+        "visible_time_below_min_s",
+        "tracking_rmse_m",
+        "final_position_error_m",
+        "estimation_position_rmse_m",
+        "estimation_attitude_rmse_deg",
+        "thrust_within_bounds",
+        "mpc_solve_ms",
+        "qp_failures",
+        "real_time_factor",
     ]:
         assert k in s, k
     assert s["completed"] and s["duration_s"] == pytest.approx(1.5, abs=0.02)
     assert set(s["mpc_solve_ms"]) == {"median", "p99", "max"}
     log = np.load(tmp_path / "log.npz")
-    for k in ["t", "p_true", "q_true", "p_est", "q_est", "p_ref", "thrust_cmd", "thrust_true",
-              "input", "visible_count", "marker_weights", "qp_ok", "solve_us"]:
+    for k in [
+        "t",
+        "p_true",
+        "q_true",
+        "p_est",
+        "q_est",
+        "p_ref",
+        "thrust_cmd",
+        "thrust_true",
+        "input",
+        "visible_count",
+        "marker_weights",
+        "qp_ok",
+        "solve_us",
+    ]:
         assert k in log.files, k
     assert len(log["t"]) == 150
     for fig in ["trajectory", "thrusts", "attitude", "visibility", "estimation", "solver"]:
@@ -61,8 +87,18 @@ def test_keyboard_interrupt_leaves_a_valid_partial_summary(tmp_path):
 def test_sigkill_leaves_no_corrupt_file(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "pcnmpc", "run", str(EXAMPLES / "fig2_upper.yaml"), "--out", str(out), "--quiet"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        [
+            sys.executable,
+            "-m",
+            "pcnmpc",
+            "run",
+            str(EXAMPLES / "fig2_upper.yaml"),
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
     deadline = time.time() + 60
     while time.time() < deadline and not (out / "summary.json").exists():
@@ -97,7 +133,10 @@ def test_run_cli_json_prints_summary(tmp_path, capsys):
     d["platform"] = str((EXAMPLES / d["platform"]).resolve())
     p = tmp_path / "s.yaml"
     p.write_text(yaml.safe_dump(d))
-    assert main(["run", str(p), "--out", str(tmp_path / "o"), "--json", "--quiet", "--no-perception"]) == 0
+    assert (
+        main(["run", str(p), "--out", str(tmp_path / "o"), "--json", "--quiet", "--no-perception"])
+        == 0
+    )
     s = json.loads(capsys.readouterr().out)
     assert s["perception"] is False and s["completed"] is True
 
@@ -112,8 +151,19 @@ def test_estimator_ground_truth_only_when_asked():
 def test_sigterm_is_handled_like_ctrl_c(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "pcnmpc", "run", str(EXAMPLES / "fig2_upper.yaml"), "--out", str(out), "--quiet"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ},
+        [
+            sys.executable,
+            "-m",
+            "pcnmpc",
+            "run",
+            str(EXAMPLES / "fig2_upper.yaml"),
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env={**os.environ},
     )
     deadline = time.time() + 60
     while time.time() < deadline and not (out / "summary.json").exists():

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["quat_angle_deg", "quat_to_matrix", "true_visible", "summarize"]
+__all__ = ["quat_angle_deg", "quat_to_matrix", "true_visible", "true_visible_log", "summarize"]
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -47,6 +47,44 @@ def true_visible(
     cz = c[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         inside = (np.abs(c[:, 0]) <= tan_half_h * cz) & (np.abs(c[:, 1]) <= tan_half_v * cz)
+    return (cz > 1e-6) & inside
+
+
+def quats_to_matrices(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (n, 3, 3) of unit quaternions (n, 4) [w, x, y, z]."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=1,
+    )
+
+
+def true_visible_log(
+    positions: np.ndarray,
+    quaternions: np.ndarray,
+    p_BC: np.ndarray,
+    R_BC: np.ndarray,
+    tan_half_h: float,
+    tan_half_v: float,
+    markers: np.ndarray,
+) -> np.ndarray:
+    """:func:`true_visible` over a whole log: mask (n_times, n_markers)."""
+    n, m = len(positions), len(markers)
+    if m == 0 or n == 0:
+        return np.zeros((n, m), dtype=bool)
+    R = quats_to_matrices(quaternions)  # (n, 3, 3)
+    R_WC = R @ R_BC
+    p_WC = positions + R @ p_BC
+    d = np.asarray(markers)[None, :, :] - p_WC[:, None, :]  # (n, m, 3)
+    c = np.einsum("nmi,nij->nmj", d, R_WC)  # R_WC^T d
+    cz = c[..., 2]
+    inside = (np.abs(c[..., 0]) <= tan_half_h * cz) & (np.abs(c[..., 1]) <= tan_half_v * cz)
     return (cz > 1e-6) & inside
 
 

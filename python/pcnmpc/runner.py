@@ -22,7 +22,7 @@ import numpy as np
 from .config import ScenarioConfig, load_scenario
 from .errors import ConfigError, PcnmpcError
 from .io import atomic_write, atomic_write_json
-from .metrics import summarize, true_visible
+from .metrics import summarize, true_visible_log
 from .observation import MarkerObservation
 from .world import World, WorldWarning
 
@@ -250,10 +250,8 @@ class ClosedLoop:
             ctl.set_markers(pos, lambdas=weights)
         # The thrusts are not measured: the controller uses its last command (the paper's choice).
         cmd = ctl.step(t, x_est)
-        p_ref, v_ref, yaw_ref = self.reference(np.array([t]))
         st = ctl.stats
         s = self.world.state()
-        vis = true_visible(s[0:3], s[3:7], *self._vis_args, self.marker_positions_true)
         self.log.add(
             t=t,
             p_true=s[0:3],
@@ -265,13 +263,8 @@ class ClosedLoop:
             q_est=x_est[3:7],
             v_est=x_est[7:10],
             w_est=x_est[10:13],
-            p_ref=p_ref[0],
-            v_ref=v_ref[0],
-            yaw_ref=yaw_ref[0],
             thrust_cmd=cmd,
             input=ctl.input,
-            visible_count=int(vis.sum()),
-            visible_mask=vis,
             markers_known=len(ids),
             marker_weights=_pad(weights, len(self.marker_ids_true), ids, self.marker_ids_true),
             qp_ok=bool(st.ok),
@@ -350,6 +343,15 @@ class ClosedLoop:
     def result(self) -> RunResult:
         sc = self.scenario
         log = self.log.arrays()
+        # Reference and ground-truth visibility, computed once for the whole log (vectorised).
+        n = len(log.get("t", ()))
+        if n:
+            p_ref, v_ref, yaw_ref = self.reference(log["t"])
+            log.update(p_ref=p_ref, v_ref=v_ref, yaw_ref=yaw_ref)
+            mask = true_visible_log(
+                log["p_true"], log["q_true"], *self._vis_args, self.marker_positions_true
+            )
+            log.update(visible_mask=mask, visible_count=mask.sum(axis=1))
         log["goal"] = np.asarray(sc.waypoints[-1].position, dtype=float)
         log["marker_ids"] = self.marker_ids_true
         log["marker_positions"] = self.marker_positions_true
@@ -442,7 +444,12 @@ def run_scenario(
     if out_dir is not None:
         # A run killed before its end leaves this valid summary (completed: false), never a torn file.
         out_dir.mkdir(parents=True, exist_ok=True)
-        started = {"scenario": sc.name, "platform": sc.platform.name, "completed": False, "running": True}
+        started = {
+            "scenario": sc.name,
+            "platform": sc.platform.name,
+            "completed": False,
+            "running": True,
+        }
         atomic_write_json(out_dir / "summary.json", started)
     try:
         result = loop.run(progress=progress)
