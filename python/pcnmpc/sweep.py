@@ -323,7 +323,10 @@ class LocalProcessExecutor:
             "seed": task.seed,
             "overrides": task.overrides,
         }
-        _write_record(Path(task.out_dir), summary)
+        try:
+            _write_record(Path(task.out_dir), summary)
+        except OSError:  # the folder itself may be what failed: keep the record in the table
+            pass
         return summary
 
 

@@ -1,0 +1,117 @@
+"""pcnmpc sweep: grid, failures recorded without stopping the others, resume, tables, bad files."""
+
+import json
+
+import pytest
+import yaml
+
+from pcnmpc.cli import main
+from pcnmpc.errors import ConfigError
+from pcnmpc.sweep import LocalProcessExecutor, SerialExecutor, load_sweep, run_sweep
+
+from conftest import EXAMPLES
+
+
+def write_sweep(tmp_path, **fields):
+    sc = yaml.safe_load((EXAMPLES / "fig2_upper.yaml").read_text())
+    sc["duration"] = 0.6
+    sc["platform"] = str((EXAMPLES / sc["platform"]).resolve())
+    (tmp_path / "short.yaml").write_text(yaml.safe_dump(sc))
+    d = {"name": "t", "scenario": "short.yaml", **fields}
+    p = tmp_path / "sweep.yaml"
+    p.write_text(yaml.safe_dump(d))
+    return p
+
+
+def test_grid_runs_in_processes_and_aggregates(tmp_path):
+    p = write_sweep(tmp_path, seeds=[0, 1], grid={"controller.weights.vision": [1.0, 5.0]})
+    cfg = load_sweep(p)
+    assert len(cfg.tasks(tmp_path)) == 4
+    agg = run_sweep(cfg, out=tmp_path / "out", executor=LocalProcessExecutor(2))
+    assert agg["runs"] == 4 and agg["ok"] == 4
+    rows = (tmp_path / "out" / "table.csv").read_text().strip().splitlines()
+    assert len(rows) == 5 and "controller.weights.vision" in rows[0]
+    assert (
+        json.loads((tmp_path / "out" / "sweep.json").read_text())["fields"]["min_visible"]["worst"]
+        >= 0
+    )
+
+
+def test_failed_run_is_recorded_and_others_go_on_then_resume(tmp_path, monkeypatch):
+    p = write_sweep(tmp_path, seeds=[0, 1, 2])
+    cfg = load_sweep(p)
+    import pcnmpc.runner as runner
+
+    real = runner.run_scenario
+
+    def flaky(sc, **kw):
+        if sc.seed == 1:
+            raise RuntimeError("boom")
+        return real(sc, **kw)
+
+    monkeypatch.setattr(runner, "run_scenario", flaky)
+    agg = run_sweep(cfg, out=tmp_path / "o", executor=SerialExecutor())
+    assert agg["ok"] == 2 and agg["failed"] == 1
+    assert "RuntimeError: boom" in agg["failures"][0]["error"]
+    # Resume: finished runs are skipped (the failed one too: it has its record).
+    calls = []
+    monkeypatch.setattr(
+        runner, "run_scenario", lambda sc, **kw: calls.append(sc.seed) or real(sc, **kw)
+    )
+    agg = run_sweep(cfg, out=tmp_path / "o", executor=SerialExecutor())
+    assert calls == [] and agg["runs"] == 3
+    # Remove one record: only that run is done again.
+    (tmp_path / "o" / "run0002_v00_seed2" / "summary.json").unlink()
+    agg = run_sweep(cfg, out=tmp_path / "o", executor=SerialExecutor())
+    assert calls == [2] and agg["ok"] == 2
+
+
+def test_worker_crash_is_a_failed_run(tmp_path):
+    p = write_sweep(tmp_path, seeds=[0, 1], variants=[{"duration": 0.4}])
+    cfg = load_sweep(p)
+    tasks = cfg.tasks(tmp_path / "o")
+    # Its output folder cannot be created (a file is in the way): the worker dies without a record.
+    (tmp_path / "blocker").write_text("")
+    bad = tasks[0].__class__(
+        tasks[0].run_id, 0, {}, tasks[0].scenario, str(tmp_path / "blocker" / "x")
+    )
+    done = {}
+    LocalProcessExecutor(2).run([bad, tasks[1]], lambda t, s: done.__setitem__(t.run_id, s))
+    assert done[tasks[1].run_id]["status"] == "ok"
+    assert done[bad.run_id]["status"] == "failed"
+    assert "exit code" in done[bad.run_id]["error"]
+
+
+BAD_SWEEPS = {
+    "unknown_field": ({"colour": 1}, "colour"),
+    "missing_scenario": ({"scenario": None}, "scenario"),
+    "scenario_not_found": ({"scenario": "nope.yaml"}, "scenario"),
+    "seeds_not_list": ({"seeds": "many"}, "seeds"),
+    "duplicate_seeds": ({"seeds": [1, 1]}, "seeds"),
+    "negative_seed": ({"seeds": [-1]}, "seeds[0]"),
+    "grid_and_variants": ({"grid": {"seed": [1]}, "variants": [{}]}, "grid"),
+    "grid_value_not_list": (
+        {"grid": {"controller.weights.vision": 3}},
+        "grid.controller.weights.vision",
+    ),
+    "variant_bad_value": ({"variants": [{"controller.min_visible": 99}]}, "controller.min_visible"),
+    "variant_bad_type": ({"variants": [{"duration": "x"}]}, "duration"),
+    "workers_zero": ({"workers": 0}, "workers"),
+    "name_with_slash": ({"name": "../evil"}, "name"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_SWEEPS))
+def test_malformed_sweep_files(case, tmp_path, capsys):
+    fields, field = BAD_SWEEPS[case]
+    p = write_sweep(tmp_path, **{k: v for k, v in fields.items() if v is not None})
+    if fields.get("scenario", 1) is None:
+        d = yaml.safe_load(p.read_text())
+        del d["scenario"]
+        p.write_text(yaml.safe_dump(d))
+    with pytest.raises(ConfigError) as exc:
+        load_sweep(p)
+    assert field in str(exc.value)
+    assert main(["validate", str(p)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and field in err[0]
