@@ -84,7 +84,7 @@ def test_worker_crash_is_a_failed_run(tmp_path):
 
 BAD_SWEEPS = {
     "unknown_field": ({"colour": 1}, "colour"),
-    "missing_scenario": ({"scenario": None}, "scenario"),
+    "missing_scenario": ({"scenario": None, "seeds": [0]}, "scenario"),
     "scenario_not_found": ({"scenario": "nope.yaml"}, "scenario"),
     "seeds_not_list": ({"seeds": "many"}, "seeds"),
     "duplicate_seeds": ({"seeds": [1, 1]}, "seeds"),
