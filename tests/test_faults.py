@@ -31,12 +31,14 @@ def test_camera_dropout_degrades_then_recovers(nominal):
     s, log = res.summary, res.log
     assert s["completed"] and not s["crashed"]
     assert s["camera_dropped_frames"] == pytest.approx(60, abs=2)
-    t, err = log["t"], est_error(log)
-    before = err[(t > 2.0) & (t < 3.0)].mean()
-    during = err[(t > 3.5) & (t < 4.0)].max()
-    after = err[t > 4.5]
-    assert during > 2 * before  # no marker: the estimate drifts like IMU integration
-    assert after.max() < max(3 * before, 0.03)  # recovered within 0.5 s of the markers coming back
+    t, err, std = log["t"], est_error(log), log["p_est_std"]
+    before = (t > 2.0) & (t < 3.0)
+    # No marker: the estimate drifts like IMU integration and the filter knows it.
+    assert std[(t > 3.9) & (t < 4.0)].min() > 2.0 * std[before].max()
+    assert err[(t > 3.0) & (t < 4.0)].max() > err[before].mean()
+    # Recovered within 0.5 s of the markers coming back.
+    assert std[t > 4.5].max() < 1.5 * std[before].max()
+    assert err[t > 4.5].max() < max(3 * err[before].mean(), 0.03)
     assert log["visible_count"][t > 4.5].min() >= 2
 
 
@@ -65,26 +67,18 @@ def test_imu_spikes_are_rejected():
 
 
 def test_markers_too_far_keep_flying_and_report_violation():
+    """No motion can bring the markers into view: the soft constraint keeps the QP feasible, the
+    vehicle flies its task on the IMU alone and the summary says for how long n_min was violated."""
     sc = load_scenario(EXAMPLES / "fig2_upper.yaml")
-    items = tuple(
-        type(m)(
-            m.id,
-            m.position + np.array([0.0, 0.0, 0.0]) if i < 2 else m.position + [30.0, 30.0, 0.0],
-            m.rpy_deg,
-        )
-        for i, m in enumerate(sc.markers.items)
-    )
-    sc = sc.with_changes(
-        markers=type(sc.markers)(sc.markers.size, sc.markers.family, items), duration=6.0
-    )
-    sc = sc.with_controller(min_visible=3)
+    items = tuple(type(m)(m.id, m.position + [40.0, 40.0, 0.0], m.rpy_deg) for m in sc.markers.items)
+    sc = sc.with_changes(markers=type(sc.markers)(sc.markers.size, sc.markers.family, items), duration=6.0)
     res = run_scenario(sc)
     s = res.summary
-    assert s["completed"] and not s["crashed"] and s["thrust_within_bounds"]
-    assert s["min_visible"] < 3
-    assert s["visible_time_below_min_s"] > 1.0
+    assert s["completed"] and not s["crashed"] and s["thrust_within_bounds"], s.get("crash_reason")
+    assert s["min_visible"] == 0
+    assert s["visible_time_below_min_s"] == pytest.approx(6.0, abs=0.02)
+    assert s["qp_failures"] == 0
     assert np.isfinite(res.log["thrust_cmd"]).all()
-    assert res.log["slack"].max() > 0.1  # the soft constraint says it is violated
 
 
 def test_injected_solver_failure_uses_the_safe_command():

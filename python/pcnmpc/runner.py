@@ -217,6 +217,13 @@ class ClosedLoop:
         )
 
     # ---------------------------------------------------------------- controller cycle
+    def _estimate_std(self) -> float:
+        """RMS of the filter's position standard deviations (0 with ground truth)."""
+        if self.estimator is None:
+            return 0.0
+        P = self.estimator.covariance_body()
+        return float(np.sqrt(np.trace(P[:3, :3]) / 3.0))
+
     def _estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """(state 13, marker ids, world positions, weights, covariance traces) for the controller.
 
@@ -260,6 +267,7 @@ class ClosedLoop:
             w_true=s[10:13],
             thrust_true=s[13:],
             p_est=x_est[0:3],
+            p_est_std=self._estimate_std(),
             q_est=x_est[3:7],
             v_est=x_est[7:10],
             w_est=x_est[10:13],
