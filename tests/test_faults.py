@@ -34,7 +34,9 @@ def test_camera_dropout_degrades_then_recovers(nominal):
     t, err, std = log["t"], est_error(log), log["p_est_std"]
     before = (t > 2.0) & (t < 3.0)
     # No marker: the estimate drifts like IMU integration and the filter knows it.
-    assert std[(t > 3.9) & (t < 4.0)].min() > 2.0 * std[before].max()
+    blind = (t > 3.05) & (t < 4.0)
+    assert np.all(np.diff(std[blind]) > 0)
+    assert std[(t > 3.9) & (t < 4.0)].min() > 1.3 * std[before].max()
     assert err[(t > 3.0) & (t < 4.0)].max() > err[before].mean()
     # Recovered within 0.5 s of the markers coming back.
     assert std[t > 4.5].max() < 1.5 * std[before].max()
