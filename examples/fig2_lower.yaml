@@ -32,12 +32,12 @@ controller:
   steepness: 100
   quality_decay: 1.0
   weights:
-    position: [10, 10, 10]
+    position: [20, 20, 2]            # climbing is cheaper than leaving the goal in x, y
     velocity: [1, 1, 1]
     orientation: [1, 1, 1]
     angular_velocity: [0.1, 0.1, 0.1]
     thrust: 0.01
     input: 0.001
-    vision: 5.0
+    vision: 1.0
 estimator_settings:
   max_markers: 16

@@ -40,6 +40,6 @@ controller:
     angular_velocity: [0.1, 0.1, 0.1]
     thrust: 0.01
     input: 0.001
-    vision: 5.0
+    vision: 1.0
 estimator_settings:
   max_markers: 16

@@ -1,8 +1,8 @@
 # Paper Fig. 4: a 16 m path (8 m forward, then 8 m to the left) at constant height z = 1 m, with the
-# markers placed 1.8 m aside of the path, one per metre; the quadrotor and the tilted hexarotor use the
-# same weights. At z = 1 m neither sees the markers from the path (the quadrotor's view reaches 1 m
-# aside, the hexarotor's 1.56 m): the quadrotor modulates its (x, y) trajectory to keep two in view,
-# the hexarotor tilts instead and tracks its reference better.
+# markers placed aside of the path and further aside as the path goes on (0.6 m to 1.8 m), so that
+# keeping two of them in view pulls the vehicle away from its reference. The quadrotor (view of +-1 m
+# at this height) and the tilted hexarotor (+-1.56 m across, and it can tilt in place) use the same
+# weights: the hexarotor tracks its reference better.
 name: fig4_hexarotor
 platform: ../models/hexarotor_tilted.yaml
 duration: 26.0
@@ -16,23 +16,25 @@ markers:
   items:
     - {id: 0, position: [-0.30, 0.40, 0.0]}
     - {id: 1, position: [0.30, -0.40, 0.0]}
-    - {id: 2, position: [1.00, 1.80, 0.0]}
-    - {id: 3, position: [2.00, 1.80, 0.0]}
-    - {id: 4, position: [3.00, 1.80, 0.0]}
-    - {id: 5, position: [4.00, 1.80, 0.0]}
-    - {id: 6, position: [5.00, 1.80, 0.0]}
-    - {id: 7, position: [6.00, 1.80, 0.0]}
-    - {id: 8, position: [7.00, 1.80, 0.0]}
-    - {id: 9, position: [8.00, 1.80, 0.0]}
-    - {id: 10, position: [9.80, 1.00, 0.0]}
-    - {id: 11, position: [9.80, 2.00, 0.0]}
-    - {id: 12, position: [9.80, 3.00, 0.0]}
-    - {id: 13, position: [9.80, 4.00, 0.0]}
-    - {id: 14, position: [9.80, 5.00, 0.0]}
-    - {id: 15, position: [9.80, 6.00, 0.0]}
-    - {id: 16, position: [9.80, 7.00, 0.0]}
-    - {id: 17, position: [7.60, 8.30, 0.0]}
-    - {id: 18, position: [8.40, 7.70, 0.0]}
+    - {id: 2, position: [0.60, 0.60, 0.0]}
+    - {id: 3, position: [1.40, 0.73, 0.0]}
+    - {id: 4, position: [2.20, 0.86, 0.0]}
+    - {id: 5, position: [3.00, 0.99, 0.0]}
+    - {id: 6, position: [3.80, 1.12, 0.0]}
+    - {id: 7, position: [4.60, 1.25, 0.0]}
+    - {id: 8, position: [5.40, 1.38, 0.0]}
+    - {id: 9, position: [6.20, 1.51, 0.0]}
+    - {id: 10, position: [7.00, 1.64, 0.0]}
+    - {id: 11, position: [7.80, 1.77, 0.0]}
+    - {id: 12, position: [8.60, 0.60, 0.0]}
+    - {id: 13, position: [8.73, 1.45, 0.0]}
+    - {id: 14, position: [8.86, 2.30, 0.0]}
+    - {id: 15, position: [8.99, 3.15, 0.0]}
+    - {id: 16, position: [9.12, 4.00, 0.0]}
+    - {id: 17, position: [9.25, 4.85, 0.0]}
+    - {id: 18, position: [9.38, 5.70, 0.0]}
+    - {id: 19, position: [9.51, 6.55, 0.0]}
+    - {id: 20, position: [9.64, 7.40, 0.0]}
 reference:
   waypoints:
     - {t: 0.0, position: [0.0, 0.0, 1.0]}
@@ -53,6 +55,6 @@ controller:
     angular_velocity: [0.1, 0.1, 0.1]
     thrust: 0.01
     input: 0.001
-    vision: 5.0
+    vision: 1.0
 estimator_settings:
   max_markers: 24
