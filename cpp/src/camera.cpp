@@ -1,0 +1,182 @@
+#include "pcnmpc/camera.hpp"
+
+#include <Eigen/Eigenvalues>
+#include <Eigen/Geometry>
+#include <cmath>
+#include <stdexcept>
+
+#include "pcnmpc/so3.hpp"
+
+namespace pcnmpc {
+
+Intrinsics Intrinsics::from_params(const CameraParams& params) {
+  if (!(params.width > 0 && params.height > 0))
+    throw std::invalid_argument("CameraParams: width and height must be positive");
+  if (!(params.fov_h > 0.0 && params.fov_h < M_PI))
+    throw std::invalid_argument("CameraParams: fov_h must be in (0, pi)");
+  Intrinsics K;
+  K.f = params.focal_px();
+  K.cx = 0.5 * static_cast<double>(params.width);
+  K.cy = 0.5 * static_cast<double>(params.height);
+  K.width = params.width;
+  K.height = params.height;
+  return K;
+}
+
+Matrix34d marker_corners(double size) {
+  const double h = 0.5 * size;
+  Matrix34d O;
+  O << -h, h, h, -h,  //
+      -h, -h, h, h,   //
+      0, 0, 0, 0;
+  return O;
+}
+
+const char* to_string(CameraStatus status) {
+  switch (status) {
+    case CameraStatus::kOk:
+      return "ok";
+    case CameraStatus::kBehindCamera:
+      return "behind_camera";
+    case CameraStatus::kDegenerate:
+      return "degenerate";
+    case CameraStatus::kInvalidInput:
+      return "invalid_input";
+  }
+  return "unknown";
+}
+
+CameraModel::CameraModel(const CameraParams& params, double min_depth)
+    : params_(params), K_(Intrinsics::from_params(params)), min_depth_(min_depth) {
+  if (!params_.R_BC.allFinite() || !params_.p_BC.allFinite())
+    throw std::invalid_argument("CameraParams: non-finite extrinsics");
+  if ((params_.R_BC.transpose() * params_.R_BC - Matrix3d::Identity()).norm() > 1e-6 ||
+      params_.R_BC.determinant() < 0.0)
+    throw std::invalid_argument("CameraParams: R_BC is not a rotation matrix");
+  if (!(min_depth_ > 0.0)) throw std::invalid_argument("CameraModel: min_depth must be positive");
+}
+
+bool CameraModel::project(const Vector3d& X, Eigen::Vector2d& uv, Matrix23d* J_uv_X) const {
+  if (!(X.z() >= min_depth_)) return false;  // also false for NaN
+  const double iz = 1.0 / X.z();
+  const double x = X.x() * iz, y = X.y() * iz;
+  uv << K_.f * x + K_.cx, K_.f * y + K_.cy;
+  if (J_uv_X) {
+    const double fz = K_.f * iz;
+    *J_uv_X << fz, 0.0, -fz * x, 0.0, fz, -fz * y;
+  }
+  return true;
+}
+
+CameraStatus CameraModel::project_marker(double size, const Vector3d& p_CM, const Matrix3d& R_CM,
+                                         Eigen::Ref<Vector8d> corners,
+                                         Matrix86d* J_corners_pose) const {
+  if (!(size > 0.0) || !p_CM.allFinite() || !R_CM.allFinite()) return CameraStatus::kInvalidInput;
+  const Matrix34d O = marker_corners(size);
+  Eigen::Vector2d uv;
+  Matrix23d P;
+  for (int k = 0; k < 4; ++k) {
+    const Vector3d o = O.col(k);
+    const Vector3d X = p_CM + R_CM * o;
+    if (!project(X, uv, J_corners_pose ? &P : nullptr)) return CameraStatus::kBehindCamera;
+    corners.segment<2>(2 * k) = uv;
+    if (J_corners_pose) {
+      // X(dp, dtheta) = p + dp + R Exp(dtheta) o ~ X + dp - R [o]x dtheta.
+      J_corners_pose->block<2, 3>(2 * k, 0) = P;
+      J_corners_pose->block<2, 3>(2 * k, 3).noalias() = -P * R_CM * so3::skew(o);
+    }
+  }
+  return CameraStatus::kOk;
+}
+
+CameraStatus CameraModel::pose_covariance(double size, double sigma_c, const Vector3d& p_CM,
+                                          const Matrix3d& R_CM, Matrix6d& cov_C,
+                                          Matrix86d* J_corners_pose,
+                                          double* min_eigenvalue_information) const {
+  if (!(sigma_c > 0.0) || !std::isfinite(sigma_c)) return CameraStatus::kInvalidInput;
+  Matrix86d J;
+  Vector8d corners;
+  const CameraStatus st = project_marker(size, p_CM, R_CM, corners, &J);
+  if (st != CameraStatus::kOk) return st;
+  if (J_corners_pose) *J_corners_pose = J;
+  Matrix6d JtJ;
+  JtJ.noalias() = J.transpose() * J;
+  // Scale position and rotation columns to comparable units before judging the conditioning, so
+  // that the verdict does not depend on the choice of metres.
+  const double d = p_CM.norm();
+  Eigen::Matrix<double, 6, 1> scale;
+  scale << 1.0, 1.0, 1.0, d, d, d;
+  const Matrix6d A = scale.asDiagonal().inverse() * JtJ * scale.asDiagonal().inverse();
+  Eigen::SelfAdjointEigenSolver<Matrix6d> eig(A);
+  const auto& ev = eig.eigenvalues();
+  if (min_eigenvalue_information) {
+    Eigen::SelfAdjointEigenSolver<Matrix6d> eig_raw(JtJ, Eigen::EigenvaluesOnly);
+    *min_eigenvalue_information = eig_raw.eigenvalues()[0] / (sigma_c * sigma_c);
+  }
+  if (!(ev[0] > 1e-12 * ev[5])) return CameraStatus::kDegenerate;
+  // (J^T J)^-1 through the eigen-decomposition of the scaled matrix (well conditioned here).
+  const Matrix6d Ainv = eig.eigenvectors() * ev.cwiseInverse().asDiagonal() *
+                        eig.eigenvectors().transpose();
+  cov_C = (sigma_c * sigma_c) *
+          (scale.asDiagonal().inverse() * Ainv * scale.asDiagonal().inverse()).eval();
+  cov_C = 0.5 * (cov_C + cov_C.transpose()).eval();
+  if (!cov_C.allFinite()) return CameraStatus::kDegenerate;
+  return CameraStatus::kOk;
+}
+
+void CameraModel::pose_to_body(const Vector3d& p_CM, const Matrix3d& R_CM, Vector3d& p_BM,
+                               Matrix3d& R_BM) const {
+  p_BM.noalias() = params_.R_BC * p_CM;
+  p_BM += params_.p_BC;
+  R_BM.noalias() = params_.R_BC * R_CM;
+}
+
+void CameraModel::covariance_to_body(const Matrix6d& cov_C, Matrix6d& cov_B,
+                                     Matrix6d* J_B_C) const {
+  const Matrix3d& R = params_.R_BC;
+  cov_B.topLeftCorner<3, 3>().noalias() = R * cov_C.topLeftCorner<3, 3>() * R.transpose();
+  cov_B.topRightCorner<3, 3>().noalias() = R * cov_C.topRightCorner<3, 3>();
+  cov_B.bottomLeftCorner<3, 3>() = cov_B.topRightCorner<3, 3>().transpose();
+  cov_B.bottomRightCorner<3, 3>() = cov_C.bottomRightCorner<3, 3>();
+  if (J_B_C) {
+    J_B_C->setZero();
+    J_B_C->topLeftCorner<3, 3>() = R;
+    J_B_C->bottomRightCorner<3, 3>().setIdentity();
+  }
+}
+
+MarkerMeasurement CameraModel::measure(double size, const Vector3d& p_CM, const Matrix3d& R_CM,
+                                       double sigma_c) const {
+  MarkerMeasurement m;
+  const double sigma = sigma_c > 0.0 ? sigma_c : params_.pixel_noise;
+  m.status = pose_covariance(size, sigma, p_CM, R_CM, m.cov_C, nullptr,
+                             &m.min_eigenvalue_information);
+  if (m.status != CameraStatus::kOk) return m;
+  Matrix3d R_BM;
+  pose_to_body(p_CM, R_CM, m.p_BM, R_BM);
+  Eigen::Quaterniond q(R_BM);
+  q.normalize();
+  if (q.w() < 0.0) q.coeffs() = -q.coeffs();
+  m.q_BM = so3::wxyz(q);
+  covariance_to_body(m.cov_C, m.cov_B);
+  return m;
+}
+
+void CameraModel::measure_batch(double size, const Eigen::Ref<const Eigen::Matrix3Xd>& p_CM,
+                                const Eigen::Ref<const Eigen::Matrix4Xd>& q_CM, double sigma_c,
+                                MarkerMeasurement* out) const {
+  if (p_CM.cols() != q_CM.cols())
+    throw std::invalid_argument("measure_batch: p_CM and q_CM differ in length");
+  for (Index i = 0; i < p_CM.cols(); ++i) {
+    const Eigen::Vector4d qv = q_CM.col(i);
+    const double n = qv.norm();
+    if (!(n > 1e-9) || !std::isfinite(n)) {
+      out[i] = MarkerMeasurement();
+      continue;
+    }
+    const Matrix3d R = so3::quat(qv / n).toRotationMatrix();
+    out[i] = measure(size, p_CM.col(i), R, sigma_c);
+  }
+}
+
+}  // namespace pcnmpc
