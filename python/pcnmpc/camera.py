@@ -37,7 +37,14 @@ import numpy as np
 
 from . import _core, tags
 from .errors import ConfigError
-from .markers import MarkerSpec, apply_textures, check_markers, matrix_to_quat, mjcf_fragments, visual_xml
+from .markers import (
+    MarkerSpec,
+    apply_textures,
+    check_markers,
+    matrix_to_quat,
+    mjcf_fragments,
+    visual_xml,
+)
 from .observation import MarkerObservation
 
 __all__ = [
@@ -53,6 +60,10 @@ __all__ = [
     "check_mujoco_camera",
     "fovy_deg",
     "intrinsics",
+    "look_at",
+    "marker_in_body",
+    "mocap_scene_xml",
+    "pose_error",
     "mujoco_intrinsics",
     "select_gl_backend",
     "to_core_params",
@@ -114,7 +125,7 @@ _PARAM_FIELDS = ("p_BC", "R_BC", "fov_h", "width", "height", "pixel_noise", "rat
 
 
 def to_core_params(params: Any, source: str | None = None) -> _core.CameraParams:
-    """A validated ``_core.CameraParams`` from a CameraParams, an object or a mapping with its fields.
+    """A validated ``_core.CameraParams`` from a CameraParams or an object/mapping with its fields.
 
     Raises:
         ConfigError: a field is missing or meaningless (``camera.fov_h: must be in (0, pi)``).
@@ -232,7 +243,9 @@ def check_mujoco_camera(
         mujoco.mju_quat2Mat(R_mj, np.asarray(model.cam_quat[cam_id], dtype=float))
         R_expected = np.asarray(p.R_BC) @ np.diag([1.0, -1.0, -1.0])
         if np.abs(R_mj.reshape(3, 3) - R_expected).max() > 1e-6:
-            raise ConfigError("mjcf", "camera.quat", "camera orientation is not R_BC diag(1, -1, -1)")
+            raise ConfigError(
+                "mjcf", "camera.quat", "camera orientation is not R_BC diag(1, -1, -1)"
+            )
         if np.abs(np.asarray(model.cam_pos[cam_id]) - np.asarray(p.p_BC)).max() > 1e-9:
             raise ConfigError("mjcf", "camera.pos", "camera position differs from p_BC")
     return mine
@@ -500,7 +513,11 @@ class PoseEstimator:
             return None, "oblique", ambiguous
         m = self.model.measure(self.size, p_CM, R_CM, self._sigma)
         if m.status != _core.CameraStatus.ok:
-            return None, "behind" if m.status == _core.CameraStatus.behind_camera else "degenerate", ambiguous
+            return (
+                None,
+                "behind" if m.status == _core.CameraStatus.behind_camera else "degenerate",
+                ambiguous,
+            )
         cov_B = np.asarray(m.cov_B)
         if len(sols) == 2 and s.inflate_ambiguous and not (ambiguous and predicted is not None):
             # Moments of the two-mode posterior about the chosen mode: cov + w2 d d^T, w2 the
@@ -648,8 +665,8 @@ class RenderedCamera:
     camera against the platform camera (:func:`check_mujoco_camera`) and creates the renderer.
 
     Args:
-        model, data: the compiled MjModel (textures declared by :func:`pcnmpc.markers.mjcf_fragments`)
-            and the MjData whose state is rendered.
+        model, data: the compiled MjModel (textures declared by
+            :func:`pcnmpc.markers.mjcf_fragments`) and the MjData whose state is rendered.
         params: the platform camera; image size and FoV come from it.
         size: side of the black square of every tag, m.
         camera: MuJoCo camera name or id.
@@ -738,7 +755,9 @@ class RenderedCamera:
                 self.stats.rejected["unknown_id"] += 1
             else:
                 corners = np.asarray(r.corners, dtype=float).reshape(4, 2)
-                out.append(Detection(int(r.tag_id), corners, int(r.hamming), float(r.decision_margin)))
+                out.append(
+                    Detection(int(r.tag_id), corners, int(r.hamming), float(r.decision_margin))
+                )
         return out
 
     def observe_image(
@@ -826,6 +845,46 @@ def mocap_scene_xml(
 </worldbody>
 </mujoco>
 """
+
+
+def look_at(
+    params: Any,
+    target_W: Sequence[float],
+    camera_W: Sequence[float],
+    up_W: Sequence[float] = (0.0, 1.0, 0.0),
+) -> tuple[np.ndarray, np.ndarray]:
+    """Body pose ``(p_WB, q_WB)`` whose camera sits at ``camera_W`` and looks at ``target_W``.
+
+    The image's up direction (``-y_C``) is as close to ``up_W`` as possible.
+    """
+    p = to_core_params(params)
+    c = np.asarray(camera_W, dtype=float)
+    z = np.asarray(target_W, dtype=float) - c
+    if np.linalg.norm(z) == 0.0:
+        raise ValueError("look_at: target and camera coincide")
+    z /= np.linalg.norm(z)
+    up = np.asarray(up_W, dtype=float)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:
+        x = np.cross(z, [1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    R_WC = np.column_stack([x, np.cross(z, x), z])
+    R_WB = R_WC @ np.asarray(p.R_BC).T
+    return c - R_WB @ np.asarray(p.p_BC), matrix_to_quat(R_WB)
+
+
+def marker_in_body(
+    marker: MarkerSpec, p_WB: Sequence[float], q_WB: Sequence[float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """True pose ``(p_BM, R_BM)`` of a marker in the body frame of a body at ``(p_WB, q_WB)``."""
+    R_WB = _quat_to_matrix(np.asarray(q_WB, dtype=float))
+    return R_WB.T @ (marker.p_WM - np.asarray(p_WB, dtype=float)), R_WB.T @ marker.R_WM
+
+
+def pose_error(obs: MarkerObservation, p_BM: np.ndarray, R_BM: np.ndarray) -> np.ndarray:
+    """Error ``[p_est - p_true, Log(R_true^T R_est)]``, shape (6,), of an observation."""
+    dtheta = _rotvec(np.asarray(R_BM).T @ _quat_to_matrix(obs.q_B))
+    return np.concatenate([np.asarray(obs.p_B) - np.asarray(p_BM), dtheta])
 
 
 def rotation_error_deg(q_a: np.ndarray, q_b: np.ndarray) -> float:

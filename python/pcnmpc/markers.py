@@ -31,7 +31,14 @@ GEOM_PREFIX = "marker_"
 def rpy_deg_to_matrix(rpy_deg: Sequence[float]) -> np.ndarray:
     """R = Rz(yaw) Ry(pitch) Rx(roll) from ``[roll, pitch, yaw]`` in degrees (formats.md)."""
     r, p, y = (math.radians(float(a)) for a in rpy_deg)
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(r),
+        math.sin(r),
+        math.cos(p),
+        math.sin(p),
+        math.cos(y),
+        math.sin(y),
+    )
     Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
     Ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
     Rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
@@ -44,7 +51,9 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     t = np.trace(R)
     if t > 0.0:
         s = 2.0 * math.sqrt(1.0 + t)
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
+        q = np.array(
+            [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+        )
     else:
         i = int(np.argmax(np.diag(R)))
         j, k = (i + 1) % 3, (i + 2) % 3
@@ -65,8 +74,8 @@ class MarkerSpec:
     Attributes:
         id: tag36h11 id in ``[0, 586]``.
         position: tag centre in the world, m, shape (3,).
-        rpy_deg: orientation of the marker frame in the world, ``Rz Ry Rx`` in degrees; ``[0, 0, 0]``
-            lies on the ground facing up.
+        rpy_deg: orientation of the marker frame in the world, ``Rz Ry Rx`` in degrees;
+            ``[0, 0, 0]`` lies on the ground facing up.
     """
 
     id: int
@@ -79,9 +88,13 @@ class MarkerSpec:
         pos = tuple(float(v) for v in np.asarray(self.position, dtype=float).reshape(-1))
         rpy = tuple(float(v) for v in np.asarray(self.rpy_deg, dtype=float).reshape(-1))
         if len(pos) != 3 or not all(math.isfinite(v) for v in pos):
-            raise ValueError(f"marker {self.id}: position must be 3 finite numbers, got {self.position}")
+            raise ValueError(
+                f"marker {self.id}: position must be 3 finite numbers, got {self.position}"
+            )
         if len(rpy) != 3 or not all(math.isfinite(v) for v in rpy):
-            raise ValueError(f"marker {self.id}: rpy_deg must be 3 finite numbers, got {self.rpy_deg}")
+            raise ValueError(
+                f"marker {self.id}: rpy_deg must be 3 finite numbers, got {self.rpy_deg}"
+            )
         object.__setattr__(self, "id", int(self.id))
         object.__setattr__(self, "position", pos)
         object.__setattr__(self, "rpy_deg", rpy)
@@ -172,7 +185,8 @@ def mjcf_fragments(
         R = m.R_WM
         centre = m.p_WM - 0.5 * thickness * R[:, 2]  # printed face in the marker's xy plane
         bodies.append(
-            f'<geom name="{GEOM_PREFIX}{m.id}" type="box" size="{_fmt((half, half, 0.5 * thickness))}" '
+            f'<geom name="{GEOM_PREFIX}{m.id}" type="box" '
+            f'size="{_fmt((half, half, 0.5 * thickness))}" '
             f'pos="{_fmt(centre)}" quat="{_fmt(m.q_WM)}" material="{name}" '
             f'contype="0" conaffinity="0" group="1"/>'
         )
