@@ -267,6 +267,8 @@ class DetectorSettings:
         sharpening: ``decode_sharpening``.
         min_decision_margin: detections with a lower decision margin are rejected.
         max_hamming: detections with more corrected bits are rejected (0: exact codes only).
+        refine_corners: refine the detector's corners by line fits to the black square's edges
+            (:func:`refine_corners`); cuts corner errors on rendered images about tenfold.
     """
 
     decimation: float = 1.5
@@ -276,6 +278,7 @@ class DetectorSettings:
     sharpening: float = 0.25
     min_decision_margin: float = 30.0
     max_hamming: int = 0
+    refine_corners: bool = True
 
     def __post_init__(self) -> None:
         if not self.decimation >= 1.0:
@@ -561,6 +564,71 @@ class PoseEstimator:
         return out
 
 
+def refine_corners(image: np.ndarray, corners: np.ndarray, max_shift_px: float = 1.5) -> np.ndarray:
+    """Sub-pixel corners of a tag's black square from straight-line fits to its 4 edges.
+
+    Along each edge (away from the corners) the grayscale profile across the edge is sampled
+    (bilinear) within the black and white rings; the edge point is the centroid of the profile's
+    gradient, a line is fitted to the points by total least squares and adjacent lines are
+    intersected. A corner that would move by more than ``max_shift_px`` keeps the detector's value.
+
+    Args:
+        image: grayscale image, uint8 (H, W).
+        corners: the detector's corners (4, 2), AprilTag order.
+
+    Returns:
+        Refined corners (4, 2).
+    """
+    c = np.asarray(corners, dtype=float).reshape(4, 2)
+    b = np.roll(c, -1, axis=0)
+    length = np.linalg.norm(b - c, axis=1)
+    half = min(3.0, 0.8 * float(length.min()) / tags.BLACK_CELLS)  # inside both rings
+    if half < 0.75:
+        return c
+    t = (b - c) / length[:, None]
+    n = np.column_stack([-t[:, 1], t[:, 0]])
+    outward = np.sum(n * (0.5 * (c + b) - c.mean(axis=0)), axis=1) < 0.0
+    n[outward] *= -1.0  # black inside, white outside
+    m = max(4, int(0.7 * float(length.min())))
+    offsets = np.linspace(-half, half, max(5, int(round(8 * half)) | 1))
+    frac = np.linspace(0.15, 0.85, m)
+    base = c[:, None, :] + (frac[None, :, None] * length[:, None, None]) * t[:, None, :]
+    pts = base[:, :, None, :] + offsets[None, None, :, None] * n[:, None, None, :]  # (4, m, r, 2)
+    r = offsets.size
+    # cv2.remap puts pixel centres at integers, our coordinates at half-integers.
+    prof = cv2.remap(
+        image,
+        (pts[..., 0].reshape(4 * m, r) - 0.5).astype(np.float32),
+        (pts[..., 1].reshape(4 * m, r) - 0.5).astype(np.float32),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    ).astype(float)
+    g = np.clip(np.diff(prof, axis=1), 0.0, None).reshape(4, m, r - 1)  # black -> white along n
+    w = g.sum(axis=2)
+    ok = (w > 1e-6).astype(float)  # (4, m)
+    if np.any(ok.sum(axis=1) < 3):
+        return c
+    mid = 0.5 * (offsets[1:] + offsets[:-1])
+    rr = (g * mid).sum(axis=2) / np.where(w > 1e-6, w, 1.0)
+    p = base + rr[:, :, None] * n[:, None, :]  # edge points (4, m, 2)
+    cnt = ok.sum(axis=1)
+    mean = (p * ok[:, :, None]).sum(axis=1) / cnt[:, None]
+    q = (p - mean[:, None, :]) * np.sqrt(ok)[:, :, None]
+    sxx, syy, sxy = (q[..., 0] ** 2).sum(1), (q[..., 1] ** 2).sum(1), (q[..., 0] * q[..., 1]).sum(1)
+    ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # principal direction of the points
+    d = np.column_stack([np.cos(ang), np.sin(ang)])
+    # Corner k joins the edge k - 1 (ending at it) and the edge k (starting at it).
+    p1, d1, p2, d2 = np.roll(mean, 1, axis=0), np.roll(d, 1, axis=0), mean, d
+    det = d1[:, 0] * (-d2[:, 1]) - (-d2[:, 0]) * d1[:, 1]
+    rhs = p2 - p1
+    u = (rhs[:, 0] * (-d2[:, 1]) - (-d2[:, 0]) * rhs[:, 1]) / np.where(np.abs(det) > 1e-9, det, 1.0)
+    x = p1 + u[:, None] * d1
+    keep = (np.abs(det) > 1e-9) & (np.linalg.norm(x - c, axis=1) <= max_shift_px)
+    out = c.copy()
+    out[keep] = x[keep]
+    return out
+
+
 # --------------------------------------------------------------------------------------------
 # Geometric camera
 
@@ -655,6 +723,35 @@ class GeometricCamera:
 # Rendered camera
 
 
+class _AprilTagDetector:
+    """Owns a ``pupil_apriltags.Detector`` and releases it safely.
+
+    pupil-apriltags 1.0.4 destroys the tag family before the detector, whose destructor then reads
+    the family's freed decode table (an intermittent segfault when a detector is collected).
+    Clearing the detector's families first avoids it.
+    """
+
+    def __init__(self, settings: DetectorSettings) -> None:
+        import pupil_apriltags
+
+        self._det = pupil_apriltags.Detector(
+            families=tags.FAMILY,
+            nthreads=int(settings.threads),
+            quad_decimate=float(settings.decimation),
+            quad_sigma=float(settings.sigma),
+            refine_edges=int(bool(settings.refine_edges)),
+            decode_sharpening=float(settings.sharpening),
+        )
+
+    def detect(self, image: np.ndarray) -> list[Any]:
+        return self._det.detect(image)
+
+    def __del__(self) -> None:
+        det = getattr(self, "_det", None)
+        if det is not None and getattr(det, "tag_detector_ptr", None) is not None:
+            det.libc.apriltag_detector_clear_families(det.tag_detector_ptr)
+
+
 class RenderedCamera:
     """Off-screen grayscale render of a MuJoCo camera, AprilTag detection, then the shared path.
 
@@ -693,7 +790,6 @@ class RenderedCamera:
     ) -> None:
         select_gl_backend()
         import mujoco
-        import pupil_apriltags
 
         self.estimator = PoseEstimator(params, size, settings)
         p = self.estimator.params
@@ -722,15 +818,7 @@ class RenderedCamera:
         self._cam.fixedcamid = self.camera_id
         self._rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
         self._gray = np.empty((self.height, self.width), dtype=np.uint8)
-        d = self.detector_settings
-        self._detector = pupil_apriltags.Detector(
-            families=tags.FAMILY,
-            nthreads=int(d.threads),
-            quad_decimate=float(d.decimation),
-            quad_sigma=float(d.sigma),
-            refine_edges=int(bool(d.refine_edges)),
-            decode_sharpening=float(d.sharpening),
-        )
+        self._detector = _AprilTagDetector(self.detector_settings)
 
     def render(self) -> np.ndarray:
         """Render the current MjData from the camera: grayscale uint8 (height, width), row 0 on top.
@@ -755,6 +843,8 @@ class RenderedCamera:
                 self.stats.rejected["unknown_id"] += 1
             else:
                 corners = np.asarray(r.corners, dtype=float).reshape(4, 2)
+                if d.refine_corners:
+                    corners = refine_corners(image, corners)
                 out.append(
                     Detection(int(r.tag_id), corners, int(r.hamming), float(r.decision_margin))
                 )
