@@ -1,4 +1,4 @@
-"""C++ camera geometry: projection, corner Jacobian (eqs. 7-8), covariance (eq. 9), body transport."""
+"""C++ camera geometry: projection, corner Jacobian (eqs. 7-8), covariance (eq. 9), transport."""
 
 from __future__ import annotations
 
@@ -149,7 +149,7 @@ def test_measure_and_batch() -> None:
     Q = np.array([Rotation.from_matrix(R).as_quat(scalar_first=True) for _, R in poses]).T
     batch = cam.measure_batch(0.2, P, Q)
     assert len(batch) == 4
-    for (p, R), m in zip(poses, batch):
+    for (p, R), m in zip(poses, batch, strict=True):
         single = cam.measure(0.2, p, R)
         assert m.status == single.status == _core.CameraStatus.ok
         np.testing.assert_allclose(m.p_BM, params.R_BC @ p + params.p_BC, atol=1e-12)

@@ -1,4 +1,4 @@
-"""Rendered camera: MuJoCo textures and intrinsics, decoding, corner order, accuracy, failure cases."""
+"""Rendered camera: textures, intrinsics, decoding, corner order, accuracy, failure cases."""
 
 from __future__ import annotations
 
@@ -151,7 +151,7 @@ def test_accuracy_distance_and_view_angle(name: str) -> None:
     """0.5..3 m, view angles 0..50 deg: position error < 2 % of distance, orientation < 3 deg."""
     params = QUAD if name == "quad" else HEX
     marker = MarkerSpec(7, (0.3, -0.2, 0.0), (0.0, 0.0, 20.0))
-    scene = Scene(params, [marker], 0.5)
+    scene = Scene(params, [marker], 0.3)
     worst_p = worst_r = 0.0
     n = 0
     for dist in (0.5, 1.0, 2.0, 3.0):
@@ -211,7 +211,9 @@ def test_marker_edge_on_never_trusted_wrongly() -> None:
     detected_low = 0
     for ang in (60.0, 70.0, 74.0, 78.0, 82.0, 86.0, 89.0, 90.0):
         a = math.radians(ang)
-        p_WB, q_WB = camera.look_at(HEX, marker.p_WM, 1.0 * np.array([math.sin(a), 0.0, math.cos(a)]))
+        p_WB, q_WB = camera.look_at(
+            HEX, marker.p_WM, 1.0 * np.array([math.sin(a), 0.0, math.cos(a)])
+        )
         obs = scene.observe(p_WB, q_WB)
         for o in obs:
             assert mahalanobis(o, *scene.truth(11, p_WB, q_WB)) < GATE_999
@@ -223,7 +225,10 @@ def test_marker_edge_on_never_trusted_wrongly() -> None:
 
 
 def test_rendered_and_geometric_agree() -> None:
-    markers = [MarkerSpec(2, (0.2, 0.1, 0.0), (0, 0, 45)), MarkerSpec(8, (-0.3, 0.2, 0.05), (10, 0, 0))]
+    markers = [
+        MarkerSpec(2, (0.2, 0.1, 0.0), (0, 0, 45)),
+        MarkerSpec(8, (-0.3, 0.2, 0.05), (10, 0, 0)),
+    ]
     params = make_params(math.pi / 2, 480, 480)
     params.pixel_noise = 0.05
     scene = Scene(params, markers, 0.2)

@@ -1,6 +1,7 @@
 #include <pybind11/eigen.h>
 #include <pybind11/stl.h>
 
+#include <limits>
 #include <vector>
 
 #include "bindings.hpp"
@@ -71,6 +72,22 @@ void bind_camera(py::module_& m) {
           },
           py::arg("size"), py::arg("sigma_c"), py::arg("p_CM"), py::arg("R_CM"),
           "Returns (status, cov_C 6x6) of [p_CM, dtheta], sigma_c^2 (J^T J)^-1 (eq. 9).")
+      .def(
+          "refine_pose",
+          [](const CameraModel& c, double size, const Vector8d& corners, const Vector3d& p,
+             const Matrix3d& R, int max_iterations) {
+            Vector3d p_out = p;
+            Matrix3d R_out = R;
+            double rms = std::numeric_limits<double>::infinity();
+            int it = 0;
+            const CameraStatus st = c.refine_pose(size, corners, p_out, R_out, max_iterations, &rms, &it);
+            return py::make_tuple(st, p_out, R_out, rms, it);
+          },
+          py::arg("size"), py::arg("corners"), py::arg("p_CM"), py::arg("R_CM"),
+          py::arg("max_iterations") = 20,
+          "Levenberg-Marquardt pose from 8 corner pixels; returns (status, p, R, rms, iterations).")
+      .def("reprojection_rms", &CameraModel::reprojection_rms, py::arg("size"), py::arg("corners"),
+           py::arg("p_CM"), py::arg("R_CM"))
       .def(
           "pose_to_body",
           [](const CameraModel& c, const Vector3d& p, const Matrix3d& R) {

@@ -2,7 +2,9 @@
 
 #include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
+#include <algorithm>
 #include <cmath>
+#include <limits>
 #include <stdexcept>
 
 #include "pcnmpc/so3.hpp"
@@ -121,6 +123,68 @@ CameraStatus CameraModel::pose_covariance(double size, double sigma_c, const Vec
           (scale.asDiagonal().inverse() * Ainv * scale.asDiagonal().inverse()).eval();
   cov_C = 0.5 * (cov_C + cov_C.transpose()).eval();
   if (!cov_C.allFinite()) return CameraStatus::kDegenerate;
+  return CameraStatus::kOk;
+}
+
+double CameraModel::reprojection_rms(double size, const Vector8d& corners, const Vector3d& p_CM,
+                                     const Matrix3d& R_CM) const {
+  Vector8d c;
+  if (project_marker(size, p_CM, R_CM, c) != CameraStatus::kOk)
+    return std::numeric_limits<double>::infinity();
+  return std::sqrt((c - corners).squaredNorm() / 4.0);
+}
+
+CameraStatus CameraModel::refine_pose(double size, const Vector8d& corners, Vector3d& p_CM,
+                                      Matrix3d& R_CM, int max_iterations, double* rms,
+                                      int* iterations) const {
+  if (!corners.allFinite()) return CameraStatus::kInvalidInput;
+  Vector8d c, r;
+  Matrix86d J;
+  CameraStatus st = project_marker(size, p_CM, R_CM, c, &J);
+  if (st != CameraStatus::kOk) return st;
+  r = c - corners;
+  double cost = r.squaredNorm();
+  double lambda = 1e-6;
+  int it = 0;
+  bool done = false;
+  while (!done && it < max_iterations) {
+    ++it;
+    const Matrix6d JtJ = J.transpose() * J;
+    const Eigen::Matrix<double, 6, 1> g = J.transpose() * r;
+    bool improved = false;
+    for (int tries = 0; tries < 10 && !improved; ++tries) {
+      Matrix6d A = JtJ;
+      A.diagonal() += lambda * (JtJ.diagonal().array() + 1e-12).matrix();
+      const Eigen::Matrix<double, 6, 1> delta = -A.ldlt().solve(g);
+      if (!delta.allFinite()) return CameraStatus::kDegenerate;
+      const Vector3d p_new = p_CM + delta.head<3>();
+      const Matrix3d R_new = R_CM * so3::exp(delta.tail<3>()).toRotationMatrix();
+      Vector8d c_new;
+      Matrix86d J_new;
+      if (project_marker(size, p_new, R_new, c_new, &J_new) == CameraStatus::kOk) {
+        const double cost_new = (c_new - corners).squaredNorm();
+        if (cost_new <= cost) {
+          done = cost - cost_new <= 1e-14 * (1.0 + cost) ||
+                 delta.norm() <= 1e-12 * (1.0 + p_CM.norm());
+          p_CM = p_new;
+          R_CM = R_new;
+          J = J_new;
+          r = c_new - corners;
+          cost = cost_new;
+          lambda = std::max(lambda * 0.1, 1e-12);
+          improved = true;
+          continue;
+        }
+      }
+      lambda *= 10.0;
+    }
+    if (!improved) done = true;  // no descent left: at a minimum up to rounding
+  }
+  // Re-orthonormalise (the Exp updates keep R orthonormal up to rounding).
+  const Eigen::Quaterniond q(R_CM);
+  R_CM = q.normalized().toRotationMatrix();
+  if (rms) *rms = std::sqrt(cost / 4.0);
+  if (iterations) *iterations = it;
   return CameraStatus::kOk;
 }
 

@@ -447,8 +447,8 @@ class PoseEstimator:
             return "border"
         if c[:, 0].min() < b or c[:, 1].min() < b or c[:, 0].max() > W - b or c[:, 1].max() > H - b:
             return "border"
-        sides = np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)
-        if sides.min() < s.min_side_px:
+        e = c[[1, 2, 3, 0]] - c
+        if math.sqrt(float(np.min(np.einsum("ij,ij->i", e, e)))) < s.min_side_px:
             return "small"
         return None
 
@@ -456,12 +456,6 @@ class PoseEstimator:
         """Cosine of the angle between the marker normal and the line of sight to the camera."""
         d = np.linalg.norm(p_CM)
         return float(-(R_CM[:, 2] @ p_CM) / d) if d > 0.0 else -1.0
-
-    def _reprojection_rms(self, p: np.ndarray, R: np.ndarray, corners: np.ndarray) -> float:
-        status, proj, _ = self.model.project_marker(self.size, p, R)
-        if status != _core.CameraStatus.ok:
-            return math.inf
-        return float(np.sqrt(np.mean(np.sum((proj.reshape(4, 2) - corners) ** 2, axis=1))))
 
     def estimate(
         self,
@@ -484,18 +478,20 @@ class PoseEstimator:
         n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
             self._obj, img, self._K, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
         )
+        flat = corners.reshape(8)
         sols = []
         for i in range(int(n)):
-            rvec = np.asarray(rvecs[i], dtype=float).reshape(3, 1)
-            tvec = np.asarray(tvecs[i], dtype=float).reshape(3, 1)
-            if s.refine:
-                # IPPE is close to, not at, the maximum-likelihood pose: polish each solution.
-                rvec, tvec = cv2.solvePnPRefineLM(self._obj, img, self._K, None, rvec, tvec)
-            p = tvec.reshape(3).copy()
-            R = cv2.Rodrigues(rvec)[0]
+            p = np.asarray(tvecs[i], dtype=float).reshape(3)
+            R = cv2.Rodrigues(np.asarray(rvecs[i], dtype=float))[0]
             if p[2] <= 0.0:
                 continue
-            sols.append((self._reprojection_rms(p, R, corners), p, R))
+            if s.refine:
+                # IPPE is close to, not at, the maximum-likelihood pose: polish each solution.
+                status, p_r, R_r, err_r, _ = self.model.refine_pose(self.size, flat, p, R)
+                if status == _core.CameraStatus.ok and p_r[2] > 0.0:
+                    sols.append((float(err_r), np.asarray(p_r), np.asarray(R_r)))
+                    continue
+            sols.append((self.model.reprojection_rms(self.size, flat, p, R), p, R))
         if not sols:
             return None, "behind", False
         sols.sort(key=lambda e: e[0])

@@ -85,6 +85,19 @@ class CameraModel {
                                Matrix86d* J_corners_pose = nullptr,
                                double* min_eigenvalue_information = nullptr) const;
 
+  // Maximum-likelihood pose from 4 corner pixels (AprilTag order) under i.i.d. Gaussian noise:
+  // Levenberg-Marquardt on sum_k |c_k(p, R) - z_k|^2 with the local update R <- R Exp(dtheta),
+  // started at (p_CM, R_CM) (e.g. an IPPE solution), both updated in place. Writes the RMS corner
+  // error (px) and the iterations used when asked.
+  CameraStatus refine_pose(double size, const Vector8d& corners, Vector3d& p_CM, Matrix3d& R_CM,
+                           int max_iterations = 20, double* rms = nullptr,
+                           int* iterations = nullptr) const;
+
+  // RMS distance (px) between the projected corners of (p_CM, R_CM) and the measured ones;
+  // +infinity when a corner is behind the camera.
+  double reprojection_rms(double size, const Vector8d& corners, const Vector3d& p_CM,
+                          const Matrix3d& R_CM) const;
+
   // Marker pose in the body frame: p_BM = R_BC p_CM + p_BC, R_BM = R_BC R_CM.
   void pose_to_body(const Vector3d& p_CM, const Matrix3d& R_CM, Vector3d& p_BM,
                     Matrix3d& R_BM) const;
