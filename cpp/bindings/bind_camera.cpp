@@ -80,7 +80,8 @@ void bind_camera(py::module_& m) {
             Matrix3d R_out = R;
             double rms = std::numeric_limits<double>::infinity();
             int it = 0;
-            const CameraStatus st = c.refine_pose(size, corners, p_out, R_out, max_iterations, &rms, &it);
+            const CameraStatus st =
+                c.refine_pose(size, corners, p_out, R_out, max_iterations, &rms, &it);
             return py::make_tuple(st, p_out, R_out, rms, it);
           },
           py::arg("size"), py::arg("corners"), py::arg("p_CM"), py::arg("R_CM"),

@@ -117,8 +117,8 @@ CameraStatus CameraModel::pose_covariance(double size, double sigma_c, const Vec
   }
   if (!(ev[0] > 1e-12 * ev[5])) return CameraStatus::kDegenerate;
   // (J^T J)^-1 through the eigen-decomposition of the scaled matrix (well conditioned here).
-  const Matrix6d Ainv = eig.eigenvectors() * ev.cwiseInverse().asDiagonal() *
-                        eig.eigenvectors().transpose();
+  const Matrix6d Ainv =
+      eig.eigenvectors() * ev.cwiseInverse().asDiagonal() * eig.eigenvectors().transpose();
   cov_C = (sigma_c * sigma_c) *
           (scale.asDiagonal().inverse() * Ainv * scale.asDiagonal().inverse()).eval();
   cov_C = 0.5 * (cov_C + cov_C.transpose()).eval();
@@ -213,8 +213,8 @@ MarkerMeasurement CameraModel::measure(double size, const Vector3d& p_CM, const 
                                        double sigma_c) const {
   MarkerMeasurement m;
   const double sigma = sigma_c > 0.0 ? sigma_c : params_.pixel_noise;
-  m.status = pose_covariance(size, sigma, p_CM, R_CM, m.cov_C, nullptr,
-                             &m.min_eigenvalue_information);
+  m.status =
+      pose_covariance(size, sigma, p_CM, R_CM, m.cov_C, nullptr, &m.min_eigenvalue_information);
   if (m.status != CameraStatus::kOk) return m;
   Matrix3d R_BM;
   pose_to_body(p_CM, R_CM, m.p_BM, R_BM);

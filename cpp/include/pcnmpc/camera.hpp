@@ -2,11 +2,12 @@
 // closed-form Jacobian of the corner pixels w.r.t. the marker pose (eqs. 7-8), the pose covariance
 // sigma_c^2 (J^T J)^-1 (eq. 9) and its transport from the camera frame into the body frame.
 //
-// Frames (design.md, formats.md): camera frame OpenCV (z optical axis, x right, y down); marker frame
-// with its origin at the tag centre, z out of the printed face, x right and y up on the printed tag.
-// Marker pose in the camera frame: X_C = p_CM + R_CM X_M. Rotation perturbations are local:
-// R = R_CM Exp(dtheta). Pixel coordinates: (u, v) = (f x / z + cx, f y / z + cy), cx = width / 2,
-// cy = height / 2, i.e. the pixel (i, j) covers [i, i + 1) x [j, j + 1), as OpenGL renders it.
+// Frames (design.md, formats.md): camera frame OpenCV (z optical axis, x right, y down); marker
+// frame with its origin at the tag centre, z out of the printed face, x right and y up on the
+// printed tag. Marker pose in the camera frame: X_C = p_CM + R_CM X_M. Rotation perturbations are
+// local: R = R_CM Exp(dtheta). Pixels: (u, v) = (f x / z + cx, f y / z + cy) with
+// (cx, cy) = (width / 2, height / 2): pixel (i, j) covers [i, i + 1) x [j, j + 1), as OpenGL
+// renders it and as the AprilTag detector reports corners.
 #pragma once
 
 #include <Eigen/Core>
@@ -23,16 +24,16 @@ using Matrix23d = Eigen::Matrix<double, 2, 3>;
 
 // Pinhole intrinsics with square pixels and the principal point at the image centre.
 struct Intrinsics {
-  double f = 1.0;    // fx = fy, px
-  double cx = 0.0;   // px
-  double cy = 0.0;   // px
+  double f = 1.0;   // fx = fy, px
+  double cx = 0.0;  // px
+  double cy = 0.0;  // px
   int width = 1;
   int height = 1;
 
   static Intrinsics from_params(const CameraParams& params);
 };
 
-// Corners of a marker of side `size` in its own frame, as the columns of a 3x4 matrix, in AprilTag's
+// Corners of a marker of side `size` in its own frame (columns of a 3x4 matrix) in AprilTag's
 // detection order: bottom-left, bottom-right, top-right, top-left of the printed tag, i.e.
 // (-s/2, -s/2), (s/2, -s/2), (s/2, s/2), (-s/2, s/2). SOLVEPNP_IPPE_SQUARE's object points
 // (-s/2, s/2), (s/2, s/2), (s/2, -s/2), (-s/2, -s/2) are corners 3, 2, 1, 0 of this order.
@@ -40,9 +41,9 @@ Matrix34d marker_corners(double size);
 
 enum class CameraStatus {
   kOk = 0,
-  kBehindCamera,   // a point (corner) has depth below min_depth
-  kDegenerate,     // J^T J not safely invertible (marker seen edge-on or vanishingly small)
-  kInvalidInput,   // non-finite pose or non-positive size / sigma
+  kBehindCamera,  // a point (corner) has depth below min_depth
+  kDegenerate,    // J^T J not safely invertible (marker vanishingly small, or singular)
+  kInvalidInput,  // non-finite pose or non-positive size / sigma
 };
 const char* to_string(CameraStatus status);
 
@@ -106,8 +107,7 @@ class CameraModel {
   // unchanged (R_BC R_CM Exp(dtheta) = R_BM Exp(dtheta)) and dp_B = R_BC dp_C, so
   // cov_B = T cov_C T^T with T = blkdiag(R_BC, I): position block R_BC S_pp R_BC^T, cross block
   // R_BC S_ptheta, rotation block unchanged. J_B_C = T.
-  void covariance_to_body(const Matrix6d& cov_C, Matrix6d& cov_B,
-                          Matrix6d* J_B_C = nullptr) const;
+  void covariance_to_body(const Matrix6d& cov_C, Matrix6d& cov_B, Matrix6d* J_B_C = nullptr) const;
 
   // The whole chain for one marker pose estimated in the camera frame (e.g. by IPPE): pose and
   // covariance in the body frame. sigma_c <= 0 means params().pixel_noise.
