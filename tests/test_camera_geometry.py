@@ -198,3 +198,42 @@ def test_bad_params_rejected() -> None:
         camera.to_core_params({"fov_h": 1.0, "width": 0, "height": 480, "pixel_noise": 1.0})
     with pytest.raises(camera.ConfigError, match="camera.pixel_noise"):
         camera.to_core_params({"fov_h": 1.0, "width": 64, "height": 48})
+
+
+def square_image(corners: np.ndarray, size: int, inner: float = 0.75, ss: int = 8) -> np.ndarray:
+    """Anti-aliased image (area coverage, ss x ss supersampling) of a black square with a white
+    core (the worst case of a tag's data bits), on white. Pixel (i, j) covers [i, i + 1)."""
+    g = (np.arange(size * ss) + 0.5) / ss
+    X, Y = np.meshgrid(g, g)
+    e1, e2 = corners[1] - corners[0], corners[3] - corners[0]
+    M = np.linalg.inv(np.column_stack([e1, e2]))
+    uv = np.einsum("ij,jkl->ikl", M, np.stack([X - corners[0, 0], Y - corners[0, 1]]))
+    inside = (uv >= 0).all(axis=0) & (uv <= 1).all(axis=0)
+    w = 0.5 * (1 - inner)
+    core = (uv >= w).all(axis=0) & (uv <= 1 - w).all(axis=0)
+    black = inside & ~core
+    cover = black.reshape(size, ss, size, ss).mean(axis=(1, 3))
+    return np.round(255.0 * (1.0 - cover)).astype(np.uint8)
+
+
+def test_refine_tag_corners_on_synthetic_edges() -> None:
+    rng = np.random.default_rng(8)
+    for side in (24.0, 60.0):
+        a = rng.uniform(0, 2 * math.pi)
+        R = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+        half = 0.5 * side * np.array([[-1, 1], [1, 1], [1, -1], [-1, -1]])  # BL, BR, TR, TL
+        truth = np.array([60.3, 57.8]) + half @ R.T
+        img = square_image(truth, 120)
+        start = truth + rng.uniform(-0.4, 0.4, (4, 2))
+        out, moved = _core.refine_tag_corners(img, start)
+        assert moved == 4
+        err = np.linalg.norm(out - truth, axis=1)
+        assert err.max() < 0.06, (side, err)
+        assert err.max() < 0.3 * np.linalg.norm(start - truth, axis=1).max()
+    # A tag too small to refine is left alone; a shift beyond max_shift_px is refused.
+    tiny = np.array([[10.0, 14.0], [14.0, 14.0], [14.0, 10.0], [10.0, 10.0]])
+    out, moved = _core.refine_tag_corners(np.full((30, 30), 255, np.uint8), tiny)
+    assert moved == 0
+    np.testing.assert_array_equal(out, tiny)
+    out, moved = _core.refine_tag_corners(img, truth + 3.0, 0.5)
+    assert moved == 0

@@ -30,6 +30,17 @@ void bind_camera(py::module_& m) {
   m.def("marker_corners", &marker_corners, py::arg("size"),
         "Marker corners (3x4, columns) in the marker frame, AprilTag detection order.");
 
+  m.def(
+      "refine_tag_corners",
+      [](const Eigen::Ref<const GrayImage>& image, const Corners42& corners, double max_shift_px) {
+        Corners42 out = corners;
+        const int moved = refine_tag_corners(image, out, max_shift_px);
+        return py::make_tuple(out, moved);
+      },
+      py::arg("image"), py::arg("corners"), py::arg("max_shift_px") = 1.5,
+      "Sub-pixel corners (4x2) of a tag's black square by edge line fits; returns (corners, "
+      "moved).");
+
   py::class_<MarkerMeasurement>(m, "MarkerMeasurement")
       .def_readonly("status", &MarkerMeasurement::status)
       .def_readonly("p_BM", &MarkerMeasurement::p_BM)

@@ -48,6 +48,99 @@ const char* to_string(CameraStatus status) {
   return "unknown";
 }
 
+namespace {
+
+// Bilinear sample at continuous pixel coordinates (pixel (i, j) covers [i, i + 1) x [j, j + 1)),
+// clamped to the border.
+double sample(const Eigen::Ref<const GrayImage>& img, double x, double y) {
+  const double xs = x - 0.5, ys = y - 0.5;
+  const double fx0 = std::floor(xs), fy0 = std::floor(ys);
+  const double ax = xs - fx0, ay = ys - fy0;
+  const Index W = img.cols(), H = img.rows();
+  const auto cl = [](Index v, Index n) { return std::min<Index>(std::max<Index>(v, 0), n - 1); };
+  const Index x0 = cl(static_cast<Index>(fx0), W), x1 = cl(static_cast<Index>(fx0) + 1, W);
+  const Index y0 = cl(static_cast<Index>(fy0), H), y1 = cl(static_cast<Index>(fy0) + 1, H);
+  const double top = (1.0 - ax) * img(y0, x0) + ax * img(y0, x1);
+  const double bottom = (1.0 - ax) * img(y1, x0) + ax * img(y1, x1);
+  return (1.0 - ay) * top + ay * bottom;
+}
+
+}  // namespace
+
+int refine_tag_corners(const Eigen::Ref<const GrayImage>& image, Corners42& corners,
+                       double max_shift_px) {
+  if (image.rows() < 2 || image.cols() < 2 || !corners.allFinite()) return 0;
+  Eigen::Vector2d c[4];
+  double len[4];
+  for (int k = 0; k < 4; ++k) c[k] = corners.row(k).transpose();
+  double min_len = std::numeric_limits<double>::infinity();
+  for (int k = 0; k < 4; ++k) {
+    len[k] = (c[(k + 1) % 4] - c[k]).norm();
+    min_len = std::min(min_len, len[k]);
+  }
+  const double half = std::min(3.0, 0.8 * min_len / 8.0);  // inside the black and white rings
+  if (!(half >= 0.75)) return 0;
+  const Eigen::Vector2d centroid = 0.25 * (c[0] + c[1] + c[2] + c[3]);
+  const int n_off = std::max(5, static_cast<int>(std::lround(8.0 * half)) | 1);
+  const int m = std::max(4, static_cast<int>(0.7 * min_len));
+  constexpr int kMaxOff = 25;
+  double prof[kMaxOff];
+  Eigen::Vector2d mean[4], dir[4];
+  for (int k = 0; k < 4; ++k) {
+    const Eigen::Vector2d t = (c[(k + 1) % 4] - c[k]) / len[k];
+    Eigen::Vector2d n(-t.y(), t.x());
+    if (n.dot(0.5 * (c[k] + c[(k + 1) % 4]) - centroid) < 0.0) n = -n;  // black in, white out
+    double sw = 0.0, sx = 0.0, sy = 0.0, sxx = 0.0, syy = 0.0, sxy = 0.0;
+    for (int j = 0; j < m; ++j) {
+      const double frac = 0.15 + 0.7 * j / (m - 1);
+      const Eigen::Vector2d base = c[k] + frac * len[k] * t;
+      for (int i = 0; i < n_off; ++i) {
+        const double o = -half + 2.0 * half * i / (n_off - 1);
+        prof[i] = sample(image, base.x() + o * n.x(), base.y() + o * n.y());
+      }
+      double w = 0.0, wr = 0.0;
+      for (int i = 0; i + 1 < n_off; ++i) {
+        const double g = std::max(0.0, prof[i + 1] - prof[i]);
+        const double mid = -half + 2.0 * half * (i + 0.5) / (n_off - 1);
+        w += g;
+        wr += g * mid;
+      }
+      if (w <= 1e-6) continue;
+      const Eigen::Vector2d p = base + (wr / w) * n;
+      sw += 1.0;
+      sx += p.x();
+      sy += p.y();
+      sxx += p.x() * p.x();
+      syy += p.y() * p.y();
+      sxy += p.x() * p.y();
+    }
+    if (sw < 3.0) return 0;
+    mean[k] = Eigen::Vector2d(sx / sw, sy / sw);
+    const double cxx = sxx / sw - mean[k].x() * mean[k].x();
+    const double cyy = syy / sw - mean[k].y() * mean[k].y();
+    const double cxy = sxy / sw - mean[k].x() * mean[k].y();
+    const double ang = 0.5 * std::atan2(2.0 * cxy, cxx - cyy);  // principal direction
+    dir[k] = Eigen::Vector2d(std::cos(ang), std::sin(ang));
+  }
+  int moved = 0;
+  for (int k = 0; k < 4; ++k) {
+    // Corner k joins edge k - 1 (ending at it) and edge k (starting at it).
+    const int a = (k + 3) % 4;
+    Eigen::Matrix2d A;
+    A.col(0) = dir[a];
+    A.col(1) = -dir[k];
+    const double det = A.determinant();
+    if (std::abs(det) < 1e-9) continue;
+    const Eigen::Vector2d u = A.inverse() * (mean[k] - mean[a]);
+    const Eigen::Vector2d x = mean[a] + u[0] * dir[a];
+    if ((x - c[k]).norm() <= max_shift_px) {
+      corners.row(k) = x.transpose();
+      ++moved;
+    }
+  }
+  return moved;
+}
+
 CameraModel::CameraModel(const CameraParams& params, double min_depth)
     : params_(params), K_(Intrinsics::from_params(params)), min_depth_(min_depth) {
   if (!params_.R_BC.allFinite() || !params_.p_BC.allFinite())

@@ -57,7 +57,9 @@ __all__ = [
     "PoseEstimator",
     "PoseSettings",
     "RenderedCamera",
+    "benchmark_frames",
     "check_mujoco_camera",
+    "default_camera_params",
     "fovy_deg",
     "intrinsics",
     "look_at",
@@ -566,7 +568,8 @@ def refine_corners(image: np.ndarray, corners: np.ndarray, max_shift_px: float =
     Along each edge (away from the corners) the grayscale profile across the edge is sampled
     (bilinear) within the black and white rings; the edge point is the centroid of the profile's
     gradient, a line is fitted to the points by total least squares and adjacent lines are
-    intersected. A corner that would move by more than ``max_shift_px`` keeps the detector's value.
+    intersected (C++, about 30 us per tag). A corner that would move by more than
+    ``max_shift_px`` keeps the detector's value; tags under ~8 px per side are left as they are.
 
     Args:
         image: grayscale image, uint8 (H, W).
@@ -575,54 +578,11 @@ def refine_corners(image: np.ndarray, corners: np.ndarray, max_shift_px: float =
     Returns:
         Refined corners (4, 2).
     """
-    c = np.asarray(corners, dtype=float).reshape(4, 2)
-    b = np.roll(c, -1, axis=0)
-    length = np.linalg.norm(b - c, axis=1)
-    half = min(3.0, 0.8 * float(length.min()) / tags.BLACK_CELLS)  # inside both rings
-    if half < 0.75:
-        return c
-    t = (b - c) / length[:, None]
-    n = np.column_stack([-t[:, 1], t[:, 0]])
-    outward = np.sum(n * (0.5 * (c + b) - c.mean(axis=0)), axis=1) < 0.0
-    n[outward] *= -1.0  # black inside, white outside
-    m = max(4, int(0.7 * float(length.min())))
-    offsets = np.linspace(-half, half, max(5, int(round(8 * half)) | 1))
-    frac = np.linspace(0.15, 0.85, m)
-    base = c[:, None, :] + (frac[None, :, None] * length[:, None, None]) * t[:, None, :]
-    pts = base[:, :, None, :] + offsets[None, None, :, None] * n[:, None, None, :]  # (4, m, r, 2)
-    r = offsets.size
-    # cv2.remap puts pixel centres at integers, our coordinates at half-integers.
-    prof = cv2.remap(
-        image,
-        (pts[..., 0].reshape(4 * m, r) - 0.5).astype(np.float32),
-        (pts[..., 1].reshape(4 * m, r) - 0.5).astype(np.float32),
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
-    ).astype(float)
-    g = np.clip(np.diff(prof, axis=1), 0.0, None).reshape(4, m, r - 1)  # black -> white along n
-    w = g.sum(axis=2)
-    ok = (w > 1e-6).astype(float)  # (4, m)
-    if np.any(ok.sum(axis=1) < 3):
-        return c
-    mid = 0.5 * (offsets[1:] + offsets[:-1])
-    rr = (g * mid).sum(axis=2) / np.where(w > 1e-6, w, 1.0)
-    p = base + rr[:, :, None] * n[:, None, :]  # edge points (4, m, 2)
-    cnt = ok.sum(axis=1)
-    mean = (p * ok[:, :, None]).sum(axis=1) / cnt[:, None]
-    q = (p - mean[:, None, :]) * np.sqrt(ok)[:, :, None]
-    sxx, syy, sxy = (q[..., 0] ** 2).sum(1), (q[..., 1] ** 2).sum(1), (q[..., 0] * q[..., 1]).sum(1)
-    ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # principal direction of the points
-    d = np.column_stack([np.cos(ang), np.sin(ang)])
-    # Corner k joins the edge k - 1 (ending at it) and the edge k (starting at it).
-    p1, d1, p2, d2 = np.roll(mean, 1, axis=0), np.roll(d, 1, axis=0), mean, d
-    det = d1[:, 0] * (-d2[:, 1]) - (-d2[:, 0]) * d1[:, 1]
-    rhs = p2 - p1
-    u = (rhs[:, 0] * (-d2[:, 1]) - (-d2[:, 0]) * rhs[:, 1]) / np.where(np.abs(det) > 1e-9, det, 1.0)
-    x = p1 + u[:, None] * d1
-    keep = (np.abs(det) > 1e-9) & (np.linalg.norm(x - c, axis=1) <= max_shift_px)
-    out = c.copy()
-    out[keep] = x[keep]
-    return out
+    img = np.ascontiguousarray(image, dtype=np.uint8)
+    out, _ = _core.refine_tag_corners(
+        img, np.asarray(corners, dtype=float).reshape(4, 2), max_shift_px
+    )
+    return np.asarray(out)
 
 
 # --------------------------------------------------------------------------------------------
@@ -971,6 +931,103 @@ def pose_error(obs: MarkerObservation, p_BM: np.ndarray, R_BM: np.ndarray) -> np
     """Error ``[p_est - p_true, Log(R_true^T R_est)]``, shape (6,), of an observation."""
     dtheta = _rotvec(np.asarray(R_BM).T @ _quat_to_matrix(obs.q_B))
     return np.concatenate([np.asarray(obs.p_B) - np.asarray(p_BM), dtheta])
+
+
+def default_camera_params() -> _core.CameraParams:
+    """The formats.md example camera: looks down, fov_h = pi/2, 640x480, 1 px noise, 60 Hz."""
+    p = _core.CameraParams()
+    p.fov_h, p.width, p.height, p.pixel_noise, p.rate = math.pi / 2, 640, 480, 1.0, 60.0
+    p.R_BC = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    p.p_BC = np.array([0.0, 0.0, -0.05])
+    return p
+
+
+def benchmark_frames(
+    mode: str = "rendered",
+    params: Any = None,
+    *,
+    n_markers: int = 8,
+    size: float = 0.2,
+    frames: int = 200,
+    warmup: int = 10,
+    detector: DetectorSettings | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Time one camera frame (render + detect + poses, or project + noise + poses).
+
+    Scene: ``n_markers`` tags of side ``size`` in a grid on the ground, the body flying a small
+    circle 1.2 m above them with a few degrees of tilt, every marker in view.
+
+    Returns:
+        ``{"median", "p99", "min"}`` of the frame time in microseconds, the medians of the
+        stages (``render_us``, ``detect_us``, ``pose_us``), the median number of markers
+        observed and the worst position (m) and orientation (deg) errors against the truth.
+    """
+    from .markers import rpy_deg_to_matrix
+
+    params = to_core_params(params if params is not None else default_camera_params())
+    cols = max(1, math.ceil(math.sqrt(2 * n_markers)))
+    markers = []
+    for i in range(n_markers):
+        r, c = divmod(i, cols)
+        pos = (
+            0.35 * (r - 0.5 * (math.ceil(n_markers / cols) - 1)),
+            0.35 * (c - 0.5 * (cols - 1)),
+            0,
+        )
+        markers.append(MarkerSpec(i, pos, (0.0, 0.0, 17.0 * i)))
+    rng = np.random.default_rng(seed)
+    if mode == "rendered":
+        import mujoco
+
+        model = mujoco.MjModel.from_xml_string(mocap_scene_xml(params, markers, size))
+        data = mujoco.MjData(model)
+        cam: Camera = RenderedCamera(model, data, params, size, detector=detector)
+    elif mode == "geometric":
+        model = data = None
+        cam = GeometricCamera(params, markers, size, rng)
+    else:
+        raise ValueError(f"mode must be 'rendered' or 'geometric', got {mode!r}")
+    totals, stages, seen = [], [], []
+    worst_p = worst_r = 0.0
+    for k in range(warmup + frames):
+        a = 2.0 * math.pi * k / 120.0
+        p_WB = np.array([0.08 * math.cos(a), 0.08 * math.sin(a), 1.2])
+        q_WB = matrix_to_quat(rpy_deg_to_matrix([4.0 * math.sin(a), 3.0 * math.cos(a), 10.0 * a]))
+        if model is not None:
+            data.mocap_pos[0], data.mocap_quat[0] = p_WB, q_WB
+            mujoco.mj_forward(model, data)
+        t0 = time.perf_counter()
+        obs = cam.observe(k / 60.0, p_WB, q_WB)
+        dt = time.perf_counter() - t0
+        if k < warmup:
+            continue
+        totals.append(dt * 1e6)
+        st = cam.stats
+        stages.append((st.render_ms * 1e3, st.detect_ms * 1e3, st.pose_ms * 1e3))
+        seen.append(len(obs))
+        by_id = {m.id: m for m in markers}
+        for o in obs:
+            e = pose_error(o, *marker_in_body(by_id[o.id], p_WB, q_WB))
+            worst_p = max(worst_p, float(np.linalg.norm(e[:3])))
+            worst_r = max(worst_r, math.degrees(float(np.linalg.norm(e[3:]))))
+    if isinstance(cam, RenderedCamera):
+        cam.close()
+    t = np.asarray(totals)
+    s = np.median(np.asarray(stages), axis=0)
+    return {
+        "median": float(np.median(t)),
+        "p99": float(np.percentile(t, 99)),
+        "min": float(t.min()),
+        "render_us": float(s[0]),
+        "detect_us": float(s[1]),
+        "pose_us": float(s[2]),
+        "markers_in_scene": n_markers,
+        "markers_observed_median": float(np.median(seen)),
+        "worst_position_error_m": worst_p,
+        "worst_orientation_error_deg": worst_r,
+        "resolution": [int(params.width), int(params.height)],
+    }
 
 
 def rotation_error_deg(q_a: np.ndarray, q_b: np.ndarray) -> float:

@@ -11,6 +11,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <cstdint>
 
 #include "pcnmpc/platform.hpp"
 
@@ -57,6 +58,18 @@ struct MarkerMeasurement {
   Matrix6d cov_C = Matrix6d::Zero();                   // the same in the camera frame
   double min_eigenvalue_information = 0.0;             // smallest eigenvalue of J^T J / sigma^2
 };
+
+using GrayImage = Eigen::Matrix<std::uint8_t, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using Corners42 = Eigen::Matrix<double, 4, 2, Eigen::RowMajor>;
+
+// Sub-pixel refinement of a tag's black-square corners (AprilTag order, pixel convention above):
+// along each edge, away from the corners, the profile across the edge is sampled bilinearly within
+// the black and white rings; the edge point is the centroid of the profile's black-to-white
+// gradient; a line is fitted to the points (total least squares) and neighbouring lines are
+// intersected. A corner that would move by more than max_shift_px keeps its value. Returns the
+// number of corners moved (0 when the tag is too small, about < 8 px per side).
+int refine_tag_corners(const Eigen::Ref<const GrayImage>& image, Corners42& corners,
+                       double max_shift_px = 1.5);
 
 // Immutable camera model: intrinsics and extrinsics (p_BC, R_BC) of a platform's camera. All
 // methods are allocation-free and thread-safe.
