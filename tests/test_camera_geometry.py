@@ -195,9 +195,34 @@ def test_bad_params_rejected() -> None:
     with pytest.raises(camera.ConfigError, match="camera.fov_h"):
         camera.intrinsics(q)
     with pytest.raises(camera.ConfigError, match="camera.width"):
-        camera.to_core_params({"fov_h": 1.0, "width": 0, "height": 480, "pixel_noise": 1.0})
+        camera.to_core_params(
+            {
+                "fov_h": 1.0,
+                "width": 0,
+                "height": 480,
+                "pixel_noise": 1.0,
+                "p_BC": [0, 0, 0],
+                "R_BC": np.eye(3),
+            }
+        )
     with pytest.raises(camera.ConfigError, match="camera.pixel_noise"):
-        camera.to_core_params({"fov_h": 1.0, "width": 64, "height": 48})
+        camera.to_core_params(
+            {"fov_h": 1.0, "width": 64, "height": 48, "p_BC": [0, 0, 0], "R_BC": np.eye(3)}
+        )
+    with pytest.raises(camera.ConfigError, match="camera.p_BC: missing"):
+        camera.to_core_params({"fov_h": 1.0, "width": 64, "height": 48, "pixel_noise": 1.0})
+
+
+def test_platform_config_camera_accepted(quadrotor) -> None:
+    """pcnmpc.config's CameraConfig (position, resolution) converts field by field."""
+    cfg = quadrotor.camera
+    p = camera.to_core_params(cfg)
+    np.testing.assert_array_equal(p.p_BC, cfg.position)
+    np.testing.assert_array_equal(p.R_BC, cfg.R_BC)
+    assert (p.width, p.height, p.fov_h) == (cfg.width, cfg.height, cfg.fov_h)
+    assert p.pixel_noise == cfg.pixel_noise and p.rate == cfg.rate
+    assert camera.intrinsics(cfg).f == pytest.approx(cfg.focal_px)
+    assert camera.fovy_deg(cfg) == pytest.approx(cfg.fovy_deg)
 
 
 def square_image(corners: np.ndarray, size: int, inner: float = 0.75, ss: int = 8) -> np.ndarray:

@@ -65,7 +65,7 @@ def compile_scene(specs: list[MarkerSpec], size: float, **kw: object) -> mujoco.
 
 def test_fragments_compile_with_face_at_marker_origin() -> None:
     specs = [MarkerSpec(3, (0.5, -0.2, 0.0)), MarkerSpec(250, (2.0, 1.0, 1.5), (0.0, -90.0, 30.0))]
-    model = compile_scene(specs, 0.16, thickness=0.004)
+    model = compile_scene(specs, 0.16, thickness=0.004, lift=0.0)
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     for spec in specs:
@@ -80,6 +80,9 @@ def test_fragments_compile_with_face_at_marker_origin() -> None:
         t = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_TEXTURE, f"tag_{spec.id}")
         mat = model.geom_matid[g]
         assert model.mat_texid[mat].max() == t
+    lifted = compile_scene(specs[:1], 0.16, thickness=0.004, lift=0.001)
+    g = mujoco.mj_name2id(lifted, mujoco.mjtObj.mjOBJ_GEOM, "marker_3")
+    np.testing.assert_allclose(lifted.geom_pos[g], [0.5, -0.2, 0.001 - 0.002])
 
 
 def test_apply_textures_writes_tag_pixels() -> None:

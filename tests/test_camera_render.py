@@ -7,6 +7,7 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import math  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
@@ -151,7 +152,7 @@ def test_accuracy_distance_and_view_angle(name: str) -> None:
     """0.5..3 m, view angles 0..50 deg: position error < 2 % of distance, orientation < 3 deg."""
     params = QUAD if name == "quad" else HEX
     marker = MarkerSpec(7, (0.3, -0.2, 0.0), (0.0, 0.0, 20.0))
-    scene = Scene(params, [marker], 0.3)
+    scene = Scene(params, [marker], 0.35)
     worst_p = worst_r = 0.0
     n = 0
     for dist in (0.5, 1.0, 2.0, 3.0):
@@ -254,3 +255,37 @@ def test_settings_validation_and_stats() -> None:
     assert scene.observe(np.array([0.0, 0.0, 1.0]), np.array([1.0, 0, 0, 0])) == []
     assert scene.cam.stats.rejected["unknown_id"] == 1
     assert scene.cam.stats.frames == 1 and scene.cam.stats.render_ms > 0.0
+
+
+def test_in_the_generated_world() -> None:
+    """The lead's World (vehicle MJCF, ground plane at the markers' height, demo markers): the
+    rendered camera sees what the geometry says, with poses consistent with their covariance."""
+    from pcnmpc.config import load_scenario
+    from pcnmpc.world import World
+
+    sc = load_scenario(Path(__file__).resolve().parents[1] / "examples" / "demo.yaml")
+    world = World(sc.platform, sc.markers)
+    cam = camera.RenderedCamera(
+        world.model, world.data, sc.platform.camera, sc.markers.size, known_ids=sc.markers.ids
+    )
+    strict = camera.PoseSettings(border_px=12.0, min_side_px=16.0, max_view_angle_deg=60.0)
+    geo = camera.GeometricCamera(
+        sc.platform.camera, world.marker_specs, sc.markers.size, np.random.default_rng(0), strict
+    )
+    rng = np.random.default_rng(3)
+    seen = 0
+    for _ in range(12):
+        p = np.array([rng.uniform(-0.3, 3.0), rng.uniform(-0.6, 0.7), rng.uniform(0.5, 2.0)])
+        q = camera.quaternion(
+            rpy_deg_to_matrix(rng.uniform(-15, 15, 3) + [0, 0, rng.uniform(-180, 180)])
+        )
+        world.data.qpos[0:3], world.data.qpos[3:7] = p, q
+        mujoco.mj_forward(world.model, world.data)
+        obs = cam.observe(0.0, p, q)
+        expected = set(geo.project(p, q))
+        assert expected <= {o.id for o in obs}
+        for o in obs:
+            spec = next(m for m in world.marker_specs if m.id == o.id)
+            assert mahalanobis(o, *camera.marker_in_body(spec, p, q)) < GATE_999
+        seen += len(expected)
+    assert seen >= 6

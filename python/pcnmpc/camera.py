@@ -129,21 +129,29 @@ _PARAM_FIELDS = ("p_BC", "R_BC", "fov_h", "width", "height", "pixel_noise", "rat
 def to_core_params(params: Any, source: str | None = None) -> _core.CameraParams:
     """A validated ``_core.CameraParams`` from a CameraParams or an object/mapping with its fields.
 
+    Accepts ``pcnmpc.config.CameraConfig`` (``position`` for ``p_BC``, ``resolution``) too.
+
     Raises:
         ConfigError: a field is missing or meaningless (``camera.fov_h: must be in (0, pi)``).
     """
     if isinstance(params, _core.CameraParams):
         values = {k: getattr(params, k) for k in _PARAM_FIELDS}
     else:
+
+        def get(name: str) -> Any:
+            if isinstance(params, Mapping):
+                return params.get(name)
+            return getattr(params, name, None)
+
         values = {}
         for k in _PARAM_FIELDS:
-            v = params.get(k) if isinstance(params, Mapping) else getattr(params, k, None)
+            v = get(k)
+            if v is None and k == "p_BC":
+                v = get("position")  # pcnmpc.config.CameraConfig's name
+            if v is None and k in ("width", "height") and get("resolution") is not None:
+                v = get("resolution")[0 if k == "width" else 1]
             if v is None and k == "rate":
                 v = 60.0
-            if v is None and k == "p_BC":
-                v = np.zeros(3)
-            if v is None and k == "R_BC":
-                v = np.eye(3)
             if v is None:
                 raise ConfigError(source, f"camera.{k}", "missing")
             values[k] = v
@@ -374,6 +382,8 @@ class CameraStats:
     pose_ms: float = 0.0
     total_ms: float = 0.0
 
+
+NEAR_CLIP_M = 0.02  # near clipping distance the rendered camera enforces, m
 
 Prediction = Mapping[int, tuple[np.ndarray, np.ndarray]]
 """Predicted marker poses in the body frame, ``{id: (p_BM (3,), q_BM [w, x, y, z])}``."""
@@ -714,8 +724,11 @@ class RenderedCamera:
     On construction it writes the tag textures (:func:`pcnmpc.markers.apply_textures`), turns
     shadows and anti-aliasing off and enlarges the off-screen buffer if needed
     (``model.vis.quality.shadowsize = offsamples = 0``, ``model.vis.global_.offwidth/offheight``:
-    the world MJCF should say so itself, see :func:`pcnmpc.markers.visual_xml`), checks the MuJoCo
-    camera against the platform camera (:func:`check_mujoco_camera`) and creates the renderer.
+    the world MJCF should say so itself, see :func:`pcnmpc.markers.visual_xml`), brings the near
+    clipping plane to at most ``NEAR_CLIP_M`` (``vis.map.znear`` is relative to ``stat.extent``,
+    0.2 m in a 20 m world), checks the MuJoCo camera against the platform camera
+    (:func:`check_mujoco_camera`) and creates the renderer. Shadows, reflections, skybox, fog and
+    haze are switched off in the scene flags; sites are hidden.
 
     Args:
         model, data: the compiled MjModel (textures declared by
@@ -761,6 +774,9 @@ class RenderedCamera:
         model.vis.quality.offsamples = 0
         model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), self.width)
         model.vis.global_.offheight = max(int(model.vis.global_.offheight), self.height)
+        extent = float(model.stat.extent)
+        if float(model.vis.map.znear) * extent > NEAR_CLIP_M:
+            model.vis.map.znear = NEAR_CLIP_M / extent  # do not clip a marker 0.2 m away
         self._renderer = mujoco.Renderer(model, self.height, self.width)
         flags = self._renderer.scene.flags
         for flag in ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX", "mjRND_FOG", "mjRND_HAZE"):

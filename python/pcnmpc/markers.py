@@ -6,8 +6,9 @@ and after compilation :func:`apply_textures` writes the tag pixels into ``model.
 any renderer is created: the renderer uploads textures when it is built).
 
 Geometry: a box of half sizes ``(S/2, S/2, thickness/2)``, ``S`` the full tag side (10/8 of the
-black square), whose +z face is the printed face and lies exactly in the marker frame's xy plane
-(the box extends behind it). Markers are visual only (``contype = conaffinity = 0``). Tested with
+black square), whose +z face is the printed face, parallel to the marker frame's xy plane and
+``lift`` (1 mm) in front of it so that it never z-fights with the ground it lies on (the box
+extends behind it). Markers are visual only (``contype = conaffinity = 0``). Tested with
 MuJoCo 4.0.x: texel row 0 maps to the face's +y edge and column 0 to its -x edge, so the image of
 :func:`pcnmpc.tags.tag_image` appears upright with the marker frame's x right and y up.
 """
@@ -146,6 +147,7 @@ def mjcf_fragments(
     pixels_per_cell: int = 16,
     thickness: float = 0.002,
     emission: float = 0.3,
+    lift: float = 0.001,
 ) -> tuple[str, str]:
     """MJCF for a marker scene: ``(asset_xml, worldbody_xml)`` to splice into a model.
 
@@ -155,6 +157,9 @@ def mjcf_fragments(
         pixels_per_cell: texels per tag cell; 16 keeps edges sharp down to ~0.3 m at 640 px.
         thickness: box thickness behind the printed face, m (> 0).
         emission: material emission in [0, 1]; keeps tags readable under weak lighting.
+        lift: the printed face stands this far (m, >= 0) in front of the marker's nominal plane,
+            so that a tag lying on the ground or on a wall never z-fights with it (like paper
+            lying on the floor). Rendered poses are then off by ``lift`` along the normal.
 
     Returns:
         ``asset_xml`` (textures and materials) and ``worldbody_xml`` (one visual-only box per
@@ -167,6 +172,8 @@ def mjcf_fragments(
         raise ValueError(f"marker thickness must be positive, got {thickness}")
     if int(pixels_per_cell) < 1:
         raise ValueError(f"pixels_per_cell must be >= 1, got {pixels_per_cell}")
+    if not (math.isfinite(lift) and 0.0 <= lift < 0.1):
+        raise ValueError(f"marker lift must be in [0, 0.1) m, got {lift}")
     if not 0.0 <= emission <= 1.0:
         raise ValueError(f"emission must be in [0, 1], got {emission}")
     n = tags.CELLS * int(pixels_per_cell)
@@ -183,7 +190,7 @@ def mjcf_fragments(
             f'shininess="0" reflectance="0" emission="{emission:.9g}"/>'
         )
         R = m.R_WM
-        centre = m.p_WM - 0.5 * thickness * R[:, 2]  # printed face in the marker's xy plane
+        centre = m.p_WM + (lift - 0.5 * thickness) * R[:, 2]  # printed face lift in front
         bodies.append(
             f'<geom name="{GEOM_PREFIX}{m.id}" type="box" '
             f'size="{_fmt((half, half, 0.5 * thickness))}" '
