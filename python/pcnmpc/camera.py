@@ -757,7 +757,13 @@ class RenderedCamera:
         check_mount: bool = True,
         geomgroup: Sequence[int] | None = None,
     ) -> None:
-        select_gl_backend()
+        backend = select_gl_backend()
+        if not backend and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise RuntimeError(
+                "no OpenGL backend for off-screen rendering: MuJoCo was imported before MUJOCO_GL "
+                "was set; export MUJOCO_GL=egl (or call pcnmpc.camera.select_gl_backend() before "
+                "importing mujoco)"
+            )
         import mujoco
 
         self.estimator = PoseEstimator(params, size, settings)
