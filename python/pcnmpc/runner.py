@@ -102,7 +102,8 @@ class ClosedLoop:
         from .reference import WaypointTrajectory
 
         self.reference = WaypointTrajectory.from_waypoints(sc.waypoints)
-        self.controller = Controller(plat, sc.controller)
+        # The controller knows as many markers as the filter can hold.
+        self.controller = Controller(plat, sc.controller, max_markers=sc.estimator_settings.max_markers)
         self.controller.set_reference_function(self.reference)
         self.ctrl_every = max(1, round(1.0 / (sc.controller.rate * self.dt)))
         self.cam_period = 1.0 / plat.camera.rate
@@ -251,6 +252,11 @@ class ClosedLoop:
             self.on_control(self, t)
         x_est, ids, pos, weights, traces = self._estimate()
         ctl = self.controller
+        cap = self.scenario.estimator_settings.max_markers
+        if len(ids) > cap:  # ground truth knows every marker seen: keep the best-weighted ones
+            keep = np.sort(np.argsort(-weights, kind="stable")[:cap])
+            ids, pos, weights = ids[keep], pos[keep], weights[keep]
+            traces = None if traces is None else traces[keep]
         if traces is not None:
             ctl.set_markers(pos, traces=traces)
         else:
