@@ -1,0 +1,198 @@
+// Real-time-iteration N-MPC of paper eq. 19 at motor level, with the perception terms of Sec. IV.
+//
+// One Gauss-Newton SQP step per control cycle, split in prepare() (shift the previous plan,
+// linearise, build the OCP-QP except the x0 terms) and feedback(x0) (embed x0, solve the QP, update
+// the plan, return the command). The QP is written in the tangent space of the state manifold:
+//   dx = [dp (3), dtheta (3, local: q = q_bar (x) Exp(dtheta)), dv (3), dw (3), dgamma (np)],
+// so it has 12 + np states per node; the nodes keep unit quaternions (exact retraction).
+// x0 is eliminated (nx[0] = 0): its deviation from the linearisation point enters b_0 in feedback.
+//
+// Objective (eq. 19a), summed over the nodes k = 0..N (the state terms of node 0 are constant):
+//   |p - p_r|^2_Wp + |v - v_r|^2_Wv + |Log(q_r^-1 q)|^2_Wq + |w - w_r|^2_Ww + wg |gamma - gamma_r|^2
+//   + wu |u - u_r|^2 + w sum_i lambda_i (1 - cos beta_i)
+// plus, per node k >= 1, the soft visible-count row n_min <= sum_i xi_i <= n_max (eq. 19h) with
+// the penalty slack_l1 s + 0.5 slack_l2 s^2. Hard: thrust bounds on nodes k >= 1 (eq. 19f), rate
+// bounds on every input (eq. 19g).
+//
+// Command: the thrust command is gamma_0 + u_0 dt_command, clipped to the thrust bounds. Since
+// gamma is piecewise linear in the plan (gamma' = u, u piecewise constant over a shooting interval
+// longer than the control period), this is exactly the planned thrust at the next controller tick.
+#pragma once
+
+#include <Eigen/Core>
+#include <limits>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "pcnmpc/ocp_qp.hpp"
+#include "pcnmpc/perception.hpp"
+#include "pcnmpc/platform.hpp"
+
+namespace pcnmpc {
+
+struct RtiWeights {
+  Vector3d position = Vector3d::Constant(10.0);
+  Vector3d velocity = Vector3d::Constant(1.0);
+  Vector3d orientation = Vector3d::Constant(1.0);
+  Vector3d angular_velocity = Vector3d::Constant(0.1);
+  double thrust = 0.01;
+  double input = 0.001;
+  double vision = 5.0;  // w of eq. 19a
+};
+
+// N, T and max_markers are read at construction; everything else may change between two steps.
+struct RtiSettings {
+  int N = 25;             // shooting intervals
+  double T = 2.0;         // horizon, s
+  int max_markers = 16;   // marker capacity
+  double dt_command = 0.01;  // controller period, s: the command is the plan at t + dt_command
+  bool perception = true;    // false: the same controller without the perception terms
+  double n_min = 2.0;        // visible-count bounds (eq. 14a); n_max = +inf: no upper bound
+  double n_max = std::numeric_limits<double>::infinity();
+  double mu = 1.0;           // lambda_i = exp(-mu tr(P_i)) when traces are given (eq. 17)
+  VisibilitySettings visibility;
+  double slack_l1 = 1000.0;  // exact (L1) penalty of the visible-count slack
+  double slack_l2 = 1.0;     // small quadratic penalty of the same slack
+  RtiWeights weights;
+  QpSettings qp = default_qp_settings();
+
+  // RTI needs no more accuracy than the linearisation offers.
+  static QpSettings default_qp_settings() {
+    QpSettings q;
+    q.max_iter = 50;
+    q.tol_stat = q.tol_eq = q.tol_ineq = q.tol_comp = 1e-6;
+    return q;
+  }
+};
+
+enum class RtiStatus {
+  Success,       // QP solved, plan updated
+  QpFailure,     // QP status not Solved: previous (shifted) plan kept
+  NonFinite,     // NaN/inf in the QP data or solution: previous plan kept
+  InvalidInput,  // bad x0 or settings, or feedback without prepare: previous plan kept
+};
+
+const char* to_string(RtiStatus s);
+
+struct RtiStats {
+  RtiStatus status = RtiStatus::Success;
+  QpStatus qp_status = QpStatus::Solved;
+  int qp_iterations = 0;
+  double prepare_us = 0.0, feedback_us = 0.0;
+  double res_stat = 0.0, res_eq = 0.0, res_ineq = 0.0, res_comp = 0.0;  // QP KKT residuals
+  double defect_max = 0.0;  // largest multiple-shooting gap at the linearisation point
+  double slack_max = 0.0;   // largest visible-count slack of the QP solution
+  double visible_now = 0.0;            // smooth visible count at x0
+  double visible_predicted_min = 0.0;  // min over nodes 1..N of the (linearised) predicted count
+  bool fallback = false;               // the command came from the previous plan or hover
+  int consecutive_failures = 0;
+  const char* message = "";            // why, when status != Success (static string)
+};
+
+// Per-node references (column k for node k); filled with hover at the origin by default.
+struct RtiReference {
+  Eigen::Matrix3Xd position, velocity, angular_velocity;  // 3 x (N+1)
+  Eigen::Matrix4Xd orientation;                           // 4 x (N+1), [w x y z]
+  MatrixXd thrust;                                        // np x (N+1), default hover thrusts
+  MatrixXd input;                                         // np x N, default 0
+};
+
+struct RtiSolution {
+  MatrixXd x;  // (13 + np) x (N+1): predicted states, node 0 = the last x0
+  MatrixXd u;  // np x N: planned thrust rates
+  VectorXd u0;              // first input (rate), within the rate bounds
+  VectorXd thrust_command;  // within the thrust bounds, always finite
+  VectorXd visible;         // N+1: smooth visible count at the linearisation nodes
+};
+
+class RtiController {
+ public:
+  RtiController(const Platform& model, const RtiSettings& settings = {});
+
+  // Tunables (weights, bounds, nu, ...) may be written between two steps. N, T, max_markers must
+  // not change (prepare() reports InvalidInput if they do).
+  RtiSettings& settings() { return settings_; }
+  const RtiSettings& settings() const { return settings_; }
+  RtiReference& reference() { return ref_; }
+  const RtiReference& reference() const { return ref_; }
+  MarkerSet& markers() { return markers_; }
+  const MarkerSet& markers() const { return markers_; }
+  const CameraGeometry& camera() const { return cam_; }
+
+  int N() const { return N_; }
+  double dt() const { return dt_; }  // shooting interval T / N
+  Index nx() const { return nx_; }   // 13 + np
+  Index ndx() const { return ndx_; } // 12 + np
+  Index nu() const { return nu_; }
+
+  // Drop the plan: the next prepare() starts from x0 held still at hover thrusts.
+  void reset();
+  // Start the plan from x0 held still (thrusts from x0); used by reset-on-first-call too.
+  void initialize(const Eigen::Ref<const VectorXd>& x0);
+
+  // Shift the previous plan by dt_shift seconds (0: re-linearise in place, i.e. one more SQP
+  // iteration), linearise, build the QP except the x0 terms.
+  void prepare(double dt_shift);
+  // Embed the measured state (13 + np), solve, update the plan. Returns the thrust command.
+  const VectorXd& feedback(const Eigen::Ref<const VectorXd>& x0);
+
+  const RtiSolution& solution() const { return sol_; }
+  const RtiStats& stats() const { return stats_; }
+  const OcpQp& qp() const;  // the QP of the last prepare()/feedback() (for tests)
+
+  // Tangent-space helpers (exposed for tests): x (+) dx and y (-) x.
+  void retract(const Eigen::Ref<const VectorXd>& x, const Eigen::Ref<const VectorXd>& dx,
+               Eigen::Ref<VectorXd> out) const;
+  void difference(const Eigen::Ref<const VectorXd>& y, const Eigen::Ref<const VectorXd>& x,
+                  Eigen::Ref<VectorXd> out) const;
+  // Linearised tangent dynamics at (x, u): dx_next = A dx + B du, where x_next_bar is the node
+  // the result is expressed at: rk4(x (+) dx, u + du) (-) x_next_bar ~ b + A dx + B du.
+  void linearize_dynamics(const Eigen::Ref<const VectorXd>& x, const Eigen::Ref<const VectorXd>& u,
+                          const Eigen::Ref<const VectorXd>& x_next_bar, Eigen::Ref<VectorXd> b,
+                          Eigen::Ref<MatrixXd> A, Eigen::Ref<MatrixXd> B);
+
+ private:
+  bool settings_valid(std::string* why) const;
+  void shift(double dt_shift);
+  void build_stage_cost(int k);
+  bool qp_data_finite() const;
+  void fallback_command(const Eigen::Ref<const VectorXd>& gamma0);
+  void finish_command(const Eigen::Ref<const VectorXd>& gamma0,
+                      const Eigen::Ref<const VectorXd>& u0);
+
+  Platform model_;
+  PlatformData data_;
+  RtiSettings settings_;
+  CameraGeometry cam_;
+  MarkerSet markers_;
+  RtiReference ref_;
+  int N_;
+  double T_, dt_;
+  Index np_, nx_, ndx_, nu_;
+  VectorXd hover_;
+
+  // QPs with (perception) and without (baseline) the visible-count rows: same sizes otherwise.
+  OcpQpDims dims_on_, dims_off_;
+  std::unique_ptr<OcpQp> qp_on_, qp_off_;
+  std::unique_ptr<OcpQpSolution> qsol_on_, qsol_off_;
+  std::unique_ptr<OcpQpSolver> solver_on_, solver_off_;
+  bool use_on_ = true;  // which QP the last prepare() built
+
+  // The plan (linearisation point) lives in sol_.x / sol_.u.
+  bool have_plan_ = false, prepared_ = false, prep_ok_ = false;
+  VectorXd last_x0_;  // last finite measured state (normalised quaternion)
+  bool have_last_x0_ = false;
+  MatrixXd A0_full_;  // ndx x ndx: the stage-0 state Jacobian eliminated from the QP
+  VectorXd b0_prep_;  // stage-0 defect before the x0 term
+  VectorXd nbar_;     // N+1 visible counts at the nodes
+  std::vector<RowVector6d> Jn_;  // their pose Jacobians
+
+  // Workspaces.
+  VectorXd xnext_, xtmp_, dx0_, dtmp_, utmp_, gamma0_;
+  MatrixXd Fx_, Fu_, FxE_;
+  RtiSolution sol_;
+  RtiStats stats_;
+};
+
+}  // namespace pcnmpc

@@ -1,0 +1,195 @@
+#include "pcnmpc/perception.hpp"
+
+#include <cmath>
+#include <stdexcept>
+
+#include "pcnmpc/so3.hpp"
+
+namespace pcnmpc {
+
+namespace {
+// |c| is floored at this length (m) in the bearing: a marker at the optical centre has no bearing.
+constexpr double kBearingFloor = 1e-3;
+}  // namespace
+
+CameraGeometry::CameraGeometry(const CameraParams& cam)
+    : H(cam.tan_half_h()), V(cam.tan_half_v()), R_BC(cam.R_BC), p_BC(cam.p_BC) {}
+
+double sigmoid(double x) {
+  if (x >= 0.0) return 1.0 / (1.0 + std::exp(-x));
+  const double e = std::exp(x);
+  return e / (1.0 + e);
+}
+
+namespace {
+
+// Visibility and its gradient w.r.t. c, without the facing factor.
+double visibility_core(const CameraGeometry& cam, const VisibilitySettings& s, const Vector3d& c,
+                       RowVector3d* J) {
+  // Smooth floor of the depth: czf ~ cz for cz >> f, ~ f^2 / (4 |cz|) > 0 behind the camera, so the
+  // ratios stay finite and large (their sigmoids vanish) instead of flipping sign at cz = 0.
+  const double f = s.depth_floor;
+  const double dz = c.z() - f;
+  const double root = std::sqrt(dz * dz + f * f);
+  const double czf = 0.5 * (c.z() + f + root);
+  const double dczf = 0.5 * (1.0 + dz / root);
+  const double a = c.x() / czf, b = c.y() / czf;
+  const double eps2 = s.abs_eps * s.abs_eps;
+  const double abs_a = std::sqrt(a * a + eps2), abs_b = std::sqrt(b * b + eps2);
+  const double s1 = sigmoid(s.nu * (cam.H - abs_a));
+  const double s2 = sigmoid(s.nu * (cam.V - abs_b));
+  const double s3 = sigmoid(s.nu_z * (c.z() - s.z_min));
+  const double xi = s1 * s2 * s3;
+  if (J) {
+    // d xi / d |a| = -nu s1 (1 - s1) s2 s3, and so on: products, never a division by a sigmoid.
+    const double g_a = -s.nu * s1 * (1.0 - s1) * s2 * s3 * (a / abs_a);  // d xi / d a
+    const double g_b = -s.nu * s2 * (1.0 - s2) * s1 * s3 * (b / abs_b);  // d xi / d b
+    const double g_z = s.nu_z * s3 * (1.0 - s3) * s1 * s2;
+    (*J)(0) = g_a / czf;
+    (*J)(1) = g_b / czf;
+    (*J)(2) = -(g_a * a + g_b * b) / czf * dczf + g_z;
+  }
+  return xi;
+}
+
+}  // namespace
+
+double visibility(const CameraGeometry& cam, const VisibilitySettings& s, const Vector3d& c,
+                  RowVector3d* J_xi_c) {
+  return visibility_core(cam, s, c, J_xi_c);
+}
+
+double visibility(const CameraGeometry& cam, const VisibilitySettings& s, const Vector3d& c,
+                  const Vector3d& n_c, RowVector3d* J_xi_c, RowVector3d* J_xi_n) {
+  RowVector3d J0;
+  const double xi0 = visibility_core(cam, s, c, J_xi_c ? &J0 : nullptr);
+  const double rho = std::sqrt(c.squaredNorm() + kBearingFloor * kBearingFloor);
+  const Vector3d bvec = c / rho;
+  const double cos_phi = -n_c.dot(bvec);  // the camera lies along -c from the marker
+  const double s4 = sigmoid(s.nu_facing * (cos_phi - s.cos_facing));
+  if (J_xi_c || J_xi_n) {
+    const double g = xi0 * s.nu_facing * s4 * (1.0 - s4);  // d xi / d cos_phi
+    if (J_xi_c) {
+      // d b / d c = (I - c c^T / rho^2) / rho
+      const RowVector3d dcos_dc = -(n_c.transpose() - n_c.dot(bvec) * bvec.transpose()) / rho;
+      *J_xi_c = s4 * J0 + g * dcos_dc;
+    }
+    if (J_xi_n) *J_xi_n = -g * bvec.transpose();
+  }
+  return xi0 * s4;
+}
+
+Vector3d camera_point(const CameraGeometry& cam, const Matrix3d& R_WB, const Vector3d& p_WB,
+                      const Vector3d& p_m, Matrix36d* J_c_pose) {
+  const Vector3d y = R_WB.transpose() * (p_m - p_WB);
+  if (J_c_pose) {
+    // R -> R Exp(dtheta): R^T d -> R^T d + [R^T d]x dtheta.
+    J_c_pose->leftCols<3>().noalias() = -cam.R_BC.transpose() * R_WB.transpose();
+    J_c_pose->rightCols<3>().noalias() = cam.R_BC.transpose() * so3::skew(y);
+  }
+  return cam.R_BC.transpose() * (y - cam.p_BC);
+}
+
+Vector3d bearing_residual(const Vector3d& c, double weight, Matrix3d* J_r_c) {
+  const double k = std::sqrt(0.5 * std::max(weight, 0.0));
+  const double rho = std::sqrt(c.squaredNorm() + kBearingFloor * kBearingFloor);
+  const Vector3d b = c / rho;
+  if (J_r_c) *J_r_c = (k / rho) * (Matrix3d::Identity() - b * b.transpose());
+  return k * (b - Vector3d::UnitZ());
+}
+
+MarkerSet::MarkerSet(int capacity) {
+  if (capacity < 0) throw std::invalid_argument("MarkerSet: negative capacity");
+  positions_.setZero(3, capacity);
+  normals_.setZero(3, capacity);
+  lambdas_.setOnes(capacity);
+  has_normal_.setZero(capacity);
+}
+
+void MarkerSet::set(const Eigen::Ref<const Eigen::Matrix3Xd>& positions,
+                    const Eigen::Ref<const VectorXd>& lambdas,
+                    const Eigen::Ref<const Eigen::Matrix3Xd>& normals) {
+  const Index m = positions.cols();
+  if (m > capacity())
+    throw std::invalid_argument("MarkerSet: " + std::to_string(m) + " markers exceed the capacity " +
+                                std::to_string(capacity()));
+  if (lambdas.size() != 0 && lambdas.size() != m)
+    throw std::invalid_argument("MarkerSet: lambdas and positions differ in length");
+  if (normals.cols() != 0 && normals.cols() != m)
+    throw std::invalid_argument("MarkerSet: normals and positions differ in length");
+  for (Index i = 0; i < m; ++i) {
+    positions_.col(i) = positions.col(i);
+    lambdas_[i] = lambdas.size() ? lambdas[i] : 1.0;
+    const double nn = normals.cols() ? normals.col(i).norm() : 0.0;
+    has_normal_[i] = nn > 0.0 ? 1 : 0;
+    normals_.col(i) = nn > 0.0 ? Vector3d(normals.col(i) / nn) : Vector3d::Zero();
+  }
+  size_ = static_cast<int>(m);
+}
+
+void MarkerSet::set_lambdas_from_traces(const Eigen::Ref<const VectorXd>& traces, double mu) {
+  if (traces.size() != size_)
+    throw std::invalid_argument("MarkerSet: traces and markers differ in length");
+  for (int i = 0; i < size_; ++i) lambdas_[i] = std::exp(-mu * std::max(traces[i], 0.0));
+}
+
+double visible_count(const CameraGeometry& cam, const VisibilitySettings& s, const MarkerSet& markers,
+                     const Matrix3d& R_WB, const Vector3d& p_WB, RowVector6d* J_n_pose) {
+  double n = 0.0;
+  if (J_n_pose) J_n_pose->setZero();
+  Matrix36d Jc;
+  RowVector3d Jxc, Jxn;
+  for (int i = 0; i < markers.size(); ++i) {
+    const Vector3d c =
+        camera_point(cam, R_WB, p_WB, markers.positions().col(i), J_n_pose ? &Jc : nullptr);
+    if (!markers.has_normal(i)) {
+      n += visibility(cam, s, c, J_n_pose ? &Jxc : nullptr);
+      if (J_n_pose) J_n_pose->noalias() += Jxc * Jc;
+      continue;
+    }
+    const Vector3d nb = R_WB.transpose() * markers.normals().col(i);
+    const Vector3d n_c = cam.R_BC.transpose() * nb;
+    n += visibility(cam, s, c, n_c, J_n_pose ? &Jxc : nullptr, J_n_pose ? &Jxn : nullptr);
+    if (J_n_pose) {
+      J_n_pose->noalias() += Jxc * Jc;
+      J_n_pose->rightCols<3>().noalias() += Jxn * (cam.R_BC.transpose() * so3::skew(nb));
+    }
+  }
+  return n;
+}
+
+void bearing_residuals(const CameraGeometry& cam, const MarkerSet& markers, double w,
+                       const Matrix3d& R_WB, const Vector3d& p_WB, Eigen::Ref<VectorXd> r,
+                       Eigen::Ref<MatrixXd> J_r_pose) {
+  if (r.size() != 3 * markers.size() || J_r_pose.rows() != 3 * markers.size() ||
+      J_r_pose.cols() != 6)
+    throw std::invalid_argument("bearing_residuals: output sizes do not match the markers");
+  Matrix36d Jc;
+  Matrix3d Jrc;
+  for (int i = 0; i < markers.size(); ++i) {
+    const Vector3d c = camera_point(cam, R_WB, p_WB, markers.positions().col(i), &Jc);
+    r.segment<3>(3 * i) = bearing_residual(c, w * markers.lambdas()[i], &Jrc);
+    J_r_pose.middleRows<3>(3 * i).noalias() = Jrc * Jc;
+  }
+}
+
+double accumulate_bearing_cost(const CameraGeometry& cam, const MarkerSet& markers, double w,
+                               const Matrix3d& R_WB, const Vector3d& p_WB, Matrix6d& H,
+                               Vector6d& g) {
+  double cost = 0.0;
+  Matrix36d Jc, J;
+  Matrix3d Jrc;
+  for (int i = 0; i < markers.size(); ++i) {
+    const double weight = w * markers.lambdas()[i];
+    if (!(weight > 0.0)) continue;
+    const Vector3d c = camera_point(cam, R_WB, p_WB, markers.positions().col(i), &Jc);
+    const Vector3d r = bearing_residual(c, weight, &Jrc);
+    J.noalias() = Jrc * Jc;
+    H.noalias() += J.transpose() * J;
+    g.noalias() += J.transpose() * r;
+    cost += r.squaredNorm();
+  }
+  return cost;
+}
+
+}  // namespace pcnmpc

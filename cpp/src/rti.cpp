@@ -1,0 +1,549 @@
+#include "pcnmpc/rti.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <stdexcept>
+
+#include "pcnmpc/so3.hpp"
+
+namespace pcnmpc {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using I = StateIndex;
+constexpr double kInf = std::numeric_limits<double>::infinity();
+
+double elapsed_us(Clock::time_point t0) {
+  return std::chrono::duration<double, std::micro>(Clock::now() - t0).count();
+}
+
+// Left-multiplication matrix: a (x) b = L(a) b for quaternions [w x y z].
+Eigen::Matrix4d quat_left(const Eigen::Vector4d& a) {
+  Eigen::Matrix4d L;
+  L << a[0], -a[1], -a[2], -a[3],  //
+      a[1], a[0], -a[3], a[2],     //
+      a[2], a[3], a[0], -a[1],     //
+      a[3], -a[2], a[1], a[0];
+  return L;
+}
+
+Eigen::Vector4d normalized_quat(const Eigen::Ref<const VectorXd>& x) {
+  const Eigen::Vector4d q = x.segment<4>(I::q);
+  const double n = q.norm();
+  return n > 0.0 ? Eigen::Vector4d(q / n) : Eigen::Vector4d(1.0, 0.0, 0.0, 0.0);
+}
+
+bool finite_nonneg(double v) { return std::isfinite(v) && v >= 0.0; }
+bool finite_nonneg(const Vector3d& v) { return v.allFinite() && (v.array() >= 0.0).all(); }
+
+}  // namespace
+
+const char* to_string(RtiStatus s) {
+  switch (s) {
+    case RtiStatus::Success: return "success";
+    case RtiStatus::QpFailure: return "qp_failure";
+    case RtiStatus::NonFinite: return "non_finite";
+    case RtiStatus::InvalidInput: return "invalid_input";
+  }
+  return "unknown";
+}
+
+RtiController::RtiController(const Platform& model, const RtiSettings& settings)
+    : model_(model),
+      data_(model_),
+      settings_(settings),
+      cam_(model.params().camera),
+      markers_(settings.max_markers),
+      N_(settings.N),
+      T_(settings.T) {
+  if (N_ < 1) throw std::invalid_argument("RtiController: N must be >= 1");
+  if (!(T_ > 0.0) || !std::isfinite(T_)) throw std::invalid_argument("RtiController: T must be > 0");
+  dt_ = T_ / N_;
+  np_ = model_.num_propellers();
+  nx_ = model_.nx();
+  ndx_ = nx_ - 1;
+  nu_ = np_;
+  hover_ = model_.hover_thrusts();
+  if (hover_.size() != np_)
+    throw std::invalid_argument("RtiController: the platform cannot hover within its thrust bounds");
+
+  auto make_dims = [&](bool perception) {
+    OcpQpDims d;
+    d.N = N_;
+    d.nx.assign(N_ + 1, static_cast<int>(ndx_));
+    d.nx[0] = 0;  // x0 eliminated
+    d.nu.assign(N_ + 1, static_cast<int>(nu_));
+    d.nu[N_] = 0;
+    d.nbx.assign(N_ + 1, static_cast<int>(np_));
+    d.nbx[0] = 0;
+    d.nbu.assign(N_ + 1, static_cast<int>(nu_));
+    d.nbu[N_] = 0;
+    d.ng.assign(N_ + 1, perception ? 1 : 0);
+    d.ng[0] = 0;
+    d.ns = d.ng;
+    return d;
+  };
+  dims_on_ = make_dims(true);
+  dims_off_ = make_dims(false);
+  qp_on_ = std::make_unique<OcpQp>(dims_on_);
+  qp_off_ = std::make_unique<OcpQp>(dims_off_);
+  qsol_on_ = std::make_unique<OcpQpSolution>(dims_on_);
+  qsol_off_ = std::make_unique<OcpQpSolution>(dims_off_);
+  solver_on_ = std::make_unique<OcpQpSolver>(dims_on_, settings_.qp);
+  solver_off_ = std::make_unique<OcpQpSolver>(dims_off_, settings_.qp);
+
+  // Constant structure of both QPs: box indices, zero cross terms, soft-row indices.
+  for (OcpQp* qp : {qp_on_.get(), qp_off_.get()}) {
+    const OcpQpDims& d = qp->dims;
+    for (int k = 0; k <= N_; ++k) {
+      const int nxk = d.nx[k], nuk = d.nu[k], ngk = d.ng[k];
+      qp->Q[k].setZero(nxk, nxk);
+      qp->q[k].setZero(nxk);
+      qp->S[k].setZero(nuk, nxk);
+      qp->R[k].setZero(nuk, nuk);
+      qp->r[k].setZero(nuk);
+      qp->idxbx[k].resize(d.nbx[k]);
+      for (int i = 0; i < d.nbx[k]; ++i) qp->idxbx[k][i] = static_cast<int>(12 + i);
+      qp->lbx[k].setZero(d.nbx[k]);
+      qp->ubx[k].setZero(d.nbx[k]);
+      qp->idxbu[k].resize(d.nbu[k]);
+      for (int i = 0; i < d.nbu[k]; ++i) qp->idxbu[k][i] = i;
+      qp->lbu[k].setZero(d.nbu[k]);
+      qp->ubu[k].setZero(d.nbu[k]);
+      qp->C[k].setZero(ngk, nxk);
+      qp->D[k].setZero(ngk, nuk);
+      qp->lg[k].setZero(ngk);
+      qp->ug[k].setZero(ngk);
+      qp->idxs[k].resize(d.ns[k]);
+      for (int i = 0; i < d.ns[k]; ++i) qp->idxs[k][i] = i;
+      qp->Zl[k].setZero(d.ns[k]);
+      qp->Zu[k].setZero(d.ns[k]);
+      qp->zl[k].setZero(d.ns[k]);
+      qp->zu[k].setZero(d.ns[k]);
+      if (k < N_) {
+        qp->A[k].setZero(d.nx[k + 1], nxk);
+        qp->B[k].setZero(d.nx[k + 1], nuk);
+        qp->b[k].setZero(d.nx[k + 1]);
+      }
+    }
+  }
+
+  ref_.position.setZero(3, N_ + 1);
+  ref_.velocity.setZero(3, N_ + 1);
+  ref_.angular_velocity.setZero(3, N_ + 1);
+  ref_.orientation.setZero(4, N_ + 1);
+  ref_.orientation.row(0).setOnes();
+  ref_.thrust = hover_.replicate(1, N_ + 1);
+  ref_.input.setZero(nu_, N_);
+
+  sol_.x.setZero(nx_, N_ + 1);
+  sol_.u.setZero(nu_, N_);
+  sol_.u0.setZero(nu_);
+  sol_.thrust_command = hover_;
+  sol_.visible.setZero(N_ + 1);
+
+  A0_full_.setZero(ndx_, ndx_);
+  b0_prep_.setZero(ndx_);
+  nbar_.setZero(N_ + 1);
+  Jn_.assign(N_ + 1, RowVector6d::Zero());
+  xnext_.setZero(nx_);
+  xtmp_.setZero(nx_);
+  last_x0_.setZero(nx_);
+  dx0_.setZero(ndx_);
+  dtmp_.setZero(ndx_);
+  utmp_.setZero(nu_);
+  gamma0_.setZero(np_);
+  Fx_.setZero(nx_, nx_);
+  Fu_.setZero(nx_, nu_);
+  FxE_.setZero(nx_, ndx_);
+}
+
+const OcpQp& RtiController::qp() const { return use_on_ ? *qp_on_ : *qp_off_; }
+
+void RtiController::reset() {
+  have_plan_ = false;
+  prepared_ = false;
+  prep_ok_ = false;
+  have_last_x0_ = false;
+  stats_.consecutive_failures = 0;
+  sol_.thrust_command = hover_;
+}
+
+void RtiController::initialize(const Eigen::Ref<const VectorXd>& x0) {
+  if (x0.size() != nx_) throw std::invalid_argument("RtiController::initialize: wrong state size");
+  if (!x0.allFinite()) throw std::invalid_argument("RtiController::initialize: non-finite state");
+  for (int k = 0; k <= N_; ++k) {
+    sol_.x.col(k) = x0;
+    sol_.x.col(k).segment<4>(I::q) = normalized_quat(x0);
+  }
+  sol_.u.setZero();
+  have_plan_ = true;
+  prepared_ = false;
+}
+
+void RtiController::retract(const Eigen::Ref<const VectorXd>& x, const Eigen::Ref<const VectorXd>& dx,
+                            Eigen::Ref<VectorXd> out) const {
+  const Eigen::Quaterniond q =
+      (so3::quat(x.segment<4>(I::q)) * so3::exp(dx.segment<3>(3))).normalized();
+  out.segment<3>(I::p) = x.segment<3>(I::p) + dx.segment<3>(0);
+  out.segment<4>(I::q) = so3::wxyz(q);
+  out.tail(nx_ - 7) = x.tail(nx_ - 7) + dx.tail(ndx_ - 6);
+}
+
+void RtiController::difference(const Eigen::Ref<const VectorXd>& y, const Eigen::Ref<const VectorXd>& x,
+                               Eigen::Ref<VectorXd> out) const {
+  const Eigen::Quaterniond qx = so3::quat(normalized_quat(x));
+  const Eigen::Quaterniond qy = so3::quat(normalized_quat(y));
+  out.segment<3>(0) = y.segment<3>(I::p) - x.segment<3>(I::p);
+  out.segment<3>(3) = so3::log(qx.conjugate() * qy);
+  out.tail(ndx_ - 6) = y.tail(nx_ - 7) - x.tail(nx_ - 7);
+}
+
+void RtiController::linearize_dynamics(const Eigen::Ref<const VectorXd>& x,
+                                       const Eigen::Ref<const VectorXd>& u,
+                                       const Eigen::Ref<const VectorXd>& x_next_bar,
+                                       Eigen::Ref<VectorXd> b, Eigen::Ref<MatrixXd> A,
+                                       Eigen::Ref<MatrixXd> B) {
+  model_.rk4(data_, x, u, dt_, xnext_, &Fx_, &Fu_);
+  // Defect in the tangent space of the next node; the integrated quaternion is renormalised.
+  const Eigen::Vector4d y = xnext_.segment<4>(I::q);
+  const double ny = y.norm();
+  const Eigen::Vector4d qn = y / ny;
+  const Eigen::Quaterniond qbar = so3::quat(x_next_bar.segment<4>(I::q));
+  const Vector3d theta_d = so3::log(qbar.conjugate() * so3::quat(qn));
+  b.segment<3>(0) = xnext_.segment<3>(I::p) - x_next_bar.segment<3>(I::p);
+  b.segment<3>(3) = theta_d;
+  b.tail(ndx_ - 6) = xnext_.tail(nx_ - 7) - x_next_bar.tail(nx_ - 7);
+
+  // E: d (x (+) dx) / d dx at 0; quaternion rows 0.5 L(q) [0; I3].
+  const Eigen::Vector4d qx = x.segment<4>(I::q);
+  const Eigen::Matrix<double, 4, 3> Eq = 0.5 * quat_left(qx).rightCols<3>();
+  // M: d (y (-) x_next_bar) / d y at the integrated state; the quaternion rows map a change of
+  // the (non-unit) quaternion to a local rotation, 2 vec(conj(qn) (x) dq) / |y|, then Jr^-1.
+  Eigen::Vector4d qn_conj(qn[0], -qn[1], -qn[2], -qn[3]);
+  const Eigen::Matrix<double, 3, 4> Mq =
+      so3::right_jacobian_inverse(theta_d) * (2.0 / ny) * quat_left(qn_conj).bottomRows<3>();
+
+  FxE_.leftCols<3>() = Fx_.leftCols<3>();
+  FxE_.middleCols<3>(3).noalias() = Fx_.middleCols<4>(I::q) * Eq;
+  FxE_.rightCols(ndx_ - 6) = Fx_.rightCols(nx_ - 7);
+  A.topRows<3>() = FxE_.topRows<3>();
+  A.middleRows<3>(3).noalias() = Mq * FxE_.middleRows<4>(I::q);
+  A.bottomRows(ndx_ - 6) = FxE_.bottomRows(nx_ - 7);
+  B.topRows<3>() = Fu_.topRows<3>();
+  B.middleRows<3>(3).noalias() = Mq * Fu_.middleRows<4>(I::q);
+  B.bottomRows(ndx_ - 6) = Fu_.bottomRows(nx_ - 7);
+}
+
+bool RtiController::settings_valid(std::string* why) const {
+  const RtiSettings& s = settings_;
+  const RtiWeights& w = s.weights;
+  auto fail = [&](const char* m) {
+    if (why) *why = m;
+    return false;
+  };
+  if (s.N != N_ || s.T != T_ || s.max_markers != markers_.capacity())
+    return fail("N, T and max_markers are fixed at construction");
+  if (!(s.dt_command > 0.0) || !std::isfinite(s.dt_command)) return fail("dt_command must be > 0");
+  if (!finite_nonneg(w.position) || !finite_nonneg(w.velocity) || !finite_nonneg(w.orientation) ||
+      !finite_nonneg(w.angular_velocity) || !finite_nonneg(w.thrust) || !finite_nonneg(w.vision))
+    return fail("weights must be finite and >= 0");
+  if (!(w.input > 0.0) || !std::isfinite(w.input)) return fail("the input weight must be > 0");
+  if (!std::isfinite(s.n_min) || std::isnan(s.n_max) || s.n_max < s.n_min)
+    return fail("visible-count bounds must satisfy n_min <= n_max, n_min finite");
+  if (!finite_nonneg(s.slack_l1) || !finite_nonneg(s.slack_l2))
+    return fail("slack penalties must be finite and >= 0");
+  if (!finite_nonneg(s.mu)) return fail("mu must be finite and >= 0");
+  const VisibilitySettings& v = s.visibility;
+  if (!(v.nu > 0.0) || !(v.nu_z > 0.0) || !(v.abs_eps > 0.0) || !(v.depth_floor > 0.0) ||
+      !std::isfinite(v.nu) || !std::isfinite(v.nu_z) || !std::isfinite(v.z_min) ||
+      !(v.nu_facing >= 0.0) || !std::isfinite(v.cos_facing))
+    return fail("visibility settings must be finite and positive");
+  return true;
+}
+
+void RtiController::shift(double dt_shift) {
+  if (!(dt_shift > 0.0) || !std::isfinite(dt_shift)) return;
+  MatrixXd& X = sol_.x;
+  MatrixXd& U = sol_.u;
+  const double s = dt_shift / dt_;
+  const int j = static_cast<int>(std::min(std::floor(s), static_cast<double>(N_ + 1)));
+  const double alpha = s - std::floor(s);
+  // Whole intervals: move the plan forward; beyond its end hold the last input and integrate.
+  if (j >= 1) {
+    for (int k = 0; k <= N_; ++k) {
+      if (k + j <= N_) {
+        X.col(k) = X.col(k + j);
+      } else {
+        model_.rk4(data_, X.col(k - 1), U.col(N_ - 1), dt_, xnext_);
+        X.col(k) = xnext_;
+        X.col(k).segment<4>(I::q) = normalized_quat(xnext_);
+      }
+    }
+    for (int k = 0; k < N_; ++k) U.col(k) = k + j < N_ ? U.col(k + j) : U.col(N_ - 1);
+  }
+  if (alpha > 0.0) {
+    // Fractional part: interpolate between nodes (geodesic for the quaternion).
+    model_.rk4(data_, X.col(N_), U.col(N_ - 1), alpha * dt_, xtmp_);
+    for (int k = 0; k < N_; ++k) {
+      const Eigen::Quaterniond qa = so3::quat(X.col(k).segment<4>(I::q));
+      const Eigen::Quaterniond qb = so3::quat(X.col(k + 1).segment<4>(I::q));
+      const Eigen::Quaterniond q = qa * so3::exp(alpha * so3::log(qa.conjugate() * qb));
+      X.col(k) = (1.0 - alpha) * X.col(k) + alpha * X.col(k + 1);
+      X.col(k).segment<4>(I::q) = so3::wxyz(q.normalized());
+    }
+    X.col(N_) = xtmp_;
+    X.col(N_).segment<4>(I::q) = normalized_quat(xtmp_);
+    for (int k = 0; k + 1 < N_; ++k) U.col(k) = (1.0 - alpha) * U.col(k) + alpha * U.col(k + 1);
+  }
+  // Thrusts of the extrapolated tail stay within the box.
+  const PlatformParams& pp = model_.params();
+  X.bottomRows(np_) = X.bottomRows(np_).cwiseMax(pp.thrust_min).cwiseMin(pp.thrust_max);
+}
+
+void RtiController::build_stage_cost(int k) {
+  OcpQp& qp = use_on_ ? *qp_on_ : *qp_off_;
+  const RtiWeights& w = settings_.weights;
+  const auto x = sol_.x.col(k);
+  if (k >= 1) {
+    Eigen::Ref<MatrixXd> Q = qp.Q[k];
+    Eigen::Ref<VectorXd> q = qp.q[k];
+    Q.setZero();
+    // Objective |r|^2_W: Hessian 2 J^T W J, gradient 2 J^T W r.
+    const Vector3d ep = x.segment<3>(I::p) - ref_.position.col(k);
+    const Vector3d ev = x.segment<3>(I::v) - ref_.velocity.col(k);
+    const Vector3d ew = x.segment<3>(I::w) - ref_.angular_velocity.col(k);
+    const Eigen::Quaterniond qr = so3::quat(Eigen::Vector4d(ref_.orientation.col(k)).normalized());
+    const Vector3d eq = so3::log(qr.conjugate() * so3::quat(x.segment<4>(I::q)));
+    const Matrix3d Jq = so3::right_jacobian_inverse(eq);
+    Q.diagonal().segment<3>(0) = 2.0 * w.position;
+    Q.diagonal().segment<3>(6) = 2.0 * w.velocity;
+    Q.diagonal().segment<3>(9) = 2.0 * w.angular_velocity;
+    Q.diagonal().tail(np_).setConstant(2.0 * w.thrust);
+    Q.block<3, 3>(3, 3).noalias() = 2.0 * Jq.transpose() * w.orientation.asDiagonal() * Jq;
+    q.segment<3>(0) = 2.0 * w.position.cwiseProduct(ep);
+    q.segment<3>(3).noalias() = 2.0 * Jq.transpose() * w.orientation.cwiseProduct(eq);
+    q.segment<3>(6) = 2.0 * w.velocity.cwiseProduct(ev);
+    q.segment<3>(9) = 2.0 * w.angular_velocity.cwiseProduct(ew);
+    q.tail(np_) = 2.0 * w.thrust * (x.tail(np_) - ref_.thrust.col(k));
+
+    const Matrix3d R = quat_to_matrix_homogeneous(x.segment<4>(I::q));
+    const Vector3d p = x.segment<3>(I::p);
+    if (use_on_ && markers_.size() > 0) {
+      if (w.vision > 0.0) {
+        Matrix6d H = Matrix6d::Zero();
+        Vector6d g = Vector6d::Zero();
+        accumulate_bearing_cost(cam_, markers_, w.vision, R, p, H, g);
+        Q.topLeftCorner<6, 6>() += 2.0 * H;
+        q.head<6>() += 2.0 * g;
+      }
+      nbar_[k] = visible_count(cam_, settings_.visibility, markers_, R, p, &Jn_[k]);
+      qp.C[k].setZero();
+      qp.C[k].leftCols<6>() = Jn_[k];
+      qp.lg[k][0] = settings_.n_min - nbar_[k];
+      qp.ug[k][0] = settings_.n_max - nbar_[k];  // +inf stays +inf: no upper bound
+      qp.Zl[k][0] = qp.Zu[k][0] = settings_.slack_l2;
+      qp.zl[k][0] = qp.zu[k][0] = settings_.slack_l1;
+    } else {
+      nbar_[k] = markers_.size() > 0 ? visible_count(cam_, settings_.visibility, markers_, R, p) : 0.0;
+      Jn_[k].setZero();
+    }
+    // Thrust bounds (eq. 19f) on the deviation.
+    const PlatformParams& pp = model_.params();
+    qp.lbx[k] = (pp.thrust_min - x.tail(np_).array()).matrix();
+    qp.ubx[k] = (pp.thrust_max - x.tail(np_).array()).matrix();
+  }
+  if (k < N_) {
+    const auto u = sol_.u.col(k);
+    qp.R[k].setZero();
+    qp.R[k].diagonal().setConstant(2.0 * w.input);
+    qp.r[k] = 2.0 * w.input * (u - ref_.input.col(k));
+    const PlatformParams& pp = model_.params();
+    qp.lbu[k] = (pp.rate_min - u.array()).matrix();
+    qp.ubu[k] = (pp.rate_max - u.array()).matrix();
+  }
+}
+
+bool RtiController::qp_data_finite() const {
+  const OcpQp& qp = use_on_ ? *qp_on_ : *qp_off_;
+  if (!A0_full_.allFinite() || !b0_prep_.allFinite()) return false;
+  for (int k = 0; k <= N_; ++k) {
+    if (!qp.Q[k].allFinite() || !qp.q[k].allFinite() || !qp.R[k].allFinite() ||
+        !qp.r[k].allFinite() || !qp.C[k].allFinite() || !qp.lbx[k].allFinite() ||
+        !qp.ubx[k].allFinite() || !qp.lbu[k].allFinite() || !qp.ubu[k].allFinite())
+      return false;
+    if (qp.lg[k].size() && (std::isnan(qp.lg[k][0]) || std::isnan(qp.ug[k][0]) ||
+                            !std::isfinite(qp.lg[k][0])))
+      return false;
+    if (k < N_ && (!qp.A[k].allFinite() || !qp.B[k].allFinite() || !qp.b[k].allFinite()))
+      return false;
+  }
+  return true;
+}
+
+void RtiController::prepare(double dt_shift) {
+  const auto t0 = Clock::now();
+  prepared_ = false;
+  prep_ok_ = false;
+  stats_.status = RtiStatus::Success;
+  stats_.message = "";
+  std::string why;
+  if (!settings_valid(&why)) {
+    stats_.status = RtiStatus::InvalidInput;
+    stats_.message = "invalid settings (N, T, max_markers fixed; weights >= 0; n_min <= n_max)";
+    stats_.prepare_us = elapsed_us(t0);
+    prepared_ = true;
+    return;
+  }
+  if (!have_plan_) {
+    if (have_last_x0_) {
+      initialize(last_x0_);
+    } else {
+      // No state seen yet: hover at the first reference node.
+      xtmp_.setZero();
+      xtmp_.segment<3>(I::p) = ref_.position.col(0);
+      xtmp_.segment<4>(I::q) = ref_.orientation.col(0).normalized();
+      xtmp_.tail(np_) = hover_;
+      initialize(xtmp_);
+    }
+  } else {
+    shift(dt_shift);
+  }
+  use_on_ = settings_.perception;
+  OcpQp& qp = use_on_ ? *qp_on_ : *qp_off_;
+  solver_on_->settings() = settings_.qp;
+  solver_off_->settings() = settings_.qp;
+
+  // Stage 0: its state Jacobian is kept aside for feedback (x0 eliminated).
+  linearize_dynamics(sol_.x.col(0), sol_.u.col(0), sol_.x.col(1), b0_prep_, A0_full_, qp.B[0]);
+  double defect = b0_prep_.lpNorm<Eigen::Infinity>();
+  for (int k = 1; k < N_; ++k) {
+    linearize_dynamics(sol_.x.col(k), sol_.u.col(k), sol_.x.col(k + 1), qp.b[k], qp.A[k], qp.B[k]);
+    defect = std::max(defect, qp.b[k].lpNorm<Eigen::Infinity>());
+  }
+  for (int k = 0; k <= N_; ++k) build_stage_cost(k);
+  stats_.defect_max = defect;
+  if (!qp_data_finite() || !sol_.x.allFinite() || !sol_.u.allFinite()) {
+    stats_.status = RtiStatus::NonFinite;
+    stats_.message = "non-finite QP data (check markers, references and the state)";
+  } else {
+    prep_ok_ = true;
+  }
+  prepared_ = true;
+  stats_.prepare_us = elapsed_us(t0);
+}
+
+void RtiController::finish_command(const Eigen::Ref<const VectorXd>& gamma0,
+                                   const Eigen::Ref<const VectorXd>& u0) {
+  const PlatformParams& pp = model_.params();
+  sol_.u0 = u0.cwiseMax(pp.rate_min).cwiseMin(pp.rate_max);
+  sol_.thrust_command = gamma0 + settings_.dt_command * sol_.u0;
+  for (Index i = 0; i < np_; ++i) {
+    double& g = sol_.thrust_command[i];
+    if (!std::isfinite(g)) g = hover_[i];
+    if (!std::isfinite(sol_.u0[i])) sol_.u0[i] = 0.0;
+    g = std::min(std::max(g, pp.thrust_min), pp.thrust_max);
+  }
+}
+
+void RtiController::fallback_command(const Eigen::Ref<const VectorXd>& gamma0) {
+  stats_.fallback = true;
+  ++stats_.consecutive_failures;
+  if (have_plan_ && sol_.u.allFinite() && sol_.x.allFinite()) {
+    // The shifted previous plan is the linearisation point: fly its first input.
+    finish_command(gamma0, sol_.u.col(0));
+    return;
+  }
+  have_plan_ = false;
+  // No plan: move towards the hover thrusts at a bounded rate.
+  utmp_ = (hover_ - gamma0) / settings_.dt_command;
+  finish_command(gamma0, utmp_);
+}
+
+const VectorXd& RtiController::feedback(const Eigen::Ref<const VectorXd>& x0) {
+  const auto t0 = Clock::now();
+  if (x0.size() != nx_) throw std::invalid_argument("RtiController::feedback: wrong state size");
+  stats_.fallback = false;
+  stats_.qp_iterations = 0;
+  stats_.slack_max = 0.0;
+  // Thrusts now: measured if finite, else the last command.
+  const bool x0_ok = x0.allFinite() && x0.segment<4>(I::q).norm() > 1e-6;
+  if (x0_ok) {
+    last_x0_ = x0;
+    last_x0_.segment<4>(I::q) = normalized_quat(x0);
+    have_last_x0_ = true;
+    gamma0_ = x0.tail(np_);
+  } else {
+    gamma0_ = sol_.thrust_command;
+  }
+  if (!x0_ok || !prepared_) {
+    stats_.status = RtiStatus::InvalidInput;
+    stats_.message = !x0_ok ? "non-finite measured state" : "feedback() without prepare()";
+  }
+  if (stats_.status != RtiStatus::Success || !prep_ok_ || !prepared_) {
+    prepared_ = false;
+    fallback_command(gamma0_);
+    stats_.feedback_us = elapsed_us(t0);
+    return sol_.thrust_command;
+  }
+  prepared_ = false;
+
+  OcpQp& qp = use_on_ ? *qp_on_ : *qp_off_;
+  OcpQpSolution& qsol = use_on_ ? *qsol_on_ : *qsol_off_;
+  OcpQpSolver& solver = use_on_ ? *solver_on_ : *solver_off_;
+  difference(last_x0_, sol_.x.col(0), dx0_);
+  qp.b[0] = b0_prep_;
+  qp.b[0].noalias() += A0_full_ * dx0_;
+
+  const QpStatus qs = solver.solve(qp, qsol);
+  const QpStats& qst = solver.stats();
+  stats_.qp_status = qs;
+  stats_.qp_iterations = qst.iterations;
+  stats_.res_stat = qst.res_stat;
+  stats_.res_eq = qst.res_eq;
+  stats_.res_ineq = qst.res_ineq;
+  stats_.res_comp = qst.res_comp;
+
+  bool finite = true;
+  for (int k = 0; k <= N_ && finite; ++k)
+    finite = qsol.x[k].allFinite() && qsol.u[k].allFinite();
+  if (qs != QpStatus::Solved || !finite) {
+    stats_.status = qs != QpStatus::Solved ? RtiStatus::QpFailure : RtiStatus::NonFinite;
+    stats_.message = qs != QpStatus::Solved ? "QP not solved" : "non-finite QP solution";
+    fallback_command(gamma0_);
+    stats_.feedback_us = elapsed_us(t0);
+    return sol_.thrust_command;
+  }
+
+  // Update the plan: x0 exactly, then retract every node by its QP step.
+  sol_.x.col(0) = last_x0_;
+  double vis_min = kInf;
+  for (int k = 1; k <= N_; ++k) {
+    xtmp_ = sol_.x.col(k);
+    retract(xtmp_, qsol.x[k], sol_.x.col(k));
+    const double nk = nbar_[k] + Jn_[k].dot(qsol.x[k].head<6>());
+    sol_.visible[k] = nk;
+    vis_min = std::min(vis_min, nk);
+    if (qp.dims.ns[k] > 0) {
+      stats_.slack_max = std::max(stats_.slack_max, qsol.sl[k].maxCoeff());
+      stats_.slack_max = std::max(stats_.slack_max, qsol.su[k].maxCoeff());
+    }
+  }
+  for (int k = 0; k < N_; ++k) sol_.u.col(k) += qsol.u[k];
+  const Matrix3d R0 = quat_to_matrix_homogeneous(last_x0_.segment<4>(I::q));
+  stats_.visible_now =
+      markers_.size() > 0
+          ? visible_count(cam_, settings_.visibility, markers_, R0, last_x0_.segment<3>(I::p))
+          : 0.0;
+  sol_.visible[0] = stats_.visible_now;
+  stats_.visible_predicted_min = vis_min;
+  stats_.consecutive_failures = 0;
+  have_plan_ = true;
+  finish_command(last_x0_.tail(np_), sol_.u.col(0));
+  stats_.feedback_us = elapsed_us(t0);
+  return sol_.thrust_command;
+}
+
+}  // namespace pcnmpc
