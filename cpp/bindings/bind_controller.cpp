@@ -162,6 +162,10 @@ void bind_rti(py::module_& m) {
   py::class_<RtiStats>(m, "RtiStats")
       .def_readonly("status", &RtiStats::status)
       .def_readonly("qp_status", &RtiStats::qp_status)
+      .def_property_readonly("status_name",
+                             [](const RtiStats& s) { return std::string(to_string(s.status)); })
+      .def_property_readonly("qp_status_name",
+                             [](const RtiStats& s) { return std::string(to_string(s.qp_status)); })
       .def_readonly("qp_iterations", &RtiStats::qp_iterations)
       .def_readonly("prepare_us", &RtiStats::prepare_us)
       .def_readonly("feedback_us", &RtiStats::feedback_us)

@@ -164,6 +164,7 @@ const OcpQp& RtiController::qp() const { return use_on_ ? *qp_on_ : *qp_off_; }
 
 void RtiController::reset() {
   have_plan_ = false;
+  plan_solved_ = false;
   prepared_ = false;
   prep_ok_ = false;
   have_last_x0_ = false;
@@ -180,6 +181,7 @@ void RtiController::initialize(const Eigen::Ref<const VectorXd>& x0) {
   }
   sol_.u.setZero();
   have_plan_ = true;
+  plan_solved_ = false;
   prepared_ = false;
 }
 
@@ -451,12 +453,12 @@ void RtiController::finish_command(const Eigen::Ref<const VectorXd>& gamma0,
 void RtiController::fallback_command(const Eigen::Ref<const VectorXd>& gamma0) {
   stats_.fallback = true;
   ++stats_.consecutive_failures;
-  if (have_plan_ && sol_.u.allFinite() && sol_.x.allFinite()) {
+  if (have_plan_ && plan_solved_ && sol_.u.allFinite() && sol_.x.allFinite()) {
     // The shifted previous plan is the linearisation point: fly its first input.
     finish_command(gamma0, sol_.u.col(0));
     return;
   }
-  have_plan_ = false;
+  if (!sol_.u.allFinite() || !sol_.x.allFinite()) have_plan_ = false;
   // No plan: move towards the hover thrusts at a bounded rate.
   utmp_ = (hover_ - gamma0) / settings_.dt_command;
   finish_command(gamma0, utmp_);
@@ -541,6 +543,7 @@ const VectorXd& RtiController::feedback(const Eigen::Ref<const VectorXd>& x0) {
   stats_.visible_predicted_min = vis_min;
   stats_.consecutive_failures = 0;
   have_plan_ = true;
+  plan_solved_ = true;
   finish_command(last_x0_.tail(np_), sol_.u.col(0));
   stats_.feedback_us = elapsed_us(t0);
   return sol_.thrust_command;

@@ -181,6 +181,7 @@ class RtiController {
 
   // The plan (linearisation point) lives in sol_.x / sol_.u.
   bool have_plan_ = false, prepared_ = false, prep_ok_ = false;
+  bool plan_solved_ = false;  // the plan came from a solved QP (else: no plan to fall back on)
   VectorXd last_x0_;  // last finite measured state (normalised quaternion)
   bool have_last_x0_ = false;
   MatrixXd A0_full_;  // ndx x ndx: the stage-0 state Jacobian eliminated from the QP
