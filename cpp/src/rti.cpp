@@ -342,15 +342,26 @@ void RtiController::build_stage_cost(int k) {
         q.head<6>() += 2.0 * g;
       }
       nbar_[k] = visible_count(cam_, settings_.visibility, markers_, R, p, &Jn_[k]);
+      // The row is scaled by sigma (slack s' = sigma s, penalties divided accordingly): the same
+      // problem, but the interior point sees an L1 weight of order 10, not 1e3 (fewer iterations).
+      const double sigma = row_scale();
       qp.C[k].setZero();
-      qp.C[k].leftCols<6>() = Jn_[k];
-      qp.lg[k][0] = settings_.n_min - nbar_[k];
-      qp.ug[k][0] = settings_.n_max - nbar_[k];  // +inf stays +inf: no upper bound
-      qp.Zl[k][0] = qp.Zu[k][0] = settings_.slack_l2;
-      qp.zl[k][0] = qp.zu[k][0] = settings_.slack_l1;
+      qp.C[k].leftCols<6>() = sigma * Jn_[k];
+      qp.lg[k][0] = sigma * (settings_.n_min - nbar_[k]);
+      // The upper side is also capped at the number of markers: the linearised count cannot
+      // promise more markers than exist, which bounds the step along steep sigmoid gradients.
+      qp.ug[k][0] =
+          sigma * (std::min(settings_.n_max, static_cast<double>(markers_.size())) - nbar_[k]);
+      qp.Zl[k][0] = qp.Zu[k][0] = settings_.slack_l2 / (sigma * sigma);
+      qp.zl[k][0] = qp.zu[k][0] = settings_.slack_l1 / sigma;
     } else {
       nbar_[k] = markers_.size() > 0 ? visible_count(cam_, settings_.visibility, markers_, R, p) : 0.0;
       Jn_[k].setZero();
+      if (use_on_) {  // perception on without markers: the row is absent
+        qp.C[k].setZero();
+        qp.lg[k][0] = -kInf;
+        qp.ug[k][0] = kInf;
+      }
     }
     // Thrust bounds (eq. 19f) on the deviation.
     const PlatformParams& pp = model_.params();
@@ -376,8 +387,7 @@ bool RtiController::qp_data_finite() const {
         !qp.r[k].allFinite() || !qp.C[k].allFinite() || !qp.lbx[k].allFinite() ||
         !qp.ubx[k].allFinite() || !qp.lbu[k].allFinite() || !qp.ubu[k].allFinite())
       return false;
-    if (qp.lg[k].size() && (std::isnan(qp.lg[k][0]) || std::isnan(qp.ug[k][0]) ||
-                            !std::isfinite(qp.lg[k][0])))
+    if (qp.lg[k].size() && (std::isnan(qp.lg[k][0]) || std::isnan(qp.ug[k][0])))
       return false;
     if (k < N_ && (!qp.A[k].allFinite() || !qp.B[k].allFinite() || !qp.b[k].allFinite()))
       return false;
@@ -528,9 +538,9 @@ const VectorXd& RtiController::feedback(const Eigen::Ref<const VectorXd>& x0) {
     const double nk = nbar_[k] + Jn_[k].dot(qsol.x[k].head<6>());
     sol_.visible[k] = nk;
     vis_min = std::min(vis_min, nk);
-    if (qp.dims.ns[k] > 0) {
-      stats_.slack_max = std::max(stats_.slack_max, qsol.sl[k].maxCoeff());
-      stats_.slack_max = std::max(stats_.slack_max, qsol.su[k].maxCoeff());
+    if (qp.dims.ns[k] > 0 && markers_.size() > 0) {
+      stats_.slack_max = std::max(stats_.slack_max, qsol.sl[k].maxCoeff() / row_scale());
+      stats_.slack_max = std::max(stats_.slack_max, qsol.su[k].maxCoeff() / row_scale());
     }
   }
   for (int k = 0; k < N_; ++k) sol_.u.col(k) += qsol.u[k];

@@ -20,6 +20,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <algorithm>
 #include <limits>
 #include <memory>
 #include <string>
@@ -157,6 +158,7 @@ class RtiController {
   void shift(double dt_shift);
   void build_stage_cost(int k);
   bool qp_data_finite() const;
+  double row_scale() const { return std::max(1.0, settings_.slack_l1 / 10.0); }
   void fallback_command(const Eigen::Ref<const VectorXd>& gamma0);
   void finish_command(const Eigen::Ref<const VectorXd>& gamma0,
                       const Eigen::Ref<const VectorXd>& u0);
