@@ -1,5 +1,267 @@
+// Bindings of the OCP-QP solver. The per-node lists of OcpQp and OcpQpSolution are exposed as
+// Python lists of numpy arrays that VIEW the C++ storage (writable in place: qp.A[3][:] = M); the
+// list setters and set_<field>(k, value) copy with a shape check.
+#include <pybind11/eigen.h>
+#include <pybind11/numpy.h>
+#include <pybind11/stl.h>
+
+#include <sstream>
+#include <string>
+
 #include "bindings.hpp"
+#include "pcnmpc/ocp_qp.hpp"
+
+namespace py = pybind11;
 
 namespace pcnmpc::bindings {
-void bind_qp(pybind11::module_& /*m*/) {}
+
+namespace {
+
+using Eigen::MatrixXd;
+using Eigen::VectorXd;
+using Eigen::VectorXi;
+
+py::array view(MatrixXd& m, py::handle base) {
+  const auto s = static_cast<py::ssize_t>(sizeof(double));
+  return py::array_t<double>({static_cast<py::ssize_t>(m.rows()), static_cast<py::ssize_t>(m.cols())},
+                             {s, s * static_cast<py::ssize_t>(m.rows())}, m.data(), base);
+}
+template <class Vec>
+py::array view(Vec& v, py::handle base) {
+  using Scalar = typename Vec::Scalar;
+  return py::array_t<Scalar>({static_cast<py::ssize_t>(v.size())},
+                             {static_cast<py::ssize_t>(sizeof(Scalar))}, v.data(), base);
+}
+
+std::string shape_str(py::ssize_t r, py::ssize_t c) {
+  return "(" + std::to_string(r) + ", " + std::to_string(c) + ")";
+}
+
+void assign(MatrixXd& dst, py::handle value, const std::string& where) {
+  auto a = py::array_t<double, py::array::forcecast>::ensure(value);
+  if (!a) throw py::value_error(where + ": expected a numeric 2-D array");
+  const py::ssize_t r = dst.rows(), c = dst.cols();
+  const bool empty = r * c == 0 && a.size() == 0;
+  if (!empty && (a.ndim() != 2 || a.shape(0) != r || a.shape(1) != c)) {
+    std::ostringstream got;
+    got << "(";
+    for (py::ssize_t i = 0; i < a.ndim(); ++i) got << (i ? ", " : "") << a.shape(i);
+    got << (a.ndim() == 1 ? ",)" : ")");
+    throw py::value_error(where + ": expected shape " + shape_str(r, c) + ", got " + got.str());
+  }
+  if (!empty) dst = a.cast<MatrixXd>();
+}
+template <class Vec>
+void assign(Vec& dst, py::handle value, const std::string& where) {
+  using Scalar = typename Vec::Scalar;
+  auto a = py::array_t<Scalar, py::array::forcecast>::ensure(value);
+  if (!a) throw py::value_error(where + ": expected a numeric 1-D array");
+  const py::ssize_t n = dst.size();
+  const bool ok = (a.ndim() == 1 && a.shape(0) == n) || (n == 0 && a.size() == 0);
+  if (!ok)
+    throw py::value_error(where + ": expected " + std::to_string(n) + " entries, got shape with " +
+                          std::to_string(a.size()) + " entries (ndim " + std::to_string(a.ndim()) +
+                          ")");
+  for (py::ssize_t i = 0; i < n; ++i) dst(i) = a.at(i);
+}
+
+// List property `name` and method `set_<name>(k, value)` for a std::vector<E> member.
+template <class T, class E>
+void def_list(py::class_<T>& cls, const char* name, std::vector<E> T::*member, const char* doc) {
+  const std::string nm = name;
+  const std::string owner = cls.attr("__name__").template cast<std::string>();
+  cls.def_property(
+      name,
+      [member](py::object self) {
+        T& obj = self.cast<T&>();
+        py::list out;
+        for (auto& e : obj.*member) out.append(view(e, self));
+        return out;
+      },
+      [member, nm, owner](T& obj, py::sequence seq) {
+        auto& vec = obj.*member;
+        if (static_cast<size_t>(py::len(seq)) != vec.size())
+          throw py::value_error(owner + "." + nm + ": expected a list of " +
+                                std::to_string(vec.size()) + " arrays, got " +
+                                std::to_string(py::len(seq)));
+        std::vector<E> tmp = vec;  // all or nothing
+        for (size_t k = 0; k < tmp.size(); ++k)
+          assign(tmp[k], seq[k], owner + "." + nm + "[" + std::to_string(k) + "]");
+        vec.swap(tmp);
+      },
+      doc);
+  cls.def(
+      ("set_" + nm).c_str(),
+      [member, nm, owner](T& obj, int k, py::object value) {
+        auto& vec = obj.*member;
+        if (k < 0) k += static_cast<int>(vec.size());
+        if (k < 0 || static_cast<size_t>(k) >= vec.size())
+          throw py::index_error(owner + "." + nm + ": node " + std::to_string(k) +
+                                " out of range [0, " + std::to_string(vec.size()) + ")");
+        assign(vec[k], value, owner + "." + nm + "[" + std::to_string(k) + "]");
+      },
+      py::arg("k"), py::arg("value"),
+      ("Copy `value` into " + nm + "[k] (shape checked).").c_str());
+}
+
+std::string dims_repr(const OcpQpDims& d) {
+  auto list = [](const std::vector<int>& v) {
+    std::string s = "[";
+    for (size_t i = 0; i < v.size(); ++i) s += (i ? ", " : "") + std::to_string(v[i]);
+    return s + "]";
+  };
+  return "OcpQpDims(N=" + std::to_string(d.N) + ", nx=" + list(d.nx) + ", nu=" + list(d.nu) +
+         ", nbx=" + list(d.nbx) + ", nbu=" + list(d.nbu) + ", ng=" + list(d.ng) +
+         ", ns=" + list(d.ns) + ")";
+}
+
+}  // namespace
+
+void bind_qp(py::module_& m) {
+  py::enum_<QpStatus>(m, "QpStatus", "Outcome of OcpQpSolver.solve.")
+      .value("Solved", QpStatus::Solved)
+      .value("MaxIterations", QpStatus::MaxIterations)
+      .value("Infeasible", QpStatus::Infeasible)
+      .value("NumericalError", QpStatus::NumericalError)
+      .value("InvalidInput", QpStatus::InvalidInput);
+
+  py::class_<OcpQpDims>(m, "OcpQpDims", "Sizes of an OCP-QP (per-node lists have N+1 entries).")
+      .def(py::init([](int N, std::vector<int> nx, std::vector<int> nu, std::vector<int> nbx,
+                       std::vector<int> nbu, std::vector<int> ng, std::vector<int> ns) {
+             OcpQpDims d;
+             d.N = N;
+             d.nx = std::move(nx);
+             d.nu = std::move(nu);
+             d.nbx = std::move(nbx);
+             d.nbu = std::move(nbu);
+             d.ng = std::move(ng);
+             d.ns = std::move(ns);
+             return d;
+           }),
+           py::arg("N") = 0, py::arg("nx") = std::vector<int>{}, py::arg("nu") = std::vector<int>{},
+           py::arg("nbx") = std::vector<int>{}, py::arg("nbu") = std::vector<int>{},
+           py::arg("ng") = std::vector<int>{}, py::arg("ns") = std::vector<int>{})
+      .def_readwrite("N", &OcpQpDims::N)
+      .def_readwrite("nx", &OcpQpDims::nx)
+      .def_readwrite("nu", &OcpQpDims::nu)
+      .def_readwrite("nbx", &OcpQpDims::nbx)
+      .def_readwrite("nbu", &OcpQpDims::nbu)
+      .def_readwrite("ng", &OcpQpDims::ng)
+      .def_readwrite("ns", &OcpQpDims::ns)
+      .def("validate", &OcpQpDims::validate, "Raise ValueError if the sizes are inconsistent.")
+      .def("__eq__", [](const OcpQpDims& a, const OcpQpDims& b) { return a == b; })
+      .def("__repr__", &dims_repr);
+
+  py::class_<OcpQp> qp(m, "OcpQp", "OCP-QP data; lists of numpy views into the C++ storage.");
+  qp.def(py::init<const OcpQpDims&>(), py::arg("dims"))
+      .def_property_readonly("dims", [](const OcpQp& q) { return q.dims; });
+  def_list(qp, "A", &OcpQp::A, "x_{k+1} = A x_k + B u_k + b, k < N");
+  def_list(qp, "B", &OcpQp::B, "");
+  def_list(qp, "b", &OcpQp::b, "");
+  def_list(qp, "Q", &OcpQp::Q, "state Hessian (lower triangle read)");
+  def_list(qp, "S", &OcpQp::S, "cross term u'S x, nu x nx");
+  def_list(qp, "R", &OcpQp::R, "input Hessian (lower triangle read)");
+  def_list(qp, "q", &OcpQp::q, "");
+  def_list(qp, "r", &OcpQp::r, "");
+  def_list(qp, "idxbx", &OcpQp::idxbx, "boxed state components");
+  def_list(qp, "idxbu", &OcpQp::idxbu, "boxed input components");
+  def_list(qp, "lbx", &OcpQp::lbx, "");
+  def_list(qp, "ubx", &OcpQp::ubx, "");
+  def_list(qp, "lbu", &OcpQp::lbu, "");
+  def_list(qp, "ubu", &OcpQp::ubu, "");
+  def_list(qp, "C", &OcpQp::C, "lg <= C x + D u <= ug");
+  def_list(qp, "D", &OcpQp::D, "");
+  def_list(qp, "lg", &OcpQp::lg, "");
+  def_list(qp, "ug", &OcpQp::ug, "");
+  def_list(qp, "idxs", &OcpQp::idxs, "soft rows (indices into the ng general rows)");
+  def_list(qp, "Zl", &OcpQp::Zl, "");
+  def_list(qp, "Zu", &OcpQp::Zu, "");
+  def_list(qp, "zl", &OcpQp::zl, "");
+  def_list(qp, "zu", &OcpQp::zu, "");
+
+  py::class_<OcpQpSolution> sol(m, "OcpQpSolution", "Primal-dual solution (and warm-start guess).");
+  sol.def(py::init<const OcpQpDims&>(), py::arg("dims"))
+      .def_readwrite("objective", &OcpQpSolution::objective);
+  def_list(sol, "x", &OcpQpSolution::x, "");
+  def_list(sol, "u", &OcpQpSolution::u, "");
+  def_list(sol, "pi", &OcpQpSolution::pi, "dynamics multipliers, k < N");
+  def_list(sol, "lam_lbx", &OcpQpSolution::lam_lbx, "");
+  def_list(sol, "lam_ubx", &OcpQpSolution::lam_ubx, "");
+  def_list(sol, "lam_lbu", &OcpQpSolution::lam_lbu, "");
+  def_list(sol, "lam_ubu", &OcpQpSolution::lam_ubu, "");
+  def_list(sol, "lam_lg", &OcpQpSolution::lam_lg, "");
+  def_list(sol, "lam_ug", &OcpQpSolution::lam_ug, "");
+  def_list(sol, "sl", &OcpQpSolution::sl, "");
+  def_list(sol, "su", &OcpQpSolution::su, "");
+  def_list(sol, "lam_ls", &OcpQpSolution::lam_ls, "multipliers of sl >= 0");
+  def_list(sol, "lam_us", &OcpQpSolution::lam_us, "multipliers of su >= 0");
+
+  py::class_<QpSettings>(m, "QpSettings")
+      .def(py::init<>())
+      .def_readwrite("max_iter", &QpSettings::max_iter)
+      .def_readwrite("tol_stat", &QpSettings::tol_stat)
+      .def_readwrite("tol_eq", &QpSettings::tol_eq)
+      .def_readwrite("tol_ineq", &QpSettings::tol_ineq)
+      .def_readwrite("tol_comp", &QpSettings::tol_comp)
+      .def_readwrite("reg", &QpSettings::reg)
+      .def_readwrite("warm_start", &QpSettings::warm_start)
+      .def_readwrite("mu0", &QpSettings::mu0)
+      .def_readwrite("warm_floor", &QpSettings::warm_floor)
+      .def_readwrite("tau", &QpSettings::tau)
+      .def_readwrite("infeas_tol", &QpSettings::infeas_tol)
+      .def_readwrite("infeas_dual", &QpSettings::infeas_dual)
+      .def_readwrite("check_input", &QpSettings::check_input);
+
+  py::class_<QpStats>(m, "QpStats")
+      .def(py::init<>())
+      .def_readonly("status", &QpStats::status)
+      .def_readonly("iterations", &QpStats::iterations)
+      .def_readonly("res_stat", &QpStats::res_stat)
+      .def_readonly("res_eq", &QpStats::res_eq)
+      .def_readonly("res_ineq", &QpStats::res_ineq)
+      .def_readonly("res_comp", &QpStats::res_comp)
+      .def_readonly("solve_time_us", &QpStats::solve_time_us)
+      .def_readonly("mu", &QpStats::mu)
+      .def_readonly("alpha", &QpStats::alpha)
+      .def("__repr__", [](const QpStats& s) {
+        std::ostringstream o;
+        o << "QpStats(status=" << to_string(s.status) << ", iterations=" << s.iterations
+          << ", res_stat=" << s.res_stat << ", res_eq=" << s.res_eq << ", res_ineq=" << s.res_ineq
+          << ", res_comp=" << s.res_comp << ", solve_time_us=" << s.solve_time_us << ")";
+        return o.str();
+      });
+
+  py::class_<OcpQpSolver>(m, "OcpQpSolver", "Riccati-based Mehrotra interior-point OCP-QP solver.")
+      .def(py::init<const OcpQpDims&, const QpSettings&>(), py::arg("dims"),
+           py::arg("settings") = QpSettings())
+      .def(
+          "solve",
+          [](OcpQpSolver& s, const OcpQp& qp, OcpQpSolution& sol) {
+            if (qp.dims != s.dims())
+              throw py::value_error("OcpQpSolver.solve: qp.dims " + dims_repr(qp.dims) +
+                                    " differ from the solver's " + dims_repr(s.dims()));
+            py::gil_scoped_release release;
+            return s.solve(qp, sol);
+          },
+          py::arg("qp"), py::arg("sol"),
+          "Solve in place into `sol`; returns the status (details in `stats`). Releases the GIL.")
+      .def_property_readonly("stats", [](const OcpQpSolver& s) { return s.stats(); },
+                             "Stats of the last solve (a copy).")
+      .def_property(
+          "settings", [](OcpQpSolver& s) -> QpSettings& { return s.settings(); },
+          [](OcpQpSolver& s, const QpSettings& v) { s.settings() = v; },
+          py::return_value_policy::reference_internal)
+      .def_property_readonly("dims", [](const OcpQpSolver& s) { return s.dims(); })
+      .def(
+          "_solve_repeat",
+          [](OcpQpSolver& s, const OcpQp& qp, OcpQpSolution& sol, int n) {
+            py::gil_scoped_release release;
+            QpStatus st = QpStatus::InvalidInput;
+            for (int i = 0; i < n; ++i) st = s.solve(qp, sol);
+            return st;
+          },
+          py::arg("qp"), py::arg("sol"), py::arg("n"),
+          "Testing/benchmark hook: solve n times in C++ (allocation and timing checks).");
+}
+
 }  // namespace pcnmpc::bindings

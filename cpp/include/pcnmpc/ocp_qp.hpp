@@ -1,0 +1,117 @@
+// Structure-exploiting primal-dual interior-point solver for optimal-control QPs (OCP-QPs).
+//
+//   min  sum_k 0.5 x'Q x + u'S x + 0.5 u'R u + q'x + r'u
+//        + sum_soft 0.5 Zl sl^2 + zl sl + 0.5 Zu su^2 + zu su
+//   s.t. x_{k+1} = A_k x_k + B_k u_k + b_k                        k = 0..N-1
+//        lbx <= x_k[idxbx], lbu <= u_k[idxbu]                     (boxes)
+//        lg - sl <= C_k x_k + D_k u_k <= ug + su, sl, su >= 0     (sl = su = 0 on hard rows)
+//
+// Mehrotra predictor-corrector; the Newton step of every iteration is a square-root Riccati recursion
+// (one Cholesky of an (nu+nx) block per stage), so the cost per iteration is linear in N.
+// Conventions: only the lower triangles of Q and R are read; infinite bounds are absent constraints;
+// the dynamics multipliers enter the Lagrangian as + pi_k' (A x_k + B u_k + b_k - x_{k+1}); the
+// inequality multipliers are >= 0, lam_l* for the lower sides and lam_u* for the upper sides.
+#pragma once
+
+#include <Eigen/Core>
+#include <memory>
+#include <vector>
+
+namespace pcnmpc {
+
+struct OcpQpDims {
+  int N = 0;                      // stages; nodes k = 0..N
+  std::vector<int> nx, nu;        // size N+1; nu[N] == 0; nx[0] may be 0 (x0 eliminated by the caller)
+  std::vector<int> nbx, nbu, ng;  // per node: # boxed state comps, # boxed input comps, # general rows
+  std::vector<int> ns;            // per node: # soft general rows (subset of the ng rows, see idxs)
+
+  // Throws std::invalid_argument naming the first inconsistent field.
+  void validate() const;
+  bool operator==(const OcpQpDims& o) const;
+  bool operator!=(const OcpQpDims& o) const { return !(*this == o); }
+};
+
+// Problem data. The constructor allocates everything: zeros, bounds +-inf, idx* = 0, 1, 2, ...
+struct OcpQp {
+  explicit OcpQp(const OcpQpDims& dims);
+  OcpQpDims dims;
+  std::vector<Eigen::MatrixXd> A, B;  // size N: nx[k+1] x nx[k], nx[k+1] x nu[k]
+  std::vector<Eigen::VectorXd> b;
+  std::vector<Eigen::MatrixXd> Q, S, R;  // size N+1; S is nu x nx
+  std::vector<Eigen::VectorXd> q, r;
+  std::vector<Eigen::VectorXi> idxbx, idxbu;  // which components are boxed
+  std::vector<Eigen::VectorXd> lbx, ubx, lbu, ubu;  // +-infinity = no bound on that side
+  std::vector<Eigen::MatrixXd> C, D;                // ng x nx, ng x nu
+  std::vector<Eigen::VectorXd> lg, ug;
+  std::vector<Eigen::VectorXi> idxs;  // indices (into the ng rows) of the soft rows, distinct
+  std::vector<Eigen::VectorXd> Zl, Zu, zl, zu;  // size ns; Zl, Zu >= 0
+};
+
+// Primal-dual solution; allocated from dims and reused (also the warm-start guess).
+struct OcpQpSolution {
+  explicit OcpQpSolution(const OcpQpDims& dims);
+  std::vector<Eigen::VectorXd> x, u, pi;  // pi: dynamics multipliers, size N (pi[k] has nx[k+1])
+  std::vector<Eigen::VectorXd> lam_lbx, lam_ubx, lam_lbu, lam_ubu, lam_lg, lam_ug, sl, su;
+  std::vector<Eigen::VectorXd> lam_ls, lam_us;  // multipliers of sl >= 0, su >= 0 (size ns)
+  double objective = 0.0;
+};
+
+enum class QpStatus { Solved, MaxIterations, Infeasible, NumericalError, InvalidInput };
+const char* to_string(QpStatus s);
+
+struct QpSettings {
+  int max_iter = 50;
+  double tol_stat = 1e-8, tol_eq = 1e-8, tol_ineq = 1e-8, tol_comp = 1e-8;  // absolute, inf-norms
+  double reg = 1e-10;       // added to the diagonal of every stage Hessian
+  bool warm_start = false;  // use sol.x/u/sl/su/pi/lam_* as the initial guess
+  double mu0 = 1.0;         // cold start: slacks >= sqrt(mu0) and multipliers = mu0 / slack
+  double warm_floor = 1e-2; // warm start: slacks and multipliers floored at this value
+  double tau = 0.995;       // fraction-to-the-boundary factor (tends to 1 as mu -> 0)
+  double infeas_tol = 1e-7; // Farkas certificate tolerance (see OcpQpSolver)
+  double infeas_dual = 1e6; // the certificate is tested once max |multiplier| exceeds this
+  bool check_input = true;  // scan the data for NaN/inf (cheap)
+};
+
+struct QpStats {
+  QpStatus status = QpStatus::InvalidInput;
+  int iterations = 0;
+  double res_stat = 0.0, res_eq = 0.0, res_ineq = 0.0, res_comp = 0.0;  // inf-norms at exit
+  double solve_time_us = 0.0;
+  double mu = 0.0;     // average complementarity at exit
+  double alpha = 0.0;  // last step length
+};
+
+// Termination: Solved when all four residuals are below their tolerances. Infeasible when a
+// normalised Farkas certificate of the hard constraints is found in the dual iterate y = (lam, pi):
+// with |y| = max |y_i| >= infeas_dual, |G'y|_inf <= infeas_tol |y| and the certificate's gap
+// sum_i c_i y_i <= -infeas_tol |y| (no primal point can satisfy the constraints; the multipliers of an
+// infeasible problem diverge along such a direction), or trivially when a finite hard lower bound
+// exceeds its upper bound. NumericalError on a failed factorisation, a stalled step (alpha < 1e-12)
+// or non-finite iterates (the last finite iterate is returned). InvalidInput on wrong sizes, NaN or
+// inf in the data (other than infinite bounds), lower bound +inf / upper bound -inf, Zl/Zu < 0,
+// indices out of range. The solution never contains NaN.
+class OcpQpSolver {
+ public:
+  explicit OcpQpSolver(const OcpQpDims& dims, const QpSettings& settings = {});
+  ~OcpQpSolver();
+  OcpQpSolver(OcpQpSolver&&) noexcept;
+  OcpQpSolver& operator=(OcpQpSolver&&) noexcept;
+  OcpQpSolver(const OcpQpSolver&) = delete;
+  OcpQpSolver& operator=(const OcpQpSolver&) = delete;
+
+  // No heap allocation. warm_start: sol.x/u (and duals) are the initial guess.
+  QpStatus solve(const OcpQp& qp, OcpQpSolution& sol);
+  const QpStats& stats() const { return stats_; }
+  QpSettings& settings() { return settings_; }
+  const QpSettings& settings() const { return settings_; }
+  const OcpQpDims& dims() const { return dims_; }
+
+ private:
+  struct Workspace;
+  OcpQpDims dims_;
+  QpSettings settings_;
+  QpStats stats_;
+  std::unique_ptr<Workspace> ws_;
+};
+
+}  // namespace pcnmpc
