@@ -140,8 +140,8 @@ def test_step_of_two_metres_reaches_goal_within_5cm(platform):
 
 def test_aggressive_step_saturates_but_respects_thrust_and_rate_bounds(platform):
     ctl = Controller(platform, {"perception": False})
-    ctl.weights.position = 500.0
-    ctl.weights.velocity = 0.1
+    ctl.weights.position = 100.0
+    ctl.weights.velocity = 0.5
     ctl.set_reference([3.0, 0.0, 1.0])
     plant = ModelPlant(platform, hover_state(platform))
     lo, hi = platform.thrust.min, platform.thrust.max

@@ -156,6 +156,7 @@ void bind_rti(py::module_& m) {
       .def_readwrite("visibility", &RtiSettings::visibility)
       .def_readwrite("slack_l1", &RtiSettings::slack_l1)
       .def_readwrite("slack_l2", &RtiSettings::slack_l2)
+      .def_readwrite("replan_defect", &RtiSettings::replan_defect)
       .def_readwrite("weights", &RtiSettings::weights)
       .def_readwrite("qp", &RtiSettings::qp);
 
@@ -179,6 +180,7 @@ void bind_rti(py::module_& m) {
       .def_readonly("visible_predicted_min", &RtiStats::visible_predicted_min)
       .def_readonly("fallback", &RtiStats::fallback)
       .def_readonly("consecutive_failures", &RtiStats::consecutive_failures)
+      .def_readonly("replans", &RtiStats::replans)
       .def_property_readonly("message", [](const RtiStats& s) { return std::string(s.message); });
 
   py::class_<RtiController>(m, "RtiController")

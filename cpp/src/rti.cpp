@@ -258,6 +258,7 @@ bool RtiController::settings_valid(std::string* why) const {
   if (!finite_nonneg(s.slack_l1) || !finite_nonneg(s.slack_l2))
     return fail("slack penalties must be finite and >= 0");
   if (!finite_nonneg(s.mu)) return fail("mu must be finite and >= 0");
+  if (!(s.replan_defect > 0.0)) return fail("replan_defect must be > 0");
   const VisibilitySettings& v = s.visibility;
   if (!(v.nu > 0.0) || !(v.nu_z > 0.0) || !(v.abs_eps > 0.0) || !(v.depth_floor > 0.0) ||
       !std::isfinite(v.nu) || !std::isfinite(v.nu_z) || !std::isfinite(v.z_min) ||
@@ -429,11 +430,23 @@ void RtiController::prepare(double dt_shift) {
   solver_off_->settings() = settings_.qp;
 
   // Stage 0: its state Jacobian is kept aside for feedback (x0 eliminated).
-  linearize_dynamics(sol_.x.col(0), sol_.u.col(0), sol_.x.col(1), b0_prep_, A0_full_, qp.B[0]);
-  double defect = b0_prep_.lpNorm<Eigen::Infinity>();
-  for (int k = 1; k < N_; ++k) {
-    linearize_dynamics(sol_.x.col(k), sol_.u.col(k), sol_.x.col(k + 1), qp.b[k], qp.A[k], qp.B[k]);
-    defect = std::max(defect, qp.b[k].lpNorm<Eigen::Infinity>());
+  double defect = 0.0;
+  for (int pass = 0; pass < 2; ++pass) {
+    linearize_dynamics(sol_.x.col(0), sol_.u.col(0), sol_.x.col(1), b0_prep_, A0_full_, qp.B[0]);
+    defect = b0_prep_.lpNorm<Eigen::Infinity>();
+    for (int k = 1; k < N_; ++k) {
+      linearize_dynamics(sol_.x.col(k), sol_.u.col(k), sol_.x.col(k + 1), qp.b[k], qp.A[k],
+                         qp.B[k]);
+      defect = std::max(defect, qp.b[k].lpNorm<Eigen::Infinity>());
+    }
+    // RTI has no globalisation: a plan whose gaps stay this large (a diverged iterate, e.g. across
+    // a flip) is dropped and the plan restarts from the last measured state.
+    if (pass == 0 && !(defect <= settings_.replan_defect) && have_last_x0_) {
+      initialize(last_x0_);
+      ++stats_.replans;
+      continue;
+    }
+    break;
   }
   for (int k = 0; k <= N_; ++k) build_stage_cost(k);
   stats_.defect_max = defect;

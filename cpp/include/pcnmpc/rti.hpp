@@ -55,6 +55,7 @@ struct RtiSettings {
   VisibilitySettings visibility;
   double slack_l1 = 1000.0;  // exact (L1) penalty of the visible-count slack
   double slack_l2 = 1.0;     // small quadratic penalty of the same slack
+  double replan_defect = 1.0;  // a plan with a shooting gap above this is dropped (restart at x0)
   RtiWeights weights;
   QpSettings qp = default_qp_settings();
 
@@ -88,6 +89,7 @@ struct RtiStats {
   double visible_predicted_min = 0.0;  // min over nodes 1..N of the (linearised) predicted count
   bool fallback = false;               // the command came from the previous plan or hover
   int consecutive_failures = 0;
+  int replans = 0;  // plans dropped for their gaps since construction
   const char* message = "";            // why, when status != Success (static string)
 };
 
