@@ -157,6 +157,8 @@ void bind_rti(py::module_& m) {
       .def_readwrite("slack_l1", &RtiSettings::slack_l1)
       .def_readwrite("slack_l2", &RtiSettings::slack_l2)
       .def_readwrite("replan_defect", &RtiSettings::replan_defect)
+      .def_readwrite("step_penalty_position", &RtiSettings::step_penalty_position)
+      .def_readwrite("step_penalty_attitude", &RtiSettings::step_penalty_attitude)
       .def_readwrite("weights", &RtiSettings::weights)
       .def_readwrite("qp", &RtiSettings::qp);
 

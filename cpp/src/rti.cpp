@@ -259,6 +259,8 @@ bool RtiController::settings_valid(std::string* why) const {
     return fail("slack penalties must be finite and >= 0");
   if (!finite_nonneg(s.mu)) return fail("mu must be finite and >= 0");
   if (!(s.replan_defect > 0.0)) return fail("replan_defect must be > 0");
+  if (!finite_nonneg(s.step_penalty_position) || !finite_nonneg(s.step_penalty_attitude))
+    return fail("step penalties must be finite and >= 0");
   const VisibilitySettings& v = s.visibility;
   if (!(v.nu > 0.0) || !(v.nu_z > 0.0) || !(v.abs_eps > 0.0) || !(v.depth_floor > 0.0) ||
       !std::isfinite(v.nu) || !std::isfinite(v.nu_z) || !std::isfinite(v.z_min) ||
@@ -335,6 +337,10 @@ void RtiController::build_stage_cost(int k) {
     const Matrix3d R = quat_to_matrix_homogeneous(x.segment<4>(I::q));
     const Vector3d p = x.segment<3>(I::p);
     if (use_on_ && markers_.size() > 0) {
+      // Trust region of the steep visibility sigmoids (RTI has no line search): a proximal term on
+      // the pose step keeps each iteration within the sigmoid band; it vanishes at a fixed point.
+      Q.diagonal().segment<3>(0).array() += 2.0 * settings_.step_penalty_position;
+      Q.diagonal().segment<3>(3).array() += 2.0 * settings_.step_penalty_attitude;
       if (w.vision > 0.0) {
         Matrix6d H = Matrix6d::Zero();
         Vector6d g = Vector6d::Zero();

@@ -55,6 +55,10 @@ struct RtiSettings {
   VisibilitySettings visibility;
   double slack_l1 = 1000.0;  // exact (L1) penalty of the visible-count slack
   double slack_l2 = 1.0;     // small quadratic penalty of the same slack
+  // Proximal (trust-region) weights on the pose step of every node, perception only: the
+  // visibility sigmoids are ~4/nu wide, a full Gauss-Newton step can jump across them.
+  double step_penalty_position = 300.0;
+  double step_penalty_attitude = 30.0;
   double replan_defect = 1.0;  // a plan with a shooting gap above this is dropped (restart at x0)
   RtiWeights weights;
   QpSettings qp = default_qp_settings();

@@ -1,0 +1,198 @@
+"""Perception terms in the closed loop (paper Sec. IV), with the C++ model as plant and the true
+state fed back: visibility constraint, bearing cost, marker weights, infeasible n_min."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pcnmpc.controller import Controller
+from pcnmpc.reference import WaypointTrajectory
+
+from test_controller import RATE, ModelPlant, hover_state, run, tilt_deg
+
+
+def rotation(q):
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def camera_points(platform, x, markers):
+    cam = platform.camera
+    R = rotation(x[3:7])
+    return (cam.R_BC.T @ (R.T @ (markers.T - x[:3, None]) - cam.position[:, None])).T
+
+
+def true_count(platform, x, markers):
+    """Markers truly inside the FoV and in front of the camera (eq. 14b)."""
+    H, V = platform.camera.tan_half_h, platform.camera.tan_half_v
+    C = camera_points(platform, x, markers)
+    return int(sum(c[2] > 0 and abs(c[0] / c[2]) <= H and abs(c[1] / c[2]) <= V for c in C))
+
+
+# Two markers near the start, two near the goal: flying straight at z = 1 loses them in between.
+FORWARD_MARKERS = np.array([[-0.1, 0.3, 0], [0.1, -0.3, 0], [2.1, 0.3, 0], [1.9, -0.3, 0]])
+
+
+@pytest.mark.parametrize("perception", [True, False])
+def test_forward_flight_keeps_two_markers_only_with_perception(quadrotor, perception):
+    ctl = Controller(quadrotor, {"perception": perception, "min_visible": 2})
+    ctl.set_markers(FORWARD_MARKERS)
+    ctl.set_reference_function(WaypointTrajectory([0, 4], [[0, 0, 1], [2, 0, 1]]))
+    plant = ModelPlant(quadrotor, hover_state(quadrotor))
+    counts, z = [], []
+
+    def rec(t, c, p, cmd):
+        counts.append(true_count(quadrotor, p.x, FORWARD_MARKERS))
+        z.append(p.x[2])
+        assert c.stats.ok, c.stats.message
+
+    run(ctl, plant, 6.0, record=rec)
+    assert np.linalg.norm(plant.x[:2] - [2, 0]) < 0.15
+    if perception:
+        assert min(counts) >= 2
+        assert max(z) > 1.1  # it climbs to see more ground
+    else:
+        assert min(counts) < 2
+        assert max(z) < 1.01
+
+
+def test_tilted_hexarotor_pitches_in_place_quadrotor_cannot(quadrotor, hexarotor):
+    """Markers just outside the view of the hovering vehicle: the fully actuated hexarotor pitches
+    to see them and stays within 10 cm of its reference; the quadrotor cannot tilt in place."""
+    markers = np.array([[1.45, 0.2, 0], [1.55, -0.2, 0]])
+    result = {}
+    for name, plat in (("quad", quadrotor), ("hex", hexarotor)):
+        ctl = Controller(plat, {"perception": True, "min_visible": 2})
+        ctl.weights.vision = 1.0
+        ctl.set_markers(markers)
+        ctl.set_reference([0, 0, 1.0])
+        plant = ModelPlant(plat, hover_state(plat))
+        t = run(ctl, plant, 3.0)
+        log = []
+
+        def rec(t, c, p, cmd, plat=plat, log=log):
+            err = np.linalg.norm(p.x[:3] - [0, 0, 1])
+            log.append((err, tilt_deg(p.x[3:7]), true_count(plat, p.x, markers)))
+
+        run(ctl, plant, 1.0, t0=t, record=rec)
+        result[name] = np.array(log)
+    hex_log = result["hex"]
+    assert hex_log[:, 0].max() < 0.1 and hex_log[:, 1].min() > 5.0 and hex_log[:, 2].min() == 2
+    quad = result["quad"]
+    assert np.any((quad[:, 2] < 2) | (quad[:, 0] > 0.1))
+
+
+def barycentre_angle_deg(platform, x, markers, lambdas):
+    C = camera_points(platform, x, markers)
+    b = C / np.linalg.norm(C, axis=1, keepdims=True)
+    m = (lambdas[:, None] * b).sum(0)
+    return np.degrees(np.arccos(m[2] / np.linalg.norm(m)))
+
+
+def settle(ctl, plat, x0, duration=3.0):
+    plant = ModelPlant(plat, x0)
+    run(ctl, plant, duration)
+    return plant.x
+
+
+def test_vision_weight_pulls_bearings_to_the_optical_axis(quadrotor):
+    markers = np.array([[0.5, 0.3, 0], [0.7, 0.1, 0], [0.4, -0.1, 0]])
+    lam = np.array([1.0, 0.5, 0.8])
+    angles = []
+    for w in (0.0, 2.0, 10.0, 50.0):
+        ctl = Controller(quadrotor, {"perception": True, "min_visible": 0})
+        ctl.weights.vision = w
+        ctl.set_markers(markers, lambdas=lam)
+        ctl.set_reference([0, 0, 1.0])
+        x = settle(ctl, quadrotor, hover_state(quadrotor))
+        angles.append(barycentre_angle_deg(quadrotor, x, markers, lam))
+    assert all(a > b + 0.5 for a, b in zip(angles, angles[1:], strict=False)), angles
+
+
+def test_marker_with_large_covariance_gets_no_weight(quadrotor):
+    good = np.array([[0.4, 0.2, 0], [0.3, -0.2, 0]])
+    bad = np.array([[-0.8, 0.5, 0]])
+    finals = []
+    for markers, traces in ((good, [0.01, 0.01]), (np.vstack([good, bad]), [0.01, 0.01, 50.0])):
+        ctl = Controller(quadrotor, {"perception": True, "min_visible": 0, "quality_decay": 1.0})
+        ctl.set_markers(markers, traces=np.array(traces))
+        ctl.set_reference([0, 0, 1.0])
+        finals.append(settle(ctl, quadrotor, hover_state(quadrotor))[:3])
+        lam = ctl.marker_weights
+        assert lam[0] == pytest.approx(np.exp(-0.01))
+    assert lam[2] < 1e-20
+    assert np.linalg.norm(finals[0] - finals[1]) < 1e-4
+    assert np.linalg.norm(finals[0][:2]) > 0.02  # the good ones do pull
+
+
+def test_unreachable_min_visible_stays_feasible_and_reports_slack(quadrotor):
+    far = np.array([[40.0, 0, 0], [0, 40.0, 0], [-40.0, 0, 0]])
+    ctl = Controller(quadrotor, {"perception": True, "min_visible": 2})
+    ctl.weights.vision = 0.0
+    ctl.set_markers(far)
+    ctl.set_reference([0, 0, 1.0])
+    plant = ModelPlant(quadrotor, hover_state(quadrotor))
+    slack = []
+
+    def rec(t, c, p, cmd):
+        assert c.stats.ok, c.stats.message
+        slack.append(c.stats.slack_max)
+
+    run(ctl, plant, 2.0, record=rec)
+    assert min(slack) > 1.9  # the deficit is reported
+    assert np.linalg.norm(plant.x[:3] - [0, 0, 1]) < 0.05  # and it keeps flying
+
+
+def test_hovers_higher_to_keep_two_markers_then_descends_when_n_min_is_lowered(quadrotor):
+    """Paper Fig. 2 (lower): from the goal only one marker is visible at the reference height."""
+    markers = np.array([[0.0, 0.0, 0.0], [1.5, 0.0, 0.0]])
+    ctl = Controller(quadrotor, {"perception": True, "min_visible": 2})
+    ctl.weights.vision = 0.0
+    ctl.set_markers(markers)
+    ctl.set_reference([1.5, 0.0, 1.0])
+    plant = ModelPlant(quadrotor, hover_state(quadrotor, (0.75, 0.0, 1.2)))
+    counts = []
+
+    def rec(t, c, p, cmd):
+        counts.append(true_count(quadrotor, p.x, markers))
+
+    t = run(ctl, plant, 5.0, record=rec)
+    assert min(counts) >= 2
+    assert plant.x[2] > 1.15  # higher than the goal
+    ctl.min_visible = 1  # live
+    run(ctl, plant, 5.0, t0=t)
+    assert np.linalg.norm(plant.x[:3] - [1.5, 0, 1.0]) < 0.05
+
+
+def test_sixty_four_markers(quadrotor):
+    rng = np.random.default_rng(0)
+    markers = np.column_stack([rng.uniform(-3, 3, (64, 2)), np.zeros(64)])
+    ctl = Controller(quadrotor, {"perception": True, "min_visible": 3}, max_markers=64)
+    ctl.set_markers(markers, traces=rng.uniform(0, 1, 64))
+    ctl.set_reference([0.5, 0, 1.0])
+    plant = ModelPlant(quadrotor, hover_state(quadrotor))
+    run(ctl, plant, 1.0)
+    assert ctl.stats.ok and ctl.stats.visible_now >= 3
+    with pytest.raises(ValueError, match="capacity"):
+        ctl.set_markers(np.zeros((65, 3)))
+
+
+def test_perception_off_is_the_same_controller_without_markers(quadrotor):
+    a = Controller(quadrotor, {"perception": False})
+    b = Controller(quadrotor, {"perception": True})
+    b.perception = False  # live switch
+    b.set_markers(FORWARD_MARKERS)
+    x = hover_state(quadrotor)
+    for c in (a, b):
+        c.set_reference([1.0, 0.5, 1.2])
+    for i in range(5):
+        assert np.allclose(a.step(i / RATE, x), b.step(i / RATE, x), atol=1e-12)
+    b.perception = True
+    assert not np.allclose(a.step(0.05, x), b.step(0.05, x), atol=1e-6)
