@@ -234,13 +234,27 @@ void bind_rti(py::module_& m) {
           py::arg("position"), py::arg("velocity"), py::arg("orientation"),
           py::arg("angular_velocity"), py::arg("thrust"), py::arg("input"),
           "Per-node references, column k for node k (3/4/np x (N+1); input np x N).")
-      .def_property_readonly("reference_position",
+      .def_property_readonly(
+          "reference",
+          [](const RtiController& c) {
+            const RtiReference& r = c.reference();
+            py::dict d;
+            d["position"] = MatrixXd(r.position);
+            d["velocity"] = MatrixXd(r.velocity);
+            d["orientation"] = MatrixXd(r.orientation);
+            d["angular_velocity"] = MatrixXd(r.angular_velocity);
+            d["thrust"] = r.thrust;
+            d["input"] = r.input;
+            return d;
+          },
+          "Copies of the per-node references (columns = nodes).")
+      .def_property_readonly("marker_positions",
                              [](const RtiController& c) {
-                               return MatrixXd(c.reference().position);
+                               return Matrix3X(c.markers().positions().leftCols(c.markers().size()));
                              })
-      .def_property_readonly("reference_thrust",
+      .def_property_readonly("marker_normals",
                              [](const RtiController& c) {
-                               return MatrixXd(c.reference().thrust);
+                               return Matrix3X(c.markers().normals().leftCols(c.markers().size()));
                              })
       .def("reset", &RtiController::reset)
       .def("initialize", &RtiController::initialize, py::arg("x0"))
