@@ -112,7 +112,7 @@ def test_retract_difference_roundtrip(quadrotor):
 
 
 def test_hover_is_held(platform):
-    ctl = Controller(platform, {"perception": False})
+    ctl = Controller(platform, {"perception": False}, thrust_state="measured")
     ctl.set_reference([0, 0, 1.0])
     plant = ModelPlant(platform, hover_state(platform))
     run(ctl, plant, 3.0)
@@ -253,6 +253,7 @@ def test_infeasible_qp_is_reported_and_command_stays_in_bounds(quadrotor):
     x = hover_state(quadrotor)
     ctl.step(0.0, x)
     # measured thrusts far below the bound: node 1 cannot get back within the rate limits
+    ctl.thrust_state = "measured"
     bad = x.copy()
     bad[13:] = -20.0
     cmd = ctl.step(0.01, bad)

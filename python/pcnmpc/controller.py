@@ -131,6 +131,11 @@ class Controller:
         settings: the ``controller:`` section of a scenario (mapping as in formats.md, or a
             ``ControllerConfig``); defaults otherwise.
         max_markers: marker capacity (markers are run-time parameters; up to this many).
+        thrust_state: where gamma_0 comes from. "command" (default): the controller's own last
+            command, as in the paper (the motors are assumed to follow it; a motor lag is then
+            model error the feedback absorbs). "measured": the thrusts in the given state (only for
+            motors without lag: feeding back lagging thrusts slows the thrust dynamics down
+            and destabilises the loop).
     """
 
     def __init__(
@@ -139,7 +144,11 @@ class Controller:
         settings: Mapping[str, Any] | ControllerConfig | None = None,
         *,
         max_markers: int = 16,
+        thrust_state: str = "command",
     ) -> None:
+        if thrust_state not in ("command", "measured"):
+            raise ValueError('thrust_state must be "command" or "measured"')
+        self.thrust_state = thrust_state
         self._model, self._hover = _as_platform_model(platform)
         cfg = _as_controller_config(settings)
         if not (isinstance(max_markers, int) and max_markers >= 0):
@@ -447,11 +456,14 @@ class Controller:
     # ------------------------------------------------------------------ stepping
     def _full_state(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=float).reshape(-1)
-        if x.size == 13:  # thrusts unknown: use the last command (the paper's assumption)
-            x = np.concatenate([x, self._rti.thrust_command])
-        if x.size != self.nx:
+        if x.size not in (13, self.nx):
             raise ValueError(f"state must have 13 or {self.nx} entries, got {x.size}")
-        return x
+        first = self._t_prev is None
+        if x.size == 13:  # thrusts not given: the last command (hover before the first step)
+            return np.concatenate([x, self._rti.thrust_command])
+        if self.thrust_state == "command" and not first:
+            return np.concatenate([x[:13], self._rti.thrust_command])
+        return x.copy()
 
     def prepare(self, t: float) -> None:
         """Preparation phase for the control instant t (before the measurement arrives)."""
@@ -475,7 +487,9 @@ class Controller:
         if self._t_prev is None and np.all(np.isfinite(xf)):
             self._rti.initialize(xf)
         self.prepare(t)
-        return self.feedback(xf)
+        cmd = np.array(self._rti.feedback(xf))
+        self._stats = None
+        return cmd
 
     def reset(self) -> None:
         """Forget the plan: the next step starts from the state it is given."""
