@@ -8,7 +8,6 @@ import pytest
 
 from pcnmpc.controller import Controller
 from pcnmpc.reference import WaypointTrajectory
-
 from test_controller import RATE, ModelPlant, hover_state, run, tilt_deg
 
 

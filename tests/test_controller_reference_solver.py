@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from pcnmpc.controller import Controller
-
 from test_controller import hover_state
 
 casadi = pytest.importorskip("casadi")

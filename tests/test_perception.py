@@ -84,8 +84,12 @@ def test_visibility_jacobian_fd_including_edges_and_cz_zero(cam, vis):
         pts += [np.array([cam.H * z + d, 0.1, z]) for d in (-0.01, -0.002, 0.0, 0.002, 0.01)]
         pts += [np.array([0.2, -cam.V * z + d, z]) for d in (-0.01, 0.0, 0.01)]
         pts += [np.array([cam.H * z, cam.V * z, z])]
-    pts += [np.array([x, y, z]) for x in (-0.3, 0.0, 0.05) for y in (0.0, 0.2)
-            for z in (-0.05, -1e-3, 0.0, 1e-3, 0.02, 0.05, 0.1, 0.15)]
+    pts += [
+        np.array([x, y, z])
+        for x in (-0.3, 0.0, 0.05)
+        for y in (0.0, 0.2)
+        for z in (-0.05, -1e-3, 0.0, 1e-3, 0.02, 0.05, 0.1, 0.15)
+    ]
     worst = 0.0
     for c in pts:
         xi, J = _core.visibility(cam, vis, c)
@@ -197,8 +201,10 @@ def test_visible_count_matches_brute_force_outside_edge_band(cam, vis):
         C = Rc @ (P - p[:, None]) - (cam.R_BC.T @ cam.p_BC)[:, None]
         near_edge = False
         for c in C.T:
-            if abs(c[2]) < 0.3 or (c[2] > 0 and (abs(abs(c[0] / c[2]) - cam.H) < band
-                                                  or abs(abs(c[1] / c[2]) - cam.V) < band)):
+            if abs(c[2]) < 0.3 or (
+                c[2] > 0
+                and (abs(abs(c[0] / c[2]) - cam.H) < band or abs(abs(c[1] / c[2]) - cam.V) < band)
+            ):
                 near_edge = True
         if near_edge:
             continue

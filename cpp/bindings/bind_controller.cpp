@@ -61,10 +61,11 @@ void bind_perception(py::module_& m) {
       .def("clear", &MarkerSet::clear)
       .def("set_lambdas_from_traces", &MarkerSet::set_lambdas_from_traces, py::arg("traces"),
            py::arg("mu"))
-      .def_property_readonly("positions",
-                             [](const MarkerSet& s) { return Matrix3X(s.positions().leftCols(s.size())); })
-      .def_property_readonly("lambdas",
-                             [](const MarkerSet& s) { return VectorXd(s.lambdas().head(s.size())); });
+      .def_property_readonly(
+          "positions",
+          [](const MarkerSet& s) { return Matrix3X(s.positions().leftCols(s.size())); })
+      .def_property_readonly(
+          "lambdas", [](const MarkerSet& s) { return VectorXd(s.lambdas().head(s.size())); });
 
   m.def("sigmoid", &sigmoid, py::arg("x"));
   m.def(
@@ -213,7 +214,8 @@ void bind_rti(py::module_& m) {
           },
           py::arg("positions"), py::arg("lambdas") = VectorXd(), py::arg("normals") = Matrix3X())
       .def("clear_markers", [](RtiController& c) { c.markers().clear(); })
-      .def_property_readonly("num_markers", [](const RtiController& c) { return c.markers().size(); })
+      .def_property_readonly("num_markers",
+                             [](const RtiController& c) { return c.markers().size(); })
       .def_property_readonly("marker_lambdas",
                              [](const RtiController& c) {
                                return VectorXd(c.markers().lambdas().head(c.markers().size()));
@@ -248,10 +250,11 @@ void bind_rti(py::module_& m) {
             return d;
           },
           "Copies of the per-node references (columns = nodes).")
-      .def_property_readonly("marker_positions",
-                             [](const RtiController& c) {
-                               return Matrix3X(c.markers().positions().leftCols(c.markers().size()));
-                             })
+      .def_property_readonly(
+          "marker_positions",
+          [](const RtiController& c) {
+            return Matrix3X(c.markers().positions().leftCols(c.markers().size()));
+          })
       .def_property_readonly("marker_normals",
                              [](const RtiController& c) {
                                return Matrix3X(c.markers().normals().leftCols(c.markers().size()));
@@ -263,7 +266,8 @@ void bind_rti(py::module_& m) {
       .def(
           "feedback",
           [](RtiController& c, const VectorXd& x0) {
-            if (x0.size() != c.nx()) throw py::value_error("feedback: x0 must have 13 + np entries");
+            if (x0.size() != c.nx())
+              throw py::value_error("feedback: x0 must have 13 + np entries");
             VectorXd cmd;
             {
               py::gil_scoped_release release;

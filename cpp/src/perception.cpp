@@ -111,8 +111,8 @@ void MarkerSet::set(const Eigen::Ref<const Eigen::Matrix3Xd>& positions,
                     const Eigen::Ref<const Eigen::Matrix3Xd>& normals) {
   const Index m = positions.cols();
   if (m > capacity())
-    throw std::invalid_argument("MarkerSet: " + std::to_string(m) + " markers exceed the capacity " +
-                                std::to_string(capacity()));
+    throw std::invalid_argument("MarkerSet: " + std::to_string(m) +
+                                " markers exceed the capacity " + std::to_string(capacity()));
   if (lambdas.size() != 0 && lambdas.size() != m)
     throw std::invalid_argument("MarkerSet: lambdas and positions differ in length");
   if (normals.cols() != 0 && normals.cols() != m)
@@ -133,8 +133,9 @@ void MarkerSet::set_lambdas_from_traces(const Eigen::Ref<const VectorXd>& traces
   for (int i = 0; i < size_; ++i) lambdas_[i] = std::exp(-mu * std::max(traces[i], 0.0));
 }
 
-double visible_count(const CameraGeometry& cam, const VisibilitySettings& s, const MarkerSet& markers,
-                     const Matrix3d& R_WB, const Vector3d& p_WB, RowVector6d* J_n_pose) {
+double visible_count(const CameraGeometry& cam, const VisibilitySettings& s,
+                     const MarkerSet& markers, const Matrix3d& R_WB, const Vector3d& p_WB,
+                     RowVector6d* J_n_pose) {
   double n = 0.0;
   if (J_n_pose) J_n_pose->setZero();
   Matrix36d Jc;

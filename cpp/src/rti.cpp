@@ -42,10 +42,14 @@ bool finite_nonneg(const Vector3d& v) { return v.allFinite() && (v.array() >= 0.
 
 const char* to_string(RtiStatus s) {
   switch (s) {
-    case RtiStatus::Success: return "success";
-    case RtiStatus::QpFailure: return "qp_failure";
-    case RtiStatus::NonFinite: return "non_finite";
-    case RtiStatus::InvalidInput: return "invalid_input";
+    case RtiStatus::Success:
+      return "success";
+    case RtiStatus::QpFailure:
+      return "qp_failure";
+    case RtiStatus::NonFinite:
+      return "non_finite";
+    case RtiStatus::InvalidInput:
+      return "invalid_input";
   }
   return "unknown";
 }
@@ -59,7 +63,8 @@ RtiController::RtiController(const Platform& model, const RtiSettings& settings)
       N_(settings.N),
       T_(settings.T) {
   if (N_ < 1) throw std::invalid_argument("RtiController: N must be >= 1");
-  if (!(T_ > 0.0) || !std::isfinite(T_)) throw std::invalid_argument("RtiController: T must be > 0");
+  if (!(T_ > 0.0) || !std::isfinite(T_))
+    throw std::invalid_argument("RtiController: T must be > 0");
   dt_ = T_ / N_;
   np_ = model_.num_propellers();
   nx_ = model_.nx();
@@ -67,7 +72,8 @@ RtiController::RtiController(const Platform& model, const RtiSettings& settings)
   nu_ = np_;
   hover_ = model_.hover_thrusts();
   if (hover_.size() != np_)
-    throw std::invalid_argument("RtiController: the platform cannot hover within its thrust bounds");
+    throw std::invalid_argument(
+        "RtiController: the platform cannot hover within its thrust bounds");
 
   auto make_dims = [&](bool perception) {
     OcpQpDims d;
@@ -185,8 +191,8 @@ void RtiController::initialize(const Eigen::Ref<const VectorXd>& x0) {
   prepared_ = false;
 }
 
-void RtiController::retract(const Eigen::Ref<const VectorXd>& x, const Eigen::Ref<const VectorXd>& dx,
-                            Eigen::Ref<VectorXd> out) const {
+void RtiController::retract(const Eigen::Ref<const VectorXd>& x,
+                            const Eigen::Ref<const VectorXd>& dx, Eigen::Ref<VectorXd> out) const {
   const Eigen::Quaterniond q =
       (so3::quat(x.segment<4>(I::q)) * so3::exp(dx.segment<3>(3))).normalized();
   out.segment<3>(I::p) = x.segment<3>(I::p) + dx.segment<3>(0);
@@ -194,7 +200,8 @@ void RtiController::retract(const Eigen::Ref<const VectorXd>& x, const Eigen::Re
   out.tail(nx_ - 7) = x.tail(nx_ - 7) + dx.tail(ndx_ - 6);
 }
 
-void RtiController::difference(const Eigen::Ref<const VectorXd>& y, const Eigen::Ref<const VectorXd>& x,
+void RtiController::difference(const Eigen::Ref<const VectorXd>& y,
+                               const Eigen::Ref<const VectorXd>& x,
                                Eigen::Ref<VectorXd> out) const {
   const Eigen::Quaterniond qx = so3::quat(normalized_quat(x));
   const Eigen::Quaterniond qy = so3::quat(normalized_quat(y));
@@ -362,7 +369,8 @@ void RtiController::build_stage_cost(int k) {
       qp.Zl[k][0] = qp.Zu[k][0] = settings_.slack_l2 / (sigma * sigma);
       qp.zl[k][0] = qp.zu[k][0] = settings_.slack_l1 / sigma;
     } else {
-      nbar_[k] = markers_.size() > 0 ? visible_count(cam_, settings_.visibility, markers_, R, p) : 0.0;
+      nbar_[k] =
+          markers_.size() > 0 ? visible_count(cam_, settings_.visibility, markers_, R, p) : 0.0;
       Jn_[k].setZero();
       if (use_on_) {  // perception on without markers: the row is absent
         qp.C[k].setZero();
@@ -394,8 +402,7 @@ bool RtiController::qp_data_finite() const {
         !qp.r[k].allFinite() || !qp.C[k].allFinite() || !qp.lbx[k].allFinite() ||
         !qp.ubx[k].allFinite() || !qp.lbu[k].allFinite() || !qp.ubu[k].allFinite())
       return false;
-    if (qp.lg[k].size() && (std::isnan(qp.lg[k][0]) || std::isnan(qp.ug[k][0])))
-      return false;
+    if (qp.lg[k].size() && (std::isnan(qp.lg[k][0]) || std::isnan(qp.ug[k][0]))) return false;
     if (k < N_ && (!qp.A[k].allFinite() || !qp.B[k].allFinite() || !qp.b[k].allFinite()))
       return false;
   }
@@ -538,8 +545,7 @@ const VectorXd& RtiController::feedback(const Eigen::Ref<const VectorXd>& x0) {
   stats_.res_comp = qst.res_comp;
 
   bool finite = true;
-  for (int k = 0; k <= N_ && finite; ++k)
-    finite = qsol.x[k].allFinite() && qsol.u[k].allFinite();
+  for (int k = 0; k <= N_ && finite; ++k) finite = qsol.x[k].allFinite() && qsol.u[k].allFinite();
   if (qs != QpStatus::Solved || !finite) {
     stats_.status = qs != QpStatus::Solved ? RtiStatus::QpFailure : RtiStatus::NonFinite;
     stats_.message = qs != QpStatus::Solved ? "QP not solved" : "non-finite QP solution";
@@ -564,10 +570,9 @@ const VectorXd& RtiController::feedback(const Eigen::Ref<const VectorXd>& x0) {
   }
   for (int k = 0; k < N_; ++k) sol_.u.col(k) += qsol.u[k];
   const Matrix3d R0 = quat_to_matrix_homogeneous(last_x0_.segment<4>(I::q));
-  stats_.visible_now =
-      markers_.size() > 0
-          ? visible_count(cam_, settings_.visibility, markers_, R0, last_x0_.segment<3>(I::p))
-          : 0.0;
+  stats_.visible_now = markers_.size() > 0 ? visible_count(cam_, settings_.visibility, markers_, R0,
+                                                           last_x0_.segment<3>(I::p))
+                                           : 0.0;
   sol_.visible[0] = stats_.visible_now;
   stats_.visible_predicted_min = vis_min;
   stats_.consecutive_failures = 0;

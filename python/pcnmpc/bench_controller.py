@@ -40,7 +40,8 @@ def rti_timings(
     model = plat.model()
     data = _core.PlatformData(model)
     ctl = Controller(
-        plat, {"nodes": nodes, "perception": perception, "min_visible": 2},
+        plat,
+        {"nodes": nodes, "perception": perception, "min_visible": 2},
         max_markers=max(16, markers),
     )
     ctl.set_markers(_markers(markers), traces=np.full(markers, 0.05))

@@ -352,8 +352,9 @@ class Controller:
         orientations (N+1, 4) [w x y z] instead of yaw; thrusts (N+1, np), default hover;
         inputs (N, np), default 0."""
         self._ref_fn = None
-        self._write_reference(positions, velocities, yaw, orientations, angular_velocities,
-                              thrusts, inputs)
+        self._write_reference(
+            positions, velocities, yaw, orientations, angular_velocities, thrusts, inputs
+        )
 
     def set_reference_function(self, f: ReferenceFunction | None) -> None:
         """f(t: (N+1,) array) -> (positions (N+1,3), velocities (N+1,3), yaw (N+1,) rad), called
@@ -367,13 +368,16 @@ class Controller:
         if arr.ndim == 1 and arr.shape == (width,):
             arr = np.tile(arr, (n, 1))
         if arr.shape != (n, width):
-            raise ValueError(f"{name}: expected shape ({n}, {width}) or ({width},), got {arr.shape}")
+            raise ValueError(
+                f"{name}: expected shape ({n}, {width}) or ({width},), got {arr.shape}"
+            )
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"{name}: non-finite values")
         return arr
 
-    def _write_reference(self, positions, velocities, yaw, orientations, angular_velocities,
-                         thrusts, inputs) -> None:  # noqa: ANN001
+    def _write_reference(
+        self, positions, velocities, yaw, orientations, angular_velocities, thrusts, inputs
+    ) -> None:  # noqa: ANN001
         n = self.N + 1
         zeros3 = np.zeros((n, 3))
         P = self._nodes(positions, 3, "positions", zeros3, n)

@@ -99,8 +99,10 @@ class CasadiOcp:
 
         ref = core.reference
         W = s.weights
-        wp, wv, wq, ww = (np.asarray(getattr(W, k)) for k in
-                          ("position", "velocity", "orientation", "angular_velocity"))
+        wp, wv, wq, ww = (
+            np.asarray(getattr(W, k))
+            for k in ("position", "velocity", "orientation", "angular_velocity")
+        )
         cam = core.camera
         H, V, R_BC, p_BC = cam.H, cam.V, np.asarray(cam.R_BC), np.asarray(cam.p_BC)
         vis = s.visibility
@@ -192,12 +194,23 @@ class CasadiOcp:
         if solver is None:
             solver = "fatrop" if ca.has_nlpsol("fatrop") else "ipopt"
         if solver == "fatrop":
-            opti.solver("fatrop", {"structure_detection": "auto", "expand": True,
-                                   "print_time": False, "fatrop.print_level": 0,
-                                   "fatrop.tol": tol, "fatrop.mu_init": 1e-1})
+            opti.solver(
+                "fatrop",
+                {
+                    "structure_detection": "auto",
+                    "expand": True,
+                    "print_time": False,
+                    "fatrop.print_level": 0,
+                    "fatrop.tol": tol,
+                    "fatrop.mu_init": 1e-1,
+                },
+            )
         else:
-            opti.solver("ipopt", {"expand": True, "print_time": False},
-                        {"print_level": 0, "tol": tol, "sb": "yes"})
+            opti.solver(
+                "ipopt",
+                {"expand": True, "print_time": False},
+                {"print_level": 0, "tol": tol, "sb": "yes"},
+            )
         self.solver = solver
         self.opti, self.X, self.U, self.Sl, self.x0 = opti, X, U, Sl, x0
         self.objective = J_total

@@ -89,8 +89,9 @@ class MarkerSet {
 };
 
 // Smooth visible count n = sum_i xi_i at the body pose, with its Jacobian w.r.t. [dp, dtheta].
-double visible_count(const CameraGeometry& cam, const VisibilitySettings& s, const MarkerSet& markers,
-                     const Matrix3d& R_WB, const Vector3d& p_WB, RowVector6d* J_n_pose = nullptr);
+double visible_count(const CameraGeometry& cam, const VisibilitySettings& s,
+                     const MarkerSet& markers, const Matrix3d& R_WB, const Vector3d& p_WB,
+                     RowVector6d* J_n_pose = nullptr);
 
 // Stacked bearing residuals of all markers (3 m rows, weights w lambda_i) and their Jacobian
 // (3 m x 6). r and J must have 3 * markers.size() rows.

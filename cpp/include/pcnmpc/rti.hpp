@@ -8,7 +8,8 @@
 // x0 is eliminated (nx[0] = 0): its deviation from the linearisation point enters b_0 in feedback.
 //
 // Objective (eq. 19a), summed over the nodes k = 0..N (the state terms of node 0 are constant):
-//   |p - p_r|^2_Wp + |v - v_r|^2_Wv + |Log(q_r^-1 q)|^2_Wq + |w - w_r|^2_Ww + wg |gamma - gamma_r|^2
+//   |p - p_r|^2_Wp + |v - v_r|^2_Wv + |Log(q_r^-1 q)|^2_Wq + |w - w_r|^2_Ww + wg |gamma -
+//   gamma_r|^2
 //   + wu |u - u_r|^2 + w sum_i lambda_i (1 - cos beta_i)
 // plus, per node k >= 1, the soft visible-count row n_min <= sum_i xi_i <= n_max (eq. 19h) with
 // the penalty slack_l1 s + 0.5 slack_l2 s^2. Hard: thrust bounds on nodes k >= 1 (eq. 19f), rate
@@ -44,14 +45,14 @@ struct RtiWeights {
 
 // N, T and max_markers are read at construction; everything else may change between two steps.
 struct RtiSettings {
-  int N = 25;             // shooting intervals
-  double T = 2.0;         // horizon, s
-  int max_markers = 16;   // marker capacity
+  int N = 25;                // shooting intervals
+  double T = 2.0;            // horizon, s
+  int max_markers = 16;      // marker capacity
   double dt_command = 0.01;  // controller period, s: the command is the plan at t + dt_command
   bool perception = true;    // false: the same controller without the perception terms
   double n_min = 2.0;        // visible-count bounds (eq. 14a); n_max = +inf: no upper bound
   double n_max = std::numeric_limits<double>::infinity();
-  double mu = 1.0;           // lambda_i = exp(-mu tr(P_i)) when traces are given (eq. 17)
+  double mu = 1.0;  // lambda_i = exp(-mu tr(P_i)) when traces are given (eq. 17)
   VisibilitySettings visibility;
   double slack_l1 = 1000.0;  // exact (L1) penalty of the visible-count slack
   double slack_l2 = 1.0;     // small quadratic penalty of the same slack
@@ -87,14 +88,14 @@ struct RtiStats {
   int qp_iterations = 0;
   double prepare_us = 0.0, feedback_us = 0.0;
   double res_stat = 0.0, res_eq = 0.0, res_ineq = 0.0, res_comp = 0.0;  // QP KKT residuals
-  double defect_max = 0.0;  // largest multiple-shooting gap at the linearisation point
-  double slack_max = 0.0;   // largest visible-count slack of the QP solution
+  double defect_max = 0.0;             // largest multiple-shooting gap at the linearisation point
+  double slack_max = 0.0;              // largest visible-count slack of the QP solution
   double visible_now = 0.0;            // smooth visible count at x0
   double visible_predicted_min = 0.0;  // min over nodes 1..N of the (linearised) predicted count
   bool fallback = false;               // the command came from the previous plan or hover
   int consecutive_failures = 0;
-  int replans = 0;  // plans dropped for their gaps since construction
-  const char* message = "";            // why, when status != Success (static string)
+  int replans = 0;           // plans dropped for their gaps since construction
+  const char* message = "";  // why, when status != Success (static string)
 };
 
 // Per-node references (column k for node k); filled with hover at the origin by default.
@@ -106,8 +107,8 @@ struct RtiReference {
 };
 
 struct RtiSolution {
-  MatrixXd x;  // (13 + np) x (N+1): predicted states, node 0 = the last x0
-  MatrixXd u;  // np x N: planned thrust rates
+  MatrixXd x;               // (13 + np) x (N+1): predicted states, node 0 = the last x0
+  MatrixXd u;               // np x N: planned thrust rates
   VectorXd u0;              // first input (rate), within the rate bounds
   VectorXd thrust_command;  // within the thrust bounds, always finite
   VectorXd visible;         // N+1: smooth visible count at the linearisation nodes
@@ -128,9 +129,9 @@ class RtiController {
   const CameraGeometry& camera() const { return cam_; }
 
   int N() const { return N_; }
-  double dt() const { return dt_; }  // shooting interval T / N
-  Index nx() const { return nx_; }   // 13 + np
-  Index ndx() const { return ndx_; } // 12 + np
+  double dt() const { return dt_; }   // shooting interval T / N
+  Index nx() const { return nx_; }    // 13 + np
+  Index ndx() const { return ndx_; }  // 12 + np
   Index nu() const { return nu_; }
 
   // Drop the plan: the next prepare() starts from x0 held still at hover thrusts.
@@ -190,11 +191,11 @@ class RtiController {
   // The plan (linearisation point) lives in sol_.x / sol_.u.
   bool have_plan_ = false, prepared_ = false, prep_ok_ = false;
   bool plan_solved_ = false;  // the plan came from a solved QP (else: no plan to fall back on)
-  VectorXd last_x0_;  // last finite measured state (normalised quaternion)
+  VectorXd last_x0_;          // last finite measured state (normalised quaternion)
   bool have_last_x0_ = false;
-  MatrixXd A0_full_;  // ndx x ndx: the stage-0 state Jacobian eliminated from the QP
-  VectorXd b0_prep_;  // stage-0 defect before the x0 term
-  VectorXd nbar_;     // N+1 visible counts at the nodes
+  MatrixXd A0_full_;             // ndx x ndx: the stage-0 state Jacobian eliminated from the QP
+  VectorXd b0_prep_;             // stage-0 defect before the x0 term
+  VectorXd nbar_;                // N+1 visible counts at the nodes
   std::vector<RowVector6d> Jn_;  // their pose Jacobians
 
   // Workspaces.
