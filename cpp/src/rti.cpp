@@ -246,7 +246,7 @@ void RtiController::linearize_dynamics(const Eigen::Ref<const VectorXd>& x,
   B.bottomRows(ndx_ - 6) = Fu_.bottomRows(nx_ - 7);
 }
 
-bool RtiController::settings_valid(std::string* why) const {
+bool RtiController::settings_valid(const char** why) const {
   const RtiSettings& s = settings_;
   const RtiWeights& w = s.weights;
   auto fail = [&](const char* m) {
@@ -362,10 +362,11 @@ void RtiController::build_stage_cost(int k) {
       qp.C[k].setZero();
       qp.C[k].leftCols<6>() = sigma * Jn_[k];
       qp.lg[k][0] = sigma * (settings_.n_min - nbar_[k]);
-      // The upper side is also capped at the number of markers: the linearised count cannot
-      // promise more markers than exist, which bounds the step along steep sigmoid gradients.
-      qp.ug[k][0] =
-          sigma * (std::min(settings_.n_max, static_cast<double>(markers_.size())) - nbar_[k]);
+      // The upper side is also capped at the number of markers (plus half a marker, so that the
+      // cap is never nearly active): the linearised count cannot promise more markers than
+      // exist, which bounds the step along steep sigmoid gradients.
+      const double cap = static_cast<double>(markers_.size()) + 0.5;
+      qp.ug[k][0] = sigma * (std::min(settings_.n_max, cap) - nbar_[k]);
       qp.Zl[k][0] = qp.Zu[k][0] = settings_.slack_l2 / (sigma * sigma);
       qp.zl[k][0] = qp.zu[k][0] = settings_.slack_l1 / sigma;
     } else {
@@ -415,10 +416,10 @@ void RtiController::prepare(double dt_shift) {
   prep_ok_ = false;
   stats_.status = RtiStatus::Success;
   stats_.message = "";
-  std::string why;
+  const char* why = "";
   if (!settings_valid(&why)) {
     stats_.status = RtiStatus::InvalidInput;
-    stats_.message = "invalid settings (N, T, max_markers fixed; weights >= 0; n_min <= n_max)";
+    stats_.message = why;
     stats_.prepare_us = elapsed_us(t0);
     prepared_ = true;
     return;

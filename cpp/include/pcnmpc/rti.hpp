@@ -161,7 +161,7 @@ class RtiController {
                           Eigen::Ref<MatrixXd> A, Eigen::Ref<MatrixXd> B);
 
  private:
-  bool settings_valid(std::string* why) const;
+  bool settings_valid(const char** why) const;  // why: a static string
   void shift(double dt_shift);
   void build_stage_cost(int k);
   bool qp_data_finite() const;
