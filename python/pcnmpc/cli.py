@@ -23,7 +23,11 @@ def _validate(args: argparse.Namespace) -> int:
     data = load_yaml(path)
     if isinstance(data, dict) and "propellers" in data:
         cfg = load_platform(path)
-    elif isinstance(data, dict) and "platform" not in data and {"scenario", "seeds", "grid", "variants"} & set(data):
+    elif (
+        isinstance(data, dict)
+        and "platform" not in data
+        and {"scenario", "seeds", "grid", "variants"} & set(data)
+    ):
         from .sweep import load_sweep
 
         cfg = load_sweep(path)

@@ -7,7 +7,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["quat_angle_deg", "quat_to_matrix", "true_visible", "true_visible_log", "summarize"]
+__all__ = [
+    "quat_angle_deg",
+    "quat_multiply",
+    "quat_to_matrix",
+    "true_visible",
+    "true_visible_log",
+    "summarize",
+]
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -20,6 +27,13 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a (x) b of quaternions [w, x, y, z]."""
+    w1, v1 = a[0], np.asarray(a[1:])
+    w2, v2 = b[0], np.asarray(b[1:])
+    return np.concatenate([[w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)])
 
 
 def quat_angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:

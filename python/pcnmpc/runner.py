@@ -22,7 +22,7 @@ import numpy as np
 from .config import ScenarioConfig, load_scenario
 from .errors import ConfigError, PcnmpcError
 from .io import atomic_write, atomic_write_json
-from .metrics import summarize, true_visible_log
+from .metrics import quat_multiply, quat_to_matrix, summarize, true_visible_log
 from .observation import MarkerObservation
 from .world import World, WorldWarning
 
@@ -103,7 +103,9 @@ class ClosedLoop:
 
         self.reference = WaypointTrajectory.from_waypoints(sc.waypoints)
         # The controller knows as many markers as the filter can hold.
-        self.controller = Controller(plat, sc.controller, max_markers=sc.estimator_settings.max_markers)
+        self.controller = Controller(
+            plat, sc.controller, max_markers=sc.estimator_settings.max_markers
+        )
         self.controller.set_reference_function(self.reference)
         self.ctrl_every = max(1, round(1.0 / (sc.controller.rate * self.dt)))
         self.cam_period = 1.0 / plat.camera.rate
@@ -179,7 +181,7 @@ class ClosedLoop:
             self.counters["camera_dropped_frames"] += 1
             return
         s = self.world.state()
-        obs = self.camera.observe(t, s[0:3], s[3:7])
+        obs = self.camera.observe(t, s[0:3], s[3:7], self._predicted_markers())
         if sc.faults.false_detections > 0.0 and self.rng.random() < sc.faults.false_detections:
             fake = self._false_detection(t, obs)
             if fake is not None:
@@ -190,6 +192,22 @@ class ClosedLoop:
             self._last_seen[o.id] = t
         if self.estimator is not None and obs:
             self.estimator.markers(t, obs)
+
+    def _predicted_markers(self) -> dict[int, tuple[np.ndarray, np.ndarray]] | None:
+        """Poses of the mapped markers in the body frame, from the filter (never the truth): they
+        resolve the two-fold ambiguity of IPPE on small or distant tags."""
+        est = self.estimator
+        if est is None or len(est.marker_ids()) == 0:
+            return None
+        x = est.state()
+        R_WB = quat_to_matrix(x[3:7])
+        q_inv = np.array([x[3], -x[4], -x[5], -x[6]])
+        out = {}
+        for i, p, q in zip(
+            est.marker_ids(), est.marker_positions(), est.marker_quaternions(), strict=True
+        ):
+            out[int(i)] = (R_WB.T @ (p - x[0:3]), quat_multiply(q_inv, q))
+        return out
 
     def _false_detection(self, t: float, obs: list[MarkerObservation]) -> MarkerObservation | None:
         """A lie of the detector: a known id with a wrong pose, or a wrong id."""
@@ -204,9 +222,7 @@ class ClosedLoop:
             axis /= np.linalg.norm(axis)
             ang = math.radians(self.rng.uniform(20.0, 60.0))
             dq = np.concatenate([[math.cos(ang / 2)], math.sin(ang / 2) * axis])
-            w1, v1 = template.q_B[0], template.q_B[1:]
-            w2, v2 = dq[0], dq[1:]
-            q = np.concatenate([[w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)])
+            q = quat_multiply(template.q_B, dq)
             return MarkerObservation(
                 template.id, t, template.p_B + d, q, template.cov, template.corners, 0.0
             )
