@@ -7,7 +7,7 @@ import yaml
 
 from pcnmpc.cli import main
 from pcnmpc.errors import ConfigError
-from pcnmpc.sweep import LocalProcessExecutor, SerialExecutor, load_sweep, run_sweep
+from pcnmpc.sweep import LocalProcessExecutor, SerialExecutor, format_table, load_sweep, run_sweep
 
 from conftest import EXAMPLES
 
@@ -115,3 +115,29 @@ def test_malformed_sweep_files(case, tmp_path, capsys):
     assert main(["validate", str(p)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and field in err[0]
+
+
+@pytest.mark.slow
+def test_monte_carlo_fig2_upper_50_seeds(tmp_path):
+    """Issue 8: 50 seeds of Fig. 2 (upper), ESKF and geometric camera, in worker processes: no
+    crash, no NaN, min_visible >= 2 in at least 48 runs."""
+    p = tmp_path / "mc.yaml"
+    p.write_text(
+        yaml.safe_dump(
+            {
+                "name": "mc",
+                "scenario": str(EXAMPLES / "fig2_upper.yaml"),
+                "seeds": {"start": 0, "count": 50},
+            }
+        )
+    )
+    agg = run_sweep(load_sweep(p), out=tmp_path / "out", executor=LocalProcessExecutor(2))
+    assert agg["runs"] == 50 and agg["ok"] == 50, agg["failures"]
+    rows = [json.loads(f.read_text()) for f in sorted((tmp_path / "out").glob("run*/summary.json"))]
+    assert len(rows) == 50
+    assert not any(r["crashed"] for r in rows)
+    assert all(
+        r["thrust_within_bounds"] and r["estimation_position_rmse_m"] is not None for r in rows
+    )
+    assert sum(r["min_visible"] >= 2 for r in rows) >= 48
+    print(format_table(agg))
