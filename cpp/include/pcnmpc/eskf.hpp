@@ -1,0 +1,214 @@
+// Error-state Kalman filter SLAM of paper Sec. III: body state, IMU-rate prediction, gyro and
+// accelerometer updates, marker pose updates (eqs. 10-12) and a map of marker poses.
+//
+// Nominal state: body p (world), q (body -> world), v (world), w (body), a (world), then per marker
+// slot p_i (world), q_i (marker -> world). Error state, size 15 + 6 n:
+//   [dp, dtheta, dv, dw, da, (dp_i, dtheta_i) for each marker], q = q_ref (x) Exp(dtheta).
+// Deviation from paper eq. 4: v and a are kept in the world frame. The state is equivalent
+// (v_B = R^T v_W), but the constant-acceleration prediction is then linear in p, v, a and the
+// controller's layout (world-frame velocity) needs no conversion. The accelerometer still observes
+// the specific force R^T (a - g) = a_B - R^T g.
+//
+// Marker weights (paper eq. 17, lambda_i = exp(-mu tr_i)): tr_i is the trace of the marker's 6x6
+// covariance block plus an aging term 6 * marker_aging_noise * max(0, t - t_seen - grace) that grows
+// while the marker is not observed. The aging term lives only in the reported trace, not in P:
+// markers are static, so the filter's model stays true (the NEES of what is seen is untouched) and
+// the map keeps its memory, so a marker that comes back still corrects the drift of the body.
+// Genuine marker process noise in P (marker_process_noise_*) exists for users whose markers move,
+// and is zero by default.
+//
+// Capacity n is fixed at construction; all storage is allocated there. Prediction touches the
+// body block and its cross terms only (O(n)); an update costs O((15 + 6 n)^2).
+#pragma once
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+#include <cstdint>
+#include <vector>
+
+namespace pcnmpc {
+
+using Matrix15d = Eigen::Matrix<double, 15, 15>;
+using Matrix6d = Eigen::Matrix<double, 6, 6>;
+using Vector6d = Eigen::Matrix<double, 6, 1>;
+using Vector13d = Eigen::Matrix<double, 13, 1>;
+
+struct EskfSettings {
+  // Process noise: densities of the white noise driving the random walks of w and a.
+  double angular_acceleration_noise = 2.0;  // rad/s^2/sqrt(Hz)
+  double jerk_noise = 2.0;                  // m/s^3/sqrt(Hz)
+  // Genuine marker process noise, applied to every marker in P (0: markers are static).
+  double marker_process_noise_position = 0.0;  // m/sqrt(s)
+  double marker_process_noise_rotation = 0.0;  // rad/sqrt(s)
+  // Aging of the weight trace of an unobserved marker, per axis and second (m^2/s and rad^2/s).
+  // 0.5 with mu = 1: lambda < 0.1 about 0.8 s after the marker was last seen (formats.md mu).
+  double marker_aging_noise = 0.5;
+  double marker_visibility_grace = 0.05;  // s without observation before aging starts (3 frames)
+  // IMU white noise per sample (platform imu section).
+  double gyro_noise = 0.02;   // rad/s
+  double accel_noise = 0.1;   // m/s^2
+  double gravity = 9.81;      // m/s^2, world -z
+  // Mahalanobis gates on the normalised innovation squared (chi-square 99 %).
+  double gate_gyro = 11.345;    // 3 dof
+  double gate_accel = 11.345;   // 3 dof
+  double gate_marker = 16.812;  // 6 dof
+  double variance_floor = 1e-12;  // lower bound of every diagonal entry of P
+  double max_dt = 0.002;          // longest prediction sub-step, s; longer predictions are split
+  // Initial standard deviations at reset().
+  double initial_position_sigma = 0.01;          // m
+  double initial_attitude_sigma = 0.01;          // rad
+  double initial_velocity_sigma = 0.05;          // m/s
+  double initial_angular_velocity_sigma = 0.05;  // rad/s
+  double initial_acceleration_sigma = 0.5;       // m/s^2
+
+  // Throws std::invalid_argument naming the first bad field.
+  void validate() const;
+};
+
+enum class EskfStatus : int {
+  Accepted = 0,        // fused (or, for predict, propagated)
+  Initialized,         // first sighting of a marker: the state was augmented
+  RejectedGate,        // innovation outside the chi-square gate
+  RejectedNonFinite,   // NaN or inf in the time or the measurement
+  RejectedInvalid,     // covariance not positive definite, zero quaternion, numerical failure
+  Stale,               // timestamp older than the filter time: dropped
+  IgnoredCapacity,     // new marker but every slot is taken
+  NotInitialized,      // reset() has not been called
+};
+
+const char* to_string(EskfStatus s);
+
+struct EskfStats {
+  std::int64_t predictions = 0;  // prediction sub-steps
+  std::int64_t gyro_accepted = 0, gyro_rejected = 0;      // rejected: by the gate
+  std::int64_t accel_accepted = 0, accel_rejected = 0;
+  std::int64_t marker_accepted = 0, marker_rejected = 0;
+  std::int64_t markers_initialized = 0, markers_ignored = 0;  // augmented / over capacity
+  std::int64_t nonfinite = 0, invalid = 0, stale = 0, not_initialized = 0;
+  double last_nis_gyro = 0.0, last_nis_accel = 0.0, last_nis_marker = 0.0;
+  double last_predict_us = 0.0, total_predict_us = 0.0;  // predict(t) calls that moved time
+  double last_update_us = 0.0, total_update_us = 0.0;    // measurement updates (any kind)
+};
+
+// What the controller needs, in its layout. Sized for the capacity by Eskf::make_output().
+struct EskfOutput {
+  double t = 0.0;
+  Vector13d x = Vector13d::Zero();  // p, q [w x y z], v world, w body
+  Eigen::Vector3d acceleration = Eigen::Vector3d::Zero();  // world
+  Matrix15d P_body = Matrix15d::Zero();
+  int num_markers = 0;        // the first num_markers entries below are valid
+  Eigen::VectorXi ids;
+  Eigen::Matrix3Xd positions;    // world
+  Eigen::Matrix4Xd quaternions;  // [w x y z], marker -> world
+  Eigen::VectorXd traces;        // weight traces (covariance block + aging)
+};
+
+struct EskfBodyState {
+  Eigen::Vector3d p = Eigen::Vector3d::Zero();
+  Eigen::Quaterniond q = Eigen::Quaterniond::Identity();
+  Eigen::Vector3d v = Eigen::Vector3d::Zero();  // world
+  Eigen::Vector3d w = Eigen::Vector3d::Zero();  // body
+  Eigen::Vector3d a = Eigen::Vector3d::Zero();  // world
+};
+
+class Eskf {
+ public:
+  static constexpr int kBody = 15;
+  // Offsets of the body blocks in the error state.
+  static constexpr int kP = 0, kTheta = 3, kV = 6, kW = 9, kA = 12;
+
+  explicit Eskf(int capacity, const EskfSettings& settings = EskfSettings());
+
+  // Clears the map and starts at time t with the initial covariance of the settings (a = 0).
+  void reset(double t, const Eigen::Vector3d& p, const Eigen::Quaterniond& q,
+             const Eigen::Vector3d& v = Eigen::Vector3d::Zero(),
+             const Eigen::Vector3d& w = Eigen::Vector3d::Zero());
+
+  // Propagates to time t with constant w and a, in sub-steps of at most max_dt.
+  EskfStatus predict(double t);
+  // Each update first predicts to t. Samples older than the filter time are dropped (Stale).
+  EskfStatus update_gyro(double t, const Eigen::Vector3d& w_meas);
+  EskfStatus update_accel(double t, const Eigen::Vector3d& f_meas);  // specific force, body
+  // Pose of marker `id` in the body frame; cov: 6x6 of [position, rotation vector] with the
+  // local perturbation q_B (x) Exp(dtheta) (paper eqs. 10-12). First sighting augments the state.
+  EskfStatus update_marker(double t, int id, const Eigen::Vector3d& p_B,
+                           const Eigen::Vector4d& q_B_wxyz, const Matrix6d& cov);
+
+  void set_settings(const EskfSettings& settings);  // validates; keeps the state
+  const EskfSettings& settings() const { return settings_; }
+  const EskfStats& stats() const { return stats_; }
+  void reset_stats() { stats_ = EskfStats(); }
+
+  bool initialized() const { return initialized_; }
+  double time() const { return t_; }
+  int capacity() const { return capacity_; }
+  int num_markers() const { return n_; }
+  int dim() const { return kBody + 6 * n_; }
+
+  const EskfBodyState& body() const { return x_; }
+  Vector13d controller_state() const;  // p, q [w x y z], v world, w body
+  Matrix15d covariance_body() const { return P_.topLeftCorner<kBody, kBody>(); }
+  // Active block of the error-state covariance, dim() x dim().
+  Eigen::Block<const Eigen::MatrixXd> covariance() const {
+    return P_.topLeftCorner(dim(), dim());
+  }
+
+  int marker_id(int slot) const { return ids_[slot]; }
+  int slot_of(int id) const;  // -1 when unknown
+  const Eigen::Vector3d& marker_position(int slot) const { return mp_[slot]; }
+  const Eigen::Quaterniond& marker_attitude(int slot) const { return mq_[slot]; }
+  Matrix6d marker_covariance(int slot) const;
+  double marker_last_seen(int slot) const { return t_seen_[slot]; }
+  double marker_trace(int slot) const;  // weight trace: covariance block + aging
+
+  EskfOutput make_output() const;        // allocates, once
+  void output(EskfOutput& out) const;    // fills preallocated storage, no allocation
+
+  // Models, public for tests and reuse.
+  // One prediction step of the nominal body state and its exact error-state transition.
+  static void propagate(const EskfBodyState& x, double dt, EskfBodyState& x_next,
+                        Matrix15d* F_next_x = nullptr);
+  // Specific force R^T (a - g) with its Jacobian w.r.t. the body error state.
+  static Eigen::Vector3d accel_model(const EskfBodyState& x, double gravity,
+                                     Eigen::Matrix<double, 3, 15>* H_f_x = nullptr);
+  // Marker pose in the body frame h = (R^T (p_i - p), q^-1 (x) q_i) and the Jacobian of
+  // [h_p; Log(h(x_ref)^-1 (x) h(x))] w.r.t. [dp, dtheta, dp_i, dtheta_i] (paper eq. 12, D = I).
+  static void marker_model(const Eigen::Vector3d& p, const Eigen::Quaterniond& q,
+                           const Eigen::Vector3d& p_i, const Eigen::Quaterniond& q_i,
+                           Eigen::Vector3d& h_p, Eigen::Quaterniond& h_q,
+                           Eigen::Matrix<double, 6, 12>* H_h_x = nullptr);
+  // Process noise of one step of length dt (body block).
+  Matrix15d process_noise(double dt) const;
+
+ private:
+  template <int M>
+  EskfStatus kalman_update(const Eigen::Matrix<double, M, 1>& r,
+                           const Eigen::Matrix<double, M, M>& R, const int* offsets,
+                           const Eigen::Matrix<double, M, 3>* blocks, int nblocks, double gate,
+                           double* nis_out);
+  EskfStatus check_time(double t);
+  void predict_step(double dt);
+  void inject(int N);
+  void symmetrize_and_floor(int N);
+  void augment(int id, double t, const Eigen::Vector3d& p_B, const Eigen::Quaterniond& q_B,
+               const Matrix6d& cov);
+
+  EskfSettings settings_;
+  EskfStats stats_;
+  int capacity_;
+  int n_ = 0;
+  bool initialized_ = false;
+  double t_ = 0.0;
+  EskfBodyState x_;
+  std::vector<int> ids_;
+  std::vector<Eigen::Vector3d> mp_;
+  std::vector<Eigen::Quaterniond> mq_;
+  std::vector<double> t_seen_;
+  Eigen::MatrixXd P_;                         // (15 + 6 cap)^2, active block top-left
+  Eigen::Matrix<double, 15, Eigen::Dynamic> cross_;  // workspace, 15 x 6 cap
+  Eigen::Matrix<double, Eigen::Dynamic, 6> PHt_, K_;  // workspaces, N x M
+  Eigen::Matrix<double, 3, Eigen::Dynamic> rows3_;  // workspace for the reset Jacobian
+  Eigen::VectorXd dx_;
+};
+
+}  // namespace pcnmpc

@@ -1,0 +1,582 @@
+#include "pcnmpc/eskf.hpp"
+
+#include <Eigen/Cholesky>
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <stdexcept>
+#include <string>
+
+#include "pcnmpc/so3.hpp"
+
+namespace pcnmpc {
+
+namespace {
+
+using Eigen::Matrix3d;
+using Eigen::Quaterniond;
+using Eigen::Vector3d;
+using Clock = std::chrono::steady_clock;
+
+// Tolerance on timestamps: equal times (gyro and accel of one sample) are not stale.
+constexpr double kTimeEps = 1e-9;
+
+double elapsed_us(Clock::time_point t0) {
+  return std::chrono::duration<double, std::micro>(Clock::now() - t0).count();
+}
+
+template <typename Derived>
+bool all_finite(const Eigen::MatrixBase<Derived>& m) {
+  return m.allFinite();
+}
+
+// Structured error-state transition of propagate(): F = I except
+//   dp += dt dv + dt^2/2 da,  dv += dt da,  dtheta = Rt dtheta + JrDt dw.
+struct Transition {
+  Matrix3d Rt;    // Exp(w dt)^T
+  Matrix3d JrDt;  // Jr(w dt) dt
+  double dt;
+};
+
+// X <- F X for a 15 x k block, O(k); tmp is a 3 x k workspace.
+void apply_transition(const Transition& T, Eigen::Ref<Eigen::MatrixXd> X,
+                      Eigen::Ref<Eigen::Matrix<double, 3, Eigen::Dynamic>> tmp) {
+  const double dt = T.dt, h = 0.5 * dt * dt;
+  X.middleRows<3>(Eskf::kP) += dt * X.middleRows<3>(Eskf::kV) + h * X.middleRows<3>(Eskf::kA);
+  X.middleRows<3>(Eskf::kV) += dt * X.middleRows<3>(Eskf::kA);
+  tmp.noalias() = T.Rt * X.middleRows<3>(Eskf::kTheta);
+  tmp.noalias() += T.JrDt * X.middleRows<3>(Eskf::kW);
+  X.middleRows<3>(Eskf::kTheta) = tmp;
+}
+
+Transition make_transition(const Vector3d& w, double dt) {
+  const Vector3d phi = w * dt;
+  Transition T;
+  T.Rt = so3::exp(phi).toRotationMatrix().transpose();
+  T.JrDt = so3::right_jacobian(phi) * dt;
+  T.dt = dt;
+  return T;
+}
+
+void require(bool ok, const char* field, const char* problem) {
+  if (!ok) throw std::invalid_argument(std::string("EskfSettings.") + field + ": " + problem);
+}
+
+}  // namespace
+
+const char* to_string(EskfStatus s) {
+  switch (s) {
+    case EskfStatus::Accepted: return "accepted";
+    case EskfStatus::Initialized: return "initialized";
+    case EskfStatus::RejectedGate: return "rejected_gate";
+    case EskfStatus::RejectedNonFinite: return "rejected_nonfinite";
+    case EskfStatus::RejectedInvalid: return "rejected_invalid";
+    case EskfStatus::Stale: return "stale";
+    case EskfStatus::IgnoredCapacity: return "ignored_capacity";
+    case EskfStatus::NotInitialized: return "not_initialized";
+  }
+  return "unknown";
+}
+
+void EskfSettings::validate() const {
+  auto nonneg = [](double x) { return std::isfinite(x) && x >= 0.0; };
+  auto pos = [](double x) { return std::isfinite(x) && x > 0.0; };
+  require(nonneg(angular_acceleration_noise), "angular_acceleration_noise", "must be >= 0");
+  require(nonneg(jerk_noise), "jerk_noise", "must be >= 0");
+  require(nonneg(marker_process_noise_position), "marker_process_noise_position", "must be >= 0");
+  require(nonneg(marker_process_noise_rotation), "marker_process_noise_rotation", "must be >= 0");
+  require(nonneg(marker_aging_noise), "marker_aging_noise", "must be >= 0");
+  require(nonneg(marker_visibility_grace), "marker_visibility_grace", "must be >= 0");
+  require(pos(gyro_noise), "gyro_noise", "must be > 0");
+  require(pos(accel_noise), "accel_noise", "must be > 0");
+  require(pos(gravity), "gravity", "must be > 0");
+  require(pos(gate_gyro), "gate_gyro", "must be > 0 (chi-square threshold)");
+  require(pos(gate_accel), "gate_accel", "must be > 0 (chi-square threshold)");
+  require(pos(gate_marker), "gate_marker", "must be > 0 (chi-square threshold)");
+  require(nonneg(variance_floor), "variance_floor", "must be >= 0");
+  require(pos(max_dt), "max_dt", "must be > 0");
+  require(pos(initial_position_sigma), "initial_position_sigma", "must be > 0");
+  require(pos(initial_attitude_sigma), "initial_attitude_sigma", "must be > 0");
+  require(pos(initial_velocity_sigma), "initial_velocity_sigma", "must be > 0");
+  require(pos(initial_angular_velocity_sigma), "initial_angular_velocity_sigma", "must be > 0");
+  require(pos(initial_acceleration_sigma), "initial_acceleration_sigma", "must be > 0");
+}
+
+Eskf::Eskf(int capacity, const EskfSettings& settings) : settings_(settings), capacity_(capacity) {
+  if (capacity < 0 || capacity > 4096)
+    throw std::invalid_argument("Eskf: capacity must be in [0, 4096]");
+  settings_.validate();
+  const int nmax = kBody + 6 * capacity;
+  ids_.assign(capacity, -1);
+  mp_.assign(capacity, Vector3d::Zero());
+  mq_.assign(capacity, Quaterniond::Identity());
+  t_seen_.assign(capacity, 0.0);
+  P_.setZero(nmax, nmax);
+  cross_.setZero(kBody, 6 * capacity);
+  PHt_.setZero(nmax, 6);
+  K_.setZero(nmax, 6);
+  rows3_.setZero(3, nmax);
+  dx_.setZero(nmax);
+}
+
+void Eskf::set_settings(const EskfSettings& settings) {
+  settings.validate();
+  settings_ = settings;
+}
+
+void Eskf::reset(double t, const Vector3d& p, const Quaterniond& q, const Vector3d& v,
+                 const Vector3d& w) {
+  if (!std::isfinite(t) || !p.allFinite() || !q.coeffs().allFinite() || !v.allFinite() ||
+      !w.allFinite())
+    throw std::invalid_argument("Eskf::reset: non-finite initial state");
+  if (q.norm() < 1e-6) throw std::invalid_argument("Eskf::reset: zero quaternion");
+  t_ = t;
+  x_.p = p;
+  x_.q = q.normalized();
+  x_.v = v;
+  x_.w = w;
+  x_.a.setZero();
+  n_ = 0;
+  std::fill(ids_.begin(), ids_.end(), -1);
+  P_.setZero();
+  const EskfSettings& s = settings_;
+  auto set_block = [this](int off, double sigma) {
+    P_.block<3, 3>(off, off) = sigma * sigma * Matrix3d::Identity();
+  };
+  set_block(kP, s.initial_position_sigma);
+  set_block(kTheta, s.initial_attitude_sigma);
+  set_block(kV, s.initial_velocity_sigma);
+  set_block(kW, s.initial_angular_velocity_sigma);
+  set_block(kA, s.initial_acceleration_sigma);
+  initialized_ = true;
+}
+
+EskfStatus Eskf::check_time(double t) {
+  if (!initialized_) {
+    ++stats_.not_initialized;
+    return EskfStatus::NotInitialized;
+  }
+  if (!std::isfinite(t)) {
+    ++stats_.nonfinite;
+    return EskfStatus::RejectedNonFinite;
+  }
+  if (t < t_ - kTimeEps) {
+    ++stats_.stale;
+    return EskfStatus::Stale;
+  }
+  return EskfStatus::Accepted;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Models
+
+void Eskf::propagate(const EskfBodyState& x, double dt, EskfBodyState& x_next,
+                     Matrix15d* F_next_x) {
+  const Vector3d phi = x.w * dt;
+  x_next.p = x.p + dt * x.v + 0.5 * dt * dt * x.a;
+  x_next.v = x.v + dt * x.a;
+  x_next.a = x.a;
+  x_next.w = x.w;
+  x_next.q = (x.q * so3::exp(phi)).normalized();
+  if (F_next_x) {
+    Matrix15d& F = *F_next_x;
+    F.setIdentity();
+    F.block<3, 3>(kP, kV).diagonal().setConstant(dt);
+    F.block<3, 3>(kP, kA).diagonal().setConstant(0.5 * dt * dt);
+    F.block<3, 3>(kV, kA).diagonal().setConstant(dt);
+    // Exp(dth+) = Exp(-w dt) Exp(dth) Exp((w + dw) dt)  =>  dth+ = Exp(w dt)^T dth + Jr dt dw.
+    F.block<3, 3>(kTheta, kTheta) = so3::exp(phi).toRotationMatrix().transpose();
+    F.block<3, 3>(kTheta, kW) = so3::right_jacobian(phi) * dt;
+  }
+}
+
+Vector3d Eskf::accel_model(const EskfBodyState& x, double gravity,
+                           Eigen::Matrix<double, 3, 15>* H_f_x) {
+  const Matrix3d Rt = x.q.toRotationMatrix().transpose();
+  const Vector3d f = Rt * (x.a + Vector3d(0.0, 0.0, gravity));
+  if (H_f_x) {
+    H_f_x->setZero();
+    // (R Exp(dth))^T y = Exp(-dth) R^T y ~= f + [f]x dth.
+    H_f_x->block<3, 3>(0, kTheta) = so3::skew(f);
+    H_f_x->block<3, 3>(0, kA) = Rt;
+  }
+  return f;
+}
+
+void Eskf::marker_model(const Vector3d& p, const Quaterniond& q, const Vector3d& p_i,
+                        const Quaterniond& q_i, Vector3d& h_p, Quaterniond& h_q,
+                        Eigen::Matrix<double, 6, 12>* H_h_x) {
+  const Matrix3d Rt = q.toRotationMatrix().transpose();
+  h_p = Rt * (p_i - p);
+  h_q = q.conjugate() * q_i;
+  if (H_h_x) {
+    Eigen::Matrix<double, 6, 12>& H = *H_h_x;
+    H.setZero();
+    H.block<3, 3>(0, 0) = -Rt;
+    H.block<3, 3>(0, 3) = so3::skew(h_p);
+    H.block<3, 3>(0, 6) = Rt;
+    // Exp(-dth) h_q Exp(dth_i) = h_q Exp(-R(h_q)^T dth + dth_i): eq. 12 with D = I.
+    H.block<3, 3>(3, 3) = -h_q.toRotationMatrix().transpose();
+    H.block<3, 3>(3, 9) = Matrix3d::Identity();
+  }
+}
+
+Matrix15d Eskf::process_noise(double dt) const {
+  const double qa = settings_.jerk_noise * settings_.jerk_noise;
+  const double qw = settings_.angular_acceleration_noise * settings_.angular_acceleration_noise;
+  const double dt2 = dt * dt, dt3 = dt2 * dt, dt4 = dt3 * dt, dt5 = dt4 * dt;
+  Matrix15d Q = Matrix15d::Zero();
+  const Matrix3d I = Matrix3d::Identity();
+  // White jerk integrated three times (p, v, a) and white angular acceleration twice (theta, w).
+  Q.block<3, 3>(kP, kP) = qa * dt5 / 20.0 * I;
+  Q.block<3, 3>(kP, kV) = Q.block<3, 3>(kV, kP) = qa * dt4 / 8.0 * I;
+  Q.block<3, 3>(kP, kA) = Q.block<3, 3>(kA, kP) = qa * dt3 / 6.0 * I;
+  Q.block<3, 3>(kV, kV) = qa * dt3 / 3.0 * I;
+  Q.block<3, 3>(kV, kA) = Q.block<3, 3>(kA, kV) = qa * dt2 / 2.0 * I;
+  Q.block<3, 3>(kA, kA) = qa * dt * I;
+  Q.block<3, 3>(kTheta, kTheta) = qw * dt3 / 3.0 * I;
+  Q.block<3, 3>(kTheta, kW) = Q.block<3, 3>(kW, kTheta) = qw * dt2 / 2.0 * I;
+  Q.block<3, 3>(kW, kW) = qw * dt * I;
+  return Q;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Prediction
+
+void Eskf::predict_step(double dt) {
+  const Transition T = make_transition(x_.w, dt);
+  EskfBodyState next;
+  propagate(x_, dt, next);
+  x_ = next;
+
+  // Body block: F Pbb F^T = (F (F Pbb)^T)^T; fixed size, no allocation.
+  Matrix15d Pbb = P_.topLeftCorner<kBody, kBody>();
+  Eigen::Matrix<double, 3, kBody> tmp;
+  apply_transition(T, Pbb, tmp);
+  Matrix15d A = Pbb.transpose();
+  apply_transition(T, A, tmp);
+  Pbb = 0.5 * (A + A.transpose()) + process_noise(dt);
+  P_.topLeftCorner<kBody, kBody>() = Pbb;
+
+  // Cross terms body-markers: F Pbm, O(n). Markers themselves are static.
+  if (n_ > 0) {
+    const int m = 6 * n_;
+    auto X = cross_.leftCols(m);
+    X = P_.block(0, kBody, kBody, m);
+    apply_transition(T, X, rows3_.leftCols(m));
+    P_.block(0, kBody, kBody, m) = X;
+    P_.block(kBody, 0, m, kBody) = X.transpose();
+    const double qp = settings_.marker_process_noise_position, qr = settings_.marker_process_noise_rotation;
+    if (qp > 0.0 || qr > 0.0) {
+      for (int i = 0; i < n_; ++i) {
+        const int o = kBody + 6 * i;
+        for (int k = 0; k < 3; ++k) {
+          P_(o + k, o + k) += qp * qp * dt;
+          P_(o + 3 + k, o + 3 + k) += qr * qr * dt;
+        }
+      }
+    }
+  }
+  ++stats_.predictions;
+}
+
+EskfStatus Eskf::predict(double t) {
+  const EskfStatus st = check_time(t);
+  if (st != EskfStatus::Accepted) return st;
+  const double dt_total = t - t_;
+  if (dt_total <= 0.0) return EskfStatus::Accepted;
+  const auto t0 = Clock::now();
+  const int steps = std::max(1, static_cast<int>(std::ceil(dt_total / settings_.max_dt - 1e-9)));
+  const double dt = dt_total / steps;
+  for (int k = 0; k < steps; ++k) predict_step(dt);
+  t_ = t;
+  stats_.last_predict_us = elapsed_us(t0);
+  stats_.total_predict_us += stats_.last_predict_us;
+  return EskfStatus::Accepted;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Updates
+
+void Eskf::symmetrize_and_floor(int N) {
+  for (int j = 0; j < N; ++j) {
+    for (int i = j + 1; i < N; ++i) {
+      const double s = 0.5 * (P_(i, j) + P_(j, i));
+      P_(i, j) = s;
+      P_(j, i) = s;
+    }
+    if (P_(j, j) < settings_.variance_floor) P_(j, j) = settings_.variance_floor;
+  }
+}
+
+// Injects dx_ into the nominal state, then resets the covariance to the new estimate:
+// P <- M P M^T with M = T(x_new)^-1 T(x_old), T the map from our error coordinates to
+// right-invariant ones (rotation error in the world, R = Exp(phi) R_ref, and every world vector
+// x = Exp(phi) x_ref + dx_inv, markers' rotation errors in the world). Global yaw and translation
+// are exactly unobservable: in invariant coordinates their directions are constant, F and H
+// preserve them, and so does this reset. The plain ESKF reset (Jr(dtheta) on the rotation blocks)
+// does not: it leaks information into global yaw and the filter becomes overconfident over time.
+// M = I except: rows of every world vector k (p, v, a, p_i) get -[d_k]x R_old times the body
+// rotation rows; each rotation block is Exp(-dtheta).
+void Eskf::inject(int N) {
+  const Matrix3d R_old = x_.q.toRotationMatrix();
+  x_.p += dx_.segment<3>(kP);
+  const Vector3d dth = dx_.segment<3>(kTheta);
+  x_.q = (x_.q * so3::exp(dth)).normalized();
+  x_.v += dx_.segment<3>(kV);
+  x_.w += dx_.segment<3>(kW);
+  x_.a += dx_.segment<3>(kA);
+  for (int i = 0; i < n_; ++i) {
+    const int o = kBody + 6 * i;
+    mp_[i] += dx_.segment<3>(o);
+    mq_[i] = (mq_[i] * so3::exp(dx_.segment<3>(o + 3))).normalized();
+  }
+  auto tmp = rows3_.leftCols(N);
+  // Left: M P. Vector rows first, from the body rotation rows before they are rotated.
+  auto couple_rows = [&](int off) {
+    const Matrix3d C = -so3::skew(dx_.segment<3>(off)) * R_old;
+    P_.block(off, 0, 3, N).noalias() += C * P_.block(kTheta, 0, 3, N);
+  };
+  auto rotate_rows = [&](int off) {
+    const Matrix3d E = so3::exp(-dx_.segment<3>(off)).toRotationMatrix();
+    tmp.noalias() = E * P_.block(off, 0, 3, N);
+    P_.block(off, 0, 3, N) = tmp;
+  };
+  couple_rows(kP);
+  couple_rows(kV);
+  couple_rows(kA);
+  for (int i = 0; i < n_; ++i) couple_rows(kBody + 6 * i);
+  rotate_rows(kTheta);
+  for (int i = 0; i < n_; ++i) rotate_rows(kBody + 6 * i + 3);
+  // Right: (M P) M^T, the same on the columns.
+  auto couple_cols = [&](int off) {
+    const Matrix3d C = -so3::skew(dx_.segment<3>(off)) * R_old;
+    P_.block(0, off, N, 3).noalias() += P_.block(0, kTheta, N, 3) * C.transpose();
+  };
+  auto rotate_cols = [&](int off) {
+    const Matrix3d E = so3::exp(-dx_.segment<3>(off)).toRotationMatrix();
+    tmp.noalias() = E * P_.block(0, off, N, 3).transpose();
+    P_.block(0, off, N, 3) = tmp.transpose();
+  };
+  couple_cols(kP);
+  couple_cols(kV);
+  couple_cols(kA);
+  for (int i = 0; i < n_; ++i) couple_cols(kBody + 6 * i);
+  rotate_cols(kTheta);
+  for (int i = 0; i < n_; ++i) rotate_cols(kBody + 6 * i + 3);
+}
+
+template <int M>
+EskfStatus Eskf::kalman_update(const Eigen::Matrix<double, M, 1>& r,
+                               const Eigen::Matrix<double, M, M>& R, const int* offsets,
+                               const Eigen::Matrix<double, M, 3>* blocks, int nblocks,
+                               double gate, double* nis_out) {
+  using MatM = Eigen::Matrix<double, M, M>;
+  const int N = dim();
+  auto PHt = PHt_.topLeftCorner(N, M);
+  auto K = K_.topLeftCorner(N, M);
+  // P H^T with H sparse: M x 3 blocks at the given columns.
+  PHt.noalias() = P_.block(0, offsets[0], N, 3) * blocks[0].transpose();
+  for (int k = 1; k < nblocks; ++k)
+    PHt.noalias() += P_.block(0, offsets[k], N, 3) * blocks[k].transpose();
+  MatM S = R;
+  for (int k = 0; k < nblocks; ++k) S.noalias() += blocks[k] * PHt.middleRows(offsets[k], 3);
+  S = 0.5 * (S + S.transpose()).eval();
+  Eigen::LLT<MatM> llt(S);
+  if (llt.info() != Eigen::Success || !S.allFinite()) {
+    ++stats_.invalid;
+    return EskfStatus::RejectedInvalid;
+  }
+  const double nis = r.dot(llt.solve(r));
+  *nis_out = nis;
+  if (!(nis <= gate)) return EskfStatus::RejectedGate;
+  const MatM Sinv = llt.solve(MatM::Identity());
+  K.noalias() = PHt * Sinv;
+  dx_.head(N).noalias() = K * r;
+  // P <- P - K S K^T = P - K (P H^T)^T, then exact symmetry and floors.
+  P_.topLeftCorner(N, N).noalias() -= K * PHt.transpose();
+  inject(N);
+  symmetrize_and_floor(N);
+  return EskfStatus::Accepted;
+}
+
+EskfStatus Eskf::update_gyro(double t, const Vector3d& w_meas) {
+  EskfStatus st = check_time(t);
+  if (st != EskfStatus::Accepted) return st;
+  if (!w_meas.allFinite()) {
+    ++stats_.nonfinite;
+    return EskfStatus::RejectedNonFinite;
+  }
+  predict(t);
+  const auto t0 = Clock::now();
+  const Vector3d r = w_meas - x_.w;
+  const Matrix3d R = settings_.gyro_noise * settings_.gyro_noise * Matrix3d::Identity();
+  const int off[1] = {kW};
+  const Matrix3d blk[1] = {Matrix3d::Identity()};
+  st = kalman_update<3>(r, R, off, blk, 1, settings_.gate_gyro, &stats_.last_nis_gyro);
+  if (st == EskfStatus::Accepted) ++stats_.gyro_accepted;
+  if (st == EskfStatus::RejectedGate) ++stats_.gyro_rejected;
+  stats_.last_update_us = elapsed_us(t0);
+  stats_.total_update_us += stats_.last_update_us;
+  return st;
+}
+
+EskfStatus Eskf::update_accel(double t, const Vector3d& f_meas) {
+  EskfStatus st = check_time(t);
+  if (st != EskfStatus::Accepted) return st;
+  if (!f_meas.allFinite()) {
+    ++stats_.nonfinite;
+    return EskfStatus::RejectedNonFinite;
+  }
+  predict(t);
+  const auto t0 = Clock::now();
+  Eigen::Matrix<double, 3, 15> H;
+  const Vector3d r = f_meas - accel_model(x_, settings_.gravity, &H);
+  const Matrix3d R = settings_.accel_noise * settings_.accel_noise * Matrix3d::Identity();
+  const int off[2] = {kTheta, kA};
+  const Matrix3d blk[2] = {H.block<3, 3>(0, kTheta), H.block<3, 3>(0, kA)};
+  st = kalman_update<3>(r, R, off, blk, 2, settings_.gate_accel, &stats_.last_nis_accel);
+  if (st == EskfStatus::Accepted) ++stats_.accel_accepted;
+  if (st == EskfStatus::RejectedGate) ++stats_.accel_rejected;
+  stats_.last_update_us = elapsed_us(t0);
+  stats_.total_update_us += stats_.last_update_us;
+  return st;
+}
+
+int Eskf::slot_of(int id) const {
+  for (int i = 0; i < n_; ++i)
+    if (ids_[i] == id) return i;
+  return -1;
+}
+
+void Eskf::augment(int id, double t, const Vector3d& p_B, const Quaterniond& q_B,
+                   const Matrix6d& cov) {
+  const int N = dim();
+  const int s = n_;
+  const int o = N;
+  const Matrix3d R = x_.q.toRotationMatrix();
+  // p_i = p + R z_p, q_i = q (x) z_q; errors:
+  //   dp_i = dp - R [z_p]x dtheta - R n_p,  dtheta_i = R(z_q)^T dtheta - n_theta.
+  Matrix6d Jx = Matrix6d::Zero();
+  Jx.block<3, 3>(0, 0).setIdentity();
+  Jx.block<3, 3>(0, 3) = -R * so3::skew(p_B);
+  Jx.block<3, 3>(3, 3) = q_B.toRotationMatrix().transpose();
+  Matrix6d Jn = Matrix6d::Zero();
+  Jn.block<3, 3>(0, 0) = -R;
+  Jn.block<3, 3>(3, 3) = -Matrix3d::Identity();
+  // New rows: Jx P[body p,theta; :]. Written column-wise into the new block rows and columns.
+  for (int c = 0; c < N; c += 1) {
+    const Vector6d col = Jx * P_.block<6, 1>(0, c);
+    P_.block<6, 1>(o, c) = col;
+    P_.block<1, 6>(c, o) = col.transpose();
+  }
+  const Matrix6d Pii = Jx * P_.block<6, 6>(0, o) + Jn * cov * Jn.transpose();
+  P_.block<6, 6>(o, o) = 0.5 * (Pii + Pii.transpose());
+  ids_[s] = id;
+  mp_[s] = x_.p + R * p_B;
+  mq_[s] = (x_.q * q_B).normalized();
+  t_seen_[s] = t;
+  ++n_;
+}
+
+EskfStatus Eskf::update_marker(double t, int id, const Vector3d& p_B,
+                               const Eigen::Vector4d& q_B_wxyz, const Matrix6d& cov) {
+  EskfStatus st = check_time(t);
+  if (st != EskfStatus::Accepted) return st;
+  if (!p_B.allFinite() || !q_B_wxyz.allFinite() || !cov.allFinite()) {
+    ++stats_.nonfinite;
+    return EskfStatus::RejectedNonFinite;
+  }
+  const double qn = q_B_wxyz.norm();
+  const Matrix6d C = 0.5 * (cov + cov.transpose());
+  if (qn < 0.5 || qn > 1.5 || (cov - cov.transpose()).cwiseAbs().maxCoeff() >
+                                  1e-9 * std::max(1.0, cov.cwiseAbs().maxCoeff()) ||
+      Eigen::LLT<Matrix6d>(C).info() != Eigen::Success) {
+    ++stats_.invalid;
+    return EskfStatus::RejectedInvalid;
+  }
+  predict(t);
+  const auto t0 = Clock::now();
+  const Quaterniond z_q = so3::quat(q_B_wxyz / qn);
+  const int slot = slot_of(id);
+  if (slot < 0) {
+    if (n_ >= capacity_) {
+      ++stats_.markers_ignored;
+      return EskfStatus::IgnoredCapacity;
+    }
+    augment(id, t, p_B, z_q, C);
+    ++stats_.markers_initialized;
+    stats_.last_update_us = elapsed_us(t0);
+    stats_.total_update_us += stats_.last_update_us;
+    return EskfStatus::Initialized;
+  }
+  Vector3d h_p;
+  Quaterniond h_q;
+  Eigen::Matrix<double, 6, 12> H;
+  marker_model(x_.p, x_.q, mp_[slot], mq_[slot], h_p, h_q, &H);
+  Vector6d r;
+  r.head<3>() = p_B - h_p;
+  r.tail<3>() = so3::log(h_q.conjugate() * z_q);  // paper eq. 11
+  const int o = kBody + 6 * slot;
+  const int off[4] = {kP, kTheta, o, o + 3};
+  const Eigen::Matrix<double, 6, 3> blk[4] = {H.middleCols<3>(0), H.middleCols<3>(3),
+                                              H.middleCols<3>(6), H.middleCols<3>(9)};
+  st = kalman_update<6>(r, C, off, blk, 4, settings_.gate_marker, &stats_.last_nis_marker);
+  if (st == EskfStatus::Accepted) {
+    ++stats_.marker_accepted;
+    t_seen_[slot] = t;
+  }
+  if (st == EskfStatus::RejectedGate) ++stats_.marker_rejected;
+  stats_.last_update_us = elapsed_us(t0);
+  stats_.total_update_us += stats_.last_update_us;
+  return st;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Outputs
+
+Vector13d Eskf::controller_state() const {
+  Vector13d x;
+  x.segment<3>(0) = x_.p;
+  x.segment<4>(3) = so3::wxyz(x_.q);
+  x.segment<3>(7) = x_.v;
+  x.segment<3>(10) = x_.w;
+  return x;
+}
+
+Matrix6d Eskf::marker_covariance(int slot) const {
+  const int o = kBody + 6 * slot;
+  return P_.block<6, 6>(o, o);
+}
+
+double Eskf::marker_trace(int slot) const {
+  const int o = kBody + 6 * slot;
+  const double age = std::max(0.0, t_ - t_seen_[slot] - settings_.marker_visibility_grace);
+  return P_.block<6, 6>(o, o).trace() + 6.0 * settings_.marker_aging_noise * age;
+}
+
+EskfOutput Eskf::make_output() const {
+  EskfOutput out;
+  out.ids.setConstant(capacity_, -1);
+  out.positions.setZero(3, capacity_);
+  out.quaternions.setZero(4, capacity_);
+  out.traces.setZero(capacity_);
+  output(out);
+  return out;
+}
+
+void Eskf::output(EskfOutput& out) const {
+  out.t = t_;
+  out.x = controller_state();
+  out.acceleration = x_.a;
+  out.P_body = covariance_body();
+  out.num_markers = n_;
+  for (int i = 0; i < n_ && i < out.ids.size(); ++i) {
+    out.ids[i] = ids_[i];
+    out.positions.col(i) = mp_[i];
+    out.quaternions.col(i) = so3::wxyz(mq_[i]);
+    out.traces[i] = marker_trace(i);
+  }
+}
+
+}  // namespace pcnmpc

@@ -1,0 +1,356 @@
+"""ESKF-SLAM front door: feed IMU samples and marker detections in time order, read the estimate.
+
+The filter itself (paper Sec. III, design.md) is the C++ class ``pcnmpc._core.Eskf``; this module
+adds argument checking, the conversion of :class:`pcnmpc.observation.MarkerObservation` lists and the
+controller-facing outputs (state in the controller's layout, marker positions and weights).
+
+Marker weights (paper eq. 17): ``lambda_i = exp(-mu * tr_i)`` where ``tr_i`` is the trace of marker
+``i``'s 6x6 covariance block plus an aging term ``6 * marker_aging_noise * (time unseen - grace)``.
+The aging term is kept out of the filter's covariance: the markers are static, so the filter's model
+stays true (consistency of what is seen is untouched) and a marker that comes back into view still
+corrects the drift accumulated meanwhile. With the defaults (``marker_aging_noise = 0.5``,
+``grace = 0.05 s``) and ``mu = 1`` a marker's weight is below 0.1 about 0.8 s after it was last
+seen, and above 0.9 while it is seen at the camera rate.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from . import _core
+from .errors import ConfigError
+from .observation import MarkerObservation
+
+EskfSettings = _core.EskfSettings
+EskfStatus = _core.EskfStatus
+EskfStats = _core.EskfStats
+
+__all__ = ["Estimator", "EskfSettings", "EskfStats", "EskfStatus", "benchmark", "make_settings"]
+
+_SETTINGS_FIELDS = tuple(
+    name for name in dir(EskfSettings()) if not name.startswith("_") and name != "validate"
+)
+
+
+def make_settings(
+    overrides: EskfSettings | Mapping[str, Any] | None = None,
+    source: str | None = None,
+    base: EskfSettings | None = None,
+) -> EskfSettings:
+    """Build validated :class:`EskfSettings` from ``base`` (default: the defaults) and overrides.
+
+    Raises:
+        ConfigError: an unknown field, a wrong type or a value the filter rejects.
+    """
+    if isinstance(overrides, EskfSettings):
+        s = overrides
+    else:
+        s = base if base is not None else EskfSettings()
+        for key, value in (overrides or {}).items():
+            if key not in _SETTINGS_FIELDS:
+                raise ConfigError(source, f"estimator_settings.{key}", "unknown field")
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(source, f"estimator_settings.{key}", "must be a number")
+            setattr(s, key, float(value))
+    try:
+        s.validate()
+    except ValueError as exc:  # std::invalid_argument from C++
+        field, _, problem = str(exc).partition(": ")
+        raise ConfigError(source, field.replace("EskfSettings", "estimator_settings"), problem)
+    return s
+
+
+def _vec(x: Any, n: int, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,):
+        raise ValueError(f"{name}: expected shape ({n},), got {a.shape}")
+    return a
+
+
+class Estimator:
+    """ESKF-SLAM of the multirotor body and the marker map.
+
+    Args:
+        imu_rate: IMU sample rate, Hz; the prediction runs at this rate or faster.
+        gyro_noise: gyro white noise per sample, rad/s.
+        accel_noise: accelerometer white noise per sample, m/s^2.
+        settings: :class:`EskfSettings` or a mapping of its fields to override the defaults. The
+            IMU noises above take precedence over the ones in ``settings``; ``max_dt`` defaults
+            to ``1 / imu_rate`` unless given.
+        max_markers: filter capacity n; markers seen after the n-th are ignored (and counted).
+
+    Samples must come in time order. A sample older than the filter time is dropped and counted
+    in ``stats.stale``; a non-finite one is dropped and counted in ``stats.nonfinite``.
+    """
+
+    def __init__(
+        self,
+        imu_rate: float,
+        gyro_noise: float,
+        accel_noise: float,
+        settings: EskfSettings | Mapping[str, Any] | None = None,
+        max_markers: int = 16,
+    ) -> None:
+        for name, value in (
+            ("imu.rate", imu_rate),
+            ("imu.gyro_noise", gyro_noise),
+            ("imu.accel_noise", accel_noise),
+        ):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigError(None, name, f"must be a positive number, got {value!r}")
+        if isinstance(max_markers, bool) or not isinstance(max_markers, int) or max_markers < 0:
+            raise ConfigError(None, "estimator_settings.max_markers", "must be an integer >= 0")
+        explicit_dt = isinstance(settings, EskfSettings) or (
+            isinstance(settings, Mapping) and "max_dt" in settings
+        )
+        s = make_settings(settings)
+        s.gyro_noise = float(gyro_noise)
+        s.accel_noise = float(accel_noise)
+        if not explicit_dt:
+            s.max_dt = 1.0 / float(imu_rate)
+        self.imu_rate = float(imu_rate)
+        self._filter = _core.Eskf(max_markers, s)
+
+    @classmethod
+    def from_platform(cls, platform_config: Any, **kw: Any) -> Estimator:
+        """Estimator with the IMU rate and noises of a platform.
+
+        ``platform_config`` is a :class:`pcnmpc.config.PlatformConfig` (anything with
+        ``.imu.rate``, ``.imu.gyro_noise``, ``.imu.accel_noise``), or a path or mapping that
+        ``pcnmpc.config.load_platform`` accepts. ``kw`` goes to the constructor.
+        """
+        if not hasattr(platform_config, "imu"):
+            from . import config  # type: ignore[attr-defined]  # the lead's loader
+
+            platform_config = config.load_platform(platform_config)
+        imu = platform_config.imu
+        return cls(imu.rate, imu.gyro_noise, imu.accel_noise, **kw)
+
+    # ------------------------------------------------------------------ inputs
+
+    def reset(
+        self,
+        t: float,
+        position: Sequence[float],
+        quaternion_wxyz: Sequence[float],
+        velocity: Sequence[float] | float = 0.0,
+        angular_velocity: Sequence[float] | float = 0.0,
+    ) -> None:
+        """Start (or restart) at time ``t``: clears the map, initial covariance from the settings.
+
+        ``velocity`` is in the world frame, ``angular_velocity`` in the body frame.
+        """
+        p = _vec(position, 3, "position")
+        q = _vec(quaternion_wxyz, 4, "quaternion_wxyz")
+        v = _vec(velocity, 3, "velocity")
+        w = _vec(angular_velocity, 3, "angular_velocity")
+        if not (math.isfinite(t) and np.all(np.isfinite(np.r_[p, q, v, w]))):
+            raise ValueError("reset: non-finite initial state")
+        if np.linalg.norm(q) < 1e-6:
+            raise ValueError("reset: zero quaternion")
+        self._filter.reset(float(t), p, q, v, w)
+
+    def _require_initialized(self) -> None:
+        if not self._filter.initialized:
+            raise ValueError("Estimator: call reset() before feeding samples")
+
+    def imu(
+        self, t: float, gyro: Sequence[float], accel: Sequence[float]
+    ) -> tuple[EskfStatus, EskfStatus]:
+        """One IMU sample at time ``t``: gyro (rad/s, body), specific force (m/s^2, body).
+
+        Predicts to ``t`` and fuses both; returns their statuses (gyro, accel).
+        """
+        self._require_initialized()
+        return self._filter.process_imu(
+            float(t), np.asarray(gyro, dtype=float), np.asarray(accel, dtype=float)
+        )
+
+    def markers(self, t: float, observations: Iterable[MarkerObservation]) -> list[EskfStatus]:
+        """Marker detections of one camera frame taken at time ``t``.
+
+        Markers already in the map are fused first, so that new ones are initialised from the
+        corrected body. Returns the statuses in the order of ``observations``.
+        """
+        self._require_initialized()
+        obs = list(observations)
+        for o in obs:
+            if not abs(float(o.t) - float(t)) <= 1e-9:
+                raise ValueError(f"markers: observation of id {o.id} has t={o.t}, frame t={t}")
+        f = self._filter
+        order = sorted(range(len(obs)), key=lambda k: f.slot_of(int(obs[k].id)) < 0)
+        statuses: list[EskfStatus] = [EskfStatus.Accepted] * len(obs)
+        for k in order:
+            o = obs[k]
+            statuses[k] = f.update_marker(
+                float(t),
+                int(o.id),
+                np.asarray(o.p_B, dtype=float),
+                np.asarray(o.q_B, dtype=float),
+                np.asarray(o.cov, dtype=float),
+            )
+        return statuses
+
+    def predict(self, t: float) -> EskfStatus:
+        """Propagate to ``t`` without a measurement (the IMU and marker calls do this already)."""
+        self._require_initialized()
+        return self._filter.predict(float(t))
+
+    # ------------------------------------------------------------------ outputs
+
+    @property
+    def time(self) -> float:
+        """Filter time, s."""
+        return self._filter.time
+
+    @property
+    def initialized(self) -> bool:
+        return self._filter.initialized
+
+    @property
+    def capacity(self) -> int:
+        return self._filter.capacity
+
+    @property
+    def settings(self) -> EskfSettings:
+        """A copy of the settings; assign a modified copy to change them at run time."""
+        return self._filter.settings
+
+    @settings.setter
+    def settings(self, value: EskfSettings | Mapping[str, Any]) -> None:
+        self._filter.settings = make_settings(value, base=self._filter.settings)
+
+    @property
+    def stats(self) -> EskfStats:
+        """Counters and timings (a snapshot)."""
+        return self._filter.stats
+
+    @property
+    def core(self) -> Any:
+        """The underlying ``pcnmpc._core.Eskf`` (full covariance, models)."""
+        return self._filter
+
+    def state(self) -> np.ndarray:
+        """Body state in the controller's layout: [p, q (w x y z), v (world), w (body)], (13,)."""
+        return np.asarray(self._filter.controller_state())
+
+    def acceleration(self) -> np.ndarray:
+        """Estimated acceleration of the body origin, world frame, (3,)."""
+        return np.asarray(self._filter.acceleration())
+
+    def covariance_body(self) -> np.ndarray:
+        """15x15 covariance of [dp, dtheta, dv (world), dw (body), da (world)]."""
+        return np.asarray(self._filter.covariance_body())
+
+    def covariance(self) -> np.ndarray:
+        """Full error-state covariance, (15 + 6 n) square, n the markers in the map."""
+        return np.asarray(self._filter.covariance())
+
+    def marker_ids(self) -> np.ndarray:
+        """Ids of the mapped markers, in slot order, (n,)."""
+        return np.asarray(self._filter.marker_ids(), dtype=int)
+
+    def marker_positions(self) -> np.ndarray:
+        """World positions of the mapped markers, (n, 3)."""
+        return np.asarray(self._filter.marker_positions()).reshape(-1, 3)
+
+    def marker_quaternions(self) -> np.ndarray:
+        """World orientations of the mapped markers [w x y z], (n, 4)."""
+        return np.asarray(self._filter.marker_quaternions()).reshape(-1, 4)
+
+    def marker_covariances(self) -> np.ndarray:
+        """6x6 covariance blocks of [dp_i, dtheta_i] of the mapped markers, (n, 6, 6)."""
+        return np.asarray(self._filter.marker_covariances()).reshape(-1, 6, 6)
+
+    def marker_traces(self) -> np.ndarray:
+        """Weight traces: trace of each marker's 6x6 block plus the aging term, (n,)."""
+        return np.asarray(self._filter.marker_traces())
+
+    def marker_weights(self, mu: float = 1.0) -> np.ndarray:
+        """Perception weights ``lambda_i = exp(-mu * tr_i)`` (paper eq. 17), (n,)."""
+        if not (math.isfinite(mu) and mu > 0):
+            raise ValueError(f"marker_weights: mu must be > 0, got {mu!r}")
+        return np.exp(-mu * self.marker_traces())
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def _timing(samples: Sequence[float]) -> dict[str, float]:
+    a = np.asarray(samples, dtype=float)
+    return {
+        "median": float(np.median(a)),
+        "p99": float(np.percentile(a, 99)),
+        "min": float(a.min()),
+    }
+
+
+def _bench_one(n: int, repetitions: int, seed: int) -> tuple[list[float], list[float]]:
+    """Predict and marker-update times (us, measured inside C++) with n markers in the map."""
+    rng = np.random.default_rng(seed)
+    f = _core.Eskf(n, EskfSettings())
+    f.reset(0.0, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3))
+    cov = np.diag([1e-4, 1e-4, 4e-4, 3e-4, 3e-4, 1e-4])
+    q_down = np.array([0.0, 1.0, 0.0, 0.0])  # marker faces up, body looks down
+    markers = [np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), -1.0]) for _ in range(n)]
+    t = 0.0
+    for i, p in enumerate(markers):
+        f.update_marker(t, i, p, q_down, cov)
+    predict_us: list[float] = []
+    update_us: list[float] = []
+    dt = 0.002
+    for k in range(repetitions):
+        t += dt
+        f.predict(t)
+        predict_us.append(f.stats.last_predict_us)
+        f.process_imu(t, np.zeros(3), np.array([0.0, 0.0, 9.81]))
+        i = k % max(n, 1)
+        if n:
+            f.update_marker(t, i, markers[i] + 1e-3 * rng.standard_normal(3), q_down, cov)
+            update_us.append(f.stats.last_update_us)
+    return predict_us, update_us
+
+
+def benchmark(
+    markers: Sequence[int] = (4, 10, 16, 64), repetitions: int = 3000, seed: int = 0
+) -> dict[str, Any]:
+    """ESKF timings in the ``pcnmpc bench --json`` format (formats.md), in microseconds.
+
+    Returns ``eskf_predict_m10``, ``eskf_marker_update_m10`` and ``eskf_scaling`` (with the marker
+    update medians too). Timings come from the filter's own clock (``stats.last_*_us``), so the
+    Python call overhead is not counted.
+    """
+    out: dict[str, Any] = {}
+    sizes = sorted(set(markers) | {10})
+    pred_med: list[float] = []
+    upd_med: list[float] = []
+    t0 = time.perf_counter()
+    for n in sizes:
+        _bench_one(n, 200, seed)  # warm-up
+        p_us, u_us = _bench_one(n, repetitions, seed)
+        if n == 10:
+            out["eskf_predict_m10"] = _timing(p_us)
+            out["eskf_marker_update_m10"] = _timing(u_us)
+        if n in markers:
+            pred_med.append(_timing(p_us)["median"])
+            upd_med.append(_timing(u_us)["median"])
+    out["eskf_scaling"] = {
+        "markers": [n for n in sizes if n in markers],
+        "predict_median_us": pred_med,
+        "marker_update_median_us": upd_med,
+    }
+    out["eskf_bench_wall_s"] = time.perf_counter() - t0
+    return out
+
+
+if __name__ == "__main__":  # python -m pcnmpc.estimator: print the ESKF benchmark as JSON
+    import json
+
+    print(json.dumps(benchmark(), indent=2))
