@@ -16,7 +16,7 @@ from scipy.stats import chi2
 
 from pcnmpc import _core
 from pcnmpc.errors import ConfigError
-from pcnmpc.estimator import Estimator, EskfSettings, EskfStatus, benchmark, make_settings
+from pcnmpc.estimator import EskfSettings, EskfStatus, Estimator, benchmark, make_settings
 from pcnmpc.observation import MarkerObservation
 
 G = 9.81
@@ -125,44 +125,71 @@ def _imu_and_start(
     return Flight(t, p, q, v, w, a, gyro, accel, x0)
 
 
-def model_flight(seed: int, duration: float, s: EskfSettings) -> Flight:
-    """A flight drawn from the filter's own process model (white jerk and angular acceleration of
-    the densities in ``s``), kept over the markers by a weak deterministic feedback. The initial
-    acceleration is drawn from the initial covariance as well, so the NEES has its nominal mean.
-    """
-    rng = np.random.default_rng(seed)
+def model_flights(seeds: range | list[int], duration: float, s: EskfSettings) -> list[Flight]:
+    """Flights drawn from the filter's own process model (white jerk and angular acceleration of
+    the densities in ``s``), kept over the markers by a weak deterministic feedback; the initial
+    acceleration is drawn from the initial covariance too, so the NEES has its nominal mean.
+    All seeds are integrated at once (each with its own random stream)."""
+    seeds = list(seeds)
+    S = len(seeds)
+    rngs = [np.random.default_rng(seed) for seed in seeds]
     dt = 1.0 / IMU_RATE
     n = int(round(duration * IMU_RATE)) + 1
     qa, qw = s.jerk_noise**2, s.angular_acceleration_noise**2
     Qa = qa * np.array(
-        [[dt**5 / 20, dt**4 / 8, dt**3 / 6], [dt**4 / 8, dt**3 / 3, dt**2 / 2], [dt**3 / 6, dt**2 / 2, dt]]
+        [
+            [dt**5 / 20, dt**4 / 8, dt**3 / 6],
+            [dt**4 / 8, dt**3 / 3, dt**2 / 2],
+            [dt**3 / 6, dt**2 / 2, dt],
+        ]
     )
     Qw = qw * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
     La, Lw = np.linalg.cholesky(Qa), np.linalg.cholesky(Qw)
     lam, lam_q = 1.5, 3.0
-    p = np.zeros((n, 3))
-    v = np.zeros((n, 3))
-    a = np.zeros((n, 3))
-    w = np.zeros((n, 3))
-    q = np.zeros((n, 4))
-    p[0] = [rng.uniform(-0.2, 0.2), rng.uniform(-0.1, 0.1), 1.0]
-    a[0] = s.initial_acceleration_sigma * rng.standard_normal(3)
-    q[0] = qexp(np.r_[0.05 * rng.standard_normal(2), rng.uniform(-0.3, 0.3)])
-    yaw_rate = rng.uniform(-0.05, 0.05)
-    pa = np.einsum("ij,kjl->kil", La, rng.standard_normal((n, 3, 3)))  # (n, [p v a], axis)
-    pw = np.einsum("ij,kjl->kil", Lw, rng.standard_normal((n, 2, 3)))
+    p, v, a, w = (np.zeros((n, S, 3)) for _ in range(4))
+    q = np.zeros((n, S, 4))
+    yaw_rate = np.zeros(S)
+    pa = np.zeros((n, S, 3, 3))
+    pw = np.zeros((n, S, 2, 3))
+    for j, rng in enumerate(rngs):
+        p[0, j] = [rng.uniform(-0.2, 0.2), rng.uniform(-0.1, 0.1), 1.0]
+        a[0, j] = s.initial_acceleration_sigma * rng.standard_normal(3)
+        q[0, j] = qexp(np.r_[0.05 * rng.standard_normal(2), rng.uniform(-0.3, 0.3)])
+        yaw_rate[j] = rng.uniform(-0.05, 0.05)
+        pa[:, j] = np.einsum("ij,kjl->kil", La, rng.standard_normal((n, 3, 3)))  # [p v a] x axis
+        pw[:, j] = np.einsum("ij,kjl->kil", Lw, rng.standard_normal((n, 2, 3)))
     for k in range(n - 1):
         ref = np.array([0.4 * np.sin(0.3 * k * dt), 0.0, 1.0])
         jerk = -(lam**3) * (p[k] - ref) - 3 * lam**2 * v[k] - 3 * lam * a[k]
-        q_ref = qexp(np.array([0.0, 0.0, yaw_rate * k * dt]))
+        q_ref = qexp(np.c_[0 * yaw_rate, 0 * yaw_rate, yaw_rate * k * dt])
         alpha = -(lam_q**2) * qerr(q_ref, q[k]) - 2 * lam_q * w[k]
-        p[k + 1] = p[k] + dt * v[k] + 0.5 * dt**2 * a[k] + jerk * dt**3 / 6 + pa[k, 0]
-        v[k + 1] = v[k] + dt * a[k] + jerk * dt**2 / 2 + pa[k, 1]
-        a[k + 1] = a[k] + jerk * dt + pa[k, 2]
-        q[k + 1] = qmul(qmul(q[k], qexp(w[k] * dt + alpha * dt**2 / 2)), qexp(pw[k, 0]))
-        w[k + 1] = w[k] + alpha * dt + pw[k, 1]
+        p[k + 1] = p[k] + dt * v[k] + 0.5 * dt**2 * a[k] + jerk * dt**3 / 6 + pa[k, :, 0]
+        v[k + 1] = v[k] + dt * a[k] + jerk * dt**2 / 2 + pa[k, :, 1]
+        a[k + 1] = a[k] + jerk * dt + pa[k, :, 2]
+        q[k + 1] = qmul(qmul(q[k], qexp(w[k] * dt + alpha * dt**2 / 2)), qexp(pw[k, :, 0]))
+        w[k + 1] = w[k] + alpha * dt + pw[k, :, 1]
     t = np.arange(n) * dt
-    return _imu_and_start(rng, t[1:], p[1:], q[1:], v[1:], w[1:], a[1:], s, p[0], q[0], v[0], w[0])
+    return [
+        _imu_and_start(
+            rngs[j],
+            t[1:],
+            p[1:, j],
+            q[1:, j],
+            v[1:, j],
+            w[1:, j],
+            a[1:, j],
+            s,
+            p[0, j],
+            q[0, j],
+            v[0, j],
+            w[0, j],
+        )
+        for j in range(S)
+    ]
+
+
+def model_flight(seed: int, duration: float, s: EskfSettings) -> Flight:
+    return model_flights([seed], duration, s)[0]
 
 
 def smooth_flight(seed: int, duration: float, s: EskfSettings) -> Flight:
@@ -183,7 +210,10 @@ def smooth_flight(seed: int, duration: float, s: EskfSettings) -> Flight:
     e, ed = B * np.sin(nu * t[:, None] + ps), B * nu * np.cos(nu * t[:, None] + ps)
     r, pi, y = e.T
     rd, pd, yd = ed.T
-    q = qmul(qmul(qexp(np.c_[0 * y, 0 * y, y]), qexp(np.c_[0 * y, pi, 0 * y])), qexp(np.c_[r, 0 * r, 0 * r]))
+    q = qmul(
+        qmul(qexp(np.c_[0 * y, 0 * y, y]), qexp(np.c_[0 * y, pi, 0 * y])),
+        qexp(np.c_[r, 0 * r, 0 * r]),
+    )
     w = np.c_[
         rd - yd * np.sin(pi),
         pd * np.cos(r) + yd * np.sin(r) * np.cos(pi),
@@ -278,7 +308,10 @@ def fly(
         seen = np.flatnonzero(vis[j])
         if dropout is not None and dropout[0] <= t < dropout[1]:
             seen = seen[:0]
-        obs = [MarkerObservation(int(i), t, pm[j, i], qm[j, i], cov[j, i], np.zeros((4, 2))) for i in seen]
+        obs = [
+            MarkerObservation(int(i), t, pm[j, i], qm[j, i], cov[j, i], np.zeros((4, 2)))
+            for i in seen
+        ]
         est.markers(t, obs)
         if j % check_every:
             continue
@@ -290,9 +323,14 @@ def fly(
         perr.append(np.linalg.norm(e[:3]))
         psig.append(np.sqrt(np.trace(P[:3, :3])))
         nvis.append(len(seen))
-        ids, mp, mq, mc = est.marker_ids(), est.marker_positions(), est.marker_quaternions(), est.marker_covariances()
+        ids, mp, mq, mc = (
+            est.marker_ids(),
+            est.marker_positions(),
+            est.marker_quaternions(),
+            est.marker_covariances(),
+        )
         em = np.c_[markers[ids] - mp, qerr(mq, np.tile(Q_ID, (len(ids), 1)))]
-        nees_m.append([e_ @ np.linalg.solve(c_, e_) for e_, c_ in zip(em, mc)])
+        nees_m.append([e_ @ np.linalg.solve(c_, e_) for e_, c_ in zip(em, mc, strict=True)])
     return Record(
         np.array(ts), np.array(nees_p), nees_m, np.array(perr), np.array(psig), np.array(nvis), est
     )
@@ -319,7 +357,13 @@ def body_minus(y: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def random_body(rng: np.random.Generator) -> np.ndarray:
-    return np.r_[rng.normal(0, 1, 3), random_quat(rng), rng.normal(0, 1, 3), rng.normal(0, 2, 3), rng.normal(0, 2, 3)]
+    return np.r_[
+        rng.normal(0, 1, 3),
+        random_quat(rng),
+        rng.normal(0, 1, 3),
+        rng.normal(0, 2, 3),
+        rng.normal(0, 2, 3),
+    ]
 
 
 def propagate(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -389,11 +433,18 @@ def test_marker_model_and_jacobian() -> None:
         return np.asarray(hp), np.asarray(hq)
 
     def plus(z: np.ndarray, d: np.ndarray) -> np.ndarray:
-        return np.r_[z[0:3] + d[0:3], qmul(z[3:7], qexp(d[3:6])), z[7:10] + d[6:9], qmul(z[10:14], qexp(d[9:12]))]
+        return np.r_[
+            z[0:3] + d[0:3],
+            qmul(z[3:7], qexp(d[3:6])),
+            z[7:10] + d[6:9],
+            qmul(z[10:14], qexp(d[9:12])),
+        ]
 
     for _ in range(5):
         z = np.r_[rng.normal(0, 1, 3), random_quat(rng), rng.normal(0, 1, 3), random_quat(rng)]
-        hp, hq, H = (np.asarray(m) for m in _core.eskf_marker_model(z[0:3], z[3:7], z[7:10], z[10:14]))
+        hp, hq, H = (
+            np.asarray(m) for m in _core.eskf_marker_model(z[0:3], z[3:7], z[7:10], z[10:14])
+        )
         np.testing.assert_allclose(hp, rotm(z[3:7]).T @ (z[7:10] - z[0:3]), atol=1e-12)
         np.testing.assert_allclose(qerr(qmul(qconj(z[3:7]), z[10:14]), hq), 0, atol=1e-12)
         Hd = np.zeros((6, 12))
@@ -414,7 +465,13 @@ def test_marker_model_and_jacobian() -> None:
 def filter_with_markers(n: int, seed: int = 4) -> tuple[Estimator, np.random.Generator]:
     rng = np.random.default_rng(seed)
     est = Estimator(IMU_RATE, GYRO_NOISE, ACCEL_NOISE, max_markers=n + 2)
-    est.reset(0.0, np.array([0.0, 0.0, 1.0]), random_quat(rng), rng.normal(0, 0.3, 3), rng.normal(0, 0.3, 3))
+    est.reset(
+        0.0,
+        np.array([0.0, 0.0, 1.0]),
+        random_quat(rng),
+        rng.normal(0, 0.3, 3),
+        rng.normal(0, 0.3, 3),
+    )
     for k in range(1, 20):
         est.imu(k / IMU_RATE, rng.normal(0, 0.3, 3), np.array([0, 0, G]) + rng.normal(0, 0.3, 3))
     for i in range(n):
@@ -475,8 +532,8 @@ def test_augmentation_cross_covariances() -> None:
 
 
 def test_marker_update_equals_dense_reference() -> None:
-    """One marker update against a dense numpy ESKF update (K, Joseph-equivalent P, injection,
-    reset Jacobian), built from the model and Jacobian of eskf_marker_model."""
+    """One marker update against a dense numpy ESKF update (K, Joseph form, injection, reset
+    P <- M P M^T of the right-invariant coordinates), built from eskf_marker_model."""
     est, rng = filter_with_markers(3)
     P = est.covariance()
     x = est.state()
@@ -496,13 +553,21 @@ def test_marker_update_equals_dense_reference() -> None:
     dx = K @ r
     IKH = np.eye(N) - K @ H
     P_post = IKH @ P @ IKH.T + K @ C @ K.T  # Joseph form
-    Gm = np.eye(N)
+    # Reset to the new estimate, M = T(x_new)^-1 T(x_old) (see eskf.hpp): world vectors couple to
+    # the body rotation error, rotation blocks turn by Exp(-dtheta).
+    R_old = rotm(x[3:7])
+    Mr = np.eye(N)
+    for off in [0, 6, 12] + [15 + 6 * i for i in range(3)]:
+        Mr[off : off + 3, 3:6] = -skew(dx[off : off + 3]) @ R_old
     for off in [3] + [15 + 6 * i + 3 for i in range(3)]:
-        Gm[off : off + 3, off : off + 3] = np.eye(3) - 0.5 * skew(dx[off : off + 3])
-    P_ref = Gm @ P_post @ Gm.T
-    assert est.core.update_marker(est.time, int(est.marker_ids()[slot]), z_p, z_q, C) == EskfStatus.Accepted
+        Mr[off : off + 3, off : off + 3] = rotm(qexp(-dx[off : off + 3]))
+    P_ref = Mr @ P_post @ Mr.T
+    assert (
+        est.core.update_marker(est.time, int(est.marker_ids()[slot]), z_p, z_q, C)
+        == EskfStatus.Accepted
+    )
     assert est.stats.last_nis_marker == pytest.approx(r @ np.linalg.solve(S, r), rel=1e-9)
-    np.testing.assert_allclose(est.covariance(), P_ref, rtol=1e-6, atol=1e-9 * np.abs(P).max())
+    np.testing.assert_allclose(est.covariance(), P_ref, rtol=1e-8, atol=1e-12 * np.abs(P).max())
     x1 = est.state()
     np.testing.assert_allclose(x1[:3], x[:3] + dx[:3], atol=1e-12)
     np.testing.assert_allclose(qerr(qmul(x[3:7], qexp(dx[3:6])), x1[3:7]), 0, atol=1e-12)
@@ -536,32 +601,32 @@ SEEDS = range(20)
 
 
 @pytest.fixture(scope="module")
-def model_flights() -> list[Record]:
+def model_records() -> list[Record]:
     s = make_settings()
-    return [fly(model_flight(seed, 6.0, s), seed) for seed in SEEDS]
+    return [fly(f, seed) for seed, f in zip(SEEDS, model_flights(SEEDS, 6.0, s), strict=True)]
 
 
-def test_consistency_body_and_marker_nees(model_flights: list[Record]) -> None:
+def test_consistency_body_and_marker_nees(model_records: list[Record]) -> None:
     """Average NEES over 20 seeds inside the two-sided 95 % band of the 20-run average, for the
     body pose and for the marker poses; checkpoints every 0.1 s are averaged within a run (the band
     of 20 runs is the honest one: checkpoints of one run are correlated)."""
-    lo, hi = anees_band(6, len(model_flights))
-    body = np.mean([r.nees_pose.mean() for r in model_flights])
-    markers = np.mean([np.mean(np.concatenate(r.nees_markers)) for r in model_flights])
+    lo, hi = anees_band(6, len(model_records))
+    body = np.mean([r.nees_pose.mean() for r in model_records])
+    markers = np.mean([np.mean(np.concatenate(r.nees_markers)) for r in model_records])
     assert lo < body < hi, (lo, body, hi)
     assert lo < markers < hi, (lo, markers, hi)
     # Over time too: no checkpoint's 20-run average NEES far outside the band (no divergence).
-    per_time = np.mean([r.nees_pose for r in model_flights], axis=0)
+    per_time = np.mean([r.nees_pose for r in model_records], axis=0)
     assert np.mean((per_time > lo) & (per_time < hi)) > 0.8
     assert np.all(per_time < 2 * hi)
 
 
-def test_position_rmse_with_two_markers(model_flights: list[Record]) -> None:
-    err = np.concatenate([r.pos_err[r.n_visible >= 2] for r in model_flights])
-    assert err.size > 0.8 * sum(r.pos_err.size for r in model_flights)
+def test_position_rmse_with_two_markers(model_records: list[Record]) -> None:
+    err = np.concatenate([r.pos_err[r.n_visible >= 2] for r in model_records])
+    assert err.size > 0.8 * sum(r.pos_err.size for r in model_records)
     rmse = np.sqrt(np.mean(err**2))
     assert rmse < 0.05, rmse
-    for r in model_flights:
+    for r in model_records:
         st = r.est.stats
         assert st.nonfinite == st.invalid == st.stale == 0
         assert st.markers_ignored == 0
@@ -585,38 +650,42 @@ def test_smooth_flight_accuracy_and_not_overconfident() -> None:
 
 
 def test_dropout_drifts_like_imu_integration_and_recovers() -> None:
-    """No markers from 3 s to 5 s: the position covariance grows, the error grows, consistently
-    with that covariance; when the markers come back the error collapses."""
+    """No markers from 3 s to 6 s: the position covariance grows, the error grows, consistently
+    with that covariance (IMU integration); when the markers come back the error collapses."""
     s = make_settings()
-    recs = [fly(model_flight(seed, 7.0, s), seed, dropout=(3.0, 5.0), check_every=3) for seed in range(10)]
+    seeds = range(10)
+    recs = [
+        fly(f, seed, dropout=(3.0, 6.0), check_every=3)
+        for seed, f in zip(seeds, model_flights(seeds, 7.5, s), strict=True)
+    ]
     t = recs[0].t
     before = (t > 2.5) & (t < 3.0)
-    gap = (t >= 3.0) & (t < 5.0)
-    end_gap = (t > 4.8) & (t < 5.0)
-    after = (t > 5.3) & (t < 7.0)
+    gap = (t >= 3.0) & (t < 6.0)
+    end_gap = (t > 5.7) & (t < 6.0)
+    after = t > 6.3
     for r in recs:
-        sig = r.pos_sigma[gap]
+        sig = r.pos_sigma[gap & (t > 3.2)]  # (the accelerometer may still shave it at first)
         assert np.all(np.diff(sig) > 0), "position covariance must grow without markers"
-        assert sig[-1] > 5 * r.pos_sigma[before].mean()
-        assert r.pos_sigma[after].mean() < 2 * r.pos_sigma[before].mean()
-    err_before = np.sqrt(np.mean(np.concatenate([r.pos_err[before] for r in recs]) ** 2))
-    err_end = np.sqrt(np.mean(np.concatenate([r.pos_err[end_gap] for r in recs]) ** 2))
-    err_after = np.sqrt(np.mean(np.concatenate([r.pos_err[after] for r in recs]) ** 2))
+        assert sig[-1] > 4 * r.pos_sigma[before].mean()
+        assert r.pos_sigma[after].mean() < 1.5 * r.pos_sigma[before].mean()
+    rms = lambda sel: np.sqrt(np.mean(np.concatenate([r.pos_err[sel] for r in recs]) ** 2))  # noqa: E731
+    err_before, err_end, err_after = rms(before), rms(end_gap), rms(after)
     assert err_end > 3 * err_before, (err_before, err_end)
-    assert err_after < 0.05 and err_after < 0.5 * err_end, (err_after, err_end)
-    # The drift is what the covariance predicts (IMU integration): NEES during the gap in band.
+    assert err_after < 0.05 and err_after < 0.4 * err_end, (err_after, err_end)
+    # The drift is what the covariance predicts: NEES during the gap and after it in the band.
     lo, hi = anees_band(6, len(recs))
-    gap_nees = np.mean([r.nees_pose[gap].mean() for r in recs])
-    assert lo < gap_nees < hi, (lo, gap_nees, hi)
+    for sel in (gap, after):
+        nees = np.mean([r.nees_pose[sel].mean() for r in recs])
+        assert lo < nees < hi, (lo, nees, hi)
 
 
 # ------------------------------------------------------------------------------------ hygiene
 
 
-def steady_filter(seed: int = 5) -> tuple[Estimator, Flight, tuple]:
-    """A filter 1 s into a hover-like flight over the markers (known map)."""
+def steady_filter(seed: int = 5, duration: float = 1.5) -> tuple[Estimator, Flight, tuple]:
+    """A filter on a flight over the markers; ``feed`` runs it."""
     s = make_settings()
-    fl = model_flight(seed, 1.5, s)
+    fl = model_flight(seed, duration, s)
     rng = np.random.default_rng(seed)
     est = Estimator(IMU_RATE, GYRO_NOISE, ACCEL_NOISE)
     est.reset(0.0, *fl.x0)
@@ -647,12 +716,20 @@ def test_false_detection_and_imu_spike_are_gated_and_counted() -> None:
     k = int(frames[j])
     feed(est, fl, fm, 500, k)
     i = int(np.flatnonzero(vis[j])[0])
+    est.predict(fl.t[k])
     st0 = est.stats
     x_before = est.state()
     # Wrong pose for a known id: 0.3 m off, then 20 deg off.
-    wrong_p = MarkerObservation(i, fl.t[k], pm[j, i] + [0.3, 0, 0], qm[j, i], cov[j, i], np.zeros((4, 2)))
+    wrong_p = MarkerObservation(
+        i, fl.t[k], pm[j, i] + [0.3, 0, 0], qm[j, i], cov[j, i], np.zeros((4, 2))
+    )
     wrong_q = MarkerObservation(
-        i, fl.t[k], pm[j, i], qmul(qm[j, i], qexp(np.array([0, 0.35, 0]))), cov[j, i], np.zeros((4, 2))
+        i,
+        fl.t[k],
+        pm[j, i],
+        qmul(qm[j, i], qexp(np.array([0, 0.35, 0]))),
+        cov[j, i],
+        np.zeros((4, 2)),
     )
     assert est.markers(fl.t[k], [wrong_p, wrong_q]) == [EskfStatus.RejectedGate] * 2
     assert est.stats.marker_rejected == st0.marker_rejected + 2
@@ -717,7 +794,7 @@ def test_stale_samples_are_dropped_and_counted() -> None:
 
 
 def test_marker_weight_falls_after_leaving_view_and_stays_high_while_seen() -> None:
-    est, fl, fm = steady_filter()
+    est, fl, fm = steady_filter(duration=3.5)
     frames, (vis, pm, qm, cov) = fm
     k_leave = 500
     # Marker `gone` is seen until 1 s, then hidden; the others stay.
@@ -753,7 +830,10 @@ def test_markers_beyond_capacity_are_ignored_and_counted() -> None:
     est = Estimator(IMU_RATE, GYRO_NOISE, ACCEL_NOISE, max_markers=2)
     est.reset(0.0, [0, 0, 1], Q_ID)
     cov = np.eye(6) * 1e-4
-    obs = [MarkerObservation(i, 0.0, np.array([0.1 * i, 0, -1]), Q_ID, cov, np.zeros((4, 2))) for i in (5, 6, 7, 8)]
+    obs = [
+        MarkerObservation(i, 0.0, np.array([0.1 * i, 0, -1]), Q_ID, cov, np.zeros((4, 2)))
+        for i in (5, 6, 7, 8)
+    ]
     st = est.markers(0.0, obs)
     assert st == [EskfStatus.Initialized] * 2 + [EskfStatus.IgnoredCapacity] * 2
     assert est.stats.markers_ignored == 2 and est.stats.markers_initialized == 2

@@ -149,8 +149,7 @@ void bind_eskf(py::module_& m) {
       .def("marker_quaternions",
            [](const Eskf& f) {
              RowsX4 out(f.num_markers(), 4);
-             for (int i = 0; i < f.num_markers(); ++i)
-               out.row(i) = so3::wxyz(f.marker_attitude(i));
+             for (int i = 0; i < f.num_markers(); ++i) out.row(i) = so3::wxyz(f.marker_attitude(i));
              return out;
            })
       .def("marker_covariances",

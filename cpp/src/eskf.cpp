@@ -66,14 +66,22 @@ void require(bool ok, const char* field, const char* problem) {
 
 const char* to_string(EskfStatus s) {
   switch (s) {
-    case EskfStatus::Accepted: return "accepted";
-    case EskfStatus::Initialized: return "initialized";
-    case EskfStatus::RejectedGate: return "rejected_gate";
-    case EskfStatus::RejectedNonFinite: return "rejected_nonfinite";
-    case EskfStatus::RejectedInvalid: return "rejected_invalid";
-    case EskfStatus::Stale: return "stale";
-    case EskfStatus::IgnoredCapacity: return "ignored_capacity";
-    case EskfStatus::NotInitialized: return "not_initialized";
+    case EskfStatus::Accepted:
+      return "accepted";
+    case EskfStatus::Initialized:
+      return "initialized";
+    case EskfStatus::RejectedGate:
+      return "rejected_gate";
+    case EskfStatus::RejectedNonFinite:
+      return "rejected_nonfinite";
+    case EskfStatus::RejectedInvalid:
+      return "rejected_invalid";
+    case EskfStatus::Stale:
+      return "stale";
+    case EskfStatus::IgnoredCapacity:
+      return "ignored_capacity";
+    case EskfStatus::NotInitialized:
+      return "not_initialized";
   }
   return "unknown";
 }
@@ -266,7 +274,8 @@ void Eskf::predict_step(double dt) {
     apply_transition(T, X, rows3_.leftCols(m));
     P_.block(0, kBody, kBody, m) = X;
     P_.block(kBody, 0, m, kBody) = X.transpose();
-    const double qp = settings_.marker_process_noise_position, qr = settings_.marker_process_noise_rotation;
+    const double qp = settings_.marker_process_noise_position,
+                 qr = settings_.marker_process_noise_rotation;
     if (qp > 0.0 || qr > 0.0) {
       for (int i = 0; i < n_; ++i) {
         const int o = kBody + 6 * i;
@@ -369,8 +378,8 @@ void Eskf::inject(int N) {
 template <int M>
 EskfStatus Eskf::kalman_update(const Eigen::Matrix<double, M, 1>& r,
                                const Eigen::Matrix<double, M, M>& R, const int* offsets,
-                               const Eigen::Matrix<double, M, 3>* blocks, int nblocks,
-                               double gate, double* nis_out) {
+                               const Eigen::Matrix<double, M, 3>* blocks, int nblocks, double gate,
+                               double* nis_out) {
   using MatM = Eigen::Matrix<double, M, M>;
   const int N = dim();
   auto PHt = PHt_.topLeftCorner(N, M);
@@ -489,8 +498,9 @@ EskfStatus Eskf::update_marker(double t, int id, const Vector3d& p_B,
   }
   const double qn = q_B_wxyz.norm();
   const Matrix6d C = 0.5 * (cov + cov.transpose());
-  if (qn < 0.5 || qn > 1.5 || (cov - cov.transpose()).cwiseAbs().maxCoeff() >
-                                  1e-9 * std::max(1.0, cov.cwiseAbs().maxCoeff()) ||
+  if (qn < 0.5 || qn > 1.5 ||
+      (cov - cov.transpose()).cwiseAbs().maxCoeff() >
+          1e-9 * std::max(1.0, cov.cwiseAbs().maxCoeff()) ||
       Eigen::LLT<Matrix6d>(C).info() != Eigen::Success) {
     ++stats_.invalid;
     return EskfStatus::RejectedInvalid;

@@ -1,8 +1,9 @@
 """ESKF-SLAM front door: feed IMU samples and marker detections in time order, read the estimate.
 
-The filter itself (paper Sec. III, design.md) is the C++ class ``pcnmpc._core.Eskf``; this module
-adds argument checking, the conversion of :class:`pcnmpc.observation.MarkerObservation` lists and the
-controller-facing outputs (state in the controller's layout, marker positions and weights).
+The filter itself (paper Sec. III, design.md) is the C++ class ``pcnmpc._core.Eskf``; this
+module adds argument checking, the conversion of :class:`pcnmpc.observation.MarkerObservation`
+lists and the controller-facing outputs (state in the controller's layout, marker positions and
+weights).
 
 Marker weights (paper eq. 17): ``lambda_i = exp(-mu * tr_i)`` where ``tr_i`` is the trace of marker
 ``i``'s 6x6 covariance block plus an aging term ``6 * marker_aging_noise * (time unseen - grace)``.
@@ -61,7 +62,8 @@ def make_settings(
         s.validate()
     except ValueError as exc:  # std::invalid_argument from C++
         field, _, problem = str(exc).partition(": ")
-        raise ConfigError(source, field.replace("EskfSettings", "estimator_settings"), problem)
+        name = field.replace("EskfSettings", "estimator_settings")
+        raise ConfigError(source, name, problem) from None
     return s
 
 
@@ -296,7 +298,9 @@ def _bench_one(n: int, repetitions: int, seed: int) -> tuple[list[float], list[f
     """Predict and marker-update times (us, measured inside C++) with n markers in the map."""
     rng = np.random.default_rng(seed)
     f = _core.Eskf(n, EskfSettings())
-    f.reset(0.0, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3))
+    f.reset(
+        0.0, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3)
+    )
     cov = np.diag([1e-4, 1e-4, 4e-4, 3e-4, 3e-4, 1e-4])
     q_down = np.array([0.0, 1.0, 0.0, 0.0])  # marker faces up, body looks down
     markers = [np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), -1.0]) for _ in range(n)]

@@ -10,10 +10,10 @@
 // the specific force R^T (a - g) = a_B - R^T g.
 //
 // Marker weights (paper eq. 17, lambda_i = exp(-mu tr_i)): tr_i is the trace of the marker's 6x6
-// covariance block plus an aging term 6 * marker_aging_noise * max(0, t - t_seen - grace) that grows
-// while the marker is not observed. The aging term lives only in the reported trace, not in P:
-// markers are static, so the filter's model stays true (the NEES of what is seen is untouched) and
-// the map keeps its memory, so a marker that comes back still corrects the drift of the body.
+// covariance block plus an aging term 6 * marker_aging_noise * max(0, t - t_seen - grace) that
+// grows while the marker is not observed. The aging term lives only in the reported trace, not in
+// P: markers are static, so the filter's model stays true (the NEES of what is seen is untouched)
+// and the map keeps its memory, so a marker that comes back still corrects the drift of the body.
 // Genuine marker process noise in P (marker_process_noise_*) exists for users whose markers move,
 // and is zero by default.
 //
@@ -45,13 +45,13 @@ struct EskfSettings {
   double marker_aging_noise = 0.5;
   double marker_visibility_grace = 0.05;  // s without observation before aging starts (3 frames)
   // IMU white noise per sample (platform imu section).
-  double gyro_noise = 0.02;   // rad/s
-  double accel_noise = 0.1;   // m/s^2
-  double gravity = 9.81;      // m/s^2, world -z
+  double gyro_noise = 0.02;  // rad/s
+  double accel_noise = 0.1;  // m/s^2
+  double gravity = 9.81;     // m/s^2, world -z
   // Mahalanobis gates on the normalised innovation squared (chi-square 99 %).
-  double gate_gyro = 11.345;    // 3 dof
-  double gate_accel = 11.345;   // 3 dof
-  double gate_marker = 16.812;  // 6 dof
+  double gate_gyro = 11.345;      // 3 dof
+  double gate_accel = 11.345;     // 3 dof
+  double gate_marker = 16.812;    // 6 dof
   double variance_floor = 1e-12;  // lower bound of every diagonal entry of P
   double max_dt = 0.002;          // longest prediction sub-step, s; longer predictions are split
   // Initial standard deviations at reset().
@@ -66,21 +66,21 @@ struct EskfSettings {
 };
 
 enum class EskfStatus : int {
-  Accepted = 0,        // fused (or, for predict, propagated)
-  Initialized,         // first sighting of a marker: the state was augmented
-  RejectedGate,        // innovation outside the chi-square gate
-  RejectedNonFinite,   // NaN or inf in the time or the measurement
-  RejectedInvalid,     // covariance not positive definite, zero quaternion, numerical failure
-  Stale,               // timestamp older than the filter time: dropped
-  IgnoredCapacity,     // new marker but every slot is taken
-  NotInitialized,      // reset() has not been called
+  Accepted = 0,       // fused (or, for predict, propagated)
+  Initialized,        // first sighting of a marker: the state was augmented
+  RejectedGate,       // innovation outside the chi-square gate
+  RejectedNonFinite,  // NaN or inf in the time or the measurement
+  RejectedInvalid,    // covariance not positive definite, zero quaternion, numerical failure
+  Stale,              // timestamp older than the filter time: dropped
+  IgnoredCapacity,    // new marker but every slot is taken
+  NotInitialized,     // reset() has not been called
 };
 
 const char* to_string(EskfStatus s);
 
 struct EskfStats {
-  std::int64_t predictions = 0;  // prediction sub-steps
-  std::int64_t gyro_accepted = 0, gyro_rejected = 0;      // rejected: by the gate
+  std::int64_t predictions = 0;                       // prediction sub-steps
+  std::int64_t gyro_accepted = 0, gyro_rejected = 0;  // rejected: by the gate
   std::int64_t accel_accepted = 0, accel_rejected = 0;
   std::int64_t marker_accepted = 0, marker_rejected = 0;
   std::int64_t markers_initialized = 0, markers_ignored = 0;  // augmented / over capacity
@@ -93,10 +93,10 @@ struct EskfStats {
 // What the controller needs, in its layout. Sized for the capacity by Eskf::make_output().
 struct EskfOutput {
   double t = 0.0;
-  Vector13d x = Vector13d::Zero();  // p, q [w x y z], v world, w body
+  Vector13d x = Vector13d::Zero();                         // p, q [w x y z], v world, w body
   Eigen::Vector3d acceleration = Eigen::Vector3d::Zero();  // world
   Matrix15d P_body = Matrix15d::Zero();
-  int num_markers = 0;        // the first num_markers entries below are valid
+  int num_markers = 0;  // the first num_markers entries below are valid
   Eigen::VectorXi ids;
   Eigen::Matrix3Xd positions;    // world
   Eigen::Matrix4Xd quaternions;  // [w x y z], marker -> world
@@ -149,9 +149,7 @@ class Eskf {
   Vector13d controller_state() const;  // p, q [w x y z], v world, w body
   Matrix15d covariance_body() const { return P_.topLeftCorner<kBody, kBody>(); }
   // Active block of the error-state covariance, dim() x dim().
-  Eigen::Block<const Eigen::MatrixXd> covariance() const {
-    return P_.topLeftCorner(dim(), dim());
-  }
+  Eigen::Block<const Eigen::MatrixXd> covariance() const { return P_.topLeftCorner(dim(), dim()); }
 
   int marker_id(int slot) const { return ids_[slot]; }
   int slot_of(int id) const;  // -1 when unknown
@@ -161,8 +159,8 @@ class Eskf {
   double marker_last_seen(int slot) const { return t_seen_[slot]; }
   double marker_trace(int slot) const;  // weight trace: covariance block + aging
 
-  EskfOutput make_output() const;        // allocates, once
-  void output(EskfOutput& out) const;    // fills preallocated storage, no allocation
+  EskfOutput make_output() const;      // allocates, once
+  void output(EskfOutput& out) const;  // fills preallocated storage, no allocation
 
   // Models, public for tests and reuse.
   // One prediction step of the nominal body state and its exact error-state transition.
@@ -204,10 +202,10 @@ class Eskf {
   std::vector<Eigen::Vector3d> mp_;
   std::vector<Eigen::Quaterniond> mq_;
   std::vector<double> t_seen_;
-  Eigen::MatrixXd P_;                         // (15 + 6 cap)^2, active block top-left
-  Eigen::Matrix<double, 15, Eigen::Dynamic> cross_;  // workspace, 15 x 6 cap
+  Eigen::MatrixXd P_;                                 // (15 + 6 cap)^2, active block top-left
+  Eigen::Matrix<double, 15, Eigen::Dynamic> cross_;   // workspace, 15 x 6 cap
   Eigen::Matrix<double, Eigen::Dynamic, 6> PHt_, K_;  // workspaces, N x M
-  Eigen::Matrix<double, 3, Eigen::Dynamic> rows3_;  // workspace for the reset Jacobian
+  Eigen::Matrix<double, 3, Eigen::Dynamic> rows3_;    // workspace for the reset Jacobian
   Eigen::VectorXd dx_;
 };
 
