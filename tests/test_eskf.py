@@ -897,10 +897,24 @@ def test_api_errors_and_from_platform() -> None:
     assert (s.gyro_noise, s.accel_noise, s.max_dt, est.capacity) == (0.05, 0.3, 1 / 200.0, 4)
 
 
+def test_from_platform_config_and_file(quadrotor) -> None:
+    est = Estimator.from_platform(quadrotor)
+    s = est.settings
+    assert (s.gyro_noise, s.accel_noise) == (quadrotor.imu.gyro_noise, quadrotor.imu.accel_noise)
+    assert s.max_dt == pytest.approx(1.0 / quadrotor.imu.rate)
+    assert est.capacity == 16
+    from conftest import MODELS
+
+    est2 = Estimator.from_platform(MODELS / "quadrotor.yaml", max_markers=3)
+    assert est2.capacity == 3 and est2.settings.gyro_noise == s.gyro_noise
+    # An ideal IMU (noise 0) is accepted with a small floor.
+    assert Estimator(IMU_RATE, 0.0, 0.0).settings.gyro_noise > 0
+
+
 def test_benchmark_reports_the_bench_keys() -> None:
     out = benchmark(markers=(4, 10), repetitions=50)
     assert set(out) >= {"eskf_predict_m10", "eskf_marker_update_m10", "eskf_scaling"}
-    assert set(out["eskf_predict_m10"]) == {"median", "p99", "min"}
+    assert set(out["eskf_predict_m10"]) >= {"median", "p99", "min"}
     assert out["eskf_scaling"]["markers"] == [4, 10]
     assert all(v > 0 for v in out["eskf_scaling"]["predict_median_us"])
     assert isinstance(EskfSettings(), EskfSettings)

@@ -33,6 +33,8 @@ EskfStats = _core.EskfStats
 
 __all__ = ["Estimator", "EskfSettings", "EskfStats", "EskfStatus", "benchmark", "make_settings"]
 
+_MIN_GYRO_NOISE = 1e-4  # rad/s
+_MIN_ACCEL_NOISE = 1e-3  # m/s^2
 _SETTINGS_FIELDS = tuple(
     name for name in dir(EskfSettings()) if not name.startswith("_") and name != "validate"
 )
@@ -81,8 +83,8 @@ class Estimator:
 
     Args:
         imu_rate: IMU sample rate, Hz; the prediction runs at this rate or faster.
-        gyro_noise: gyro white noise per sample, rad/s.
-        accel_noise: accelerometer white noise per sample, m/s^2.
+        gyro_noise: gyro white noise per sample, rad/s (0 is floored to 1e-4).
+        accel_noise: accelerometer white noise per sample, m/s^2 (0 is floored to 1e-3).
         settings: :class:`EskfSettings` or a mapping of its fields to override the defaults. The
             IMU noises above take precedence over the ones in ``settings``; ``max_dt`` defaults
             to ``1 / imu_rate`` unless given.
@@ -100,21 +102,27 @@ class Estimator:
         settings: EskfSettings | Mapping[str, Any] | None = None,
         max_markers: int = 16,
     ) -> None:
-        for name, value in (
-            ("imu.rate", imu_rate),
-            ("imu.gyro_noise", gyro_noise),
-            ("imu.accel_noise", accel_noise),
+        for name, value, lo in (
+            ("imu.rate", imu_rate, 0.0),
+            ("imu.gyro_noise", gyro_noise, -1.0),
+            ("imu.accel_noise", accel_noise, -1.0),
         ):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ConfigError(None, name, f"must be a positive number, got {value!r}")
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if not (ok and math.isfinite(value) and value > lo and value >= 0):
+                raise ConfigError(
+                    None,
+                    name,
+                    f"must be a {'positive' if lo == 0 else 'non-negative'} number, got {value!r}",
+                )
         if isinstance(max_markers, bool) or not isinstance(max_markers, int) or max_markers < 0:
             raise ConfigError(None, "estimator_settings.max_markers", "must be an integer >= 0")
         explicit_dt = isinstance(settings, EskfSettings) or (
             isinstance(settings, Mapping) and "max_dt" in settings
         )
         s = make_settings(settings)
-        s.gyro_noise = float(gyro_noise)
-        s.accel_noise = float(accel_noise)
+        # An ideal IMU (noise 0 in a platform file) still needs a positive measurement variance.
+        s.gyro_noise = max(float(gyro_noise), _MIN_GYRO_NOISE)
+        s.accel_noise = max(float(accel_noise), _MIN_ACCEL_NOISE)
         if not explicit_dt:
             s.max_dt = 1.0 / float(imu_rate)
         self.imu_rate = float(imu_rate)
@@ -288,9 +296,10 @@ class Estimator:
 def _timing(samples: Sequence[float]) -> dict[str, float]:
     a = np.asarray(samples, dtype=float)
     return {
-        "median": float(np.median(a)),
-        "p99": float(np.percentile(a, 99)),
-        "min": float(a.min()),
+        "median": round(float(np.median(a)), 3),
+        "p99": round(float(np.percentile(a, 99)), 3),
+        "min": round(float(a.min()), 3),
+        "samples": int(a.size),
     }
 
 
