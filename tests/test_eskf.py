@@ -464,7 +464,9 @@ def test_marker_model_and_jacobian() -> None:
 
 def filter_with_markers(n: int, seed: int = 4) -> tuple[Estimator, np.random.Generator]:
     rng = np.random.default_rng(seed)
-    est = Estimator(IMU_RATE, GYRO_NOISE, ACCEL_NOISE, max_markers=n + 2)
+    est = Estimator(
+        IMU_RATE, GYRO_NOISE, ACCEL_NOISE, settings={"marker_confirmations": 1}, max_markers=n + 2
+    )
     est.reset(
         0.0,
         np.array([0.0, 0.0, 1.0]),
@@ -827,7 +829,9 @@ def test_marker_weight_falls_after_leaving_view_and_stays_high_while_seen() -> N
 
 
 def test_markers_beyond_capacity_are_ignored_and_counted() -> None:
-    est = Estimator(IMU_RATE, GYRO_NOISE, ACCEL_NOISE, max_markers=2)
+    est = Estimator(
+        IMU_RATE, GYRO_NOISE, ACCEL_NOISE, settings={"marker_confirmations": 1}, max_markers=2
+    )
     est.reset(0.0, [0, 0, 1], Q_ID)
     cov = np.eye(6) * 1e-4
     obs = [
@@ -842,6 +846,32 @@ def test_markers_beyond_capacity_are_ignored_and_counted() -> None:
     # Known ones are still fused; the ignored ones stay ignored.
     st = est.markers(0.0, [obs[0], obs[3]])
     assert st == [EskfStatus.Accepted, EskfStatus.IgnoredCapacity]
+
+
+def test_new_ids_are_mapped_only_when_confirmed() -> None:
+    """Default: a new id needs 2 sightings at distinct times within 0.1 s, so a one-frame ghost
+    (a wrong id from the detector) never takes a slot."""
+    est = Estimator(IMU_RATE, GYRO_NOISE, ACCEL_NOISE, max_markers=4)
+    est.reset(0.0, [0, 0, 1], Q_ID)
+    cov = np.eye(6) * 1e-4
+
+    def ob(i: int, t: float) -> MarkerObservation:
+        return MarkerObservation(i, t, np.array([0.1 * i, 0, -1]), Q_ID, cov, np.zeros((4, 2)))
+
+    assert est.markers(0.0, [ob(1, 0.0), ob(2, 0.0)]) == [EskfStatus.Pending] * 2
+    assert est.markers(0.0, [ob(1, 0.0)]) == [EskfStatus.Pending]  # same frame: no count
+    assert est.markers(0.02, [ob(1, 0.02)]) == [EskfStatus.Initialized]
+    assert est.markers(0.04, [ob(1, 0.04)]) == [EskfStatus.Accepted]
+    # Id 2 comes back after the window: starts over.
+    assert est.markers(0.2, [ob(2, 0.2)]) == [EskfStatus.Pending]
+    assert est.markers(0.21, [ob(2, 0.21)]) == [EskfStatus.Initialized]
+    # Many one-frame ghosts (more than the candidate buffer) leave the map alone.
+    for k, i in enumerate(range(100, 130)):
+        t = 0.3 + 0.02 * k
+        assert est.markers(t, [ob(i, t)]) == [EskfStatus.Pending]
+    assert est.marker_ids().tolist() == [1, 2]
+    assert est.stats.markers_pending == 2 + 1 + 1 + 30
+    assert est.stats.markers_initialized == 2
 
 
 # ------------------------------------------------------------------------------------ API
@@ -885,6 +915,10 @@ def test_api_errors_and_from_platform() -> None:
     assert est.settings.marker_aging_noise == 1.0
     with pytest.raises(ConfigError):
         est.settings = {"max_dt": 0.0}
+    with pytest.raises(ConfigError, match="integer"):
+        est.settings = {"marker_confirmations": 1.5}
+    est.settings = {"marker_confirmations": 3.0}
+    assert est.settings.marker_confirmations == 3
 
     class Imu:
         rate, gyro_noise, accel_noise = 200.0, 0.05, 0.3

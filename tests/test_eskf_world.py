@@ -96,7 +96,9 @@ def fly_world(plat, seed: int, duration: float = 4.0):
                 n=len(obs),
                 pos_err=np.linalg.norm(e[:3]),
                 nees=e @ np.linalg.solve(P[:6, :6], e),
-                nees_m=np.mean([a @ np.linalg.solve(c, a) for a, c in zip(em, mc, strict=True)]),
+                nees_m=np.mean([a @ np.linalg.solve(c, a) for a, c in zip(em, mc, strict=True)])
+                if len(ids)
+                else np.nan,
                 vel_err=np.linalg.norm(x[7:10] - xe[7:10]),
                 w_err=np.linalg.norm(x[10:13] - xe[10:13]),
             )

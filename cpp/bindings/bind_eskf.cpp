@@ -47,6 +47,7 @@ void bind_eskf(py::module_& m) {
       .value("RejectedInvalid", EskfStatus::RejectedInvalid)
       .value("Stale", EskfStatus::Stale)
       .value("IgnoredCapacity", EskfStatus::IgnoredCapacity)
+      .value("Pending", EskfStatus::Pending)
       .value("NotInitialized", EskfStatus::NotInitialized)
       .def("__str__", [](EskfStatus s) { return std::string(to_string(s)); });
 
@@ -58,6 +59,8 @@ void bind_eskf(py::module_& m) {
       .def_readwrite("marker_process_noise_rotation", &EskfSettings::marker_process_noise_rotation)
       .def_readwrite("marker_aging_noise", &EskfSettings::marker_aging_noise)
       .def_readwrite("marker_visibility_grace", &EskfSettings::marker_visibility_grace)
+      .def_readwrite("marker_confirmations", &EskfSettings::marker_confirmations)
+      .def_readwrite("marker_confirmation_window", &EskfSettings::marker_confirmation_window)
       .def_readwrite("gyro_noise", &EskfSettings::gyro_noise)
       .def_readwrite("accel_noise", &EskfSettings::accel_noise)
       .def_readwrite("gravity", &EskfSettings::gravity)
@@ -84,6 +87,7 @@ void bind_eskf(py::module_& m) {
       .def_readonly("marker_rejected", &EskfStats::marker_rejected)
       .def_readonly("markers_initialized", &EskfStats::markers_initialized)
       .def_readonly("markers_ignored", &EskfStats::markers_ignored)
+      .def_readonly("markers_pending", &EskfStats::markers_pending)
       .def_readonly("nonfinite", &EskfStats::nonfinite)
       .def_readonly("invalid", &EskfStats::invalid)
       .def_readonly("stale", &EskfStats::stale)

@@ -78,6 +78,8 @@ const char* to_string(EskfStatus s) {
       return "rejected_invalid";
     case EskfStatus::Stale:
       return "stale";
+    case EskfStatus::Pending:
+      return "pending";
     case EskfStatus::IgnoredCapacity:
       return "ignored_capacity";
     case EskfStatus::NotInitialized:
@@ -95,6 +97,9 @@ void EskfSettings::validate() const {
   require(nonneg(marker_process_noise_rotation), "marker_process_noise_rotation", "must be >= 0");
   require(nonneg(marker_aging_noise), "marker_aging_noise", "must be >= 0");
   require(nonneg(marker_visibility_grace), "marker_visibility_grace", "must be >= 0");
+  require(marker_confirmations >= 1 && marker_confirmations <= 1000, "marker_confirmations",
+          "must be in [1, 1000]");
+  require(pos(marker_confirmation_window), "marker_confirmation_window", "must be > 0");
   require(pos(gyro_noise), "gyro_noise", "must be > 0");
   require(pos(accel_noise), "accel_noise", "must be > 0");
   require(pos(gravity), "gravity", "must be > 0");
@@ -119,6 +124,7 @@ Eskf::Eskf(int capacity, const EskfSettings& settings) : settings_(settings), ca
   mp_.assign(capacity, Vector3d::Zero());
   mq_.assign(capacity, Quaterniond::Identity());
   t_seen_.assign(capacity, 0.0);
+  candidates_.assign(8, Candidate());
   P_.setZero(nmax, nmax);
   cross_.setZero(kBody, 6 * capacity);
   PHt_.setZero(nmax, 6);
@@ -146,6 +152,7 @@ void Eskf::reset(double t, const Vector3d& p, const Quaterniond& q, const Vector
   x_.a.setZero();
   n_ = 0;
   std::fill(ids_.begin(), ids_.end(), -1);
+  std::fill(candidates_.begin(), candidates_.end(), Candidate());
   P_.setZero();
   const EskfSettings& s = settings_;
   auto set_block = [this](int off, double sigma) {
@@ -488,6 +495,34 @@ void Eskf::augment(int id, double t, const Vector3d& p_B, const Quaterniond& q_B
   ++n_;
 }
 
+// Counts sightings of a new id at distinct times within the window; true when confirmed.
+bool Eskf::confirm_new(int id, double t) {
+  const int need = settings_.marker_confirmations;
+  if (need <= 1) return true;
+  Candidate* c = nullptr;
+  for (Candidate& k : candidates_)
+    if (k.id == id) c = &k;
+  if (c && t - c->t_first > settings_.marker_confirmation_window) c->id = -1;  // expired
+  if (!c || c->id != id) {
+    // A free or expired entry, else the oldest.
+    c = &candidates_[0];
+    for (Candidate& k : candidates_) {
+      const bool free = k.id < 0 || t - k.t_first > settings_.marker_confirmation_window;
+      if (free || k.t_first < c->t_first) c = &k;
+      if (free) break;
+    }
+    *c = Candidate{id, t, t, 1};
+    return false;
+  }
+  if (t > c->t_last + kTimeEps) {
+    ++c->count;
+    c->t_last = t;
+  }
+  if (c->count < need) return false;
+  c->id = -1;
+  return true;
+}
+
 EskfStatus Eskf::update_marker(double t, int id, const Vector3d& p_B,
                                const Eigen::Vector4d& q_B_wxyz, const Matrix6d& cov) {
   EskfStatus st = check_time(t);
@@ -513,6 +548,10 @@ EskfStatus Eskf::update_marker(double t, int id, const Vector3d& p_B,
     if (n_ >= capacity_) {
       ++stats_.markers_ignored;
       return EskfStatus::IgnoredCapacity;
+    }
+    if (!confirm_new(id, t)) {
+      ++stats_.markers_pending;
+      return EskfStatus::Pending;
     }
     augment(id, t, p_B, z_q, C);
     ++stats_.markers_initialized;

@@ -79,6 +79,7 @@ class EskfStatus:
     RejectedInvalid: EskfStatus
     Stale: EskfStatus
     IgnoredCapacity: EskfStatus
+    Pending: EskfStatus
     NotInitialized: EskfStatus
     @property
     def name(self) -> str: ...
@@ -92,6 +93,8 @@ class EskfSettings:
     marker_process_noise_rotation: float
     marker_aging_noise: float
     marker_visibility_grace: float
+    marker_confirmations: int
+    marker_confirmation_window: float
     gyro_noise: float
     accel_noise: float
     gravity: float
@@ -118,6 +121,7 @@ class EskfStats:
     marker_rejected: int
     markers_initialized: int
     markers_ignored: int
+    markers_pending: int
     nonfinite: int
     invalid: int
     stale: int

@@ -59,7 +59,10 @@ def make_settings(
                 raise ConfigError(source, f"estimator_settings.{key}", "unknown field")
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ConfigError(source, f"estimator_settings.{key}", "must be a number")
-            setattr(s, key, float(value))
+            integral = isinstance(getattr(s, key), int)
+            if integral and not (math.isfinite(value) and value == int(value)):
+                raise ConfigError(source, f"estimator_settings.{key}", "must be an integer")
+            setattr(s, key, int(value) if integral else float(value))
     try:
         s.validate()
     except ValueError as exc:  # std::invalid_argument from C++

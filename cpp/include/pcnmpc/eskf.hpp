@@ -44,6 +44,10 @@ struct EskfSettings {
   // 0.5 with mu = 1: lambda < 0.1 about 0.8 s after the marker was last seen (formats.md mu).
   double marker_aging_noise = 0.5;
   double marker_visibility_grace = 0.05;  // s without observation before aging starts (3 frames)
+  // A new id is mapped when it has been seen at this many distinct times within the window
+  // (1: at first sighting, as in the paper). 2 keeps one-frame ghosts (a wrong id) off the map.
+  int marker_confirmations = 2;
+  double marker_confirmation_window = 0.1;  // s
   // IMU white noise per sample (platform imu section).
   double gyro_noise = 0.02;  // rad/s
   double accel_noise = 0.1;  // m/s^2
@@ -73,6 +77,7 @@ enum class EskfStatus : int {
   RejectedInvalid,    // covariance not positive definite, zero quaternion, numerical failure
   Stale,              // timestamp older than the filter time: dropped
   IgnoredCapacity,    // new marker but every slot is taken
+  Pending,            // new marker seen, not yet confirmed (marker_confirmations)
   NotInitialized,     // reset() has not been called
 };
 
@@ -84,6 +89,7 @@ struct EskfStats {
   std::int64_t accel_accepted = 0, accel_rejected = 0;
   std::int64_t marker_accepted = 0, marker_rejected = 0;
   std::int64_t markers_initialized = 0, markers_ignored = 0;  // augmented / over capacity
+  std::int64_t markers_pending = 0;  // sightings of not yet confirmed new ids
   std::int64_t nonfinite = 0, invalid = 0, stale = 0, not_initialized = 0;
   double last_nis_gyro = 0.0, last_nis_accel = 0.0, last_nis_marker = 0.0;
   double last_predict_us = 0.0, total_predict_us = 0.0;  // predict(t) calls that moved time
@@ -188,6 +194,7 @@ class Eskf {
   void predict_step(double dt);
   void inject(int N);
   void symmetrize_and_floor(int N);
+  bool confirm_new(int id, double t);
   void augment(int id, double t, const Eigen::Vector3d& p_B, const Eigen::Quaterniond& q_B,
                const Matrix6d& cov);
 
@@ -202,6 +209,12 @@ class Eskf {
   std::vector<Eigen::Vector3d> mp_;
   std::vector<Eigen::Quaterniond> mq_;
   std::vector<double> t_seen_;
+  struct Candidate {
+    int id = -1;
+    double t_first = 0.0, t_last = 0.0;
+    int count = 0;
+  };
+  std::vector<Candidate> candidates_;                 // new ids awaiting confirmation, fixed size
   Eigen::MatrixXd P_;                                 // (15 + 6 cap)^2, active block top-left
   Eigen::Matrix<double, 15, Eigen::Dynamic> cross_;   // workspace, 15 x 6 cap
   Eigen::Matrix<double, Eigen::Dynamic, 6> PHt_, K_;  // workspaces, N x M
