@@ -951,4 +951,5 @@ def test_benchmark_reports_the_bench_keys() -> None:
     assert set(out["eskf_predict_m10"]) >= {"median", "p99", "min"}
     assert out["eskf_scaling"]["markers"] == [4, 10]
     assert all(v > 0 for v in out["eskf_scaling"]["predict_median_us"])
+    assert out["eskf_marker_update_m10"]["min"] > out["eskf_predict_m10"]["min"]
     assert isinstance(EskfSettings(), EskfSettings)

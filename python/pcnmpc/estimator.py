@@ -309,7 +309,9 @@ def _timing(samples: Sequence[float]) -> dict[str, float]:
 def _bench_one(n: int, repetitions: int, seed: int) -> tuple[list[float], list[float]]:
     """Predict and marker-update times (us, measured inside C++) with n markers in the map."""
     rng = np.random.default_rng(seed)
-    f = _core.Eskf(n, EskfSettings())
+    s = EskfSettings()
+    s.marker_confirmations = 1
+    f = _core.Eskf(n, s)
     f.reset(
         0.0, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3)
     )
@@ -319,6 +321,8 @@ def _bench_one(n: int, repetitions: int, seed: int) -> tuple[list[float], list[f
     t = 0.0
     for i, p in enumerate(markers):
         f.update_marker(t, i, p, q_down, cov)
+    if f.num_markers != n:
+        raise RuntimeError(f"benchmark: {f.num_markers} of {n} markers mapped")
     predict_us: list[float] = []
     update_us: list[float] = []
     dt = 0.002

@@ -17,6 +17,10 @@
 // Genuine marker process noise in P (marker_process_noise_*) exists for users whose markers move,
 // and is zero by default.
 //
+// Covariance reset after each injection: to the right-invariant error coordinates of the new
+// estimate (see Eskf::inject), which keeps global yaw and translation unobservable, as they are;
+// the plain ESKF reset lets the filter gain spurious yaw information and grow overconfident.
+//
 // Capacity n is fixed at construction; all storage is allocated there. Prediction touches the
 // body block and its cross terms only (O(n)); an update costs O((15 + 6 n)^2).
 #pragma once
@@ -34,7 +38,8 @@ using Vector6d = Eigen::Matrix<double, 6, 1>;
 using Vector13d = Eigen::Matrix<double, 13, 1>;
 
 struct EskfSettings {
-  // Process noise: densities of the white noise driving the random walks of w and a.
+  // Process noise: densities of the white noise driving the random walks of w and a. With 2, one
+  // 500 Hz step allows (1 sigma) 45 rad/s^2 of angular acceleration and 45 m/s^3 of jerk.
   double angular_acceleration_noise = 2.0;  // rad/s^2/sqrt(Hz)
   double jerk_noise = 2.0;                  // m/s^3/sqrt(Hz)
   // Genuine marker process noise, applied to every marker in P (0: markers are static).
