@@ -22,7 +22,7 @@ import numpy as np
 from .config import ScenarioConfig, load_scenario
 from .errors import ConfigError, PcnmpcError
 from .io import atomic_write, atomic_write_json
-from .metrics import summarize, true_visible
+from .metrics import summarize, true_visible_log
 from .observation import MarkerObservation
 from .world import World, WorldWarning
 
@@ -102,7 +102,8 @@ class ClosedLoop:
         from .reference import WaypointTrajectory
 
         self.reference = WaypointTrajectory.from_waypoints(sc.waypoints)
-        self.controller = Controller(plat, sc.controller)
+        # The controller knows as many markers as the filter can hold.
+        self.controller = Controller(plat, sc.controller, max_markers=sc.estimator_settings.max_markers)
         self.controller.set_reference_function(self.reference)
         self.ctrl_every = max(1, round(1.0 / (sc.controller.rate * self.dt)))
         self.cam_period = 1.0 / plat.camera.rate
@@ -217,6 +218,13 @@ class ClosedLoop:
         )
 
     # ---------------------------------------------------------------- controller cycle
+    def _estimate_std(self) -> float:
+        """RMS of the filter's position standard deviations (0 with ground truth)."""
+        if self.estimator is None:
+            return 0.0
+        P = self.estimator.covariance_body()
+        return float(np.sqrt(np.trace(P[:3, :3]) / 3.0))
+
     def _estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """(state 13, marker ids, world positions, weights, covariance traces) for the controller.
 
@@ -244,16 +252,19 @@ class ClosedLoop:
             self.on_control(self, t)
         x_est, ids, pos, weights, traces = self._estimate()
         ctl = self.controller
+        cap = self.scenario.estimator_settings.max_markers
+        if len(ids) > cap:  # ground truth knows every marker seen: keep the best-weighted ones
+            keep = np.sort(np.argsort(-weights, kind="stable")[:cap])
+            ids, pos, weights = ids[keep], pos[keep], weights[keep]
+            traces = None if traces is None else traces[keep]
         if traces is not None:
             ctl.set_markers(pos, traces=traces)
         else:
             ctl.set_markers(pos, lambdas=weights)
         # The thrusts are not measured: the controller uses its last command (the paper's choice).
         cmd = ctl.step(t, x_est)
-        p_ref, v_ref, yaw_ref = self.reference(np.array([t]))
         st = ctl.stats
         s = self.world.state()
-        vis = true_visible(s[0:3], s[3:7], *self._vis_args, self.marker_positions_true)
         self.log.add(
             t=t,
             p_true=s[0:3],
@@ -262,16 +273,12 @@ class ClosedLoop:
             w_true=s[10:13],
             thrust_true=s[13:],
             p_est=x_est[0:3],
+            p_est_std=self._estimate_std(),
             q_est=x_est[3:7],
             v_est=x_est[7:10],
             w_est=x_est[10:13],
-            p_ref=p_ref[0],
-            v_ref=v_ref[0],
-            yaw_ref=yaw_ref[0],
             thrust_cmd=cmd,
             input=ctl.input,
-            visible_count=int(vis.sum()),
-            visible_mask=vis,
             markers_known=len(ids),
             marker_weights=_pad(weights, len(self.marker_ids_true), ids, self.marker_ids_true),
             qp_ok=bool(st.ok),
@@ -315,22 +322,25 @@ class ClosedLoop:
         cmd = self.world.command()
         try:
             while self._steps < n_steps:
-                t = self.world.time
                 if self._steps % self.ctrl_every == 0:
-                    cmd = self._control(t)
-                self.world.step(cmd)
-                self._steps += 1
+                    if self._steps:
+                        self._check_crash()
+                        if self.crashed:
+                            break
+                    cmd = self._control(self.world.time)
+                    if bar is not None and self._steps % (10 * self.ctrl_every) == 0:
+                        bar.update(round(10 * self.ctrl_every * self.dt, 6))
+                # Step in one go up to the next event: a controller tick or a camera frame.
+                to_ctrl = self.ctrl_every - self._steps % self.ctrl_every
+                to_cam = max(1, math.ceil((self._next_cam - self.world.time) / self.dt - 1e-6))
+                n = min(to_ctrl, to_cam, n_steps - self._steps)
+                self.world.step(cmd, n)
+                self._steps += n
                 self._feed_imu()
                 t = self.world.time
                 if t + 1e-9 >= self._next_cam:
                     self._camera_frame(t)
                     self._next_cam += self.cam_period
-                if self._steps % self.ctrl_every == 0:
-                    self._check_crash()
-                    if self.crashed:
-                        break
-                    if bar is not None and self._steps % (10 * self.ctrl_every) == 0:
-                        bar.update(10 * self.ctrl_every * self.dt)
             completed = not self.crashed
         except WorldWarning as exc:
             self.crashed, self.crash_reason = True, str(exc)
@@ -347,6 +357,15 @@ class ClosedLoop:
     def result(self) -> RunResult:
         sc = self.scenario
         log = self.log.arrays()
+        # Reference and ground-truth visibility, computed once for the whole log (vectorised).
+        n = len(log.get("t", ()))
+        if n:
+            p_ref, v_ref, yaw_ref = self.reference(log["t"])
+            log.update(p_ref=p_ref, v_ref=v_ref, yaw_ref=yaw_ref)
+            mask = true_visible_log(
+                log["p_true"], log["q_true"], *self._vis_args, self.marker_positions_true
+            )
+            log.update(visible_mask=mask, visible_count=mask.sum(axis=1))
         log["goal"] = np.asarray(sc.waypoints[-1].position, dtype=float)
         log["marker_ids"] = self.marker_ids_true
         log["marker_positions"] = self.marker_positions_true
@@ -436,6 +455,16 @@ def run_scenario(
     sc = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
     loop = ClosedLoop(sc, camera_mode=camera, perception=perception, on_control=on_control)
     out_dir = Path(out) if out is not None else None
+    if out_dir is not None:
+        # A run killed before its end leaves this valid summary (completed: false), never a torn file.
+        out_dir.mkdir(parents=True, exist_ok=True)
+        started = {
+            "scenario": sc.name,
+            "platform": sc.platform.name,
+            "completed": False,
+            "running": True,
+        }
+        atomic_write_json(out_dir / "summary.json", started)
     try:
         result = loop.run(progress=progress)
     except KeyboardInterrupt:
