@@ -496,14 +496,20 @@ def test_prediction_covariance_equals_dense_reference() -> None:
     N = P.shape[0]
     Phi1, Phi2 = np.eye(N), np.eye(N)
     Phi1[:15, :15], Phi2[:15, :15] = F1, F2
+    s = est.settings
     Qn = np.zeros((N, N))
     Qn[:15, :15] = Q
+    # Markers are static but for their (small) process noise: diagonal only, no transition.
+    qm = np.tile(
+        np.repeat([s.marker_process_noise_position, s.marker_process_noise_rotation], 3), 3
+    )
+    Qn[15:, 15:] = np.diag(qm**2 * dt / 2)
     P_ref = Phi2 @ (Phi1 @ P @ Phi1.T + Qn) @ Phi2.T + Qn
     assert est.predict(est.time + dt) == EskfStatus.Accepted
     np.testing.assert_allclose(est.covariance(), P_ref, rtol=1e-10, atol=1e-15)
     np.testing.assert_allclose(est.state()[:3], xn[:3], atol=1e-12)
-    # Markers are static: their blocks do not change.
-    np.testing.assert_array_equal(est.covariance()[15:, 15:], P[15:, 15:])
+    off_diag = ~np.eye(N - 15, dtype=bool)
+    np.testing.assert_array_equal(est.covariance()[15:, 15:][off_diag], P[15:, 15:][off_diag])
 
 
 def test_augmentation_cross_covariances() -> None:

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from pcnmpc.camera import GeometricCamera
 from pcnmpc.estimator import Estimator
+from pcnmpc.markers import MarkerSpec
 from pcnmpc.observation import MarkerObservation
 from pcnmpc.world import World
 from test_eskf import (
@@ -48,7 +50,7 @@ def control(plat, model, x: np.ndarray, t: float) -> np.ndarray:
     return np.linalg.lstsq(G, wrench, rcond=None)[0]
 
 
-def fly_world(plat, seed: int, duration: float = 4.0):
+def fly_world(plat, seed: int, duration: float = 4.0, real_camera: bool = False):
     world = World(plat, seed=seed, initial_position=(0.0, 0.0, 1.0))
     model = plat.model()
     est = Estimator.from_platform(plat)
@@ -63,6 +65,9 @@ def fly_world(plat, seed: int, duration: float = 4.0):
         qmul(s0[3:7], qexp(-st.initial_attitude_sigma * e[3:])),
     )
     cam_period, next_cam = 1.0 / 60.0, 1.0 / 60.0
+    if real_camera:
+        specs = [MarkerSpec(i, tuple(p)) for i, p in enumerate(GROUND_MARKERS)]
+        camera = GeometricCamera(plat.camera, specs, 0.2, np.random.default_rng(200 + seed))
     rec = []
     cmd = world.command()
     for k in range(int(round(duration / world.timestep))):
@@ -76,11 +81,14 @@ def fly_world(plat, seed: int, duration: float = 4.0):
             continue
         next_cam += cam_period
         x = world.state()
-        vis, pm, qm, cov = marker_measurements(rng, x[None, 0:3], x[None, 3:7], GROUND_MARKERS)
-        obs = [
-            MarkerObservation(int(i), t, pm[0, i], qm[0, i], cov[0, i], np.zeros((4, 2)))
-            for i in np.flatnonzero(vis[0])
-        ]
+        if real_camera:
+            obs = camera.observe(t, x[0:3], x[3:7])
+        else:
+            vis, pm, qm, cov = marker_measurements(rng, x[None, 0:3], x[None, 3:7], GROUND_MARKERS)
+            obs = [
+                MarkerObservation(int(i), t, pm[0, i], qm[0, i], cov[0, i], np.zeros((4, 2)))
+                for i in np.flatnonzero(vis[0])
+            ]
         est.markers(t, obs)
         xe = est.state()
         e = np.r_[x[0:3] - xe[0:3], qerr(xe[3:7], x[3:7])]
@@ -130,3 +138,25 @@ def test_eskf_on_the_mujoco_world(quadrotor) -> None:
         assert st.marker_rejected <= 0.03 * st.marker_accepted
         assert st.gyro_rejected <= 0.03 * st.gyro_accepted
         assert st.accel_rejected <= 0.03 * st.accel_accepted
+
+
+def test_eskf_on_the_mujoco_world_with_the_geometric_camera(quadrotor) -> None:
+    """End to end with the project's geometric camera (noisy corners -> IPPE -> covariance).
+
+    Its poses are biased by mm and mrad once averaged (ambiguity of small tags seen frontally;
+    see the report), so the map's NEES sits a little above the band; the body is consistent.
+    """
+    seeds = range(6)
+    runs = [fly_world(quadrotor, seed, real_camera=True) for seed in seeds]
+    recs = [r for rr, _ in runs for r in rr[30:]]
+    seen = [r for r in recs if r["n"] >= 2]
+    assert len(seen) > 0.8 * len(recs)
+    assert np.sqrt(np.mean([r["pos_err"] ** 2 for r in seen])) < 0.05
+    lo, hi = anees_band(6, len(seeds))
+    body = np.mean([np.mean([r["nees"] for r in rr[30:]]) for rr, _ in runs])
+    markers = np.mean([np.nanmean([r["nees_m"] for r in rr[30:]]) for rr, _ in runs])
+    assert lo < body < hi, (lo, body, hi)
+    assert markers < 2 * hi, (markers, hi)
+    for _, est in runs:
+        st = est.stats
+        assert st.marker_rejected <= 0.03 * st.marker_accepted

@@ -72,8 +72,12 @@ def test_markers_too_far_keep_flying_and_report_violation():
     """No motion can bring the markers into view: the soft constraint keeps the QP feasible, the
     vehicle flies its task on the IMU alone and the summary says for how long n_min was violated."""
     sc = load_scenario(EXAMPLES / "fig2_upper.yaml")
-    items = tuple(type(m)(m.id, m.position + [40.0, 40.0, 0.0], m.rpy_deg) for m in sc.markers.items)
-    sc = sc.with_changes(markers=type(sc.markers)(sc.markers.size, sc.markers.family, items), duration=6.0)
+    items = tuple(
+        type(m)(m.id, m.position + [40.0, 40.0, 0.0], m.rpy_deg) for m in sc.markers.items
+    )
+    sc = sc.with_changes(
+        markers=type(sc.markers)(sc.markers.size, sc.markers.family, items), duration=6.0
+    )
     res = run_scenario(sc)
     s = res.summary
     assert s["completed"] and not s["crashed"] and s["thrust_within_bounds"], s.get("crash_reason")

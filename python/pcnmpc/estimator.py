@@ -7,9 +7,10 @@ weights).
 
 Marker weights (paper eq. 17): ``lambda_i = exp(-mu * tr_i)`` where ``tr_i`` is the trace of marker
 ``i``'s 6x6 covariance block plus an aging term ``6 * marker_aging_noise * (time unseen - grace)``.
-The aging term is kept out of the filter's covariance: the markers are static, so the filter's model
-stays true (consistency of what is seen is untouched) and a marker that comes back into view still
-corrects the drift accumulated meanwhile. With the defaults (``marker_aging_noise = 0.5``,
+The aging term is kept out of the filter's covariance, so it does not touch the consistency of
+what is seen, and a marker that comes back into view still corrects the drift accumulated
+meanwhile (a forgetting process noise large enough to drop the weight within 2 s would erase the
+map instead). With the defaults (``marker_aging_noise = 0.5``,
 ``grace = 0.05 s``) and ``mu = 1`` a marker's weight is below 0.1 about 0.8 s after it was last
 seen, and above 0.9 while it is seen at the camera rate.
 """

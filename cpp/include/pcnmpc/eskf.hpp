@@ -12,10 +12,13 @@
 // Marker weights (paper eq. 17, lambda_i = exp(-mu tr_i)): tr_i is the trace of the marker's 6x6
 // covariance block plus an aging term 6 * marker_aging_noise * max(0, t - t_seen - grace) that
 // grows while the marker is not observed. The aging term lives only in the reported trace, not in
-// P: markers are static, so the filter's model stays true (the NEES of what is seen is untouched)
-// and the map keeps its memory, so a marker that comes back still corrects the drift of the body.
-// Genuine marker process noise in P (marker_process_noise_*) exists for users whose markers move,
-// and is zero by default.
+// P, so it does not touch the consistency of what is seen, and the map keeps its memory: a marker
+// that comes back still corrects the drift of the body.
+// Markers are static, but P gets a small marker process noise (marker_process_noise_*): it stands
+// for the systematic error of the pose front end (IPPE poses averaged with covariances evaluated
+// at the noisy poses are biased by mm and mrad), without which the map grows overconfident over
+// time (marker NEES 8 -> 18 in 8 s on the MuJoCo world with the geometric camera; bounded near 9
+// with it; the NEES on unbiased measurements stays in its band).
 //
 // Covariance reset after each injection: to the right-invariant error coordinates of the new
 // estimate (see Eskf::inject), which keeps global yaw and translation unobservable, as they are;
@@ -42,9 +45,10 @@ struct EskfSettings {
   // 500 Hz step allows (1 sigma) 45 rad/s^2 of angular acceleration and 45 m/s^3 of jerk.
   double angular_acceleration_noise = 2.0;  // rad/s^2/sqrt(Hz)
   double jerk_noise = 2.0;                  // m/s^3/sqrt(Hz)
-  // Genuine marker process noise, applied to every marker in P (0: markers are static).
-  double marker_process_noise_position = 0.0;  // m/sqrt(s)
-  double marker_process_noise_rotation = 0.0;  // rad/sqrt(s)
+  // Marker process noise, applied to every marker in P (0: exactly static markers). The defaults
+  // absorb the front end's pose biases (see the top of this file).
+  double marker_process_noise_position = 1e-3;  // m/sqrt(s)
+  double marker_process_noise_rotation = 2e-3;  // rad/sqrt(s)
   // Aging of the weight trace of an unobserved marker, per axis and second (m^2/s and rad^2/s).
   // 0.5 with mu = 1: lambda < 0.1 about 0.8 s after the marker was last seen (formats.md mu).
   double marker_aging_noise = 0.5;
