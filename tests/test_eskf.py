@@ -672,7 +672,7 @@ def test_dropout_drifts_like_imu_integration_and_recovers() -> None:
     end_gap = (t > 5.7) & (t < 6.0)
     after = t > 6.3
     for r in recs:
-        sig = r.pos_sigma[gap & (t > 3.2)]  # (the accelerometer may still shave it at first)
+        sig = r.pos_sigma[gap]
         assert np.all(np.diff(sig) > 0), "position covariance must grow without markers"
         assert sig[-1] > 4 * r.pos_sigma[before].mean()
         assert r.pos_sigma[after].mean() < 1.5 * r.pos_sigma[before].mean()
@@ -876,7 +876,7 @@ def test_new_ids_are_mapped_only_when_confirmed() -> None:
         t = 0.3 + 0.02 * k
         assert est.markers(t, [ob(i, t)]) == [EskfStatus.Pending]
     assert est.marker_ids().tolist() == [1, 2]
-    assert est.stats.markers_pending == 2 + 1 + 1 + 30
+    assert est.stats.markers_unconfirmed == 2 + 1 + 1 + 30
     assert est.stats.markers_initialized == 2
 
 

@@ -87,7 +87,7 @@ void bind_eskf(py::module_& m) {
       .def_readonly("marker_rejected", &EskfStats::marker_rejected)
       .def_readonly("markers_initialized", &EskfStats::markers_initialized)
       .def_readonly("markers_ignored", &EskfStats::markers_ignored)
-      .def_readonly("markers_pending", &EskfStats::markers_pending)
+      .def_readonly("markers_unconfirmed", &EskfStats::markers_unconfirmed)
       .def_readonly("nonfinite", &EskfStats::nonfinite)
       .def_readonly("invalid", &EskfStats::invalid)
       .def_readonly("stale", &EskfStats::stale)

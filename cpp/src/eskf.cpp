@@ -550,7 +550,7 @@ EskfStatus Eskf::update_marker(double t, int id, const Vector3d& p_B,
       return EskfStatus::IgnoredCapacity;
     }
     if (!confirm_new(id, t)) {
-      ++stats_.markers_pending;
+      ++stats_.markers_unconfirmed;
       return EskfStatus::Pending;
     }
     augment(id, t, p_B, z_q, C);

@@ -197,7 +197,7 @@ class EskfStats:
     marker_rejected: int
     markers_initialized: int
     markers_ignored: int
-    markers_pending: int
+    markers_unconfirmed: int
     nonfinite: int
     invalid: int
     stale: int

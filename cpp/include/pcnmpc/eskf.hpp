@@ -98,7 +98,7 @@ struct EskfStats {
   std::int64_t accel_accepted = 0, accel_rejected = 0;
   std::int64_t marker_accepted = 0, marker_rejected = 0;
   std::int64_t markers_initialized = 0, markers_ignored = 0;  // augmented / over capacity
-  std::int64_t markers_pending = 0;  // sightings of not yet confirmed new ids
+  std::int64_t markers_unconfirmed = 0;  // sightings of not yet confirmed new ids
   std::int64_t nonfinite = 0, invalid = 0, stale = 0, not_initialized = 0;
   double last_nis_gyro = 0.0, last_nis_accel = 0.0, last_nis_marker = 0.0;
   double last_predict_us = 0.0, total_predict_us = 0.0;  // predict(t) calls that moved time
