@@ -148,6 +148,16 @@ CASES = {
         "estimator_settings.max_markers",
         ">= 1",
     ),
+    "unknown_filter_setting": (
+        setv(["estimator_settings", "magic"], 1),
+        "estimator_settings.magic",
+        "unknown field",
+    ),
+    "filter_setting_wrong_type": (
+        setv(["estimator_settings", "gate_marker"], "big"),
+        "estimator_settings.gate_marker",
+        "number",
+    ),
     "seed_negative": (setv(["seed"], -1), "seed", ">= 0"),
     "initial_yaw_string": (
         setv(["initial"], {"yaw_deg": "north"}),
@@ -211,13 +221,15 @@ yaml_scalars = st.one_of(
     st.floats(allow_nan=True),
     st.text(max_size=8),
 )
-yaml_values = st.recursive(
-    yaml_scalars,
-    lambda children: st.one_of(
+
+
+def _containers(children):
+    return st.one_of(
         st.lists(children, max_size=4), st.dictionaries(st.text(max_size=8), children, max_size=4)
-    ),
-    max_leaves=12,
-)
+    )
+
+
+yaml_values = st.recursive(yaml_scalars, _containers, max_leaves=12)
 
 
 def _mutations():

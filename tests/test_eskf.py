@@ -959,3 +959,37 @@ def test_benchmark_reports_the_bench_keys() -> None:
     assert all(v > 0 for v in out["eskf_scaling"]["predict_median_us"])
     assert out["eskf_marker_update_m10"]["min"] > out["eskf_predict_m10"]["min"]
     assert isinstance(EskfSettings(), EskfSettings)
+
+
+def test_imu_gate_lockout_recovers_after_consecutive_rejections() -> None:
+    """A single spike is rejected; a sustained change the model did not expect (a step of 4 m/s^2
+    in the specific force, an aggressive manoeuvre) is accepted after ``imu_lockout_samples``
+    consecutive rejections instead of locking the accelerometer out for good."""
+    est, fl, fm = steady_filter()
+    feed(est, fl, fm, 0, 400)
+    n = est.settings.imu_lockout_samples
+    st0 = est.stats
+    step = np.array([0.0, 4.0, 0.0])
+    statuses = [
+        est.imu(fl.t[k], fl.gyro[k], fl.accel[k] + step)[1] for k in range(400, 400 + 3 * n)
+    ]
+    assert statuses[: n - 1] == [EskfStatus.RejectedGate] * (n - 1)
+    assert statuses[n - 1] == EskfStatus.Accepted
+    assert all(s == EskfStatus.Accepted for s in statuses[n:])
+    assert est.stats.accel_recoveries == st0.accel_recoveries + 1
+    # The filter follows the new specific force within a few samples.
+    a_meas = fl.accel[400 + 3 * n - 1] + step
+    R = rotation_from_wxyz(est.state()[3:7])
+    f_est = R.T @ (est.acceleration() + [0.0, 0.0, 9.81])
+    assert np.linalg.norm(f_est - a_meas) < 0.5
+
+
+def rotation_from_wxyz(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )

@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <stdexcept>
 #include <string>
 
@@ -105,6 +106,7 @@ void EskfSettings::validate() const {
   require(pos(gravity), "gravity", "must be > 0");
   require(pos(gate_gyro), "gate_gyro", "must be > 0 (chi-square threshold)");
   require(pos(gate_accel), "gate_accel", "must be > 0 (chi-square threshold)");
+  require(imu_lockout_samples >= 1, "imu_lockout_samples", "must be >= 1");
   require(pos(gate_marker), "gate_marker", "must be > 0 (chi-square threshold)");
   require(nonneg(variance_floor), "variance_floor", "must be >= 0");
   require(pos(max_dt), "max_dt", "must be > 0");
@@ -144,6 +146,7 @@ void Eskf::reset(double t, const Vector3d& p, const Quaterniond& q, const Vector
       !w.allFinite())
     throw std::invalid_argument("Eskf::reset: non-finite initial state");
   if (q.norm() < 1e-6) throw std::invalid_argument("Eskf::reset: zero quaternion");
+  gyro_lockout_ = accel_lockout_ = 0;
   t_ = t;
   x_.p = p;
   x_.q = q.normalized();
@@ -430,7 +433,16 @@ EskfStatus Eskf::update_gyro(double t, const Vector3d& w_meas) {
   const int off[1] = {kW};
   const Matrix3d blk[1] = {Matrix3d::Identity()};
   st = kalman_update<3>(r, R, off, blk, 1, settings_.gate_gyro, &stats_.last_nis_gyro);
-  if (st == EskfStatus::Accepted) ++stats_.gyro_accepted;
+  if (st == EskfStatus::RejectedGate && ++gyro_lockout_ >= settings_.imu_lockout_samples) {
+    P_.block<3, 3>(kW, kW) += r * r.transpose();
+    st = kalman_update<3>(r, R, off, blk, 1, std::numeric_limits<double>::infinity(),
+                          &stats_.last_nis_gyro);
+    ++stats_.gyro_recoveries;
+  }
+  if (st == EskfStatus::Accepted) {
+    ++stats_.gyro_accepted;
+    gyro_lockout_ = 0;
+  }
   if (st == EskfStatus::RejectedGate) ++stats_.gyro_rejected;
   stats_.last_update_us = elapsed_us(t0);
   stats_.total_update_us += stats_.last_update_us;
@@ -452,7 +464,17 @@ EskfStatus Eskf::update_accel(double t, const Vector3d& f_meas) {
   const int off[2] = {kTheta, kA};
   const Matrix3d blk[2] = {H.block<3, 3>(0, kTheta), H.block<3, 3>(0, kA)};
   st = kalman_update<3>(r, R, off, blk, 2, settings_.gate_accel, &stats_.last_nis_accel);
-  if (st == EskfStatus::Accepted) ++stats_.accel_accepted;
+  if (st == EskfStatus::RejectedGate && ++accel_lockout_ >= settings_.imu_lockout_samples) {
+    const Vector3d da = blk[1].inverse() * r;  // the acceleration change that explains r
+    P_.block<3, 3>(kA, kA) += da * da.transpose();
+    st = kalman_update<3>(r, R, off, blk, 2, std::numeric_limits<double>::infinity(),
+                          &stats_.last_nis_accel);
+    ++stats_.accel_recoveries;
+  }
+  if (st == EskfStatus::Accepted) {
+    ++stats_.accel_accepted;
+    accel_lockout_ = 0;
+  }
   if (st == EskfStatus::RejectedGate) ++stats_.accel_rejected;
   stats_.last_update_us = elapsed_us(t0);
   stats_.total_update_us += stats_.last_update_us;

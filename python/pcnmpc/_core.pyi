@@ -345,6 +345,7 @@ class EskfSettings:
     gravity: float
     gate_gyro: float
     gate_accel: float
+    imu_lockout_samples: int
     gate_marker: float
     variance_floor: float
     max_dt: float
@@ -362,6 +363,8 @@ class EskfStats:
     gyro_rejected: int
     accel_accepted: int
     accel_rejected: int
+    gyro_recoveries: int
+    accel_recoveries: int
     marker_accepted: int
     marker_rejected: int
     markers_initialized: int

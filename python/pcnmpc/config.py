@@ -570,6 +570,8 @@ class FaultsConfig:
 @dataclass(frozen=True)
 class EstimatorSettingsConfig:
     max_markers: int = 16
+    # Any field of pcnmpc.estimator.EskfSettings (process noises, gates, confirmations, ...).
+    filter: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)
@@ -659,19 +661,24 @@ def _parse_scenario(data: Any, src: str, base: Path) -> ScenarioConfig:
     markers = _parse_markers(d["markers"], src)
     waypoints = _parse_reference(d["reference"], src)
     controller = _parse_controller(d.get("controller", {}), src)
-    est = _mapping(d.get("estimator_settings", {}), src, "estimator_settings", (), ("max_markers",))
-    est_cfg = EstimatorSettingsConfig(
-        max_markers=int(
-            _number(
-                est.get("max_markers", 16),
-                src,
-                "estimator_settings.max_markers",
-                integer=True,
-                lo=1,
-                hi=256,
-            )
-        )
+    est = d.get("estimator_settings", {})
+    est = _mapping(
+        est, src, "estimator_settings", (), tuple(est) if isinstance(est, Mapping) else ()
     )
+    filter_fields = {k: v for k, v in est.items() if k != "max_markers"}
+    if filter_fields:
+        from .estimator import make_settings
+
+        make_settings(filter_fields, source=src)  # unknown field, wrong type or bad value
+    max_markers = _number(
+        est.get("max_markers", 16),
+        src,
+        "estimator_settings.max_markers",
+        integer=True,
+        lo=1,
+        hi=256,
+    )
+    est_cfg = EstimatorSettingsConfig(max_markers=int(max_markers), filter=filter_fields)
     faults = _parse_faults(d.get("faults", {}), src, duration)
     if controller.perception and controller.min_visible > len(markers.items):
         raise ConfigError(

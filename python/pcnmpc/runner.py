@@ -151,8 +151,9 @@ class ClosedLoop:
             return None
         from .estimator import Estimator
 
+        es = self.scenario.estimator_settings
         est = Estimator.from_platform(
-            self.platform, max_markers=self.scenario.estimator_settings.max_markers
+            self.platform, max_markers=es.max_markers, settings=dict(es.filter)
         )
         s = self.world.state()
         est.reset(0.0, s[0:3], s[3:7])

@@ -65,6 +65,11 @@ struct EskfSettings {
   double gate_gyro = 11.345;      // 3 dof
   double gate_accel = 11.345;     // 3 dof
   double gate_marker = 16.812;    // 6 dof
+  // Gate lock-out recovery: a spike is one sample, a model gone wrong (an aggressive manoeuvre the
+  // random walks did not expect) rejects sample after sample. After this many consecutive gyro or
+  // accelerometer rejections the filter trusts the sensor: it inflates the covariance of w or a by
+  // the innovation and fuses the sample (counted in EskfStats::*_recoveries).
+  int imu_lockout_samples = 5;
   double variance_floor = 1e-12;  // lower bound of every diagonal entry of P
   double max_dt = 0.002;          // longest prediction sub-step, s; longer predictions are split
   // Initial standard deviations at reset().
@@ -96,6 +101,7 @@ struct EskfStats {
   std::int64_t predictions = 0;                       // prediction sub-steps
   std::int64_t gyro_accepted = 0, gyro_rejected = 0;  // rejected: by the gate
   std::int64_t accel_accepted = 0, accel_rejected = 0;
+  std::int64_t gyro_recoveries = 0, accel_recoveries = 0;  // gate lock-outs ended
   std::int64_t marker_accepted = 0, marker_rejected = 0;
   std::int64_t markers_initialized = 0, markers_ignored = 0;  // augmented / over capacity
   std::int64_t markers_unconfirmed = 0;  // sightings of not yet confirmed new ids
@@ -211,6 +217,7 @@ class Eskf {
   EskfStats stats_;
   int capacity_;
   int n_ = 0;
+  int gyro_lockout_ = 0, accel_lockout_ = 0;  // consecutive gate rejections
   bool initialized_ = false;
   double t_ = 0.0;
   EskfBodyState x_;
