@@ -37,13 +37,18 @@ test: $(VENV)/.installed
 bench: $(VENV)/.installed
 	$(VENV)/bin/pcnmpc bench --json
 
+CXX_SOURCES := $(wildcard cpp/src/*.cpp cpp/include/pcnmpc/*.hpp cpp/bindings/*.cpp cpp/bindings/*.hpp)
+
 lint: $(VENV)/.deps
 	$(VENV)/bin/ruff check python tests examples
 	$(VENV)/bin/ruff format --check python tests examples
+	@if command -v clang-format >/dev/null; then clang-format --dry-run -Werror $(CXX_SOURCES); \
+	else echo "clang-format not found: C++ style not checked"; fi
 
 format: $(VENV)/.deps
 	$(VENV)/bin/ruff format python tests examples
 	$(VENV)/bin/ruff check --fix python tests examples
+	@if command -v clang-format >/dev/null; then clang-format -i $(CXX_SOURCES); fi
 
 # Developer loop: in-tree build of the extension into python/pcnmpc, tests from the source tree.
 dev: $(VENV)/.deps

@@ -56,11 +56,18 @@ def run(
     after = float(np.mean(z[t > duration - 1.0]))
     if out is not None:
         write_outputs(result, Path(out), plot=plot)
-    return {"z_before_relax": before, "z_after_relax": after, "changes": changes, "summary": result.summary}
+    return {
+        "z_before_relax": before,
+        "z_after_relax": after,
+        "changes": changes,
+        "summary": result.summary,
+    }
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--scenario", default=str(HERE / "fig2_lower.yaml"))
     ap.add_argument("--relax-at", type=float, default=7.0, help="time to set n_min = 1, s")
     ap.add_argument("--vision-at", type=float, default=4.0, help="time to change w, s")
@@ -69,11 +76,20 @@ def main() -> None:
     ap.add_argument("--out", default="runs/live_tuning")
     ap.add_argument("--plot", action="store_true")
     a = ap.parse_args()
-    r = run(a.scenario, relax_at=a.relax_at, vision_at=a.vision_at, vision=a.vision,
-            duration=a.duration, out=a.out, plot=a.plot)
+    r = run(
+        a.scenario,
+        relax_at=a.relax_at,
+        vision_at=a.vision_at,
+        vision=a.vision,
+        duration=a.duration,
+        out=a.out,
+        plot=a.plot,
+    )
     for t, what in r["changes"]:
         print(f"t = {t:5.2f} s: changed {what}")
-    print(f"height above the goal with n_min = 2: {r['z_before_relax']:.2f} m; with n_min = 1: {r['z_after_relax']:.2f} m")
+    print(
+        f"height above the goal with n_min = 2: {r['z_before_relax']:.2f} m; with n_min = 1: {r['z_after_relax']:.2f} m"
+    )
     print(f"outputs in {a.out}")
 
 

@@ -50,10 +50,13 @@ def run(
             sc = load_scenario(HERE / f"{name}.yaml")
             if duration is not None:
                 sc = sc.with_changes(duration=duration)
-            res = run_scenario(sc, perception=perception, camera=camera, out=out / f"{name}_{key}", plot=plot)
+            res = run_scenario(
+                sc, perception=perception, camera=camera, out=out / f"{name}_{key}", plot=plot
+            )
             pair[key], logs[key] = res.summary, res.log
-        plot_comparison(logs["on"], logs["off"], out / f"{name}.png", title=name,
-                        n_min=int(pair["on"]["n_min"]))
+        plot_comparison(
+            logs["on"], logs["off"], out / f"{name}.png", title=name, n_min=int(pair["on"]["n_min"])
+        )
         results[name] = pair
     (out / "results.md").write_text(markdown_table(results))
     return results
@@ -79,7 +82,9 @@ def markdown_table(results: dict[str, dict[str, Any]]) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--cases", nargs="*", default=CASES, choices=CASES)
     ap.add_argument("--out", default="runs/paper")
     ap.add_argument("--camera", choices=("geometric", "rendered"))
