@@ -65,17 +65,25 @@ def accuracy(decimation: float, size: float = 0.2, refine: bool = True) -> dict[
     }
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="runs/camera_figures")
-    ap.add_argument("--frames", type=int, default=150)
-    args = ap.parse_args()
-    out = Path(args.out)
+def run(
+    out: str | Path = "runs/camera_figures",
+    *,
+    frames: int = 150,
+    decimations: tuple[tuple[float, bool], ...] = (
+        (1.0, True),
+        (1.5, True),
+        (2.0, True),
+        (1.5, False),
+    ),
+    plot: bool = False,
+) -> dict:
+    """Measure frame times and accuracy per decimation; write the JSON (and the figure)."""
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for dec, refine in ((1.0, True), (1.5, True), (2.0, True), (1.5, False)):
+    for dec, refine in decimations:
         det = camera.DetectorSettings(decimation=dec, refine_corners=refine)
-        t = camera.benchmark_frames("rendered", frames=args.frames, detector=det)
+        t = camera.benchmark_frames("rendered", frames=frames, detector=det)
         row = {"decimation": dec, "refine_corners": refine, "frame": t}
         row["accuracy"] = accuracy(dec, refine=refine)
         rows.append(row)
@@ -84,10 +92,16 @@ def main() -> None:
             f"{t['render_us'] / 1e3:.2f}, detect {t['detect_us'] / 1e3:.2f}, poses "
             f"{t['pose_us'] / 1e3:.2f}), {rows[-1]['accuracy']}"
         )
-    geo = camera.benchmark_frames("geometric", frames=5 * args.frames)
+    geo = camera.benchmark_frames("geometric", frames=5 * frames)
     print(f"geometric frame median {geo['median'] / 1e3:.3f} ms")
     result = {"rendered": rows, "geometric": geo, "cpus": os.cpu_count(), "load": os.getloadavg()}
     (out / "camera_figures.json").write_text(json.dumps(result, indent=2))
+    if plot and len(rows) > 1:
+        _plot(rows, out)
+    return result
+
+
+def _plot(rows: list[dict], out: Path) -> None:
 
     import matplotlib
 
@@ -121,6 +135,14 @@ def main() -> None:
     fig.tight_layout()
     fig.savefig(out / "camera_decimation.png", dpi=110)
     print(f"wrote {out / 'camera_figures.json'} and {out / 'camera_decimation.png'}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="runs/camera_figures")
+    ap.add_argument("--frames", type=int, default=150)
+    args = ap.parse_args()
+    run(args.out, frames=args.frames, plot=True)
 
 
 if __name__ == "__main__":

@@ -30,3 +30,9 @@ def test_paper_figures_script_runs(tmp_path):
     assert set(results["fig2_upper"]) == {"on", "off"}
     assert (tmp_path / "fig2_upper.png").stat().st_size > 1000
     assert "| fig2_upper |" in (tmp_path / "results.md").read_text()
+
+
+def test_camera_figures_script_runs(tmp_path):
+    res = load("camera_figures").run(tmp_path, frames=3, decimations=((2.0, True),))
+    assert res["rendered"][0]["accuracy"]["detection_rate"] > 0.5
+    assert (tmp_path / "camera_figures.json").is_file()
