@@ -206,10 +206,16 @@ void bind_qp(py::module_& m) {
       .def_readwrite("reg", &QpSettings::reg)
       .def_readwrite("warm_start", &QpSettings::warm_start)
       .def_readwrite("mu0", &QpSettings::mu0)
+      .def_readwrite("mehrotra_start", &QpSettings::mehrotra_start)
+      .def_readwrite("warm_duals", &QpSettings::warm_duals)
       .def_readwrite("warm_floor", &QpSettings::warm_floor)
+      .def_readwrite("warm_mu", &QpSettings::warm_mu)
       .def_readwrite("tau", &QpSettings::tau)
       .def_readwrite("infeas_tol", &QpSettings::infeas_tol)
       .def_readwrite("infeas_dual", &QpSettings::infeas_dual)
+      .def_readwrite("gondzio_max", &QpSettings::gondzio_max)
+      .def_readwrite("itref_max", &QpSettings::itref_max)
+      .def_readwrite("itref_mu", &QpSettings::itref_mu)
       .def_readwrite("check_input", &QpSettings::check_input);
 
   py::class_<QpStats>(m, "QpStats")
@@ -223,6 +229,8 @@ void bind_qp(py::module_& m) {
       .def_readonly("solve_time_us", &QpStats::solve_time_us)
       .def_readonly("mu", &QpStats::mu)
       .def_readonly("alpha", &QpStats::alpha)
+      .def_readonly("refinements", &QpStats::refinements)
+      .def_readonly("correctors", &QpStats::correctors)
       .def("__repr__", [](const QpStats& s) {
         std::ostringstream o;
         o << "QpStats(status=" << to_string(s.status) << ", iterations=" << s.iterations

@@ -144,92 +144,6 @@ OcpQpSolution::OcpQpSolution(const OcpQpDims& d) {
   }
 }
 
-// ---------------------------------------------------------------------------------------------
-// Workspace: everything the iterations touch, sized once in the constructor.
-
-struct Stage {
-  int nx, nu, nx1, nbu, nbx, nb, ng, ns, nc, nt, nz;
-  // Iterate and step.
-  VectorXd x, u, sl, su, pi, lam, t;
-  VectorXd dx, du, dsl, dsu, dpi, dlam, dt;
-  // Bounds with absent sides replaced by 0, masks (1 = present), soft row maps.
-  VectorXd lb, ub, mask;
-  VectorXi soft;  // row -> soft index or -1
-  VectorXi srow;  // soft index -> row
-  // Residuals.
-  VectorXd v, dv, rs_u, rs_x, rs_sl, rs_su, r_eq, r_ineq, dl;
-  // Newton step.
-  VectorXd W, rho, rcomp, wrow, grow, Dl, Du, gsl, gsu, h, p, lu, tu, tmp, tmp2;
-  MatrixXd L, BAt, U;
-
-  Stage(const OcpQpDims& d, int k) {
-    const int N = d.N;
-    nx = d.nx[k];
-    nu = d.nu[k];
-    nx1 = k < N ? d.nx[k + 1] : 0;
-    nbu = d.nbu[k];
-    nbx = d.nbx[k];
-    nb = nbu + nbx;
-    ng = d.ng[k];
-    ns = d.ns[k];
-    nc = nb + ng;
-    nt = 2 * nc + 2 * ns;
-    nz = nu + nx;
-    for (VectorXd* vec : {&x, &dx, &rs_x, &p}) vec->setZero(nx);
-    for (VectorXd* vec : {&u, &du, &rs_u, &lu, &tu}) vec->setZero(nu);
-    for (VectorXd* vec : {&sl, &su, &dsl, &dsu, &rs_sl, &rs_su, &Dl, &Du, &gsl, &gsu})
-      vec->setZero(ns);
-    for (VectorXd* vec : {&pi, &dpi, &r_eq, &tmp, &tmp2}) vec->setZero(nx1);
-    for (VectorXd* vec : {&lam, &t, &dlam, &dt, &mask, &r_ineq, &W, &rho, &rcomp}) vec->setZero(nt);
-    for (VectorXd* vec : {&lb, &ub, &v, &dv, &wrow, &grow, &dl}) vec->setZero(nc);
-    h.setZero(nz);
-    soft.setConstant(nc, -1);
-    srow.setZero(ns);
-    L.setZero(nz, nz);
-    BAt.setZero(nz, nx1);
-    U.setZero(nz, nx1 + ng);
-  }
-
-  // Lower-side and upper-side index of row i, sl/su sign-constraint index of soft j.
-  int lo(int i) const { return i; }
-  int up(int i) const { return nc + i; }
-  int ls(int j) const { return 2 * nc + j; }
-  int us(int j) const { return 2 * nc + ns + j; }
-
-  // v = [u(idxbu); x(idxbx); C x + D u] for the given (x, u).
-  void rows(const OcpQp& qp, int k, const VectorXd& xx, const VectorXd& uu, VectorXd& out) const {
-    const VectorXi& ibu = qp.idxbu[k];
-    const VectorXi& ibx = qp.idxbx[k];
-    for (int i = 0; i < nbu; ++i) out(i) = uu(ibu(i));
-    for (int i = 0; i < nbx; ++i) out(nbu + i) = xx(ibx(i));
-    if (ng > 0) {
-      auto g = out.tail(ng);
-      g.noalias() = qp.C[k] * xx;
-      g.noalias() += qp.D[k] * uu;
-    }
-  }
-};
-
-struct OcpQpSolver::Workspace {
-  std::vector<Stage> st;
-  int m = 0;  // number of present inequalities
-  bool trivially_infeasible = false;
-
-  explicit Workspace(const OcpQpDims& d) {
-    st.reserve(d.N + 1);
-    for (int k = 0; k <= d.N; ++k) st.emplace_back(d, k);
-  }
-};
-
-OcpQpSolver::OcpQpSolver(const OcpQpDims& dims, const QpSettings& settings)
-    : dims_(dims), settings_(settings) {
-  dims_.validate();
-  ws_ = std::make_unique<Workspace>(dims_);
-}
-OcpQpSolver::~OcpQpSolver() = default;
-OcpQpSolver::OcpQpSolver(OcpQpSolver&&) noexcept = default;
-OcpQpSolver& OcpQpSolver::operator=(OcpQpSolver&&) noexcept = default;
-
 namespace {
 
 // ---- input checks -------------------------------------------------------------------------------
@@ -335,492 +249,711 @@ bool solution_finite(const OcpQpSolution& s) {
          all(s.su) && all(s.lam_ls) && all(s.lam_us);
 }
 
-// ---- the algorithm ------------------------------------------------------------------------------
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------
+// Workspace: sizes and offsets of the nodes, per-node matrices, and the iterate, step and residual
+// vectors of all nodes stored contiguously, so that element-wise work is one loop over all nodes.
+
+namespace {
+
+struct Node {
+  int nx, nu, nx1, nz, nbu, nbx, nb, ng, ns, nc, nt;
+  // Offsets into the stacked vectors: z = [u; x] (nz), pi (nx1), x-sized, u-sized, rows (nc),
+  // inequalities (nt: [lower sides | upper sides | sl >= 0 | su >= 0]) and soft rows (ns).
+  Index oz, oy, ox, ou, oc, ot, os;
+  int lo(int i) const { return i; }
+  int up(int i) const { return nc + i; }
+  int ls(int j) const { return 2 * nc + j; }
+  int us(int j) const { return 2 * nc + ns + j; }
+};
 
 struct Residuals {
   double stat = 0, eq = 0, ineq = 0, comp = 0, mu = 0, ynorm = 0;
 };
 
-class Ipm {
- public:
-  Ipm(std::vector<Stage>& st, const OcpQp& qp, const QpSettings& s) : st_(st), qp_(qp), s_(s) {}
+double inf_norm(const Eigen::Ref<const VectorXd>& v) {
+  return v.size() ? v.cwiseAbs().maxCoeff() : 0.0;
+}
 
-  // Bounds, masks and soft maps from the data; returns the number of present inequalities and
-  // whether a hard row has lb > ub.
-  int setup(bool& trivially_infeasible) {
-    int m = 0;
-    trivially_infeasible = false;
-    const int N = qp_.dims.N;
+}  // namespace
+
+struct OcpQpSolver::Workspace {
+  int N = 0;
+  std::vector<Node> nd;
+  // Per node: H = [R S; S' Q] (lower triangle), BAt = [B'; A'], DC = [D C], the Cholesky factor L
+  // of M_k (its trailing nx x nx block is chol(P_k)), U = [BAt Lp_{k+1} | sqrt(w) DC'].
+  std::vector<MatrixXd> H, BAt, DC, L, U;
+  std::vector<VectorXi> bidx, soft, srow;  // z-index of box rows; row -> soft j or -1; j -> row
+  // Stacked over the nodes.
+  VectorXd z, dz, dz0, rs, grad, h;      // sum nz
+  VectorXd pi, dpi, dpi0, req, bvec, tmp1, tmp2;  // sum nx1
+  VectorXd p;                            // sum nx
+  VectorXd lu, tu;                       // sum nu
+  VectorXd lam, t, dlam, dt, dlam0, dt0, mask, rin, rc, W, rho;  // sum nt
+  VectorXd v, dv, lb, ub, wrow, grow, dl;                         // sum nc
+  VectorXd sl, su, dsl, dsu, dsl0, dsu0, rsl, rsu, Dl, Du, gsl, gsu, Zl, Zu, zl, zu;  // sum ns
+  int m = 0;  // number of present inequalities
+  const OcpQp* qp = nullptr;
+  const QpSettings* s = nullptr;
+
+  explicit Workspace(const OcpQpDims& d) : N(d.N) {
+    Index oz = 0, oy = 0, ox = 0, ou = 0, oc = 0, ot = 0, os = 0;
     for (int k = 0; k <= N; ++k) {
-      Stage& g = st_[k];
-      g.lb.head(g.nbu) = qp_.lbu[k];
-      g.lb.segment(g.nbu, g.nbx) = qp_.lbx[k];
-      g.lb.tail(g.ng) = qp_.lg[k];
-      g.ub.head(g.nbu) = qp_.ubu[k];
-      g.ub.segment(g.nbu, g.nbx) = qp_.ubx[k];
-      g.ub.tail(g.ng) = qp_.ug[k];
-      g.soft.setConstant(-1);
-      for (int j = 0; j < g.ns; ++j) {
-        const int row = g.nb + qp_.idxs[k](j);
-        if (g.soft(row) >= 0) return -1;  // a row listed twice
-        g.soft(row) = j;
-        g.srow(j) = row;
-      }
-      for (int i = 0; i < g.nc; ++i) {
-        const bool has_l = std::isfinite(g.lb(i)), has_u = std::isfinite(g.ub(i));
-        g.mask(g.lo(i)) = has_l ? 1.0 : 0.0;
-        g.mask(g.up(i)) = has_u ? 1.0 : 0.0;
-        if (has_l && has_u && g.soft(i) < 0 && g.lb(i) > g.ub(i)) trivially_infeasible = true;
-        if (!has_l) g.lb(i) = 0.0;
-        if (!has_u) g.ub(i) = 0.0;
-      }
-      for (int j = 0; j < g.ns; ++j) {
-        g.mask(g.ls(j)) = g.mask(g.lo(g.srow(j)));
-        g.mask(g.us(j)) = g.mask(g.up(g.srow(j)));
-      }
-      m += static_cast<int>(g.mask.sum());
-      if (k < N) {
-        g.BAt.topRows(g.nu) = qp_.B[k].transpose();
-        g.BAt.bottomRows(g.nx) = qp_.A[k].transpose();
-      }
+      Node n;
+      n.nx = d.nx[k];
+      n.nu = d.nu[k];
+      n.nx1 = k < N ? d.nx[k + 1] : 0;
+      n.nz = n.nu + n.nx;
+      n.nbu = d.nbu[k];
+      n.nbx = d.nbx[k];
+      n.nb = n.nbu + n.nbx;
+      n.ng = d.ng[k];
+      n.ns = d.ns[k];
+      n.nc = n.nb + n.ng;
+      n.nt = 2 * n.nc + 2 * n.ns;
+      n.oz = oz;
+      n.oy = oy;
+      n.ox = ox;
+      n.ou = ou;
+      n.oc = oc;
+      n.ot = ot;
+      n.os = os;
+      oz += n.nz;
+      oy += n.nx1;
+      ox += n.nx;
+      ou += n.nu;
+      oc += n.nc;
+      ot += n.nt;
+      os += n.ns;
+      nd.push_back(n);
+      H.push_back(MatrixXd::Zero(n.nz, n.nz));
+      BAt.push_back(MatrixXd::Zero(n.nz, n.nx1));
+      DC.push_back(MatrixXd::Zero(n.ng, n.nz));
+      L.push_back(MatrixXd::Zero(n.nz, n.nz));
+      U.push_back(MatrixXd::Zero(n.nz, n.nx1 + n.ng));
+      bidx.push_back(VectorXi::Zero(n.nb));
+      soft.push_back(VectorXi::Constant(n.nc, -1));
+      srow.push_back(VectorXi::Zero(n.ns));
     }
-    return m;
+    for (VectorXd* w : {&z, &dz, &dz0, &rs, &grad, &h}) w->setZero(oz);
+    for (VectorXd* w : {&pi, &dpi, &dpi0, &req, &bvec, &tmp1, &tmp2}) w->setZero(oy);
+    p.setZero(ox);
+    for (VectorXd* w : {&lu, &tu}) w->setZero(ou);
+    for (VectorXd* w : {&lam, &t, &dlam, &dt, &dlam0, &dt0, &mask, &rin, &rc, &W, &rho})
+      w->setZero(ot);
+    for (VectorXd* w : {&v, &dv, &lb, &ub, &wrow, &grow, &dl}) w->setZero(oc);
+    for (VectorXd* w : {&sl, &su, &dsl, &dsu, &dsl0, &dsu0, &rsl, &rsu, &Dl, &Du, &gsl, &gsu, &Zl,
+                        &Zu, &zl, &zu})
+      w->setZero(os);
   }
 
-  // Initial iterate: primal from zero (cold) or from sol (warm); slacks from the constraint values.
-  void initialize(const OcpQpSolution* warm) {
-    const int N = qp_.dims.N;
-    const double tmin = warm ? s_.warm_floor : std::sqrt(std::max(s_.mu0, 1e-16));
+  // ---- setup --------------------------------------------------------------------------------
+
+  // Copies the data into the node matrices, builds bounds, masks and soft maps. Returns false on
+  // a soft row listed twice; sets trivially_infeasible if a hard row has a finite lb > ub.
+  bool setup(bool& trivially_infeasible) {
+    trivially_infeasible = false;
+    m = 0;
     for (int k = 0; k <= N; ++k) {
-      Stage& g = st_[k];
+      const Node& n = nd[k];
+      MatrixXd& Hk = H[k];
+      Hk.topLeftCorner(n.nu, n.nu) = qp->R[k];
+      Hk.bottomLeftCorner(n.nx, n.nu) = qp->S[k].transpose();
+      Hk.bottomRightCorner(n.nx, n.nx) = qp->Q[k];
+      grad.segment(n.oz, n.nu) = qp->r[k];
+      grad.segment(n.oz + n.nu, n.nx) = qp->q[k];
+      if (k < N) {
+        BAt[k].topRows(n.nu) = qp->B[k].transpose();
+        BAt[k].bottomRows(n.nx) = qp->A[k].transpose();
+        bvec.segment(n.oy, n.nx1) = qp->b[k];
+      }
+      DC[k].leftCols(n.nu) = qp->D[k];
+      DC[k].rightCols(n.nx) = qp->C[k];
+      for (int i = 0; i < n.nbu; ++i) bidx[k](i) = qp->idxbu[k](i);
+      for (int i = 0; i < n.nbx; ++i) bidx[k](n.nbu + i) = n.nu + qp->idxbx[k](i);
+      auto lbk = lb.segment(n.oc, n.nc);
+      auto ubk = ub.segment(n.oc, n.nc);
+      lbk.head(n.nbu) = qp->lbu[k];
+      lbk.segment(n.nbu, n.nbx) = qp->lbx[k];
+      lbk.tail(n.ng) = qp->lg[k];
+      ubk.head(n.nbu) = qp->ubu[k];
+      ubk.segment(n.nbu, n.nbx) = qp->ubx[k];
+      ubk.tail(n.ng) = qp->ug[k];
+      soft[k].setConstant(-1);
+      for (int j = 0; j < n.ns; ++j) {
+        const int row = n.nb + qp->idxs[k](j);
+        if (soft[k](row) >= 0) return false;
+        soft[k](row) = j;
+        srow[k](j) = row;
+      }
+      auto mk = mask.segment(n.ot, n.nt);
+      for (int i = 0; i < n.nc; ++i) {
+        const bool has_l = std::isfinite(lbk(i)), has_u = std::isfinite(ubk(i));
+        mk(n.lo(i)) = has_l ? 1.0 : 0.0;
+        mk(n.up(i)) = has_u ? 1.0 : 0.0;
+        if (has_l && has_u && soft[k](i) < 0 && lbk(i) > ubk(i)) trivially_infeasible = true;
+        if (!has_l) lbk(i) = 0.0;
+        if (!has_u) ubk(i) = 0.0;
+      }
+      for (int j = 0; j < n.ns; ++j) {
+        mk(n.ls(j)) = mk(n.lo(srow[k](j)));
+        mk(n.us(j)) = mk(n.up(srow[k](j)));
+      }
+      Zl.segment(n.os, n.ns) = qp->Zl[k];
+      Zu.segment(n.os, n.ns) = qp->Zu[k];
+      zl.segment(n.os, n.ns) = qp->zl[k];
+      zu.segment(n.os, n.ns) = qp->zu[k];
+    }
+    m = static_cast<int>(mask.sum());
+    return true;
+  }
+
+  // ---- small per-node helpers ---------------------------------------------------------------
+
+  // out = [zz(bidx); DC zz], the values of the constrained rows at zz.
+  void rows(int k, const VectorXd& zz, VectorXd& out) const {
+    const Node& n = nd[k];
+    const auto zk = zz.segment(n.oz, n.nz);
+    auto o = out.segment(n.oc, n.nc);
+    for (int i = 0; i < n.nb; ++i) o(i) = zk(bidx[k](i));
+    if (n.ng > 0) o.tail(n.ng).noalias() = DC[k] * zk;
+  }
+
+  // f -= J'(l_lower - l_upper): the forces of the multipliers ll of node k on z.
+  template <class Out>
+  void forces(int k, const VectorXd& ll, Out&& f) {
+    const Node& n = nd[k];
+    auto d = dl.segment(n.oc, n.nc);
+    d = ll.segment(n.ot + n.lo(0), n.nc) - ll.segment(n.ot + n.up(0), n.nc);
+    for (int i = 0; i < n.nb; ++i) f(bidx[k](i)) -= d(i);
+    if (n.ng > 0) f.noalias() -= DC[k].transpose() * d.tail(n.ng);
+  }
+
+  // ---- initial point ------------------------------------------------------------------------
+
+  // Cold: z = 0, slacks t = max(constraint value, sqrt(mu0)), lam = mu0 / t. Warm: z (and pi,
+  // soft slacks) from sol; with warm_duals the multipliers too, t and lam floored at warm_floor;
+  // without, t and lam as on a cold start with mu0 -> warm_mu.
+  void initialize(const OcpQpSolution* warm_sol) {
+    const bool warm = warm_sol != nullptr;
+    const bool duals = warm && s->warm_duals;
+    const double mu0 = std::max(warm ? s->warm_mu : s->mu0, 1e-16);
+    const double tmin = duals ? s->warm_floor : std::sqrt(mu0);
+    const OcpQpSolution* ws = warm_sol;
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      auto zk = z.segment(n.oz, n.nz);
+      auto lk = lam.segment(n.ot, n.nt);
       if (warm) {
-        g.x = warm->x[k];
-        g.u = warm->u[k];
-        g.sl = warm->sl[k].cwiseMax(0.0);
-        g.su = warm->su[k].cwiseMax(0.0);
-        if (k < N) g.pi = warm->pi[k];
-        g.lam.segment(g.lo(0), g.nbu) = warm->lam_lbu[k];
-        g.lam.segment(g.lo(g.nbu), g.nbx) = warm->lam_lbx[k];
-        g.lam.segment(g.lo(g.nb), g.ng) = warm->lam_lg[k];
-        g.lam.segment(g.up(0), g.nbu) = warm->lam_ubu[k];
-        g.lam.segment(g.up(g.nbu), g.nbx) = warm->lam_ubx[k];
-        g.lam.segment(g.up(g.nb), g.ng) = warm->lam_ug[k];
-        g.lam.segment(g.ls(0), g.ns) = warm->lam_ls[k];
-        g.lam.segment(g.us(0), g.ns) = warm->lam_us[k];
-      } else {
-        g.x.setZero();
-        g.u.setZero();
-        g.sl.setZero();
-        g.su.setZero();
-        g.pi.setZero();
+        zk.head(n.nu) = ws->u[k];
+        zk.tail(n.nx) = ws->x[k];
+        sl.segment(n.os, n.ns) = ws->sl[k].cwiseMax(0.0);
+        su.segment(n.os, n.ns) = ws->su[k].cwiseMax(0.0);
+        if (k < N) pi.segment(n.oy, n.nx1) = ws->pi[k];
       }
-      for (int j = 0; j < g.ns; ++j) {
-        if (g.mask(g.ls(j)) == 0.0) g.sl(j) = 0.0;
-        if (g.mask(g.us(j)) == 0.0) g.su(j) = 0.0;
-      }
-      g.rows(qp_, k, g.x, g.u, g.v);
-      for (int i = 0; i < g.nc; ++i) {
-        const int j = g.soft(i);
-        g.t(g.lo(i)) = g.v(i) - g.lb(i) + (j >= 0 ? g.sl(j) : 0.0);
-        g.t(g.up(i)) = g.ub(i) - g.v(i) + (j >= 0 ? g.su(j) : 0.0);
-      }
-      g.t.segment(g.ls(0), g.ns) = g.sl;
-      g.t.segment(g.us(0), g.ns) = g.su;
-      for (int i = 0; i < g.nt; ++i) {
-        if (g.mask(i) == 0.0) {
-          g.t(i) = 1.0;
-          g.lam(i) = 0.0;
-        } else if (warm) {
-          g.t(i) = std::max(g.t(i), tmin);
-          g.lam(i) = std::max(g.lam(i), tmin);
-        } else {
-          g.t(i) = std::max(g.t(i), tmin);
-          g.lam(i) = s_.mu0 / g.t(i);
-        }
+      if (duals) {
+        const OcpQpSolution* warm = ws;
+        lk.segment(n.lo(0), n.nbu) = warm->lam_lbu[k];
+        lk.segment(n.lo(n.nbu), n.nbx) = warm->lam_lbx[k];
+        lk.segment(n.lo(n.nb), n.ng) = warm->lam_lg[k];
+        lk.segment(n.up(0), n.nbu) = warm->lam_ubu[k];
+        lk.segment(n.up(n.nbu), n.nbx) = warm->lam_ubx[k];
+        lk.segment(n.up(n.nb), n.ng) = warm->lam_ug[k];
+        lk.segment(n.ls(0), n.ns) = warm->lam_ls[k];
+        lk.segment(n.us(0), n.ns) = warm->lam_us[k];
       }
       if (!warm) {
-        // Start the slack-sign multipliers at the exact penalty, which zeroes the slacks'
-        // stationarity residual (the penalties are often orders of magnitude above mu0).
-        for (int j = 0; j < g.ns; ++j) {
-          const int row = g.srow(j);
-          if (g.mask(g.ls(j)) != 0.0)
-            g.lam(g.ls(j)) = std::max(qp_.zl[k](j) - g.lam(g.lo(row)), g.lam(g.ls(j)));
-          if (g.mask(g.us(j)) != 0.0)
-            g.lam(g.us(j)) = std::max(qp_.zu[k](j) - g.lam(g.up(row)), g.lam(g.us(j)));
+        zk.setZero();
+        sl.segment(n.os, n.ns).setZero();
+        su.segment(n.os, n.ns).setZero();
+        pi.segment(n.oy, n.nx1).setZero();
+      }
+    }
+    sl = sl.cwiseProduct(mask_ls());
+    su = su.cwiseProduct(mask_us());
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      rows(k, z, v);
+      auto tk = t.segment(n.ot, n.nt);
+      auto lk = lam.segment(n.ot, n.nt);
+      const auto vk = v.segment(n.oc, n.nc);
+      for (int i = 0; i < n.nc; ++i) {
+        const int j = soft[k](i);
+        tk(n.lo(i)) = vk(i) - lb(n.oc + i) + (j >= 0 ? sl(n.os + j) : 0.0);
+        tk(n.up(i)) = ub(n.oc + i) - vk(i) + (j >= 0 ? su(n.os + j) : 0.0);
+      }
+      tk.segment(n.ls(0), n.ns) = sl.segment(n.os, n.ns);
+      tk.segment(n.us(0), n.ns) = su.segment(n.os, n.ns);
+      const auto mk = mask.segment(n.ot, n.nt);
+      for (int i = 0; i < n.nt; ++i) {
+        if (mk(i) == 0.0) {
+          tk(i) = 1.0;
+          lk(i) = 0.0;
+        } else if (duals) {
+          tk(i) = std::max(tk(i), tmin);
+          lk(i) = std::max(lk(i), tmin);
+        } else {
+          tk(i) = std::max(tk(i), tmin);
+          lk(i) = mu0 / tk(i);
+        }
+      }
+      if (!duals) {
+        // The slack-sign multipliers start at the exact penalty (zeroing the slack stationarity),
+        // often orders of magnitude above mu0.
+        for (int j = 0; j < n.ns; ++j) {
+          const int row = srow[k](j);
+          if (mk(n.ls(j)) != 0.0)
+            lk(n.ls(j)) = std::max(zl(n.os + j) - lk(n.lo(row)), lk(n.ls(j)));
+          if (mk(n.us(j)) != 0.0)
+            lk(n.us(j)) = std::max(zu(n.os + j) - lk(n.up(row)), lk(n.us(j)));
         }
       }
     }
   }
+
+  // mask of the sl >= 0 (resp. su >= 0) constraints, as a vector over the soft rows.
+  VectorXd& mask_ls() {
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      for (int j = 0; j < n.ns; ++j) Dl(n.os + j) = mask(n.ot + n.ls(j));
+    }
+    return Dl;
+  }
+  VectorXd& mask_us() {
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      for (int j = 0; j < n.ns; ++j) Du(n.os + j) = mask(n.ot + n.us(j));
+    }
+    return Du;
+  }
+
+  // ---- residuals ----------------------------------------------------------------------------
 
   Residuals residuals() {
     Residuals res;
-    const int N = qp_.dims.N;
-    double comp_sum = 0.0;
     for (int k = 0; k <= N; ++k) {
-      Stage& g = st_[k];
-      g.rows(qp_, k, g.x, g.u, g.v);
-      for (int i = 0; i < g.nc; ++i) {
-        const int j = g.soft(i);
-        g.r_ineq(g.lo(i)) = g.v(i) - g.lb(i) + (j >= 0 ? g.sl(j) : 0.0) - g.t(g.lo(i));
-        g.r_ineq(g.up(i)) = g.ub(i) - g.v(i) + (j >= 0 ? g.su(j) : 0.0) - g.t(g.up(i));
+      const Node& n = nd[k];
+      const auto zk = z.segment(n.oz, n.nz);
+      rows(k, z, v);
+      // Primal inequality residuals a'z + c - t.
+      auto rk = rin.segment(n.ot, n.nt);
+      const auto tk = t.segment(n.ot, n.nt);
+      const auto vk = v.segment(n.oc, n.nc);
+      rk.segment(n.lo(0), n.nc) = vk - lb.segment(n.oc, n.nc) - tk.segment(n.lo(0), n.nc);
+      rk.segment(n.up(0), n.nc) = ub.segment(n.oc, n.nc) - vk - tk.segment(n.up(0), n.nc);
+      for (int j = 0; j < n.ns; ++j) {
+        const int row = srow[k](j);
+        rk(n.lo(row)) += sl(n.os + j);
+        rk(n.up(row)) += su(n.os + j);
       }
-      g.r_ineq.segment(g.ls(0), g.ns) = g.sl - g.t.segment(g.ls(0), g.ns);
-      g.r_ineq.segment(g.us(0), g.ns) = g.su - g.t.segment(g.us(0), g.ns);
-      g.r_ineq.array() *= g.mask.array();
+      rk.segment(n.ls(0), n.ns) = sl.segment(n.os, n.ns) - tk.segment(n.ls(0), n.ns);
+      rk.segment(n.us(0), n.ns) = su.segment(n.os, n.ns) - tk.segment(n.us(0), n.ns);
+      rk.array() *= mask.segment(n.ot, n.nt).array();
       // Stationarity.
-      g.rs_u.noalias() = qp_.R[k].selfadjointView<Lower>() * g.u;
-      g.rs_u += qp_.r[k];
-      g.rs_u.noalias() += qp_.S[k] * g.x;
-      g.rs_x.noalias() = qp_.Q[k].selfadjointView<Lower>() * g.x;
-      g.rs_x += qp_.q[k];
-      g.rs_x.noalias() += qp_.S[k].transpose() * g.u;
+      auto rsk = rs.segment(n.oz, n.nz);
+      rsk.noalias() = H[k].selfadjointView<Lower>() * zk;
+      rsk += grad.segment(n.oz, n.nz);
+      if (k < N) rsk.noalias() += BAt[k] * pi.segment(n.oy, n.nx1);
+      if (k > 0) rsk.tail(n.nx) -= pi.segment(nd[k - 1].oy, n.nx);
+      forces(k, lam, rsk);
+      const auto lk = lam.segment(n.ot, n.nt);
+      const auto mk = mask.segment(n.ot, n.nt);
+      for (int j = 0; j < n.ns; ++j) {
+        const int row = srow[k](j), q = n.os + j;
+        rsl(q) = mk(n.ls(j)) * (Zl(q) * sl(q) + zl(q) - lk(n.lo(row)) - lk(n.ls(j)));
+        rsu(q) = mk(n.us(j)) * (Zu(q) * su(q) + zu(q) - lk(n.up(row)) - lk(n.us(j)));
+      }
+      // Dynamics.
       if (k < N) {
-        g.rs_u.noalias() += qp_.B[k].transpose() * g.pi;
-        g.rs_x.noalias() += qp_.A[k].transpose() * g.pi;
+        auto rek = req.segment(n.oy, n.nx1);
+        rek.noalias() = BAt[k].transpose() * zk;
+        rek += bvec.segment(n.oy, n.nx1);
+        rek -= z.segment(nd[k + 1].oz + nd[k + 1].nu, n.nx1);
       }
-      if (k > 0) g.rs_x -= st_[k - 1].pi;
-      constraint_forces(k, g.rs_u, g.rs_x);
-      for (int j = 0; j < g.ns; ++j) {
-        const int row = g.srow(j);
-        g.rs_sl(j) = g.mask(g.ls(j)) * (qp_.Zl[k](j) * g.sl(j) + qp_.zl[k](j) -
-                                        g.lam(g.lo(row)) - g.lam(g.ls(j)));
-        g.rs_su(j) = g.mask(g.us(j)) * (qp_.Zu[k](j) * g.su(j) + qp_.zu[k](j) -
-                                        g.lam(g.up(row)) - g.lam(g.us(j)));
-      }
-      if (k < N) {
-        g.r_eq.noalias() = qp_.A[k] * g.x;
-        g.r_eq.noalias() += qp_.B[k] * g.u;
-        g.r_eq += qp_.b[k];
-        g.r_eq -= st_[k + 1].x;
-        res.eq = std::max(res.eq, inf_norm(g.r_eq));
-        res.ynorm = std::max(res.ynorm, inf_norm(g.pi));
-      }
-      res.stat = std::max({res.stat, inf_norm(g.rs_u), inf_norm(g.rs_x), inf_norm(g.rs_sl),
-                           inf_norm(g.rs_su)});
-      res.ineq = std::max(res.ineq, inf_norm(g.r_ineq));
-      for (int i = 0; i < g.nt; ++i) {
-        const double c = g.lam(i) * g.t(i);  // 0 on absent sides
-        comp_sum += c;
-        res.comp = std::max(res.comp, c);
-      }
-      res.ynorm = std::max(res.ynorm, inf_norm(g.lam));
     }
-    res.mu = m_ > 0 ? comp_sum / m_ : 0.0;
+    res.stat = std::max({inf_norm(rs), inf_norm(rsl), inf_norm(rsu)});
+    res.eq = inf_norm(req);
+    res.ineq = inf_norm(rin);
+    if (lam.size()) {
+      res.comp = lam.cwiseProduct(t).maxCoeff();  // 0 on absent sides
+      res.mu = m > 0 ? lam.dot(t) / m : 0.0;
+    }
+    res.ynorm = std::max(inf_norm(lam), inf_norm(pi));
     return res;
   }
 
-  // Farkas certificate of the constraint set in the current duals (see the header).
+  // Farkas certificate of the constraint set in the current duals (rule in the header).
   bool infeasible(double ynorm) {
-    if (!(ynorm >= s_.infeas_dual)) return false;
-    const int N = qp_.dims.N;
-    double force = 0.0, gap = 0.0;
+    if (!(ynorm >= s->infeas_dual)) return false;
+    double force = 0.0, gap = -bvec.dot(pi);
     for (int k = 0; k <= N; ++k) {
-      Stage& g = st_[k];
-      auto hu = g.h.head(g.nu);
-      auto hx = g.h.tail(g.nx);
-      hu.setZero();
-      hx.setZero();
-      if (k < N) {
-        hu.noalias() += qp_.B[k].transpose() * g.pi;
-        hx.noalias() += qp_.A[k].transpose() * g.pi;
-        gap -= qp_.b[k].dot(g.pi);
+      const Node& n = nd[k];
+      auto hk = h.segment(n.oz, n.nz);
+      hk.setZero();
+      if (k < N) hk.noalias() += BAt[k] * pi.segment(n.oy, n.nx1);
+      if (k > 0) hk.tail(n.nx) -= pi.segment(nd[k - 1].oy, n.nx);
+      forces(k, lam, hk);
+      const auto lk = lam.segment(n.ot, n.nt);
+      for (int j = 0; j < n.ns; ++j) {
+        const int row = srow[k](j);
+        force = std::max(force, std::abs(lk(n.lo(row)) + lk(n.ls(j))));
+        force = std::max(force, std::abs(lk(n.up(row)) + lk(n.us(j))));
       }
-      if (k > 0) hx -= st_[k - 1].pi;
-      constraint_forces(k, hu, hx);
-      force = std::max(force, inf_norm(g.h));
-      for (int j = 0; j < g.ns; ++j) {
-        const int row = g.srow(j);
-        force = std::max(force, std::abs(g.lam(g.lo(row)) + g.lam(g.ls(j))));
-        force = std::max(force, std::abs(g.lam(g.up(row)) + g.lam(g.us(j))));
-      }
-      gap += g.ub.dot(g.lam.segment(g.up(0), g.nc)) - g.lb.dot(g.lam.segment(g.lo(0), g.nc));
+      gap += ub.segment(n.oc, n.nc).dot(lk.segment(n.up(0), n.nc)) -
+             lb.segment(n.oc, n.nc).dot(lk.segment(n.lo(0), n.nc));
     }
-    return force <= s_.infeas_tol * ynorm && gap <= -s_.infeas_tol * ynorm;
+    force = std::max(force, inf_norm(h));
+    return force <= s->infeas_tol * ynorm && gap <= -s->infeas_tol * ynorm;
   }
 
-  // Builds and factorises M_k for k = N..0. False if a Cholesky factorisation fails.
+  // ---- factorisation ------------------------------------------------------------------------
+
   bool factorize() {
-    const int N = qp_.dims.N;
+    W = lam.cwiseQuotient(t);  // 0 on absent sides (lam = 0, t = 1)
     for (int k = N; k >= 0; --k) {
-      Stage& g = st_[k];
-      g.W = g.lam.cwiseQuotient(g.t);  // 0 on absent sides (lam = 0, t = 1)
-      for (int i = 0; i < g.nc; ++i) g.wrow(i) = g.W(g.lo(i)) + g.W(g.up(i));
-      for (int j = 0; j < g.ns; ++j) {
-        const int row = g.srow(j);
+      const Node& n = nd[k];
+      const auto Wk = W.segment(n.ot, n.nt);
+      const auto mk = mask.segment(n.ot, n.nt);
+      auto wk = wrow.segment(n.oc, n.nc);
+      wk = Wk.segment(n.lo(0), n.nc) + Wk.segment(n.up(0), n.nc);
+      // Soft rows: eliminating the slack leaves the weight W_row (Z + W_sign) / (Z + W_row + W_sign).
+      for (int j = 0; j < n.ns; ++j) {
+        const int row = srow[k](j), q = n.os + j;
         double w = 0.0;
-        if (g.mask(g.ls(j)) != 0.0) {
-          const double wl = g.W(g.lo(row)), ws = g.W(g.ls(j)), Z = qp_.Zl[k](j);
-          g.Dl(j) = Z + wl + ws;
-          w += wl * (Z + ws) / g.Dl(j);
+        if (mk(n.ls(j)) != 0.0) {
+          const double wl = Wk(n.lo(row)), ws = Wk(n.ls(j));
+          Dl(q) = Zl(q) + wl + ws;
+          w += wl * (Zl(q) + ws) / Dl(q);
         }
-        if (g.mask(g.us(j)) != 0.0) {
-          const double wu = g.W(g.up(row)), ws = g.W(g.us(j)), Z = qp_.Zu[k](j);
-          g.Du(j) = Z + wu + ws;
-          w += wu * (Z + ws) / g.Du(j);
+        if (mk(n.us(j)) != 0.0) {
+          const double wu = Wk(n.up(row)), ws = Wk(n.us(j));
+          Du(q) = Zu(q) + wu + ws;
+          w += wu * (Zu(q) + ws) / Du(q);
         }
-        g.wrow(row) = w;
+        wk(row) = w;
       }
       double dmax = 0.0;
-      if (!factor_stage(k, s_.reg, dmax)) {
+      if (!factor_node(k, s->reg, dmax)) {
         // Rounding can make a nearly singular M indefinite: retry once with a larger shift.
-        if (!factor_stage(k, std::max(s_.reg, 1e-8 * (1.0 + dmax)), dmax)) return false;
+        if (!factor_node(k, std::max(s->reg, 1e-8 * (1.0 + dmax)), dmax)) return false;
       }
     }
     return true;
   }
 
-  // Newton step for the complementarity right-hand side in g.rcomp; fills dx, du, dpi, dlam, dt.
-  void newton() {
-    const int N = qp_.dims.N;
-    for (int k = 0; k <= N; ++k) rhs_stage(k);
-    // Backward: p_k = h_x - Lxu Luu^-1 h_u with h including the propagated [B'; A'] (P b + p).
-    for (int k = N; k >= 0; --k) {
-      Stage& g = st_[k];
-      if (k < N) {
-        const Stage& n = st_[k + 1];
-        const auto Lp = n.L.bottomRightCorner(n.nx, n.nx);
-        g.tmp.noalias() = Lp.transpose().triangularView<Upper>() * g.r_eq;
-        g.tmp2.noalias() = Lp.triangularView<Lower>() * g.tmp;
-        g.tmp2 += n.p;
-        g.h.noalias() += g.BAt * g.tmp2;
-      }
-      g.lu = g.h.head(g.nu);
-      g.L.topLeftCorner(g.nu, g.nu).triangularView<Lower>().solveInPlace(g.lu);
-      g.p = g.h.tail(g.nx);
-      g.p.noalias() -= g.L.bottomLeftCorner(g.nx, g.nu) * g.lu;
+  // L = chol(M_k), M_k = H + reg I + box weights + DC' w DC + [B'; A'] P_{k+1} [B A].
+  bool factor_node(int k, double reg, double& dmax) {
+    const Node& n = nd[k];
+    if (n.nz == 0) return true;
+    MatrixXd& Lk = L[k];
+    Lk.triangularView<Lower>() = H[k];
+    Lk.diagonal().array() += reg;
+    const auto wk = wrow.segment(n.oc, n.nc);
+    for (int i = 0; i < n.nb; ++i) Lk(bidx[k](i), bidx[k](i)) += wk(i);
+    MatrixXd& Uk = U[k];
+    if (k < N) {
+      const Node& nn = nd[k + 1];
+      Uk.leftCols(n.nx1).noalias() =
+          BAt[k] * L[k + 1].bottomRightCorner(nn.nx, nn.nx).triangularView<Lower>();
     }
-    // x0 (when it is a variable): P0 dx0 = -p0.
-    {
-      Stage& g = st_[0];
-      auto Lxx = g.L.bottomRightCorner(g.nx, g.nx);
-      g.dx = -g.p;
-      Lxx.triangularView<Lower>().solveInPlace(g.dx);
-      Lxx.transpose().triangularView<Upper>().solveInPlace(g.dx);
-    }
-    // Forward.
-    for (int k = 0; k <= N; ++k) {
-      Stage& g = st_[k];
-      g.tu = g.lu;
-      g.tu.noalias() += g.L.bottomLeftCorner(g.nx, g.nu).transpose() * g.dx;
-      g.L.topLeftCorner(g.nu, g.nu).transpose().triangularView<Upper>().solveInPlace(g.tu);
-      g.du = -g.tu;
-      if (k < N) {
-        Stage& n = st_[k + 1];
-        n.dx = g.r_eq;
-        n.dx.noalias() += qp_.A[k] * g.dx;
-        n.dx.noalias() += qp_.B[k] * g.du;
-        const auto Lp = n.L.bottomRightCorner(n.nx, n.nx);
-        g.tmp.noalias() = Lp.transpose().triangularView<Upper>() * n.dx;
-        g.dpi.noalias() = Lp.triangularView<Lower>() * g.tmp;
-        g.dpi += n.p;
-      }
-      recover_stage(k);
-    }
+    for (int j = 0; j < n.ng; ++j) Uk.col(n.nx1 + j) = std::sqrt(wk(n.nb + j)) * DC[k].row(j).transpose();
+    if (Uk.cols() > 0) Lk.selfadjointView<Lower>().rankUpdate(Uk);
+    dmax = Lk.diagonal().cwiseAbs().maxCoeff();
+    Eigen::LLT<Eigen::Ref<MatrixXd>, Lower> llt(Lk);
+    return llt.info() == Eigen::Success;
   }
 
-  // Largest alpha in (0, 1] keeping t + alpha dt >= 0 and lam + alpha dlam >= 0.
+  // ---- Newton step --------------------------------------------------------------------------
+
+  // Step for the right-hand sides in rs, rsl, rsu, req, rin and rc (complementarity); fills dz,
+  // dpi, dsl, dsu, dt, dlam. Uses the factorisation of the current iteration.
+  void newton() {
+    rho = (rc + lam.cwiseProduct(rin)).cwiseQuotient(t);  // 0 on absent sides
+    for (int k = 0; k <= N; ++k) rhs_node(k);
+    for (int k = N; k >= 0; --k) {
+      const Node& n = nd[k];
+      auto hk = h.segment(n.oz, n.nz);
+      if (k < N) {
+        const Node& nn = nd[k + 1];
+        const auto Lp = L[k + 1].bottomRightCorner(nn.nx, nn.nx);
+        auto t1 = tmp1.segment(n.oy, n.nx1);
+        auto t2 = tmp2.segment(n.oy, n.nx1);
+        t1.noalias() = Lp.transpose().triangularView<Upper>() * req.segment(n.oy, n.nx1);
+        t2.noalias() = Lp.triangularView<Lower>() * t1;
+        t2 += p.segment(nn.ox, nn.nx);
+        hk.noalias() += BAt[k] * t2;
+      }
+      auto luk = lu.segment(n.ou, n.nu);
+      luk = hk.head(n.nu);
+      L[k].topLeftCorner(n.nu, n.nu).triangularView<Lower>().solveInPlace(luk);
+      auto pk = p.segment(n.ox, n.nx);
+      pk = hk.tail(n.nx);
+      pk.noalias() -= L[k].bottomLeftCorner(n.nx, n.nu) * luk;
+    }
+    {  // x0 when it is a variable: P0 dx0 = -p0.
+      const Node& n = nd[0];
+      auto dx0 = dz.segment(n.oz + n.nu, n.nx);
+      dx0 = -p.segment(n.ox, n.nx);
+      const auto Lxx = L[0].bottomRightCorner(n.nx, n.nx);
+      Lxx.triangularView<Lower>().solveInPlace(dx0);
+      Lxx.transpose().triangularView<Upper>().solveInPlace(dx0);
+    }
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      auto dzk = dz.segment(n.oz, n.nz);
+      auto tuk = tu.segment(n.ou, n.nu);
+      tuk = lu.segment(n.ou, n.nu);
+      tuk.noalias() += L[k].bottomLeftCorner(n.nx, n.nu).transpose() * dzk.tail(n.nx);
+      L[k].topLeftCorner(n.nu, n.nu).transpose().triangularView<Upper>().solveInPlace(tuk);
+      dzk.head(n.nu) = -tuk;
+      if (k < N) {
+        const Node& nn = nd[k + 1];
+        auto dxn = dz.segment(nn.oz + nn.nu, nn.nx);
+        dxn = req.segment(n.oy, n.nx1);
+        dxn.noalias() += BAt[k].transpose() * dzk;
+        const auto Lp = L[k + 1].bottomRightCorner(nn.nx, nn.nx);
+        auto t1 = tmp1.segment(n.oy, n.nx1);
+        auto dpk = dpi.segment(n.oy, n.nx1);
+        t1.noalias() = Lp.transpose().triangularView<Upper>() * dxn;
+        dpk.noalias() = Lp.triangularView<Lower>() * t1;
+        dpk += p.segment(nn.ox, nn.nx);
+      }
+      recover_node(k);
+    }
+    dlam = -(rc + lam.cwiseProduct(dt)).cwiseQuotient(t);  // 0 on absent sides (rc = dt = 0)
+  }
+
+  // h = rs + J'(g_row): the reduced gradient, soft slacks eliminated.
+  void rhs_node(int k) {
+    const Node& n = nd[k];
+    const auto rk = rho.segment(n.ot, n.nt);
+    const auto Wk = W.segment(n.ot, n.nt);
+    const auto mk = mask.segment(n.ot, n.nt);
+    auto gk = grow.segment(n.oc, n.nc);
+    gk = rk.segment(n.lo(0), n.nc) - rk.segment(n.up(0), n.nc);
+    for (int j = 0; j < n.ns; ++j) {
+      const int row = srow[k](j), q = n.os + j;
+      double gr = 0.0;
+      if (mk(n.ls(j)) != 0.0) {
+        gsl(q) = rsl(q) + rk(n.lo(row)) + rk(n.ls(j));
+        gr += rk(n.lo(row)) - Wk(n.lo(row)) * gsl(q) / Dl(q);
+      }
+      if (mk(n.us(j)) != 0.0) {
+        gsu(q) = rsu(q) + rk(n.up(row)) + rk(n.us(j));
+        gr -= rk(n.up(row)) - Wk(n.up(row)) * gsu(q) / Du(q);
+      }
+      gk(row) = gr;
+    }
+    auto hk = h.segment(n.oz, n.nz);
+    hk = rs.segment(n.oz, n.nz);
+    for (int i = 0; i < n.nb; ++i) hk(bidx[k](i)) += gk(i);
+    if (n.ng > 0) hk.noalias() += DC[k].transpose() * gk.tail(n.ng);
+  }
+
+  // Slack steps and dt of node k from dz (dlam follows globally).
+  void recover_node(int k) {
+    const Node& n = nd[k];
+    rows(k, dz, dv);
+    const auto dvk = dv.segment(n.oc, n.nc);
+    const auto Wk = W.segment(n.ot, n.nt);
+    const auto mk = mask.segment(n.ot, n.nt);
+    const auto rk = rin.segment(n.ot, n.nt);
+    auto dtk = dt.segment(n.ot, n.nt);
+    dtk.segment(n.lo(0), n.nc) = dvk + rk.segment(n.lo(0), n.nc);
+    dtk.segment(n.up(0), n.nc) = rk.segment(n.up(0), n.nc) - dvk;
+    for (int j = 0; j < n.ns; ++j) {
+      const int row = srow[k](j), q = n.os + j;
+      dsl(q) = mk(n.ls(j)) != 0.0 ? -(gsl(q) + Wk(n.lo(row)) * dvk(row)) / Dl(q) : 0.0;
+      dsu(q) = mk(n.us(j)) != 0.0 ? -(gsu(q) - Wk(n.up(row)) * dvk(row)) / Du(q) : 0.0;
+      dtk(n.lo(row)) += dsl(q);
+      dtk(n.up(row)) += dsu(q);
+    }
+    dtk.segment(n.ls(0), n.ns) = dsl.segment(n.os, n.ns) + rk.segment(n.ls(0), n.ns);
+    dtk.segment(n.us(0), n.ns) = dsu.segment(n.os, n.ns) + rk.segment(n.us(0), n.ns);
+    dtk.array() *= mk.array();
+  }
+
+  // Residual of the Newton equations (stationarity, dynamics) at the computed step, written into
+  // the right-hand-side buffers with zero inequality/complementarity parts: newton() then
+  // returns the iterative-refinement correction. Returns its inf-norm.
+  double linear_residual() {
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      const auto dzk = dz.segment(n.oz, n.nz);
+      auto rsk = rs.segment(n.oz, n.nz);
+      rsk.noalias() += H[k].selfadjointView<Lower>() * dzk;
+      if (k < N) rsk.noalias() += BAt[k] * dpi.segment(n.oy, n.nx1);
+      if (k > 0) rsk.tail(n.nx) -= dpi.segment(nd[k - 1].oy, n.nx);
+      forces(k, dlam, rsk);
+      const auto dlk = dlam.segment(n.ot, n.nt);
+      const auto mk = mask.segment(n.ot, n.nt);
+      for (int j = 0; j < n.ns; ++j) {
+        const int row = srow[k](j), q = n.os + j;
+        rsl(q) += mk(n.ls(j)) * (Zl(q) * dsl(q) - dlk(n.lo(row)) - dlk(n.ls(j)));
+        rsu(q) += mk(n.us(j)) * (Zu(q) * dsu(q) - dlk(n.up(row)) - dlk(n.us(j)));
+      }
+      if (k < N) {
+        auto rek = req.segment(n.oy, n.nx1);
+        rek.noalias() += BAt[k].transpose() * dzk;
+        rek -= dz.segment(nd[k + 1].oz + nd[k + 1].nu, n.nx1);
+      }
+    }
+    rin.setZero();
+    rc.setZero();
+    return std::max({inf_norm(rs), inf_norm(rsl), inf_norm(rsu), inf_norm(req)});
+  }
+
+  void save_step() {
+    dz0 = dz;
+    dpi0 = dpi;
+    dlam0 = dlam;
+    dt0 = dt;
+    dsl0 = dsl;
+    dsu0 = dsu;
+  }
+  void restore_step() {
+    dz = dz0;
+    dpi = dpi0;
+    dlam = dlam0;
+    dt = dt0;
+    dsl = dsl0;
+    dsu = dsu0;
+  }
+  // rc += v - clamp(v, 0.1 target, 10 target) with v the products at the trial step length a.
+  void add_centrality(double a, double target) {
+    const double lo = 0.1 * target, hi = 10.0 * target;
+    for (Index i = 0; i < t.size(); ++i) {
+      if (mask(i) == 0.0) continue;
+      const double v = (t(i) + a * dt(i)) * (lam(i) + a * dlam(i));
+      double c = 0.0;
+      if (v < lo) c = v - lo;
+      else if (v > hi) c = std::min(v - hi, hi);
+      rc(i) += c;
+    }
+  }
+  void add_saved_step() {
+    dz += dz0;
+    dpi += dpi0;
+    dlam += dlam0;
+    dt += dt0;
+    dsl += dsl0;
+    dsu += dsu0;
+  }
+
+  // ---- step ---------------------------------------------------------------------------------
+
+  // Mehrotra's starting point: the full affine step from the cold start, then t and lam shifted
+  // to be positive (1.5 x the most negative entry) and centred (half the mean product).
+  void mehrotra_shift() {
+    z += dz;
+    pi += dpi;
+    sl += dsl;
+    su += dsu;
+    t += dt;
+    lam += dlam;
+    double tmin = 0.0, lmin = 0.0;
+    for (Index i = 0; i < t.size(); ++i) {
+      if (mask(i) == 0.0) continue;
+      tmin = std::min(tmin, t(i));
+      lmin = std::min(lmin, lam(i));
+    }
+    const double floor = 1e-8 * std::max(1.0, s->mu0);
+    t += (1.5 * -tmin + floor) * mask;
+    lam += (1.5 * -lmin + floor) * mask;
+    const double prod = lam.dot(t);
+    const double st = t.dot(mask), sla = lam.dot(mask);
+    t += (0.5 * prod / std::max(sla, 1e-300)) * mask;
+    lam += (0.5 * prod / std::max(st, 1e-300)) * mask;
+  }
+
   double max_step() const {
     double a = 1.0;
-    for (const Stage& g : st_) {
-      for (int i = 0; i < g.nt; ++i) {
-        if (g.dt(i) < 0.0) a = std::min(a, -g.t(i) / g.dt(i));
-        if (g.dlam(i) < 0.0) a = std::min(a, -g.lam(i) / g.dlam(i));
-      }
+    const Index n = lam.size();
+    const double* T = t.data();
+    const double* DT = dt.data();
+    const double* LA = lam.data();
+    const double* DL = dlam.data();
+    for (Index i = 0; i < n; ++i) {
+      if (DT[i] < 0.0) a = std::min(a, -T[i] / DT[i]);
+      if (DL[i] < 0.0) a = std::min(a, -LA[i] / DL[i]);
     }
     return a;
   }
 
   double mu_after(double a) const {
-    double s = 0.0;
-    for (const Stage& g : st_)
-      s += ((g.lam + a * g.dlam).array() * (g.t + a * g.dt).array()).sum();
-    return m_ > 0 ? s / m_ : 0.0;
+    if (m == 0) return 0.0;
+    return ((lam + a * dlam).array() * (t + a * dt).array()).sum() / m;
   }
 
-  void set_rcomp_affine() {
-    for (Stage& g : st_) g.rcomp = g.lam.cwiseProduct(g.t);
-  }
-  void set_rcomp_corrector(double sigma_mu) {
-    for (Stage& g : st_)
-      g.rcomp = (g.lam.array() * g.t.array() + g.dlam.array() * g.dt.array() -
-                 sigma_mu * g.mask.array())
-                    .matrix();
+  void set_rc_affine() { rc = lam.cwiseProduct(t); }
+  void set_rc_corrector(double target) {
+    rc = (lam.array() * t.array() + dlam.array() * dt.array() - target * mask.array()).matrix();
   }
 
   bool step_finite() const {
-    for (const Stage& g : st_)
-      if (!(g.dx.allFinite() && g.du.allFinite() && g.dsl.allFinite() && g.dsu.allFinite() &&
-            g.dpi.allFinite() && g.dlam.allFinite() && g.dt.allFinite()))
-        return false;
-    return true;
+    return dz.allFinite() && dpi.allFinite() && dlam.allFinite() && dt.allFinite() &&
+           dsl.allFinite() && dsu.allFinite();
   }
 
   void update(double a) {
-    for (Stage& g : st_) {
-      g.x += a * g.dx;
-      g.u += a * g.du;
-      g.sl += a * g.dsl;
-      g.su += a * g.dsu;
-      g.pi += a * g.dpi;
-      g.lam += a * g.dlam;
-      g.t += a * g.dt;
-      // Guard the strict interior against rounding (a step to the boundary is never taken).
-      for (int i = 0; i < g.nt; ++i) {
-        if (g.mask(i) == 0.0) continue;
-        g.lam(i) = std::max(g.lam(i), 1e-300);
-        g.t(i) = std::max(g.t(i), 1e-300);
-      }
-    }
+    z += a * dz;
+    pi += a * dpi;
+    sl += a * dsl;
+    su += a * dsu;
+    lam += a * dlam;
+    t += a * dt;
+    // Keep the present sides strictly interior against rounding (absent ones stay lam 0, t 1).
+    lam = lam.cwiseMax(1e-300 * mask);
+    t = t.cwiseMax(1e-300 * mask);
   }
 
-  // Uses the residual buffers as scratch (call after the last residuals() only).
+  // ---- output -------------------------------------------------------------------------------
+
+  // Uses rs as scratch (call after the last residuals()).
   double objective() {
     double f = 0.0;
-    for (int k = 0; k <= qp_.dims.N; ++k) {
-      Stage& g = st_[k];
-      g.rs_x.noalias() = qp_.Q[k].selfadjointView<Lower>() * g.x;
-      g.rs_u.noalias() = qp_.R[k].selfadjointView<Lower>() * g.u;
-      g.rs_u *= 0.5;
-      g.rs_u.noalias() += qp_.S[k] * g.x;
-      f += 0.5 * g.x.dot(g.rs_x) + g.u.dot(g.rs_u) + qp_.q[k].dot(g.x) + qp_.r[k].dot(g.u);
-      for (int j = 0; j < g.ns; ++j)
-        f += 0.5 * qp_.Zl[k](j) * g.sl(j) * g.sl(j) + qp_.zl[k](j) * g.sl(j) +
-             0.5 * qp_.Zu[k](j) * g.su(j) * g.su(j) + qp_.zu[k](j) * g.su(j);
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      const auto zk = z.segment(n.oz, n.nz);
+      auto hz = rs.segment(n.oz, n.nz);
+      hz.noalias() = H[k].selfadjointView<Lower>() * zk;
+      f += 0.5 * zk.dot(hz) + grad.segment(n.oz, n.nz).dot(zk);
     }
+    f += (0.5 * Zl.cwiseProduct(sl) + zl).dot(sl) + (0.5 * Zu.cwiseProduct(su) + zu).dot(su);
     return f;
   }
 
   void write(OcpQpSolution& sol) const {
-    for (int k = 0; k <= qp_.dims.N; ++k) {
-      const Stage& g = st_[k];
-      sol.x[k] = g.x;
-      sol.u[k] = g.u;
-      if (k < qp_.dims.N) sol.pi[k] = g.pi;
-      sol.lam_lbu[k] = g.lam.segment(g.lo(0), g.nbu);
-      sol.lam_lbx[k] = g.lam.segment(g.lo(g.nbu), g.nbx);
-      sol.lam_lg[k] = g.lam.segment(g.lo(g.nb), g.ng);
-      sol.lam_ubu[k] = g.lam.segment(g.up(0), g.nbu);
-      sol.lam_ubx[k] = g.lam.segment(g.up(g.nbu), g.nbx);
-      sol.lam_ug[k] = g.lam.segment(g.up(g.nb), g.ng);
-      sol.sl[k] = g.sl;
-      sol.su[k] = g.su;
-      sol.lam_ls[k] = g.lam.segment(g.ls(0), g.ns);
-      sol.lam_us[k] = g.lam.segment(g.us(0), g.ns);
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      const auto zk = z.segment(n.oz, n.nz);
+      const auto lk = lam.segment(n.ot, n.nt);
+      sol.u[k] = zk.head(n.nu);
+      sol.x[k] = zk.tail(n.nx);
+      if (k < N) sol.pi[k] = pi.segment(n.oy, n.nx1);
+      sol.lam_lbu[k] = lk.segment(n.lo(0), n.nbu);
+      sol.lam_lbx[k] = lk.segment(n.lo(n.nbu), n.nbx);
+      sol.lam_lg[k] = lk.segment(n.lo(n.nb), n.ng);
+      sol.lam_ubu[k] = lk.segment(n.up(0), n.nbu);
+      sol.lam_ubx[k] = lk.segment(n.up(n.nbu), n.nbx);
+      sol.lam_ug[k] = lk.segment(n.up(n.nb), n.ng);
+      sol.lam_ls[k] = lk.segment(n.ls(0), n.ns);
+      sol.lam_us[k] = lk.segment(n.us(0), n.ns);
+      sol.sl[k] = sl.segment(n.os, n.ns);
+      sol.su[k] = su.segment(n.os, n.ns);
     }
   }
-
-  void set_m(int m) { m_ = m; }
-
- private:
-  static double inf_norm(const VectorXd& v) { return v.size() ? v.cwiseAbs().maxCoeff() : 0.0; }
-
-  // fu -= Jbu'(lam_l - lam_u) + D'(..), fx -= Jbx'(..) + C'(..): the multipliers' forces.
-  template <class VU, class VX>
-  void constraint_forces(int k, VU&& fu, VX&& fx) {
-    Stage& g = st_[k];
-    g.dl = g.lam.segment(g.lo(0), g.nc) - g.lam.segment(g.up(0), g.nc);
-    const VectorXi& ibu = qp_.idxbu[k];
-    const VectorXi& ibx = qp_.idxbx[k];
-    for (int i = 0; i < g.nbu; ++i) fu(ibu(i)) -= g.dl(i);
-    for (int i = 0; i < g.nbx; ++i) fx(ibx(i)) -= g.dl(g.nbu + i);
-    if (g.ng > 0) {
-      fu.noalias() -= qp_.D[k].transpose() * g.dl.tail(g.ng);
-      fx.noalias() -= qp_.C[k].transpose() * g.dl.tail(g.ng);
-    }
-  }
-
-  // M_k = [R S'; S Q] + reg I + diag/rank-ng constraint weights + [B'; A'] P_{k+1} [B A], in g.L.
-  bool factor_stage(int k, double reg, double& dmax) {
-    Stage& g = st_[k];
-    const int nu = g.nu, nx = g.nx;
-    g.L.topLeftCorner(nu, nu) = qp_.R[k];
-    g.L.bottomLeftCorner(nx, nu) = qp_.S[k].transpose();
-    g.L.bottomRightCorner(nx, nx) = qp_.Q[k];
-    g.L.diagonal().array() += reg;
-    const VectorXi& ibu = qp_.idxbu[k];
-    const VectorXi& ibx = qp_.idxbx[k];
-    for (int i = 0; i < g.nbu; ++i) g.L(ibu(i), ibu(i)) += g.wrow(i);
-    for (int i = 0; i < g.nbx; ++i) g.L(nu + ibx(i), nu + ibx(i)) += g.wrow(g.nbu + i);
-    if (k < qp_.dims.N) {
-      const Stage& n = st_[k + 1];
-      g.U.leftCols(g.nx1).noalias() =
-          g.BAt * n.L.bottomRightCorner(n.nx, n.nx).triangularView<Lower>();
-    }
-    for (int j = 0; j < g.ng; ++j) {
-      const double s = std::sqrt(g.wrow(g.nb + j));
-      g.U.col(g.nx1 + j).head(nu) = s * qp_.D[k].row(j).transpose();
-      g.U.col(g.nx1 + j).tail(nx) = s * qp_.C[k].row(j).transpose();
-    }
-    if (g.nz == 0) return true;
-    if (g.U.cols() > 0) g.L.selfadjointView<Lower>().rankUpdate(g.U);
-    dmax = g.L.diagonal().cwiseAbs().maxCoeff();
-    Eigen::LLT<Eigen::Ref<MatrixXd>, Lower> llt(g.L);
-    return llt.info() == Eigen::Success;
-  }
-
-  void rhs_stage(int k) {
-    Stage& g = st_[k];
-    g.rho = (g.rcomp + g.lam.cwiseProduct(g.r_ineq)).cwiseQuotient(g.t);
-    g.rho.array() *= g.mask.array();
-    for (int i = 0; i < g.nc; ++i) g.grow(i) = g.rho(g.lo(i)) - g.rho(g.up(i));
-    for (int j = 0; j < g.ns; ++j) {
-      const int row = g.srow(j);
-      double gr = 0.0;
-      if (g.mask(g.ls(j)) != 0.0) {
-        g.gsl(j) = g.rs_sl(j) + g.rho(g.lo(row)) + g.rho(g.ls(j));
-        gr += g.rho(g.lo(row)) - g.W(g.lo(row)) * g.gsl(j) / g.Dl(j);
-      }
-      if (g.mask(g.us(j)) != 0.0) {
-        g.gsu(j) = g.rs_su(j) + g.rho(g.up(row)) + g.rho(g.us(j));
-        gr -= g.rho(g.up(row)) - g.W(g.up(row)) * g.gsu(j) / g.Du(j);
-      }
-      g.grow(row) = gr;
-    }
-    auto hu = g.h.head(g.nu);
-    auto hx = g.h.tail(g.nx);
-    hu = g.rs_u;
-    hx = g.rs_x;
-    const VectorXi& ibu = qp_.idxbu[k];
-    const VectorXi& ibx = qp_.idxbx[k];
-    for (int i = 0; i < g.nbu; ++i) hu(ibu(i)) += g.grow(i);
-    for (int i = 0; i < g.nbx; ++i) hx(ibx(i)) += g.grow(g.nbu + i);
-    if (g.ng > 0) {
-      hu.noalias() += qp_.D[k].transpose() * g.grow.tail(g.ng);
-      hx.noalias() += qp_.C[k].transpose() * g.grow.tail(g.ng);
-    }
-  }
-
-  void recover_stage(int k) {
-    Stage& g = st_[k];
-    g.rows(qp_, k, g.dx, g.du, g.dv);
-    for (int j = 0; j < g.ns; ++j) {
-      const int row = g.srow(j);
-      g.dsl(j) = g.mask(g.ls(j)) != 0.0
-                     ? -(g.gsl(j) + g.W(g.lo(row)) * g.dv(row)) / g.Dl(j)
-                     : 0.0;
-      g.dsu(j) = g.mask(g.us(j)) != 0.0
-                     ? -(g.gsu(j) - g.W(g.up(row)) * g.dv(row)) / g.Du(j)
-                     : 0.0;
-    }
-    for (int i = 0; i < g.nc; ++i) {
-      const int j = g.soft(i);
-      g.dt(g.lo(i)) = g.dv(i) + (j >= 0 ? g.dsl(j) : 0.0) + g.r_ineq(g.lo(i));
-      g.dt(g.up(i)) = -g.dv(i) + (j >= 0 ? g.dsu(j) : 0.0) + g.r_ineq(g.up(i));
-    }
-    g.dt.segment(g.ls(0), g.ns) = g.dsl + g.r_ineq.segment(g.ls(0), g.ns);
-    g.dt.segment(g.us(0), g.ns) = g.dsu + g.r_ineq.segment(g.us(0), g.ns);
-    g.dt.array() *= g.mask.array();
-    g.dlam = -(g.rcomp + g.lam.cwiseProduct(g.dt)).cwiseQuotient(g.t);
-    g.dlam.array() *= g.mask.array();
-  }
-
-  std::vector<Stage>& st_;
-  const OcpQp& qp_;
-  const QpSettings& s_;
-  int m_ = 0;
 };
 
-}  // namespace
+OcpQpSolver::OcpQpSolver(const OcpQpDims& dims, const QpSettings& settings)
+    : dims_(dims), settings_(settings) {
+  dims_.validate();
+  ws_ = std::make_unique<Workspace>(dims_);
+}
+OcpQpSolver::~OcpQpSolver() = default;
+OcpQpSolver::OcpQpSolver(OcpQpSolver&&) noexcept = default;
+OcpQpSolver& OcpQpSolver::operator=(OcpQpSolver&&) noexcept = default;
 
 QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
   const auto t0 = std::chrono::steady_clock::now();
@@ -834,68 +967,120 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
   if (!check_solution_shape(sol, dims_) || !check_qp(qp, dims_, settings_.check_input))
     return finish(QpStatus::InvalidInput);
 
-  Ipm ipm(ws_->st, qp, settings_);
+  Workspace& w = *ws_;
+  const QpSettings& st = settings_;
+  w.qp = &qp;
+  w.s = &st;
   bool trivially_infeasible = false;
-  const int m = ipm.setup(trivially_infeasible);
-  if (m < 0) return finish(QpStatus::InvalidInput);
-  ipm.set_m(m);
-  const bool warm = settings_.warm_start && solution_finite(sol);
-  ipm.initialize(warm ? &sol : nullptr);
-  if (trivially_infeasible) {
-    ipm.write(sol);
-    sol.objective = ipm.objective();
-    return finish(QpStatus::Infeasible);
-  }
+  if (!w.setup(trivially_infeasible)) return finish(QpStatus::InvalidInput);
+  const bool warm = st.warm_start && solution_finite(sol);
+  w.initialize(warm ? &sol : nullptr);
 
   QpStatus status = QpStatus::MaxIterations;
   int it = 0;
-  Residuals res;
-  for (;; ++it) {
-    res = ipm.residuals();
-    if (res.stat <= settings_.tol_stat && res.eq <= settings_.tol_eq &&
-        res.ineq <= settings_.tol_ineq && res.comp <= settings_.tol_comp) {
+  Residuals res = w.residuals();
+  if (!warm && st.mehrotra_start && w.m > 0 && !trivially_infeasible && st.max_iter > 0) {
+    if (!w.factorize()) return finish(QpStatus::NumericalError);
+    w.set_rc_affine();
+    w.newton();
+    if (!w.step_finite()) return finish(QpStatus::NumericalError);
+    w.mehrotra_shift();
+    res = w.residuals();
+    it = 1;
+  }
+  if (trivially_infeasible) status = QpStatus::Infeasible;
+  for (; !trivially_infeasible; ++it) {
+#ifdef PCNMPC_QP_DEBUG
+    std::fprintf(stderr, "it %2d stat %.2e eq %.2e ineq %.2e comp %.2e mu %.2e y %.2e alpha %.3e\n",
+                 it, res.stat, res.eq, res.ineq, res.comp, res.mu, res.ynorm, stats_.alpha);
+#endif
+    if (res.stat <= st.tol_stat && res.eq <= st.tol_eq && res.ineq <= st.tol_ineq &&
+        res.comp <= st.tol_comp) {
       status = QpStatus::Solved;
       break;
     }
-#ifdef PCNMPC_QP_DEBUG
-    std::fprintf(stderr, "it %2d stat %.2e eq %.2e ineq %.2e comp %.2e mu %.2e y %.2e alpha %.3e\n", it,
-                 res.stat, res.eq, res.ineq, res.comp, res.mu, res.ynorm, stats_.alpha);
-#endif
-    if (it >= settings_.max_iter) break;
-    if (ipm.infeasible(res.ynorm)) {
+    if (it >= st.max_iter) break;
+    if (w.infeasible(res.ynorm)) {
       status = QpStatus::Infeasible;
       break;
     }
-    if (!ipm.factorize()) {
+    if (!w.factorize()) {
       status = QpStatus::NumericalError;
       break;
     }
     double alpha = 1.0;
-    if (m > 0) {
-      ipm.set_rcomp_affine();
-      ipm.newton();
-      const double a_aff = ipm.max_step();
-      const double mu_aff = ipm.mu_after(a_aff);
+    if (w.m > 0) {
+      w.set_rc_affine();  // predictor: affine-scaling direction
+      w.newton();
+      const double a_aff = w.max_step();
+      const double mu_aff = w.mu_after(a_aff);
       const double sigma = std::clamp(std::pow(mu_aff / std::max(res.mu, 1e-300), 3), 0.0, 1.0);
-      // The centring target never goes far below the tolerance: complementarity products much
+      // Corrector with centring. The target never goes far below the tolerance: products much
       // smaller than tol_comp only make W = lam / t badly scaled.
-      ipm.set_rcomp_corrector(std::max(sigma * res.mu, 0.1 * settings_.tol_comp));
-      ipm.newton();
-      const double tau = std::max(settings_.tau, 1.0 - res.mu);
-      alpha = std::min(1.0, tau * ipm.max_step());
+      const double target = std::max(sigma * res.mu, 0.1 * st.tol_comp);
+      w.set_rc_corrector(target);
+      w.newton();
+      // Gondzio's centrality correctors: push the products at a longer trial step into
+      // [0.1, 10] x target; kept only if they lengthen the step.
+      double a = w.max_step();
+      for (int c = 0; c < st.gondzio_max && a < 0.9; ++c) {
+        const double a_trial = std::min(1.0, 1.5 * a + 0.1);
+        w.save_step();
+        w.add_centrality(a_trial, target);
+        w.newton();
+        const double a_new = w.max_step();
+        if (a_new < a + 0.1 * (a_trial - a)) {
+          w.restore_step();
+          break;
+        }
+        a = a_new;
+        ++stats_.correctors;
+      }
     } else {
-      ipm.set_rcomp_affine();  // all zero
-      ipm.newton();
+      w.rc.setZero();
+      w.newton();
     }
-    if (!ipm.step_finite()) {
+    // Iterative refinement once the Riccati recursion sees large W (t -> 0 on active sides).
+    if (st.itref_max > 0 && res.mu < st.itref_mu) {
+      const double thr = 0.1 * std::min(st.tol_stat, st.tol_eq);
+      double e = w.linear_residual();
+      for (int r = 0; r < st.itref_max && e > thr; ++r) {
+        w.save_step();
+        w.newton();                // correction for the residual e
+        e = w.linear_residual();   // e + K correction
+        w.add_saved_step();
+        ++stats_.refinements;
+      }
+    }
+#ifdef PCNMPC_QP_DEBUG
+    {
+      Index arg = -1; bool is_t = false; double a = 1.0;
+      for (Index i = 0; i < w.lam.size(); ++i) {
+        if (w.dt(i) < 0.0 && -w.t(i) / w.dt(i) < a) { a = -w.t(i) / w.dt(i); arg = i; is_t = true; }
+        if (w.dlam(i) < 0.0 && -w.lam(i) / w.dlam(i) < a) { a = -w.lam(i) / w.dlam(i); arg = i; is_t = false; }
+      }
+      int kk = 0; while (kk < w.N && w.nd[kk + 1].ot <= arg) ++kk;
+      if (arg >= 0) {
+        const Node& n = w.nd[kk]; int loc = arg - n.ot;
+        const char* typ = loc < n.nc ? "lo" : loc < 2 * n.nc ? "up" : loc < 2 * n.nc + n.ns ? "ls" : "us";
+        int row = loc < n.nc ? loc : loc < 2 * n.nc ? loc - n.nc : -1;
+        std::fprintf(stderr, "      amax %.2e by %s node %d %s row %d (nb %d) t %.2e lam %.2e\n", a, is_t ? "t" : "lam", kk, typ, row, n.nb, w.t(arg), w.lam(arg));
+      }
+    }
+#endif
+    if (w.m > 0) {
+      const double tau = std::min(std::max(st.tau, 1.0 - res.mu), 1.0 - 1e-10);
+      alpha = std::min(1.0, tau * w.max_step());
+    }
+    if (!w.step_finite()) {
       status = QpStatus::NumericalError;
       break;
     }
-    ipm.update(alpha);
+    w.update(alpha);
     stats_.alpha = alpha;
+    res = w.residuals();
     if (alpha < 1e-12) {
-      res = ipm.residuals();
-      status = ipm.infeasible(res.ynorm) ? QpStatus::Infeasible : QpStatus::NumericalError;
+      status = w.infeasible(res.ynorm) ? QpStatus::Infeasible : QpStatus::NumericalError;
       ++it;
       break;
     }
@@ -906,8 +1091,8 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
   stats_.res_ineq = res.ineq;
   stats_.res_comp = res.comp;
   stats_.mu = res.mu;
-  ipm.write(sol);
-  sol.objective = ipm.objective();
+  w.write(sol);
+  sol.objective = w.objective();
   return finish(status);
 }
 

@@ -65,10 +65,16 @@ struct QpSettings {
   double reg = 1e-10;       // added to the diagonal of every stage Hessian
   bool warm_start = false;  // use sol.x/u/sl/su/pi/lam_* as the initial guess
   double mu0 = 1.0;         // cold start: slacks >= sqrt(mu0) and multipliers = mu0 / slack
-  double warm_floor = 1e-2; // warm start: slacks and multipliers floored at this value
+  bool mehrotra_start = true; // cold start: then one affine step and Mehrotra's shift
+  bool warm_duals = true;   // warm start: also take the multipliers from sol
+  double warm_floor = 1e-2; // ... and floor slacks and multipliers at this value
+  double warm_mu = 1e-2;    // warm start without duals: mu0 of the centred slacks/multipliers
   double tau = 0.995;       // fraction-to-the-boundary factor (tends to 1 as mu -> 0)
   double infeas_tol = 1e-7; // Farkas certificate tolerance (see OcpQpSolver)
   double infeas_dual = 1e6; // the certificate is tested once max |multiplier| exceeds this
+  int gondzio_max = 1;      // Gondzio centrality correctors per iteration (each one back-solve)
+  int itref_max = 2;        // iterative-refinement passes per iteration (when mu < itref_mu)
+  double itref_mu = 1e-2;
   bool check_input = true;  // scan the data for NaN/inf (cheap)
 };
 
@@ -79,6 +85,8 @@ struct QpStats {
   double solve_time_us = 0.0;
   double mu = 0.0;     // average complementarity at exit
   double alpha = 0.0;  // last step length
+  int refinements = 0; // iterative-refinement passes in total
+  int correctors = 0;  // accepted Gondzio correctors in total
 };
 
 // Termination: Solved when all four residuals are below their tolerances. Infeasible when a
