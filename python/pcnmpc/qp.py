@@ -2,7 +2,8 @@
 
 The problem, for nodes ``k = 0..N`` (no input at ``N``)::
 
-    min  sum_k 0.5 x'Qx + u'Sx + 0.5 u'Ru + q'x + r'u  +  sum_soft 0.5 Zl sl^2 + zl sl + 0.5 Zu su^2 + zu su
+    min  sum_k 0.5 x'Qx + u'Sx + 0.5 u'Ru + q'x + r'u
+         + sum_soft 0.5 Zl sl^2 + zl sl + 0.5 Zu su^2 + zu su
     s.t. x_{k+1} = A_k x_k + B_k u_k + b_k
          lbx <= x_k[idxbx] <= ubx,  lbu <= u_k[idxbu] <= ubu
          lg - sl <= C_k x_k + D_k u_k <= ug + su,  sl, su >= 0   (sl = su = 0 on rows not in idxs)
@@ -11,9 +12,9 @@ Infinite bounds are absent constraints; only the lower triangles of ``Q`` and ``
 dynamics multipliers follow ``+ pi_k'(A x_k + B u_k + b_k - x_{k+1})`` in the Lagrangian and every
 inequality multiplier is nonnegative.
 
-The per-node fields of :class:`OcpQp` and :class:`OcpQpSolution` are lists of numpy arrays that view
-the C++ storage: ``qp.Q[3][:] = M`` writes in place, ``qp.set_Q(3, M)`` copies with a shape check and
-``qp.Q = [...]`` replaces all nodes (shape checked).
+The per-node fields of :class:`OcpQp` and :class:`OcpQpSolution` are lists of numpy arrays that
+view the C++ storage: ``qp.Q[3][:] = M`` writes in place, ``qp.set_Q(3, M)`` copies with a shape
+check and ``qp.Q = [...]`` replaces all nodes (shape checked).
 
 Example::
 
@@ -108,7 +109,7 @@ def solve(
     settings: QpSettings | None = None,
     sol: OcpQpSolution | None = None,
 ) -> tuple[QpStatus, OcpQpSolution, QpStats]:
-    """One-shot convenience: build a solver for ``problem.dims`` and solve (allocates; not for loops)."""
+    """One-shot convenience: a solver for ``problem.dims`` solves it (allocates: not for loops)."""
     solver = OcpQpSolver(problem.dims, settings or QpSettings())
     out = sol if sol is not None else OcpQpSolution(problem.dims)
     status = solver.solve(problem, out)
