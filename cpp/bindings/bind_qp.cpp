@@ -125,6 +125,9 @@ void bind_qp(py::module_& m) {
       .value("NumericalError", QpStatus::NumericalError)
       .value("InvalidInput", QpStatus::InvalidInput);
 
+  m.def("_qp_kernels", &ocp_qp_kernels, py::arg("force_generic") = false,
+        "Testing hook: the dense kernels in use ('avx2-fma' or 'generic'); True forces generic.");
+
   py::class_<OcpQpDims>(m, "OcpQpDims", "Sizes of an OCP-QP (per-node lists have N+1 entries).")
       .def(py::init([](int N, std::vector<int> nx, std::vector<int> nu, std::vector<int> nbx,
                        std::vector<int> nbu, std::vector<int> ng, std::vector<int> ns) {

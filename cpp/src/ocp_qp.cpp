@@ -252,6 +252,421 @@ bool solution_finite(const OcpQpSolution& s) {
 }  // namespace
 
 // ---------------------------------------------------------------------------------------------
+// Dense kernels of the factorisation (the hot spot): M += U U', U = X L (L lower triangular) and
+// the Cholesky factorisation, on column-major storage whose rows are padded with zeros to a
+// multiple of 4, in 4 x 4 register blocks (GCC vector extensions). Compiled twice: generic and
+// with AVX2/FMA, the latter picked at run time when the CPU has it (the wheel stays portable).
+
+namespace {
+
+int pad4(int n) { return (n + 3) / 4 * 4; }
+
+#if defined(__GNUC__) && !defined(__clang__) && (defined(__x86_64__) || defined(__i386__))
+#define PCNMPC_QP_SIMD 1
+#endif
+#if defined(__GNUC__) || defined(__clang__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wpsabi"  // 32-byte vectors only cross always-inline calls
+#define PCNMPC_INLINE inline __attribute__((always_inline))
+// Four doubles: one AVX register (v4n), or two SSE2/NEON registers (v4p) for the generic build,
+// where GCC would otherwise spill emulated 256-bit vectors to the stack.
+typedef double v4n __attribute__((vector_size(32), aligned(8)));  // aligned(8): unaligned access
+typedef double v2 __attribute__((vector_size(16), aligned(8)));
+struct v4p {
+  v2 lo, hi;
+};
+PCNMPC_INLINE v4p operator+(v4p a, v4p b) { return {a.lo + b.lo, a.hi + b.hi}; }
+PCNMPC_INLINE v4p operator-(v4p a, v4p b) { return {a.lo - b.lo, a.hi - b.hi}; }
+PCNMPC_INLINE v4p operator*(v4p a, v4p b) { return {a.lo * b.lo, a.hi * b.hi}; }
+PCNMPC_INLINE v4p operator*(v4p a, double s) { return {a.lo * s, a.hi * s}; }
+PCNMPC_INLINE v4p& operator+=(v4p& a, v4p b) { return a = a + b; }
+PCNMPC_INLINE v4p& operator-=(v4p& a, v4p b) { return a = a - b; }
+template <class V>
+PCNMPC_INLINE V vload(const double* p);
+template <>
+PCNMPC_INLINE v4n vload<v4n>(const double* p) {
+  return *reinterpret_cast<const v4n*>(p);
+}
+template <>
+PCNMPC_INLINE v4p vload<v4p>(const double* p) {
+  return {*reinterpret_cast<const v2*>(p), *reinterpret_cast<const v2*>(p + 2)};
+}
+PCNMPC_INLINE void vstore(double* p, v4n v) { *reinterpret_cast<v4n*>(p) = v; }
+PCNMPC_INLINE void vstore(double* p, v4p v) {
+  *reinterpret_cast<v2*>(p) = v.lo;
+  *reinterpret_cast<v2*>(p + 2) = v.hi;
+}
+PCNMPC_INLINE double hsum(v4n v) { return (v[0] + v[1]) + (v[2] + v[3]); }
+PCNMPC_INLINE double hsum(v4p v) { return (v.lo[0] + v.lo[1]) + (v.hi[0] + v.hi[1]); }
+#else
+#error "pcnmpc's OCP-QP kernels need GCC or Clang vector extensions"
+#endif
+
+// M[i, j] (+/-)= sum_p U[i, p] U[j, p] on the 4 x 4 blocks on and below the diagonal: row blocks
+// up to mp (a multiple of 4, U zero below its real rows), column blocks covering j < n.
+template <class V, bool Sub>
+PCNMPC_INLINE void syrk_impl(int mp, int n, int k, const double* U, int ldu, double* M, int ldm) {
+  for (int j = 0; j < n; j += 4) {
+    for (int i = j; i < mp; i += 4) {
+      double* m0 = M + i + j * ldm;
+      V c0 = vload<V>(m0), c1 = vload<V>(m0 + ldm), c2 = vload<V>(m0 + 2 * ldm), c3 = vload<V>(m0 + 3 * ldm);
+      const double* a = U + i;
+      const double* b = U + j;
+      for (int p = 0; p < k; ++p, a += ldu, b += ldu) {
+        const V av = vload<V>(a);
+        if (Sub) {
+          c0 -= av * b[0];
+          c1 -= av * b[1];
+          c2 -= av * b[2];
+          c3 -= av * b[3];
+        } else {
+          c0 += av * b[0];
+          c1 += av * b[1];
+          c2 += av * b[2];
+          c3 += av * b[3];
+        }
+      }
+      vstore(m0, c0);
+      vstore(m0 + ldm, c1);
+      vstore(m0 + 2 * ldm, c2);
+      vstore(m0 + 3 * ldm, c3);
+    }
+  }
+}
+
+// Y = X L, L (m x m) lower triangular (its strict upper part is not read), X and Y with mp rows.
+template <class V>
+PCNMPC_INLINE void trmm_impl(int mp, int m, const double* X, int ldx, const double* L, int ldl,
+                             double* Y, int ldy) {
+  for (int j = 0; j < m; j += 4) {
+    const int w = std::min(4, m - j);
+    for (int i = 0; i < mp; i += 4) {
+      V c[4] = {};
+      const double* x = X + i;
+      for (int p = j; p < j + w; ++p) {
+        const V a = vload<V>(x + p * ldx);
+        for (int q = 0; q <= p - j; ++q) c[q] += a * L[p + (j + q) * ldl];
+      }
+      if (w == 4) {
+        const double* l0 = L + j * ldl;
+        for (int p = j + 4; p < m; ++p) {
+          const V a = vload<V>(x + p * ldx);
+          c[0] += a * l0[p];
+          c[1] += a * l0[p + ldl];
+          c[2] += a * l0[p + 2 * ldl];
+          c[3] += a * l0[p + 3 * ldl];
+        }
+      }
+      for (int q = 0; q < w; ++q) vstore(Y + i + (j + q) * ldy, c[q]);
+    }
+  }
+}
+
+// In-place lower Cholesky factor of the leading n x n block (mp padded rows, zero below n):
+// right-looking, 4-column panels. False on a non-positive (or NaN) pivot.
+template <class V>
+PCNMPC_INLINE bool potrf_impl(int mp, int n, double* M, int ldm) {
+  for (int jb = 0; jb < n; jb += 4) {
+    const int w = std::min(4, n - jb);
+    for (int c = 0; c < w; ++c) {
+      const int j = jb + c;
+      double* col = M + j * ldm;
+      const double d2 = col[j];
+      if (!(d2 > 0.0)) return false;
+      const double d = std::sqrt(d2), inv = 1.0 / d;
+      col[j] = d;
+      for (int i = j + 1; i < mp; ++i) col[i] *= inv;
+      for (int c2 = c + 1; c2 < w; ++c2) {
+        double* o = M + (jb + c2) * ldm;
+        const double l = col[jb + c2];
+        for (int i = jb + c2; i < mp; ++i) o[i] -= col[i] * l;
+      }
+    }
+    const int r = jb + 4;
+    if (r < n) syrk_impl<V, true>(mp - r, n - r, w, M + r + jb * ldm, ldm, M + r + r * ldm, ldm);
+  }
+  return true;
+}
+
+
+// ---- BLAS-2 pieces of the Riccati sweeps: 4-row vector blocks, scalar tails ------------------
+
+
+template <class V>
+PCNMPC_INLINE double dot(int n, const double* a, const double* b) {
+  V acc = {};
+  int i = 0;
+  for (; i + 4 <= n; i += 4) acc += vload<V>(a + i) * vload<V>(b + i);
+  double s = hsum(acc);
+  for (; i < n; ++i) s += a[i] * b[i];
+  return s;
+}
+template <class V>
+PCNMPC_INLINE void axpy(int n, double a, const double* x, double* y) {
+  int i = 0;
+  for (; i + 4 <= n; i += 4) vstore(y + i, vload<V>(y + i) + vload<V>(x + i) * a);
+  for (; i < n; ++i) y[i] += a * x[i];
+}
+
+// y[0:m] += A x, A m x n.
+template <class V>
+PCNMPC_INLINE void gemv_n(int m, int n, const double* A, int lda, const double* x, double* y) {
+  int i = 0;
+  for (; i + 8 <= m; i += 8) {
+    V y0 = vload<V>(y + i), y1 = vload<V>(y + i + 4);
+    const double* a = A + i;
+    for (int j = 0; j < n; ++j, a += lda) {
+      y0 += vload<V>(a) * x[j];
+      y1 += vload<V>(a + 4) * x[j];
+    }
+    vstore(y + i, y0);
+    vstore(y + i + 4, y1);
+  }
+  for (; i + 4 <= m; i += 4) {
+    V y0 = vload<V>(y + i);
+    const double* a = A + i;
+    for (int j = 0; j < n; ++j, a += lda) y0 += vload<V>(a) * x[j];
+    vstore(y + i, y0);
+  }
+  for (; i < m; ++i) {
+    double yi = y[i];
+    for (int j = 0; j < n; ++j) yi += A[i + j * lda] * x[j];
+    y[i] = yi;
+  }
+}
+
+// y[j] = (add ? y[j] : 0) + A[:, j]' x for j < n, A m x n.
+template <class V>
+PCNMPC_INLINE void gemv_t(int m, int n, const double* A, int lda, const double* x, double* y,
+                          bool add) {
+  int j = 0;
+  for (; j + 4 <= n; j += 4) {
+    const double* a0 = A + j * lda;
+    const double *a1 = a0 + lda, *a2 = a1 + lda, *a3 = a2 + lda;
+    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
+    int i = 0;
+    for (; i + 4 <= m; i += 4) {
+      const V xv = vload<V>(x + i);
+      c0 += vload<V>(a0 + i) * xv;
+      c1 += vload<V>(a1 + i) * xv;
+      c2 += vload<V>(a2 + i) * xv;
+      c3 += vload<V>(a3 + i) * xv;
+    }
+    double s0 = hsum(c0), s1 = hsum(c1), s2 = hsum(c2), s3 = hsum(c3);
+    for (; i < m; ++i) {
+      s0 += a0[i] * x[i];
+      s1 += a1[i] * x[i];
+      s2 += a2[i] * x[i];
+      s3 += a3[i] * x[i];
+    }
+    if (add) {
+      y[j] += s0, y[j + 1] += s1, y[j + 2] += s2, y[j + 3] += s3;
+    } else {
+      y[j] = s0, y[j + 1] = s1, y[j + 2] = s2, y[j + 3] = s3;
+    }
+  }
+  for (; j < n; ++j) {
+    const double sj = dot<V>(m, A + j * lda, x);
+    y[j] = add ? y[j] + sj : sj;
+  }
+}
+
+// y = L' x, L lower triangular n x n (strict upper part not read).
+template <class V>
+PCNMPC_INLINE void trmv_lt(int n, const double* L, int ld, const double* x, double* y) {
+  int j = 0;
+  for (; j + 4 <= n; j += 4) {
+    const double* a0 = L + j * ld;
+    const double *a1 = a0 + ld, *a2 = a1 + ld, *a3 = a2 + ld;
+    // the 4 x 4 triangle on the diagonal
+    double s0 = a0[j] * x[j] + a0[j + 1] * x[j + 1] + a0[j + 2] * x[j + 2] + a0[j + 3] * x[j + 3];
+    double s1 = a1[j + 1] * x[j + 1] + a1[j + 2] * x[j + 2] + a1[j + 3] * x[j + 3];
+    double s2 = a2[j + 2] * x[j + 2] + a2[j + 3] * x[j + 3];
+    double s3 = a3[j + 3] * x[j + 3];
+    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
+    int i = j + 4;
+    for (; i + 4 <= n; i += 4) {
+      const V xv = vload<V>(x + i);
+      c0 += vload<V>(a0 + i) * xv;
+      c1 += vload<V>(a1 + i) * xv;
+      c2 += vload<V>(a2 + i) * xv;
+      c3 += vload<V>(a3 + i) * xv;
+    }
+    s0 += hsum(c0), s1 += hsum(c1), s2 += hsum(c2), s3 += hsum(c3);
+    for (; i < n; ++i) {
+      s0 += a0[i] * x[i];
+      s1 += a1[i] * x[i];
+      s2 += a2[i] * x[i];
+      s3 += a3[i] * x[i];
+    }
+    y[j] = s0, y[j + 1] = s1, y[j + 2] = s2, y[j + 3] = s3;
+  }
+  for (; j < n; ++j) y[j] = dot<V>(n - j, L + j + j * ld, x + j);
+}
+
+// y += L x, L lower triangular n x n (strict upper part not read).
+template <class V>
+PCNMPC_INLINE void trmv_ln_add(int n, const double* L, int ld, const double* x, double* y) {
+  int i = 0;
+  for (; i + 4 <= n; i += 4) {
+    V acc = vload<V>(y + i);
+    const double* a = L + i;
+    for (int j = 0; j < i; ++j, a += ld) acc += vload<V>(a) * x[j];
+    vstore(y + i, acc);
+    // the 4 x 4 triangle on the diagonal
+    const double* d = L + i + i * ld;
+    y[i] += d[0] * x[i];
+    y[i + 1] += d[1] * x[i] + d[1 + ld] * x[i + 1];
+    y[i + 2] += d[2] * x[i] + d[2 + ld] * x[i + 1] + d[2 + 2 * ld] * x[i + 2];
+    y[i + 3] += d[3] * x[i] + d[3 + ld] * x[i + 1] + d[3 + 2 * ld] * x[i + 2] +
+                d[3 + 3 * ld] * x[i + 3];
+  }
+  for (; i < n; ++i) {
+    double s = 0.0;
+    for (int j = 0; j <= i; ++j) s += L[i + j * ld] * x[j];
+    y[i] += s;
+  }
+}
+
+// out (=|+=) H z [+ g] + BAt pi - [0; pim]: the stationarity of node k (H full, symmetric).
+template <class V>
+PCNMPC_INLINE void stat_impl(int nz, int nu, int nx1, const double* H, int ldh, const double* BAt,
+                             int ldb, const double* z, const double* pi, const double* pim,
+                             const double* g, double* out, bool acc) {
+  if (!acc) {
+    for (int i = 0; i < nz; ++i) out[i] = g ? g[i] : 0.0;
+  }
+  gemv_n<V>(nz, nz, H, ldh, z, out);
+  gemv_n<V>(nz, nx1, BAt, ldb, pi, out);
+  if (pim)
+    for (int i = nu; i < nz; ++i) out[i] -= pim[i - nu];
+}
+
+// out (=|+=) BAt' z [+ b] - xn: the dynamics residual of node k.
+template <class V>
+PCNMPC_INLINE void dyn_impl(int nz, int nx1, const double* BAt, int ldb, const double* z,
+                            const double* b, const double* xn, double* out, bool acc) {
+  if (!acc)
+    for (int j = 0; j < nx1; ++j) out[j] = b[j];
+  for (int j = 0; j < nx1; ++j) out[j] -= xn[j];
+  gemv_t<V>(nz, nx1, BAt, ldb, z, out, true);
+}
+
+// Backward Riccati sweep of node k on h (nz): h += BAt (Lp Lp' req + p1), then the first nu
+// columns of the forward substitution with L, leaving [lu; p] = [Luu^-1 h_u; h_x - Lxu lu] in h.
+template <class V>
+PCNMPC_INLINE void back_impl(int nz, int nu, const double* L, int ldl, double* h, int nx1,
+                             const double* Lp, int ldp, const double* req, const double* p1,
+                             const double* BAt, int ldb, double* t1, double* t2) {
+  if (nx1 > 0) {
+    trmv_lt<V>(nx1, Lp, ldp, req, t1);
+    for (int i = 0; i < nx1; ++i) t2[i] = p1[i];
+    trmv_ln_add<V>(nx1, Lp, ldp, t1, t2);
+    gemv_n<V>(nz, nx1, BAt, ldb, t2, h);
+  }
+  for (int j = 0; j < nu; ++j) {
+    const double* c = L + j * ldl;
+    h[j] /= c[j];
+    axpy<V>(nz - j - 1, -h[j], c + j + 1, h + j + 1);
+  }
+}
+
+// Forward sweep of node k: du = -Luu^-T (lu + Lxu' dx) from dz = [., dx] and h = [lu; .], then
+// dx_{k+1} = BAt' dz + req and dpi = Lp Lp' dx_{k+1} + p1.
+template <class V>
+PCNMPC_INLINE void fwd_impl(int nz, int nu, const double* L, int ldl, const double* h, double* dz,
+                            int nx1, const double* Lp, int ldp, const double* req,
+                            const double* p1, const double* BAt, int ldb, double* dxn,
+                            double* dpi, double* t1) {
+  for (int j = nu - 1; j >= 0; --j) {
+    const double* c = L + j * ldl;
+    dz[j] = -(h[j] + dot<V>(nz - j - 1, c + j + 1, dz + j + 1)) / c[j];
+  }
+  if (nx1 > 0) {
+    for (int j = 0; j < nx1; ++j) dxn[j] = req[j];
+    gemv_t<V>(nz, nx1, BAt, ldb, dz, dxn, true);
+    trmv_lt<V>(nx1, Lp, ldp, dxn, t1);
+    for (int i = 0; i < nx1; ++i) dpi[i] = p1[i];
+    trmv_ln_add<V>(nx1, Lp, ldp, t1, dpi);
+  }
+}
+
+#define PCNMPC_QP_KERNELS(SUFFIX, ATTR, V)                                                          \
+  ATTR void syrk_add_##SUFFIX(int mp, int n, int k, const double* U, int ldu, double* M,         \
+                              int ldm) {                                                         \
+    syrk_impl<V, false>(mp, n, k, U, ldu, M, ldm);                                                  \
+  }                                                                                              \
+  ATTR void trmm_##SUFFIX(int mp, int m, const double* X, int ldx, const double* L, int ldl,     \
+                          double* Y, int ldy) {                                                  \
+    trmm_impl<V>(mp, m, X, ldx, L, ldl, Y, ldy);                                                    \
+  }                                                                                              \
+  ATTR bool potrf_##SUFFIX(int mp, int n, double* M, int ldm) { return potrf_impl<V>(mp, n, M, ldm); } \
+  ATTR void stat_##SUFFIX(int nz, int nu, int nx1, const double* H, int ldh, const double* BAt,   \
+                          int ldb, const double* z, const double* pi, const double* pim,         \
+                          const double* g, double* out, bool acc) {                              \
+    stat_impl<V>(nz, nu, nx1, H, ldh, BAt, ldb, z, pi, pim, g, out, acc);                           \
+  }                                                                                              \
+  ATTR void dyn_##SUFFIX(int nz, int nx1, const double* BAt, int ldb, const double* z,           \
+                         const double* b, const double* xn, double* out, bool acc) {             \
+    dyn_impl<V>(nz, nx1, BAt, ldb, z, b, xn, out, acc);                                             \
+  }                                                                                              \
+  ATTR void back_##SUFFIX(int nz, int nu, const double* L, int ldl, double* h, int nx1,          \
+                          const double* Lp, int ldp, const double* req, const double* p1,        \
+                          const double* BAt, int ldb, double* t1, double* t2) {                  \
+    back_impl<V>(nz, nu, L, ldl, h, nx1, Lp, ldp, req, p1, BAt, ldb, t1, t2);                       \
+  }                                                                                              \
+  ATTR void fwd_##SUFFIX(int nz, int nu, const double* L, int ldl, const double* h, double* dz,  \
+                         int nx1, const double* Lp, int ldp, const double* req,                  \
+                         const double* p1, const double* BAt, int ldb, double* dxn, double* dpi, \
+                         double* t1) {                                                           \
+    fwd_impl<V>(nz, nu, L, ldl, h, dz, nx1, Lp, ldp, req, p1, BAt, ldb, dxn, dpi, t1);              \
+  }
+
+PCNMPC_QP_KERNELS(generic, , v4p)
+#ifdef PCNMPC_QP_SIMD
+PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
+#endif
+#undef PCNMPC_QP_KERNELS
+
+
+
+struct DenseKernels {
+  void (*syrk_add)(int, int, int, const double*, int, double*, int);
+  void (*trmm_rl)(int, int, const double*, int, const double*, int, double*, int);
+  bool (*potrf)(int, int, double*, int);
+  void (*stat)(int, int, int, const double*, int, const double*, int, const double*,
+               const double*, const double*, const double*, double*, bool);
+  void (*dyn)(int, int, const double*, int, const double*, const double*, const double*, double*,
+              bool);
+  void (*back)(int, int, const double*, int, double*, int, const double*, int, const double*,
+               const double*, const double*, int, double*, double*);
+  void (*fwd)(int, int, const double*, int, const double*, double*, int, const double*, int,
+              const double*, const double*, const double*, int, double*, double*, double*);
+  const char* name;
+};
+
+bool g_force_generic = false;
+
+const DenseKernels& dense_kernels() {
+  static const DenseKernels generic{syrk_add_generic, trmm_generic, potrf_generic, stat_generic,
+                                    dyn_generic,      back_generic, fwd_generic,   "generic"};
+#ifdef PCNMPC_QP_SIMD
+  static const DenseKernels avx2{syrk_add_avx2, trmm_avx2, potrf_avx2, stat_avx2,
+                                 dyn_avx2,      back_avx2, fwd_avx2,   "avx2-fma"};
+  static const bool has_avx2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  if (has_avx2 && !g_force_generic) return avx2;
+#endif
+  return generic;
+}
+
+}  // namespace
+
+const char* ocp_qp_kernels(bool force_generic) {
+  g_force_generic = force_generic;
+  return dense_kernels().name;
+}
+
+// ---------------------------------------------------------------------------------------------
 // Workspace: sizes and offsets of the nodes, per-node matrices, and the iterate, step and residual
 // vectors of all nodes stored contiguously, so that element-wise work is one loop over all nodes.
 
@@ -288,14 +703,13 @@ struct OcpQpSolver::Workspace {
   // Stacked over the nodes.
   VectorXd z, dz, dz0, rs, grad, h;      // sum nz
   VectorXd pi, dpi, dpi0, req, bvec, tmp1, tmp2;  // sum nx1
-  VectorXd p;                            // sum nx
-  VectorXd lu, tu;                       // sum nu
   VectorXd lam, t, dlam, dt, dlam0, dt0, mask, rin, rc, W, rho;  // sum nt
   VectorXd v, dv, lb, ub, wrow, grow, dl;                         // sum nc
   VectorXd sl, su, dsl, dsu, dsl0, dsu0, rsl, rsu, Dl, Du, gsl, gsu, Zl, Zu, zl, zu;  // sum ns
   int m = 0;  // number of present inequalities
   const OcpQp* qp = nullptr;
   const QpSettings* s = nullptr;
+  const DenseKernels* kern_ = nullptr;  // chosen per solve (see ocp_qp_kernels)
 
   explicit Workspace(const OcpQpDims& d) : N(d.N) {
     Index oz = 0, oy = 0, ox = 0, ou = 0, oc = 0, ot = 0, os = 0;
@@ -327,19 +741,17 @@ struct OcpQpSolver::Workspace {
       ot += n.nt;
       os += n.ns;
       nd.push_back(n);
-      H.push_back(MatrixXd::Zero(n.nz, n.nz));
-      BAt.push_back(MatrixXd::Zero(n.nz, n.nx1));
+      H.push_back(MatrixXd::Zero(pad4(n.nz), n.nz));
+      BAt.push_back(MatrixXd::Zero(pad4(n.nz), n.nx1));
       DC.push_back(MatrixXd::Zero(n.ng, n.nz));
-      L.push_back(MatrixXd::Zero(n.nz, n.nz));
-      U.push_back(MatrixXd::Zero(n.nz, n.nx1 + n.ng));
+      L.push_back(MatrixXd::Zero(pad4(n.nz), pad4(n.nz)));
+      U.push_back(MatrixXd::Zero(pad4(n.nz), n.nx1 + n.ng));
       bidx.push_back(VectorXi::Zero(n.nb));
       soft.push_back(VectorXi::Constant(n.nc, -1));
       srow.push_back(VectorXi::Zero(n.ns));
     }
     for (VectorXd* w : {&z, &dz, &dz0, &rs, &grad, &h}) w->setZero(oz);
     for (VectorXd* w : {&pi, &dpi, &dpi0, &req, &bvec, &tmp1, &tmp2}) w->setZero(oy);
-    p.setZero(ox);
-    for (VectorXd* w : {&lu, &tu}) w->setZero(ou);
     for (VectorXd* w : {&lam, &t, &dlam, &dt, &dlam0, &dt0, &mask, &rin, &rc, &W, &rho})
       w->setZero(ot);
     for (VectorXd* w : {&v, &dv, &lb, &ub, &wrow, &grow, &dl}) w->setZero(oc);
@@ -357,15 +769,18 @@ struct OcpQpSolver::Workspace {
     m = 0;
     for (int k = 0; k <= N; ++k) {
       const Node& n = nd[k];
+      // H = [R S; S' Q] from the lower triangles, stored full (both triangles) for the kernels.
       MatrixXd& Hk = H[k];
       Hk.topLeftCorner(n.nu, n.nu) = qp->R[k];
-      Hk.bottomLeftCorner(n.nx, n.nu) = qp->S[k].transpose();
-      Hk.bottomRightCorner(n.nx, n.nx) = qp->Q[k];
+      Hk.block(n.nu, 0, n.nx, n.nu) = qp->S[k].transpose();
+      Hk.block(n.nu, n.nu, n.nx, n.nx) = qp->Q[k];
+      auto Hz = Hk.topLeftCorner(n.nz, n.nz);
+      Hz.triangularView<Eigen::StrictlyUpper>() = Hz.transpose();
       grad.segment(n.oz, n.nu) = qp->r[k];
       grad.segment(n.oz + n.nu, n.nx) = qp->q[k];
       if (k < N) {
         BAt[k].topRows(n.nu) = qp->B[k].transpose();
-        BAt[k].bottomRows(n.nx) = qp->A[k].transpose();
+        BAt[k].middleRows(n.nu, n.nx) = qp->A[k].transpose();
         bvec.segment(n.oy, n.nx1) = qp->b[k];
       }
       DC[k].leftCols(n.nu) = qp->D[k];
@@ -552,10 +967,9 @@ struct OcpQpSolver::Workspace {
       rk.array() *= mask.segment(n.ot, n.nt).array();
       // Stationarity.
       auto rsk = rs.segment(n.oz, n.nz);
-      rsk.noalias() = H[k].selfadjointView<Lower>() * zk;
-      rsk += grad.segment(n.oz, n.nz);
-      if (k < N) rsk.noalias() += BAt[k] * pi.segment(n.oy, n.nx1);
-      if (k > 0) rsk.tail(n.nx) -= pi.segment(nd[k - 1].oy, n.nx);
+      kern_->stat(n.nz, n.nu, n.nx1, H[k].data(), pad4(n.nz), BAt[k].data(), pad4(n.nz), zk.data(),
+                  pi.data() + n.oy, k > 0 ? pi.data() + nd[k - 1].oy : nullptr,
+                  grad.data() + n.oz, rsk.data(), false);
       forces(k, lam, rsk);
       const auto lk = lam.segment(n.ot, n.nt);
       const auto mk = mask.segment(n.ot, n.nt);
@@ -565,12 +979,9 @@ struct OcpQpSolver::Workspace {
         rsu(q) = mk(n.us(j)) * (Zu(q) * su(q) + zu(q) - lk(n.up(row)) - lk(n.us(j)));
       }
       // Dynamics.
-      if (k < N) {
-        auto rek = req.segment(n.oy, n.nx1);
-        rek.noalias() = BAt[k].transpose() * zk;
-        rek += bvec.segment(n.oy, n.nx1);
-        rek -= z.segment(nd[k + 1].oz + nd[k + 1].nu, n.nx1);
-      }
+      if (k < N)
+        kern_->dyn(n.nz, n.nx1, BAt[k].data(), pad4(n.nz), zk.data(), bvec.data() + n.oy,
+                   z.data() + nd[k + 1].oz + nd[k + 1].nu, req.data() + n.oy, false);
     }
     res.stat = std::max({inf_norm(rs), inf_norm(rsl), inf_norm(rsu)});
     res.eq = inf_norm(req);
@@ -591,7 +1002,7 @@ struct OcpQpSolver::Workspace {
       const Node& n = nd[k];
       auto hk = h.segment(n.oz, n.nz);
       hk.setZero();
-      if (k < N) hk.noalias() += BAt[k] * pi.segment(n.oy, n.nx1);
+      if (k < N) hk.noalias() += BAt[k].topRows(n.nz) * pi.segment(n.oy, n.nx1);
       if (k > 0) hk.tail(n.nx) -= pi.segment(nd[k - 1].oy, n.nx);
       forces(k, lam, hk);
       const auto lk = lam.segment(n.ot, n.nt);
@@ -642,26 +1053,29 @@ struct OcpQpSolver::Workspace {
     return true;
   }
 
-  // L = chol(M_k), M_k = H + reg I + box weights + DC' w DC + [B'; A'] P_{k+1} [B A].
+  // L = chol(M_k), M_k = H + reg I + box weights + DC' w DC + [B'; A'] P_{k+1} [B A]. L, U and
+  // BAt have their rows padded to a multiple of 4 with zeros for the dense kernels.
   bool factor_node(int k, double reg, double& dmax) {
     const Node& n = nd[k];
     if (n.nz == 0) return true;
+    const int np = pad4(n.nz);
     MatrixXd& Lk = L[k];
-    Lk.triangularView<Lower>() = H[k];
-    Lk.diagonal().array() += reg;
+    Lk.topLeftCorner(n.nz, n.nz).triangularView<Lower>() = H[k].topRows(n.nz);
+    Lk.diagonal().head(n.nz).array() += reg;
     const auto wk = wrow.segment(n.oc, n.nc);
     for (int i = 0; i < n.nb; ++i) Lk(bidx[k](i), bidx[k](i)) += wk(i);
     MatrixXd& Uk = U[k];
-    if (k < N) {
+    if (k < N && n.nx1 > 0) {
       const Node& nn = nd[k + 1];
-      Uk.leftCols(n.nx1).noalias() =
-          BAt[k] * L[k + 1].bottomRightCorner(nn.nx, nn.nx).triangularView<Lower>();
+      const int np1 = pad4(nn.nz);
+      kern_->trmm_rl(np, n.nx1, BAt[k].data(), np, L[k + 1].data() + nn.nu + nn.nu * np1, np1,
+                     Uk.data(), np);
     }
-    for (int j = 0; j < n.ng; ++j) Uk.col(n.nx1 + j) = std::sqrt(wk(n.nb + j)) * DC[k].row(j).transpose();
-    if (Uk.cols() > 0) Lk.selfadjointView<Lower>().rankUpdate(Uk);
-    dmax = Lk.diagonal().cwiseAbs().maxCoeff();
-    Eigen::LLT<Eigen::Ref<MatrixXd>, Lower> llt(Lk);
-    return llt.info() == Eigen::Success;
+    for (int j = 0; j < n.ng; ++j)
+      Uk.col(n.nx1 + j).head(n.nz) = std::sqrt(wk(n.nb + j)) * DC[k].row(j).transpose();
+    if (Uk.cols() > 0) kern_->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np);
+    dmax = Lk.diagonal().head(n.nz).cwiseAbs().maxCoeff();
+    return kern_->potrf(np, n.nz, Lk.data(), np);
   }
 
   // ---- Newton step --------------------------------------------------------------------------
@@ -671,54 +1085,35 @@ struct OcpQpSolver::Workspace {
   void newton() {
     rho = (rc + lam.cwiseProduct(rin)).cwiseQuotient(t);  // 0 on absent sides
     for (int k = 0; k <= N; ++k) rhs_node(k);
+    // Backward: h_k -> [lu_k; p_k] in place (p_k: gradient of the cost-to-go at node k).
     for (int k = N; k >= 0; --k) {
       const Node& n = nd[k];
-      auto hk = h.segment(n.oz, n.nz);
-      if (k < N) {
-        const Node& nn = nd[k + 1];
-        const auto Lp = L[k + 1].bottomRightCorner(nn.nx, nn.nx);
-        auto t1 = tmp1.segment(n.oy, n.nx1);
-        auto t2 = tmp2.segment(n.oy, n.nx1);
-        t1.noalias() = Lp.transpose().triangularView<Upper>() * req.segment(n.oy, n.nx1);
-        t2.noalias() = Lp.triangularView<Lower>() * t1;
-        t2 += p.segment(nn.ox, nn.nx);
-        hk.noalias() += BAt[k] * t2;
-      }
-      auto luk = lu.segment(n.ou, n.nu);
-      luk = hk.head(n.nu);
-      L[k].topLeftCorner(n.nu, n.nu).triangularView<Lower>().solveInPlace(luk);
-      auto pk = p.segment(n.ox, n.nx);
-      pk = hk.tail(n.nx);
-      pk.noalias() -= L[k].bottomLeftCorner(n.nx, n.nu) * luk;
+      const bool next = k < N && n.nx1 > 0;
+      const Node& nn = nd[next ? k + 1 : k];
+      const int ld1 = pad4(nn.nz);
+      kern_->back(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, next ? n.nx1 : 0,
+                  next ? L[k + 1].data() + nn.nu * (ld1 + 1) : nullptr, ld1,
+                  req.data() + n.oy, next ? h.data() + nn.oz + nn.nu : nullptr, BAt[k].data(),
+                  pad4(n.nz), tmp1.data() + n.oy, tmp2.data() + n.oy);
     }
     {  // x0 when it is a variable: P0 dx0 = -p0.
       const Node& n = nd[0];
       auto dx0 = dz.segment(n.oz + n.nu, n.nx);
-      dx0 = -p.segment(n.ox, n.nx);
-      const auto Lxx = L[0].bottomRightCorner(n.nx, n.nx);
+      dx0 = -h.segment(n.oz + n.nu, n.nx);
+      const auto Lxx = L[0].block(n.nu, n.nu, n.nx, n.nx);
       Lxx.triangularView<Lower>().solveInPlace(dx0);
       Lxx.transpose().triangularView<Upper>().solveInPlace(dx0);
     }
     for (int k = 0; k <= N; ++k) {
       const Node& n = nd[k];
-      auto dzk = dz.segment(n.oz, n.nz);
-      auto tuk = tu.segment(n.ou, n.nu);
-      tuk = lu.segment(n.ou, n.nu);
-      tuk.noalias() += L[k].bottomLeftCorner(n.nx, n.nu).transpose() * dzk.tail(n.nx);
-      L[k].topLeftCorner(n.nu, n.nu).transpose().triangularView<Upper>().solveInPlace(tuk);
-      dzk.head(n.nu) = -tuk;
-      if (k < N) {
-        const Node& nn = nd[k + 1];
-        auto dxn = dz.segment(nn.oz + nn.nu, nn.nx);
-        dxn = req.segment(n.oy, n.nx1);
-        dxn.noalias() += BAt[k].transpose() * dzk;
-        const auto Lp = L[k + 1].bottomRightCorner(nn.nx, nn.nx);
-        auto t1 = tmp1.segment(n.oy, n.nx1);
-        auto dpk = dpi.segment(n.oy, n.nx1);
-        t1.noalias() = Lp.transpose().triangularView<Upper>() * dxn;
-        dpk.noalias() = Lp.triangularView<Lower>() * t1;
-        dpk += p.segment(nn.ox, nn.nx);
-      }
+      const bool next = k < N && n.nx1 > 0;
+      const Node& nn = nd[next ? k + 1 : k];
+      const int ld1 = pad4(nn.nz);
+      kern_->fwd(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, dz.data() + n.oz,
+                 next ? n.nx1 : 0, next ? L[k + 1].data() + nn.nu * (ld1 + 1) : nullptr, ld1,
+                 req.data() + n.oy, next ? h.data() + nn.oz + nn.nu : nullptr, BAt[k].data(),
+                 pad4(n.nz), next ? dz.data() + nn.oz + nn.nu : nullptr, dpi.data() + n.oy,
+                 tmp1.data() + n.oy);
       recover_node(k);
     }
     dlam = -(rc + lam.cwiseProduct(dt)).cwiseQuotient(t);  // 0 on absent sides (rc = dt = 0)
@@ -782,9 +1177,9 @@ struct OcpQpSolver::Workspace {
       const Node& n = nd[k];
       const auto dzk = dz.segment(n.oz, n.nz);
       auto rsk = rs.segment(n.oz, n.nz);
-      rsk.noalias() += H[k].selfadjointView<Lower>() * dzk;
-      if (k < N) rsk.noalias() += BAt[k] * dpi.segment(n.oy, n.nx1);
-      if (k > 0) rsk.tail(n.nx) -= dpi.segment(nd[k - 1].oy, n.nx);
+      kern_->stat(n.nz, n.nu, n.nx1, H[k].data(), pad4(n.nz), BAt[k].data(), pad4(n.nz), dzk.data(),
+                  dpi.data() + n.oy, k > 0 ? dpi.data() + nd[k - 1].oy : nullptr, nullptr,
+                  rsk.data(), true);
       forces(k, dlam, rsk);
       const auto dlk = dlam.segment(n.ot, n.nt);
       const auto mk = mask.segment(n.ot, n.nt);
@@ -793,11 +1188,9 @@ struct OcpQpSolver::Workspace {
         rsl(q) += mk(n.ls(j)) * (Zl(q) * dsl(q) - dlk(n.lo(row)) - dlk(n.ls(j)));
         rsu(q) += mk(n.us(j)) * (Zu(q) * dsu(q) - dlk(n.up(row)) - dlk(n.us(j)));
       }
-      if (k < N) {
-        auto rek = req.segment(n.oy, n.nx1);
-        rek.noalias() += BAt[k].transpose() * dzk;
-        rek -= dz.segment(nd[k + 1].oz + nd[k + 1].nu, n.nx1);
-      }
+      if (k < N)
+        kern_->dyn(n.nz, n.nx1, BAt[k].data(), pad4(n.nz), dzk.data(), nullptr,
+                   dz.data() + nd[k + 1].oz + nd[k + 1].nu, req.data() + n.oy, true);
     }
     rin.setZero();
     rc.setZero();
@@ -917,7 +1310,7 @@ struct OcpQpSolver::Workspace {
       const Node& n = nd[k];
       const auto zk = z.segment(n.oz, n.nz);
       auto hz = rs.segment(n.oz, n.nz);
-      hz.noalias() = H[k].selfadjointView<Lower>() * zk;
+      hz.noalias() = H[k].topRows(n.nz) * zk;
       f += 0.5 * zk.dot(hz) + grad.segment(n.oz, n.nz).dot(zk);
     }
     f += (0.5 * Zl.cwiseProduct(sl) + zl).dot(sl) + (0.5 * Zu.cwiseProduct(su) + zu).dot(su);
@@ -969,6 +1362,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
 
   Workspace& w = *ws_;
   const QpSettings& st = settings_;
+  w.kern_ = &dense_kernels();
   w.qp = &qp;
   w.s = &st;
   bool trivially_infeasible = false;

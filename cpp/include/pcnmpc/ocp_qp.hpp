@@ -122,4 +122,8 @@ class OcpQpSolver {
   std::unique_ptr<Workspace> ws_;
 };
 
+// The dense kernels in use: "avx2-fma" when the CPU has AVX2 and FMA, else "generic". Passing
+// true forces the generic ones (testing both paths on one machine); not thread-safe.
+const char* ocp_qp_kernels(bool force_generic = false);
+
 }  // namespace pcnmpc
