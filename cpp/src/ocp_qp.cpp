@@ -42,7 +42,11 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 
 VectorXi iota(int n) { return VectorXi::LinSpaced(n, 0, n - 1); }
 
-bool finite(const Eigen::Ref<const MatrixXd>& m) { return m.allFinite(); }
+// x * 0 is NaN exactly for NaN and inf: one vectorised reduction, no overflow, no early exit.
+template <class M>
+bool finite(const M& m) {
+  return m.size() == 0 || std::isfinite((m.array() * 0.0).sum());
+}
 }  // namespace
 
 const char* to_string(QpStatus s) {
@@ -338,26 +342,38 @@ PCNMPC_INLINE void syrk_impl(int mp, int n, int k, const double* U, int ldu, dou
 template <class V>
 PCNMPC_INLINE void trmm_impl(int mp, int m, const double* X, int ldx, const double* L, int ldl,
                              double* Y, int ldy) {
-  for (int j = 0; j < m; j += 4) {
-    const int w = std::min(4, m - j);
+  int j = 0;
+  for (; j + 4 <= m; j += 4) {
+    const double* l0 = L + j * ldl;
+    const double *l1 = l0 + ldl, *l2 = l1 + ldl, *l3 = l2 + ldl;
     for (int i = 0; i < mp; i += 4) {
-      V c[4] = {};
       const double* x = X + i;
-      for (int p = j; p < j + w; ++p) {
+      // the 4 x 4 triangle of L on the diagonal
+      const V a0 = vload<V>(x + j * ldx), a1 = vload<V>(x + (j + 1) * ldx);
+      const V a2 = vload<V>(x + (j + 2) * ldx), a3 = vload<V>(x + (j + 3) * ldx);
+      V c0 = a0 * l0[j] + a1 * l0[j + 1] + a2 * l0[j + 2] + a3 * l0[j + 3];
+      V c1 = a1 * l1[j + 1] + a2 * l1[j + 2] + a3 * l1[j + 3];
+      V c2 = a2 * l2[j + 2] + a3 * l2[j + 3];
+      V c3 = a3 * l3[j + 3];
+      for (int p = j + 4; p < m; ++p) {
         const V a = vload<V>(x + p * ldx);
-        for (int q = 0; q <= p - j; ++q) c[q] += a * L[p + (j + q) * ldl];
+        c0 += a * l0[p];
+        c1 += a * l1[p];
+        c2 += a * l2[p];
+        c3 += a * l3[p];
       }
-      if (w == 4) {
-        const double* l0 = L + j * ldl;
-        for (int p = j + 4; p < m; ++p) {
-          const V a = vload<V>(x + p * ldx);
-          c[0] += a * l0[p];
-          c[1] += a * l0[p + ldl];
-          c[2] += a * l0[p + 2 * ldl];
-          c[3] += a * l0[p + 3 * ldl];
-        }
-      }
-      for (int q = 0; q < w; ++q) vstore(Y + i + (j + q) * ldy, c[q]);
+      vstore(Y + i + j * ldy, c0);
+      vstore(Y + i + (j + 1) * ldy, c1);
+      vstore(Y + i + (j + 2) * ldy, c2);
+      vstore(Y + i + (j + 3) * ldy, c3);
+    }
+  }
+  for (; j < m; ++j) {  // remaining columns: Y[:, j] = sum_{p >= j} X[:, p] L[p, j]
+    const double* lj = L + j * ldl;
+    for (int i = 0; i < mp; i += 4) {
+      V c = vload<V>(X + i + j * ldx) * lj[j];
+      for (int p = j + 1; p < m; ++p) c += vload<V>(X + i + p * ldx) * lj[p];
+      vstore(Y + i + j * ldy, c);
     }
   }
 }
@@ -528,15 +544,70 @@ PCNMPC_INLINE void trmv_ln_add(int n, const double* L, int ld, const double* x, 
   }
 }
 
-// out (=|+=) H z [+ g] + BAt pi - [0; pim]: the stationarity of node k (H full, symmetric).
+// y += H x, H symmetric n x n given by its lower triangle.
 template <class V>
-PCNMPC_INLINE void stat_impl(int nz, int nu, int nx1, const double* H, int ldh, const double* BAt,
-                             int ldb, const double* z, const double* pi, const double* pim,
-                             const double* g, double* out, bool acc) {
+PCNMPC_INLINE void symv_l(int n, const double* H, int ld, const double* x, double* y) {
+  int j = 0;
+  for (; j + 4 <= n; j += 4) {
+    const double* a0 = H + j * ld;
+    const double *a1 = a0 + ld, *a2 = a1 + ld, *a3 = a2 + ld;
+    for (int c = 0; c < 4; ++c) {  // the diagonal 4 x 4 block
+      const double* a = H + (j + c) * ld;
+      y[j + c] += a[j + c] * x[j + c];
+      for (int r = c + 1; r < 4; ++r) {
+        y[j + r] += a[j + r] * x[j + c];
+        y[j + c] += a[j + r] * x[j + r];
+      }
+    }
+    const double x0 = x[j], x1 = x[j + 1], x2 = x[j + 2], x3 = x[j + 3];
+    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
+    int i = j + 4;
+    for (; i + 4 <= n; i += 4) {
+      const V b0 = vload<V>(a0 + i), b1 = vload<V>(a1 + i), b2 = vload<V>(a2 + i);
+      const V b3 = vload<V>(a3 + i);
+      vstore(y + i, vload<V>(y + i) + b0 * x0 + b1 * x1 + b2 * x2 + b3 * x3);
+      const V xi = vload<V>(x + i);
+      c0 += b0 * xi;
+      c1 += b1 * xi;
+      c2 += b2 * xi;
+      c3 += b3 * xi;
+    }
+    double s0 = hsum(c0), s1 = hsum(c1), s2 = hsum(c2), s3 = hsum(c3);
+    for (; i < n; ++i) {
+      y[i] += a0[i] * x0 + a1[i] * x1 + a2[i] * x2 + a3[i] * x3;
+      s0 += a0[i] * x[i];
+      s1 += a1[i] * x[i];
+      s2 += a2[i] * x[i];
+      s3 += a3[i] * x[i];
+    }
+    y[j] += s0, y[j + 1] += s1, y[j + 2] += s2, y[j + 3] += s3;
+  }
+  for (; j < n; ++j) {
+    const double* a = H + j * ld;
+    double sj = a[j] * x[j];
+    for (int i = j + 1; i < n; ++i) {
+      y[i] += a[i] * x[j];
+      sj += a[i] * x[i];
+    }
+    y[j] += sj;
+  }
+}
+
+// out (=|+=) H z [+ g] + BAt pi - [0; pim], H = [R S; S' Q] (lower triangles of R and Q): the
+// stationarity of node k for z = [u; x].
+template <class V>
+PCNMPC_INLINE void stat_impl(int nu, int nx, int nx1, const double* R, const double* S,
+                             const double* Q, const double* BAt, int ldb, const double* z,
+                             const double* pi, const double* pim, const double* g, double* out,
+                             bool acc) {
+  const int nz = nu + nx;
   if (!acc) {
     for (int i = 0; i < nz; ++i) out[i] = g ? g[i] : 0.0;
   }
-  gemv_n<V>(nz, nz, H, ldh, z, out);
+  symv_l<V>(nu, R, nu, z, out);
+  gemv_n<V>(nu, nx, S, nu, z + nu, out);
+  gemv_t<V>(nu, nx, S, nu, z, out + nu, true);
+  symv_l<V>(nx, Q, nx, z + nu, out + nu);
   gemv_n<V>(nz, nx1, BAt, ldb, pi, out);
   if (pim)
     for (int i = nu; i < nz; ++i) out[i] -= pim[i - nu];
@@ -601,10 +672,11 @@ PCNMPC_INLINE void fwd_impl(int nz, int nu, const double* L, int ldl, const doub
     trmm_impl<V>(mp, m, X, ldx, L, ldl, Y, ldy);                                                    \
   }                                                                                              \
   ATTR bool potrf_##SUFFIX(int mp, int n, double* M, int ldm) { return potrf_impl<V>(mp, n, M, ldm); } \
-  ATTR void stat_##SUFFIX(int nz, int nu, int nx1, const double* H, int ldh, const double* BAt,   \
-                          int ldb, const double* z, const double* pi, const double* pim,         \
-                          const double* g, double* out, bool acc) {                              \
-    stat_impl<V>(nz, nu, nx1, H, ldh, BAt, ldb, z, pi, pim, g, out, acc);                           \
+  ATTR void stat_##SUFFIX(int nu, int nx, int nx1, const double* R, const double* S,           \
+                          const double* Q, const double* BAt, int ldb, const double* z,          \
+                          const double* pi, const double* pim, const double* g, double* out,     \
+                          bool acc) {                                                            \
+    stat_impl<V>(nu, nx, nx1, R, S, Q, BAt, ldb, z, pi, pim, g, out, acc);                       \
   }                                                                                              \
   ATTR void dyn_##SUFFIX(int nz, int nx1, const double* BAt, int ldb, const double* z,           \
                          const double* b, const double* xn, double* out, bool acc) {             \
@@ -634,8 +706,8 @@ struct DenseKernels {
   void (*syrk_add)(int, int, int, const double*, int, double*, int);
   void (*trmm_rl)(int, int, const double*, int, const double*, int, double*, int);
   bool (*potrf)(int, int, double*, int);
-  void (*stat)(int, int, int, const double*, int, const double*, int, const double*,
-               const double*, const double*, const double*, double*, bool);
+  void (*stat)(int, int, int, const double*, const double*, const double*, const double*, int,
+               const double*, const double*, const double*, const double*, double*, bool);
   void (*dyn)(int, int, const double*, int, const double*, const double*, const double*, double*,
               bool);
   void (*back)(int, int, const double*, int, double*, int, const double*, int, const double*,
@@ -696,9 +768,9 @@ double inf_norm(const Eigen::Ref<const VectorXd>& v) {
 struct OcpQpSolver::Workspace {
   int N = 0;
   std::vector<Node> nd;
-  // Per node: H = [R S; S' Q] (lower triangle), BAt = [B'; A'], DC = [D C], the Cholesky factor L
+  // Per node: BAt = [B'; A'], DC = [D C], the Cholesky factor L
   // of M_k (its trailing nx x nx block is chol(P_k)), U = [BAt Lp_{k+1} | sqrt(w) DC'].
-  std::vector<MatrixXd> H, BAt, DC, L, U;
+  std::vector<MatrixXd> BAt, DC, L, U;
   std::vector<VectorXi> bidx, soft, srow;  // z-index of box rows; row -> soft j or -1; j -> row
   // Stacked over the nodes.
   VectorXd z, dz, dz0, rs, grad, h;      // sum nz
@@ -741,7 +813,6 @@ struct OcpQpSolver::Workspace {
       ot += n.nt;
       os += n.ns;
       nd.push_back(n);
-      H.push_back(MatrixXd::Zero(pad4(n.nz), n.nz));
       BAt.push_back(MatrixXd::Zero(pad4(n.nz), n.nx1));
       DC.push_back(MatrixXd::Zero(n.ng, n.nz));
       L.push_back(MatrixXd::Zero(pad4(n.nz), pad4(n.nz)));
@@ -769,13 +840,6 @@ struct OcpQpSolver::Workspace {
     m = 0;
     for (int k = 0; k <= N; ++k) {
       const Node& n = nd[k];
-      // H = [R S; S' Q] from the lower triangles, stored full (both triangles) for the kernels.
-      MatrixXd& Hk = H[k];
-      Hk.topLeftCorner(n.nu, n.nu) = qp->R[k];
-      Hk.block(n.nu, 0, n.nx, n.nu) = qp->S[k].transpose();
-      Hk.block(n.nu, n.nu, n.nx, n.nx) = qp->Q[k];
-      auto Hz = Hk.topLeftCorner(n.nz, n.nz);
-      Hz.triangularView<Eigen::StrictlyUpper>() = Hz.transpose();
       grad.segment(n.oz, n.nu) = qp->r[k];
       grad.segment(n.oz + n.nu, n.nx) = qp->q[k];
       if (k < N) {
@@ -967,7 +1031,8 @@ struct OcpQpSolver::Workspace {
       rk.array() *= mask.segment(n.ot, n.nt).array();
       // Stationarity.
       auto rsk = rs.segment(n.oz, n.nz);
-      kern_->stat(n.nz, n.nu, n.nx1, H[k].data(), pad4(n.nz), BAt[k].data(), pad4(n.nz), zk.data(),
+      kern_->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
+                  BAt[k].data(), pad4(n.nz), zk.data(),
                   pi.data() + n.oy, k > 0 ? pi.data() + nd[k - 1].oy : nullptr,
                   grad.data() + n.oz, rsk.data(), false);
       forces(k, lam, rsk);
@@ -1060,7 +1125,9 @@ struct OcpQpSolver::Workspace {
     if (n.nz == 0) return true;
     const int np = pad4(n.nz);
     MatrixXd& Lk = L[k];
-    Lk.topLeftCorner(n.nz, n.nz).triangularView<Lower>() = H[k].topRows(n.nz);
+    Lk.topLeftCorner(n.nu, n.nu).triangularView<Lower>() = qp->R[k];
+    Lk.block(n.nu, 0, n.nx, n.nu) = qp->S[k].transpose();
+    Lk.block(n.nu, n.nu, n.nx, n.nx).triangularView<Lower>() = qp->Q[k];
     Lk.diagonal().head(n.nz).array() += reg;
     const auto wk = wrow.segment(n.oc, n.nc);
     for (int i = 0; i < n.nb; ++i) Lk(bidx[k](i), bidx[k](i)) += wk(i);
@@ -1177,7 +1244,8 @@ struct OcpQpSolver::Workspace {
       const Node& n = nd[k];
       const auto dzk = dz.segment(n.oz, n.nz);
       auto rsk = rs.segment(n.oz, n.nz);
-      kern_->stat(n.nz, n.nu, n.nx1, H[k].data(), pad4(n.nz), BAt[k].data(), pad4(n.nz), dzk.data(),
+      kern_->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
+                  BAt[k].data(), pad4(n.nz), dzk.data(),
                   dpi.data() + n.oy, k > 0 ? dpi.data() + nd[k - 1].oy : nullptr, nullptr,
                   rsk.data(), true);
       forces(k, dlam, rsk);
@@ -1310,8 +1378,9 @@ struct OcpQpSolver::Workspace {
       const Node& n = nd[k];
       const auto zk = z.segment(n.oz, n.nz);
       auto hz = rs.segment(n.oz, n.nz);
-      hz.noalias() = H[k].topRows(n.nz) * zk;
-      f += 0.5 * zk.dot(hz) + grad.segment(n.oz, n.nz).dot(zk);
+      kern_->stat(n.nu, n.nx, 0, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(), nullptr, 1,
+                  zk.data(), nullptr, nullptr, nullptr, hz.data(), false);
+      f += zk.dot(0.5 * hz + grad.segment(n.oz, n.nz));
     }
     f += (0.5 * Zl.cwiseProduct(sl) + zl).dot(sl) + (0.5 * Zu.cwiseProduct(su) + zu).dot(su);
     return f;
