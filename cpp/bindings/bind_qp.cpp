@@ -212,7 +212,10 @@ void bind_qp(py::module_& m) {
       .def_readwrite("mehrotra_start", &QpSettings::mehrotra_start)
       .def_readwrite("warm_duals", &QpSettings::warm_duals)
       .def_readwrite("warm_floor", &QpSettings::warm_floor)
+      .def_readwrite("warm_adapt", &QpSettings::warm_adapt)
+      .def_readwrite("warm_floor_min", &QpSettings::warm_floor_min)
       .def_readwrite("warm_mu", &QpSettings::warm_mu)
+      .def_readwrite("warm_restart_alpha", &QpSettings::warm_restart_alpha)
       .def_readwrite("tau", &QpSettings::tau)
       .def_readwrite("infeas_tol", &QpSettings::infeas_tol)
       .def_readwrite("infeas_dual", &QpSettings::infeas_dual)
@@ -234,6 +237,7 @@ void bind_qp(py::module_& m) {
       .def_readonly("alpha", &QpStats::alpha)
       .def_readonly("refinements", &QpStats::refinements)
       .def_readonly("correctors", &QpStats::correctors)
+      .def_readonly("restarts", &QpStats::restarts)
       .def("__repr__", [](const QpStats& s) {
         std::ostringstream o;
         o << "QpStats(status=" << to_string(s.status) << ", iterations=" << s.iterations

@@ -914,11 +914,12 @@ struct OcpQpSolver::Workspace {
   // Cold: z = 0, slacks t = max(constraint value, sqrt(mu0)), lam = mu0 / t. Warm: z (and pi,
   // soft slacks) from sol; with warm_duals the multipliers too, t and lam floored at warm_floor;
   // without, t and lam as on a cold start with mu0 -> warm_mu.
-  void initialize(const OcpQpSolution* warm_sol) {
+  void initialize(const OcpQpSolution* warm_sol, double floor_override = -1.0) {
     const bool warm = warm_sol != nullptr;
     const bool duals = warm && s->warm_duals;
     const double mu0 = std::max(warm ? s->warm_mu : s->mu0, 1e-16);
-    const double tmin = duals ? s->warm_floor : std::sqrt(mu0);
+    const double tmin =
+        duals ? (floor_override >= 0 ? floor_override : s->warm_floor) : std::sqrt(mu0);
     const OcpQpSolution* ws = warm_sol;
     for (int k = 0; k <= N; ++k) {
       const Node& n = nd[k];
@@ -1438,19 +1439,33 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
   if (!w.setup(trivially_infeasible)) return finish(QpStatus::InvalidInput);
   const bool warm = st.warm_start && solution_finite(sol);
   w.initialize(warm ? &sol : nullptr);
+  if (warm && st.warm_duals && st.warm_adapt > 0.0) {
+    // The floor follows the distance of the guess from optimality for this problem: a guess that
+    // (nearly) solves it keeps its complementarity, a poor one is pushed into the interior.
+    w.initialize(&sol, 1e-12);
+    const Residuals r0 = w.residuals();
+    const double d = std::max({r0.stat, r0.eq, r0.ineq});
+    w.initialize(&sol, std::clamp(st.warm_adapt * d, st.warm_floor_min, st.warm_floor));
+  }
 
   QpStatus status = QpStatus::MaxIterations;
   int it = 0;
   Residuals res = w.residuals();
-  if (!warm && st.mehrotra_start && w.m > 0 && !trivially_infeasible && st.max_iter > 0) {
-    if (!w.factorize()) return finish(QpStatus::NumericalError);
+  // Cold start: one affine step from the initial point, then Mehrotra's shift (an iteration).
+  auto mehrotra_start = [&]() {
+    if (!st.mehrotra_start || w.m == 0 || it >= st.max_iter) return true;
+    if (!w.factorize()) return false;
     w.set_rc_affine();
     w.newton();
-    if (!w.step_finite()) return finish(QpStatus::NumericalError);
+    if (!w.step_finite()) return false;
     w.mehrotra_shift();
     res = w.residuals();
-    it = 1;
-  }
+    ++it;
+    return true;
+  };
+  if (!warm && !trivially_infeasible && !mehrotra_start()) return finish(QpStatus::NumericalError);
+  bool warm_phase = warm;
+  int short_steps = 0;
   if (trivially_infeasible) status = QpStatus::Infeasible;
   for (; !trivially_infeasible; ++it) {
 #ifdef PCNMPC_QP_DEBUG
@@ -1546,6 +1561,22 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
       status = w.infeasible(res.ynorm) ? QpStatus::Infeasible : QpStatus::NumericalError;
       ++it;
       break;
+    }
+    // A warm start jammed against the boundary (the guess is poor for this problem, e.g. an
+    // active-set change or an infeasible problem) crawls with tiny steps: restart cold.
+    short_steps = alpha < st.warm_restart_alpha ? short_steps + 1 : 0;
+    if (warm_phase && short_steps >= 2) {
+      warm_phase = false;
+      short_steps = 0;
+      ++stats_.restarts;
+      w.initialize(nullptr);
+      res = w.residuals();
+      ++it;
+      if (!mehrotra_start()) {
+        status = QpStatus::NumericalError;
+        break;
+      }
+      --it;  // the loop increment counts the next one
     }
   }
   stats_.iterations = it;

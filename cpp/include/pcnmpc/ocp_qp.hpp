@@ -68,7 +68,10 @@ struct QpSettings {
   bool mehrotra_start = true; // cold start: then one affine step and Mehrotra's shift
   bool warm_duals = true;   // warm start: also take the multipliers from sol
   double warm_floor = 1e-2; // ... and floor slacks and multipliers at this value
+  double warm_adapt = 1e-2; // > 0: floor = clamp(warm_adapt * residual of the guess,
+  double warm_floor_min = 1e-6;  //        warm_floor_min, warm_floor)
   double warm_mu = 1e-2;    // warm start without duals: mu0 of the centred slacks/multipliers
+  double warm_restart_alpha = 1e-2;  // two warm-started steps shorter than this: restart cold
   double tau = 0.995;       // fraction-to-the-boundary factor (tends to 1 as mu -> 0)
   double infeas_tol = 1e-7; // Farkas certificate tolerance (see OcpQpSolver)
   double infeas_dual = 1e6; // the certificate is tested once max |multiplier| exceeds this
@@ -87,6 +90,7 @@ struct QpStats {
   double alpha = 0.0;  // last step length
   int refinements = 0; // iterative-refinement passes in total
   int correctors = 0;  // accepted Gondzio correctors in total
+  int restarts = 0;    // cold restarts of a warm start (see warm_restart_alpha)
 };
 
 // Termination: Solved when all four residuals are below their tolerances. Infeasible when a
