@@ -1,0 +1,432 @@
+# Type stubs of the private C++ extension. One section per binding file (cpp/bindings/bind_*.cpp).
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+Array = npt.NDArray[np.float64]
+
+# --- platform (bind_platform.cpp) -------------------------------------------------------------
+
+class CameraParams:
+    p_BC: Array
+    R_BC: Array
+    fov_h: float
+    width: int
+    height: int
+    pixel_noise: float
+    rate: float
+    def __init__(self) -> None: ...
+    def tan_half_h(self) -> float: ...
+    def tan_half_v(self) -> float: ...
+    def focal_px(self) -> float: ...
+
+class PlatformParams:
+    name: str
+    mass: float
+    inertia: Array
+    drag_coefficient: float
+    positions: Array
+    directions: Array
+    spins: Array
+    thrust_min: float
+    thrust_max: float
+    rate_min: float
+    rate_max: float
+    gravity: float
+    camera: CameraParams
+    def __init__(self) -> None: ...
+
+class PlatformCheck:
+    @property
+    def ok(self) -> bool: ...
+    @property
+    def message(self) -> str: ...
+    @property
+    def rank(self) -> int: ...
+
+class PlatformData:
+    def __init__(self, model: Platform) -> None: ...
+
+class Platform:
+    def __init__(self, params: PlatformParams) -> None: ...
+    @property
+    def params(self) -> PlatformParams: ...
+    @property
+    def num_propellers(self) -> int: ...
+    @property
+    def nx(self) -> int: ...
+    @property
+    def nu(self) -> int: ...
+    @property
+    def Gf(self) -> Array: ...
+    @property
+    def Gt(self) -> Array: ...
+    def dynamics(self, x: Array, u: Array) -> tuple[Array, Array, Array]: ...
+    def rk4(
+        self, data: PlatformData, x: Array, u: Array, dt: float
+    ) -> tuple[Array, Array, Array]: ...
+    def hover_thrusts(self) -> Array: ...
+    def check(self) -> PlatformCheck: ...
+
+# --- camera (bind_camera.cpp) -----------------------------------------------------------------
+
+class CameraStatus:
+    ok: CameraStatus
+    behind_camera: CameraStatus
+    degenerate: CameraStatus
+    invalid_input: CameraStatus
+    @property
+    def name(self) -> str: ...
+    @property
+    def value(self) -> int: ...
+
+class Intrinsics:
+    def __init__(self) -> None: ...
+    @staticmethod
+    def from_params(params: CameraParams) -> Intrinsics: ...
+    @property
+    def f(self) -> float: ...
+    @property
+    def cx(self) -> float: ...
+    @property
+    def cy(self) -> float: ...
+    @property
+    def width(self) -> int: ...
+    @property
+    def height(self) -> int: ...
+
+def marker_corners(size: float) -> Array: ...
+def refine_tag_corners(
+    image: npt.NDArray[np.uint8], corners: Array, max_shift_px: float = 1.5
+) -> tuple[Array, int]: ...
+
+class MarkerMeasurement:
+    @property
+    def status(self) -> CameraStatus: ...
+    @property
+    def p_BM(self) -> Array: ...
+    @property
+    def q_BM(self) -> Array: ...
+    @property
+    def cov_B(self) -> Array: ...
+    @property
+    def cov_C(self) -> Array: ...
+    @property
+    def min_eigenvalue_information(self) -> float: ...
+
+class CameraModel:
+    def __init__(self, params: CameraParams, min_depth: float = 1e-3) -> None: ...
+    @property
+    def params(self) -> CameraParams: ...
+    @property
+    def intrinsics(self) -> Intrinsics: ...
+    @property
+    def min_depth(self) -> float: ...
+    def project(self, X_C: Array) -> tuple[Array, Array] | None: ...
+    def project_marker(
+        self, size: float, p_CM: Array, R_CM: Array
+    ) -> tuple[CameraStatus, Array, Array]: ...
+    def pose_covariance(
+        self, size: float, sigma_c: float, p_CM: Array, R_CM: Array
+    ) -> tuple[CameraStatus, Array]: ...
+    def refine_pose(
+        self, size: float, corners: Array, p_CM: Array, R_CM: Array, max_iterations: int = 20
+    ) -> tuple[CameraStatus, Array, Array, float, int]: ...
+    def reprojection_rms(self, size: float, corners: Array, p_CM: Array, R_CM: Array) -> float: ...
+    def pose_to_body(self, p_CM: Array, R_CM: Array) -> tuple[Array, Array]: ...
+    def covariance_to_body(self, cov_C: Array) -> tuple[Array, Array]: ...
+    def measure(
+        self, size: float, p_CM: Array, R_CM: Array, sigma_c: float = -1.0
+    ) -> MarkerMeasurement: ...
+    def measure_batch(
+        self, size: float, p_CM: Array, q_CM: Array, sigma_c: float = -1.0
+    ) -> list[MarkerMeasurement]: ...
+
+# --- end camera --------------------------------------------------------------------------------
+
+# --- controller: perception terms and RTI N-MPC (bind_controller.cpp) ---------------------------
+
+class VisibilitySettings:
+    nu: float
+    nu_z: float
+    z_min: float
+    abs_eps: float
+    depth_floor: float
+    nu_facing: float
+    cos_facing: float
+    def __init__(self) -> None: ...
+
+class CameraGeometry:
+    H: float
+    V: float
+    R_BC: Array
+    p_BC: Array
+    def __init__(self, cam: CameraParams | None = ...) -> None: ...
+
+class MarkerSet:
+    def __init__(self, capacity: int = 16) -> None: ...
+    @property
+    def capacity(self) -> int: ...
+    @property
+    def size(self) -> int: ...
+    def set(self, positions: Array, lambdas: Array = ..., normals: Array = ...) -> None: ...
+    def clear(self) -> None: ...
+    def set_lambdas_from_traces(self, traces: Array, mu: float) -> None: ...
+    @property
+    def positions(self) -> Array: ...
+    @property
+    def lambdas(self) -> Array: ...
+
+def sigmoid(x: float) -> float: ...
+def visibility(
+    camera: CameraGeometry, settings: VisibilitySettings, c: Array
+) -> tuple[float, Array]: ...
+def visibility_facing(
+    camera: CameraGeometry, settings: VisibilitySettings, c: Array, n_c: Array
+) -> tuple[float, Array, Array]: ...
+def camera_point(
+    camera: CameraGeometry, R_WB: Array, p_WB: Array, p_marker: Array
+) -> tuple[Array, Array]: ...
+def bearing_residual(c: Array, weight: float) -> tuple[Array, Array]: ...
+def visible_count(
+    camera: CameraGeometry,
+    settings: VisibilitySettings,
+    markers: MarkerSet,
+    R_WB: Array,
+    p_WB: Array,
+) -> tuple[float, Array]: ...
+def bearing_residuals(
+    camera: CameraGeometry, markers: MarkerSet, w: float, R_WB: Array, p_WB: Array
+) -> tuple[Array, Array]: ...
+
+class RtiStatus:
+    Success: RtiStatus
+    QpFailure: RtiStatus
+    NonFinite: RtiStatus
+    InvalidInput: RtiStatus
+
+class RtiWeights:
+    position: Array
+    velocity: Array
+    orientation: Array
+    angular_velocity: Array
+    thrust: float
+    input: float
+    vision: float
+    def __init__(self) -> None: ...
+
+class RtiSettings:
+    N: int
+    T: float
+    max_markers: int
+    dt_command: float
+    perception: bool
+    n_min: float
+    n_max: float
+    mu: float
+    visibility: VisibilitySettings
+    slack_l1: float
+    slack_l2: float
+    replan_defect: float
+    step_penalty_position: float
+    step_penalty_attitude: float
+    weights: RtiWeights
+    qp: Any  # QpSettings (bind_qp.cpp)
+    def __init__(self) -> None: ...
+
+class RtiStats:
+    status: RtiStatus
+    status_name: str
+    qp_status: Any
+    qp_status_name: str
+    qp_iterations: int
+    prepare_us: float
+    feedback_us: float
+    res_stat: float
+    res_eq: float
+    res_ineq: float
+    res_comp: float
+    defect_max: float
+    slack_max: float
+    visible_now: float
+    visible_predicted_min: float
+    fallback: bool
+    consecutive_failures: int
+    replans: int
+    message: str
+
+class RtiController:
+    N: int
+    dt: float
+    nx: int
+    ndx: int
+    nu: int
+    settings: RtiSettings
+    def __init__(self, model: Platform, settings: RtiSettings = ...) -> None: ...
+    @property
+    def camera(self) -> CameraGeometry: ...
+    def set_weights(self, w: RtiWeights) -> None: ...
+    def set_visibility(self, v: VisibilitySettings) -> None: ...
+    def set_markers(self, positions: Array, lambdas: Array = ..., normals: Array = ...) -> None: ...
+    def clear_markers(self) -> None: ...
+    @property
+    def num_markers(self) -> int: ...
+    @property
+    def marker_lambdas(self) -> Array: ...
+    @property
+    def marker_positions(self) -> Array: ...
+    @property
+    def marker_normals(self) -> Array: ...
+    def set_reference(
+        self,
+        position: Array,
+        velocity: Array,
+        orientation: Array,
+        angular_velocity: Array,
+        thrust: Array,
+        input: Array,
+    ) -> None: ...
+    @property
+    def reference(self) -> dict[str, Array]: ...
+    def reset(self) -> None: ...
+    def initialize(self, x0: Array) -> None: ...
+    def prepare(self, dt_shift: float) -> None: ...
+    def feedback(self, x0: Array) -> Array: ...
+    @property
+    def stats(self) -> RtiStats: ...
+    @property
+    def states(self) -> Array: ...
+    @property
+    def inputs(self) -> Array: ...
+    @property
+    def u0(self) -> Array: ...
+    @property
+    def thrust_command(self) -> Array: ...
+    @property
+    def visible(self) -> Array: ...
+    def retract(self, x: Array, dx: Array) -> Array: ...
+    def difference(self, y: Array, x: Array) -> Array: ...
+    def linearize_dynamics(
+        self, x: Array, u: Array, x_next_bar: Array
+    ) -> tuple[Array, Array, Array]: ...
+    def qp_stage(self, k: int) -> dict[str, Array]: ...
+
+# --- end controller ------------------------------------------------------------------------------
+
+# --- eskf (bind_eskf.cpp) -----------------------------------------------------------------------
+
+class EskfStatus:
+    Accepted: EskfStatus
+    Initialized: EskfStatus
+    RejectedGate: EskfStatus
+    RejectedNonFinite: EskfStatus
+    RejectedInvalid: EskfStatus
+    Stale: EskfStatus
+    IgnoredCapacity: EskfStatus
+    Pending: EskfStatus
+    NotInitialized: EskfStatus
+    @property
+    def name(self) -> str: ...
+    @property
+    def value(self) -> int: ...
+
+class EskfSettings:
+    angular_acceleration_noise: float
+    jerk_noise: float
+    marker_process_noise_position: float
+    marker_process_noise_rotation: float
+    marker_aging_noise: float
+    marker_visibility_grace: float
+    marker_confirmations: int
+    marker_confirmation_window: float
+    gyro_noise: float
+    accel_noise: float
+    gravity: float
+    gate_gyro: float
+    gate_accel: float
+    imu_lockout_samples: int
+    gate_marker: float
+    variance_floor: float
+    max_dt: float
+    initial_position_sigma: float
+    initial_attitude_sigma: float
+    initial_velocity_sigma: float
+    initial_angular_velocity_sigma: float
+    initial_acceleration_sigma: float
+    def __init__(self) -> None: ...
+    def validate(self) -> None: ...
+
+class EskfStats:
+    predictions: int
+    gyro_accepted: int
+    gyro_rejected: int
+    accel_accepted: int
+    accel_rejected: int
+    gyro_recoveries: int
+    accel_recoveries: int
+    marker_accepted: int
+    marker_rejected: int
+    markers_initialized: int
+    markers_ignored: int
+    markers_unconfirmed: int
+    nonfinite: int
+    invalid: int
+    stale: int
+    not_initialized: int
+    last_nis_gyro: float
+    last_nis_accel: float
+    last_nis_marker: float
+    last_predict_us: float
+    total_predict_us: float
+    last_update_us: float
+    total_update_us: float
+
+class Eskf:
+    settings: EskfSettings
+    def __init__(self, capacity: int, settings: EskfSettings = ...) -> None: ...
+    def reset(self, t: float, p: Array, q_wxyz: Array, v: Array, w: Array) -> None: ...
+    def predict(self, t: float) -> EskfStatus: ...
+    def update_gyro(self, t: float, w_meas: Array) -> EskfStatus: ...
+    def update_accel(self, t: float, f_meas: Array) -> EskfStatus: ...
+    def update_marker(
+        self, t: float, id: int, p_B: Array, q_B_wxyz: Array, cov: Array
+    ) -> EskfStatus: ...
+    def process_imu(self, t: float, gyro: Array, accel: Array) -> tuple[EskfStatus, EskfStatus]: ...
+    @property
+    def stats(self) -> EskfStats: ...
+    def reset_stats(self) -> None: ...
+    @property
+    def initialized(self) -> bool: ...
+    @property
+    def time(self) -> float: ...
+    @property
+    def capacity(self) -> int: ...
+    @property
+    def num_markers(self) -> int: ...
+    @property
+    def dim(self) -> int: ...
+    def controller_state(self) -> Array: ...
+    def acceleration(self) -> Array: ...
+    def covariance_body(self) -> Array: ...
+    def covariance(self) -> Array: ...
+    def process_noise(self, dt: float) -> Array: ...
+    def marker_ids(self) -> npt.NDArray[np.int32]: ...
+    def marker_positions(self) -> Array: ...
+    def marker_quaternions(self) -> Array: ...
+    def marker_covariances(self) -> Array: ...
+    def marker_traces(self) -> Array: ...
+    def marker_last_seen(self) -> Array: ...
+    def slot_of(self, id: int) -> int: ...
+
+def eskf_propagate(
+    p: Array, q_wxyz: Array, v: Array, w: Array, a: Array, dt: float
+) -> tuple[Array, Array]: ...
+def eskf_accel_model(q_wxyz: Array, a: Array, gravity: float = 9.81) -> tuple[Array, Array]: ...
+def eskf_marker_model(
+    p: Array, q_wxyz: Array, p_i: Array, q_i_wxyz: Array
+) -> tuple[Array, Array, Array]: ...
+
+# --- end eskf ---------------------------------------------------------------------------------
+
+def __getattr__(name: str) -> Any: ...

@@ -1,0 +1,38 @@
+"""The example scripts run (smoke tests, short durations), as gym-pybullet-drones and crocoddyl do."""
+
+import importlib.util
+import sys
+
+import pytest
+
+from conftest import EXAMPLES
+
+
+def load(name):
+    spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.slow
+def test_live_tuning_descends_when_n_min_is_relaxed(tmp_path):
+    r = load("live_tuning").run(relax_at=6.0, vision_at=3.0, duration=10.0, out=tmp_path, plot=True)
+    assert [what for _, what in r["changes"]] == ["vision", "n_min"]
+    assert r["z_before_relax"] > 1.25  # held above the goal with n_min = 2
+    assert r["z_after_relax"] < r["z_before_relax"] - 0.15  # descends once n_min = 1
+    assert (tmp_path / "trajectory.png").is_file()
+
+
+def test_paper_figures_script_runs(tmp_path):
+    results = load("paper_figures").run(["fig2_upper"], out=tmp_path, duration=1.0)
+    assert set(results["fig2_upper"]) == {"on", "off"}
+    assert (tmp_path / "fig2_upper.png").stat().st_size > 1000
+    assert "| fig2_upper |" in (tmp_path / "results.md").read_text()
+
+
+def test_camera_figures_script_runs(tmp_path):
+    res = load("camera_figures").run(tmp_path, frames=3, decimations=((2.0, True),))
+    assert res["rendered"][0]["accuracy"]["detection_rate"] > 0.5
+    assert (tmp_path / "camera_figures.json").is_file()
