@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import osqp
+import pytest
 import scipy.sparse as sp
 
 from pcnmpc import qp as Q
