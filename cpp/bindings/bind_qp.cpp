@@ -209,6 +209,7 @@ void bind_qp(py::module_& m) {
       .def_readwrite("reg", &QpSettings::reg)
       .def_readwrite("warm_start", &QpSettings::warm_start)
       .def_readwrite("mu0", &QpSettings::mu0)
+      .def_readwrite("mu0_min", &QpSettings::mu0_min)
       .def_readwrite("mehrotra_start", &QpSettings::mehrotra_start)
       .def_readwrite("warm_duals", &QpSettings::warm_duals)
       .def_readwrite("warm_floor", &QpSettings::warm_floor)

@@ -917,9 +917,7 @@ struct OcpQpSolver::Workspace {
   void initialize(const OcpQpSolution* warm_sol, double floor_override = -1.0) {
     const bool warm = warm_sol != nullptr;
     const bool duals = warm && s->warm_duals;
-    const double mu0 = std::max(warm ? s->warm_mu : s->mu0, 1e-16);
-    const double tmin =
-        duals ? (floor_override >= 0 ? floor_override : s->warm_floor) : std::sqrt(mu0);
+    double mu0 = std::max(warm ? s->warm_mu : s->mu0, 1e-16);
     const OcpQpSolution* ws = warm_sol;
     for (int k = 0; k <= N; ++k) {
       const Node& n = nd[k];
@@ -952,11 +950,12 @@ struct OcpQpSolver::Workspace {
     }
     sl = sl.cwiseProduct(mask_ls());
     su = su.cwiseProduct(mask_us());
+    // Constraint values at the initial primal point.
+    double violation = 0.0;
     for (int k = 0; k <= N; ++k) {
       const Node& n = nd[k];
       rows(k, z, v);
       auto tk = t.segment(n.ot, n.nt);
-      auto lk = lam.segment(n.ot, n.nt);
       const auto vk = v.segment(n.oc, n.nc);
       for (int i = 0; i < n.nc; ++i) {
         const int j = soft[k](i);
@@ -965,6 +964,21 @@ struct OcpQpSolver::Workspace {
       }
       tk.segment(n.ls(0), n.ns) = sl.segment(n.os, n.ns);
       tk.segment(n.us(0), n.ns) = su.segment(n.os, n.ns);
+      const auto mk = mask.segment(n.ot, n.nt);
+      for (int i = 0; i < n.nt; ++i)
+        if (mk(i) != 0.0) violation = std::max(violation, -tk(i));
+    }
+    if (!warm) {
+      // A cold start whose z = 0 is (nearly) primal feasible, e.g. the shifted plan of an RTI
+      // scheme in delta coordinates, starts closer to the boundary: mu0 follows the violation.
+      mu0 = std::clamp(std::max(violation, inf_norm(bvec)), std::min(s->mu0_min, mu0), mu0);
+    }
+    const double tmin =
+        duals ? (floor_override >= 0 ? floor_override : s->warm_floor) : std::sqrt(mu0);
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      auto tk = t.segment(n.ot, n.nt);
+      auto lk = lam.segment(n.ot, n.nt);
       const auto mk = mask.segment(n.ot, n.nt);
       for (int i = 0; i < n.nt; ++i) {
         if (mk(i) == 0.0) {
@@ -1530,22 +1544,6 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
         ++stats_.refinements;
       }
     }
-#ifdef PCNMPC_QP_DEBUG
-    {
-      Index arg = -1; bool is_t = false; double a = 1.0;
-      for (Index i = 0; i < w.lam.size(); ++i) {
-        if (w.dt(i) < 0.0 && -w.t(i) / w.dt(i) < a) { a = -w.t(i) / w.dt(i); arg = i; is_t = true; }
-        if (w.dlam(i) < 0.0 && -w.lam(i) / w.dlam(i) < a) { a = -w.lam(i) / w.dlam(i); arg = i; is_t = false; }
-      }
-      int kk = 0; while (kk < w.N && w.nd[kk + 1].ot <= arg) ++kk;
-      if (arg >= 0) {
-        const Node& n = w.nd[kk]; int loc = arg - n.ot;
-        const char* typ = loc < n.nc ? "lo" : loc < 2 * n.nc ? "up" : loc < 2 * n.nc + n.ns ? "ls" : "us";
-        int row = loc < n.nc ? loc : loc < 2 * n.nc ? loc - n.nc : -1;
-        std::fprintf(stderr, "      amax %.2e by %s node %d %s row %d (nb %d) t %.2e lam %.2e\n", a, is_t ? "t" : "lam", kk, typ, row, n.nb, w.t(arg), w.lam(arg));
-      }
-    }
-#endif
     if (w.m > 0) {
       const double tau = std::min(std::max(st.tau, 1.0 - res.mu), 1.0 - 1e-10);
       alpha = std::min(1.0, tau * w.max_step());

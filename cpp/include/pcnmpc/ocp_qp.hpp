@@ -64,8 +64,9 @@ struct QpSettings {
   double tol_stat = 1e-8, tol_eq = 1e-8, tol_ineq = 1e-8, tol_comp = 1e-8;  // absolute, inf-norms
   double reg = 1e-10;       // added to the diagonal of every stage Hessian
   bool warm_start = false;  // use sol.x/u/sl/su/pi/lam_* as the initial guess
-  double mu0 = 1.0;         // cold start: slacks >= sqrt(mu0) and multipliers = mu0 / slack
-  bool mehrotra_start = true; // cold start: then one affine step and Mehrotra's shift
+  double mu0 = 1.0;         // cold start: slacks >= sqrt(mu) and multipliers = mu / slack with
+  double mu0_min = 1e-2;    // mu = clamp(primal violation of z = 0, mu0_min, mu0)
+  bool mehrotra_start = false;  // cold start: then one affine step and Mehrotra's shift
   bool warm_duals = true;   // warm start: also take the multipliers from sol
   double warm_floor = 1e-2; // ... and floor slacks and multipliers at this value
   double warm_adapt = 1e-2; // > 0: floor = clamp(warm_adapt * residual of the guess,
