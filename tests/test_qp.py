@@ -558,6 +558,100 @@ def test_warm_start_reduces_iterations(seed: int) -> None:
     assert sol.objective == pytest.approx(cold.objective, rel=1e-8)
 
 
+def _hover_mpc(N: int, x0: np.ndarray) -> tuple[Q.OcpQp, tuple[np.ndarray, ...]]:
+    """Linear MPC of a quadrotor linearised at hover: x = [p, theta, v, w, thrusts] (16), u = thrust
+    rates (4), exact discretisation; thrust and rate boxes, a soft tilt row with an L1 penalty."""
+    from scipy.linalg import expm
+
+    nx, nu, g, dt = 16, 4, 9.81, 0.08
+    Ac = np.zeros((nx + nu + 1, nx + nu + 1))
+    Ac[0:3, 6:9] = np.eye(3)
+    Ac[3:6, 9:12] = np.eye(3)
+    Ac[6, 4], Ac[7, 3] = g, -g
+    Ac[8, 12:16] = 1.0
+    Ac[8, -1] = -g
+    arm, c = 0.2, 0.02
+    Gt = np.array([[0, arm, 0, -arm], [-arm, 0, arm, 0], [-c, c, -c, c]])
+    Ac[9:12, 12:16] = np.diag([100.0, 100.0, 50.0]) @ Gt
+    Ac[12:16, nx : nx + nu] = np.eye(4)
+    E = expm(Ac * dt)
+    Ad, Bd, bd = E[:nx, :nx], E[:nx, nx : nx + nu], E[:nx, -1]
+    dims = Q.make_dims(N, nx, nu, nbx=4, nbu=4, ng=1, ns=1, nx0=0)
+    qp = Q.OcpQp(dims)
+    W = np.diag([10.0] * 3 + [1.0] * 6 + [0.1] * 3 + [0.01] * 4)
+    ref = np.r_[np.zeros(12), np.full(4, g / 4)]
+    for k in range(N + 1):
+        if k < N:
+            qp.B[k][:] = Bd
+            qp.b[k][:] = bd
+            if k > 0:
+                qp.A[k][:] = Ad
+            qp.R[k][:] = 0.05 * np.eye(4)
+            qp.lbu[k][:], qp.ubu[k][:] = -20.0, 20.0
+        if k > 0:
+            w = 5.0 if k == N else 1.0
+            qp.Q[k][:] = w * W
+            qp.q[k][:] = -w * W @ ref
+            qp.idxbx[k][:] = np.arange(12, 16)
+            qp.lbx[k][:], qp.ubx[k][:] = 0.2, 6.0
+            qp.C[k][0, 3] = qp.C[k][0, 4] = 1.0
+            qp.ug[k][:] = 0.25
+            qp.zu[k][:], qp.Zu[k][:] = 1e3, 1.0
+    qp.b[0][:] = Ad @ x0 + bd
+    return qp, (Ad, Bd, bd)
+
+
+def _shift(sol: Q.OcpQpSolution, N: int) -> None:
+    """The previous solution moved one node ahead (the RTI warm start)."""
+    for k in range(N - 1):
+        for f in ("u", "pi", "lam_lbu", "lam_ubu"):
+            getattr(sol, f)[k][:] = getattr(sol, f)[k + 1]
+    for k in range(1, N):
+        for f in ("x", "lam_lbx", "lam_ubx", "lam_lg", "lam_ug", "sl", "su", "lam_ls", "lam_us"):
+            getattr(sol, f)[k][:] = getattr(sol, f)[k + 1]
+
+
+def test_warm_start_in_closed_loop_mpc() -> None:
+    """A 2 m step of a hover-linearised quadrotor over 40 MPC steps: every warm-started solve
+    matches the cold one and the warm starts need fewer iterations in total."""
+    N = 25
+    x = np.r_[2.0, -1.0, 1.0, np.zeros(9), np.full(4, 9.81 / 4)]
+    qp, (Ad, Bd, bd) = _hover_mpc(N, x)
+    warm, cold = Q.OcpQpSolver(qp.dims), Q.OcpQpSolver(qp.dims)
+    wsol, csol = Q.OcpQpSolution(qp.dims), Q.OcpQpSolution(qp.dims)
+    warm_its, cold_its = [], []
+    for step in range(40):
+        qp.b[0][:] = Ad @ x + bd
+        assert warm.solve(qp, wsol) == Q.QpStatus.Solved, warm.stats
+        assert cold.solve(qp, csol) == Q.QpStatus.Solved, cold.stats
+        assert wsol.objective == pytest.approx(csol.objective, rel=1e-6, abs=1e-6)
+        np.testing.assert_allclose(wsol.u[0], csol.u[0], atol=1e-6)
+        if step > 0:
+            warm_its.append(warm.stats.iterations)
+            cold_its.append(cold.stats.iterations)
+        x = Ad @ x + Bd @ wsol.u[0] + bd
+        _shift(wsol, N)
+        warm.settings.warm_start = True
+    assert np.abs(x[:3]).max() < 0.05  # the step is done
+    assert sum(warm_its) < 0.7 * sum(cold_its)
+    assert max(w - c for w, c in zip(warm_its, cold_its, strict=True)) <= 2
+
+
+def test_warm_started_infeasible_problem_reported() -> None:
+    """A warm start from a feasible neighbour's solution still ends Infeasible (cold restart)."""
+    rng = np.random.default_rng(4)
+    prob, _ = Q.random_qp(rng, 10, 16, 4, ng=1, nx0=0)
+    solver = Q.OcpQpSolver(prob.dims)
+    sol = Q.OcpQpSolution(prob.dims)
+    assert solver.solve(prob, sol) == Q.QpStatus.Solved
+    prob.lbx[1][0] = _reachable_max(prob, int(prob.idxbx[1][0])) + 0.5
+    prob.ubx[1][0] = INF
+    solver.settings.warm_start = True
+    assert solver.solve(prob, sol) == Q.QpStatus.Infeasible, solver.stats
+    assert solver.stats.restarts == 1
+    assert finite_solution(sol)
+
+
 def test_warm_start_with_nan_guess_falls_back_to_cold() -> None:
     prob, _ = Q.random_qp(np.random.default_rng(9), 5, 16, 4, ng=1)
     s = Q.QpSettings()
@@ -651,6 +745,35 @@ def test_single_stage_and_mixed_sizes() -> None:
     assert sol.objective == pytest.approx(oobj, rel=1e-6)
     r = kkt(prob, sol)
     assert max(r.values()) < 1e-7
+
+
+@pytest.fixture
+def generic_kernels():
+    from pcnmpc import _core
+
+    name = _core._qp_kernels(True)
+    yield name
+    _core._qp_kernels(False)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_generic_kernels_agree_with_the_default_ones(seed: int, generic_kernels: str) -> None:
+    """The portable (2-wide) kernels give the same iterates as the AVX2/FMA ones when present."""
+    from pcnmpc import _core
+
+    assert generic_kernels == "generic"
+    rng = np.random.default_rng(300 + seed)
+    prob, _ = Q.random_qp(rng, (5, 25)[seed % 2], 16 + seed % 3, 4 + seed % 3, ng=2, nx0=0)
+    status, gen, st = Q.solve(prob)
+    assert status == Q.QpStatus.Solved, st
+    assert max(kkt(prob, gen).values()) < 1e-7
+    _core._qp_kernels(False)
+    status, ref, st2 = Q.solve(prob)
+    assert status == Q.QpStatus.Solved
+    assert st2.iterations == st.iterations
+    for k in range(prob.dims.N + 1):
+        np.testing.assert_allclose(gen.x[k], ref.x[k], atol=1e-9)
+    _core._qp_kernels(True)
 
 
 # ---- 6. invalid input ----------------------------------------------------------------------------

@@ -23,8 +23,9 @@ using Eigen::VectorXi;
 
 py::array view(MatrixXd& m, py::handle base) {
   const auto s = static_cast<py::ssize_t>(sizeof(double));
-  return py::array_t<double>({static_cast<py::ssize_t>(m.rows()), static_cast<py::ssize_t>(m.cols())},
-                             {s, s * static_cast<py::ssize_t>(m.rows())}, m.data(), base);
+  return py::array_t<double>(
+      {static_cast<py::ssize_t>(m.rows()), static_cast<py::ssize_t>(m.cols())},
+      {s, s * static_cast<py::ssize_t>(m.rows())}, m.data(), base);
 }
 template <class Vec>
 py::array view(Vec& v, py::handle base) {
@@ -90,18 +91,17 @@ void def_list(py::class_<T>& cls, const char* name, std::vector<E> T::*member, c
         vec.swap(tmp);
       },
       doc);
-  cls.def(
-      ("set_" + nm).c_str(),
-      [member, nm, owner](T& obj, int k, py::object value) {
-        auto& vec = obj.*member;
-        if (k < 0) k += static_cast<int>(vec.size());
-        if (k < 0 || static_cast<size_t>(k) >= vec.size())
-          throw py::index_error(owner + "." + nm + ": node " + std::to_string(k) +
-                                " out of range [0, " + std::to_string(vec.size()) + ")");
-        assign(vec[k], value, owner + "." + nm + "[" + std::to_string(k) + "]");
-      },
-      py::arg("k"), py::arg("value"),
-      ("Copy `value` into " + nm + "[k] (shape checked).").c_str());
+  cls.def(("set_" + nm).c_str(),
+          [member, nm, owner](T& obj, int k, py::object value) {
+            auto& vec = obj.*member;
+            if (k < 0) k += static_cast<int>(vec.size());
+            if (k < 0 || static_cast<size_t>(k) >= vec.size())
+              throw py::index_error(owner + "." + nm + ": node " + std::to_string(k) +
+                                    " out of range [0, " + std::to_string(vec.size()) + ")");
+            assign(vec[k], value, owner + "." + nm + "[" + std::to_string(k) + "]");
+          },
+          py::arg("k"), py::arg("value"),
+          ("Copy `value` into " + nm + "[k] (shape checked).").c_str());
 }
 
 std::string dims_repr(const OcpQpDims& d) {
@@ -261,8 +261,9 @@ void bind_qp(py::module_& m) {
           },
           py::arg("qp"), py::arg("sol"),
           "Solve in place into `sol`; returns the status (details in `stats`). Releases the GIL.")
-      .def_property_readonly("stats", [](const OcpQpSolver& s) { return s.stats(); },
-                             "Stats of the last solve (a copy).")
+      .def_property_readonly(
+          "stats", [](const OcpQpSolver& s) { return s.stats(); },
+          "Stats of the last solve (a copy).")
       .def_property(
           "settings", [](OcpQpSolver& s) -> QpSettings& { return s.settings(); },
           [](OcpQpSolver& s, const QpSettings& v) { s.settings() = v; },

@@ -4,22 +4,23 @@
 // a_i' z + c_i - t_i = 0 with a slack t_i >= 0 and a multiplier lam_i >= 0. Per node the
 // inequalities are stored as [lower sides (nc) | upper sides (nc) | sl >= 0 (ns) | su >= 0 (ns)],
 // the rows being [u boxes (nbu) | x boxes (nbx) | general rows (ng)], nc = nbu + nbx + ng.
-// Infinite sides are masked out (mask 0, lam 0, t 1, zero step), so they never enter the arithmetic.
+// Infinite sides are masked out (mask 0, lam 0, t 1, zero step), so they never enter the
+// arithmetic.
 //
 // Newton step: eliminating dt and dlam gives, per node, the Hessian H + sum_i W_i a_i a_i' with
 // W = lam / t and the gradient r_stat + sum_i a_i rho_i with rho = (r_comp + lam r_ineq) / t. The
-// soft slacks are node-local and are eliminated in closed form (a scalar Schur complement per side),
-// which leaves a weight w_row and a gradient g_row per row. The remaining equality-constrained LQ
-// problem is solved by the square-root Riccati recursion: with Lp_{k+1} the Cholesky factor of
-// P_{k+1}, M_k = [R S; S' Q] + [B'; A'] Lp Lp' [B A] is factorised once, and the trailing block of
-// chol(M_k) is Lp_k (the Schur complement Q - S' R^-1 S is P_k).
+// soft slacks are node-local and are eliminated in closed form (a scalar Schur complement per
+// side), which leaves a weight w_row and a gradient g_row per row. The remaining
+// equality-constrained LQ problem is solved by the square-root Riccati recursion: with Lp_{k+1} the
+// Cholesky factor of P_{k+1}, M_k = [R S; S' Q] + [B'; A'] Lp Lp' [B A] is factorised once, and the
+// trailing block of chol(M_k) is Lp_k (the Schur complement Q - S' R^-1 S is P_k).
 #include "pcnmpc/ocp_qp.hpp"
 
 #include <Eigen/Cholesky>
 #include <algorithm>
-#include <cstdio>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <limits>
 #include <stdexcept>
 #include <string>
@@ -205,8 +206,7 @@ bool check_qp(const OcpQp& qp, const OcpQpDims& d, bool scan_values) {
         !shape(qp.idxs[k], ns) || !shape(qp.Zl[k], ns) || !shape(qp.Zu[k], ns) ||
         !shape(qp.zl[k], ns) || !shape(qp.zu[k], ns))
       return false;
-    if (!indices_ok(qp.idxbx[k], nx) || !indices_ok(qp.idxbu[k], nu) ||
-        !indices_ok(qp.idxs[k], ng))
+    if (!indices_ok(qp.idxbx[k], nx) || !indices_ok(qp.idxbu[k], nu) || !indices_ok(qp.idxs[k], ng))
       return false;
     if (scan_values) {
       if (!(finite(qp.Q[k]) && finite(qp.S[k]) && finite(qp.R[k]) && finite(qp.q[k]) &&
@@ -224,11 +224,10 @@ bool check_qp(const OcpQp& qp, const OcpQpDims& d, bool scan_values) {
 
 bool check_solution_shape(const OcpQpSolution& s, const OcpQpDims& d) {
   const size_t N = d.N, n1 = N + 1;
-  if (!sizes_ok(s.x, n1) || !sizes_ok(s.u, n1) || !sizes_ok(s.pi, N) ||
-      !sizes_ok(s.lam_lbx, n1) || !sizes_ok(s.lam_ubx, n1) || !sizes_ok(s.lam_lbu, n1) ||
-      !sizes_ok(s.lam_ubu, n1) || !sizes_ok(s.lam_lg, n1) || !sizes_ok(s.lam_ug, n1) ||
-      !sizes_ok(s.sl, n1) || !sizes_ok(s.su, n1) || !sizes_ok(s.lam_ls, n1) ||
-      !sizes_ok(s.lam_us, n1))
+  if (!sizes_ok(s.x, n1) || !sizes_ok(s.u, n1) || !sizes_ok(s.pi, N) || !sizes_ok(s.lam_lbx, n1) ||
+      !sizes_ok(s.lam_ubx, n1) || !sizes_ok(s.lam_lbu, n1) || !sizes_ok(s.lam_ubu, n1) ||
+      !sizes_ok(s.lam_lg, n1) || !sizes_ok(s.lam_ug, n1) || !sizes_ok(s.sl, n1) ||
+      !sizes_ok(s.su, n1) || !sizes_ok(s.lam_ls, n1) || !sizes_ok(s.lam_us, n1))
     return false;
   for (size_t k = 0; k < n1; ++k) {
     if (!shape(s.x[k], d.nx[k]) || !shape(s.u[k], d.nu[k]) || !shape(s.lam_lbx[k], d.nbx[k]) ||
@@ -248,9 +247,9 @@ bool solution_finite(const OcpQpSolution& s) {
       if (!e.allFinite()) return false;
     return true;
   };
-  return all(s.x) && all(s.u) && all(s.pi) && all(s.lam_lbx) && all(s.lam_ubx) &&
-         all(s.lam_lbu) && all(s.lam_ubu) && all(s.lam_lg) && all(s.lam_ug) && all(s.sl) &&
-         all(s.su) && all(s.lam_ls) && all(s.lam_us);
+  return all(s.x) && all(s.u) && all(s.pi) && all(s.lam_lbx) && all(s.lam_ubx) && all(s.lam_lbu) &&
+         all(s.lam_ubu) && all(s.lam_lg) && all(s.lam_ug) && all(s.sl) && all(s.su) &&
+         all(s.lam_ls) && all(s.lam_us);
 }
 
 }  // namespace
@@ -313,7 +312,8 @@ PCNMPC_INLINE void syrk_impl(int mp, int n, int k, const double* U, int ldu, dou
   for (int j = 0; j < n; j += 4) {
     for (int i = j; i < mp; i += 4) {
       double* m0 = M + i + j * ldm;
-      V c0 = vload<V>(m0), c1 = vload<V>(m0 + ldm), c2 = vload<V>(m0 + 2 * ldm), c3 = vload<V>(m0 + 3 * ldm);
+      V c0 = vload<V>(m0), c1 = vload<V>(m0 + ldm), c2 = vload<V>(m0 + 2 * ldm),
+        c3 = vload<V>(m0 + 3 * ldm);
       const double* a = U + i;
       const double* b = U + j;
       for (int p = 0; p < k; ++p, a += ldu, b += ldu) {
@@ -404,9 +404,7 @@ PCNMPC_INLINE bool potrf_impl(int mp, int n, double* M, int ldm) {
   return true;
 }
 
-
 // ---- BLAS-2 pieces of the Riccati sweeps: 4-row vector blocks, scalar tails ------------------
-
 
 template <class V>
 PCNMPC_INLINE double dot(int n, const double* a, const double* b) {
@@ -534,8 +532,8 @@ PCNMPC_INLINE void trmv_ln_add(int n, const double* L, int ld, const double* x, 
     y[i] += d[0] * x[i];
     y[i + 1] += d[1] * x[i] + d[1 + ld] * x[i + 1];
     y[i + 2] += d[2] * x[i] + d[2 + ld] * x[i + 1] + d[2 + 2 * ld] * x[i + 2];
-    y[i + 3] += d[3] * x[i] + d[3 + ld] * x[i + 1] + d[3 + 2 * ld] * x[i + 2] +
-                d[3 + 3 * ld] * x[i + 3];
+    y[i + 3] +=
+        d[3] * x[i] + d[3 + ld] * x[i + 1] + d[3 + 2 * ld] * x[i + 2] + d[3 + 3 * ld] * x[i + 3];
   }
   for (; i < n; ++i) {
     double s = 0.0;
@@ -646,9 +644,8 @@ PCNMPC_INLINE void back_impl(int nz, int nu, const double* L, int ldl, double* h
 // dx_{k+1} = BAt' dz + req and dpi = Lp Lp' dx_{k+1} + p1.
 template <class V>
 PCNMPC_INLINE void fwd_impl(int nz, int nu, const double* L, int ldl, const double* h, double* dz,
-                            int nx1, const double* Lp, int ldp, const double* req,
-                            const double* p1, const double* BAt, int ldb, double* dxn,
-                            double* dpi, double* t1) {
+                            int nx1, const double* Lp, int ldp, const double* req, const double* p1,
+                            const double* BAt, int ldb, double* dxn, double* dpi, double* t1) {
   for (int j = nu - 1; j >= 0; --j) {
     const double* c = L + j * ldl;
     dz[j] = -(h[j] + dot<V>(nz - j - 1, c + j + 1, dz + j + 1)) / c[j];
@@ -662,36 +659,37 @@ PCNMPC_INLINE void fwd_impl(int nz, int nu, const double* L, int ldl, const doub
   }
 }
 
-#define PCNMPC_QP_KERNELS(SUFFIX, ATTR, V)                                                          \
-  ATTR void syrk_add_##SUFFIX(int mp, int n, int k, const double* U, int ldu, double* M,         \
-                              int ldm) {                                                         \
-    syrk_impl<V, false>(mp, n, k, U, ldu, M, ldm);                                                  \
-  }                                                                                              \
-  ATTR void trmm_##SUFFIX(int mp, int m, const double* X, int ldx, const double* L, int ldl,     \
-                          double* Y, int ldy) {                                                  \
-    trmm_impl<V>(mp, m, X, ldx, L, ldl, Y, ldy);                                                    \
-  }                                                                                              \
-  ATTR bool potrf_##SUFFIX(int mp, int n, double* M, int ldm) { return potrf_impl<V>(mp, n, M, ldm); } \
-  ATTR void stat_##SUFFIX(int nu, int nx, int nx1, const double* R, const double* S,           \
-                          const double* Q, const double* BAt, int ldb, const double* z,          \
-                          const double* pi, const double* pim, const double* g, double* out,     \
-                          bool acc) {                                                            \
-    stat_impl<V>(nu, nx, nx1, R, S, Q, BAt, ldb, z, pi, pim, g, out, acc);                       \
-  }                                                                                              \
-  ATTR void dyn_##SUFFIX(int nz, int nx1, const double* BAt, int ldb, const double* z,           \
-                         const double* b, const double* xn, double* out, bool acc) {             \
-    dyn_impl<V>(nz, nx1, BAt, ldb, z, b, xn, out, acc);                                             \
-  }                                                                                              \
-  ATTR void back_##SUFFIX(int nz, int nu, const double* L, int ldl, double* h, int nx1,          \
-                          const double* Lp, int ldp, const double* req, const double* p1,        \
-                          const double* BAt, int ldb, double* t1, double* t2) {                  \
-    back_impl<V>(nz, nu, L, ldl, h, nx1, Lp, ldp, req, p1, BAt, ldb, t1, t2);                       \
-  }                                                                                              \
-  ATTR void fwd_##SUFFIX(int nz, int nu, const double* L, int ldl, const double* h, double* dz,  \
-                         int nx1, const double* Lp, int ldp, const double* req,                  \
-                         const double* p1, const double* BAt, int ldb, double* dxn, double* dpi, \
-                         double* t1) {                                                           \
-    fwd_impl<V>(nz, nu, L, ldl, h, dz, nx1, Lp, ldp, req, p1, BAt, ldb, dxn, dpi, t1);              \
+#define PCNMPC_QP_KERNELS(SUFFIX, ATTR, V)                                                        \
+  ATTR void syrk_add_##SUFFIX(int mp, int n, int k, const double* U, int ldu, double* M,          \
+                              int ldm) {                                                          \
+    syrk_impl<V, false>(mp, n, k, U, ldu, M, ldm);                                                \
+  }                                                                                               \
+  ATTR void trmm_##SUFFIX(int mp, int m, const double* X, int ldx, const double* L, int ldl,      \
+                          double* Y, int ldy) {                                                   \
+    trmm_impl<V>(mp, m, X, ldx, L, ldl, Y, ldy);                                                  \
+  }                                                                                               \
+  ATTR bool potrf_##SUFFIX(int mp, int n, double* M, int ldm) {                                   \
+    return potrf_impl<V>(mp, n, M, ldm);                                                          \
+  }                                                                                               \
+  ATTR void stat_##SUFFIX(int nu, int nx, int nx1, const double* R, const double* S,              \
+                          const double* Q, const double* BAt, int ldb, const double* z,           \
+                          const double* pi, const double* pim, const double* g, double* out,      \
+                          bool acc) {                                                             \
+    stat_impl<V>(nu, nx, nx1, R, S, Q, BAt, ldb, z, pi, pim, g, out, acc);                        \
+  }                                                                                               \
+  ATTR void dyn_##SUFFIX(int nz, int nx1, const double* BAt, int ldb, const double* z,            \
+                         const double* b, const double* xn, double* out, bool acc) {              \
+    dyn_impl<V>(nz, nx1, BAt, ldb, z, b, xn, out, acc);                                           \
+  }                                                                                               \
+  ATTR void back_##SUFFIX(int nz, int nu, const double* L, int ldl, double* h, int nx1,           \
+                          const double* Lp, int ldp, const double* req, const double* p1,         \
+                          const double* BAt, int ldb, double* t1, double* t2) {                   \
+    back_impl<V>(nz, nu, L, ldl, h, nx1, Lp, ldp, req, p1, BAt, ldb, t1, t2);                     \
+  }                                                                                               \
+  ATTR void fwd_##SUFFIX(int nz, int nu, const double* L, int ldl, const double* h, double* dz,   \
+                         int nx1, const double* Lp, int ldp, const double* req, const double* p1, \
+                         const double* BAt, int ldb, double* dxn, double* dpi, double* t1) {      \
+    fwd_impl<V>(nz, nu, L, ldl, h, dz, nx1, Lp, ldp, req, p1, BAt, ldb, dxn, dpi, t1);            \
   }
 
 PCNMPC_QP_KERNELS(generic, , v4p)
@@ -699,8 +697,6 @@ PCNMPC_QP_KERNELS(generic, , v4p)
 PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
 #endif
 #undef PCNMPC_QP_KERNELS
-
-
 
 struct DenseKernels {
   void (*syrk_add)(int, int, int, const double*, int, double*, int);
@@ -773,10 +769,10 @@ struct OcpQpSolver::Workspace {
   std::vector<MatrixXd> BAt, DC, L, U;
   std::vector<VectorXi> bidx, soft, srow;  // z-index of box rows; row -> soft j or -1; j -> row
   // Stacked over the nodes.
-  VectorXd z, dz, dz0, rs, grad, h;      // sum nz
-  VectorXd pi, dpi, dpi0, req, bvec, tmp1, tmp2;  // sum nx1
-  VectorXd lam, t, dlam, dt, dlam0, dt0, mask, rin, rc, W, rho;  // sum nt
-  VectorXd v, dv, lb, ub, wrow, grow, dl;                         // sum nc
+  VectorXd z, dz, dz0, rs, grad, h;                                                   // sum nz
+  VectorXd pi, dpi, dpi0, req, bvec, tmp1, tmp2;                                      // sum nx1
+  VectorXd lam, t, dlam, dt, dlam0, dt0, mask, rin, rc, W, rho;                       // sum nt
+  VectorXd v, dv, lb, ub, wrow, grow, dl;                                             // sum nc
   VectorXd sl, su, dsl, dsu, dsl0, dsu0, rsl, rsu, Dl, Du, gsl, gsu, Zl, Zu, zl, zu;  // sum ns
   int m = 0;  // number of present inequalities
   const OcpQp* qp = nullptr;
@@ -826,8 +822,8 @@ struct OcpQpSolver::Workspace {
     for (VectorXd* w : {&lam, &t, &dlam, &dt, &dlam0, &dt0, &mask, &rin, &rc, &W, &rho})
       w->setZero(ot);
     for (VectorXd* w : {&v, &dv, &lb, &ub, &wrow, &grow, &dl}) w->setZero(oc);
-    for (VectorXd* w : {&sl, &su, &dsl, &dsu, &dsl0, &dsu0, &rsl, &rsu, &Dl, &Du, &gsl, &gsu, &Zl,
-                        &Zu, &zl, &zu})
+    for (VectorXd* w :
+         {&sl, &su, &dsl, &dsu, &dsl0, &dsu0, &rsl, &rsu, &Dl, &Du, &gsl, &gsu, &Zl, &Zu, &zl, &zu})
       w->setZero(os);
   }
 
@@ -997,10 +993,8 @@ struct OcpQpSolver::Workspace {
         // often orders of magnitude above mu0.
         for (int j = 0; j < n.ns; ++j) {
           const int row = srow[k](j);
-          if (mk(n.ls(j)) != 0.0)
-            lk(n.ls(j)) = std::max(zl(n.os + j) - lk(n.lo(row)), lk(n.ls(j)));
-          if (mk(n.us(j)) != 0.0)
-            lk(n.us(j)) = std::max(zu(n.os + j) - lk(n.up(row)), lk(n.us(j)));
+          if (mk(n.ls(j)) != 0.0) lk(n.ls(j)) = std::max(zl(n.os + j) - lk(n.lo(row)), lk(n.ls(j)));
+          if (mk(n.us(j)) != 0.0) lk(n.us(j)) = std::max(zu(n.os + j) - lk(n.up(row)), lk(n.us(j)));
         }
       }
     }
@@ -1047,9 +1041,9 @@ struct OcpQpSolver::Workspace {
       // Stationarity.
       auto rsk = rs.segment(n.oz, n.nz);
       kern_->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
-                  BAt[k].data(), pad4(n.nz), zk.data(),
-                  pi.data() + n.oy, k > 0 ? pi.data() + nd[k - 1].oy : nullptr,
-                  grad.data() + n.oz, rsk.data(), false);
+                  BAt[k].data(), pad4(n.nz), zk.data(), pi.data() + n.oy,
+                  k > 0 ? pi.data() + nd[k - 1].oy : nullptr, grad.data() + n.oz, rsk.data(),
+                  false);
       forces(k, lam, rsk);
       const auto lk = lam.segment(n.ot, n.nt);
       const auto mk = mask.segment(n.ot, n.nt);
@@ -1108,7 +1102,8 @@ struct OcpQpSolver::Workspace {
       const auto mk = mask.segment(n.ot, n.nt);
       auto wk = wrow.segment(n.oc, n.nc);
       wk = Wk.segment(n.lo(0), n.nc) + Wk.segment(n.up(0), n.nc);
-      // Soft rows: eliminating the slack leaves the weight W_row (Z + W_sign) / (Z + W_row + W_sign).
+      // Soft rows: eliminating the slack leaves the weight W_row (Z + W_sign) / (Z + W_row +
+      // W_sign).
       for (int j = 0; j < n.ns; ++j) {
         const int row = srow[k](j), q = n.os + j;
         double w = 0.0;
@@ -1155,7 +1150,8 @@ struct OcpQpSolver::Workspace {
     }
     for (int j = 0; j < n.ng; ++j)
       Uk.col(n.nx1 + j).head(n.nz) = std::sqrt(wk(n.nb + j)) * DC[k].row(j).transpose();
-    if (Uk.cols() > 0) kern_->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np);
+    if (Uk.cols() > 0)
+      kern_->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np);
     dmax = Lk.diagonal().head(n.nz).cwiseAbs().maxCoeff();
     return kern_->potrf(np, n.nz, Lk.data(), np);
   }
@@ -1174,9 +1170,9 @@ struct OcpQpSolver::Workspace {
       const Node& nn = nd[next ? k + 1 : k];
       const int ld1 = pad4(nn.nz);
       kern_->back(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, next ? n.nx1 : 0,
-                  next ? L[k + 1].data() + nn.nu * (ld1 + 1) : nullptr, ld1,
-                  req.data() + n.oy, next ? h.data() + nn.oz + nn.nu : nullptr, BAt[k].data(),
-                  pad4(n.nz), tmp1.data() + n.oy, tmp2.data() + n.oy);
+                  next ? L[k + 1].data() + nn.nu * (ld1 + 1) : nullptr, ld1, req.data() + n.oy,
+                  next ? h.data() + nn.oz + nn.nu : nullptr, BAt[k].data(), pad4(n.nz),
+                  tmp1.data() + n.oy, tmp2.data() + n.oy);
     }
     {  // x0 when it is a variable: P0 dx0 = -p0.
       const Node& n = nd[0];
@@ -1260,9 +1256,8 @@ struct OcpQpSolver::Workspace {
       const auto dzk = dz.segment(n.oz, n.nz);
       auto rsk = rs.segment(n.oz, n.nz);
       kern_->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
-                  BAt[k].data(), pad4(n.nz), dzk.data(),
-                  dpi.data() + n.oy, k > 0 ? dpi.data() + nd[k - 1].oy : nullptr, nullptr,
-                  rsk.data(), true);
+                  BAt[k].data(), pad4(n.nz), dzk.data(), dpi.data() + n.oy,
+                  k > 0 ? dpi.data() + nd[k - 1].oy : nullptr, nullptr, rsk.data(), true);
       forces(k, dlam, rsk);
       const auto dlk = dlam.segment(n.ot, n.nt);
       const auto mk = mask.segment(n.ot, n.nt);
@@ -1303,8 +1298,10 @@ struct OcpQpSolver::Workspace {
       if (mask(i) == 0.0) continue;
       const double v = (t(i) + a * dt(i)) * (lam(i) + a * dlam(i));
       double c = 0.0;
-      if (v < lo) c = v - lo;
-      else if (v > hi) c = std::min(v - hi, hi);
+      if (v < lo)
+        c = v - lo;
+      else if (v > hi)
+        c = std::min(v - hi, hi);
       rc(i) += c;
     }
   }
@@ -1368,8 +1365,7 @@ struct OcpQpSolver::Workspace {
   }
 
   bool step_finite() const {
-    return dz.allFinite() && dpi.allFinite() && dlam.allFinite() && dt.allFinite() &&
-           dsl.allFinite() && dsu.allFinite();
+    return finite(dz) && finite(dpi) && finite(dlam) && finite(dt) && finite(dsl) && finite(dsu);
   }
 
   void update(double a) {
@@ -1538,8 +1534,8 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
       double e = w.linear_residual();
       for (int r = 0; r < st.itref_max && e > thr; ++r) {
         w.save_step();
-        w.newton();                // correction for the residual e
-        e = w.linear_residual();   // e + K correction
+        w.newton();               // correction for the residual e
+        e = w.linear_residual();  // e + K correction
         w.add_saved_step();
         ++stats_.refinements;
       }
