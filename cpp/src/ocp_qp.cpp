@@ -764,9 +764,10 @@ double inf_norm(const Eigen::Ref<const VectorXd>& v) {
 struct OcpQpSolver::Workspace {
   int N = 0;
   std::vector<Node> nd;
-  // Per node: BAt = [B'; A'], DC = [D C], the Cholesky factor L
-  // of M_k (its trailing nx x nx block is chol(P_k)), U = [BAt Lp_{k+1} | sqrt(w) DC'].
-  std::vector<MatrixXd> BAt, DC, L, U;
+  // Per node: BAt = [B'; A'], G = [D C]' (nz x ng: a general row is a contiguous column), the
+  // Cholesky factor L of M_k (its trailing nx x nx block is chol(P_k)), U = [BAt Lp_{k+1} | G
+  // sqrt(w)].
+  std::vector<MatrixXd> BAt, G, L, U;
   std::vector<VectorXi> bidx, soft, srow;  // z-index of box rows; row -> soft j or -1; j -> row
   // Stacked over the nodes.
   VectorXd z, dz, dz0, rs, grad, h;                                                   // sum nz
@@ -810,7 +811,7 @@ struct OcpQpSolver::Workspace {
       os += n.ns;
       nd.push_back(n);
       BAt.push_back(MatrixXd::Zero(pad4(n.nz), n.nx1));
-      DC.push_back(MatrixXd::Zero(n.ng, n.nz));
+      G.push_back(MatrixXd::Zero(n.nz, n.ng));
       L.push_back(MatrixXd::Zero(pad4(n.nz), pad4(n.nz)));
       U.push_back(MatrixXd::Zero(pad4(n.nz), n.nx1 + n.ng));
       bidx.push_back(VectorXi::Zero(n.nb));
@@ -843,8 +844,8 @@ struct OcpQpSolver::Workspace {
         BAt[k].middleRows(n.nu, n.nx) = qp->A[k].transpose();
         bvec.segment(n.oy, n.nx1) = qp->b[k];
       }
-      DC[k].leftCols(n.nu) = qp->D[k];
-      DC[k].rightCols(n.nx) = qp->C[k];
+      G[k].topRows(n.nu) = qp->D[k].transpose();
+      G[k].bottomRows(n.nx) = qp->C[k].transpose();
       for (int i = 0; i < n.nbu; ++i) bidx[k](i) = qp->idxbu[k](i);
       for (int i = 0; i < n.nbx; ++i) bidx[k](n.nbu + i) = n.nu + qp->idxbx[k](i);
       auto lbk = lb.segment(n.oc, n.nc);
@@ -886,13 +887,18 @@ struct OcpQpSolver::Workspace {
 
   // ---- small per-node helpers ---------------------------------------------------------------
 
-  // out = [zz(bidx); DC zz], the values of the constrained rows at zz.
+  // out = [zz(bidx); G' zz], the values of the constrained rows at zz.
   void rows(int k, const VectorXd& zz, VectorXd& out) const {
     const Node& n = nd[k];
     const auto zk = zz.segment(n.oz, n.nz);
     auto o = out.segment(n.oc, n.nc);
     for (int i = 0; i < n.nb; ++i) o(i) = zk(bidx[k](i));
-    if (n.ng > 0) o.tail(n.ng).noalias() = DC[k] * zk;
+    for (int j = 0; j < n.ng; ++j) {
+      const double* g = G[k].data() + j * n.nz;
+      double acc = 0.0;
+      for (int i = 0; i < n.nz; ++i) acc += g[i] * zk[i];
+      o(n.nb + j) = acc;
+    }
   }
 
   // f -= J'(l_lower - l_upper): the forces of the multipliers ll of node k on z.
@@ -902,7 +908,7 @@ struct OcpQpSolver::Workspace {
     auto d = dl.segment(n.oc, n.nc);
     d = ll.segment(n.ot + n.lo(0), n.nc) - ll.segment(n.ot + n.up(0), n.nc);
     for (int i = 0; i < n.nb; ++i) f(bidx[k](i)) -= d(i);
-    if (n.ng > 0) f.noalias() -= DC[k].transpose() * d.tail(n.ng);
+    for (int j = 0; j < n.ng; ++j) f.noalias() -= d(n.nb + j) * G[k].col(j);
   }
 
   // ---- initial point ------------------------------------------------------------------------
@@ -1128,7 +1134,7 @@ struct OcpQpSolver::Workspace {
     return true;
   }
 
-  // L = chol(M_k), M_k = H + reg I + box weights + DC' w DC + [B'; A'] P_{k+1} [B A]. L, U and
+  // L = chol(M_k), M_k = H + reg I + box weights + G w G' + [B'; A'] P_{k+1} [B A]. L, U and
   // BAt have their rows padded to a multiple of 4 with zeros for the dense kernels.
   bool factor_node(int k, double reg, double& dmax) {
     const Node& n = nd[k];
@@ -1149,7 +1155,7 @@ struct OcpQpSolver::Workspace {
                      Uk.data(), np);
     }
     for (int j = 0; j < n.ng; ++j)
-      Uk.col(n.nx1 + j).head(n.nz) = std::sqrt(wk(n.nb + j)) * DC[k].row(j).transpose();
+      Uk.col(n.nx1 + j).head(n.nz) = std::sqrt(wk(n.nb + j)) * G[k].col(j);
     if (Uk.cols() > 0)
       kern_->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np);
     dmax = Lk.diagonal().head(n.nz).cwiseAbs().maxCoeff();
@@ -1221,7 +1227,7 @@ struct OcpQpSolver::Workspace {
     auto hk = h.segment(n.oz, n.nz);
     hk = rs.segment(n.oz, n.nz);
     for (int i = 0; i < n.nb; ++i) hk(bidx[k](i)) += gk(i);
-    if (n.ng > 0) hk.noalias() += DC[k].transpose() * gk.tail(n.ng);
+    for (int j = 0; j < n.ng; ++j) hk.noalias() += gk(n.nb + j) * G[k].col(j);
   }
 
   // Slack steps and dt of node k from dz (dlam follows globally).
