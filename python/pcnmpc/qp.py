@@ -51,6 +51,7 @@ __all__ = [
     "QpSettings",
     "QpStats",
     "QpStatus",
+    "benchmark",
     "make_dims",
     "random_qp",
     "solve",
@@ -188,3 +189,59 @@ def random_qp(
         qp.lg[k][:] = lg
         qp.ug[k][:] = ug
     return qp, {"x": xbar, "u": ubar}
+
+
+def benchmark(
+    nodes: Sequence[int] = (10, 25, 50, 100),
+    nx: int = 16,
+    nu: int = 4,
+    repeats: int = 50,
+    seed: int = 0,
+) -> dict[int, dict[str, float]]:
+    """Solve times of random controller-shaped QPs (:func:`random_qp`, x0 eliminated, one soft
+    row per node) for each horizon in ``nodes``: cold solves, then warm re-solves of a slightly
+    perturbed problem from the previous solution (the RTI case). CPU time of the C++ solve loop,
+    median and minimum over ``repeats`` rounds, in microseconds; iterations are per solve.
+    """
+    import time
+
+    out: dict[int, dict[str, float]] = {}
+    for N in nodes:
+        rng = np.random.default_rng(seed)
+        prob, _ = random_qp(rng, N, nx, nu, ng=1, nx0=0)
+        solver = OcpQpSolver(prob.dims)
+        sol = OcpQpSolution(prob.dims)
+        row: dict[str, float] = {}
+        for mode in ("cold", "warm"):
+            solver.settings.warm_start = False
+            if solver.solve(prob, sol) != QpStatus.Solved:
+                raise RuntimeError(f"benchmark: N={N} not solved: {solver.stats}")
+            guess = OcpQpSolution(prob.dims)
+            if mode == "warm":
+                for k in range(N):  # the RTI-like change: new initial state, new gradients
+                    prob.b[k][:] += 1e-3 * rng.normal(size=prob.b[k].shape)
+                for f in ("x", "u", "pi", "lam_lbx", "lam_ubx", "lam_lbu", "lam_ubu", "lam_lg"):
+                    setattr(guess, f, getattr(sol, f))
+                for f in ("lam_ug", "sl", "su", "lam_ls", "lam_us"):
+                    setattr(guess, f, getattr(sol, f))
+            solver.settings.warm_start = mode == "warm"
+            times = []
+            for _ in range(repeats):
+                work = OcpQpSolution(prob.dims)
+                for f in ("x", "u", "pi", "lam_lbx", "lam_ubx", "lam_lbu", "lam_ubu", "lam_lg"):
+                    setattr(work, f, getattr(guess, f))
+                for f in ("lam_ug", "sl", "su", "lam_ls", "lam_us"):
+                    setattr(work, f, getattr(guess, f))
+                t0 = time.process_time()
+                status = solver.solve(prob, work)
+                times.append(time.process_time() - t0)
+                if status != QpStatus.Solved:
+                    raise RuntimeError(f"benchmark: N={N} {mode} not solved: {solver.stats}")
+            it = solver.stats.iterations
+            med, best = 1e6 * float(np.median(times)), 1e6 * float(np.min(times))
+            row[f"{mode}_iterations"] = it
+            row[f"{mode}_median_us"] = round(med, 1)
+            row[f"{mode}_min_us"] = round(best, 1)
+            row[f"{mode}_per_iteration_us"] = round(med / max(it, 1), 2)
+        out[N] = row
+    return out
