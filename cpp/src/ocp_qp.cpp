@@ -764,9 +764,8 @@ double inf_norm(const Eigen::Ref<const VectorXd>& v) {
 struct OcpQpSolver::Workspace {
   int N = 0;
   std::vector<Node> nd;
-  // Per node: BAt = [B'; A'], G = [D C]' (nz x ng: a general row is a contiguous column), the
-  // Cholesky factor L of M_k (its trailing nx x nx block is chol(P_k)), U = [BAt Lp_{k+1} | G
-  // sqrt(w)].
+  // Per node: BAt = [B'; A'], G = [D C]' (nz x ng: each general row a contiguous column), the
+  // Cholesky factor L of M_k (its trailing nx x nx block is chol(P_k)), U = [BAt Lp | G w^1/2].
   std::vector<MatrixXd> BAt, G, L, U;
   std::vector<VectorXi> bidx, soft, srow;  // z-index of box rows; row -> soft j or -1; j -> row
   // Stacked over the nodes.
