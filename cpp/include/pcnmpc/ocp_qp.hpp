@@ -27,9 +27,9 @@ namespace pcnmpc {
 struct OcpQpDims {
   int N = 0;                // stages; nodes k = 0..N
   std::vector<int> nx, nu;  // size N+1; nu[N] == 0; nx[0] may be 0 (x0 eliminated by the caller)
-  std::vector<int> nbx, nbu,
-      ng;               // per node: # boxed state comps, # boxed input comps, # general rows
-  std::vector<int> ns;  // per node: # soft general rows (subset of the ng rows, see idxs)
+  // Per node: # boxed state components, # boxed input components, # general rows, # soft general
+  // rows (a subset of the ng rows, see idxs).
+  std::vector<int> nbx, nbu, ng, ns;
 
   // Throws std::invalid_argument naming the first inconsistent field.
   void validate() const;
