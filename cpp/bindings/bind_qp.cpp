@@ -23,8 +23,9 @@ using Eigen::VectorXi;
 
 py::array view(MatrixXd& m, py::handle base) {
   const auto s = static_cast<py::ssize_t>(sizeof(double));
-  return py::array_t<double>({static_cast<py::ssize_t>(m.rows()), static_cast<py::ssize_t>(m.cols())},
-                             {s, s * static_cast<py::ssize_t>(m.rows())}, m.data(), base);
+  return py::array_t<double>(
+      {static_cast<py::ssize_t>(m.rows()), static_cast<py::ssize_t>(m.cols())},
+      {s, s * static_cast<py::ssize_t>(m.rows())}, m.data(), base);
 }
 template <class Vec>
 py::array view(Vec& v, py::handle base) {
@@ -90,18 +91,17 @@ void def_list(py::class_<T>& cls, const char* name, std::vector<E> T::*member, c
         vec.swap(tmp);
       },
       doc);
-  cls.def(
-      ("set_" + nm).c_str(),
-      [member, nm, owner](T& obj, int k, py::object value) {
-        auto& vec = obj.*member;
-        if (k < 0) k += static_cast<int>(vec.size());
-        if (k < 0 || static_cast<size_t>(k) >= vec.size())
-          throw py::index_error(owner + "." + nm + ": node " + std::to_string(k) +
-                                " out of range [0, " + std::to_string(vec.size()) + ")");
-        assign(vec[k], value, owner + "." + nm + "[" + std::to_string(k) + "]");
-      },
-      py::arg("k"), py::arg("value"),
-      ("Copy `value` into " + nm + "[k] (shape checked).").c_str());
+  cls.def(("set_" + nm).c_str(),
+          [member, nm, owner](T& obj, int k, py::object value) {
+            auto& vec = obj.*member;
+            if (k < 0) k += static_cast<int>(vec.size());
+            if (k < 0 || static_cast<size_t>(k) >= vec.size())
+              throw py::index_error(owner + "." + nm + ": node " + std::to_string(k) +
+                                    " out of range [0, " + std::to_string(vec.size()) + ")");
+            assign(vec[k], value, owner + "." + nm + "[" + std::to_string(k) + "]");
+          },
+          py::arg("k"), py::arg("value"),
+          ("Copy `value` into " + nm + "[k] (shape checked).").c_str());
 }
 
 std::string dims_repr(const OcpQpDims& d) {
@@ -124,6 +124,9 @@ void bind_qp(py::module_& m) {
       .value("Infeasible", QpStatus::Infeasible)
       .value("NumericalError", QpStatus::NumericalError)
       .value("InvalidInput", QpStatus::InvalidInput);
+
+  m.def("_qp_kernels", &ocp_qp_kernels, py::arg("force_generic") = false,
+        "Testing hook: the dense kernels in use ('avx2-fma' or 'generic'); True forces generic.");
 
   py::class_<OcpQpDims>(m, "OcpQpDims", "Sizes of an OCP-QP (per-node lists have N+1 entries).")
       .def(py::init([](int N, std::vector<int> nx, std::vector<int> nu, std::vector<int> nbx,
@@ -206,10 +209,20 @@ void bind_qp(py::module_& m) {
       .def_readwrite("reg", &QpSettings::reg)
       .def_readwrite("warm_start", &QpSettings::warm_start)
       .def_readwrite("mu0", &QpSettings::mu0)
+      .def_readwrite("mu0_min", &QpSettings::mu0_min)
+      .def_readwrite("mehrotra_start", &QpSettings::mehrotra_start)
+      .def_readwrite("warm_duals", &QpSettings::warm_duals)
       .def_readwrite("warm_floor", &QpSettings::warm_floor)
+      .def_readwrite("warm_adapt", &QpSettings::warm_adapt)
+      .def_readwrite("warm_floor_min", &QpSettings::warm_floor_min)
+      .def_readwrite("warm_mu", &QpSettings::warm_mu)
+      .def_readwrite("warm_restart_alpha", &QpSettings::warm_restart_alpha)
       .def_readwrite("tau", &QpSettings::tau)
       .def_readwrite("infeas_tol", &QpSettings::infeas_tol)
       .def_readwrite("infeas_dual", &QpSettings::infeas_dual)
+      .def_readwrite("gondzio_max", &QpSettings::gondzio_max)
+      .def_readwrite("itref_max", &QpSettings::itref_max)
+      .def_readwrite("itref_mu", &QpSettings::itref_mu)
       .def_readwrite("check_input", &QpSettings::check_input);
 
   py::class_<QpStats>(m, "QpStats")
@@ -223,6 +236,9 @@ void bind_qp(py::module_& m) {
       .def_readonly("solve_time_us", &QpStats::solve_time_us)
       .def_readonly("mu", &QpStats::mu)
       .def_readonly("alpha", &QpStats::alpha)
+      .def_readonly("refinements", &QpStats::refinements)
+      .def_readonly("correctors", &QpStats::correctors)
+      .def_readonly("restarts", &QpStats::restarts)
       .def("__repr__", [](const QpStats& s) {
         std::ostringstream o;
         o << "QpStats(status=" << to_string(s.status) << ", iterations=" << s.iterations
@@ -245,8 +261,9 @@ void bind_qp(py::module_& m) {
           },
           py::arg("qp"), py::arg("sol"),
           "Solve in place into `sol`; returns the status (details in `stats`). Releases the GIL.")
-      .def_property_readonly("stats", [](const OcpQpSolver& s) { return s.stats(); },
-                             "Stats of the last solve (a copy).")
+      .def_property_readonly(
+          "stats", [](const OcpQpSolver& s) { return s.stats(); },
+          "Stats of the last solve (a copy).")
       .def_property(
           "settings", [](OcpQpSolver& s) -> QpSettings& { return s.settings(); },
           [](OcpQpSolver& s, const QpSettings& v) { s.settings() = v; },

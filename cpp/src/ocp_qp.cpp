@@ -4,22 +4,23 @@
 // a_i' z + c_i - t_i = 0 with a slack t_i >= 0 and a multiplier lam_i >= 0. Per node the
 // inequalities are stored as [lower sides (nc) | upper sides (nc) | sl >= 0 (ns) | su >= 0 (ns)],
 // the rows being [u boxes (nbu) | x boxes (nbx) | general rows (ng)], nc = nbu + nbx + ng.
-// Infinite sides are masked out (mask 0, lam 0, t 1, zero step), so they never enter the arithmetic.
+// Infinite sides are masked out (mask 0, lam 0, t 1, zero step), so they never enter the
+// arithmetic.
 //
 // Newton step: eliminating dt and dlam gives, per node, the Hessian H + sum_i W_i a_i a_i' with
 // W = lam / t and the gradient r_stat + sum_i a_i rho_i with rho = (r_comp + lam r_ineq) / t. The
-// soft slacks are node-local and are eliminated in closed form (a scalar Schur complement per side),
-// which leaves a weight w_row and a gradient g_row per row. The remaining equality-constrained LQ
-// problem is solved by the square-root Riccati recursion: with Lp_{k+1} the Cholesky factor of
-// P_{k+1}, M_k = [R S; S' Q] + [B'; A'] Lp Lp' [B A] is factorised once, and the trailing block of
-// chol(M_k) is Lp_k (the Schur complement Q - S' R^-1 S is P_k).
+// soft slacks are node-local and are eliminated in closed form (a scalar Schur complement per
+// side), which leaves a weight w_row and a gradient g_row per row. The remaining
+// equality-constrained LQ problem is solved by the square-root Riccati recursion: with Lp_{k+1} the
+// Cholesky factor of P_{k+1}, M_k = [R S; S' Q] + [B'; A'] Lp Lp' [B A] is factorised once, and the
+// trailing block of chol(M_k) is Lp_k (the Schur complement Q - S' R^-1 S is P_k).
 #include "pcnmpc/ocp_qp.hpp"
 
 #include <Eigen/Cholesky>
 #include <algorithm>
-#include <cstdio>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <limits>
 #include <stdexcept>
 #include <string>
@@ -42,7 +43,11 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 
 VectorXi iota(int n) { return VectorXi::LinSpaced(n, 0, n - 1); }
 
-bool finite(const Eigen::Ref<const MatrixXd>& m) { return m.allFinite(); }
+// x * 0 is NaN exactly for NaN and inf: one vectorised reduction, no overflow, no early exit.
+template <class M>
+bool finite(const M& m) {
+  return m.size() == 0 || std::isfinite((m.array() * 0.0).sum());
+}
 }  // namespace
 
 const char* to_string(QpStatus s) {
@@ -144,92 +149,6 @@ OcpQpSolution::OcpQpSolution(const OcpQpDims& d) {
   }
 }
 
-// ---------------------------------------------------------------------------------------------
-// Workspace: everything the iterations touch, sized once in the constructor.
-
-struct Stage {
-  int nx, nu, nx1, nbu, nbx, nb, ng, ns, nc, nt, nz;
-  // Iterate and step.
-  VectorXd x, u, sl, su, pi, lam, t;
-  VectorXd dx, du, dsl, dsu, dpi, dlam, dt;
-  // Bounds with absent sides replaced by 0, masks (1 = present), soft row maps.
-  VectorXd lb, ub, mask;
-  VectorXi soft;  // row -> soft index or -1
-  VectorXi srow;  // soft index -> row
-  // Residuals.
-  VectorXd v, dv, rs_u, rs_x, rs_sl, rs_su, r_eq, r_ineq, dl;
-  // Newton step.
-  VectorXd W, rho, rcomp, wrow, grow, Dl, Du, gsl, gsu, h, p, lu, tu, tmp, tmp2;
-  MatrixXd L, BAt, U;
-
-  Stage(const OcpQpDims& d, int k) {
-    const int N = d.N;
-    nx = d.nx[k];
-    nu = d.nu[k];
-    nx1 = k < N ? d.nx[k + 1] : 0;
-    nbu = d.nbu[k];
-    nbx = d.nbx[k];
-    nb = nbu + nbx;
-    ng = d.ng[k];
-    ns = d.ns[k];
-    nc = nb + ng;
-    nt = 2 * nc + 2 * ns;
-    nz = nu + nx;
-    for (VectorXd* vec : {&x, &dx, &rs_x, &p}) vec->setZero(nx);
-    for (VectorXd* vec : {&u, &du, &rs_u, &lu, &tu}) vec->setZero(nu);
-    for (VectorXd* vec : {&sl, &su, &dsl, &dsu, &rs_sl, &rs_su, &Dl, &Du, &gsl, &gsu})
-      vec->setZero(ns);
-    for (VectorXd* vec : {&pi, &dpi, &r_eq, &tmp, &tmp2}) vec->setZero(nx1);
-    for (VectorXd* vec : {&lam, &t, &dlam, &dt, &mask, &r_ineq, &W, &rho, &rcomp}) vec->setZero(nt);
-    for (VectorXd* vec : {&lb, &ub, &v, &dv, &wrow, &grow, &dl}) vec->setZero(nc);
-    h.setZero(nz);
-    soft.setConstant(nc, -1);
-    srow.setZero(ns);
-    L.setZero(nz, nz);
-    BAt.setZero(nz, nx1);
-    U.setZero(nz, nx1 + ng);
-  }
-
-  // Lower-side and upper-side index of row i, sl/su sign-constraint index of soft j.
-  int lo(int i) const { return i; }
-  int up(int i) const { return nc + i; }
-  int ls(int j) const { return 2 * nc + j; }
-  int us(int j) const { return 2 * nc + ns + j; }
-
-  // v = [u(idxbu); x(idxbx); C x + D u] for the given (x, u).
-  void rows(const OcpQp& qp, int k, const VectorXd& xx, const VectorXd& uu, VectorXd& out) const {
-    const VectorXi& ibu = qp.idxbu[k];
-    const VectorXi& ibx = qp.idxbx[k];
-    for (int i = 0; i < nbu; ++i) out(i) = uu(ibu(i));
-    for (int i = 0; i < nbx; ++i) out(nbu + i) = xx(ibx(i));
-    if (ng > 0) {
-      auto g = out.tail(ng);
-      g.noalias() = qp.C[k] * xx;
-      g.noalias() += qp.D[k] * uu;
-    }
-  }
-};
-
-struct OcpQpSolver::Workspace {
-  std::vector<Stage> st;
-  int m = 0;  // number of present inequalities
-  bool trivially_infeasible = false;
-
-  explicit Workspace(const OcpQpDims& d) {
-    st.reserve(d.N + 1);
-    for (int k = 0; k <= d.N; ++k) st.emplace_back(d, k);
-  }
-};
-
-OcpQpSolver::OcpQpSolver(const OcpQpDims& dims, const QpSettings& settings)
-    : dims_(dims), settings_(settings) {
-  dims_.validate();
-  ws_ = std::make_unique<Workspace>(dims_);
-}
-OcpQpSolver::~OcpQpSolver() = default;
-OcpQpSolver::OcpQpSolver(OcpQpSolver&&) noexcept = default;
-OcpQpSolver& OcpQpSolver::operator=(OcpQpSolver&&) noexcept = default;
-
 namespace {
 
 // ---- input checks -------------------------------------------------------------------------------
@@ -287,8 +206,7 @@ bool check_qp(const OcpQp& qp, const OcpQpDims& d, bool scan_values) {
         !shape(qp.idxs[k], ns) || !shape(qp.Zl[k], ns) || !shape(qp.Zu[k], ns) ||
         !shape(qp.zl[k], ns) || !shape(qp.zu[k], ns))
       return false;
-    if (!indices_ok(qp.idxbx[k], nx) || !indices_ok(qp.idxbu[k], nu) ||
-        !indices_ok(qp.idxs[k], ng))
+    if (!indices_ok(qp.idxbx[k], nx) || !indices_ok(qp.idxbu[k], nu) || !indices_ok(qp.idxs[k], ng))
       return false;
     if (scan_values) {
       if (!(finite(qp.Q[k]) && finite(qp.S[k]) && finite(qp.R[k]) && finite(qp.q[k]) &&
@@ -306,11 +224,10 @@ bool check_qp(const OcpQp& qp, const OcpQpDims& d, bool scan_values) {
 
 bool check_solution_shape(const OcpQpSolution& s, const OcpQpDims& d) {
   const size_t N = d.N, n1 = N + 1;
-  if (!sizes_ok(s.x, n1) || !sizes_ok(s.u, n1) || !sizes_ok(s.pi, N) ||
-      !sizes_ok(s.lam_lbx, n1) || !sizes_ok(s.lam_ubx, n1) || !sizes_ok(s.lam_lbu, n1) ||
-      !sizes_ok(s.lam_ubu, n1) || !sizes_ok(s.lam_lg, n1) || !sizes_ok(s.lam_ug, n1) ||
-      !sizes_ok(s.sl, n1) || !sizes_ok(s.su, n1) || !sizes_ok(s.lam_ls, n1) ||
-      !sizes_ok(s.lam_us, n1))
+  if (!sizes_ok(s.x, n1) || !sizes_ok(s.u, n1) || !sizes_ok(s.pi, N) || !sizes_ok(s.lam_lbx, n1) ||
+      !sizes_ok(s.lam_ubx, n1) || !sizes_ok(s.lam_lbu, n1) || !sizes_ok(s.lam_ubu, n1) ||
+      !sizes_ok(s.lam_lg, n1) || !sizes_ok(s.lam_ug, n1) || !sizes_ok(s.sl, n1) ||
+      !sizes_ok(s.su, n1) || !sizes_ok(s.lam_ls, n1) || !sizes_ok(s.lam_us, n1))
     return false;
   for (size_t k = 0; k < n1; ++k) {
     if (!shape(s.x[k], d.nx[k]) || !shape(s.u[k], d.nu[k]) || !shape(s.lam_lbx[k], d.nbx[k]) ||
@@ -330,497 +247,1191 @@ bool solution_finite(const OcpQpSolution& s) {
       if (!e.allFinite()) return false;
     return true;
   };
-  return all(s.x) && all(s.u) && all(s.pi) && all(s.lam_lbx) && all(s.lam_ubx) &&
-         all(s.lam_lbu) && all(s.lam_ubu) && all(s.lam_lg) && all(s.lam_ug) && all(s.sl) &&
-         all(s.su) && all(s.lam_ls) && all(s.lam_us);
+  return all(s.x) && all(s.u) && all(s.pi) && all(s.lam_lbx) && all(s.lam_ubx) && all(s.lam_lbu) &&
+         all(s.lam_ubu) && all(s.lam_lg) && all(s.lam_ug) && all(s.sl) && all(s.su) &&
+         all(s.lam_ls) && all(s.lam_us);
 }
 
-// ---- the algorithm ------------------------------------------------------------------------------
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------
+// Dense kernels of the factorisation (the hot spot): M += U U', U = X L (L lower triangular) and
+// the Cholesky factorisation, on column-major storage whose rows are padded with zeros to a
+// multiple of 4, in 4 x 4 register blocks (GCC vector extensions). Compiled twice: generic and
+// with AVX2/FMA, the latter picked at run time when the CPU has it (the wheel stays portable).
+
+namespace {
+
+int pad4(int n) { return (n + 3) / 4 * 4; }
+
+#if defined(__GNUC__) && !defined(__clang__) && (defined(__x86_64__) || defined(__i386__))
+#define PCNMPC_QP_SIMD 1
+#endif
+#if defined(__GNUC__) || defined(__clang__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wpsabi"  // 32-byte vectors only cross always-inline calls
+#define PCNMPC_INLINE inline __attribute__((always_inline))
+// Four doubles: one AVX register (v4n), or two SSE2/NEON registers (v4p) for the generic build,
+// where GCC would otherwise spill emulated 256-bit vectors to the stack.
+typedef double v4n __attribute__((vector_size(32), aligned(8)));  // aligned(8): unaligned access
+typedef double v2 __attribute__((vector_size(16), aligned(8)));
+struct v4p {
+  v2 lo, hi;
+};
+PCNMPC_INLINE v4p operator+(v4p a, v4p b) { return {a.lo + b.lo, a.hi + b.hi}; }
+PCNMPC_INLINE v4p operator-(v4p a, v4p b) { return {a.lo - b.lo, a.hi - b.hi}; }
+PCNMPC_INLINE v4p operator*(v4p a, v4p b) { return {a.lo * b.lo, a.hi * b.hi}; }
+PCNMPC_INLINE v4p operator*(v4p a, double s) { return {a.lo * s, a.hi * s}; }
+PCNMPC_INLINE v4p& operator+=(v4p& a, v4p b) { return a = a + b; }
+PCNMPC_INLINE v4p& operator-=(v4p& a, v4p b) { return a = a - b; }
+template <class V>
+PCNMPC_INLINE V vload(const double* p);
+template <>
+PCNMPC_INLINE v4n vload<v4n>(const double* p) {
+  return *reinterpret_cast<const v4n*>(p);
+}
+template <>
+PCNMPC_INLINE v4p vload<v4p>(const double* p) {
+  return {*reinterpret_cast<const v2*>(p), *reinterpret_cast<const v2*>(p + 2)};
+}
+PCNMPC_INLINE void vstore(double* p, v4n v) { *reinterpret_cast<v4n*>(p) = v; }
+PCNMPC_INLINE void vstore(double* p, v4p v) {
+  *reinterpret_cast<v2*>(p) = v.lo;
+  *reinterpret_cast<v2*>(p + 2) = v.hi;
+}
+PCNMPC_INLINE double hsum(v4n v) { return (v[0] + v[1]) + (v[2] + v[3]); }
+PCNMPC_INLINE double hsum(v4p v) { return (v.lo[0] + v.lo[1]) + (v.hi[0] + v.hi[1]); }
+#else
+#error "pcnmpc's OCP-QP kernels need GCC or Clang vector extensions"
+#endif
+
+// M[i, j] (+/-)= sum_p U[i, p] U[j, p] on the 4 x 4 blocks on and below the diagonal: row blocks
+// up to mp (a multiple of 4, U zero below its real rows), column blocks covering j < n.
+template <class V, bool Sub>
+PCNMPC_INLINE void syrk_impl(int mp, int n, int k, const double* U, int ldu, double* M, int ldm) {
+  for (int j = 0; j < n; j += 4) {
+    for (int i = j; i < mp; i += 4) {
+      double* m0 = M + i + j * ldm;
+      V c0 = vload<V>(m0), c1 = vload<V>(m0 + ldm), c2 = vload<V>(m0 + 2 * ldm),
+        c3 = vload<V>(m0 + 3 * ldm);
+      const double* a = U + i;
+      const double* b = U + j;
+      for (int p = 0; p < k; ++p, a += ldu, b += ldu) {
+        const V av = vload<V>(a);
+        if (Sub) {
+          c0 -= av * b[0];
+          c1 -= av * b[1];
+          c2 -= av * b[2];
+          c3 -= av * b[3];
+        } else {
+          c0 += av * b[0];
+          c1 += av * b[1];
+          c2 += av * b[2];
+          c3 += av * b[3];
+        }
+      }
+      vstore(m0, c0);
+      vstore(m0 + ldm, c1);
+      vstore(m0 + 2 * ldm, c2);
+      vstore(m0 + 3 * ldm, c3);
+    }
+  }
+}
+
+// Y = X L, L (m x m) lower triangular (its strict upper part is not read), X and Y with mp rows.
+template <class V>
+PCNMPC_INLINE void trmm_impl(int mp, int m, const double* X, int ldx, const double* L, int ldl,
+                             double* Y, int ldy) {
+  int j = 0;
+  for (; j + 4 <= m; j += 4) {
+    const double* l0 = L + j * ldl;
+    const double *l1 = l0 + ldl, *l2 = l1 + ldl, *l3 = l2 + ldl;
+    for (int i = 0; i < mp; i += 4) {
+      const double* x = X + i;
+      // the 4 x 4 triangle of L on the diagonal
+      const V a0 = vload<V>(x + j * ldx), a1 = vload<V>(x + (j + 1) * ldx);
+      const V a2 = vload<V>(x + (j + 2) * ldx), a3 = vload<V>(x + (j + 3) * ldx);
+      V c0 = a0 * l0[j] + a1 * l0[j + 1] + a2 * l0[j + 2] + a3 * l0[j + 3];
+      V c1 = a1 * l1[j + 1] + a2 * l1[j + 2] + a3 * l1[j + 3];
+      V c2 = a2 * l2[j + 2] + a3 * l2[j + 3];
+      V c3 = a3 * l3[j + 3];
+      for (int p = j + 4; p < m; ++p) {
+        const V a = vload<V>(x + p * ldx);
+        c0 += a * l0[p];
+        c1 += a * l1[p];
+        c2 += a * l2[p];
+        c3 += a * l3[p];
+      }
+      vstore(Y + i + j * ldy, c0);
+      vstore(Y + i + (j + 1) * ldy, c1);
+      vstore(Y + i + (j + 2) * ldy, c2);
+      vstore(Y + i + (j + 3) * ldy, c3);
+    }
+  }
+  for (; j < m; ++j) {  // remaining columns: Y[:, j] = sum_{p >= j} X[:, p] L[p, j]
+    const double* lj = L + j * ldl;
+    for (int i = 0; i < mp; i += 4) {
+      V c = vload<V>(X + i + j * ldx) * lj[j];
+      for (int p = j + 1; p < m; ++p) c += vload<V>(X + i + p * ldx) * lj[p];
+      vstore(Y + i + j * ldy, c);
+    }
+  }
+}
+
+// In-place lower Cholesky factor of the leading n x n block (mp padded rows, zero below n):
+// right-looking, 4-column panels. False on a non-positive (or NaN) pivot.
+template <class V>
+PCNMPC_INLINE bool potrf_impl(int mp, int n, double* M, int ldm) {
+  for (int jb = 0; jb < n; jb += 4) {
+    const int w = std::min(4, n - jb);
+    for (int c = 0; c < w; ++c) {
+      const int j = jb + c;
+      double* col = M + j * ldm;
+      const double d2 = col[j];
+      if (!(d2 > 0.0)) return false;
+      const double d = std::sqrt(d2), inv = 1.0 / d;
+      col[j] = d;
+      for (int i = j + 1; i < mp; ++i) col[i] *= inv;
+      for (int c2 = c + 1; c2 < w; ++c2) {
+        double* o = M + (jb + c2) * ldm;
+        const double l = col[jb + c2];
+        for (int i = jb + c2; i < mp; ++i) o[i] -= col[i] * l;
+      }
+    }
+    const int r = jb + 4;
+    if (r < n) syrk_impl<V, true>(mp - r, n - r, w, M + r + jb * ldm, ldm, M + r + r * ldm, ldm);
+  }
+  return true;
+}
+
+// ---- BLAS-2 pieces of the Riccati sweeps: 4-row vector blocks, scalar tails ------------------
+
+template <class V>
+PCNMPC_INLINE double dot(int n, const double* a, const double* b) {
+  V acc = {};
+  int i = 0;
+  for (; i + 4 <= n; i += 4) acc += vload<V>(a + i) * vload<V>(b + i);
+  double s = hsum(acc);
+  for (; i < n; ++i) s += a[i] * b[i];
+  return s;
+}
+template <class V>
+PCNMPC_INLINE void axpy(int n, double a, const double* x, double* y) {
+  int i = 0;
+  for (; i + 4 <= n; i += 4) vstore(y + i, vload<V>(y + i) + vload<V>(x + i) * a);
+  for (; i < n; ++i) y[i] += a * x[i];
+}
+
+// y[0:m] += A x, A m x n.
+template <class V>
+PCNMPC_INLINE void gemv_n(int m, int n, const double* A, int lda, const double* x, double* y) {
+  int i = 0;
+  for (; i + 8 <= m; i += 8) {
+    V y0 = vload<V>(y + i), y1 = vload<V>(y + i + 4);
+    const double* a = A + i;
+    for (int j = 0; j < n; ++j, a += lda) {
+      y0 += vload<V>(a) * x[j];
+      y1 += vload<V>(a + 4) * x[j];
+    }
+    vstore(y + i, y0);
+    vstore(y + i + 4, y1);
+  }
+  for (; i + 4 <= m; i += 4) {
+    V y0 = vload<V>(y + i);
+    const double* a = A + i;
+    for (int j = 0; j < n; ++j, a += lda) y0 += vload<V>(a) * x[j];
+    vstore(y + i, y0);
+  }
+  for (; i < m; ++i) {
+    double yi = y[i];
+    for (int j = 0; j < n; ++j) yi += A[i + j * lda] * x[j];
+    y[i] = yi;
+  }
+}
+
+// y[j] = (add ? y[j] : 0) + A[:, j]' x for j < n, A m x n.
+template <class V>
+PCNMPC_INLINE void gemv_t(int m, int n, const double* A, int lda, const double* x, double* y,
+                          bool add) {
+  int j = 0;
+  for (; j + 4 <= n; j += 4) {
+    const double* a0 = A + j * lda;
+    const double *a1 = a0 + lda, *a2 = a1 + lda, *a3 = a2 + lda;
+    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
+    int i = 0;
+    for (; i + 4 <= m; i += 4) {
+      const V xv = vload<V>(x + i);
+      c0 += vload<V>(a0 + i) * xv;
+      c1 += vload<V>(a1 + i) * xv;
+      c2 += vload<V>(a2 + i) * xv;
+      c3 += vload<V>(a3 + i) * xv;
+    }
+    double s0 = hsum(c0), s1 = hsum(c1), s2 = hsum(c2), s3 = hsum(c3);
+    for (; i < m; ++i) {
+      s0 += a0[i] * x[i];
+      s1 += a1[i] * x[i];
+      s2 += a2[i] * x[i];
+      s3 += a3[i] * x[i];
+    }
+    if (add) {
+      y[j] += s0, y[j + 1] += s1, y[j + 2] += s2, y[j + 3] += s3;
+    } else {
+      y[j] = s0, y[j + 1] = s1, y[j + 2] = s2, y[j + 3] = s3;
+    }
+  }
+  for (; j < n; ++j) {
+    const double sj = dot<V>(m, A + j * lda, x);
+    y[j] = add ? y[j] + sj : sj;
+  }
+}
+
+// y = L' x, L lower triangular n x n (strict upper part not read).
+template <class V>
+PCNMPC_INLINE void trmv_lt(int n, const double* L, int ld, const double* x, double* y) {
+  int j = 0;
+  for (; j + 4 <= n; j += 4) {
+    const double* a0 = L + j * ld;
+    const double *a1 = a0 + ld, *a2 = a1 + ld, *a3 = a2 + ld;
+    // the 4 x 4 triangle on the diagonal
+    double s0 = a0[j] * x[j] + a0[j + 1] * x[j + 1] + a0[j + 2] * x[j + 2] + a0[j + 3] * x[j + 3];
+    double s1 = a1[j + 1] * x[j + 1] + a1[j + 2] * x[j + 2] + a1[j + 3] * x[j + 3];
+    double s2 = a2[j + 2] * x[j + 2] + a2[j + 3] * x[j + 3];
+    double s3 = a3[j + 3] * x[j + 3];
+    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
+    int i = j + 4;
+    for (; i + 4 <= n; i += 4) {
+      const V xv = vload<V>(x + i);
+      c0 += vload<V>(a0 + i) * xv;
+      c1 += vload<V>(a1 + i) * xv;
+      c2 += vload<V>(a2 + i) * xv;
+      c3 += vload<V>(a3 + i) * xv;
+    }
+    s0 += hsum(c0), s1 += hsum(c1), s2 += hsum(c2), s3 += hsum(c3);
+    for (; i < n; ++i) {
+      s0 += a0[i] * x[i];
+      s1 += a1[i] * x[i];
+      s2 += a2[i] * x[i];
+      s3 += a3[i] * x[i];
+    }
+    y[j] = s0, y[j + 1] = s1, y[j + 2] = s2, y[j + 3] = s3;
+  }
+  for (; j < n; ++j) y[j] = dot<V>(n - j, L + j + j * ld, x + j);
+}
+
+// y += L x, L lower triangular n x n (strict upper part not read).
+template <class V>
+PCNMPC_INLINE void trmv_ln_add(int n, const double* L, int ld, const double* x, double* y) {
+  int i = 0;
+  for (; i + 4 <= n; i += 4) {
+    V acc = vload<V>(y + i);
+    const double* a = L + i;
+    for (int j = 0; j < i; ++j, a += ld) acc += vload<V>(a) * x[j];
+    vstore(y + i, acc);
+    // the 4 x 4 triangle on the diagonal
+    const double* d = L + i + i * ld;
+    y[i] += d[0] * x[i];
+    y[i + 1] += d[1] * x[i] + d[1 + ld] * x[i + 1];
+    y[i + 2] += d[2] * x[i] + d[2 + ld] * x[i + 1] + d[2 + 2 * ld] * x[i + 2];
+    y[i + 3] +=
+        d[3] * x[i] + d[3 + ld] * x[i + 1] + d[3 + 2 * ld] * x[i + 2] + d[3 + 3 * ld] * x[i + 3];
+  }
+  for (; i < n; ++i) {
+    double s = 0.0;
+    for (int j = 0; j <= i; ++j) s += L[i + j * ld] * x[j];
+    y[i] += s;
+  }
+}
+
+// y += H x, H symmetric n x n given by its lower triangle.
+template <class V>
+PCNMPC_INLINE void symv_l(int n, const double* H, int ld, const double* x, double* y) {
+  int j = 0;
+  for (; j + 4 <= n; j += 4) {
+    const double* a0 = H + j * ld;
+    const double *a1 = a0 + ld, *a2 = a1 + ld, *a3 = a2 + ld;
+    for (int c = 0; c < 4; ++c) {  // the diagonal 4 x 4 block
+      const double* a = H + (j + c) * ld;
+      y[j + c] += a[j + c] * x[j + c];
+      for (int r = c + 1; r < 4; ++r) {
+        y[j + r] += a[j + r] * x[j + c];
+        y[j + c] += a[j + r] * x[j + r];
+      }
+    }
+    const double x0 = x[j], x1 = x[j + 1], x2 = x[j + 2], x3 = x[j + 3];
+    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
+    int i = j + 4;
+    for (; i + 4 <= n; i += 4) {
+      const V b0 = vload<V>(a0 + i), b1 = vload<V>(a1 + i), b2 = vload<V>(a2 + i);
+      const V b3 = vload<V>(a3 + i);
+      vstore(y + i, vload<V>(y + i) + b0 * x0 + b1 * x1 + b2 * x2 + b3 * x3);
+      const V xi = vload<V>(x + i);
+      c0 += b0 * xi;
+      c1 += b1 * xi;
+      c2 += b2 * xi;
+      c3 += b3 * xi;
+    }
+    double s0 = hsum(c0), s1 = hsum(c1), s2 = hsum(c2), s3 = hsum(c3);
+    for (; i < n; ++i) {
+      y[i] += a0[i] * x0 + a1[i] * x1 + a2[i] * x2 + a3[i] * x3;
+      s0 += a0[i] * x[i];
+      s1 += a1[i] * x[i];
+      s2 += a2[i] * x[i];
+      s3 += a3[i] * x[i];
+    }
+    y[j] += s0, y[j + 1] += s1, y[j + 2] += s2, y[j + 3] += s3;
+  }
+  for (; j < n; ++j) {
+    const double* a = H + j * ld;
+    double sj = a[j] * x[j];
+    for (int i = j + 1; i < n; ++i) {
+      y[i] += a[i] * x[j];
+      sj += a[i] * x[i];
+    }
+    y[j] += sj;
+  }
+}
+
+// out (=|+=) H z [+ g] + BAt pi - [0; pim], H = [R S; S' Q] (lower triangles of R and Q): the
+// stationarity of node k for z = [u; x].
+template <class V>
+PCNMPC_INLINE void stat_impl(int nu, int nx, int nx1, const double* R, const double* S,
+                             const double* Q, const double* BAt, int ldb, const double* z,
+                             const double* pi, const double* pim, const double* g, double* out,
+                             bool acc) {
+  const int nz = nu + nx;
+  if (!acc) {
+    for (int i = 0; i < nz; ++i) out[i] = g ? g[i] : 0.0;
+  }
+  symv_l<V>(nu, R, nu, z, out);
+  gemv_n<V>(nu, nx, S, nu, z + nu, out);
+  gemv_t<V>(nu, nx, S, nu, z, out + nu, true);
+  symv_l<V>(nx, Q, nx, z + nu, out + nu);
+  gemv_n<V>(nz, nx1, BAt, ldb, pi, out);
+  if (pim)
+    for (int i = nu; i < nz; ++i) out[i] -= pim[i - nu];
+}
+
+// out (=|+=) BAt' z [+ b] - xn: the dynamics residual of node k.
+template <class V>
+PCNMPC_INLINE void dyn_impl(int nz, int nx1, const double* BAt, int ldb, const double* z,
+                            const double* b, const double* xn, double* out, bool acc) {
+  if (!acc)
+    for (int j = 0; j < nx1; ++j) out[j] = b[j];
+  for (int j = 0; j < nx1; ++j) out[j] -= xn[j];
+  gemv_t<V>(nz, nx1, BAt, ldb, z, out, true);
+}
+
+// Backward Riccati sweep of node k on h (nz): h += BAt (Lp Lp' req + p1), then the first nu
+// columns of the forward substitution with L, leaving [lu; p] = [Luu^-1 h_u; h_x - Lxu lu] in h.
+template <class V>
+PCNMPC_INLINE void back_impl(int nz, int nu, const double* L, int ldl, double* h, int nx1,
+                             const double* Lp, int ldp, const double* req, const double* p1,
+                             const double* BAt, int ldb, double* t1, double* t2) {
+  if (nx1 > 0) {
+    trmv_lt<V>(nx1, Lp, ldp, req, t1);
+    for (int i = 0; i < nx1; ++i) t2[i] = p1[i];
+    trmv_ln_add<V>(nx1, Lp, ldp, t1, t2);
+    gemv_n<V>(nz, nx1, BAt, ldb, t2, h);
+  }
+  for (int j = 0; j < nu; ++j) {
+    const double* c = L + j * ldl;
+    h[j] /= c[j];
+    axpy<V>(nz - j - 1, -h[j], c + j + 1, h + j + 1);
+  }
+}
+
+// Forward sweep of node k: du = -Luu^-T (lu + Lxu' dx) from dz = [., dx] and h = [lu; .], then
+// dx_{k+1} = BAt' dz + req and dpi = Lp Lp' dx_{k+1} + p1.
+template <class V>
+PCNMPC_INLINE void fwd_impl(int nz, int nu, const double* L, int ldl, const double* h, double* dz,
+                            int nx1, const double* Lp, int ldp, const double* req, const double* p1,
+                            const double* BAt, int ldb, double* dxn, double* dpi, double* t1) {
+  for (int j = nu - 1; j >= 0; --j) {
+    const double* c = L + j * ldl;
+    dz[j] = -(h[j] + dot<V>(nz - j - 1, c + j + 1, dz + j + 1)) / c[j];
+  }
+  if (nx1 > 0) {
+    for (int j = 0; j < nx1; ++j) dxn[j] = req[j];
+    gemv_t<V>(nz, nx1, BAt, ldb, dz, dxn, true);
+    trmv_lt<V>(nx1, Lp, ldp, dxn, t1);
+    for (int i = 0; i < nx1; ++i) dpi[i] = p1[i];
+    trmv_ln_add<V>(nx1, Lp, ldp, t1, dpi);
+  }
+}
+
+#define PCNMPC_QP_KERNELS(SUFFIX, ATTR, V)                                                        \
+  ATTR void syrk_add_##SUFFIX(int mp, int n, int k, const double* U, int ldu, double* M,          \
+                              int ldm) {                                                          \
+    syrk_impl<V, false>(mp, n, k, U, ldu, M, ldm);                                                \
+  }                                                                                               \
+  ATTR void trmm_##SUFFIX(int mp, int m, const double* X, int ldx, const double* L, int ldl,      \
+                          double* Y, int ldy) {                                                   \
+    trmm_impl<V>(mp, m, X, ldx, L, ldl, Y, ldy);                                                  \
+  }                                                                                               \
+  ATTR bool potrf_##SUFFIX(int mp, int n, double* M, int ldm) {                                   \
+    return potrf_impl<V>(mp, n, M, ldm);                                                          \
+  }                                                                                               \
+  ATTR void stat_##SUFFIX(int nu, int nx, int nx1, const double* R, const double* S,              \
+                          const double* Q, const double* BAt, int ldb, const double* z,           \
+                          const double* pi, const double* pim, const double* g, double* out,      \
+                          bool acc) {                                                             \
+    stat_impl<V>(nu, nx, nx1, R, S, Q, BAt, ldb, z, pi, pim, g, out, acc);                        \
+  }                                                                                               \
+  ATTR void dyn_##SUFFIX(int nz, int nx1, const double* BAt, int ldb, const double* z,            \
+                         const double* b, const double* xn, double* out, bool acc) {              \
+    dyn_impl<V>(nz, nx1, BAt, ldb, z, b, xn, out, acc);                                           \
+  }                                                                                               \
+  ATTR void back_##SUFFIX(int nz, int nu, const double* L, int ldl, double* h, int nx1,           \
+                          const double* Lp, int ldp, const double* req, const double* p1,         \
+                          const double* BAt, int ldb, double* t1, double* t2) {                   \
+    back_impl<V>(nz, nu, L, ldl, h, nx1, Lp, ldp, req, p1, BAt, ldb, t1, t2);                     \
+  }                                                                                               \
+  ATTR void fwd_##SUFFIX(int nz, int nu, const double* L, int ldl, const double* h, double* dz,   \
+                         int nx1, const double* Lp, int ldp, const double* req, const double* p1, \
+                         const double* BAt, int ldb, double* dxn, double* dpi, double* t1) {      \
+    fwd_impl<V>(nz, nu, L, ldl, h, dz, nx1, Lp, ldp, req, p1, BAt, ldb, dxn, dpi, t1);            \
+  }
+
+PCNMPC_QP_KERNELS(generic, , v4p)
+#ifdef PCNMPC_QP_SIMD
+PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
+#endif
+#undef PCNMPC_QP_KERNELS
+
+struct DenseKernels {
+  void (*syrk_add)(int, int, int, const double*, int, double*, int);
+  void (*trmm_rl)(int, int, const double*, int, const double*, int, double*, int);
+  bool (*potrf)(int, int, double*, int);
+  void (*stat)(int, int, int, const double*, const double*, const double*, const double*, int,
+               const double*, const double*, const double*, const double*, double*, bool);
+  void (*dyn)(int, int, const double*, int, const double*, const double*, const double*, double*,
+              bool);
+  void (*back)(int, int, const double*, int, double*, int, const double*, int, const double*,
+               const double*, const double*, int, double*, double*);
+  void (*fwd)(int, int, const double*, int, const double*, double*, int, const double*, int,
+              const double*, const double*, const double*, int, double*, double*, double*);
+  const char* name;
+};
+
+bool g_force_generic = false;
+
+const DenseKernels& dense_kernels() {
+  static const DenseKernels generic{syrk_add_generic, trmm_generic, potrf_generic, stat_generic,
+                                    dyn_generic,      back_generic, fwd_generic,   "generic"};
+#ifdef PCNMPC_QP_SIMD
+  static const DenseKernels avx2{syrk_add_avx2, trmm_avx2, potrf_avx2, stat_avx2,
+                                 dyn_avx2,      back_avx2, fwd_avx2,   "avx2-fma"};
+  static const bool has_avx2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  if (has_avx2 && !g_force_generic) return avx2;
+#endif
+  return generic;
+}
+
+}  // namespace
+
+const char* ocp_qp_kernels(bool force_generic) {
+  g_force_generic = force_generic;
+  return dense_kernels().name;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Workspace: sizes and offsets of the nodes, per-node matrices, and the iterate, step and residual
+// vectors of all nodes stored contiguously, so that element-wise work is one loop over all nodes.
+
+namespace {
+
+struct Node {
+  int nx, nu, nx1, nz, nbu, nbx, nb, ng, ns, nc, nt;
+  // Offsets into the stacked vectors: z = [u; x] (nz), pi (nx1), x-sized, u-sized, rows (nc),
+  // inequalities (nt: [lower sides | upper sides | sl >= 0 | su >= 0]) and soft rows (ns).
+  Index oz, oy, ox, ou, oc, ot, os;
+  int lo(int i) const { return i; }
+  int up(int i) const { return nc + i; }
+  int ls(int j) const { return 2 * nc + j; }
+  int us(int j) const { return 2 * nc + ns + j; }
+};
 
 struct Residuals {
   double stat = 0, eq = 0, ineq = 0, comp = 0, mu = 0, ynorm = 0;
 };
 
-class Ipm {
- public:
-  Ipm(std::vector<Stage>& st, const OcpQp& qp, const QpSettings& s) : st_(st), qp_(qp), s_(s) {}
+double inf_norm(const Eigen::Ref<const VectorXd>& v) {
+  return v.size() ? v.cwiseAbs().maxCoeff() : 0.0;
+}
 
-  // Bounds, masks and soft maps from the data; returns the number of present inequalities and
-  // whether a hard row has lb > ub.
-  int setup(bool& trivially_infeasible) {
-    int m = 0;
-    trivially_infeasible = false;
-    const int N = qp_.dims.N;
+}  // namespace
+
+struct OcpQpSolver::Workspace {
+  int N = 0;
+  std::vector<Node> nd;
+  // Per node: BAt = [B'; A'], G = [D C]' (nz x ng: each general row a contiguous column), the
+  // Cholesky factor L of M_k (its trailing nx x nx block is chol(P_k)), U = [BAt Lp | G w^1/2].
+  std::vector<MatrixXd> BAt, G, L, U;
+  std::vector<VectorXi> bidx, soft, srow;  // z-index of box rows; row -> soft j or -1; j -> row
+  // Stacked over the nodes.
+  VectorXd z, dz, dz0, rs, grad, h;                                                   // sum nz
+  VectorXd pi, dpi, dpi0, req, bvec, tmp1, tmp2;                                      // sum nx1
+  VectorXd lam, t, dlam, dt, dlam0, dt0, mask, rin, rc, W, rho;                       // sum nt
+  VectorXd v, dv, lb, ub, wrow, grow, dl;                                             // sum nc
+  VectorXd sl, su, dsl, dsu, dsl0, dsu0, rsl, rsu, Dl, Du, gsl, gsu, Zl, Zu, zl, zu;  // sum ns
+  int m = 0;  // number of present inequalities
+  const OcpQp* qp = nullptr;
+  const QpSettings* s = nullptr;
+  const DenseKernels* kern_ = nullptr;  // chosen per solve (see ocp_qp_kernels)
+
+  explicit Workspace(const OcpQpDims& d) : N(d.N) {
+    Index oz = 0, oy = 0, ox = 0, ou = 0, oc = 0, ot = 0, os = 0;
     for (int k = 0; k <= N; ++k) {
-      Stage& g = st_[k];
-      g.lb.head(g.nbu) = qp_.lbu[k];
-      g.lb.segment(g.nbu, g.nbx) = qp_.lbx[k];
-      g.lb.tail(g.ng) = qp_.lg[k];
-      g.ub.head(g.nbu) = qp_.ubu[k];
-      g.ub.segment(g.nbu, g.nbx) = qp_.ubx[k];
-      g.ub.tail(g.ng) = qp_.ug[k];
-      g.soft.setConstant(-1);
-      for (int j = 0; j < g.ns; ++j) {
-        const int row = g.nb + qp_.idxs[k](j);
-        if (g.soft(row) >= 0) return -1;  // a row listed twice
-        g.soft(row) = j;
-        g.srow(j) = row;
-      }
-      for (int i = 0; i < g.nc; ++i) {
-        const bool has_l = std::isfinite(g.lb(i)), has_u = std::isfinite(g.ub(i));
-        g.mask(g.lo(i)) = has_l ? 1.0 : 0.0;
-        g.mask(g.up(i)) = has_u ? 1.0 : 0.0;
-        if (has_l && has_u && g.soft(i) < 0 && g.lb(i) > g.ub(i)) trivially_infeasible = true;
-        if (!has_l) g.lb(i) = 0.0;
-        if (!has_u) g.ub(i) = 0.0;
-      }
-      for (int j = 0; j < g.ns; ++j) {
-        g.mask(g.ls(j)) = g.mask(g.lo(g.srow(j)));
-        g.mask(g.us(j)) = g.mask(g.up(g.srow(j)));
-      }
-      m += static_cast<int>(g.mask.sum());
-      if (k < N) {
-        g.BAt.topRows(g.nu) = qp_.B[k].transpose();
-        g.BAt.bottomRows(g.nx) = qp_.A[k].transpose();
-      }
+      Node n;
+      n.nx = d.nx[k];
+      n.nu = d.nu[k];
+      n.nx1 = k < N ? d.nx[k + 1] : 0;
+      n.nz = n.nu + n.nx;
+      n.nbu = d.nbu[k];
+      n.nbx = d.nbx[k];
+      n.nb = n.nbu + n.nbx;
+      n.ng = d.ng[k];
+      n.ns = d.ns[k];
+      n.nc = n.nb + n.ng;
+      n.nt = 2 * n.nc + 2 * n.ns;
+      n.oz = oz;
+      n.oy = oy;
+      n.ox = ox;
+      n.ou = ou;
+      n.oc = oc;
+      n.ot = ot;
+      n.os = os;
+      oz += n.nz;
+      oy += n.nx1;
+      ox += n.nx;
+      ou += n.nu;
+      oc += n.nc;
+      ot += n.nt;
+      os += n.ns;
+      nd.push_back(n);
+      BAt.push_back(MatrixXd::Zero(pad4(n.nz), n.nx1));
+      G.push_back(MatrixXd::Zero(n.nz, n.ng));
+      L.push_back(MatrixXd::Zero(pad4(n.nz), pad4(n.nz)));
+      U.push_back(MatrixXd::Zero(pad4(n.nz), n.nx1 + n.ng));
+      bidx.push_back(VectorXi::Zero(n.nb));
+      soft.push_back(VectorXi::Constant(n.nc, -1));
+      srow.push_back(VectorXi::Zero(n.ns));
     }
-    return m;
+    for (VectorXd* w : {&z, &dz, &dz0, &rs, &grad, &h}) w->setZero(oz);
+    for (VectorXd* w : {&pi, &dpi, &dpi0, &req, &bvec, &tmp1, &tmp2}) w->setZero(oy);
+    for (VectorXd* w : {&lam, &t, &dlam, &dt, &dlam0, &dt0, &mask, &rin, &rc, &W, &rho})
+      w->setZero(ot);
+    for (VectorXd* w : {&v, &dv, &lb, &ub, &wrow, &grow, &dl}) w->setZero(oc);
+    for (VectorXd* w :
+         {&sl, &su, &dsl, &dsu, &dsl0, &dsu0, &rsl, &rsu, &Dl, &Du, &gsl, &gsu, &Zl, &Zu, &zl, &zu})
+      w->setZero(os);
   }
 
-  // Initial iterate: primal from zero (cold) or from sol (warm); slacks from the constraint values.
-  void initialize(const OcpQpSolution* warm) {
-    const int N = qp_.dims.N;
-    const double tmin = warm ? s_.warm_floor : std::sqrt(std::max(s_.mu0, 1e-16));
+  // ---- setup --------------------------------------------------------------------------------
+
+  // Copies the data into the node matrices, builds bounds, masks and soft maps. Returns false on
+  // a soft row listed twice; sets trivially_infeasible if a hard row has a finite lb > ub.
+  bool setup(bool& trivially_infeasible) {
+    trivially_infeasible = false;
+    m = 0;
     for (int k = 0; k <= N; ++k) {
-      Stage& g = st_[k];
+      const Node& n = nd[k];
+      grad.segment(n.oz, n.nu) = qp->r[k];
+      grad.segment(n.oz + n.nu, n.nx) = qp->q[k];
+      if (k < N) {
+        BAt[k].topRows(n.nu) = qp->B[k].transpose();
+        BAt[k].middleRows(n.nu, n.nx) = qp->A[k].transpose();
+        bvec.segment(n.oy, n.nx1) = qp->b[k];
+      }
+      G[k].topRows(n.nu) = qp->D[k].transpose();
+      G[k].bottomRows(n.nx) = qp->C[k].transpose();
+      for (int i = 0; i < n.nbu; ++i) bidx[k](i) = qp->idxbu[k](i);
+      for (int i = 0; i < n.nbx; ++i) bidx[k](n.nbu + i) = n.nu + qp->idxbx[k](i);
+      auto lbk = lb.segment(n.oc, n.nc);
+      auto ubk = ub.segment(n.oc, n.nc);
+      lbk.head(n.nbu) = qp->lbu[k];
+      lbk.segment(n.nbu, n.nbx) = qp->lbx[k];
+      lbk.tail(n.ng) = qp->lg[k];
+      ubk.head(n.nbu) = qp->ubu[k];
+      ubk.segment(n.nbu, n.nbx) = qp->ubx[k];
+      ubk.tail(n.ng) = qp->ug[k];
+      soft[k].setConstant(-1);
+      for (int j = 0; j < n.ns; ++j) {
+        const int row = n.nb + qp->idxs[k](j);
+        if (soft[k](row) >= 0) return false;
+        soft[k](row) = j;
+        srow[k](j) = row;
+      }
+      auto mk = mask.segment(n.ot, n.nt);
+      for (int i = 0; i < n.nc; ++i) {
+        const bool has_l = std::isfinite(lbk(i)), has_u = std::isfinite(ubk(i));
+        mk(n.lo(i)) = has_l ? 1.0 : 0.0;
+        mk(n.up(i)) = has_u ? 1.0 : 0.0;
+        if (has_l && has_u && soft[k](i) < 0 && lbk(i) > ubk(i)) trivially_infeasible = true;
+        if (!has_l) lbk(i) = 0.0;
+        if (!has_u) ubk(i) = 0.0;
+      }
+      for (int j = 0; j < n.ns; ++j) {
+        mk(n.ls(j)) = mk(n.lo(srow[k](j)));
+        mk(n.us(j)) = mk(n.up(srow[k](j)));
+      }
+      Zl.segment(n.os, n.ns) = qp->Zl[k];
+      Zu.segment(n.os, n.ns) = qp->Zu[k];
+      zl.segment(n.os, n.ns) = qp->zl[k];
+      zu.segment(n.os, n.ns) = qp->zu[k];
+    }
+    m = static_cast<int>(mask.sum());
+    return true;
+  }
+
+  // ---- small per-node helpers ---------------------------------------------------------------
+
+  // out = [zz(bidx); G' zz], the values of the constrained rows at zz.
+  void rows(int k, const VectorXd& zz, VectorXd& out) const {
+    const Node& n = nd[k];
+    const auto zk = zz.segment(n.oz, n.nz);
+    auto o = out.segment(n.oc, n.nc);
+    for (int i = 0; i < n.nb; ++i) o(i) = zk(bidx[k](i));
+    for (int j = 0; j < n.ng; ++j) {
+      const double* g = G[k].data() + j * n.nz;
+      double acc = 0.0;
+      for (int i = 0; i < n.nz; ++i) acc += g[i] * zk[i];
+      o(n.nb + j) = acc;
+    }
+  }
+
+  // f -= J'(l_lower - l_upper): the forces of the multipliers ll of node k on z.
+  template <class Out>
+  void forces(int k, const VectorXd& ll, Out&& f) {
+    const Node& n = nd[k];
+    auto d = dl.segment(n.oc, n.nc);
+    d = ll.segment(n.ot + n.lo(0), n.nc) - ll.segment(n.ot + n.up(0), n.nc);
+    for (int i = 0; i < n.nb; ++i) f(bidx[k](i)) -= d(i);
+    for (int j = 0; j < n.ng; ++j) f.noalias() -= d(n.nb + j) * G[k].col(j);
+  }
+
+  // ---- initial point ------------------------------------------------------------------------
+
+  // Cold: z = 0, slacks t = max(constraint value, sqrt(mu0)), lam = mu0 / t. Warm: z (and pi,
+  // soft slacks) from sol; with warm_duals the multipliers too, t and lam floored at warm_floor;
+  // without, t and lam as on a cold start with mu0 -> warm_mu.
+  void initialize(const OcpQpSolution* warm_sol, double floor_override = -1.0) {
+    const bool warm = warm_sol != nullptr;
+    const bool duals = warm && s->warm_duals;
+    double mu0 = std::max(warm ? s->warm_mu : s->mu0, 1e-16);
+    const OcpQpSolution* ws = warm_sol;
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      auto zk = z.segment(n.oz, n.nz);
+      auto lk = lam.segment(n.ot, n.nt);
       if (warm) {
-        g.x = warm->x[k];
-        g.u = warm->u[k];
-        g.sl = warm->sl[k].cwiseMax(0.0);
-        g.su = warm->su[k].cwiseMax(0.0);
-        if (k < N) g.pi = warm->pi[k];
-        g.lam.segment(g.lo(0), g.nbu) = warm->lam_lbu[k];
-        g.lam.segment(g.lo(g.nbu), g.nbx) = warm->lam_lbx[k];
-        g.lam.segment(g.lo(g.nb), g.ng) = warm->lam_lg[k];
-        g.lam.segment(g.up(0), g.nbu) = warm->lam_ubu[k];
-        g.lam.segment(g.up(g.nbu), g.nbx) = warm->lam_ubx[k];
-        g.lam.segment(g.up(g.nb), g.ng) = warm->lam_ug[k];
-        g.lam.segment(g.ls(0), g.ns) = warm->lam_ls[k];
-        g.lam.segment(g.us(0), g.ns) = warm->lam_us[k];
-      } else {
-        g.x.setZero();
-        g.u.setZero();
-        g.sl.setZero();
-        g.su.setZero();
-        g.pi.setZero();
+        zk.head(n.nu) = ws->u[k];
+        zk.tail(n.nx) = ws->x[k];
+        sl.segment(n.os, n.ns) = ws->sl[k].cwiseMax(0.0);
+        su.segment(n.os, n.ns) = ws->su[k].cwiseMax(0.0);
+        if (k < N) pi.segment(n.oy, n.nx1) = ws->pi[k];
       }
-      for (int j = 0; j < g.ns; ++j) {
-        if (g.mask(g.ls(j)) == 0.0) g.sl(j) = 0.0;
-        if (g.mask(g.us(j)) == 0.0) g.su(j) = 0.0;
-      }
-      g.rows(qp_, k, g.x, g.u, g.v);
-      for (int i = 0; i < g.nc; ++i) {
-        const int j = g.soft(i);
-        g.t(g.lo(i)) = g.v(i) - g.lb(i) + (j >= 0 ? g.sl(j) : 0.0);
-        g.t(g.up(i)) = g.ub(i) - g.v(i) + (j >= 0 ? g.su(j) : 0.0);
-      }
-      g.t.segment(g.ls(0), g.ns) = g.sl;
-      g.t.segment(g.us(0), g.ns) = g.su;
-      for (int i = 0; i < g.nt; ++i) {
-        if (g.mask(i) == 0.0) {
-          g.t(i) = 1.0;
-          g.lam(i) = 0.0;
-        } else if (warm) {
-          g.t(i) = std::max(g.t(i), tmin);
-          g.lam(i) = std::max(g.lam(i), tmin);
-        } else {
-          g.t(i) = std::max(g.t(i), tmin);
-          g.lam(i) = s_.mu0 / g.t(i);
-        }
+      if (duals) {
+        const OcpQpSolution* warm = ws;
+        lk.segment(n.lo(0), n.nbu) = warm->lam_lbu[k];
+        lk.segment(n.lo(n.nbu), n.nbx) = warm->lam_lbx[k];
+        lk.segment(n.lo(n.nb), n.ng) = warm->lam_lg[k];
+        lk.segment(n.up(0), n.nbu) = warm->lam_ubu[k];
+        lk.segment(n.up(n.nbu), n.nbx) = warm->lam_ubx[k];
+        lk.segment(n.up(n.nb), n.ng) = warm->lam_ug[k];
+        lk.segment(n.ls(0), n.ns) = warm->lam_ls[k];
+        lk.segment(n.us(0), n.ns) = warm->lam_us[k];
       }
       if (!warm) {
-        // Start the slack-sign multipliers at the exact penalty, which zeroes the slacks'
-        // stationarity residual (the penalties are often orders of magnitude above mu0).
-        for (int j = 0; j < g.ns; ++j) {
-          const int row = g.srow(j);
-          if (g.mask(g.ls(j)) != 0.0)
-            g.lam(g.ls(j)) = std::max(qp_.zl[k](j) - g.lam(g.lo(row)), g.lam(g.ls(j)));
-          if (g.mask(g.us(j)) != 0.0)
-            g.lam(g.us(j)) = std::max(qp_.zu[k](j) - g.lam(g.up(row)), g.lam(g.us(j)));
+        zk.setZero();
+        sl.segment(n.os, n.ns).setZero();
+        su.segment(n.os, n.ns).setZero();
+        pi.segment(n.oy, n.nx1).setZero();
+      }
+    }
+    sl = sl.cwiseProduct(mask_ls());
+    su = su.cwiseProduct(mask_us());
+    // Constraint values at the initial primal point.
+    double violation = 0.0;
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      rows(k, z, v);
+      auto tk = t.segment(n.ot, n.nt);
+      const auto vk = v.segment(n.oc, n.nc);
+      for (int i = 0; i < n.nc; ++i) {
+        const int j = soft[k](i);
+        tk(n.lo(i)) = vk(i) - lb(n.oc + i) + (j >= 0 ? sl(n.os + j) : 0.0);
+        tk(n.up(i)) = ub(n.oc + i) - vk(i) + (j >= 0 ? su(n.os + j) : 0.0);
+      }
+      tk.segment(n.ls(0), n.ns) = sl.segment(n.os, n.ns);
+      tk.segment(n.us(0), n.ns) = su.segment(n.os, n.ns);
+      const auto mk = mask.segment(n.ot, n.nt);
+      for (int i = 0; i < n.nt; ++i)
+        if (mk(i) != 0.0) violation = std::max(violation, -tk(i));
+    }
+    if (!warm) {
+      // A cold start whose z = 0 is (nearly) primal feasible, e.g. the shifted plan of an RTI
+      // scheme in delta coordinates, starts closer to the boundary: mu0 follows the violation.
+      mu0 = std::clamp(std::max(violation, inf_norm(bvec)), std::min(s->mu0_min, mu0), mu0);
+    }
+    const double tmin =
+        duals ? (floor_override >= 0 ? floor_override : s->warm_floor) : std::sqrt(mu0);
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      auto tk = t.segment(n.ot, n.nt);
+      auto lk = lam.segment(n.ot, n.nt);
+      const auto mk = mask.segment(n.ot, n.nt);
+      for (int i = 0; i < n.nt; ++i) {
+        if (mk(i) == 0.0) {
+          tk(i) = 1.0;
+          lk(i) = 0.0;
+        } else if (duals) {
+          tk(i) = std::max(tk(i), tmin);
+          lk(i) = std::max(lk(i), tmin);
+        } else {
+          tk(i) = std::max(tk(i), tmin);
+          lk(i) = mu0 / tk(i);
+        }
+      }
+      if (!duals) {
+        // The slack-sign multipliers start at the exact penalty (zeroing the slack stationarity),
+        // often orders of magnitude above mu0.
+        for (int j = 0; j < n.ns; ++j) {
+          const int row = srow[k](j);
+          if (mk(n.ls(j)) != 0.0) lk(n.ls(j)) = std::max(zl(n.os + j) - lk(n.lo(row)), lk(n.ls(j)));
+          if (mk(n.us(j)) != 0.0) lk(n.us(j)) = std::max(zu(n.os + j) - lk(n.up(row)), lk(n.us(j)));
         }
       }
     }
   }
+
+  // mask of the sl >= 0 (resp. su >= 0) constraints, as a vector over the soft rows.
+  VectorXd& mask_ls() {
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      for (int j = 0; j < n.ns; ++j) Dl(n.os + j) = mask(n.ot + n.ls(j));
+    }
+    return Dl;
+  }
+  VectorXd& mask_us() {
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      for (int j = 0; j < n.ns; ++j) Du(n.os + j) = mask(n.ot + n.us(j));
+    }
+    return Du;
+  }
+
+  // ---- residuals ----------------------------------------------------------------------------
 
   Residuals residuals() {
     Residuals res;
-    const int N = qp_.dims.N;
-    double comp_sum = 0.0;
     for (int k = 0; k <= N; ++k) {
-      Stage& g = st_[k];
-      g.rows(qp_, k, g.x, g.u, g.v);
-      for (int i = 0; i < g.nc; ++i) {
-        const int j = g.soft(i);
-        g.r_ineq(g.lo(i)) = g.v(i) - g.lb(i) + (j >= 0 ? g.sl(j) : 0.0) - g.t(g.lo(i));
-        g.r_ineq(g.up(i)) = g.ub(i) - g.v(i) + (j >= 0 ? g.su(j) : 0.0) - g.t(g.up(i));
+      const Node& n = nd[k];
+      const auto zk = z.segment(n.oz, n.nz);
+      rows(k, z, v);
+      // Primal inequality residuals a'z + c - t.
+      auto rk = rin.segment(n.ot, n.nt);
+      const auto tk = t.segment(n.ot, n.nt);
+      const auto vk = v.segment(n.oc, n.nc);
+      rk.segment(n.lo(0), n.nc) = vk - lb.segment(n.oc, n.nc) - tk.segment(n.lo(0), n.nc);
+      rk.segment(n.up(0), n.nc) = ub.segment(n.oc, n.nc) - vk - tk.segment(n.up(0), n.nc);
+      for (int j = 0; j < n.ns; ++j) {
+        const int row = srow[k](j);
+        rk(n.lo(row)) += sl(n.os + j);
+        rk(n.up(row)) += su(n.os + j);
       }
-      g.r_ineq.segment(g.ls(0), g.ns) = g.sl - g.t.segment(g.ls(0), g.ns);
-      g.r_ineq.segment(g.us(0), g.ns) = g.su - g.t.segment(g.us(0), g.ns);
-      g.r_ineq.array() *= g.mask.array();
+      rk.segment(n.ls(0), n.ns) = sl.segment(n.os, n.ns) - tk.segment(n.ls(0), n.ns);
+      rk.segment(n.us(0), n.ns) = su.segment(n.os, n.ns) - tk.segment(n.us(0), n.ns);
+      rk.array() *= mask.segment(n.ot, n.nt).array();
       // Stationarity.
-      g.rs_u.noalias() = qp_.R[k].selfadjointView<Lower>() * g.u;
-      g.rs_u += qp_.r[k];
-      g.rs_u.noalias() += qp_.S[k] * g.x;
-      g.rs_x.noalias() = qp_.Q[k].selfadjointView<Lower>() * g.x;
-      g.rs_x += qp_.q[k];
-      g.rs_x.noalias() += qp_.S[k].transpose() * g.u;
-      if (k < N) {
-        g.rs_u.noalias() += qp_.B[k].transpose() * g.pi;
-        g.rs_x.noalias() += qp_.A[k].transpose() * g.pi;
+      auto rsk = rs.segment(n.oz, n.nz);
+      kern_->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
+                  BAt[k].data(), pad4(n.nz), zk.data(), pi.data() + n.oy,
+                  k > 0 ? pi.data() + nd[k - 1].oy : nullptr, grad.data() + n.oz, rsk.data(),
+                  false);
+      forces(k, lam, rsk);
+      const auto lk = lam.segment(n.ot, n.nt);
+      const auto mk = mask.segment(n.ot, n.nt);
+      for (int j = 0; j < n.ns; ++j) {
+        const int row = srow[k](j), q = n.os + j;
+        rsl(q) = mk(n.ls(j)) * (Zl(q) * sl(q) + zl(q) - lk(n.lo(row)) - lk(n.ls(j)));
+        rsu(q) = mk(n.us(j)) * (Zu(q) * su(q) + zu(q) - lk(n.up(row)) - lk(n.us(j)));
       }
-      if (k > 0) g.rs_x -= st_[k - 1].pi;
-      constraint_forces(k, g.rs_u, g.rs_x);
-      for (int j = 0; j < g.ns; ++j) {
-        const int row = g.srow(j);
-        g.rs_sl(j) = g.mask(g.ls(j)) * (qp_.Zl[k](j) * g.sl(j) + qp_.zl[k](j) -
-                                        g.lam(g.lo(row)) - g.lam(g.ls(j)));
-        g.rs_su(j) = g.mask(g.us(j)) * (qp_.Zu[k](j) * g.su(j) + qp_.zu[k](j) -
-                                        g.lam(g.up(row)) - g.lam(g.us(j)));
-      }
-      if (k < N) {
-        g.r_eq.noalias() = qp_.A[k] * g.x;
-        g.r_eq.noalias() += qp_.B[k] * g.u;
-        g.r_eq += qp_.b[k];
-        g.r_eq -= st_[k + 1].x;
-        res.eq = std::max(res.eq, inf_norm(g.r_eq));
-        res.ynorm = std::max(res.ynorm, inf_norm(g.pi));
-      }
-      res.stat = std::max({res.stat, inf_norm(g.rs_u), inf_norm(g.rs_x), inf_norm(g.rs_sl),
-                           inf_norm(g.rs_su)});
-      res.ineq = std::max(res.ineq, inf_norm(g.r_ineq));
-      for (int i = 0; i < g.nt; ++i) {
-        const double c = g.lam(i) * g.t(i);  // 0 on absent sides
-        comp_sum += c;
-        res.comp = std::max(res.comp, c);
-      }
-      res.ynorm = std::max(res.ynorm, inf_norm(g.lam));
+      // Dynamics.
+      if (k < N)
+        kern_->dyn(n.nz, n.nx1, BAt[k].data(), pad4(n.nz), zk.data(), bvec.data() + n.oy,
+                   z.data() + nd[k + 1].oz + nd[k + 1].nu, req.data() + n.oy, false);
     }
-    res.mu = m_ > 0 ? comp_sum / m_ : 0.0;
+    res.stat = std::max({inf_norm(rs), inf_norm(rsl), inf_norm(rsu)});
+    res.eq = inf_norm(req);
+    res.ineq = inf_norm(rin);
+    if (lam.size()) {
+      res.comp = lam.cwiseProduct(t).maxCoeff();  // 0 on absent sides
+      res.mu = m > 0 ? lam.dot(t) / m : 0.0;
+    }
+    res.ynorm = std::max(inf_norm(lam), inf_norm(pi));
     return res;
   }
 
-  // Farkas certificate of the constraint set in the current duals (see the header).
+  // Farkas certificate of the constraint set in the current duals (rule in the header).
   bool infeasible(double ynorm) {
-    if (!(ynorm >= s_.infeas_dual)) return false;
-    const int N = qp_.dims.N;
-    double force = 0.0, gap = 0.0;
+    if (!(ynorm >= s->infeas_dual)) return false;
+    double force = 0.0, gap = -bvec.dot(pi);
     for (int k = 0; k <= N; ++k) {
-      Stage& g = st_[k];
-      auto hu = g.h.head(g.nu);
-      auto hx = g.h.tail(g.nx);
-      hu.setZero();
-      hx.setZero();
-      if (k < N) {
-        hu.noalias() += qp_.B[k].transpose() * g.pi;
-        hx.noalias() += qp_.A[k].transpose() * g.pi;
-        gap -= qp_.b[k].dot(g.pi);
+      const Node& n = nd[k];
+      auto hk = h.segment(n.oz, n.nz);
+      hk.setZero();
+      if (k < N) hk.noalias() += BAt[k].topRows(n.nz) * pi.segment(n.oy, n.nx1);
+      if (k > 0) hk.tail(n.nx) -= pi.segment(nd[k - 1].oy, n.nx);
+      forces(k, lam, hk);
+      const auto lk = lam.segment(n.ot, n.nt);
+      for (int j = 0; j < n.ns; ++j) {
+        const int row = srow[k](j);
+        force = std::max(force, std::abs(lk(n.lo(row)) + lk(n.ls(j))));
+        force = std::max(force, std::abs(lk(n.up(row)) + lk(n.us(j))));
       }
-      if (k > 0) hx -= st_[k - 1].pi;
-      constraint_forces(k, hu, hx);
-      force = std::max(force, inf_norm(g.h));
-      for (int j = 0; j < g.ns; ++j) {
-        const int row = g.srow(j);
-        force = std::max(force, std::abs(g.lam(g.lo(row)) + g.lam(g.ls(j))));
-        force = std::max(force, std::abs(g.lam(g.up(row)) + g.lam(g.us(j))));
-      }
-      gap += g.ub.dot(g.lam.segment(g.up(0), g.nc)) - g.lb.dot(g.lam.segment(g.lo(0), g.nc));
+      gap += ub.segment(n.oc, n.nc).dot(lk.segment(n.up(0), n.nc)) -
+             lb.segment(n.oc, n.nc).dot(lk.segment(n.lo(0), n.nc));
     }
-    return force <= s_.infeas_tol * ynorm && gap <= -s_.infeas_tol * ynorm;
+    force = std::max(force, inf_norm(h));
+    return force <= s->infeas_tol * ynorm && gap <= -s->infeas_tol * ynorm;
   }
 
-  // Builds and factorises M_k for k = N..0. False if a Cholesky factorisation fails.
+  // ---- factorisation ------------------------------------------------------------------------
+
   bool factorize() {
-    const int N = qp_.dims.N;
+    W = lam.cwiseQuotient(t);  // 0 on absent sides (lam = 0, t = 1)
     for (int k = N; k >= 0; --k) {
-      Stage& g = st_[k];
-      g.W = g.lam.cwiseQuotient(g.t);  // 0 on absent sides (lam = 0, t = 1)
-      for (int i = 0; i < g.nc; ++i) g.wrow(i) = g.W(g.lo(i)) + g.W(g.up(i));
-      for (int j = 0; j < g.ns; ++j) {
-        const int row = g.srow(j);
+      const Node& n = nd[k];
+      const auto Wk = W.segment(n.ot, n.nt);
+      const auto mk = mask.segment(n.ot, n.nt);
+      auto wk = wrow.segment(n.oc, n.nc);
+      wk = Wk.segment(n.lo(0), n.nc) + Wk.segment(n.up(0), n.nc);
+      // Soft rows: eliminating the slack leaves the weight W_row (Z + W_sign) / (Z + W_row +
+      // W_sign).
+      for (int j = 0; j < n.ns; ++j) {
+        const int row = srow[k](j), q = n.os + j;
         double w = 0.0;
-        if (g.mask(g.ls(j)) != 0.0) {
-          const double wl = g.W(g.lo(row)), ws = g.W(g.ls(j)), Z = qp_.Zl[k](j);
-          g.Dl(j) = Z + wl + ws;
-          w += wl * (Z + ws) / g.Dl(j);
+        if (mk(n.ls(j)) != 0.0) {
+          const double wl = Wk(n.lo(row)), ws = Wk(n.ls(j));
+          Dl(q) = Zl(q) + wl + ws;
+          w += wl * (Zl(q) + ws) / Dl(q);
         }
-        if (g.mask(g.us(j)) != 0.0) {
-          const double wu = g.W(g.up(row)), ws = g.W(g.us(j)), Z = qp_.Zu[k](j);
-          g.Du(j) = Z + wu + ws;
-          w += wu * (Z + ws) / g.Du(j);
+        if (mk(n.us(j)) != 0.0) {
+          const double wu = Wk(n.up(row)), ws = Wk(n.us(j));
+          Du(q) = Zu(q) + wu + ws;
+          w += wu * (Zu(q) + ws) / Du(q);
         }
-        g.wrow(row) = w;
+        wk(row) = w;
       }
       double dmax = 0.0;
-      if (!factor_stage(k, s_.reg, dmax)) {
+      if (!factor_node(k, s->reg, dmax)) {
         // Rounding can make a nearly singular M indefinite: retry once with a larger shift.
-        if (!factor_stage(k, std::max(s_.reg, 1e-8 * (1.0 + dmax)), dmax)) return false;
+        if (!factor_node(k, std::max(s->reg, 1e-8 * (1.0 + dmax)), dmax)) return false;
       }
     }
     return true;
   }
 
-  // Newton step for the complementarity right-hand side in g.rcomp; fills dx, du, dpi, dlam, dt.
-  void newton() {
-    const int N = qp_.dims.N;
-    for (int k = 0; k <= N; ++k) rhs_stage(k);
-    // Backward: p_k = h_x - Lxu Luu^-1 h_u with h including the propagated [B'; A'] (P b + p).
-    for (int k = N; k >= 0; --k) {
-      Stage& g = st_[k];
-      if (k < N) {
-        const Stage& n = st_[k + 1];
-        const auto Lp = n.L.bottomRightCorner(n.nx, n.nx);
-        g.tmp.noalias() = Lp.transpose().triangularView<Upper>() * g.r_eq;
-        g.tmp2.noalias() = Lp.triangularView<Lower>() * g.tmp;
-        g.tmp2 += n.p;
-        g.h.noalias() += g.BAt * g.tmp2;
-      }
-      g.lu = g.h.head(g.nu);
-      g.L.topLeftCorner(g.nu, g.nu).triangularView<Lower>().solveInPlace(g.lu);
-      g.p = g.h.tail(g.nx);
-      g.p.noalias() -= g.L.bottomLeftCorner(g.nx, g.nu) * g.lu;
+  // L = chol(M_k), M_k = H + reg I + box weights + G w G' + [B'; A'] P_{k+1} [B A]. L, U and
+  // BAt have their rows padded to a multiple of 4 with zeros for the dense kernels.
+  bool factor_node(int k, double reg, double& dmax) {
+    const Node& n = nd[k];
+    if (n.nz == 0) return true;
+    const int np = pad4(n.nz);
+    MatrixXd& Lk = L[k];
+    Lk.topLeftCorner(n.nu, n.nu).triangularView<Lower>() = qp->R[k];
+    Lk.block(n.nu, 0, n.nx, n.nu) = qp->S[k].transpose();
+    Lk.block(n.nu, n.nu, n.nx, n.nx).triangularView<Lower>() = qp->Q[k];
+    Lk.diagonal().head(n.nz).array() += reg;
+    const auto wk = wrow.segment(n.oc, n.nc);
+    for (int i = 0; i < n.nb; ++i) Lk(bidx[k](i), bidx[k](i)) += wk(i);
+    MatrixXd& Uk = U[k];
+    if (k < N && n.nx1 > 0) {
+      const Node& nn = nd[k + 1];
+      const int np1 = pad4(nn.nz);
+      kern_->trmm_rl(np, n.nx1, BAt[k].data(), np, L[k + 1].data() + nn.nu + nn.nu * np1, np1,
+                     Uk.data(), np);
     }
-    // x0 (when it is a variable): P0 dx0 = -p0.
-    {
-      Stage& g = st_[0];
-      auto Lxx = g.L.bottomRightCorner(g.nx, g.nx);
-      g.dx = -g.p;
-      Lxx.triangularView<Lower>().solveInPlace(g.dx);
-      Lxx.transpose().triangularView<Upper>().solveInPlace(g.dx);
-    }
-    // Forward.
-    for (int k = 0; k <= N; ++k) {
-      Stage& g = st_[k];
-      g.tu = g.lu;
-      g.tu.noalias() += g.L.bottomLeftCorner(g.nx, g.nu).transpose() * g.dx;
-      g.L.topLeftCorner(g.nu, g.nu).transpose().triangularView<Upper>().solveInPlace(g.tu);
-      g.du = -g.tu;
-      if (k < N) {
-        Stage& n = st_[k + 1];
-        n.dx = g.r_eq;
-        n.dx.noalias() += qp_.A[k] * g.dx;
-        n.dx.noalias() += qp_.B[k] * g.du;
-        const auto Lp = n.L.bottomRightCorner(n.nx, n.nx);
-        g.tmp.noalias() = Lp.transpose().triangularView<Upper>() * n.dx;
-        g.dpi.noalias() = Lp.triangularView<Lower>() * g.tmp;
-        g.dpi += n.p;
-      }
-      recover_stage(k);
-    }
+    for (int j = 0; j < n.ng; ++j)
+      Uk.col(n.nx1 + j).head(n.nz) = std::sqrt(wk(n.nb + j)) * G[k].col(j);
+    if (Uk.cols() > 0)
+      kern_->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np);
+    dmax = Lk.diagonal().head(n.nz).cwiseAbs().maxCoeff();
+    return kern_->potrf(np, n.nz, Lk.data(), np);
   }
 
-  // Largest alpha in (0, 1] keeping t + alpha dt >= 0 and lam + alpha dlam >= 0.
+  // ---- Newton step --------------------------------------------------------------------------
+
+  // Step for the right-hand sides in rs, rsl, rsu, req, rin and rc (complementarity); fills dz,
+  // dpi, dsl, dsu, dt, dlam. Uses the factorisation of the current iteration.
+  void newton() {
+    rho = (rc + lam.cwiseProduct(rin)).cwiseQuotient(t);  // 0 on absent sides
+    for (int k = 0; k <= N; ++k) rhs_node(k);
+    // Backward: h_k -> [lu_k; p_k] in place (p_k: gradient of the cost-to-go at node k).
+    for (int k = N; k >= 0; --k) {
+      const Node& n = nd[k];
+      const bool next = k < N && n.nx1 > 0;
+      const Node& nn = nd[next ? k + 1 : k];
+      const int ld1 = pad4(nn.nz);
+      kern_->back(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, next ? n.nx1 : 0,
+                  next ? L[k + 1].data() + nn.nu * (ld1 + 1) : nullptr, ld1, req.data() + n.oy,
+                  next ? h.data() + nn.oz + nn.nu : nullptr, BAt[k].data(), pad4(n.nz),
+                  tmp1.data() + n.oy, tmp2.data() + n.oy);
+    }
+    {  // x0 when it is a variable: P0 dx0 = -p0.
+      const Node& n = nd[0];
+      auto dx0 = dz.segment(n.oz + n.nu, n.nx);
+      dx0 = -h.segment(n.oz + n.nu, n.nx);
+      const auto Lxx = L[0].block(n.nu, n.nu, n.nx, n.nx);
+      Lxx.triangularView<Lower>().solveInPlace(dx0);
+      Lxx.transpose().triangularView<Upper>().solveInPlace(dx0);
+    }
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      const bool next = k < N && n.nx1 > 0;
+      const Node& nn = nd[next ? k + 1 : k];
+      const int ld1 = pad4(nn.nz);
+      kern_->fwd(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, dz.data() + n.oz,
+                 next ? n.nx1 : 0, next ? L[k + 1].data() + nn.nu * (ld1 + 1) : nullptr, ld1,
+                 req.data() + n.oy, next ? h.data() + nn.oz + nn.nu : nullptr, BAt[k].data(),
+                 pad4(n.nz), next ? dz.data() + nn.oz + nn.nu : nullptr, dpi.data() + n.oy,
+                 tmp1.data() + n.oy);
+      recover_node(k);
+    }
+    dlam = -(rc + lam.cwiseProduct(dt)).cwiseQuotient(t);  // 0 on absent sides (rc = dt = 0)
+  }
+
+  // h = rs + J'(g_row): the reduced gradient, soft slacks eliminated.
+  void rhs_node(int k) {
+    const Node& n = nd[k];
+    const auto rk = rho.segment(n.ot, n.nt);
+    const auto Wk = W.segment(n.ot, n.nt);
+    const auto mk = mask.segment(n.ot, n.nt);
+    auto gk = grow.segment(n.oc, n.nc);
+    gk = rk.segment(n.lo(0), n.nc) - rk.segment(n.up(0), n.nc);
+    for (int j = 0; j < n.ns; ++j) {
+      const int row = srow[k](j), q = n.os + j;
+      double gr = 0.0;
+      if (mk(n.ls(j)) != 0.0) {
+        gsl(q) = rsl(q) + rk(n.lo(row)) + rk(n.ls(j));
+        gr += rk(n.lo(row)) - Wk(n.lo(row)) * gsl(q) / Dl(q);
+      }
+      if (mk(n.us(j)) != 0.0) {
+        gsu(q) = rsu(q) + rk(n.up(row)) + rk(n.us(j));
+        gr -= rk(n.up(row)) - Wk(n.up(row)) * gsu(q) / Du(q);
+      }
+      gk(row) = gr;
+    }
+    auto hk = h.segment(n.oz, n.nz);
+    hk = rs.segment(n.oz, n.nz);
+    for (int i = 0; i < n.nb; ++i) hk(bidx[k](i)) += gk(i);
+    for (int j = 0; j < n.ng; ++j) hk.noalias() += gk(n.nb + j) * G[k].col(j);
+  }
+
+  // Slack steps and dt of node k from dz (dlam follows globally).
+  void recover_node(int k) {
+    const Node& n = nd[k];
+    rows(k, dz, dv);
+    const auto dvk = dv.segment(n.oc, n.nc);
+    const auto Wk = W.segment(n.ot, n.nt);
+    const auto mk = mask.segment(n.ot, n.nt);
+    const auto rk = rin.segment(n.ot, n.nt);
+    auto dtk = dt.segment(n.ot, n.nt);
+    dtk.segment(n.lo(0), n.nc) = dvk + rk.segment(n.lo(0), n.nc);
+    dtk.segment(n.up(0), n.nc) = rk.segment(n.up(0), n.nc) - dvk;
+    for (int j = 0; j < n.ns; ++j) {
+      const int row = srow[k](j), q = n.os + j;
+      dsl(q) = mk(n.ls(j)) != 0.0 ? -(gsl(q) + Wk(n.lo(row)) * dvk(row)) / Dl(q) : 0.0;
+      dsu(q) = mk(n.us(j)) != 0.0 ? -(gsu(q) - Wk(n.up(row)) * dvk(row)) / Du(q) : 0.0;
+      dtk(n.lo(row)) += dsl(q);
+      dtk(n.up(row)) += dsu(q);
+    }
+    dtk.segment(n.ls(0), n.ns) = dsl.segment(n.os, n.ns) + rk.segment(n.ls(0), n.ns);
+    dtk.segment(n.us(0), n.ns) = dsu.segment(n.os, n.ns) + rk.segment(n.us(0), n.ns);
+    dtk.array() *= mk.array();
+  }
+
+  // Residual of the Newton equations (stationarity, dynamics) at the computed step, written into
+  // the right-hand-side buffers with zero inequality/complementarity parts: newton() then
+  // returns the iterative-refinement correction. Returns its inf-norm.
+  double linear_residual() {
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      const auto dzk = dz.segment(n.oz, n.nz);
+      auto rsk = rs.segment(n.oz, n.nz);
+      kern_->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
+                  BAt[k].data(), pad4(n.nz), dzk.data(), dpi.data() + n.oy,
+                  k > 0 ? dpi.data() + nd[k - 1].oy : nullptr, nullptr, rsk.data(), true);
+      forces(k, dlam, rsk);
+      const auto dlk = dlam.segment(n.ot, n.nt);
+      const auto mk = mask.segment(n.ot, n.nt);
+      for (int j = 0; j < n.ns; ++j) {
+        const int row = srow[k](j), q = n.os + j;
+        rsl(q) += mk(n.ls(j)) * (Zl(q) * dsl(q) - dlk(n.lo(row)) - dlk(n.ls(j)));
+        rsu(q) += mk(n.us(j)) * (Zu(q) * dsu(q) - dlk(n.up(row)) - dlk(n.us(j)));
+      }
+      if (k < N)
+        kern_->dyn(n.nz, n.nx1, BAt[k].data(), pad4(n.nz), dzk.data(), nullptr,
+                   dz.data() + nd[k + 1].oz + nd[k + 1].nu, req.data() + n.oy, true);
+    }
+    rin.setZero();
+    rc.setZero();
+    return std::max({inf_norm(rs), inf_norm(rsl), inf_norm(rsu), inf_norm(req)});
+  }
+
+  void save_step() {
+    dz0 = dz;
+    dpi0 = dpi;
+    dlam0 = dlam;
+    dt0 = dt;
+    dsl0 = dsl;
+    dsu0 = dsu;
+  }
+  void restore_step() {
+    dz = dz0;
+    dpi = dpi0;
+    dlam = dlam0;
+    dt = dt0;
+    dsl = dsl0;
+    dsu = dsu0;
+  }
+  // rc += v - clamp(v, 0.1 target, 10 target) with v the products at the trial step length a.
+  void add_centrality(double a, double target) {
+    const double lo = 0.1 * target, hi = 10.0 * target;
+    for (Index i = 0; i < t.size(); ++i) {
+      if (mask(i) == 0.0) continue;
+      const double v = (t(i) + a * dt(i)) * (lam(i) + a * dlam(i));
+      double c = 0.0;
+      if (v < lo)
+        c = v - lo;
+      else if (v > hi)
+        c = std::min(v - hi, hi);
+      rc(i) += c;
+    }
+  }
+  void add_saved_step() {
+    dz += dz0;
+    dpi += dpi0;
+    dlam += dlam0;
+    dt += dt0;
+    dsl += dsl0;
+    dsu += dsu0;
+  }
+
+  // ---- step ---------------------------------------------------------------------------------
+
+  // Mehrotra's starting point: the full affine step from the cold start, then t and lam shifted
+  // to be positive (1.5 x the most negative entry) and centred (half the mean product).
+  void mehrotra_shift() {
+    z += dz;
+    pi += dpi;
+    sl += dsl;
+    su += dsu;
+    t += dt;
+    lam += dlam;
+    double tmin = 0.0, lmin = 0.0;
+    for (Index i = 0; i < t.size(); ++i) {
+      if (mask(i) == 0.0) continue;
+      tmin = std::min(tmin, t(i));
+      lmin = std::min(lmin, lam(i));
+    }
+    const double floor = 1e-8 * std::max(1.0, s->mu0);
+    t += (1.5 * -tmin + floor) * mask;
+    lam += (1.5 * -lmin + floor) * mask;
+    const double prod = lam.dot(t);
+    const double st = t.dot(mask), sla = lam.dot(mask);
+    t += (0.5 * prod / std::max(sla, 1e-300)) * mask;
+    lam += (0.5 * prod / std::max(st, 1e-300)) * mask;
+  }
+
   double max_step() const {
     double a = 1.0;
-    for (const Stage& g : st_) {
-      for (int i = 0; i < g.nt; ++i) {
-        if (g.dt(i) < 0.0) a = std::min(a, -g.t(i) / g.dt(i));
-        if (g.dlam(i) < 0.0) a = std::min(a, -g.lam(i) / g.dlam(i));
-      }
+    const Index n = lam.size();
+    const double* T = t.data();
+    const double* DT = dt.data();
+    const double* LA = lam.data();
+    const double* DL = dlam.data();
+    for (Index i = 0; i < n; ++i) {
+      if (DT[i] < 0.0) a = std::min(a, -T[i] / DT[i]);
+      if (DL[i] < 0.0) a = std::min(a, -LA[i] / DL[i]);
     }
     return a;
   }
 
   double mu_after(double a) const {
-    double s = 0.0;
-    for (const Stage& g : st_)
-      s += ((g.lam + a * g.dlam).array() * (g.t + a * g.dt).array()).sum();
-    return m_ > 0 ? s / m_ : 0.0;
+    if (m == 0) return 0.0;
+    return ((lam + a * dlam).array() * (t + a * dt).array()).sum() / m;
   }
 
-  void set_rcomp_affine() {
-    for (Stage& g : st_) g.rcomp = g.lam.cwiseProduct(g.t);
-  }
-  void set_rcomp_corrector(double sigma_mu) {
-    for (Stage& g : st_)
-      g.rcomp = (g.lam.array() * g.t.array() + g.dlam.array() * g.dt.array() -
-                 sigma_mu * g.mask.array())
-                    .matrix();
+  void set_rc_affine() { rc = lam.cwiseProduct(t); }
+  void set_rc_corrector(double target) {
+    rc = (lam.array() * t.array() + dlam.array() * dt.array() - target * mask.array()).matrix();
   }
 
   bool step_finite() const {
-    for (const Stage& g : st_)
-      if (!(g.dx.allFinite() && g.du.allFinite() && g.dsl.allFinite() && g.dsu.allFinite() &&
-            g.dpi.allFinite() && g.dlam.allFinite() && g.dt.allFinite()))
-        return false;
-    return true;
+    return finite(dz) && finite(dpi) && finite(dlam) && finite(dt) && finite(dsl) && finite(dsu);
   }
 
   void update(double a) {
-    for (Stage& g : st_) {
-      g.x += a * g.dx;
-      g.u += a * g.du;
-      g.sl += a * g.dsl;
-      g.su += a * g.dsu;
-      g.pi += a * g.dpi;
-      g.lam += a * g.dlam;
-      g.t += a * g.dt;
-      // Guard the strict interior against rounding (a step to the boundary is never taken).
-      for (int i = 0; i < g.nt; ++i) {
-        if (g.mask(i) == 0.0) continue;
-        g.lam(i) = std::max(g.lam(i), 1e-300);
-        g.t(i) = std::max(g.t(i), 1e-300);
-      }
-    }
+    z += a * dz;
+    pi += a * dpi;
+    sl += a * dsl;
+    su += a * dsu;
+    lam += a * dlam;
+    t += a * dt;
+    // Keep the present sides strictly interior against rounding (absent ones stay lam 0, t 1).
+    lam = lam.cwiseMax(1e-300 * mask);
+    t = t.cwiseMax(1e-300 * mask);
   }
 
-  // Uses the residual buffers as scratch (call after the last residuals() only).
+  // ---- output -------------------------------------------------------------------------------
+
+  // Uses rs as scratch (call after the last residuals()).
   double objective() {
     double f = 0.0;
-    for (int k = 0; k <= qp_.dims.N; ++k) {
-      Stage& g = st_[k];
-      g.rs_x.noalias() = qp_.Q[k].selfadjointView<Lower>() * g.x;
-      g.rs_u.noalias() = qp_.R[k].selfadjointView<Lower>() * g.u;
-      g.rs_u *= 0.5;
-      g.rs_u.noalias() += qp_.S[k] * g.x;
-      f += 0.5 * g.x.dot(g.rs_x) + g.u.dot(g.rs_u) + qp_.q[k].dot(g.x) + qp_.r[k].dot(g.u);
-      for (int j = 0; j < g.ns; ++j)
-        f += 0.5 * qp_.Zl[k](j) * g.sl(j) * g.sl(j) + qp_.zl[k](j) * g.sl(j) +
-             0.5 * qp_.Zu[k](j) * g.su(j) * g.su(j) + qp_.zu[k](j) * g.su(j);
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      const auto zk = z.segment(n.oz, n.nz);
+      auto hz = rs.segment(n.oz, n.nz);
+      kern_->stat(n.nu, n.nx, 0, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(), nullptr, 1,
+                  zk.data(), nullptr, nullptr, nullptr, hz.data(), false);
+      f += zk.dot(0.5 * hz + grad.segment(n.oz, n.nz));
     }
+    f += (0.5 * Zl.cwiseProduct(sl) + zl).dot(sl) + (0.5 * Zu.cwiseProduct(su) + zu).dot(su);
     return f;
   }
 
   void write(OcpQpSolution& sol) const {
-    for (int k = 0; k <= qp_.dims.N; ++k) {
-      const Stage& g = st_[k];
-      sol.x[k] = g.x;
-      sol.u[k] = g.u;
-      if (k < qp_.dims.N) sol.pi[k] = g.pi;
-      sol.lam_lbu[k] = g.lam.segment(g.lo(0), g.nbu);
-      sol.lam_lbx[k] = g.lam.segment(g.lo(g.nbu), g.nbx);
-      sol.lam_lg[k] = g.lam.segment(g.lo(g.nb), g.ng);
-      sol.lam_ubu[k] = g.lam.segment(g.up(0), g.nbu);
-      sol.lam_ubx[k] = g.lam.segment(g.up(g.nbu), g.nbx);
-      sol.lam_ug[k] = g.lam.segment(g.up(g.nb), g.ng);
-      sol.sl[k] = g.sl;
-      sol.su[k] = g.su;
-      sol.lam_ls[k] = g.lam.segment(g.ls(0), g.ns);
-      sol.lam_us[k] = g.lam.segment(g.us(0), g.ns);
+    for (int k = 0; k <= N; ++k) {
+      const Node& n = nd[k];
+      const auto zk = z.segment(n.oz, n.nz);
+      const auto lk = lam.segment(n.ot, n.nt);
+      sol.u[k] = zk.head(n.nu);
+      sol.x[k] = zk.tail(n.nx);
+      if (k < N) sol.pi[k] = pi.segment(n.oy, n.nx1);
+      sol.lam_lbu[k] = lk.segment(n.lo(0), n.nbu);
+      sol.lam_lbx[k] = lk.segment(n.lo(n.nbu), n.nbx);
+      sol.lam_lg[k] = lk.segment(n.lo(n.nb), n.ng);
+      sol.lam_ubu[k] = lk.segment(n.up(0), n.nbu);
+      sol.lam_ubx[k] = lk.segment(n.up(n.nbu), n.nbx);
+      sol.lam_ug[k] = lk.segment(n.up(n.nb), n.ng);
+      sol.lam_ls[k] = lk.segment(n.ls(0), n.ns);
+      sol.lam_us[k] = lk.segment(n.us(0), n.ns);
+      sol.sl[k] = sl.segment(n.os, n.ns);
+      sol.su[k] = su.segment(n.os, n.ns);
     }
   }
-
-  void set_m(int m) { m_ = m; }
-
- private:
-  static double inf_norm(const VectorXd& v) { return v.size() ? v.cwiseAbs().maxCoeff() : 0.0; }
-
-  // fu -= Jbu'(lam_l - lam_u) + D'(..), fx -= Jbx'(..) + C'(..): the multipliers' forces.
-  template <class VU, class VX>
-  void constraint_forces(int k, VU&& fu, VX&& fx) {
-    Stage& g = st_[k];
-    g.dl = g.lam.segment(g.lo(0), g.nc) - g.lam.segment(g.up(0), g.nc);
-    const VectorXi& ibu = qp_.idxbu[k];
-    const VectorXi& ibx = qp_.idxbx[k];
-    for (int i = 0; i < g.nbu; ++i) fu(ibu(i)) -= g.dl(i);
-    for (int i = 0; i < g.nbx; ++i) fx(ibx(i)) -= g.dl(g.nbu + i);
-    if (g.ng > 0) {
-      fu.noalias() -= qp_.D[k].transpose() * g.dl.tail(g.ng);
-      fx.noalias() -= qp_.C[k].transpose() * g.dl.tail(g.ng);
-    }
-  }
-
-  // M_k = [R S'; S Q] + reg I + diag/rank-ng constraint weights + [B'; A'] P_{k+1} [B A], in g.L.
-  bool factor_stage(int k, double reg, double& dmax) {
-    Stage& g = st_[k];
-    const int nu = g.nu, nx = g.nx;
-    g.L.topLeftCorner(nu, nu) = qp_.R[k];
-    g.L.bottomLeftCorner(nx, nu) = qp_.S[k].transpose();
-    g.L.bottomRightCorner(nx, nx) = qp_.Q[k];
-    g.L.diagonal().array() += reg;
-    const VectorXi& ibu = qp_.idxbu[k];
-    const VectorXi& ibx = qp_.idxbx[k];
-    for (int i = 0; i < g.nbu; ++i) g.L(ibu(i), ibu(i)) += g.wrow(i);
-    for (int i = 0; i < g.nbx; ++i) g.L(nu + ibx(i), nu + ibx(i)) += g.wrow(g.nbu + i);
-    if (k < qp_.dims.N) {
-      const Stage& n = st_[k + 1];
-      g.U.leftCols(g.nx1).noalias() =
-          g.BAt * n.L.bottomRightCorner(n.nx, n.nx).triangularView<Lower>();
-    }
-    for (int j = 0; j < g.ng; ++j) {
-      const double s = std::sqrt(g.wrow(g.nb + j));
-      g.U.col(g.nx1 + j).head(nu) = s * qp_.D[k].row(j).transpose();
-      g.U.col(g.nx1 + j).tail(nx) = s * qp_.C[k].row(j).transpose();
-    }
-    if (g.nz == 0) return true;
-    if (g.U.cols() > 0) g.L.selfadjointView<Lower>().rankUpdate(g.U);
-    dmax = g.L.diagonal().cwiseAbs().maxCoeff();
-    Eigen::LLT<Eigen::Ref<MatrixXd>, Lower> llt(g.L);
-    return llt.info() == Eigen::Success;
-  }
-
-  void rhs_stage(int k) {
-    Stage& g = st_[k];
-    g.rho = (g.rcomp + g.lam.cwiseProduct(g.r_ineq)).cwiseQuotient(g.t);
-    g.rho.array() *= g.mask.array();
-    for (int i = 0; i < g.nc; ++i) g.grow(i) = g.rho(g.lo(i)) - g.rho(g.up(i));
-    for (int j = 0; j < g.ns; ++j) {
-      const int row = g.srow(j);
-      double gr = 0.0;
-      if (g.mask(g.ls(j)) != 0.0) {
-        g.gsl(j) = g.rs_sl(j) + g.rho(g.lo(row)) + g.rho(g.ls(j));
-        gr += g.rho(g.lo(row)) - g.W(g.lo(row)) * g.gsl(j) / g.Dl(j);
-      }
-      if (g.mask(g.us(j)) != 0.0) {
-        g.gsu(j) = g.rs_su(j) + g.rho(g.up(row)) + g.rho(g.us(j));
-        gr -= g.rho(g.up(row)) - g.W(g.up(row)) * g.gsu(j) / g.Du(j);
-      }
-      g.grow(row) = gr;
-    }
-    auto hu = g.h.head(g.nu);
-    auto hx = g.h.tail(g.nx);
-    hu = g.rs_u;
-    hx = g.rs_x;
-    const VectorXi& ibu = qp_.idxbu[k];
-    const VectorXi& ibx = qp_.idxbx[k];
-    for (int i = 0; i < g.nbu; ++i) hu(ibu(i)) += g.grow(i);
-    for (int i = 0; i < g.nbx; ++i) hx(ibx(i)) += g.grow(g.nbu + i);
-    if (g.ng > 0) {
-      hu.noalias() += qp_.D[k].transpose() * g.grow.tail(g.ng);
-      hx.noalias() += qp_.C[k].transpose() * g.grow.tail(g.ng);
-    }
-  }
-
-  void recover_stage(int k) {
-    Stage& g = st_[k];
-    g.rows(qp_, k, g.dx, g.du, g.dv);
-    for (int j = 0; j < g.ns; ++j) {
-      const int row = g.srow(j);
-      g.dsl(j) = g.mask(g.ls(j)) != 0.0
-                     ? -(g.gsl(j) + g.W(g.lo(row)) * g.dv(row)) / g.Dl(j)
-                     : 0.0;
-      g.dsu(j) = g.mask(g.us(j)) != 0.0
-                     ? -(g.gsu(j) - g.W(g.up(row)) * g.dv(row)) / g.Du(j)
-                     : 0.0;
-    }
-    for (int i = 0; i < g.nc; ++i) {
-      const int j = g.soft(i);
-      g.dt(g.lo(i)) = g.dv(i) + (j >= 0 ? g.dsl(j) : 0.0) + g.r_ineq(g.lo(i));
-      g.dt(g.up(i)) = -g.dv(i) + (j >= 0 ? g.dsu(j) : 0.0) + g.r_ineq(g.up(i));
-    }
-    g.dt.segment(g.ls(0), g.ns) = g.dsl + g.r_ineq.segment(g.ls(0), g.ns);
-    g.dt.segment(g.us(0), g.ns) = g.dsu + g.r_ineq.segment(g.us(0), g.ns);
-    g.dt.array() *= g.mask.array();
-    g.dlam = -(g.rcomp + g.lam.cwiseProduct(g.dt)).cwiseQuotient(g.t);
-    g.dlam.array() *= g.mask.array();
-  }
-
-  std::vector<Stage>& st_;
-  const OcpQp& qp_;
-  const QpSettings& s_;
-  int m_ = 0;
 };
 
-}  // namespace
+OcpQpSolver::OcpQpSolver(const OcpQpDims& dims, const QpSettings& settings)
+    : dims_(dims), settings_(settings) {
+  dims_.validate();
+  ws_ = std::make_unique<Workspace>(dims_);
+}
+OcpQpSolver::~OcpQpSolver() = default;
+OcpQpSolver::OcpQpSolver(OcpQpSolver&&) noexcept = default;
+OcpQpSolver& OcpQpSolver::operator=(OcpQpSolver&&) noexcept = default;
 
 QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
   const auto t0 = std::chrono::steady_clock::now();
@@ -834,70 +1445,137 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
   if (!check_solution_shape(sol, dims_) || !check_qp(qp, dims_, settings_.check_input))
     return finish(QpStatus::InvalidInput);
 
-  Ipm ipm(ws_->st, qp, settings_);
+  Workspace& w = *ws_;
+  const QpSettings& st = settings_;
+  w.kern_ = &dense_kernels();
+  w.qp = &qp;
+  w.s = &st;
   bool trivially_infeasible = false;
-  const int m = ipm.setup(trivially_infeasible);
-  if (m < 0) return finish(QpStatus::InvalidInput);
-  ipm.set_m(m);
-  const bool warm = settings_.warm_start && solution_finite(sol);
-  ipm.initialize(warm ? &sol : nullptr);
-  if (trivially_infeasible) {
-    ipm.write(sol);
-    sol.objective = ipm.objective();
-    return finish(QpStatus::Infeasible);
+  if (!w.setup(trivially_infeasible)) return finish(QpStatus::InvalidInput);
+  const bool warm = st.warm_start && solution_finite(sol);
+  w.initialize(warm ? &sol : nullptr);
+  if (warm && st.warm_duals && st.warm_adapt > 0.0) {
+    // The floor follows the distance of the guess from optimality for this problem: a guess that
+    // (nearly) solves it keeps its complementarity, a poor one is pushed into the interior.
+    w.initialize(&sol, 1e-12);
+    const Residuals r0 = w.residuals();
+    const double d = std::max({r0.stat, r0.eq, r0.ineq});
+    w.initialize(&sol, std::clamp(st.warm_adapt * d, st.warm_floor_min, st.warm_floor));
   }
 
   QpStatus status = QpStatus::MaxIterations;
   int it = 0;
-  Residuals res;
-  for (;; ++it) {
-    res = ipm.residuals();
-    if (res.stat <= settings_.tol_stat && res.eq <= settings_.tol_eq &&
-        res.ineq <= settings_.tol_ineq && res.comp <= settings_.tol_comp) {
+  Residuals res = w.residuals();
+  // Cold start: one affine step from the initial point, then Mehrotra's shift (an iteration).
+  auto mehrotra_start = [&]() {
+    if (!st.mehrotra_start || w.m == 0 || it >= st.max_iter) return true;
+    if (!w.factorize()) return false;
+    w.set_rc_affine();
+    w.newton();
+    if (!w.step_finite()) return false;
+    w.mehrotra_shift();
+    res = w.residuals();
+    ++it;
+    return true;
+  };
+  if (!warm && !trivially_infeasible && !mehrotra_start()) return finish(QpStatus::NumericalError);
+  bool warm_phase = warm;
+  int short_steps = 0;
+  if (trivially_infeasible) status = QpStatus::Infeasible;
+  for (; !trivially_infeasible; ++it) {
+#ifdef PCNMPC_QP_DEBUG
+    std::fprintf(stderr, "it %2d stat %.2e eq %.2e ineq %.2e comp %.2e mu %.2e y %.2e alpha %.3e\n",
+                 it, res.stat, res.eq, res.ineq, res.comp, res.mu, res.ynorm, stats_.alpha);
+#endif
+    if (res.stat <= st.tol_stat && res.eq <= st.tol_eq && res.ineq <= st.tol_ineq &&
+        res.comp <= st.tol_comp) {
       status = QpStatus::Solved;
       break;
     }
-#ifdef PCNMPC_QP_DEBUG
-    std::fprintf(stderr, "it %2d stat %.2e eq %.2e ineq %.2e comp %.2e mu %.2e y %.2e alpha %.3e\n", it,
-                 res.stat, res.eq, res.ineq, res.comp, res.mu, res.ynorm, stats_.alpha);
-#endif
-    if (it >= settings_.max_iter) break;
-    if (ipm.infeasible(res.ynorm)) {
+    if (it >= st.max_iter) break;
+    if (w.infeasible(res.ynorm)) {
       status = QpStatus::Infeasible;
       break;
     }
-    if (!ipm.factorize()) {
+    if (!w.factorize()) {
       status = QpStatus::NumericalError;
       break;
     }
     double alpha = 1.0;
-    if (m > 0) {
-      ipm.set_rcomp_affine();
-      ipm.newton();
-      const double a_aff = ipm.max_step();
-      const double mu_aff = ipm.mu_after(a_aff);
+    if (w.m > 0) {
+      w.set_rc_affine();  // predictor: affine-scaling direction
+      w.newton();
+      const double a_aff = w.max_step();
+      const double mu_aff = w.mu_after(a_aff);
       const double sigma = std::clamp(std::pow(mu_aff / std::max(res.mu, 1e-300), 3), 0.0, 1.0);
-      // The centring target never goes far below the tolerance: complementarity products much
+      // Corrector with centring. The target never goes far below the tolerance: products much
       // smaller than tol_comp only make W = lam / t badly scaled.
-      ipm.set_rcomp_corrector(std::max(sigma * res.mu, 0.1 * settings_.tol_comp));
-      ipm.newton();
-      const double tau = std::max(settings_.tau, 1.0 - res.mu);
-      alpha = std::min(1.0, tau * ipm.max_step());
+      const double target = std::max(sigma * res.mu, 0.1 * st.tol_comp);
+      w.set_rc_corrector(target);
+      w.newton();
+      // Gondzio's centrality correctors: push the products at a longer trial step into
+      // [0.1, 10] x target; kept only if they lengthen the step.
+      double a = w.max_step();
+      for (int c = 0; c < st.gondzio_max && a < 0.9; ++c) {
+        const double a_trial = std::min(1.0, 1.5 * a + 0.1);
+        w.save_step();
+        w.add_centrality(a_trial, target);
+        w.newton();
+        const double a_new = w.max_step();
+        if (a_new < a + 0.1 * (a_trial - a)) {
+          w.restore_step();
+          break;
+        }
+        a = a_new;
+        ++stats_.correctors;
+      }
     } else {
-      ipm.set_rcomp_affine();  // all zero
-      ipm.newton();
+      w.rc.setZero();
+      w.newton();
     }
-    if (!ipm.step_finite()) {
+    // Iterative refinement once the Riccati recursion sees large W (t -> 0 on active sides).
+    if (st.itref_max > 0 && res.mu < st.itref_mu) {
+      const double thr = 0.1 * std::min(st.tol_stat, st.tol_eq);
+      double e = w.linear_residual();
+      for (int r = 0; r < st.itref_max && e > thr; ++r) {
+        w.save_step();
+        w.newton();               // correction for the residual e
+        e = w.linear_residual();  // e + K correction
+        w.add_saved_step();
+        ++stats_.refinements;
+      }
+    }
+    if (w.m > 0) {
+      const double tau = std::min(std::max(st.tau, 1.0 - res.mu), 1.0 - 1e-10);
+      alpha = std::min(1.0, tau * w.max_step());
+    }
+    if (!w.step_finite()) {
       status = QpStatus::NumericalError;
       break;
     }
-    ipm.update(alpha);
+    w.update(alpha);
     stats_.alpha = alpha;
+    res = w.residuals();
     if (alpha < 1e-12) {
-      res = ipm.residuals();
-      status = ipm.infeasible(res.ynorm) ? QpStatus::Infeasible : QpStatus::NumericalError;
+      status = w.infeasible(res.ynorm) ? QpStatus::Infeasible : QpStatus::NumericalError;
       ++it;
       break;
+    }
+    // A warm start jammed against the boundary (the guess is poor for this problem, e.g. an
+    // active-set change or an infeasible problem) crawls with tiny steps: restart cold.
+    short_steps = alpha < st.warm_restart_alpha ? short_steps + 1 : 0;
+    if (warm_phase && short_steps >= 2) {
+      warm_phase = false;
+      short_steps = 0;
+      ++stats_.restarts;
+      w.initialize(nullptr);
+      res = w.residuals();
+      ++it;
+      if (!mehrotra_start()) {
+        status = QpStatus::NumericalError;
+        break;
+      }
+      --it;  // the loop increment counts the next one
     }
   }
   stats_.iterations = it;
@@ -906,8 +1584,8 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
   stats_.res_ineq = res.ineq;
   stats_.res_comp = res.comp;
   stats_.mu = res.mu;
-  ipm.write(sol);
-  sol.objective = ipm.objective();
+  w.write(sol);
+  sol.objective = w.objective();
   return finish(status);
 }
 

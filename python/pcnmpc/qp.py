@@ -2,7 +2,8 @@
 
 The problem, for nodes ``k = 0..N`` (no input at ``N``)::
 
-    min  sum_k 0.5 x'Qx + u'Sx + 0.5 u'Ru + q'x + r'u  +  sum_soft 0.5 Zl sl^2 + zl sl + 0.5 Zu su^2 + zu su
+    min  sum_k 0.5 x'Qx + u'Sx + 0.5 u'Ru + q'x + r'u
+         + sum_soft 0.5 Zl sl^2 + zl sl + 0.5 Zu su^2 + zu su
     s.t. x_{k+1} = A_k x_k + B_k u_k + b_k
          lbx <= x_k[idxbx] <= ubx,  lbu <= u_k[idxbu] <= ubu
          lg - sl <= C_k x_k + D_k u_k <= ug + su,  sl, su >= 0   (sl = su = 0 on rows not in idxs)
@@ -11,9 +12,9 @@ Infinite bounds are absent constraints; only the lower triangles of ``Q`` and ``
 dynamics multipliers follow ``+ pi_k'(A x_k + B u_k + b_k - x_{k+1})`` in the Lagrangian and every
 inequality multiplier is nonnegative.
 
-The per-node fields of :class:`OcpQp` and :class:`OcpQpSolution` are lists of numpy arrays that view
-the C++ storage: ``qp.Q[3][:] = M`` writes in place, ``qp.set_Q(3, M)`` copies with a shape check and
-``qp.Q = [...]`` replaces all nodes (shape checked).
+The per-node fields of :class:`OcpQp` and :class:`OcpQpSolution` are lists of numpy arrays that
+view the C++ storage: ``qp.Q[3][:] = M`` writes in place, ``qp.set_Q(3, M)`` copies with a shape
+check and ``qp.Q = [...]`` replaces all nodes (shape checked).
 
 Example::
 
@@ -50,6 +51,7 @@ __all__ = [
     "QpSettings",
     "QpStats",
     "QpStatus",
+    "benchmark",
     "make_dims",
     "random_qp",
     "solve",
@@ -108,7 +110,7 @@ def solve(
     settings: QpSettings | None = None,
     sol: OcpQpSolution | None = None,
 ) -> tuple[QpStatus, OcpQpSolution, QpStats]:
-    """One-shot convenience: build a solver for ``problem.dims`` and solve (allocates; not for loops)."""
+    """One-shot convenience: a solver for ``problem.dims`` solves it (allocates: not for loops)."""
     solver = OcpQpSolver(problem.dims, settings or QpSettings())
     out = sol if sol is not None else OcpQpSolution(problem.dims)
     status = solver.solve(problem, out)
@@ -187,3 +189,59 @@ def random_qp(
         qp.lg[k][:] = lg
         qp.ug[k][:] = ug
     return qp, {"x": xbar, "u": ubar}
+
+
+def benchmark(
+    nodes: Sequence[int] = (10, 25, 50, 100),
+    nx: int = 16,
+    nu: int = 4,
+    repeats: int = 50,
+    seed: int = 0,
+) -> dict[int, dict[str, float]]:
+    """Solve times of random controller-shaped QPs (:func:`random_qp`, x0 eliminated, one soft
+    row per node) for each horizon in ``nodes``: cold solves, then warm re-solves of a slightly
+    perturbed problem from the previous solution (the RTI case). CPU time of the C++ solve loop,
+    median and minimum over ``repeats`` rounds, in microseconds; iterations are per solve.
+    """
+    import time
+
+    out: dict[int, dict[str, float]] = {}
+    for N in nodes:
+        rng = np.random.default_rng(seed)
+        prob, _ = random_qp(rng, N, nx, nu, ng=1, nx0=0)
+        solver = OcpQpSolver(prob.dims)
+        sol = OcpQpSolution(prob.dims)
+        row: dict[str, float] = {}
+        for mode in ("cold", "warm"):
+            solver.settings.warm_start = False
+            if solver.solve(prob, sol) != QpStatus.Solved:
+                raise RuntimeError(f"benchmark: N={N} not solved: {solver.stats}")
+            guess = OcpQpSolution(prob.dims)
+            if mode == "warm":
+                for k in range(N):  # the RTI-like change: new initial state, new gradients
+                    prob.b[k][:] += 1e-3 * rng.normal(size=prob.b[k].shape)
+                for f in ("x", "u", "pi", "lam_lbx", "lam_ubx", "lam_lbu", "lam_ubu", "lam_lg"):
+                    setattr(guess, f, getattr(sol, f))
+                for f in ("lam_ug", "sl", "su", "lam_ls", "lam_us"):
+                    setattr(guess, f, getattr(sol, f))
+            solver.settings.warm_start = mode == "warm"
+            times = []
+            for _ in range(repeats):
+                work = OcpQpSolution(prob.dims)
+                for f in ("x", "u", "pi", "lam_lbx", "lam_ubx", "lam_lbu", "lam_ubu", "lam_lg"):
+                    setattr(work, f, getattr(guess, f))
+                for f in ("lam_ug", "sl", "su", "lam_ls", "lam_us"):
+                    setattr(work, f, getattr(guess, f))
+                t0 = time.process_time()
+                status = solver.solve(prob, work)
+                times.append(time.process_time() - t0)
+                if status != QpStatus.Solved:
+                    raise RuntimeError(f"benchmark: N={N} {mode} not solved: {solver.stats}")
+            it = solver.stats.iterations
+            med, best = 1e6 * float(np.median(times)), 1e6 * float(np.min(times))
+            row[f"{mode}_iterations"] = it
+            row[f"{mode}_median_us"] = round(med, 1)
+            row[f"{mode}_min_us"] = round(best, 1)
+            row[f"{mode}_per_iteration_us"] = round(med / max(it, 1), 2)
+        out[N] = row
+    return out
