@@ -175,3 +175,15 @@ def test_true_visible_log_matches_single_evaluations():
     for i in range(50):
         np.testing.assert_array_equal(mask[i], true_visible(p[i], q[i], *args, markers))
     assert 0 < mask.sum() < mask.size
+
+
+def test_quat_multiply_is_the_hamilton_product():
+    from pcnmpc.metrics import quat_multiply, quat_to_matrix
+
+    rng = np.random.default_rng(6)
+    a, b = rng.normal(size=4), rng.normal(size=4)
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    np.testing.assert_allclose(
+        quat_to_matrix(quat_multiply(a, b)), quat_to_matrix(a) @ quat_to_matrix(b), atol=1e-12
+    )
+    np.testing.assert_allclose(quat_multiply([1, 0, 0, 0], b), b)

@@ -31,9 +31,16 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
 
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a (x) b of quaternions [w, x, y, z]."""
-    w1, v1 = a[0], np.asarray(a[1:])
-    w2, v2 = b[0], np.asarray(b[1:])
-    return np.concatenate([[w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)])
+    aw, ax, ay, az = (float(v) for v in a)
+    bw, bx, by, bz = (float(v) for v in b)
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
 
 
 def quat_angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:

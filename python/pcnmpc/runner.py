@@ -419,10 +419,11 @@ def _tilt_deg(q: np.ndarray) -> float:
 def _pad(values: np.ndarray, n: int, ids: np.ndarray, all_ids: np.ndarray) -> np.ndarray:
     """Per-marker values in the scenario's marker order (0 for markers the estimator does not know)."""
     out = np.zeros(n)
-    for v, i in zip(values, ids, strict=False):
-        j = np.flatnonzero(all_ids == i)
-        if j.size:
-            out[j[0]] = v
+    if len(ids):
+        ids = np.asarray(ids)
+        match = ids[:, None] == np.asarray(all_ids)[None, :]
+        rows, cols = np.nonzero(match)
+        out[cols] = np.asarray(values)[rows]
     return out
 
 
