@@ -28,6 +28,9 @@ void bind_perception(py::module_& m) {
   py::class_<VisibilitySettings>(m, "VisibilitySettings")
       .def(py::init<>())
       .def_readwrite("nu", &VisibilitySettings::nu)
+      .def_readwrite("margin", &VisibilitySettings::margin)
+      .def_readwrite("marker_radius", &VisibilitySettings::marker_radius)
+      .def_readwrite("margin_sharpness", &VisibilitySettings::margin_sharpness)
       .def_readwrite("nu_z", &VisibilitySettings::nu_z)
       .def_readwrite("z_min", &VisibilitySettings::z_min)
       .def_readwrite("abs_eps", &VisibilitySettings::abs_eps)
@@ -88,6 +91,36 @@ void bind_perception(py::module_& m) {
       py::arg("camera"), py::arg("settings"), py::arg("c"), py::arg("n_c"),
       "Visibility with the facing factor: (xi, d xi / d c, d xi / d n_c).");
   m.def(
+      "visibility_margin",
+      [](const CameraGeometry& cam, const VisibilitySettings& s, const Vector3d& c) {
+        RowVector3d J;
+        const double g = visibility_margin(cam, s, c, &J);
+        return py::make_tuple(g, Vector3d(J.transpose()));
+      },
+      py::arg("camera"), py::arg("settings"), py::arg("c"),
+      "Visibility margin (tan units, > 0 inside the FoV) at c: (g, d g / d c).");
+  m.def(
+      "visibility_margin_facing",
+      [](const CameraGeometry& cam, const VisibilitySettings& s, const Vector3d& c,
+         const Vector3d& n_c) {
+        RowVector3d Jc, Jn;
+        const double g = visibility_margin(cam, s, c, n_c, &Jc, &Jn);
+        return py::make_tuple(g, Vector3d(Jc.transpose()), Vector3d(Jn.transpose()));
+      },
+      py::arg("camera"), py::arg("settings"), py::arg("c"), py::arg("n_c"),
+      "Margin with the facing term: (g, d g / d c, d g / d n_c).");
+  m.def(
+      "marker_margin",
+      [](const CameraGeometry& cam, const VisibilitySettings& s, const MarkerSet& mk, int i,
+         const Matrix3d& R, const Vector3d& p) {
+        if (i < 0 || i >= mk.size()) throw py::index_error("marker index out of range");
+        RowVector6d J;
+        const double g = marker_margin(cam, s, mk, i, R, p, &J);
+        return py::make_tuple(g, Eigen::VectorXd(J.transpose()));
+      },
+      py::arg("camera"), py::arg("settings"), py::arg("markers"), py::arg("i"), py::arg("R_WB"),
+      py::arg("p_WB"), "Margin of marker i and its Jacobian w.r.t. [dp, dtheta].");
+  m.def(
       "camera_point",
       [](const CameraGeometry& cam, const Matrix3d& R, const Vector3d& p, const Vector3d& pm) {
         Matrix36d J;
@@ -134,6 +167,10 @@ void bind_rti(py::module_& m) {
       .value("NonFinite", RtiStatus::NonFinite)
       .value("InvalidInput", RtiStatus::InvalidInput);
 
+  py::enum_<CountModel>(m, "CountModel")
+      .value("Margin", CountModel::Margin)
+      .value("Sigmoid", CountModel::Sigmoid);
+
   py::class_<RtiWeights>(m, "RtiWeights")
       .def(py::init<>())
       .def_readwrite("position", &RtiWeights::position)
@@ -158,6 +195,12 @@ void bind_rti(py::module_& m) {
       .def_readwrite("slack_l1", &RtiSettings::slack_l1)
       .def_readwrite("slack_l2", &RtiSettings::slack_l2)
       .def_readwrite("replan_defect", &RtiSettings::replan_defect)
+      .def_readwrite("count_model", &RtiSettings::count_model)
+      .def_readwrite("count_rows", &RtiSettings::count_rows)
+      .def_readwrite("reach", &RtiSettings::reach)
+      .def_readwrite("tilt_max", &RtiSettings::tilt_max)
+      .def_readwrite("tilt_weight", &RtiSettings::tilt_weight)
+      .def_readwrite("view_rate_weight", &RtiSettings::view_rate_weight)
       .def_readwrite("step_penalty_position", &RtiSettings::step_penalty_position)
       .def_readwrite("step_penalty_attitude", &RtiSettings::step_penalty_attitude)
       .def_readwrite("weights", &RtiSettings::weights)
@@ -179,6 +222,7 @@ void bind_rti(py::module_& m) {
       .def_readonly("res_comp", &RtiStats::res_comp)
       .def_readonly("defect_max", &RtiStats::defect_max)
       .def_readonly("slack_max", &RtiStats::slack_max)
+      .def_readonly("margin_slack_max", &RtiStats::margin_slack_max)
       .def_readonly("visible_now", &RtiStats::visible_now)
       .def_readonly("visible_predicted_min", &RtiStats::visible_predicted_min)
       .def_readonly("fallback", &RtiStats::fallback)

@@ -36,8 +36,9 @@ double visibility_core(const CameraGeometry& cam, const VisibilitySettings& s, c
   const double a = c.x() / czf, b = c.y() / czf;
   const double eps2 = s.abs_eps * s.abs_eps;
   const double abs_a = std::sqrt(a * a + eps2), abs_b = std::sqrt(b * b + eps2);
-  const double s1 = sigmoid(s.nu * (cam.H - abs_a));
-  const double s2 = sigmoid(s.nu * (cam.V - abs_b));
+  const double shrink = s.margin + s.marker_radius / czf;  // the whole tag must be in the image
+  const double s1 = sigmoid(s.nu * (cam.H - shrink - abs_a));
+  const double s2 = sigmoid(s.nu * (cam.V - shrink - abs_b));
   const double s3 = sigmoid(s.nu_z * (c.z() - s.z_min));
   const double xi = s1 * s2 * s3;
   if (J) {
@@ -45,9 +46,11 @@ double visibility_core(const CameraGeometry& cam, const VisibilitySettings& s, c
     const double g_a = -s.nu * s1 * (1.0 - s1) * s2 * s3 * (a / abs_a);  // d xi / d a
     const double g_b = -s.nu * s2 * (1.0 - s2) * s1 * s3 * (b / abs_b);  // d xi / d b
     const double g_z = s.nu_z * s3 * (1.0 - s3) * s1 * s2;
+    // d shrink / d cz = -marker_radius / czf^2 dczf, shared by both FoV factors.
+    const double g_s = -s.nu * (s1 * (1.0 - s1) * s2 + s2 * (1.0 - s2) * s1) * s3;  // d xi / d shrink
     (*J)(0) = g_a / czf;
     (*J)(1) = g_b / czf;
-    (*J)(2) = -(g_a * a + g_b * b) / czf * dczf + g_z;
+    (*J)(2) = -(g_a * a + g_b * b) / czf * dczf + g_z - g_s * s.marker_radius / (czf * czf) * dczf;
   }
   return xi;
 }
@@ -88,6 +91,83 @@ Vector3d camera_point(const CameraGeometry& cam, const Matrix3d& R_WB, const Vec
     J_c_pose->rightCols<3>().noalias() = cam.R_BC.transpose() * so3::skew(y);
   }
   return cam.R_BC.transpose() * (y - cam.p_BC);
+}
+
+namespace {
+
+// Smooth minimum -log(sum_j exp(-k t_j)) / k of n terms, with its weights d min / d t_j.
+template <int n>
+double softmin(const double (&t)[n], double k, double (&w)[n]) {
+  double m = t[0];
+  for (int j = 1; j < n; ++j) m = std::min(m, t[j]);
+  double sum = 0.0;
+  for (int j = 0; j < n; ++j) sum += (w[j] = std::exp(-k * (t[j] - m)));
+  for (int j = 0; j < n; ++j) w[j] /= sum;
+  return m - std::log(sum) / k;
+}
+
+}  // namespace
+
+double visibility_margin(const CameraGeometry& cam, const VisibilitySettings& s, const Vector3d& c,
+                         RowVector3d* J_g_c) {
+  // The same floored depth and smooth |.| as the visibility, so both agree on the FoV.
+  const double f = s.depth_floor;
+  const double dz = c.z() - f;
+  const double root = std::sqrt(dz * dz + f * f);
+  const double czf = 0.5 * (c.z() + f + root);
+  const double dczf = 0.5 * (1.0 + dz / root);
+  const double a = c.x() / czf, b = c.y() / czf;
+  const double eps2 = s.abs_eps * s.abs_eps;
+  const double abs_a = std::sqrt(a * a + eps2), abs_b = std::sqrt(b * b + eps2);
+  const double shrink = s.margin + s.marker_radius / czf;
+  const double t[3] = {cam.H - shrink - abs_a, cam.V - shrink - abs_b, c.z() - s.z_min};
+  double w[3];
+  const double g = softmin(t, s.margin_sharpness, w);
+  if (J_g_c) {
+    const double g_a = -w[0] * a / abs_a, g_b = -w[1] * b / abs_b;  // d g / d a, d g / d b
+    (*J_g_c)(0) = g_a / czf;
+    (*J_g_c)(1) = g_b / czf;
+    (*J_g_c)(2) = -(g_a * a + g_b * b) / czf * dczf + w[2] +
+                  (w[0] + w[1]) * s.marker_radius / (czf * czf) * dczf;
+  }
+  return g;
+}
+
+double visibility_margin(const CameraGeometry& cam, const VisibilitySettings& s, const Vector3d& c,
+                         const Vector3d& n_c, RowVector3d* J_g_c, RowVector3d* J_g_n) {
+  RowVector3d J0;
+  const double g0 = visibility_margin(cam, s, c, J_g_c ? &J0 : nullptr);
+  const double rho = std::sqrt(c.squaredNorm() + kBearingFloor * kBearingFloor);
+  const Vector3d bvec = c / rho;
+  const double t[2] = {g0, -n_c.dot(bvec) - s.cos_facing};
+  double w[2];
+  const double g = softmin(t, s.margin_sharpness, w);
+  if (J_g_c) *J_g_c = w[0] * J0 - w[1] * (n_c.transpose() - n_c.dot(bvec) * bvec.transpose()) / rho;
+  if (J_g_n) *J_g_n = -w[1] * bvec.transpose();
+  return g;
+}
+
+double marker_margin(const CameraGeometry& cam, const VisibilitySettings& s,
+                     const MarkerSet& markers, int i, const Matrix3d& R_WB, const Vector3d& p_WB,
+                     RowVector6d* J_g_pose) {
+  Matrix36d Jc;
+  RowVector3d Jgc, Jgn;
+  const Vector3d c =
+      camera_point(cam, R_WB, p_WB, markers.positions().col(i), J_g_pose ? &Jc : nullptr);
+  if (!markers.has_normal(i)) {
+    const double g = visibility_margin(cam, s, c, J_g_pose ? &Jgc : nullptr);
+    if (J_g_pose) J_g_pose->noalias() = Jgc * Jc;
+    return g;
+  }
+  const Vector3d nb = R_WB.transpose() * markers.normals().col(i);
+  const Vector3d n_c = cam.R_BC.transpose() * nb;
+  const double g = visibility_margin(cam, s, c, n_c, J_g_pose ? &Jgc : nullptr,
+                                     J_g_pose ? &Jgn : nullptr);
+  if (J_g_pose) {
+    J_g_pose->noalias() = Jgc * Jc;
+    J_g_pose->rightCols<3>().noalias() += Jgn * (cam.R_BC.transpose() * so3::skew(nb));
+  }
+  return g;
 }
 
 Vector3d bearing_residual(const Vector3d& c, double weight, Matrix3d* J_r_c) {

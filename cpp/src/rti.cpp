@@ -75,6 +75,12 @@ RtiController::RtiController(const Platform& model, const RtiSettings& settings)
     throw std::invalid_argument(
         "RtiController: the platform cannot hover within its thrust bounds");
 
+  if (settings_.count_rows < 1 || settings_.count_rows > 64)
+    throw std::invalid_argument("RtiController: count_rows must be in 1..64");
+  rows_ = settings_.count_rows;
+  margin_.setZero(markers_.capacity());
+  Jg_.assign(markers_.capacity(), RowVector6d::Zero());
+  order_.setZero(markers_.capacity());
   auto make_dims = [&](bool perception) {
     OcpQpDims d;
     d.N = N_;
@@ -86,7 +92,7 @@ RtiController::RtiController(const Platform& model, const RtiSettings& settings)
     d.nbx[0] = 0;
     d.nbu.assign(N_ + 1, static_cast<int>(nu_));
     d.nbu[N_] = 0;
-    d.ng.assign(N_ + 1, perception ? 1 : 0);
+    d.ng.assign(N_ + 1, perception ? rows_ : 0);
     d.ng[0] = 0;
     d.ns = d.ng;
     return d;
@@ -266,6 +272,11 @@ bool RtiController::settings_valid(const char** why) const {
     return fail("slack penalties must be finite and >= 0");
   if (!finite_nonneg(s.mu)) return fail("mu must be finite and >= 0");
   if (!(s.replan_defect > 0.0)) return fail("replan_defect must be > 0");
+  if (s.count_rows != rows_) return fail("count_rows is fixed at construction");
+  if (!(s.reach > 0.0) || !std::isfinite(s.reach)) return fail("reach must be > 0");
+  if (!finite_nonneg(s.view_rate_weight)) return fail("view_rate_weight must be >= 0");
+  if (!finite_nonneg(s.tilt_weight) || !(s.tilt_max > 0.0) || !(s.tilt_max < M_PI))
+    return fail("tilt_max must be in (0, pi) and tilt_weight >= 0");
   if (!finite_nonneg(s.step_penalty_position) || !finite_nonneg(s.step_penalty_attitude))
     return fail("step penalties must be finite and >= 0");
   const VisibilitySettings& v = s.visibility;
@@ -315,6 +326,79 @@ void RtiController::shift(double dt_shift) {
   X.bottomRows(np_) = X.bottomRows(np_).cwiseMax(pp.thrust_min).cwiseMin(pp.thrust_max);
 }
 
+void RtiController::build_count_rows(int k, const Matrix3d& R, const Vector3d& p) {
+  OcpQp& qp = *qp_on_;
+  const RtiSettings& st = settings_;
+  // The smooth count (eq. 14a, 15) is evaluated in both models: the sigmoid row uses it, the
+  // margin model reports it.
+  // Margins and sigmoid row use the shrunk FoV (margin, marker radius); the count reported is that
+  // of the FoV itself (eq. 15 as in the paper).
+  VisibilitySettings plain = st.visibility;
+  plain.margin = 0.0;
+  plain.marker_radius = 0.0;
+  nbar_[k] = visible_count(cam_, plain, markers_, R, p, &Jn_[k]);
+  qp.C[k].setZero();
+  qp.lg[k].setConstant(-kInf);
+  qp.ug[k].setConstant(kInf);
+  // Rows are scaled by sigma (slack s' = sigma s, penalties divided accordingly): the same
+  // problem, but the interior point sees L1 weights of order 10, not 1e3 (fewer iterations).
+  const double sigma = row_scale();
+  qp.Zl[k].setConstant(st.slack_l2 / (sigma * sigma));
+  qp.Zu[k] = qp.Zl[k];
+  qp.zl[k].setConstant(st.slack_l1 / sigma);
+  qp.zu[k] = qp.zl[k];
+  if (st.count_model == CountModel::Sigmoid) {
+    RowVector6d J;
+    const double n = visible_count(cam_, st.visibility, markers_, R, p, &J);
+    qp.C[k].row(0).head<6>() = sigma * J;
+    qp.lg[k][0] = sigma * (st.n_min - n);
+    // The upper side is also capped at the number of markers (plus half a marker, so that the
+    // cap is never nearly active): the linearised count cannot promise more markers than
+    // exist, which bounds the step along steep sigmoid gradients.
+    const double cap = static_cast<double>(markers_.size()) + 0.5;
+    qp.ug[k][0] = sigma * (std::min(st.n_max, cap) - n);
+    return;
+  }
+  // Margin model: the markers by decreasing margin at the linearisation point.
+  const int m = markers_.size();
+  for (int i = 0; i < m; ++i) {
+    margin_[i] = marker_margin(cam_, st.visibility, markers_, i, R, p, &Jg_[i]);
+    order_[i] = i;
+  }
+  const int n_low = std::min(m, static_cast<int>(std::ceil(st.n_min - 1e-9)));
+  const bool upper = std::isfinite(st.n_max) && st.n_max < m;
+  const int n_up_idx = upper ? static_cast<int>(std::floor(st.n_max + 1e-9)) : -1;  // 0-based
+  const int need = std::max(n_low, n_up_idx + 1);
+  // Partial selection sort: only the first `need` places matter (need is small).
+  for (int j = 0; j < need; ++j) {
+    int best = j;
+    for (int i = j + 1; i < m; ++i)
+      if (margin_[order_[i]] > margin_[order_[best]]) best = i;
+    std::swap(order_[j], order_[best]);
+  }
+  int row = 0;
+  for (int j = 0; j < n_low && row < rows_; ++j) {
+    const int i = order_[j];
+    const double g = margin_[i];
+    // L1 weight fades from full at reach / 2 outside the FoV to 0 at reach (smoothstep).
+    const double u = std::clamp((g + st.reach) / (0.5 * st.reach), 0.0, 1.0);
+    const double fade = u * u * (3.0 - 2.0 * u);
+    if (!(fade > 0.0)) continue;
+    qp.C[k].row(row).head<6>() = sigma * Jg_[i];
+    qp.lg[k][row] = sigma * (0.0 - g);
+    qp.zl[k][row] = fade * st.slack_l1 / sigma;
+    qp.Zl[k][row] = fade * st.slack_l2 / (sigma * sigma);
+    ++row;
+  }
+  if (upper && row < rows_) {
+    // At most n_max in view: the (n_max + 1)-th largest margin <= 0.
+    const int i = order_[n_up_idx];
+    qp.C[k].row(row).head<6>() = sigma * Jg_[i];
+    qp.ug[k][row] = sigma * (0.0 - margin_[i]);
+    ++row;
+  }
+}
+
 void RtiController::build_stage_cost(int k) {
   OcpQp& qp = use_on_ ? *qp_on_ : *qp_off_;
   const RtiWeights& w = settings_.weights;
@@ -348,6 +432,9 @@ void RtiController::build_stage_cost(int k) {
       // the pose step keeps each iteration within the sigmoid band; it vanishes at a fixed point.
       Q.diagonal().segment<3>(0).array() += 2.0 * settings_.step_penalty_position;
       Q.diagonal().segment<3>(3).array() += 2.0 * settings_.step_penalty_attitude;
+      // Angular-rate weight of the perception terms (sampled visibility, see rti.hpp).
+      Q.diagonal().segment<3>(9).array() += 2.0 * settings_.view_rate_weight;
+      q.segment<3>(9) += 2.0 * settings_.view_rate_weight * x.segment<3>(I::w);
       if (w.vision > 0.0) {
         Matrix6d H = Matrix6d::Zero();
         Vector6d g = Vector6d::Zero();
@@ -355,28 +442,26 @@ void RtiController::build_stage_cost(int k) {
         Q.topLeftCorner<6, 6>() += 2.0 * H;
         q.head<6>() += 2.0 * g;
       }
-      nbar_[k] = visible_count(cam_, settings_.visibility, markers_, R, p, &Jn_[k]);
-      // The row is scaled by sigma (slack s' = sigma s, penalties divided accordingly): the same
-      // problem, but the interior point sees an L1 weight of order 10, not 1e3 (fewer iterations).
-      const double sigma = row_scale();
-      qp.C[k].setZero();
-      qp.C[k].leftCols<6>() = sigma * Jn_[k];
-      qp.lg[k][0] = sigma * (settings_.n_min - nbar_[k]);
-      // The upper side is also capped at the number of markers (plus half a marker, so that the
-      // cap is never nearly active): the linearised count cannot promise more markers than
-      // exist, which bounds the step along steep sigmoid gradients.
-      const double cap = static_cast<double>(markers_.size()) + 0.5;
-      qp.ug[k][0] = sigma * (std::min(settings_.n_max, cap) - nbar_[k]);
-      qp.Zl[k][0] = qp.Zu[k][0] = settings_.slack_l2 / (sigma * sigma);
-      qp.zl[k][0] = qp.zu[k][0] = settings_.slack_l1 / sigma;
+      if (settings_.tilt_weight > 0.0) {
+        // Soft tilt cap. cos(tilt) = e_z . R e_z, d cos(tilt) / d dtheta = (e_z x zeta)^T with
+        // zeta = R^T e_z (local perturbation); Gauss-Newton on the hinge.
+        const Vector3d zeta = R.row(2).transpose();
+        const double r = std::cos(settings_.tilt_max) - zeta.z();
+        if (r > 0.0) {
+          const Vector3d Jt = -Vector3d::UnitZ().cross(zeta);
+          Q.block<3, 3>(3, 3).noalias() += 2.0 * settings_.tilt_weight * Jt * Jt.transpose();
+          q.segment<3>(3) += 2.0 * settings_.tilt_weight * r * Jt;
+        }
+      }
+      build_count_rows(k, R, p);
     } else {
       nbar_[k] =
           markers_.size() > 0 ? visible_count(cam_, settings_.visibility, markers_, R, p) : 0.0;
       Jn_[k].setZero();
-      if (use_on_) {  // perception on without markers: the row is absent
+      if (use_on_) {  // perception on without markers: the rows are absent
         qp.C[k].setZero();
-        qp.lg[k][0] = -kInf;
-        qp.ug[k][0] = kInf;
+        qp.lg[k].setConstant(-kInf);
+        qp.ug[k].setConstant(kInf);
       }
     }
     // Thrust bounds (eq. 19f) on the deviation.
@@ -403,7 +488,7 @@ bool RtiController::qp_data_finite() const {
         !qp.r[k].allFinite() || !qp.C[k].allFinite() || !qp.lbx[k].allFinite() ||
         !qp.ubx[k].allFinite() || !qp.lbu[k].allFinite() || !qp.ubu[k].allFinite())
       return false;
-    if (qp.lg[k].size() && (std::isnan(qp.lg[k][0]) || std::isnan(qp.ug[k][0]))) return false;
+    if (qp.lg[k].hasNaN() || qp.ug[k].hasNaN()) return false;
     if (k < N_ && (!qp.A[k].allFinite() || !qp.B[k].allFinite() || !qp.b[k].allFinite()))
       return false;
   }
@@ -507,6 +592,7 @@ const VectorXd& RtiController::feedback(const Eigen::Ref<const VectorXd>& x0) {
   stats_.fallback = false;
   stats_.qp_iterations = 0;
   stats_.slack_max = 0.0;
+  stats_.margin_slack_max = 0.0;
   // Thrusts now: measured if finite, else the last command.
   const bool x0_ok = x0.allFinite() && x0.segment<4>(I::q).norm() > 1e-6;
   if (x0_ok) {
@@ -564,9 +650,19 @@ const VectorXd& RtiController::feedback(const Eigen::Ref<const VectorXd>& x0) {
     const double nk = nbar_[k] + Jn_[k].dot(qsol.x[k].head<6>());
     sol_.visible[k] = nk;
     vis_min = std::min(vis_min, nk);
-    if (qp.dims.ns[k] > 0 && markers_.size() > 0) {
-      stats_.slack_max = std::max(stats_.slack_max, qsol.sl[k].maxCoeff() / row_scale());
-      stats_.slack_max = std::max(stats_.slack_max, qsol.su[k].maxCoeff() / row_scale());
+    if (use_on_ && markers_.size() > 0) {
+      if (settings_.count_model == CountModel::Sigmoid) {
+        stats_.slack_max = std::max(stats_.slack_max, qsol.sl[k][0] / row_scale());
+        stats_.slack_max = std::max(stats_.slack_max, qsol.su[k][0] / row_scale());
+      } else {
+        stats_.slack_max = std::max(stats_.slack_max, settings_.n_min - nk);
+        for (int j = 0; j < rows_; ++j)
+          if (std::isfinite(qp.lg[k][j]) || std::isfinite(qp.ug[k][j]))
+            stats_.margin_slack_max = std::max(
+                stats_.margin_slack_max, std::max(qsol.sl[k][j], qsol.su[k][j]) / row_scale());
+      }
+    } else if (use_on_) {
+      stats_.slack_max = std::max(stats_.slack_max, settings_.n_min);
     }
   }
   for (int k = 0; k < N_; ++k) sol_.u.col(k) += qsol.u[k];

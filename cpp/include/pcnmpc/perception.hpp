@@ -21,6 +21,13 @@ using Vector6d = Eigen::Matrix<double, 6, 1>;
 //                                        sig(nu_z (cz - z_min)) [sig(nu_f (cos_phi - cos_f))].
 struct VisibilitySettings {
   double nu = 100.0;          // steepness of the FoV sigmoids, per unit of tan (paper: 100)
+  // The FoV edges are moved inwards by this (tan units) in the visibility and in the margin: a
+  // marker counts when its centre is this far inside, e.g. to have its whole tag in the image.
+  double margin = 0.0;
+  // Radius (m) of the markers: the FoV also shrinks by marker_radius / depth, so that a counted
+  // marker has its whole tag in the image (a detector rejects cut tags).
+  double marker_radius = 0.0;
+  double margin_sharpness = 30.0;  // k of the smooth min of the margin's terms, 1/tan
   double nu_z = 50.0;         // steepness of the in-front factor, 1/m
   double z_min = 0.1;         // depth (m) where the in-front factor is 1/2
   double abs_eps = 1e-3;      // smooth |x| = sqrt(x^2 + eps^2)
@@ -51,6 +58,20 @@ double visibility(const CameraGeometry& cam, const VisibilitySettings& s, const 
 // Same with the facing factor; n_c is the marker normal (unit) in the camera frame.
 double visibility(const CameraGeometry& cam, const VisibilitySettings& s, const Vector3d& c,
                   const Vector3d& n_c, RowVector3d* J_xi_c, RowVector3d* J_xi_n);
+
+// Visibility margin of a marker at camera-frame position c: how far inside the FoV it is, in tan
+// units (> 0 inside, < 0 outside), the smooth minimum of H - margin - |cx/cz|,
+// V - margin - |cy/cz| and cz - z_min (the same floored depth and smooth |.| as the visibility).
+// Where the visibility is a sigmoid of width ~4/nu whose gradient vanishes outside that band, the
+// margin is a smooth, nearly linear function of the pose (gradient ~1/depth): the MPC's
+// linearisation of "marker i is in view", margin_i >= 0, stays valid over large steps.
+double visibility_margin(const CameraGeometry& cam, const VisibilitySettings& s, const Vector3d& c,
+                         RowVector3d* J_g_c = nullptr);
+
+// Same with the facing condition cos_phi >= cos_facing as a fourth term (n_c: unit normal in the
+// camera frame).
+double visibility_margin(const CameraGeometry& cam, const VisibilitySettings& s, const Vector3d& c,
+                         const Vector3d& n_c, RowVector3d* J_g_c, RowVector3d* J_g_n);
 
 // Camera-frame position of the world point p_m seen from the body pose (R_WB, p_WB):
 // c = R_BC^T (R^T (p_m - p) - p_BC), with its Jacobian w.r.t. [dp, dtheta].
@@ -92,6 +113,11 @@ class MarkerSet {
 double visible_count(const CameraGeometry& cam, const VisibilitySettings& s,
                      const MarkerSet& markers, const Matrix3d& R_WB, const Vector3d& p_WB,
                      RowVector6d* J_n_pose = nullptr);
+
+// Margin of marker i of the set seen from the body pose, with its Jacobian w.r.t. [dp, dtheta].
+double marker_margin(const CameraGeometry& cam, const VisibilitySettings& s,
+                     const MarkerSet& markers, int i, const Matrix3d& R_WB, const Vector3d& p_WB,
+                     RowVector6d* J_g_pose = nullptr);
 
 // Stacked bearing residuals of all markers (3 m rows, weights w lambda_i) and their Jacobian
 // (3 m x 6). r and J must have 3 * markers.size() rows.

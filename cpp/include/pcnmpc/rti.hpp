@@ -33,6 +33,17 @@
 
 namespace pcnmpc {
 
+// How the visible-count constraint n_min <= #visible <= n_max (eq. 14a) enters the QP.
+//  Sigmoid: the paper's row, sum_i xi_i (eq. 15) linearised, with one soft slack per node.
+//  Margin:  the same Boolean constraint written with the visibility margins g_i (perception.hpp):
+//           "at least n_min markers in view" is "the n_min-th largest margin >= 0". Each node gets
+//           one soft row g_i + J_i dx >= 0 for each of the ceil(n_min) markers with the largest
+//           margins at the linearisation point (and g <= 0 for the (n_max + 1)-th when n_max is
+//           finite). Markers more than `reach` outside the FoV get no row (their L1 weight fades
+//           to 0 between reach / 2 and reach): an unreachable n_min degrades to keeping the markers
+//           still within reach, never to chasing markers out of reach.
+enum class CountModel { Margin, Sigmoid };
+
 struct RtiWeights {
   Vector3d position = Vector3d::Constant(10.0);
   Vector3d velocity = Vector3d::Constant(1.0);
@@ -53,7 +64,10 @@ struct RtiSettings {
   double n_min = 2.0;        // visible-count bounds (eq. 14a); n_max = +inf: no upper bound
   double n_max = std::numeric_limits<double>::infinity();
   double mu = 1.0;  // lambda_i = exp(-mu tr(P_i)) when traces are given (eq. 17)
-  VisibilitySettings visibility;
+  // The controller counts a marker only when its whole tag is in the image (a detector rejects cut
+  // tags): marker_radius 0.18 m (half the diagonal of a 0.25 m tag) plus a margin of 0.03 tan units
+  // for estimation errors. margin = marker_radius = 0 is the paper's eq. 15.
+  VisibilitySettings visibility = default_visibility();
   double slack_l1 = 1000.0;  // exact (L1) penalty of the visible-count slack
   double slack_l2 = 1.0;     // small quadratic penalty of the same slack
   // Proximal (trust-region) weights on the pose step of every node, perception only: the
@@ -61,8 +75,25 @@ struct RtiSettings {
   double step_penalty_position = 300.0;
   double step_penalty_attitude = 30.0;
   double replan_defect = 1.0;  // a plan with a shooting gap above this is dropped (restart at x0)
+  CountModel count_model = CountModel::Margin;
+  int count_rows = 4;   // margin model: QP rows per node (fixed at construction), >= ceil(n_min)
+  double reach = 0.5;   // margin model: markers further outside the FoV (tan units) get no row
+  // Perception only: extra weight on the angular velocity. The count rows are sampled at the
+  // nodes (every T / N); without it the plan swings the camera between nodes to catch markers at
+  // the sampling instants only (cheap attitude wiggles that the continuous view does not have).
+  double view_rate_weight = 1.0;
+  // Soft tilt cap: tilt_weight (cos(tilt_max) - cos(tilt))^2 where the tilt exceeds tilt_max.
+  double tilt_max = 0.6;  // rad (34 deg)
+  double tilt_weight = 1e4;
   RtiWeights weights;
   QpSettings qp = default_qp_settings();
+
+  static VisibilitySettings default_visibility() {
+    VisibilitySettings v;
+    v.margin = 0.03;
+    v.marker_radius = 0.18;
+    return v;
+  }
 
   // RTI needs no more accuracy than the linearisation offers.
   static QpSettings default_qp_settings() {
@@ -89,7 +120,8 @@ struct RtiStats {
   double prepare_us = 0.0, feedback_us = 0.0;
   double res_stat = 0.0, res_eq = 0.0, res_ineq = 0.0, res_comp = 0.0;  // QP KKT residuals
   double defect_max = 0.0;             // largest multiple-shooting gap at the linearisation point
-  double slack_max = 0.0;              // largest visible-count slack of the QP solution
+  double slack_max = 0.0;              // largest predicted deficit n_min - count over the nodes
+  double margin_slack_max = 0.0;       // margin model: largest margin slack (tan units)
   double visible_now = 0.0;            // smooth visible count at x0
   double visible_predicted_min = 0.0;  // min over nodes 1..N of the (linearised) predicted count
   bool fallback = false;               // the command came from the previous plan or hover
@@ -164,6 +196,7 @@ class RtiController {
   bool settings_valid(const char** why) const;  // why: a static string
   void shift(double dt_shift);
   void build_stage_cost(int k);
+  void build_count_rows(int k, const Matrix3d& R, const Vector3d& p);
   bool qp_data_finite() const;
   double row_scale() const { return std::max(1.0, settings_.slack_l1 / 10.0); }
   void fallback_command(const Eigen::Ref<const VectorXd>& gamma0);
@@ -197,6 +230,10 @@ class RtiController {
   VectorXd b0_prep_;             // stage-0 defect before the x0 term
   VectorXd nbar_;                // N+1 visible counts at the nodes
   std::vector<RowVector6d> Jn_;  // their pose Jacobians
+  int rows_;                     // general rows per node of the perception QP
+  VectorXd margin_;              // workspace: margins of the markers at one node
+  std::vector<RowVector6d> Jg_;  // workspace: their pose Jacobians
+  Eigen::VectorXi order_;        // workspace: marker indices by decreasing margin
 
   // Workspaces.
   VectorXd xnext_, xtmp_, dx0_, dtmp_, utmp_, gamma0_;
