@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pcnmpc import _core
 from pcnmpc.controller import Controller
 from test_controller import hover_state
 
@@ -22,6 +23,13 @@ def test_converged_sqp_matches_casadi(quadrotor, perception):
     core = ctl.core
     s = core.settings
     s.step_penalty_position = s.step_penalty_attitude = 0.0  # full steps: faster convergence
+    # The reference is the paper's OCP: the sigmoid row of eq. 14a/15 on the FoV itself, no
+    # perception-only regularisation.
+    s.count_model = _core.CountModel.Sigmoid
+    v = s.visibility
+    v.margin = v.marker_radius = 0.0
+    s.visibility = v
+    s.view_rate_weight = s.tilt_weight = 0.0
     q = s.qp
     q.tol_stat = q.tol_eq = q.tol_ineq = q.tol_comp = 1e-10
     q.max_iter = 100

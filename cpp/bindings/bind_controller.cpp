@@ -368,6 +368,15 @@ void bind_rti(py::module_& m) {
             d["ug"] = qp.ug[k];
             d["lbx"] = qp.lbx[k];
             d["ubx"] = qp.ubx[k];
+            d["idxbx"] = qp.idxbx[k];
+            d["lbu"] = qp.lbu[k];
+            d["ubu"] = qp.ubu[k];
+            d["S"] = qp.S[k];
+            d["D"] = qp.D[k];
+            d["Zl"] = qp.Zl[k];
+            d["Zu"] = qp.Zu[k];
+            d["zl"] = qp.zl[k];
+            d["zu"] = qp.zu[k];
             if (k < c.N()) {
               d["A"] = qp.A[k];
               d["B"] = qp.B[k];

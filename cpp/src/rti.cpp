@@ -282,7 +282,9 @@ bool RtiController::settings_valid(const char** why) const {
   const VisibilitySettings& v = s.visibility;
   if (!(v.nu > 0.0) || !(v.nu_z > 0.0) || !(v.abs_eps > 0.0) || !(v.depth_floor > 0.0) ||
       !std::isfinite(v.nu) || !std::isfinite(v.nu_z) || !std::isfinite(v.z_min) ||
-      !(v.nu_facing >= 0.0) || !std::isfinite(v.cos_facing))
+      !(v.nu_facing >= 0.0) || !std::isfinite(v.cos_facing) || !finite_nonneg(v.margin) ||
+      !finite_nonneg(v.marker_radius) || !(v.margin_sharpness > 0.0) ||
+      !std::isfinite(v.margin_sharpness))
     return fail("visibility settings must be finite and positive");
   return true;
 }

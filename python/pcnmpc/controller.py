@@ -56,7 +56,8 @@ class ControllerStats:
     res_ineq: float
     res_comp: float
     defect_max: float
-    slack_max: float
+    slack_max: float  # largest predicted deficit n_min - smooth count over the nodes (markers)
+    margin_slack_max: float  # margin model: largest margin slack of the QP (tan units)
     visible_now: float
     visible_predicted_min: float
     fallback: bool
@@ -131,6 +132,9 @@ class Controller:
         settings: the ``controller:`` section of a scenario (mapping as in formats.md, or a
             ``ControllerConfig``); defaults otherwise.
         max_markers: marker capacity (markers are run-time parameters; up to this many).
+        marker_size: side (m) of the square tags; a marker counts as visible only when its whole
+            tag is in the image (``marker_radius = marker_size / sqrt(2)``). None: a radius of
+            0.18 m (tags up to 0.25 m).
         thrust_state: where gamma_0 comes from. "command" (default): the controller's own last
             command, as in the paper (the motors are assumed to follow it; a motor lag is then
             model error the feedback absorbs). "measured": the thrusts in the given state (only for
@@ -144,6 +148,7 @@ class Controller:
         settings: Mapping[str, Any] | ControllerConfig | None = None,
         *,
         max_markers: int = 16,
+        marker_size: float | None = None,
         thrust_state: str = "command",
     ) -> None:
         if thrust_state not in ("command", "measured"):
@@ -165,6 +170,12 @@ class Controller:
         v = s.visibility
         v.nu = float(cfg.steepness)
         s.visibility = v
+        if marker_size is not None:
+            size = float(marker_size)
+            if not (math.isfinite(size) and size >= 0.0):
+                raise ValueError("marker_size must be finite and >= 0")
+            v.marker_radius = size / math.sqrt(2.0)
+            s.visibility = v
         w = s.weights
         for k in _VECTOR_WEIGHTS:
             setattr(w, k, np.asarray(getattr(cfg.weights, k), dtype=float))
@@ -288,6 +299,87 @@ class Controller:
     @min_depth.setter
     def min_depth(self, z: float) -> None:
         self._set_visibility("z_min", z, positive=False)
+
+    @property
+    def count_model(self) -> str:
+        """How "n_min <= #visible <= n_max" enters the QP: "margin" (default: one soft row per
+        needed marker on its visibility margin, robust under RTI) or "sigmoid" (the paper's single
+        row on the sum of sigmoids, eq. 14a/15)."""
+        return "sigmoid" if self._rti.settings.count_model == _core.CountModel.Sigmoid else "margin"
+
+    @count_model.setter
+    def count_model(self, name: str) -> None:
+        models = {"margin": _core.CountModel.Margin, "sigmoid": _core.CountModel.Sigmoid}
+        if name not in models:
+            raise ValueError('count_model must be "margin" or "sigmoid"')
+        self._update(lambda s: setattr(s, "count_model", models[name]))
+
+    @property
+    def fov_margin(self) -> float:
+        """tan units: a marker counts when its tag is this far inside the image (default 0.03)."""
+        return float(self._rti.settings.visibility.margin)
+
+    @fov_margin.setter
+    def fov_margin(self, m: float) -> None:
+        if not (math.isfinite(float(m)) and float(m) >= 0.0):
+            raise ValueError("fov_margin must be finite and >= 0")
+        self._set_visibility("margin", m, positive=False)
+
+    @property
+    def marker_radius(self) -> float:
+        """m: radius of the tags around their centres (the FoV shrinks by radius / depth)."""
+        return float(self._rti.settings.visibility.marker_radius)
+
+    @marker_radius.setter
+    def marker_radius(self, r: float) -> None:
+        if not (math.isfinite(float(r)) and float(r) >= 0.0):
+            raise ValueError("marker_radius must be finite and >= 0")
+        self._set_visibility("marker_radius", r, positive=False)
+
+    @property
+    def reach(self) -> float:
+        """tan units: margin model, markers further outside the FoV get no row (fading in from
+        reach / 2): an unreachable n_min degrades to keeping the markers within reach."""
+        return float(self._rti.settings.reach)
+
+    @reach.setter
+    def reach(self, r: float) -> None:
+        r = float(r)
+        if not (math.isfinite(r) and r > 0):
+            raise ValueError("reach must be finite and > 0")
+        self._update(lambda s: setattr(s, "reach", r))
+
+    @property
+    def view_rate_weight(self) -> float:
+        """Extra angular-velocity weight of the perception terms (the rows are sampled at the
+        nodes: without it the plan swings the camera between nodes)."""
+        return float(self._rti.settings.view_rate_weight)
+
+    @view_rate_weight.setter
+    def view_rate_weight(self, w: float) -> None:
+        w = float(w)
+        if not (math.isfinite(w) and w >= 0):
+            raise ValueError("view_rate_weight must be finite and >= 0")
+        self._update(lambda s: setattr(s, "view_rate_weight", w))
+
+    @property
+    def tilt_limit(self) -> tuple[float, float]:
+        """(angle in degrees, weight) of the soft tilt cap of the perception terms: visibility is
+        never bought with a tilt beyond the angle (weight 0: no cap)."""
+        s = self._rti.settings
+        return math.degrees(float(s.tilt_max)), float(s.tilt_weight)
+
+    @tilt_limit.setter
+    def tilt_limit(self, value: tuple[float, float]) -> None:
+        deg, w = (float(v) for v in value)
+        if not (0.0 < deg < 180.0 and math.isfinite(w) and w >= 0.0):
+            raise ValueError("tilt_limit: angle in (0, 180) degrees and weight >= 0")
+
+        def f(s: Any) -> None:
+            s.tilt_max = math.radians(deg)
+            s.tilt_weight = w
+
+        self._update(f)
 
     @property
     def quality_decay(self) -> float:
@@ -539,6 +631,7 @@ class Controller:
                 res_comp=float(s.res_comp),
                 defect_max=float(s.defect_max),
                 slack_max=float(s.slack_max),
+                margin_slack_max=float(s.margin_slack_max),
                 visible_now=float(s.visible_now),
                 visible_predicted_min=float(s.visible_predicted_min),
                 fallback=bool(s.fallback),
