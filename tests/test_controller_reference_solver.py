@@ -29,7 +29,7 @@ def test_converged_sqp_matches_casadi(quadrotor, perception):
     v = s.visibility
     v.margin = v.marker_radius = 0.0
     s.visibility = v
-    s.view_rate_weight = s.tilt_weight = 0.0
+    s.view_rate_weight = s.tilt_weight = s.terminal_accel_weight = 0.0
     q = s.qp
     q.tol_stat = q.tol_eq = q.tol_ineq = q.tol_comp = 1e-10
     q.max_iter = 100

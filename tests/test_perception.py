@@ -227,3 +227,99 @@ def test_marker_set_capacity_and_lambdas():
     assert np.allclose(mk.lambdas, 1.0)
     mk.set_lambdas_from_traces(np.array([0.0, 1.0, 100.0]), 2.0)
     assert mk.lambdas == pytest.approx([1.0, np.exp(-2.0), 0.0], abs=1e-12)
+
+
+@pytest.fixture
+def shrunk():
+    v = _core.VisibilitySettings()
+    v.margin, v.marker_radius = 0.03, 0.18
+    return v
+
+
+def shrunk_inside(cam, v, c):
+    """Eq. 14b with the FoV shrunk by margin + marker_radius / depth (the whole tag inside)."""
+    if c[2] <= v.z_min:
+        return False
+    s = v.margin + v.marker_radius / c[2]
+    return abs(c[0] / c[2]) <= cam.H - s and abs(c[1] / c[2]) <= cam.V - s
+
+
+def test_shrunk_fov_visibility_is_one_half_at_the_shrunk_edge_with_fd_jacobian(cam, shrunk):
+    for z in (0.5, 1.0, 2.5):
+        edge = (cam.H - shrunk.margin - shrunk.marker_radius / z) * z
+        # (the depth floor moves the edge by < 1e-3 tan units at these depths)
+        assert _core.visibility(cam, shrunk, np.array([edge, 0.0, z]))[0] == pytest.approx(
+            0.5, abs=0.02
+        )
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        c = rng.normal(size=3) * [0.8, 0.8, 0.5] + [0, 0, 1.2]
+        xi, J = _core.visibility(cam, shrunk, c)
+        Jfd = central_diff(lambda z: _core.visibility(cam, shrunk, z)[0], c, h=1e-7)[0]
+        assert np.abs(J - Jfd).max() < 1e-5 * max(1.0, np.abs(Jfd).max())
+
+
+def test_margin_jacobians_fd_including_edges_corners_and_behind(cam, vis, shrunk):
+    rng = np.random.default_rng(8)
+    pts = [rng.normal(size=3) + [0, 0, 1] for _ in range(200)]
+    for z in (0.3, 1.0, 3.0):
+        pts += [np.array([cam.H * z + d, 0.1, z]) for d in (-0.01, 0.0, 0.01)]
+        pts += [np.array([cam.H * z, cam.V * z, z]), np.array([0.0, 0.0, z])]
+    pts += [np.array([0.1, 0.2, z]) for z in (-0.5, -1e-3, 0.0, 1e-3, 0.05, 0.1, 0.15)]
+    for v in (vis, shrunk):
+        for c in pts:
+            g, J = _core.visibility_margin(cam, v, c)
+            assert np.isfinite(g) and np.all(np.isfinite(J))
+            Jfd = central_diff(lambda z, v=v: _core.visibility_margin(cam, v, z)[0], c, h=1e-7)[0]
+            assert np.abs(J - Jfd).max() < 1e-5 * max(1.0, np.abs(Jfd).max()), c
+        for _ in range(50):
+            c = rng.normal(size=3) + [0, 0, 1.5]
+            n = rng.normal(size=3)
+            n /= np.linalg.norm(n)
+            g, Jc, Jn = _core.visibility_margin_facing(cam, v, c, n)
+            Jc_fd = central_diff(lambda z, v=v: _core.visibility_margin_facing(cam, v, z, n)[0], c)
+            Jn_fd = central_diff(lambda z, v=v: _core.visibility_margin_facing(cam, v, c, z)[0], n)
+            assert np.abs(Jc - Jc_fd[0]).max() < 1e-6 * max(1, np.abs(Jc_fd).max())
+            assert np.abs(Jn - Jn_fd[0]).max() < 1e-6 * max(1, np.abs(Jn_fd).max())
+
+
+def test_margin_is_the_signed_distance_to_the_shrunk_fov_edge(cam, shrunk):
+    """Inside: the distance (tan units) to the nearest edge; its sign is eq. 14b on the shrunk FoV
+    away from the corners (where the smooth minimum is lower by at most log(3) / sharpness)."""
+    z = 1.5
+    s = shrunk.margin + shrunk.marker_radius / z
+    for x in (0.0, 0.3, 0.6, 0.9, 1.2):  # along the image x axis, y at the centre
+        g = _core.visibility_margin(cam, shrunk, np.array([x * z, 0.0, z]))[0]
+        assert g == pytest.approx(cam.H - s - x, abs=np.log(3) / shrunk.margin_sharpness + 2e-3)
+    rng = np.random.default_rng(9)
+    checked = 0
+    for _ in range(2000):
+        c = np.array([*rng.uniform(-2, 2, 2), rng.uniform(0.3, 2.0)])
+        g = _core.visibility_margin(cam, shrunk, c)[0]
+        if abs(g) < 0.05:
+            continue
+        assert (g > 0) == shrunk_inside(cam, shrunk, c), c
+        checked += 1
+    assert checked > 1000
+    # behind the camera: very negative, finite
+    g, J = _core.visibility_margin(cam, shrunk, np.array([0.1, 0.0, -0.5]))
+    assert g < -1.0 and np.all(np.isfinite(J))
+
+
+def test_marker_margin_pose_jacobian(cam, shrunk):
+    rng = np.random.default_rng(10)
+    mk = _core.MarkerSet(16)
+    P = grid_markers(3, 0.5)
+    for normals in (np.zeros((3, 0)), np.tile([[0.0], [0.0], [1.0]], (1, P.shape[1]))):
+        mk.set(P, np.ones(P.shape[1]), normals)
+        for _ in range(10):
+            R = expm_so3(rng.normal(size=3) * 0.4)
+            p = np.array([*rng.uniform(-1, 1, 2), rng.uniform(0.5, 2.0)])
+            for i in range(P.shape[1]):
+                g, J = _core.marker_margin(cam, shrunk, mk, i, R, p)
+                Jfd = pose_fd(
+                    lambda RR, pp, i=i: _core.marker_margin(cam, shrunk, mk, i, RR, pp)[0], R, p
+                )
+                assert np.abs(J - Jfd[0]).max() < 1e-6 * max(1.0, np.abs(Jfd).max())
+    with pytest.raises(IndexError):
+        _core.marker_margin(cam, shrunk, mk, P.shape[1], np.eye(3), np.zeros(3))

@@ -201,6 +201,7 @@ void bind_rti(py::module_& m) {
       .def_readwrite("tilt_max", &RtiSettings::tilt_max)
       .def_readwrite("tilt_weight", &RtiSettings::tilt_weight)
       .def_readwrite("view_rate_weight", &RtiSettings::view_rate_weight)
+      .def_readwrite("terminal_accel_weight", &RtiSettings::terminal_accel_weight)
       .def_readwrite("step_penalty_position", &RtiSettings::step_penalty_position)
       .def_readwrite("step_penalty_attitude", &RtiSettings::step_penalty_attitude)
       .def_readwrite("weights", &RtiSettings::weights)

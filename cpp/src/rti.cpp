@@ -79,6 +79,7 @@ RtiController::RtiController(const Platform& model, const RtiSettings& settings)
     throw std::invalid_argument("RtiController: count_rows must be in 1..64");
   rows_ = settings_.count_rows;
   margin_.setZero(markers_.capacity());
+  margin0_.setZero(markers_.capacity());
   Jg_.assign(markers_.capacity(), RowVector6d::Zero());
   order_.setZero(markers_.capacity());
   auto make_dims = [&](bool perception) {
@@ -167,6 +168,8 @@ RtiController::RtiController(const Platform& model, const RtiSettings& settings)
   dtmp_.setZero(ndx_);
   utmp_.setZero(nu_);
   gamma0_.setZero(np_);
+  Jt_.setZero(6, ndx_);
+  rt_.setZero(6);
   Fx_.setZero(nx_, nx_);
   Fu_.setZero(nx_, nu_);
   FxE_.setZero(nx_, ndx_);
@@ -274,7 +277,8 @@ bool RtiController::settings_valid(const char** why) const {
   if (!(s.replan_defect > 0.0)) return fail("replan_defect must be > 0");
   if (s.count_rows != rows_) return fail("count_rows is fixed at construction");
   if (!(s.reach > 0.0) || !std::isfinite(s.reach)) return fail("reach must be > 0");
-  if (!finite_nonneg(s.view_rate_weight)) return fail("view_rate_weight must be >= 0");
+  if (!finite_nonneg(s.view_rate_weight) || !finite_nonneg(s.terminal_accel_weight))
+    return fail("view_rate_weight and terminal_accel_weight must be >= 0");
   if (!finite_nonneg(s.tilt_weight) || !(s.tilt_max > 0.0) || !(s.tilt_max < M_PI))
     return fail("tilt_max must be in (0, pi) and tilt_weight >= 0");
   if (!finite_nonneg(s.step_penalty_position) || !finite_nonneg(s.step_penalty_attitude))
@@ -326,6 +330,11 @@ void RtiController::shift(double dt_shift) {
   // Thrusts of the extrapolated tail stay within the box.
   const PlatformParams& pp = model_.params();
   X.bottomRows(np_) = X.bottomRows(np_).cwiseMax(pp.thrust_min).cwiseMin(pp.thrust_max);
+}
+
+double RtiController::reach_fade(double g) const {
+  const double u = std::clamp((g + settings_.reach) / (0.5 * settings_.reach), 0.0, 1.0);
+  return u * u * (3.0 - 2.0 * u);
 }
 
 void RtiController::build_count_rows(int k, const Matrix3d& R, const Vector3d& p) {
@@ -382,9 +391,10 @@ void RtiController::build_count_rows(int k, const Matrix3d& R, const Vector3d& p
   for (int j = 0; j < n_low && row < rows_; ++j) {
     const int i = order_[j];
     const double g = margin_[i];
-    // L1 weight fades from full at reach / 2 outside the FoV to 0 at reach (smoothstep).
-    const double u = std::clamp((g + st.reach) / (0.5 * st.reach), 0.0, 1.0);
-    const double fade = u * u * (3.0 - 2.0 * u);
+    // A marker is within reach at node k when it is (nearly) in view now or at node k: its L1
+    // weight fades from full at reach / 2 outside the FoV to 0 at reach (smoothstep). A marker in
+    // view now keeps full weight over the whole horizon (it can always be kept by staying).
+    const double fade = std::max(reach_fade(g), reach_fade(margin0_[i]));
     if (!(fade > 0.0)) continue;
     qp.C[k].row(row).head<6>() = sigma * Jg_[i];
     qp.lg[k][row] = sigma * (0.0 - g);
@@ -399,6 +409,33 @@ void RtiController::build_count_rows(int k, const Matrix3d& R, const Vector3d& p
     qp.ug[k][row] = sigma * (0.0 - margin_[i]);
     ++row;
   }
+}
+
+void RtiController::add_terminal_accel_cost(const Matrix3d& R, Eigen::Ref<MatrixXd> Q,
+                                            Eigen::Ref<VectorXd> q) {
+  // Gauss-Newton on r = [v' - a_ref; w'] at node N, with v' = R Gf gamma / m - g e_z and
+  // w' = J^-1 (Gt gamma - w x J w) (eq. 2), a_ref from the last two reference velocities.
+  const PlatformParams& pp = model_.params();
+  const auto x = sol_.x.col(N_);
+  const auto gamma = x.tail(np_);
+  const Vector3d w = x.segment<3>(I::w);
+  const Vector3d fB = model_.Gf() * gamma;
+  const Vector3d a_ref = (ref_.velocity.col(N_) - ref_.velocity.col(N_ - 1)) / dt_;
+  const Vector3d Jw = pp.inertia * w;
+  const Matrix3d& Ji = model_.inertia_inverse();
+  const Vector3d r_v = R * fB / pp.mass - pp.gravity * Vector3d::UnitZ() - a_ref;
+  const Vector3d r_w = Ji * (model_.Gt() * gamma - w.cross(Jw));
+  // Jacobians w.r.t. the tangent [dp, dtheta, dv, dw, dgamma].
+  Jt_.setZero();
+  Jt_.block<3, 3>(0, 3).noalias() = -R * so3::skew(fB) / pp.mass;
+  Jt_.block(0, 12, 3, np_).noalias() = R * model_.Gf() / pp.mass;
+  Jt_.block<3, 3>(3, 9).noalias() = -Ji * (so3::skew(w) * pp.inertia - so3::skew(Jw));
+  Jt_.block(3, 12, 3, np_).noalias() = Ji * model_.Gt();
+  rt_.head<3>() = r_v;
+  rt_.tail<3>() = r_w;
+  const double wt = settings_.terminal_accel_weight;
+  Q.noalias() += 2.0 * wt * Jt_.transpose() * Jt_;
+  q.noalias() += 2.0 * wt * Jt_.transpose() * rt_;
 }
 
 void RtiController::build_stage_cost(int k) {
@@ -455,6 +492,7 @@ void RtiController::build_stage_cost(int k) {
           q.segment<3>(3) += 2.0 * settings_.tilt_weight * r * Jt;
         }
       }
+      if (k == N_ && settings_.terminal_accel_weight > 0.0) add_terminal_accel_cost(R, Q, q);
       build_count_rows(k, R, p);
     } else {
       nbar_[k] =
@@ -548,6 +586,13 @@ void RtiController::prepare(double dt_shift) {
       continue;
     }
     break;
+  }
+  if (use_on_ && settings_.count_model == CountModel::Margin) {
+    // Margins at node 0 (the state the plan starts from): what is within reach now.
+    const Matrix3d R0 = quat_to_matrix_homogeneous(sol_.x.col(0).segment<4>(I::q));
+    for (int i = 0; i < markers_.size(); ++i)
+      margin0_[i] = marker_margin(cam_, settings_.visibility, markers_, i, R0,
+                                  sol_.x.col(0).segment<3>(I::p));
   }
   for (int k = 0; k <= N_; ++k) build_stage_cost(k);
   stats_.defect_max = defect;

@@ -39,9 +39,10 @@ namespace pcnmpc {
 //           "at least n_min markers in view" is "the n_min-th largest margin >= 0". Each node gets
 //           one soft row g_i + J_i dx >= 0 for each of the ceil(n_min) markers with the largest
 //           margins at the linearisation point (and g <= 0 for the (n_max + 1)-th when n_max is
-//           finite). Markers more than `reach` outside the FoV get no row (their L1 weight fades
-//           to 0 between reach / 2 and reach): an unreachable n_min degrades to keeping the markers
-//           still within reach, never to chasing markers out of reach.
+//           finite). A marker more than `reach` outside the FoV both now (node 0) and at the node
+//           gets no row (its L1 weight fades to 0 between reach / 2 and reach): an unreachable
+//           n_min degrades to keeping the markers within reach, never to chasing markers out of
+//           reach; a marker in view now is never given up for being hard to keep.
 enum class CountModel { Margin, Sigmoid };
 
 struct RtiWeights {
@@ -70,10 +71,13 @@ struct RtiSettings {
   VisibilitySettings visibility = default_visibility();
   double slack_l1 = 1000.0;  // exact (L1) penalty of the visible-count slack
   double slack_l2 = 1.0;     // small quadratic penalty of the same slack
-  // Proximal (trust-region) weights on the pose step of every node, perception only: the
-  // visibility sigmoids are ~4/nu wide, a full Gauss-Newton step can jump across them.
+  // Proximal (trust-region) weights on the pose step of every node, perception only: RTI has no
+  // line search, and a full Gauss-Newton step can jump across the visibility sigmoids (~4/nu wide)
+  // or, with the count rows active at the far edge of the image (tan is steep there), into an SQP
+  // 2-cycle of attitude steps of 0.5 rad that never converges (an attitude weight of 30 let the
+  // vehicle drift away holding its last two markers; 300 converges, see the partial-case test).
   double step_penalty_position = 300.0;
-  double step_penalty_attitude = 30.0;
+  double step_penalty_attitude = 300.0;
   double replan_defect = 1.0;  // a plan with a shooting gap above this is dropped (restart at x0)
   CountModel count_model = CountModel::Margin;
   int count_rows = 4;   // margin model: QP rows per node (fixed at construction), >= ceil(n_min)
@@ -82,6 +86,12 @@ struct RtiSettings {
   // nodes (every T / N); without it the plan swings the camera between nodes to catch markers at
   // the sampling instants only (cheap attitude wiggles that the continuous view does not have).
   double view_rate_weight = 1.0;
+  // Perception only: weight of the terminal acceleration residual |v'_N - a_ref|^2 +
+  // |w'_N|^2 (s^2/m^2 ... per (m/s^2)^2). The count rows hold at the last node too, where nothing
+  // follows: without it the plan buys the last nodes' visibility with a tilt (the camera looks back)
+  // and an acceleration the horizon cuts off. An end state the vehicle can keep (for a quadrotor:
+  // level; a tilted hexarotor may stay tilted) removes that.
+  double terminal_accel_weight = 10.0;
   // Soft tilt cap: tilt_weight (cos(tilt_max) - cos(tilt))^2 where the tilt exceeds tilt_max.
   double tilt_max = 0.6;  // rad (34 deg)
   double tilt_weight = 1e4;
@@ -197,6 +207,8 @@ class RtiController {
   void shift(double dt_shift);
   void build_stage_cost(int k);
   void build_count_rows(int k, const Matrix3d& R, const Vector3d& p);
+  double reach_fade(double g) const;
+  void add_terminal_accel_cost(const Matrix3d& R, Eigen::Ref<MatrixXd> Q, Eigen::Ref<VectorXd> q);
   bool qp_data_finite() const;
   double row_scale() const { return std::max(1.0, settings_.slack_l1 / 10.0); }
   void fallback_command(const Eigen::Ref<const VectorXd>& gamma0);
@@ -232,12 +244,15 @@ class RtiController {
   std::vector<RowVector6d> Jn_;  // their pose Jacobians
   int rows_;                     // general rows per node of the perception QP
   VectorXd margin_;              // workspace: margins of the markers at one node
+  VectorXd margin0_;             // margins at node 0 (reach)
   std::vector<RowVector6d> Jg_;  // workspace: their pose Jacobians
   Eigen::VectorXi order_;        // workspace: marker indices by decreasing margin
 
   // Workspaces.
   VectorXd xnext_, xtmp_, dx0_, dtmp_, utmp_, gamma0_;
   MatrixXd Fx_, Fu_, FxE_;
+  MatrixXd Jt_;  // 6 x ndx: terminal acceleration residual Jacobian
+  VectorXd rt_;
   RtiSolution sol_;
   RtiStats stats_;
 };
