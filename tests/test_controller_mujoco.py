@@ -59,3 +59,37 @@ def test_forward_flight_on_mujoco_keeps_markers_only_with_perception(quadrotor, 
     fly(world, ctl, 7.0, lambda x, c: counts.append(true_count(quadrotor, x, FORWARD_MARKERS)))
     assert np.linalg.norm(world.position()[:2] - [2, 0]) < 0.1
     assert (min(counts) >= 2) if perception else (min(counts) < 2)
+
+
+@pytest.mark.parametrize("perception", [True, False])
+def test_partial_case_holds_the_two_markers_it_has(perception):
+    """Fig. 2 (upper) with n_min = 3 while only the two markers near the start are reachable (the
+    others moved 30 m away), ESKF in the loop: the vehicle keeps the two it has instead of
+    following its reference out of their view (the constraint degrades to what is reachable, the
+    deficit is reported); without perception it loses them."""
+    import dataclasses
+
+    from conftest import EXAMPLES
+    from pcnmpc.config import load_scenario
+    from pcnmpc.runner import ClosedLoop
+
+    sc = load_scenario(EXAMPLES / "fig2_upper.yaml")
+    far = np.array([30.0, 0.0, 0.0])
+    items = tuple(
+        it if it.id < 2 else dataclasses.replace(it, position=it.position + far)
+        for it in sc.markers.items
+    )
+    sc = sc.with_changes(markers=dataclasses.replace(sc.markers, items=items))
+    sc = sc.with_controller(min_visible=3, perception=perception)
+    res = ClosedLoop(sc).run()
+    s, log = res.summary, res.log
+    assert s["completed"] and not s["crashed"], s["crash_reason"]
+    if not perception:
+        assert s["min_visible"] < 2
+        return
+    assert s["min_visible"] >= 2 and s["estimation_position_rmse_m"] <= 0.05
+    assert s["qp_failures"] == 0
+    assert log["slack"][-100:].min() >= 0.99  # n_min = 3 cannot be met: reported
+    # held back: it never went where the two markers leave the view (x = 2, z = 1)
+    goal = np.array([2.0, 0.0, 1.0])
+    assert np.linalg.norm(log["p_true"][-1] - goal) > 0.3

@@ -8,7 +8,15 @@ import pytest
 
 from pcnmpc.controller import Controller
 from pcnmpc.reference import WaypointTrajectory
-from test_controller import RATE, ModelPlant, hover_state, run, tilt_deg
+from test_controller import (
+    RATE,
+    ModelPlant,
+    central_diff,
+    hover_state,
+    quat_from_axis_angle,
+    run,
+    tilt_deg,
+)
 
 
 def rotation(q):
@@ -195,3 +203,165 @@ def test_perception_off_is_the_same_controller_without_markers(quadrotor):
         assert np.allclose(a.step(i / RATE, x), b.step(i / RATE, x), atol=1e-12)
     b.perception = True
     assert not np.allclose(a.step(0.05, x), b.step(0.05, x), atol=1e-6)
+
+
+def plan_rotation(x):
+    return rotation(x[3:7] / np.linalg.norm(x[3:7]))
+
+
+def test_margin_rows_hold_the_best_markers_within_reach(quadrotor):
+    """Margin model: at every node one soft row g_i + J_i dx >= 0 per needed marker, for the
+    markers with the largest margins; markers out of reach (now and at the node) get none."""
+    from pcnmpc import _core
+
+    markers = np.array(
+        [[0.1, 0.1, 0], [-0.3, 0.2, 0], [0.4, -0.2, 0], [0.9, 0.0, 0], [30.0, 0, 0], [0, -30, 0]]
+    )
+    ctl = Controller(quadrotor, {"perception": True, "min_visible": 3, "max_visible": 4})
+    ctl.set_markers(markers)
+    ctl.set_reference([0.2, 0.0, 1.0])
+    core = ctl.core
+    x0 = hover_state(quadrotor)
+    core.initialize(x0)
+    core.prepare(0.0)
+    cam, vis = core.camera, core.settings.visibility
+    mk = _core.MarkerSet(16)
+    mk.set(markers.T)
+    sigma = core.settings.slack_l1 / 10.0
+    X = np.array(core.states)
+    for k in range(1, core.N + 1):
+        st = core.qp_stage(k)
+        R, p = plan_rotation(X[:, k]), X[:3, k]
+        g = np.array([_core.marker_margin(cam, vis, mk, i, R, p)[0] for i in range(len(markers))])
+        order = np.argsort(-g)
+        low = np.isfinite(st["lg"])
+        assert low.sum() == 3  # ceil(n_min) rows on the lower side
+        for row, i in zip(np.flatnonzero(low), order[:3], strict=True):
+            gi, Ji = _core.marker_margin(cam, vis, mk, int(i), R, p)
+            assert st["lg"][row] == pytest.approx(-sigma * gi)
+            assert np.allclose(st["C"][row, :6], sigma * Ji)
+            assert st["zl"][row] == pytest.approx(core.settings.slack_l1 / sigma)
+        # at most n_max = 4 in view: the 5th largest margin <= 0 (upper side)
+        up = np.flatnonzero(np.isfinite(st["ug"]))
+        assert up.size == 1
+        assert st["ug"][up[0]] == pytest.approx(-sigma * g[order[4]])
+        assert np.isfinite(g[order[4]]) and g[order[4]] < -1.0  # a far marker: already out
+    # no row for markers out of reach: with n_min = 6 still 4 rows (3 + 1 reachable), 1 upper
+    ctl.max_visible = None
+    ctl.min_visible = 6
+    core.prepare(0.0)
+    for k in range(1, core.N + 1):
+        st = core.qp_stage(k)
+        assert np.isfinite(st["lg"]).sum() == 4 and not np.isfinite(st["ug"]).any()
+
+
+def test_sigmoid_model_is_the_paper_row(quadrotor):
+    from pcnmpc import _core
+
+    ctl = Controller(quadrotor, {"perception": True, "min_visible": 2})
+    ctl.count_model = "sigmoid"
+    assert ctl.count_model == "sigmoid"
+    ctl.set_markers(FORWARD_MARKERS)
+    ctl.set_reference([0.5, 0.0, 1.0])
+    core = ctl.core
+    core.initialize(hover_state(quadrotor))
+    core.prepare(0.0)
+    cam, vis = core.camera, core.settings.visibility
+    mk = _core.MarkerSet(16)
+    mk.set(FORWARD_MARKERS.T)
+    sigma = core.settings.slack_l1 / 10.0
+    X = np.array(core.states)
+    for k in range(1, core.N + 1):
+        st = core.qp_stage(k)
+        n, J = _core.visible_count(cam, vis, mk, plan_rotation(X[:, k]), X[:3, k])
+        assert np.isfinite(st["lg"]).sum() == 1
+        assert st["lg"][0] == pytest.approx(sigma * (2.0 - n))
+        assert np.allclose(st["C"][0, :6], sigma * J)
+    with pytest.raises(ValueError):
+        ctl.count_model = "chord"
+
+
+@pytest.mark.parametrize("model", ["margin", "sigmoid"])
+def test_forward_flight_keeps_two_markers_with_either_count_model(quadrotor, model):
+    ctl = Controller(quadrotor, {"perception": True, "min_visible": 2})
+    ctl.count_model = model
+    ctl.set_markers(FORWARD_MARKERS)
+    ctl.set_reference_function(WaypointTrajectory([0, 4], [[0, 0, 1], [2, 0, 1]]))
+    plant = ModelPlant(quadrotor, hover_state(quadrotor))
+    counts = []
+    run(ctl, plant, 6.0, record=lambda t, c, p, cmd: counts.append(
+        true_count(quadrotor, p.x, FORWARD_MARKERS)))
+    assert min(counts) >= 2
+    assert np.linalg.norm(plant.x[:2] - [2, 0]) < 0.15
+
+
+def test_tilt_cap_bounds_the_tilt_bought_for_visibility(hexarotor):
+    """The hexarotor pitches in place to see markers just outside its view; with a tilt cap of 4
+    degrees the perception terms cannot buy more than that (it degrades to what it can see)."""
+    markers = np.array([[1.45, 0.2, 0], [1.55, -0.2, 0]])
+    tilts = {}
+    for cap in (None, 4.0):
+        ctl = Controller(hexarotor, {"perception": True, "min_visible": 2})
+        if cap is not None:
+            ctl.tilt_limit = (cap, 1e6)
+            assert ctl.tilt_limit == pytest.approx((cap, 1e6))
+        ctl.set_markers(markers)
+        ctl.set_reference([0, 0, 1.0])
+        plant = ModelPlant(hexarotor, hover_state(hexarotor))
+        log = []
+        run(ctl, plant, 4.0, record=lambda t, c, p, cmd, log=log: log.append(tilt_deg(p.x[3:7])))
+        tilts[cap] = max(log[100:])
+    assert tilts[None] > 8.0
+    assert tilts[4.0] < 5.0
+    with pytest.raises(ValueError):
+        ctl.tilt_limit = (0.0, 1.0)
+
+
+def test_perception_regularisation_enters_the_qp(quadrotor):
+    """View-rate weight on w at every node, terminal acceleration residual (eq. 2) at node N:
+    the QP's Hessian and gradient change by exactly 2 w J'J and 2 w J'r (J by central
+    differences of the platform dynamics)."""
+    ctl = Controller(quadrotor, {"perception": True, "min_visible": 2})
+    ctl.set_markers(FORWARD_MARKERS)
+    ctl.set_reference([0.5, 0.2, 1.1], velocities=[0.3, 0.0, 0.0])
+    core = ctl.core
+    rng = np.random.default_rng(3)
+    x0 = hover_state(quadrotor)
+    x0[10:13] = rng.normal(size=3) * 0.3
+    x0[3:7] = quat_from_axis_angle([1, 2, 0], 12.0)
+    core.initialize(x0)
+
+    def stage(w_rate, w_term, k):
+        s = core.settings
+        s.view_rate_weight, s.terminal_accel_weight = w_rate, w_term
+        core.settings = s
+        core.prepare(0.0)
+        st = core.qp_stage(k)
+        return st["Q"], st["q"]
+
+    Q1, q1 = stage(0.0, 0.0, 5)
+    Q2, q2 = stage(2.5, 0.0, 5)
+    dQ = Q2 - Q1
+    assert np.allclose(dQ[9:12, 9:12], 2 * 2.5 * np.eye(3)) and np.abs(dQ).sum() == pytest.approx(
+        15.0
+    )
+    w = np.array(core.states)[10:13, 5]
+    assert np.allclose((q2 - q1)[9:12], 2 * 2.5 * w)
+
+    N = core.N
+    model = quadrotor.model()
+    xN = np.array(core.states)[:, N].copy()
+    ref = core.reference
+    a_ref = (ref["velocity"][:, N] - ref["velocity"][:, N - 1]) / core.dt
+
+    def residual(dx):
+        x = core.retract(xN, dx)
+        xdot = model.dynamics(x, np.zeros(4))[0]
+        return np.concatenate([xdot[7:10] - a_ref, xdot[10:13]])
+
+    r0 = residual(np.zeros(core.ndx))
+    J = central_diff(residual, np.zeros(core.ndx), h=1e-6)
+    Q1, q1 = stage(0.0, 0.0, N)
+    Q2, q2 = stage(0.0, 7.0, N)
+    assert np.allclose(Q2 - Q1, 2 * 7.0 * J.T @ J, atol=1e-5 * np.abs(J.T @ J).max())
+    assert np.allclose(q2 - q1, 2 * 7.0 * J.T @ r0, atol=1e-6 * max(1.0, np.abs(J.T @ r0).max()))

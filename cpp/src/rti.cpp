@@ -669,6 +669,17 @@ const VectorXd& RtiController::feedback(const Eigen::Ref<const VectorXd>& x0) {
   qp.b[0] = b0_prep_;
   qp.b[0].noalias() += A0_full_ * dx0_;
 
+  if (settings_.warm_start_duals && plan_solved_) {
+    // The QP is in deltas from the shifted plan: the primal guess is 0; the multipliers (and soft
+    // slacks) of the last solve are those of nearly the same problem (shifted by < 1 node).
+    for (int k = 0; k <= N_; ++k) {
+      qsol.x[k].setZero();
+      qsol.u[k].setZero();
+    }
+    solver.settings().warm_start = true;
+  } else {
+    solver.settings().warm_start = settings_.qp.warm_start;
+  }
   const QpStatus qs = solver.solve(qp, qsol);
   const QpStats& qst = solver.stats();
   stats_.qp_status = qs;

@@ -78,6 +78,8 @@ struct RtiSettings {
   // vehicle drift away holding its last two markers; 300 converges, see the partial-case test).
   double step_penalty_position = 300.0;
   double step_penalty_attitude = 300.0;
+  // Warm start the QP from the last solve's multipliers (primal 0 = the shifted plan).
+  bool warm_start_duals = false;
   double replan_defect = 1.0;  // a plan with a shooting gap above this is dropped (restart at x0)
   CountModel count_model = CountModel::Margin;
   int count_rows = 4;   // margin model: QP rows per node (fixed at construction), >= ceil(n_min)
