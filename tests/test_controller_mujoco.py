@@ -69,9 +69,10 @@ def test_partial_case_holds_the_two_markers_it_has(perception):
     deficit is reported); without perception it loses them."""
     import dataclasses
 
-    from conftest import EXAMPLES
     from pcnmpc.config import load_scenario
     from pcnmpc.runner import ClosedLoop
+
+    from conftest import EXAMPLES
 
     sc = load_scenario(EXAMPLES / "fig2_upper.yaml")
     far = np.array([30.0, 0.0, 0.0])

@@ -289,8 +289,12 @@ def test_forward_flight_keeps_two_markers_with_either_count_model(quadrotor, mod
     ctl.set_reference_function(WaypointTrajectory([0, 4], [[0, 0, 1], [2, 0, 1]]))
     plant = ModelPlant(quadrotor, hover_state(quadrotor))
     counts = []
-    run(ctl, plant, 6.0, record=lambda t, c, p, cmd: counts.append(
-        true_count(quadrotor, p.x, FORWARD_MARKERS)))
+    run(
+        ctl,
+        plant,
+        6.0,
+        record=lambda t, c, p, cmd: counts.append(true_count(quadrotor, p.x, FORWARD_MARKERS)),
+    )
     assert min(counts) >= 2
     assert np.linalg.norm(plant.x[:2] - [2, 0]) < 0.15
 

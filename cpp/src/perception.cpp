@@ -47,7 +47,8 @@ double visibility_core(const CameraGeometry& cam, const VisibilitySettings& s, c
     const double g_b = -s.nu * s2 * (1.0 - s2) * s1 * s3 * (b / abs_b);  // d xi / d b
     const double g_z = s.nu_z * s3 * (1.0 - s3) * s1 * s2;
     // d shrink / d cz = -marker_radius / czf^2 dczf, shared by both FoV factors.
-    const double g_s = -s.nu * (s1 * (1.0 - s1) * s2 + s2 * (1.0 - s2) * s1) * s3;  // d xi / d shrink
+    const double g_s =
+        -s.nu * (s1 * (1.0 - s1) * s2 + s2 * (1.0 - s2) * s1) * s3;  // d xi / d shrink
     (*J)(0) = g_a / czf;
     (*J)(1) = g_b / czf;
     (*J)(2) = -(g_a * a + g_b * b) / czf * dczf + g_z - g_s * s.marker_radius / (czf * czf) * dczf;
@@ -161,8 +162,8 @@ double marker_margin(const CameraGeometry& cam, const VisibilitySettings& s,
   }
   const Vector3d nb = R_WB.transpose() * markers.normals().col(i);
   const Vector3d n_c = cam.R_BC.transpose() * nb;
-  const double g = visibility_margin(cam, s, c, n_c, J_g_pose ? &Jgc : nullptr,
-                                     J_g_pose ? &Jgn : nullptr);
+  const double g =
+      visibility_margin(cam, s, c, n_c, J_g_pose ? &Jgc : nullptr, J_g_pose ? &Jgn : nullptr);
   if (J_g_pose) {
     J_g_pose->noalias() = Jgc * Jc;
     J_g_pose->rightCols<3>().noalias() += Jgn * (cam.R_BC.transpose() * so3::skew(nb));

@@ -149,6 +149,9 @@ class CameraModel:
 
 class VisibilitySettings:
     nu: float
+    margin: float
+    marker_radius: float
+    margin_sharpness: float
     nu_z: float
     z_min: float
     abs_eps: float
@@ -189,6 +192,20 @@ def camera_point(
     camera: CameraGeometry, R_WB: Array, p_WB: Array, p_marker: Array
 ) -> tuple[Array, Array]: ...
 def bearing_residual(c: Array, weight: float) -> tuple[Array, Array]: ...
+def visibility_margin(
+    camera: CameraGeometry, settings: VisibilitySettings, c: Array
+) -> tuple[float, Array]: ...
+def visibility_margin_facing(
+    camera: CameraGeometry, settings: VisibilitySettings, c: Array, n_c: Array
+) -> tuple[float, Array, Array]: ...
+def marker_margin(
+    camera: CameraGeometry,
+    settings: VisibilitySettings,
+    markers: MarkerSet,
+    i: int,
+    R_WB: Array,
+    p_WB: Array,
+) -> tuple[float, Array]: ...
 def visible_count(
     camera: CameraGeometry,
     settings: VisibilitySettings,
@@ -205,6 +222,10 @@ class RtiStatus:
     QpFailure: RtiStatus
     NonFinite: RtiStatus
     InvalidInput: RtiStatus
+
+class CountModel:
+    Margin: CountModel
+    Sigmoid: CountModel
 
 class RtiWeights:
     position: Array
@@ -229,6 +250,14 @@ class RtiSettings:
     slack_l1: float
     slack_l2: float
     replan_defect: float
+    warm_start_duals: bool
+    count_model: CountModel
+    count_rows: int
+    reach: float
+    view_rate_weight: float
+    terminal_accel_weight: float
+    tilt_max: float
+    tilt_weight: float
     step_penalty_position: float
     step_penalty_attitude: float
     weights: RtiWeights
@@ -249,6 +278,7 @@ class RtiStats:
     res_comp: float
     defect_max: float
     slack_max: float
+    margin_slack_max: float
     visible_now: float
     visible_predicted_min: float
     fallback: bool

@@ -20,7 +20,7 @@ using Vector6d = Eigen::Matrix<double, 6, 1>;
 // Shape of the smooth visibility xi(c) = sig(nu (H - |cx/cz|)) sig(nu (V - |cy/cz|))
 //                                        sig(nu_z (cz - z_min)) [sig(nu_f (cos_phi - cos_f))].
 struct VisibilitySettings {
-  double nu = 100.0;          // steepness of the FoV sigmoids, per unit of tan (paper: 100)
+  double nu = 100.0;  // steepness of the FoV sigmoids, per unit of tan (paper: 100)
   // The FoV edges are moved inwards by this (tan units) in the visibility and in the margin: a
   // marker counts when its centre is this far inside, e.g. to have its whole tag in the image.
   double margin = 0.0;
@@ -28,9 +28,9 @@ struct VisibilitySettings {
   // marker has its whole tag in the image (a detector rejects cut tags).
   double marker_radius = 0.0;
   double margin_sharpness = 30.0;  // k of the smooth min of the margin's terms, 1/tan
-  double nu_z = 50.0;         // steepness of the in-front factor, 1/m
-  double z_min = 0.1;         // depth (m) where the in-front factor is 1/2
-  double abs_eps = 1e-3;      // smooth |x| = sqrt(x^2 + eps^2)
+  double nu_z = 50.0;              // steepness of the in-front factor, 1/m
+  double z_min = 0.1;              // depth (m) where the in-front factor is 1/2
+  double abs_eps = 1e-3;           // smooth |x| = sqrt(x^2 + eps^2)
   double depth_floor = 0.02;  // m: cz is smoothly floored here inside cx/cz, cy/cz (finite behind)
   // Facing factor, only for markers with a normal: cos_phi = cosine between the marker normal and
   // the direction from the marker to the camera. Tags seen too obliquely are not detected.

@@ -82,17 +82,17 @@ struct RtiSettings {
   bool warm_start_duals = false;
   double replan_defect = 1.0;  // a plan with a shooting gap above this is dropped (restart at x0)
   CountModel count_model = CountModel::Margin;
-  int count_rows = 4;   // margin model: QP rows per node (fixed at construction), >= ceil(n_min)
-  double reach = 0.5;   // margin model: markers further outside the FoV (tan units) get no row
+  int count_rows = 4;  // margin model: QP rows per node (fixed at construction), >= ceil(n_min)
+  double reach = 0.5;  // margin model: markers further outside the FoV (tan units) get no row
   // Perception only: extra weight on the angular velocity. The count rows are sampled at the
   // nodes (every T / N); without it the plan swings the camera between nodes to catch markers at
   // the sampling instants only (cheap attitude wiggles that the continuous view does not have).
   double view_rate_weight = 1.0;
   // Perception only: weight of the terminal acceleration residual |v'_N - a_ref|^2 +
   // |w'_N|^2 (s^2/m^2 ... per (m/s^2)^2). The count rows hold at the last node too, where nothing
-  // follows: without it the plan buys the last nodes' visibility with a tilt (the camera looks back)
-  // and an acceleration the horizon cuts off. An end state the vehicle can keep (for a quadrotor:
-  // level; a tilted hexarotor may stay tilted) removes that.
+  // follows: without it the plan buys the last nodes' visibility with a tilt (the camera looks
+  // back) and an acceleration the horizon cuts off. An end state the vehicle can keep (for a
+  // quadrotor: level; a tilted hexarotor may stay tilted) removes that.
   double terminal_accel_weight = 10.0;
   // Soft tilt cap: tilt_weight (cos(tilt_max) - cos(tilt))^2 where the tilt exceeds tilt_max.
   double tilt_max = 0.6;  // rad (34 deg)
