@@ -311,3 +311,31 @@ def test_settings_from_mapping_are_validated(quadrotor):
     assert ctl.max_visible == 5
     with pytest.raises(ValueError):
         ctl.min_visible = 6
+
+
+def test_perception_tunables_from_python(quadrotor):
+    ctl = Controller(quadrotor, {"perception": True}, marker_size=0.2)
+    assert ctl.marker_radius == pytest.approx(0.2 / np.sqrt(2))
+    assert ctl.count_model == "margin" and ctl.fov_margin == pytest.approx(0.03)
+    ctl.fov_margin, ctl.marker_radius, ctl.reach, ctl.view_rate_weight = 0.05, 0.1, 0.8, 2.0
+    s = ctl.core.settings
+    assert (s.visibility.margin, s.visibility.marker_radius, s.reach, s.view_rate_weight) == (
+        pytest.approx(0.05),
+        pytest.approx(0.1),
+        pytest.approx(0.8),
+        pytest.approx(2.0),
+    )
+    for name, bad in (("fov_margin", -0.1), ("marker_radius", np.nan), ("reach", 0.0)):
+        with pytest.raises(ValueError):
+            setattr(ctl, name, bad)
+    with pytest.raises(ValueError):
+        ctl.view_rate_weight = -1.0
+    with pytest.raises(ValueError):
+        Controller(quadrotor, {"perception": True}, marker_size=-1.0)
+    # the C++ side rejects what Python would not let through either
+    s = ctl.core.settings
+    s.count_rows = 7  # fixed at construction
+    ctl.core.settings = s
+    ctl.step(0.0, hover_state(quadrotor))
+    assert ctl.stats.status == "invalid_input" and "count_rows" in ctl.stats.message
+    assert ctl.stats.fallback

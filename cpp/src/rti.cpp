@@ -340,14 +340,11 @@ double RtiController::reach_fade(double g) const {
 void RtiController::build_count_rows(int k, const Matrix3d& R, const Vector3d& p) {
   OcpQp& qp = *qp_on_;
   const RtiSettings& st = settings_;
-  // The smooth count (eq. 14a, 15) is evaluated in both models: the sigmoid row uses it, the
-  // margin model reports it.
-  // Margins and sigmoid row use the shrunk FoV (margin, marker radius); the count reported is that
-  // of the FoV itself (eq. 15 as in the paper).
+  // The rows use the shrunk FoV (margin, marker radius); the smooth count reported (nbar_, eq. 14a
+  // and 15 as in the paper) is that of the FoV itself.
   VisibilitySettings plain = st.visibility;
   plain.margin = 0.0;
   plain.marker_radius = 0.0;
-  nbar_[k] = visible_count(cam_, plain, markers_, R, p, &Jn_[k]);
   qp.C[k].setZero();
   qp.lg[k].setConstant(-kInf);
   qp.ug[k].setConstant(kInf);
@@ -359,6 +356,7 @@ void RtiController::build_count_rows(int k, const Matrix3d& R, const Vector3d& p
   qp.zl[k].setConstant(st.slack_l1 / sigma);
   qp.zu[k] = qp.zl[k];
   if (st.count_model == CountModel::Sigmoid) {
+    nbar_[k] = visible_count(cam_, plain, markers_, R, p, &Jn_[k]);
     RowVector6d J;
     const double n = visible_count(cam_, st.visibility, markers_, R, p, &J);
     qp.C[k].row(0).head<6>() = sigma * J;
@@ -370,12 +368,25 @@ void RtiController::build_count_rows(int k, const Matrix3d& R, const Vector3d& p
     qp.ug[k][0] = sigma * (std::min(st.n_max, cap) - n);
     return;
   }
-  // Margin model: the markers by decreasing margin at the linearisation point.
+  // Margin model. One pass without Jacobians: the margins (for the selection) and the reported
+  // count (its value at the linearisation point, no prediction); Jacobians only for the markers
+  // that get a row.
   const int m = markers_.size();
+  double n = 0.0;
   for (int i = 0; i < m; ++i) {
-    margin_[i] = marker_margin(cam_, st.visibility, markers_, i, R, p, &Jg_[i]);
+    const Vector3d c = camera_point(cam_, R, p, markers_.positions().col(i));
+    if (markers_.has_normal(i)) {
+      const Vector3d n_c = cam_.R_BC.transpose() * (R.transpose() * markers_.normals().col(i));
+      margin_[i] = visibility_margin(cam_, st.visibility, c, n_c, nullptr, nullptr);
+      n += visibility(cam_, plain, c, n_c, nullptr, nullptr);
+    } else {
+      margin_[i] = visibility_margin(cam_, st.visibility, c);
+      n += visibility(cam_, plain, c);
+    }
     order_[i] = i;
   }
+  nbar_[k] = n;
+  Jn_[k].setZero();
   const int n_low = std::min(m, static_cast<int>(std::ceil(st.n_min - 1e-9)));
   const bool upper = std::isfinite(st.n_max) && st.n_max < m;
   const int n_up_idx = upper ? static_cast<int>(std::floor(st.n_max + 1e-9)) : -1;  // 0-based
@@ -396,6 +407,7 @@ void RtiController::build_count_rows(int k, const Matrix3d& R, const Vector3d& p
     // view now keeps full weight over the whole horizon (it can always be kept by staying).
     const double fade = std::max(reach_fade(g), reach_fade(margin0_[i]));
     if (!(fade > 0.0)) continue;
+    marker_margin(cam_, st.visibility, markers_, i, R, p, &Jg_[i]);
     qp.C[k].row(row).head<6>() = sigma * Jg_[i];
     qp.lg[k][row] = sigma * (0.0 - g);
     qp.zl[k][row] = fade * st.slack_l1 / sigma;
@@ -405,6 +417,7 @@ void RtiController::build_count_rows(int k, const Matrix3d& R, const Vector3d& p
   if (upper && row < rows_) {
     // At most n_max in view: the (n_max + 1)-th largest margin <= 0.
     const int i = order_[n_up_idx];
+    marker_margin(cam_, st.visibility, markers_, i, R, p, &Jg_[i]);
     qp.C[k].row(row).head<6>() = sigma * Jg_[i];
     qp.ug[k][row] = sigma * (0.0 - margin_[i]);
     ++row;
