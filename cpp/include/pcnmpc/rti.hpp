@@ -11,9 +11,20 @@
 //   |p - p_r|^2_Wp + |v - v_r|^2_Wv + |Log(q_r^-1 q)|^2_Wq + |w - w_r|^2_Ww + wg |gamma -
 //   gamma_r|^2
 //   + wu |u - u_r|^2 + w sum_i lambda_i (1 - cos beta_i)
-// plus, per node k >= 1, the soft visible-count row n_min <= sum_i xi_i <= n_max (eq. 19h) with
-// the penalty slack_l1 s + 0.5 slack_l2 s^2. Hard: thrust bounds on nodes k >= 1 (eq. 19f), rate
-// bounds on every input (eq. 19g).
+// plus, per node k >= 1, the soft visible-count constraint n_min <= #visible <= n_max (eq. 19h),
+// as rows on the visibility margins (CountModel::Margin, default) or the paper's single row on the
+// sum of sigmoids (CountModel::Sigmoid), each with the penalty slack_l1 s + 0.5 slack_l2 s^2. Hard:
+// thrust bounds on nodes k >= 1 (eq. 19f), rate bounds on every input (eq. 19g).
+//
+// Why the default is not the paper's row under RTI (fig4_quadrotor flipped over with it): the
+// sigmoids (eq. 15) are ~4/nu wide; outside that band their gradient vanishes (far nodes give the
+// constraint up: slack without a pull), inside it one linearised step overshoots the band, and a
+// count of 2 is met by partial markers on the edges (2 x 0.5 + 1), so the plan rides the edges of
+// the image where one more step flips the count. The margins are smooth, nearly linear, never
+// flat, and counted markers are truly inside. With them come the perception-only regularisation
+// below (view rate, terminal acceleration, tilt cap, proximal terms): the constraint is sampled at
+// the nodes and the horizon ends, and without these the plan buys visibility with attitude
+// wiggles between nodes and a tilted, accelerating last node.
 //
 // Command: the thrust command is gamma_0 + u_0 dt_command, clipped to the thrust bounds. Since
 // gamma is piecewise linear in the plan (gamma' = u, u piecewise constant over a shooting interval
@@ -69,8 +80,10 @@ struct RtiSettings {
   // tags): marker_radius 0.18 m (half the diagonal of a 0.25 m tag) plus a margin of 0.03 tan units
   // for estimation errors. margin = marker_radius = 0 is the paper's eq. 15.
   VisibilitySettings visibility = default_visibility();
-  double slack_l1 = 1000.0;  // exact (L1) penalty of the visible-count slack
-  double slack_l2 = 1.0;     // small quadratic penalty of the same slack
+  // Exact (L1) and small quadratic penalties of the count slacks: per marker (sigmoid row) or per
+  // tan unit of margin (margin rows).
+  double slack_l1 = 1000.0;
+  double slack_l2 = 1.0;
   // Proximal (trust-region) weights on the pose step of every node, perception only: RTI has no
   // line search, and a full Gauss-Newton step can jump across the visibility sigmoids (~4/nu wide)
   // or, with the count rows active at the far edge of the image (tan is steep there), into an SQP
@@ -78,7 +91,9 @@ struct RtiSettings {
   // vehicle drift away holding its last two markers; 300 converges, see the partial-case test).
   double step_penalty_position = 300.0;
   double step_penalty_attitude = 300.0;
-  // Warm start the QP from the last solve's multipliers (primal 0 = the shifted plan).
+  // Warm start the QP from the last solve's multipliers (primal 0 = the shifted plan). Fewer
+  // iterations (hexarotor 8 -> 5) but occasional 50-iteration failures with the present solver
+  // (its warm start jams; the rows may refer to other markers from one cycle to the next): off.
   bool warm_start_duals = false;
   double replan_defect = 1.0;  // a plan with a shooting gap above this is dropped (restart at x0)
   CountModel count_model = CountModel::Margin;
@@ -94,7 +109,8 @@ struct RtiSettings {
   // back) and an acceleration the horizon cuts off. An end state the vehicle can keep (for a
   // quadrotor: level; a tilted hexarotor may stay tilted) removes that.
   double terminal_accel_weight = 10.0;
-  // Soft tilt cap: tilt_weight (cos(tilt_max) - cos(tilt))^2 where the tilt exceeds tilt_max.
+  // Perception only: soft tilt cap tilt_weight (cos(tilt_max) - cos(tilt))^2 where the tilt
+  // exceeds tilt_max: visibility is never bought with a tilt beyond it (never a flip).
   double tilt_max = 0.6;  // rad (34 deg)
   double tilt_weight = 1e4;
   RtiWeights weights;
@@ -131,12 +147,14 @@ struct RtiStats {
   int qp_iterations = 0;
   double prepare_us = 0.0, feedback_us = 0.0;
   double res_stat = 0.0, res_eq = 0.0, res_ineq = 0.0, res_comp = 0.0;  // QP KKT residuals
-  double defect_max = 0.0;             // largest multiple-shooting gap at the linearisation point
-  double slack_max = 0.0;              // largest predicted deficit n_min - count over the nodes
-  double margin_slack_max = 0.0;       // margin model: largest margin slack (tan units)
-  double visible_now = 0.0;            // smooth visible count at x0
-  double visible_predicted_min = 0.0;  // min over nodes 1..N of the (linearised) predicted count
-  bool fallback = false;               // the command came from the previous plan or hover
+  double defect_max = 0.0;        // largest multiple-shooting gap at the linearisation point
+  double slack_max = 0.0;         // largest predicted deficit n_min - count over the nodes
+  double margin_slack_max = 0.0;  // margin model: largest margin slack (tan units)
+  double visible_now = 0.0;       // smooth visible count at x0
+  // min over nodes 1..N of the smooth count (eq. 15, FoV itself) of the new plan, linearised
+  // (sigmoid model) or at the linearisation points (margin model)
+  double visible_predicted_min = 0.0;
+  bool fallback = false;  // the command came from the previous plan or hover
   int consecutive_failures = 0;
   int replans = 0;           // plans dropped for their gaps since construction
   const char* message = "";  // why, when status != Success (static string)
