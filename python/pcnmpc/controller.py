@@ -6,6 +6,12 @@
 >>> thrusts = ctl.step(t, x_measured)   # every control period (1 / rate)
 >>> ctl.weights.vision = 10.0           # any tunable, between two steps, without a rebuild
 
+The visible-count constraint enters the QP as soft rows on the visibility margins of the markers
+with the largest margins (``count_model = "margin"``, the default: robust under RTI; a marker counts
+when its whole tag is in the image, see ``marker_size`` and ``fov_margin``), or as the paper's single
+row on the sum of sigmoids (``"sigmoid"``). Perception-only regularisation keeps the plan honest
+(``view_rate_weight``, ``tilt_limit``; see ``cpp/include/pcnmpc/rti.hpp``).
+
 State layout (13 + np): ``[p, q (w x y z), v (world), w (body), gamma]``. The thrust command is
 ``gamma_0 + u_0 / rate`` clipped to the thrust bounds: the planned thrust at the next tick (gamma is
 piecewise linear in the plan). A failed QP is reported in ``stats`` and the previous plan (else a
