@@ -2,7 +2,7 @@
 # markers placed aside of the path and further aside as the path goes on (0.6 m to 1.8 m), so that
 # keeping two of them in view pulls the vehicle away from its reference. The quadrotor (view of +-1 m
 # at this height) and the tilted hexarotor (+-1.56 m across, and it can tilt in place) use the same
-# weights: the hexarotor tracks its reference better.
+# weights: the hexarotor tracks its reference better. Two markers near the goal make it reachable.
 name: fig4_hexarotor
 platform: ../models/hexarotor_tilted.yaml
 duration: 26.0
@@ -35,6 +35,8 @@ markers:
     - {id: 18, position: [9.38, 5.70, 0.0]}
     - {id: 19, position: [9.51, 6.55, 0.0]}
     - {id: 20, position: [9.64, 7.40, 0.0]}
+    - {id: 21, position: [8.45, 8.40, 0.0]}
+    - {id: 22, position: [8.50, 7.60, 0.0]}
 reference:
   waypoints:
     - {t: 0.0, position: [0.0, 0.0, 1.0]}

@@ -27,7 +27,7 @@ def run(
     *,
     relax_at: float = 7.0,
     vision_at: float = 4.0,
-    vision: float = 10.0,
+    vision: float = 2.0,
     duration: float = 11.0,
     out: str | Path | None = None,
     plot: bool = False,
@@ -71,7 +71,7 @@ def main() -> None:
     ap.add_argument("--scenario", default=str(HERE / "fig2_lower.yaml"))
     ap.add_argument("--relax-at", type=float, default=7.0, help="time to set n_min = 1, s")
     ap.add_argument("--vision-at", type=float, default=4.0, help="time to change w, s")
-    ap.add_argument("--vision", type=float, default=10.0, help="new perception weight w")
+    ap.add_argument("--vision", type=float, default=2.0, help="new perception weight w")
     ap.add_argument("--duration", type=float, default=11.0)
     ap.add_argument("--out", default="runs/live_tuning")
     ap.add_argument("--plot", action="store_true")

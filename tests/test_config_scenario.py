@@ -158,6 +158,11 @@ CASES = {
         "estimator_settings.gate_marker",
         "number",
     ),
+    "unknown_count_model": (
+        setv(["controller", "count_model"], "vote"),
+        "controller.count_model",
+        "must be one of",
+    ),
     "seed_negative": (setv(["seed"], -1), "seed", ">= 0"),
     "initial_yaw_string": (
         setv(["initial"], {"yaw_deg": "north"}),

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from . import _core
 from .bench import timing_stats
 from .resources import models_dir
 
@@ -99,6 +100,13 @@ def _bench_reference_solver(quick: bool) -> dict[str, Any]:
     core = ctl.core
     s = core.settings
     s.step_penalty_position = s.step_penalty_attitude = 0.0
+    # The paper's OCP on both sides: the sigmoid row of eq. 14a/15 on the FoV itself, without the
+    # perception-only regularisation of our default (margin rows, view rate, tilt, terminal).
+    s.count_model = _core.CountModel.Sigmoid
+    v = s.visibility
+    v.margin = v.marker_radius = 0.0
+    s.visibility = v
+    s.view_rate_weight = s.tilt_weight = s.terminal_accel_weight = 0.0
     q = s.qp
     q.tol_stat = q.tol_eq = q.tol_ineq = q.tol_comp = 1e-9
     s.qp = q

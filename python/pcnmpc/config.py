@@ -547,6 +547,9 @@ class ControllerConfig:
     max_visible: int | None = None
     steepness: float = 100.0
     quality_decay: float = 1.0
+    # How n_min <= #visible <= n_max enters the QP: "margin" (default, robust under RTI) or
+    # "sigmoid" (the paper's single row on the sum of sigmoids, eq. 14a/15).
+    count_model: str = "margin"
     weights: ControllerWeights = field(
         default_factory=lambda: ControllerWeights(
             position=np.array([10.0, 10.0, 10.0]),
@@ -749,6 +752,7 @@ _CONTROLLER_KEYS = (
     "max_visible",
     "steepness",
     "quality_decay",
+    "count_model",
     "weights",
 )
 _WEIGHT_VECTORS = ("position", "velocity", "orientation", "angular_velocity")
@@ -810,7 +814,12 @@ def _parse_controller(value: Any, src: str) -> ControllerConfig:
     weights = ControllerWeights(**vec, **sca)
     if not horizon / nodes <= 1.0:
         raise ConfigError(src, "controller.nodes", "horizon / nodes must be at most 1 s")
-    return ControllerConfig(horizon, nodes, rate, perception, nmin, nmax, steep, decay, weights)
+    count_model = _string(
+        d.get("count_model", base.count_model), src, "controller.count_model", ("margin", "sigmoid")
+    )
+    return ControllerConfig(
+        horizon, nodes, rate, perception, nmin, nmax, steep, decay, count_model, weights
+    )
 
 
 def _parse_faults(value: Any, src: str, duration: float) -> FaultsConfig:
