@@ -104,8 +104,12 @@ class ClosedLoop:
         self.reference = WaypointTrajectory.from_waypoints(sc.waypoints)
         # The controller knows as many markers as the filter can hold.
         self.controller = Controller(
-            plat, sc.controller, max_markers=sc.estimator_settings.max_markers
+            plat,
+            sc.controller,
+            max_markers=sc.estimator_settings.max_markers,
+            marker_size=sc.markers.size,
         )
+        self.controller.count_model = sc.controller.count_model
         self.controller.set_reference_function(self.reference)
         self.ctrl_every = max(1, round(1.0 / (sc.controller.rate * self.dt)))
         self.cam_period = 1.0 / plat.camera.rate
