@@ -173,3 +173,12 @@ def test_sigterm_is_handled_like_ctrl_c(tmp_path):
     assert proc.wait(timeout=60) == 130
     s = json.loads((out / "summary.json").read_text())
     assert s["completed"] is False
+
+
+def test_outputs_have_the_usual_permissions(tmp_path):
+    old = os.umask(0o022)
+    try:
+        run_scenario(short(duration=0.3), out=tmp_path)
+    finally:
+        os.umask(old)
+    assert (tmp_path / "summary.json").stat().st_mode & 0o777 == 0o644
