@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pcnmpc import _core
 from pcnmpc.controller import Controller
 from test_controller import hover_state
 
@@ -15,21 +14,13 @@ casadi = pytest.importorskip("casadi")
 
 @pytest.mark.parametrize("perception", [False, True])
 def test_converged_sqp_matches_casadi(quadrotor, perception):
-    from pcnmpc.reference_solver import CasadiOcp
+    from pcnmpc.reference_solver import CasadiOcp, paper_ocp_settings
 
     ctl = Controller(quadrotor, {"perception": perception, "min_visible": 2})
     ctl.set_markers(np.array([[0.3, 0.2, 0], [0.5, -0.3, 0], [-0.4, 0.1, 0]]))
     ctl.set_reference([0.8, 0.3, 1.2], yaw=0.3)
     core = ctl.core
-    s = core.settings
-    s.step_penalty_position = s.step_penalty_attitude = 0.0  # full steps: faster convergence
-    # The reference is the paper's OCP: the sigmoid row of eq. 14a/15 on the FoV itself, no
-    # perception-only regularisation.
-    s.count_model = _core.CountModel.Sigmoid
-    v = s.visibility
-    v.margin = v.marker_radius = 0.0
-    s.visibility = v
-    s.view_rate_weight = s.tilt_weight = s.terminal_accel_weight = 0.0
+    s = paper_ocp_settings(core.settings)  # the paper's OCP, full SQP steps
     q = s.qp
     q.tol_stat = q.tol_eq = q.tol_ineq = q.tol_comp = 1e-10
     q.max_iter = 100

@@ -84,8 +84,8 @@ def test_keyboard_interrupt_leaves_a_valid_partial_summary(tmp_path):
     assert len(np.load(tmp_path / "log.npz")["t"]) > 10
 
 
-def test_sigkill_leaves_no_corrupt_file(tmp_path):
-    out = tmp_path / "run"
+def start_run_in_background(out, settle_s):
+    """``pcnmpc run`` in a subprocess, returned once it has started writing into ``out``."""
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -103,7 +103,13 @@ def test_sigkill_leaves_no_corrupt_file(tmp_path):
     deadline = time.time() + 60
     while time.time() < deadline and not (out / "summary.json").exists():
         time.sleep(0.05)
-    time.sleep(0.5)
+    time.sleep(settle_s)
+    return proc
+
+
+def test_sigkill_leaves_no_corrupt_file(tmp_path):
+    out = tmp_path / "run"
+    proc = start_run_in_background(out, 0.5)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     for p in out.iterdir():
@@ -150,25 +156,7 @@ def test_estimator_ground_truth_only_when_asked():
 
 def test_sigterm_is_handled_like_ctrl_c(tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "pcnmpc",
-            "run",
-            str(EXAMPLES / "fig2_upper.yaml"),
-            "--out",
-            str(out),
-            "--quiet",
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        env={**os.environ},
-    )
-    deadline = time.time() + 60
-    while time.time() < deadline and not (out / "summary.json").exists():
-        time.sleep(0.05)
-    time.sleep(1.0)
+    proc = start_run_in_background(out, 1.0)
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=60) == 130
     s = json.loads((out / "summary.json").read_text())

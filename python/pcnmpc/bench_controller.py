@@ -9,7 +9,6 @@ from typing import Any
 
 import numpy as np
 
-from . import _core
 from .bench import timing_stats
 from .resources import models_dir
 
@@ -91,22 +90,14 @@ def _bench_reference_solver(quick: bool) -> dict[str, Any]:
     CasADi + fatrop, quadrotor, 10 markers, perception on."""
     from .config import load_platform
     from .controller import Controller
-    from .reference_solver import CasadiOcp
+    from .reference_solver import CasadiOcp, paper_ocp_settings
 
     plat = load_platform(models_dir() / "quadrotor.yaml")
     ctl = Controller(plat, {"perception": True, "min_visible": 2})
     ctl.set_markers(_markers(10))
     ctl.set_reference([0.8, 0.3, 1.2], yaw=0.3)
     core = ctl.core
-    s = core.settings
-    s.step_penalty_position = s.step_penalty_attitude = 0.0
-    # The paper's OCP on both sides: the sigmoid row of eq. 14a/15 on the FoV itself, without the
-    # perception-only regularisation of our default (margin rows, view rate, tilt, terminal).
-    s.count_model = _core.CountModel.Sigmoid
-    v = s.visibility
-    v.margin = v.marker_radius = 0.0
-    s.visibility = v
-    s.view_rate_weight = s.tilt_weight = s.terminal_accel_weight = 0.0
+    s = paper_ocp_settings(core.settings)  # the same OCP on both sides
     q = s.qp
     q.tol_stat = q.tol_eq = q.tol_ineq = q.tol_comp = 1e-9
     s.qp = q

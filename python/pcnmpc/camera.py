@@ -45,6 +45,7 @@ from .markers import (
     mjcf_fragments,
     visual_xml,
 )
+from .metrics import quat_to_matrix
 from .observation import MarkerObservation
 
 __all__ = [
@@ -407,15 +408,7 @@ class Camera(Protocol):
 # Shared pose path
 
 
-def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+_quat_to_matrix = quat_to_matrix
 
 
 def _rotvec(R: np.ndarray) -> np.ndarray:

@@ -59,16 +59,16 @@ def true_visible(
     markers: np.ndarray,
 ) -> np.ndarray:
     """Boolean mask of the markers (centres, shape (m, 3)) truly inside the FoV and in front."""
-    if len(markers) == 0:
-        return np.zeros(0, dtype=bool)
-    R = quat_to_matrix(quaternion)
-    R_WC = R @ R_BC
-    p_WC = position + R @ p_BC
-    c = (np.asarray(markers) - p_WC) @ R_WC  # rows: R_WC^T (p_m - p_WC)
-    cz = c[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inside = (np.abs(c[:, 0]) <= tan_half_h * cz) & (np.abs(c[:, 1]) <= tan_half_v * cz)
-    return (cz > 1e-6) & inside
+    mask = true_visible_log(
+        np.asarray(position, float)[None],
+        np.asarray(quaternion, float)[None],
+        p_BC,
+        R_BC,
+        tan_half_h,
+        tan_half_v,
+        np.asarray(markers, float).reshape(-1, 3),
+    )
+    return mask[0]
 
 
 def quats_to_matrices(q: np.ndarray) -> np.ndarray:

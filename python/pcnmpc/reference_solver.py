@@ -59,6 +59,22 @@ def _sig(ca: Any, x: Any) -> Any:
     return 1.0 / (1.0 + ca.exp(-x))
 
 
+def paper_ocp_settings(settings: Any) -> Any:
+    """The paper's OCP (eq. 19) in our settings: the sigmoid row of eq. 14a/15 on the FoV itself,
+    none of the perception-only regularisation of our default (margin rows, view rate, tilt,
+    terminal acceleration), full SQP steps. Returns the modified copy."""
+    from . import _core
+
+    s = settings
+    s.step_penalty_position = s.step_penalty_attitude = 0.0
+    s.count_model = _core.CountModel.Sigmoid
+    v = s.visibility
+    v.margin = v.marker_radius = 0.0
+    s.visibility = v
+    s.view_rate_weight = s.tilt_weight = s.terminal_accel_weight = 0.0
+    return s
+
+
 class CasadiOcp:
     """The OCP of a ``Controller`` as a CasADi NLP; ``solve(x0, x_guess, u_guess)``.
 
