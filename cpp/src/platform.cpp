@@ -47,8 +47,7 @@ Platform::Platform(const PlatformParams& params) : params_(params) {
 }
 
 void Platform::dynamics(const Eigen::Ref<const VectorXd>& x, const Eigen::Ref<const VectorXd>& u,
-                        Eigen::Ref<VectorXd> xdot, MatrixXd* J_xdot_x,
-                        MatrixXd* J_xdot_u) const {
+                        Eigen::Ref<VectorXd> xdot, MatrixXd* J_xdot_x, MatrixXd* J_xdot_u) const {
   using I = StateIndex;
   const Eigen::Vector4d q = x.segment<4>(I::q);
   const double qw = q[0];
@@ -160,7 +159,8 @@ void Platform::rk4(PlatformData& d, const Eigen::Ref<const VectorXd>& x,
 
 VectorXd Platform::hover_thrusts() const {
   // Projection of the mid-range thrust onto {A g = b} intersected with the box, by Dykstra's
-  // alternating projections: the exact minimiser of |g - g_mid| on the intersection, when not empty.
+  // alternating projections: the exact minimiser of |g - g_mid| on the intersection, when not
+  // empty.
   MatrixXd A(6, np_);
   A.topRows(3) = Gf_;
   A.bottomRows(3) = Gt_;

@@ -62,9 +62,9 @@ struct EskfSettings {
   double accel_noise = 0.1;  // m/s^2
   double gravity = 9.81;     // m/s^2, world -z
   // Mahalanobis gates on the normalised innovation squared (chi-square 99 %).
-  double gate_gyro = 11.345;      // 3 dof
-  double gate_accel = 11.345;     // 3 dof
-  double gate_marker = 16.812;    // 6 dof
+  double gate_gyro = 11.345;    // 3 dof
+  double gate_accel = 11.345;   // 3 dof
+  double gate_marker = 16.812;  // 6 dof
   // Gate lock-out recovery: a spike is one sample, a model gone wrong (an aggressive manoeuvre the
   // random walks did not expect) rejects sample after sample. After this many consecutive gyro or
   // accelerometer rejections the filter trusts the sensor: it inflates the covariance of w or a by

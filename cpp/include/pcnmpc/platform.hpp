@@ -18,27 +18,27 @@ using Eigen::Vector3d;
 using Eigen::VectorXd;
 
 struct CameraParams {
-  Vector3d p_BC = Vector3d::Zero();       // camera origin in the body frame
-  Matrix3d R_BC = Matrix3d::Identity();   // OpenCV camera frame in the body frame
-  double fov_h = 1.5707963267948966;      // horizontal FoV, rad
+  Vector3d p_BC = Vector3d::Zero();      // camera origin in the body frame
+  Matrix3d R_BC = Matrix3d::Identity();  // OpenCV camera frame in the body frame
+  double fov_h = 1.5707963267948966;     // horizontal FoV, rad
   int width = 640;
   int height = 480;
-  double pixel_noise = 1.0;               // sigma_c, px
-  double rate = 60.0;                     // Hz
+  double pixel_noise = 1.0;  // sigma_c, px
+  double rate = 60.0;        // Hz
 
-  double tan_half_h() const;              // H of paper eq. 13
-  double tan_half_v() const;              // V = H * height / width (square pixels)
-  double focal_px() const;                // fx = fy = (width / 2) / H
+  double tan_half_h() const;  // H of paper eq. 13
+  double tan_half_v() const;  // V = H * height / width (square pixels)
+  double focal_px() const;    // fx = fy = (width / 2) / H
 };
 
 struct PlatformParams {
   std::string name = "platform";
   double mass = 1.0;
   Matrix3d inertia = Matrix3d::Identity();
-  double drag_coefficient = 0.0;          // c: reaction moment per newton of thrust, m
-  Eigen::Matrix3Xd positions;             // r_i, body frame
-  Eigen::Matrix3Xd directions;            // d_i, unit
-  Eigen::VectorXd spins;                  // s_i in {+1, -1}: +1 spins counter-clockwise about d_i
+  double drag_coefficient = 0.0;  // c: reaction moment per newton of thrust, m
+  Eigen::Matrix3Xd positions;     // r_i, body frame
+  Eigen::Matrix3Xd directions;    // d_i, unit
+  Eigen::VectorXd spins;          // s_i in {+1, -1}: +1 spins counter-clockwise about d_i
   double thrust_min = 0.0, thrust_max = 1.0;
   double rate_min = -1.0, rate_max = 1.0;
   double gravity = 9.81;
@@ -52,8 +52,8 @@ struct StateIndex {
 
 struct PlatformCheck {
   bool ok = false;
-  std::string message;   // first failing check, empty when ok
-  Index rank = 0;        // rank of [Gf; Gt]
+  std::string message;  // first failing check, empty when ok
+  Index rank = 0;       // rank of [Gf; Gt]
 };
 
 class Platform;
@@ -73,12 +73,13 @@ class Platform {
   Index num_propellers() const { return np_; }
   Index nx() const { return 13 + np_; }
   Index nu() const { return np_; }
-  const MatrixXd& Gf() const { return Gf_; }   // 3 x np
-  const MatrixXd& Gt() const { return Gt_; }   // 3 x np, r_i x d_i - s_i c d_i
+  const MatrixXd& Gf() const { return Gf_; }  // 3 x np
+  const MatrixXd& Gt() const { return Gt_; }  // 3 x np, r_i x d_i - s_i c d_i
   const Matrix3d& inertia_inverse() const { return Jinv_; }
 
   // Continuous dynamics of paper eq. 2. The quaternion enters through the homogeneous quadratic
-  // R(q) = (w^2 - |v|^2) I + 2 v v^T + 2 w [v]x, so the Jacobians are exact off the unit sphere too.
+  // R(q) = (w^2 - |v|^2) I + 2 v v^T + 2 w [v]x, so the Jacobians are exact off the unit sphere
+  // too.
   void dynamics(const Eigen::Ref<const VectorXd>& x, const Eigen::Ref<const VectorXd>& u,
                 Eigen::Ref<VectorXd> xdot, MatrixXd* J_xdot_x = nullptr,
                 MatrixXd* J_xdot_u = nullptr) const;

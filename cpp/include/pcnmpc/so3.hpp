@@ -1,6 +1,6 @@
 // SO(3) and unit-quaternion helpers shared by the whole core.
-// Quaternions are Hamilton, [w x y z] when stored in vectors; rotation vectors use the local (right)
-// perturbation q = q_ref (x) Exp(dtheta) everywhere (design.md).
+// Quaternions are Hamilton, [w x y z] when stored in vectors; rotation vectors use the local
+// (right) perturbation q = q_ref (x) Exp(dtheta) everywhere (design.md).
 #pragma once
 
 #include <Eigen/Core>

@@ -10,7 +10,8 @@ class Stopwatch {
   Stopwatch() : t0_(std::chrono::steady_clock::now()) {}
   void restart() { t0_ = std::chrono::steady_clock::now(); }
   double elapsed_us() const {
-    return std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0_).count();
+    return std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0_)
+        .count();
   }
 
  private:
