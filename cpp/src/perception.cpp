@@ -23,22 +23,50 @@ double sigmoid(double x) {
 
 namespace {
 
-// Visibility and its gradient w.r.t. c, without the facing factor.
-double visibility_core(const CameraGeometry& cam, const VisibilitySettings& s, const Vector3d& c,
-                       RowVector3d* J) {
+// Image coordinates of a camera-frame point as the visibility and the margin both see them.
+struct ImagePoint {
+  double czf, dczf;     // floored depth and d czf / d cz
+  double a, b;          // cx / czf, cy / czf
+  double abs_a, abs_b;  // smooth |a|, |b|
+  double shrink;        // FoV shrink: margin + marker radius / depth (the whole tag in the image)
+};
+
+ImagePoint image_point(const VisibilitySettings& s, const Vector3d& c) {
   // Smooth floor of the depth: czf ~ cz for cz >> f, ~ f^2 / (4 |cz|) > 0 behind the camera, so the
   // ratios stay finite and large (their sigmoids vanish) instead of flipping sign at cz = 0.
+  ImagePoint p;
   const double f = s.depth_floor;
   const double dz = c.z() - f;
   const double root = std::sqrt(dz * dz + f * f);
-  const double czf = 0.5 * (c.z() + f + root);
-  const double dczf = 0.5 * (1.0 + dz / root);
-  const double a = c.x() / czf, b = c.y() / czf;
+  p.czf = 0.5 * (c.z() + f + root);
+  p.dczf = 0.5 * (1.0 + dz / root);
+  p.a = c.x() / p.czf;
+  p.b = c.y() / p.czf;
   const double eps2 = s.abs_eps * s.abs_eps;
-  const double abs_a = std::sqrt(a * a + eps2), abs_b = std::sqrt(b * b + eps2);
-  const double shrink = s.margin + s.marker_radius / czf;  // the whole tag must be in the image
-  const double s1 = sigmoid(s.nu * (cam.H - shrink - abs_a));
-  const double s2 = sigmoid(s.nu * (cam.V - shrink - abs_b));
+  p.abs_a = std::sqrt(p.a * p.a + eps2);
+  p.abs_b = std::sqrt(p.b * p.b + eps2);
+  p.shrink = s.margin + s.marker_radius / p.czf;
+  return p;
+}
+
+// Chain rule from (a, b, cz, shrink) to c for a function g of them.
+RowVector3d chain_to_c(const VisibilitySettings& s, const ImagePoint& p, double g_a, double g_b,
+                       double g_z, double g_shrink) {
+  RowVector3d J;
+  J(0) = g_a / p.czf;
+  J(1) = g_b / p.czf;
+  J(2) = -(g_a * p.a + g_b * p.b) / p.czf * p.dczf + g_z -
+         g_shrink * s.marker_radius / (p.czf * p.czf) * p.dczf;
+  return J;
+}
+
+// Visibility and its gradient w.r.t. c, without the facing factor.
+double visibility_core(const CameraGeometry& cam, const VisibilitySettings& s, const Vector3d& c,
+                       RowVector3d* J) {
+  const ImagePoint p = image_point(s, c);
+  const double a = p.a, b = p.b, abs_a = p.abs_a, abs_b = p.abs_b;
+  const double s1 = sigmoid(s.nu * (cam.H - p.shrink - abs_a));
+  const double s2 = sigmoid(s.nu * (cam.V - p.shrink - abs_b));
   const double s3 = sigmoid(s.nu_z * (c.z() - s.z_min));
   const double xi = s1 * s2 * s3;
   if (J) {
@@ -46,12 +74,9 @@ double visibility_core(const CameraGeometry& cam, const VisibilitySettings& s, c
     const double g_a = -s.nu * s1 * (1.0 - s1) * s2 * s3 * (a / abs_a);  // d xi / d a
     const double g_b = -s.nu * s2 * (1.0 - s2) * s1 * s3 * (b / abs_b);  // d xi / d b
     const double g_z = s.nu_z * s3 * (1.0 - s3) * s1 * s2;
-    // d shrink / d cz = -marker_radius / czf^2 dczf, shared by both FoV factors.
     const double g_s =
         -s.nu * (s1 * (1.0 - s1) * s2 + s2 * (1.0 - s2) * s1) * s3;  // d xi / d shrink
-    (*J)(0) = g_a / czf;
-    (*J)(1) = g_b / czf;
-    (*J)(2) = -(g_a * a + g_b * b) / czf * dczf + g_z - g_s * s.marker_radius / (czf * czf) * dczf;
+    *J = chain_to_c(s, p, g_a, g_b, g_z, g_s);
   }
   return xi;
 }
@@ -112,24 +137,13 @@ double softmin(const double (&t)[n], double k, double (&w)[n]) {
 double visibility_margin(const CameraGeometry& cam, const VisibilitySettings& s, const Vector3d& c,
                          RowVector3d* J_g_c) {
   // The same floored depth and smooth |.| as the visibility, so both agree on the FoV.
-  const double f = s.depth_floor;
-  const double dz = c.z() - f;
-  const double root = std::sqrt(dz * dz + f * f);
-  const double czf = 0.5 * (c.z() + f + root);
-  const double dczf = 0.5 * (1.0 + dz / root);
-  const double a = c.x() / czf, b = c.y() / czf;
-  const double eps2 = s.abs_eps * s.abs_eps;
-  const double abs_a = std::sqrt(a * a + eps2), abs_b = std::sqrt(b * b + eps2);
-  const double shrink = s.margin + s.marker_radius / czf;
-  const double t[3] = {cam.H - shrink - abs_a, cam.V - shrink - abs_b, c.z() - s.z_min};
+  const ImagePoint p = image_point(s, c);
+  const double t[3] = {cam.H - p.shrink - p.abs_a, cam.V - p.shrink - p.abs_b, c.z() - s.z_min};
   double w[3];
   const double g = softmin(t, s.margin_sharpness, w);
   if (J_g_c) {
-    const double g_a = -w[0] * a / abs_a, g_b = -w[1] * b / abs_b;  // d g / d a, d g / d b
-    (*J_g_c)(0) = g_a / czf;
-    (*J_g_c)(1) = g_b / czf;
-    (*J_g_c)(2) = -(g_a * a + g_b * b) / czf * dczf + w[2] +
-                  (w[0] + w[1]) * s.marker_radius / (czf * czf) * dczf;
+    const double g_a = -w[0] * p.a / p.abs_a, g_b = -w[1] * p.b / p.abs_b;  // d g / d a, d g / d b
+    *J_g_c = chain_to_c(s, p, g_a, g_b, w[2], -(w[0] + w[1]));
   }
   return g;
 }
