@@ -1,6 +1,7 @@
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -23,3 +24,14 @@ def hexarotor():
     from pcnmpc.config import load_platform
 
     return load_platform(MODELS / "hexarotor_tilted.yaml")
+
+
+def central_diff(f, x, h=1e-6):
+    """Central finite-difference Jacobian of f (scalar or vector valued) at x."""
+    y0 = np.atleast_1d(f(x))
+    J = np.zeros((y0.size, x.size))
+    for i in range(x.size):
+        e = np.zeros_like(x)
+        e[i] = h
+        J[:, i] = (np.atleast_1d(f(x + e)) - np.atleast_1d(f(x - e))) / (2 * h)
+    return J

@@ -9,17 +9,9 @@ import pytest
 from pcnmpc import _core
 from pcnmpc.controller import Controller
 
+from conftest import central_diff
+
 RATE = 100.0
-
-
-def central_diff(f, x, h=1e-6):
-    y0 = f(x)
-    J = np.zeros((y0.size, x.size))
-    for i in range(x.size):
-        e = np.zeros_like(x)
-        e[i] = h
-        J[:, i] = (f(x + e) - f(x - e)) / (2 * h)
-    return J
 
 
 def quat_from_axis_angle(axis, angle_deg):

@@ -8,15 +8,7 @@ import pytest
 
 from pcnmpc import _core
 
-
-def central_diff(f, x, h=1e-6):
-    y0 = np.atleast_1d(f(x))
-    J = np.zeros((y0.size, x.size))
-    for i in range(x.size):
-        e = np.zeros_like(x)
-        e[i] = h
-        J[:, i] = (np.atleast_1d(f(x + e)) - np.atleast_1d(f(x - e))) / (2 * h)
-    return J
+from conftest import central_diff
 
 
 def expm_so3(w):

@@ -6,7 +6,7 @@ import pytest
 from pcnmpc import _core
 from pcnmpc.config import load_platform
 
-from conftest import PLATFORM_FILES
+from conftest import PLATFORM_FILES, central_diff
 
 
 def random_state(rng, np_, unit_quat=True):
@@ -16,16 +16,6 @@ def random_state(rng, np_, unit_quat=True):
     return np.concatenate(
         [rng.normal(size=3), q, rng.normal(size=3), rng.normal(size=3), rng.uniform(0.5, 5, np_)]
     )
-
-
-def central_diff(f, x, h=1e-6):
-    y0 = f(x)
-    J = np.zeros((y0.size, x.size))
-    for i in range(x.size):
-        e = np.zeros_like(x)
-        e[i] = h
-        J[:, i] = (f(x + e) - f(x - e)) / (2 * h)
-    return J
 
 
 def rel_err(A, B):
