@@ -22,21 +22,22 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from pcnmpc import camera  # noqa: E402
-from pcnmpc.markers import MarkerSpec  # noqa: E402
+from pcnmpc import vision  # noqa: E402
+from pcnmpc.bench.camera import benchmark_frames
+from pcnmpc.sim.markers import MarkerSpec  # noqa: E402
 
 
 def accuracy(decimation: float, size: float = 0.2, refine: bool = True) -> dict[str, float]:
-    params = camera.default_camera_params()
+    params = vision.default_camera_params()
     marker = MarkerSpec(7, (0.3, -0.2, 0.0), (0.0, 0.0, 20.0))
-    model = mujoco.MjModel.from_xml_string(camera.mocap_scene_xml(params, [marker], size))
+    model = mujoco.MjModel.from_xml_string(vision.mocap_scene_xml(params, [marker], size))
     data = mujoco.MjData(model)
-    cam = camera.RenderedCamera(
+    cam = vision.RenderedCamera(
         model,
         data,
         params,
         size,
-        detector=camera.DetectorSettings(decimation=decimation, refine_corners=refine),
+        detector=vision.DetectorSettings(decimation=decimation, refine_corners=refine),
     )
     pos, rot, n, hit = [], [], 0, 0
     for dist in (0.5, 1.0, 1.5, 2.0, 2.5, 3.0):
@@ -44,7 +45,7 @@ def accuracy(decimation: float, size: float = 0.2, refine: bool = True) -> dict[
             for az in (0.0, 72.0, 144.0, 216.0, 288.0):
                 a, b = math.radians(ang), math.radians(az)
                 d = np.array([math.sin(a) * math.cos(b), math.sin(a) * math.sin(b), math.cos(a)])
-                p_WB, q_WB = camera.look_at(params, marker.p_WM, marker.p_WM + dist * d)
+                p_WB, q_WB = vision.look_at(params, marker.p_WM, marker.p_WM + dist * d)
                 data.mocap_pos[0], data.mocap_quat[0] = p_WB, q_WB
                 mujoco.mj_forward(model, data)
                 obs = cam.observe(0.0)
@@ -52,7 +53,7 @@ def accuracy(decimation: float, size: float = 0.2, refine: bool = True) -> dict[
                 if not obs:
                     continue
                 hit += 1
-                e = camera.pose_error(obs[0], *camera.marker_in_body(marker, p_WB, q_WB))
+                e = vision.pose_error(obs[0], *vision.marker_in_body(marker, p_WB, q_WB))
                 pos.append(100.0 * np.linalg.norm(e[:3]) / dist)
                 rot.append(math.degrees(np.linalg.norm(e[3:])))
     cam.close()
@@ -82,8 +83,8 @@ def run(
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for dec, refine in decimations:
-        det = camera.DetectorSettings(decimation=dec, refine_corners=refine)
-        t = camera.benchmark_frames("rendered", frames=frames, detector=det)
+        det = vision.DetectorSettings(decimation=dec, refine_corners=refine)
+        t = benchmark_frames("rendered", frames=frames, detector=det)
         row = {"decimation": dec, "refine_corners": refine, "frame": t}
         row["accuracy"] = accuracy(dec, refine=refine)
         rows.append(row)
@@ -92,7 +93,7 @@ def run(
             f"{t['render_us'] / 1e3:.2f}, detect {t['detect_us'] / 1e3:.2f}, poses "
             f"{t['pose_us'] / 1e3:.2f}), {rows[-1]['accuracy']}"
         )
-    geo = camera.benchmark_frames("geometric", frames=5 * frames)
+    geo = benchmark_frames("geometric", frames=5 * frames)
     print(f"geometric frame median {geo['median'] / 1e3:.3f} ms")
     result = {"rendered": rows, "geometric": geo, "cpus": os.cpu_count(), "load": os.getloadavg()}
     (out / "camera_figures.json").write_text(json.dumps(result, indent=2))

@@ -16,8 +16,10 @@ from typing import Any
 
 import numpy as np
 
+from pcnmpc.apps.plots import plot_run
 from pcnmpc.config import load_scenario
-from pcnmpc.runner import ClosedLoop, write_outputs
+from pcnmpc.loop import ClosedLoop
+from pcnmpc.loop.run import write_outputs
 
 HERE = Path(__file__).resolve().parent
 
@@ -55,7 +57,9 @@ def run(
     before = float(np.mean(z[(t > relax_at - 1.0) & (t <= relax_at)]))
     after = float(np.mean(z[t > duration - 1.0]))
     if out is not None:
-        write_outputs(result, Path(out), plot=plot)
+        write_outputs(result, Path(out))
+        if plot:
+            plot_run(result.log, result.summary, Path(out))
     return {
         "z_before_relax": before,
         "z_after_relax": after,

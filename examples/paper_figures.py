@@ -14,8 +14,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from pcnmpc.plots import plot_comparison
-from pcnmpc.runner import run_scenario
+from pcnmpc import run_scenario
+from pcnmpc.apps.plots import plot_comparison
 
 HERE = Path(__file__).resolve().parent
 CASES = ["fig2_upper", "fig2_lower", "fig3_hexarotor", "fig4_quadrotor", "fig4_hexarotor"]

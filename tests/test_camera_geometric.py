@@ -10,8 +10,8 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from pcnmpc import _core, camera
-from pcnmpc.markers import MarkerSpec
+from pcnmpc import _core, rotations, vision
+from pcnmpc.sim.markers import MarkerSpec
 
 
 def quad_params(noise: float = 1.0) -> _core.CameraParams:
@@ -26,11 +26,11 @@ def view(params, marker: MarkerSpec, dist: float, tilt_deg: float, az: float, of
     a = math.radians(tilt_deg)
     d = np.array([math.sin(a) * math.cos(az), math.sin(a) * math.sin(az), math.cos(a)])
     target = marker.p_WM + np.array([offset[0], offset[1], 0.0])
-    return camera.look_at(params, target, marker.p_WM + dist * d)
+    return vision.look_at(params, target, marker.p_WM + dist * d)
 
 
 def nees(obs, p_BM, R_BM) -> float:
-    e = camera.pose_error(obs, p_BM, R_BM)
+    e = vision.pose_error(obs, p_BM, R_BM)
     return float(e @ np.linalg.solve(obs.cov, e))
 
 
@@ -39,7 +39,7 @@ def test_nees_consistent_monte_carlo() -> None:
     params = quad_params(1.0)
     marker = MarkerSpec(4, (0.2, -0.1, 0.0), (0.0, 0.0, 30.0))
     rng = np.random.default_rng(11)
-    geo = camera.GeometricCamera(params, [marker], 0.3, rng)
+    geo = vision.GeometricCamera(params, [marker], 0.3, rng)
     values = []
     for _ in range(600):
         p_WB, q_WB = view(
@@ -52,7 +52,7 @@ def test_nees_consistent_monte_carlo() -> None:
         )
         obs = geo.observe(0.0, p_WB, q_WB)
         assert len(obs) == 1
-        values.append(nees(obs[0], *camera.marker_in_body(marker, p_WB, q_WB)))
+        values.append(nees(obs[0], *vision.marker_in_body(marker, p_WB, q_WB)))
     n = len(values)
     lo, hi = chi2.ppf(0.025, 6 * n) / n, chi2.ppf(0.975, 6 * n) / n
     assert lo < np.mean(values) < hi, (np.mean(values), lo, hi)
@@ -62,10 +62,10 @@ def test_covariance_scales_with_pixel_noise() -> None:
     marker = MarkerSpec(4, (0.0, 0.0, 0.0))
     p_WB, q_WB = view(quad_params(), marker, 0.7, 40.0, 0.5)
     covs = []
-    settings = camera.PoseSettings(inflate_ambiguous=False)
+    settings = vision.PoseSettings(inflate_ambiguous=False)
     for noise in (0.5, 2.0):
         rng = np.random.default_rng(0)
-        geo = camera.GeometricCamera(quad_params(noise), [marker], 0.3, rng, settings)
+        geo = vision.GeometricCamera(quad_params(noise), [marker], 0.3, rng, settings)
         covs.append(geo.observe(0.0, p_WB, q_WB)[0].cov)
     np.testing.assert_allclose(np.diag(covs[1]), 16.0 * np.diag(covs[0]), rtol=0.15)
 
@@ -80,11 +80,11 @@ def test_visibility_gates() -> None:
         MarkerSpec(5, (-0.4, 0.2, 0.0), (0.0, -45.0, 0.0)),  # seen at 70 deg: still seen
         MarkerSpec(4, (0.3, 0.3, 0.0)),  # in view
     ]
-    geo = camera.GeometricCamera(params, markers, 0.2, np.random.default_rng(0))
+    geo = vision.GeometricCamera(params, markers, 0.2, np.random.default_rng(0))
     p_WB, q_WB = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0, 0.0])
     assert sorted(geo.project(p_WB, q_WB)) == [0, 4, 5]
     assert sorted(o.id for o in geo.observe(0.0, p_WB, q_WB)) == [0, 4, 5]
-    far = camera.GeometricCamera(params, markers[:1], 0.2, np.random.default_rng(0))
+    far = vision.GeometricCamera(params, markers[:1], 0.2, np.random.default_rng(0))
     assert far.project(np.array([0.0, 0.0, 6.0]), q_WB) == {}  # 0.2 m at 6 m: 8 px, too small
     assert sorted(far.project(np.array([0.0, 0.0, 4.0]), q_WB)) == [0]  # 12 px
     with pytest.raises(ValueError):
@@ -96,18 +96,18 @@ def ambiguous_draws(predict: str, n: int = 300):
     params = quad_params(0.5)
     marker = MarkerSpec(6, (0.0, 0.0, 0.0))
     rng = np.random.default_rng(5)
-    settings = camera.PoseSettings(ambiguity_ratio=10.0, ambiguity_px=3.0)
-    geo = camera.GeometricCamera(params, [marker], 0.2, rng, settings)
+    settings = vision.PoseSettings(ambiguity_ratio=10.0, ambiguity_px=3.0)
+    geo = vision.GeometricCamera(params, [marker], 0.2, rng, settings)
     errors, values = [], []
     for _ in range(n):
         p_WB, q_WB = view(params, marker, 2.0, 25.0, rng.uniform(0, 2 * math.pi))
-        p_BM, R_BM = camera.marker_in_body(marker, p_WB, q_WB)
+        p_BM, R_BM = vision.marker_in_body(marker, p_WB, q_WB)
         pred = None
         if predict == "truth":
-            pred = {6: (p_BM, camera.quaternion(R_BM))}
+            pred = {6: (p_BM, rotations.matrix_to_quat(R_BM))}
         obs = geo.observe(0.0, p_WB, q_WB, predicted=pred)
         if obs:
-            errors.append(np.linalg.norm(camera.pose_error(obs[0], p_BM, R_BM)[3:]))
+            errors.append(np.linalg.norm(vision.pose_error(obs[0], p_BM, R_BM)[3:]))
             values.append(nees(obs[0], p_BM, R_BM))
     return np.degrees(errors), np.array(values), geo.stats
 
@@ -153,15 +153,17 @@ def test_refine_pose_matches_independent_least_squares() -> None:
 def test_observation_fields_and_body_frame() -> None:
     params = quad_params(1e-3)  # nearly noise-free
     marker = MarkerSpec(12, (0.3, 0.2, 0.0), (0.0, 0.0, 70.0))
-    geo = camera.GeometricCamera(params, [marker], 0.25, np.random.default_rng(0))
+    geo = vision.GeometricCamera(params, [marker], 0.25, np.random.default_rng(0))
     p_WB = np.array([0.1, 0.0, 1.1])
-    q_WB = camera.quaternion(Rotation.from_euler("xyz", [5, -10, 40], degrees=True).as_matrix())
+    q_WB = rotations.matrix_to_quat(
+        Rotation.from_euler("xyz", [5, -10, 40], degrees=True).as_matrix()
+    )
     (obs,) = geo.observe(1.25, p_WB, q_WB)
     assert obs.id == 12 and obs.t == 1.25
     assert obs.p_B.shape == (3,) and obs.q_B.shape == (4,) and obs.cov.shape == (6, 6)
     assert obs.corners.shape == (4, 2) and obs.reprojection_error < 0.01
-    p_BM, R_BM = camera.marker_in_body(marker, p_WB, q_WB)
+    p_BM, R_BM = vision.marker_in_body(marker, p_WB, q_WB)
     np.testing.assert_allclose(obs.p_B, p_BM, atol=1e-5)
-    assert camera.rotation_error_deg(obs.q_B, camera.quaternion(R_BM)) < 0.01
+    assert rotations.rotation_error_deg(obs.q_B, rotations.matrix_to_quat(R_BM)) < 0.01
     np.testing.assert_array_equal(obs.cov, obs.cov.T)
     assert np.all(np.linalg.eigvalsh(obs.cov) > 0.0)

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pcnmpc import _core, camera, tags
+from pcnmpc import _core, vision
+from pcnmpc.errors import ConfigError
+from pcnmpc.sim import tags
 
 
 def make_params(fov_h: float = math.pi / 2, w: int = 640, h: int = 480) -> _core.CameraParams:
@@ -37,7 +39,7 @@ def random_pose(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
 
 def test_intrinsics_and_fov_edges() -> None:
     p = make_params(2.0, 640, 480)
-    K = camera.intrinsics(p)
+    K = vision.intrinsics(p)
     assert K.f == pytest.approx(320.0 / math.tan(1.0))
     assert (K.cx, K.cy) == (320.0, 240.0)
     cam = _core.CameraModel(p)
@@ -50,7 +52,7 @@ def test_intrinsics_and_fov_edges() -> None:
     uv, _ = cam.project(np.array([0.0, p.tan_half_v(), 1.0]))
     assert uv[1] == pytest.approx(480.0)
     assert cam.project(np.array([0.0, 0.0, -1.0])) is None
-    assert camera.fovy_deg(p) == pytest.approx(math.degrees(2 * math.atan(math.tan(1.0) * 0.75)))
+    assert vision.fovy_deg(p) == pytest.approx(math.degrees(2 * math.atan(math.tan(1.0) * 0.75)))
 
 
 def test_corner_order_and_projection() -> None:
@@ -62,7 +64,7 @@ def test_corner_order_and_projection() -> None:
     status, c, _ = cam.project_marker(s, np.array([0.0, 0.0, 1.0]), np.diag([1.0, -1.0, -1.0]))
     assert status == _core.CameraStatus.ok
     c = c.reshape(4, 2)
-    f = camera.intrinsics(p).f
+    f = vision.intrinsics(p).f
     expected = np.array([[-1, 1], [1, 1], [1, -1], [-1, -1]]) * 0.15 * f + [320.0, 240.0]
     np.testing.assert_allclose(c, expected)
 
@@ -188,14 +190,14 @@ def test_bad_params_rejected() -> None:
     p.R_BC = np.diag([1.0, 1.0, -1.0])  # a reflection
     with pytest.raises(ValueError):
         _core.CameraModel(p)
-    with pytest.raises(camera.ConfigError, match="camera.R_BC"):
-        camera.to_core_params(p)
+    with pytest.raises(ConfigError, match="camera.R_BC"):
+        vision.to_core_params(p)
     q = make_params()
     q.fov_h = 3.5
-    with pytest.raises(camera.ConfigError, match="camera.fov_h"):
-        camera.intrinsics(q)
-    with pytest.raises(camera.ConfigError, match="camera.width"):
-        camera.to_core_params(
+    with pytest.raises(ConfigError, match="camera.fov_h"):
+        vision.intrinsics(q)
+    with pytest.raises(ConfigError, match="camera.width"):
+        vision.to_core_params(
             {
                 "fov_h": 1.0,
                 "width": 0,
@@ -205,24 +207,24 @@ def test_bad_params_rejected() -> None:
                 "R_BC": np.eye(3),
             }
         )
-    with pytest.raises(camera.ConfigError, match="camera.pixel_noise"):
-        camera.to_core_params(
+    with pytest.raises(ConfigError, match="camera.pixel_noise"):
+        vision.to_core_params(
             {"fov_h": 1.0, "width": 64, "height": 48, "p_BC": [0, 0, 0], "R_BC": np.eye(3)}
         )
-    with pytest.raises(camera.ConfigError, match="camera.p_BC: missing"):
-        camera.to_core_params({"fov_h": 1.0, "width": 64, "height": 48, "pixel_noise": 1.0})
+    with pytest.raises(ConfigError, match="camera.p_BC: missing"):
+        vision.to_core_params({"fov_h": 1.0, "width": 64, "height": 48, "pixel_noise": 1.0})
 
 
 def test_platform_config_camera_accepted(quadrotor) -> None:
     """pcnmpc.config's CameraConfig (position, resolution) converts field by field."""
     cfg = quadrotor.camera
-    p = camera.to_core_params(cfg)
+    p = vision.to_core_params(cfg)
     np.testing.assert_array_equal(p.p_BC, cfg.position)
     np.testing.assert_array_equal(p.R_BC, cfg.R_BC)
     assert (p.width, p.height, p.fov_h) == (cfg.width, cfg.height, cfg.fov_h)
     assert p.pixel_noise == cfg.pixel_noise and p.rate == cfg.rate
-    assert camera.intrinsics(cfg).f == pytest.approx(cfg.focal_px)
-    assert camera.fovy_deg(cfg) == pytest.approx(cfg.fovy_deg)
+    assert vision.intrinsics(cfg).f == pytest.approx(cfg.focal_px)
+    assert vision.fovy_deg(cfg) == pytest.approx(cfg.fovy_deg)
 
 
 def square_image(corners: np.ndarray, size: int, inner: float = 0.75, ss: int = 8) -> np.ndarray:

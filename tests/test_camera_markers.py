@@ -11,8 +11,9 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from pcnmpc import markers, tags  # noqa: E402
-from pcnmpc.markers import MarkerSpec  # noqa: E402
+from pcnmpc import rotations
+from pcnmpc.sim import markers, tags
+from pcnmpc.sim.markers import MarkerSpec  # noqa: E402
 
 
 def test_marker_frames_follow_formats_md() -> None:
@@ -38,7 +39,7 @@ def test_matrix_to_quat_all_branches() -> None:
     mats = [np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])]
     mats += list(Rotation.random(20, random_state=rng).as_matrix())
     for R in mats:
-        q = markers.matrix_to_quat(R)
+        q = rotations.matrix_to_quat(R)
         np.testing.assert_allclose(
             Rotation.from_quat(q, scalar_first=True).as_matrix(), R, atol=1e-12
         )

@@ -13,9 +13,9 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from pcnmpc import _core, camera  # noqa: E402
+from pcnmpc import _core, rotations, vision  # noqa: E402
 from pcnmpc.errors import ConfigError  # noqa: E402
-from pcnmpc.markers import MarkerSpec, rpy_deg_to_matrix  # noqa: E402
+from pcnmpc.sim.markers import MarkerSpec, rpy_deg_to_matrix  # noqa: E402
 
 GATE_999 = 22.458  # chi-square 99.9 %, 6 DoF
 
@@ -41,10 +41,10 @@ class Scene:
         self, params: _core.CameraParams, markers: list[MarkerSpec], size: float, **kw: object
     ):
         self.params, self.markers, self.size = params, markers, size
-        self.model = mujoco.MjModel.from_xml_string(camera.mocap_scene_xml(params, markers, size))
+        self.model = mujoco.MjModel.from_xml_string(vision.mocap_scene_xml(params, markers, size))
         self.data = mujoco.MjData(self.model)
-        self.cam = camera.RenderedCamera(self.model, self.data, params, size, **kw)  # type: ignore[arg-type]
-        self.geo = camera.GeometricCamera(params, markers, size, np.random.default_rng(0))
+        self.cam = vision.RenderedCamera(self.model, self.data, params, size, **kw)  # type: ignore[arg-type]
+        self.geo = vision.GeometricCamera(params, markers, size, np.random.default_rng(0))
 
     def place(self, p_WB: np.ndarray, q_WB: np.ndarray) -> None:
         self.data.mocap_pos[0] = p_WB
@@ -57,11 +57,11 @@ class Scene:
 
     def truth(self, tag_id: int, p_WB: np.ndarray, q_WB: np.ndarray):
         spec = next(m for m in self.markers if m.id == tag_id)
-        return camera.marker_in_body(spec, p_WB, q_WB)
+        return vision.marker_in_body(spec, p_WB, q_WB)
 
 
 def mahalanobis(obs, p_BM, R_BM) -> float:
-    e = camera.pose_error(obs, p_BM, R_BM)
+    e = vision.pose_error(obs, p_BM, R_BM)
     return float(e @ np.linalg.solve(obs.cov, e))
 
 
@@ -70,29 +70,30 @@ def mahalanobis(obs, p_BM, R_BM) -> float:
 
 def test_intrinsics_equal_mujoco() -> None:
     for params in (QUAD, HEX):
-        xml = camera.mocap_scene_xml(params, [], 0.2)
+        xml = vision.mocap_scene_xml(params, [], 0.2)
         model = mujoco.MjModel.from_xml_string(xml)
-        mine = camera.intrinsics(params)
-        theirs = camera.mujoco_intrinsics(model, "onboard", params.width, params.height)
+        mine = vision.intrinsics(params)
+        theirs = vision.mujoco_intrinsics(model, "onboard", params.width, params.height)
         assert theirs.f == pytest.approx(mine.f, rel=1e-9)
         assert (theirs.cx, theirs.cy) == (mine.cx, mine.cy)
-        assert camera.check_mujoco_camera(model, "onboard", params) == mine
+        assert vision.check_mujoco_camera(model, "onboard", params) == mine
 
 
 def test_mismatched_mujoco_camera_is_refused() -> None:
-    xml = camera.mocap_scene_xml(QUAD, [], 0.2)
-    wrong_fov = xml.replace(f'fovy="{camera.fovy_deg(QUAD):.12g}"', 'fovy="60"')
+    xml = vision.mocap_scene_xml(QUAD, [], 0.2)
+    wrong_fov = xml.replace(f'fovy="{vision.fovy_deg(QUAD):.12g}"', 'fovy="60"')
     model = mujoco.MjModel.from_xml_string(wrong_fov)
     with pytest.raises(ConfigError, match="fovy"):
-        camera.check_mujoco_camera(model, "onboard", QUAD)
+        vision.check_mujoco_camera(model, "onboard", QUAD)
     # A camera mounted with R_BC itself (forgetting diag(1, -1, -1)) renders a rotated image.
-    q_bad = " ".join(f"{v:.9g}" for v in camera.quaternion(np.asarray(QUAD.R_BC)))
+    q_bad = " ".join(f"{v:.9g}" for v in rotations.matrix_to_quat(np.asarray(QUAD.R_BC)))
     q_good = " ".join(
-        f"{v:.9g}" for v in camera.quaternion(np.asarray(QUAD.R_BC) @ np.diag([1.0, -1.0, -1.0]))
+        f"{v:.9g}"
+        for v in rotations.matrix_to_quat(np.asarray(QUAD.R_BC) @ np.diag([1.0, -1.0, -1.0]))
     )
     model = mujoco.MjModel.from_xml_string(xml.replace(q_good, q_bad))
     with pytest.raises(ConfigError, match="orientation"):
-        camera.check_mujoco_camera(model, "onboard", QUAD)
+        vision.check_mujoco_camera(model, "onboard", QUAD)
 
 
 IDS = list(range(21)) + [99, 250, 401, 586]
@@ -108,7 +109,7 @@ def test_all_ids_decode_in_place_with_corner_order() -> None:
         r, c = divmod(k, 5)
         pos = (0.55 - 0.27 * r + 0.03 * c, -0.7 + 0.33 * c, 0.0)  # rows along +x, columns along +y
         markers.append(MarkerSpec(tag_id, pos, (0.0, 0.0, float(rng.uniform(-180, 180)))))
-    scene = Scene(params, markers, size, detector=camera.DetectorSettings(decimation=1.0))
+    scene = Scene(params, markers, size, detector=vision.DetectorSettings(decimation=1.0))
     p_WB, q_WB = np.array([0.0, 0.0, 1.2]), np.array([1.0, 0.0, 0.0, 0.0])
     obs = scene.observe(p_WB, q_WB)
     assert sorted(o.id for o in obs) == sorted(IDS)
@@ -134,17 +135,17 @@ def test_marker_on_wall_pose_in_world() -> None:
         MarkerSpec(42, (2.0, 0.6, 1.2), (0.0, -90.0, 30.0)),
         MarkerSpec(5, (1.8, -0.6, 0.9), (20.0, -70.0, 10.0)),
     ]
-    scene = Scene(HEX, markers, 0.25, detector=camera.DetectorSettings(decimation=1.0))
-    p_WB, q_WB = camera.look_at(HEX, (2.0, 0.0, 1.0), (0.2, 0.1, 1.1))
+    scene = Scene(HEX, markers, 0.25, detector=vision.DetectorSettings(decimation=1.0))
+    p_WB, q_WB = vision.look_at(HEX, (2.0, 0.0, 1.0), (0.2, 0.1, 1.1))
     obs = scene.observe(p_WB, q_WB)
     assert sorted(o.id for o in obs) == [3, 5, 42]
-    R_WB = camera.rotation_matrix(q_WB)
+    R_WB = rotations.quat_to_matrix(q_WB)
     for o in obs:
         spec = next(m for m in markers if m.id == o.id)
         p_W = p_WB + R_WB @ o.p_B
-        R_W = R_WB @ camera.rotation_matrix(o.q_B)
+        R_W = R_WB @ rotations.quat_to_matrix(o.q_B)
         assert np.linalg.norm(p_W - spec.p_WM) < 0.02 * 1.9
-        assert camera.rotation_error_deg(camera.quaternion(R_W), spec.q_WM) < 3.0
+        assert rotations.rotation_error_deg(rotations.matrix_to_quat(R_W), spec.q_WM) < 3.0
 
 
 @pytest.mark.parametrize("name", ["quad", "hex"])
@@ -161,11 +162,11 @@ def test_accuracy_distance_and_view_angle(name: str) -> None:
                 a, b = math.radians(ang), math.radians(az)
                 d = np.array([math.sin(a) * math.cos(b), math.sin(a) * math.sin(b), math.cos(a)])
                 target = marker.p_WM + 0.06 * dist * np.array([math.cos(b), -math.sin(b), 0.0])
-                p_WB, q_WB = camera.look_at(params, target, marker.p_WM + dist * d)
+                p_WB, q_WB = vision.look_at(params, target, marker.p_WM + dist * d)
                 obs = scene.observe(p_WB, q_WB)
                 assert [o.id for o in obs] == [7], (dist, ang, az)
                 p_BM, R_BM = scene.truth(7, p_WB, q_WB)
-                e = camera.pose_error(obs[0], p_BM, R_BM)
+                e = vision.pose_error(obs[0], p_BM, R_BM)
                 worst_p = max(worst_p, np.linalg.norm(e[:3]) / dist)
                 worst_r = max(worst_r, math.degrees(np.linalg.norm(e[3:])))
                 n += 1
@@ -208,11 +209,11 @@ def test_marker_cut_by_border_never_trusted_wrongly() -> None:
 
 def test_marker_edge_on_never_trusted_wrongly() -> None:
     marker = MarkerSpec(11, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-    scene = Scene(HEX, [marker], 0.3, detector=camera.DetectorSettings(decimation=1.0))
+    scene = Scene(HEX, [marker], 0.3, detector=vision.DetectorSettings(decimation=1.0))
     detected_low = 0
     for ang in (60.0, 70.0, 74.0, 78.0, 82.0, 86.0, 89.0, 90.0):
         a = math.radians(ang)
-        p_WB, q_WB = camera.look_at(
+        p_WB, q_WB = vision.look_at(
             HEX, marker.p_WM, 1.0 * np.array([math.sin(a), 0.0, math.cos(a)])
         )
         obs = scene.observe(p_WB, q_WB)
@@ -233,24 +234,24 @@ def test_rendered_and_geometric_agree() -> None:
     params = make_params(math.pi / 2, 480, 480)
     params.pixel_noise = 0.05
     scene = Scene(params, markers, 0.2)
-    geo = camera.GeometricCamera(params, markers, 0.2, np.random.default_rng(1))
-    p_WB, q_WB = camera.look_at(params, (0.0, 0.1, 0.0), (0.3, -0.4, 0.9), up_W=(1.0, 0.0, 0.0))
+    geo = vision.GeometricCamera(params, markers, 0.2, np.random.default_rng(1))
+    p_WB, q_WB = vision.look_at(params, (0.0, 0.1, 0.0), (0.3, -0.4, 0.9), up_W=(1.0, 0.0, 0.0))
     r = {o.id: o for o in scene.observe(p_WB, q_WB)}
     g = {o.id: o for o in geo.observe(0.0, p_WB, q_WB)}
     assert sorted(r) == sorted(g) == [2, 8]
     for i in r:
         assert np.linalg.norm(r[i].p_B - g[i].p_B) < 0.01
-        assert camera.rotation_error_deg(r[i].q_B, g[i].q_B) < 2.0
+        assert rotations.rotation_error_deg(r[i].q_B, g[i].q_B) < 2.0
         np.testing.assert_allclose(r[i].cov, g[i].cov, rtol=0.2, atol=1e-8)
 
 
 def test_settings_validation_and_stats() -> None:
     with pytest.raises(ValueError):
-        camera.DetectorSettings(decimation=0.5)
+        vision.DetectorSettings(decimation=0.5)
     with pytest.raises(ValueError):
-        camera.DetectorSettings(max_hamming=3)
+        vision.DetectorSettings(max_hamming=3)
     with pytest.raises(ValueError):
-        camera.PoseSettings(max_view_angle_deg=0.0)
+        vision.PoseSettings(max_view_angle_deg=0.0)
     scene = Scene(QUAD, [MarkerSpec(0, (0.0, 0.0, 0.0))], 0.2, known_ids=[1])
     assert scene.observe(np.array([0.0, 0.0, 1.0]), np.array([1.0, 0, 0, 0])) == []
     assert scene.cam.stats.rejected["unknown_id"] == 1
@@ -261,22 +262,22 @@ def test_in_the_generated_world() -> None:
     """The lead's World (vehicle MJCF, ground plane at the markers' height, demo markers): the
     rendered camera sees what the geometry says, with poses consistent with their covariance."""
     from pcnmpc.config import load_scenario
-    from pcnmpc.world import World
+    from pcnmpc.sim.world import World
 
     sc = load_scenario(Path(__file__).resolve().parents[1] / "examples" / "demo.yaml")
     world = World(sc.platform, sc.markers)
-    cam = camera.RenderedCamera(
+    cam = vision.RenderedCamera(
         world.model, world.data, sc.platform.camera, sc.markers.size, known_ids=sc.markers.ids
     )
-    strict = camera.PoseSettings(border_px=12.0, min_side_px=16.0, max_view_angle_deg=60.0)
-    geo = camera.GeometricCamera(
+    strict = vision.PoseSettings(border_px=12.0, min_side_px=16.0, max_view_angle_deg=60.0)
+    geo = vision.GeometricCamera(
         sc.platform.camera, world.marker_specs, sc.markers.size, np.random.default_rng(0), strict
     )
     rng = np.random.default_rng(3)
     seen = 0
     for _ in range(12):
         p = np.array([rng.uniform(-0.3, 3.0), rng.uniform(-0.6, 0.7), rng.uniform(0.5, 2.0)])
-        q = camera.quaternion(
+        q = rotations.matrix_to_quat(
             rpy_deg_to_matrix(rng.uniform(-15, 15, 3) + [0, 0, rng.uniform(-180, 180)])
         )
         world.data.qpos[0:3], world.data.qpos[3:7] = p, q
@@ -286,6 +287,6 @@ def test_in_the_generated_world() -> None:
         assert expected <= {o.id for o in obs}
         for o in obs:
             spec = next(m for m in world.marker_specs if m.id == o.id)
-            assert mahalanobis(o, *camera.marker_in_body(spec, p, q)) < GATE_999
+            assert mahalanobis(o, *vision.marker_in_body(spec, p, q)) < GATE_999
         seen += len(expected)
     assert seen >= 6

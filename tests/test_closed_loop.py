@@ -9,8 +9,8 @@ controller, the baseline) cases 1, 2 and 4 lose sight of their markers.
 import numpy as np
 import pytest
 
+from pcnmpc import run_scenario
 from pcnmpc.config import load_scenario
-from pcnmpc.runner import run_scenario
 
 from conftest import EXAMPLES
 
@@ -72,7 +72,7 @@ def test_perception_climbs_in_fig2_upper():
 @pytest.mark.slow
 def test_hexarotor_pitches_instead_of_translating():
     """Fig. 3: the tilted hexarotor tilts to keep its markers and stays near its path."""
-    from pcnmpc.plots import roll_pitch_deg
+    from pcnmpc.apps.plots import roll_pitch_deg
 
     log = run_case("fig3_hexarotor").log
     _, pitch = roll_pitch_deg(log["q_true"])

@@ -7,7 +7,7 @@ import sys
 import pytest
 import yaml
 
-from pcnmpc.cli import main
+from pcnmpc.apps.cli import main
 from pcnmpc.config import load_platform
 from pcnmpc.errors import ConfigError
 

@@ -7,7 +7,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pcnmpc.cli import main
+from pcnmpc.apps.cli import main
 from pcnmpc.config import load_platform, load_scenario
 from pcnmpc.errors import ConfigError
 

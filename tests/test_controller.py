@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pcnmpc import _core
-from pcnmpc.controller import Controller
+from pcnmpc.control.controller import Controller
 
 from conftest import central_diff
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pcnmpc.controller import Controller
-from pcnmpc.reference import WaypointTrajectory
+from pcnmpc.control.controller import Controller
+from pcnmpc.control.reference import WaypointTrajectory
 from test_controller import quat_from_axis_angle, tilt_deg
 from test_controller_perception import FORWARD_MARKERS, true_count
 
@@ -32,7 +32,7 @@ def platform(request):
 
 
 def test_hover_and_recovery_from_tilt_on_mujoco(platform):
-    from pcnmpc.world import World
+    from pcnmpc.sim.world import World
 
     world = World(platform, initial_position=(0, 0, 1.0), imu_noise=False)
     ctl = Controller(platform, {"perception": False})
@@ -49,7 +49,7 @@ def test_hover_and_recovery_from_tilt_on_mujoco(platform):
 
 @pytest.mark.parametrize("perception", [True, False])
 def test_forward_flight_on_mujoco_keeps_markers_only_with_perception(quadrotor, perception):
-    from pcnmpc.world import World
+    from pcnmpc.sim.world import World
 
     world = World(quadrotor, initial_position=(0, 0, 1.0), imu_noise=False)
     ctl = Controller(quadrotor, {"perception": perception, "min_visible": 2})
@@ -70,7 +70,7 @@ def test_partial_case_holds_the_two_markers_it_has(perception):
     import dataclasses
 
     from pcnmpc.config import load_scenario
-    from pcnmpc.runner import ClosedLoop
+    from pcnmpc.loop import ClosedLoop
 
     from conftest import EXAMPLES
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pcnmpc.controller import Controller
-from pcnmpc.reference import WaypointTrajectory
+from pcnmpc.control.controller import Controller
+from pcnmpc.control.reference import WaypointTrajectory
 from test_controller import (
     RATE,
     ModelPlant,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pcnmpc.controller import Controller
+from pcnmpc.control.controller import Controller
 from test_controller import hover_state
 
 casadi = pytest.importorskip("casadi")
@@ -14,7 +14,7 @@ casadi = pytest.importorskip("casadi")
 
 @pytest.mark.parametrize("perception", [False, True])
 def test_converged_sqp_matches_casadi(quadrotor, perception):
-    from pcnmpc.reference_solver import CasadiOcp, paper_ocp_settings
+    from pcnmpc.control.reference_solver import CasadiOcp, paper_ocp_settings
 
     ctl = Controller(quadrotor, {"perception": perception, "min_visible": 2})
     ctl.set_markers(np.array([[0.3, 0.2, 0], [0.5, -0.3, 0], [-0.4, 0.1, 0]]))
@@ -57,7 +57,7 @@ def _margin_ocp(ctl, x0, X0, U0, rows):
     terminal acceleration) and one soft row g_i(x_k) >= 0 per selected marker."""
     import casadi as ca
 
-    from pcnmpc.reference_solver import _log_quat, _quat_mul, _rot
+    from pcnmpc.control.reference_solver import _log_quat, _quat_mul, _rot
 
     core, model = ctl.core, ctl._model
     s, W, vis, cam = core.settings, core.settings.weights, core.settings.visibility, core.camera

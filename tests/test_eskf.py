@@ -15,9 +15,10 @@ import pytest
 from scipy.stats import chi2
 
 from pcnmpc import _core
+from pcnmpc.bench.estimator import benchmark
 from pcnmpc.errors import ConfigError
-from pcnmpc.estimator import EskfSettings, EskfStatus, Estimator, benchmark, make_settings
-from pcnmpc.observation import MarkerObservation
+from pcnmpc.estimation.eskf import EskfSettings, EskfStatus, Estimator, make_settings
+from pcnmpc.vision.observation import MarkerObservation
 
 G = 9.81
 IMU_RATE = 500.0

@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from pcnmpc.camera import GeometricCamera
-from pcnmpc.estimator import Estimator
-from pcnmpc.markers import MarkerSpec
-from pcnmpc.observation import MarkerObservation
-from pcnmpc.world import World
+from pcnmpc.estimation.eskf import Estimator
+from pcnmpc.sim.markers import MarkerSpec
+from pcnmpc.sim.world import World
+from pcnmpc.vision import GeometricCamera
+from pcnmpc.vision.observation import MarkerObservation
 from test_eskf import (
     GROUND_MARKERS,
     Q_ID,

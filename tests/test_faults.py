@@ -4,8 +4,8 @@ unreachable markers, solver failures. Fig. 2 (upper) case, ESKF, geometric camer
 import numpy as np
 import pytest
 
+from pcnmpc import run_scenario
 from pcnmpc.config import FaultsConfig, load_scenario
-from pcnmpc.runner import run_scenario
 
 from conftest import EXAMPLES
 

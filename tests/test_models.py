@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from pcnmpc.config import load_platform
-from pcnmpc.mjcf import build_mjcf
+from pcnmpc.sim.mjcf import build_mjcf
 
 from conftest import MODELS, PLATFORM_FILES
 

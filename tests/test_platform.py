@@ -152,7 +152,7 @@ def test_hover_infeasible_detected():
 
 
 def test_true_visible_log_matches_single_evaluations():
-    from pcnmpc.metrics import true_visible, true_visible_log
+    from pcnmpc.loop.metrics import true_visible, true_visible_log
 
     rng = np.random.default_rng(5)
     q = rng.normal(size=(50, 4))
@@ -168,7 +168,7 @@ def test_true_visible_log_matches_single_evaluations():
 
 
 def test_quat_multiply_is_the_hamilton_product():
-    from pcnmpc.metrics import quat_multiply, quat_to_matrix
+    from pcnmpc.rotations import quat_multiply, quat_to_matrix
 
     rng = np.random.default_rng(6)
     a, b = rng.normal(size=4), rng.normal(size=4)

@@ -15,7 +15,7 @@ import osqp
 import pytest
 import scipy.sparse as sp
 
-from pcnmpc import qp as Q
+from pcnmpc.control import qp as Q
 
 INF = np.inf
 
@@ -897,7 +897,7 @@ long count_stop(void) { active = 0; return counter; }
 _COUNTER_PY = r"""
 import ctypes, sys
 import numpy as np
-from pcnmpc import qp as Q
+from pcnmpc.control import qp as Q
 lib = ctypes.CDLL(sys.argv[1])
 lib.count_stop.restype = ctypes.c_long
 prob, _ = Q.random_qp(np.random.default_rng(0), 10, 16, 4, ng=2)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pcnmpc.reference import WaypointTrajectory
+from pcnmpc.control.reference import WaypointTrajectory
 
 
 @pytest.fixture

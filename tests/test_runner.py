@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 import yaml
 
-from pcnmpc.cli import main
+from pcnmpc import run_scenario
+from pcnmpc.apps.cli import main
 from pcnmpc.config import load_scenario
-from pcnmpc.runner import ClosedLoop, run_scenario
+from pcnmpc.loop import ClosedLoop
 
 from conftest import EXAMPLES
 

@@ -5,9 +5,15 @@ import json
 import pytest
 import yaml
 
-from pcnmpc.cli import main
+from pcnmpc.apps.cli import main
 from pcnmpc.errors import ConfigError
-from pcnmpc.sweep import LocalProcessExecutor, SerialExecutor, format_table, load_sweep, run_sweep
+from pcnmpc.experiments.sweep import (
+    LocalProcessExecutor,
+    SerialExecutor,
+    format_table,
+    load_sweep,
+    run_sweep,
+)
 
 from conftest import EXAMPLES
 
@@ -40,23 +46,23 @@ def test_grid_runs_in_processes_and_aggregates(tmp_path):
 def test_failed_run_is_recorded_and_others_go_on_then_resume(tmp_path, monkeypatch):
     p = write_sweep(tmp_path, seeds=[0, 1, 2])
     cfg = load_sweep(p)
-    import pcnmpc.runner as runner
+    import pcnmpc.loop.run as runner
 
-    real = runner.run_scenario
+    real = runner.run_closed_loop
 
     def flaky(sc, **kw):
         if sc.seed == 1:
             raise RuntimeError("boom")
         return real(sc, **kw)
 
-    monkeypatch.setattr(runner, "run_scenario", flaky)
+    monkeypatch.setattr(runner, "run_closed_loop", flaky)
     agg = run_sweep(cfg, out=tmp_path / "o", executor=SerialExecutor())
     assert agg["ok"] == 2 and agg["failed"] == 1
     assert "RuntimeError: boom" in agg["failures"][0]["error"]
     # Resume: finished runs are skipped (the failed one too: it has its record).
     calls = []
     monkeypatch.setattr(
-        runner, "run_scenario", lambda sc, **kw: calls.append(sc.seed) or real(sc, **kw)
+        runner, "run_closed_loop", lambda sc, **kw: calls.append(sc.seed) or real(sc, **kw)
     )
     agg = run_sweep(cfg, out=tmp_path / "o", executor=SerialExecutor())
     assert calls == [] and agg["runs"] == 3

@@ -6,7 +6,7 @@ import numpy as np
 import pupil_apriltags
 import pytest
 
-from pcnmpc import tags
+from pcnmpc.sim import tags
 
 PPC = 4  # pixels per cell of the test images
 TILE = (tags.CELLS + 2) * PPC  # a tag with one extra white cell of margin

@@ -6,7 +6,7 @@ import pytest
 
 from pcnmpc import _core
 from pcnmpc.config import load_platform
-from pcnmpc.world import World
+from pcnmpc.sim.world import World
 
 from conftest import PLATFORM_FILES
 

@@ -18,7 +18,9 @@ from typing import Any
 import numpy as np
 import yaml
 
+from . import _core
 from .errors import ConfigError
+from .rotations import rpy_deg_to_matrix
 
 __all__ = [
     "CameraConfig",
@@ -33,9 +35,9 @@ __all__ = [
     "ThrustLimits",
     "Waypoint",
     "load_platform",
+    "make_settings",
     "load_scenario",
     "load_yaml",
-    "rpy_deg_to_matrix",
 ]
 
 # ----------------------------------------------------------------------------------------------
@@ -160,17 +162,6 @@ def _list(value: Any, src: str | None, path: str, *, nonempty: bool = True) -> l
     return list(value)
 
 
-def rpy_deg_to_matrix(rpy_deg: np.ndarray | list[float]) -> np.ndarray:
-    """``R = Rz(y) Ry(p) Rx(r)`` of the child frame in its parent (formats.md), angles in degrees."""
-    r, p, y = np.radians(np.asarray(rpy_deg, dtype=float))
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    return rz @ ry @ rx
-
-
-# Camera frame (OpenCV: z optical axis, x right, y down) in the body frame, as columns x_C, y_C, z_C.
 _LOOK = {
     "down": np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]),
     "forward": np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]),
@@ -262,8 +253,6 @@ class PlatformConfig:
         return len(self.propellers)
 
     def params(self):  # -> _core.PlatformParams
-        from . import _core
-
         p = _core.PlatformParams()
         p.name = self.name
         p.mass = self.mass
@@ -289,8 +278,6 @@ class PlatformConfig:
 
     @cached_property
     def _model(self):
-        from . import _core
-
         return _core.Platform(self.params())
 
     def model(self):  # -> _core.Platform
@@ -573,7 +560,7 @@ class FaultsConfig:
 @dataclass(frozen=True)
 class EstimatorSettingsConfig:
     max_markers: int = 16
-    # Any field of pcnmpc.estimator.EskfSettings (process noises, gates, confirmations, ...).
+    # Any field of pcnmpc.estimation.EskfSettings (process noises, gates, confirmations, ...).
     filter: dict[str, float] = field(default_factory=dict)
 
 
@@ -670,8 +657,6 @@ def _parse_scenario(data: Any, src: str, base: Path) -> ScenarioConfig:
     )
     filter_fields = {k: v for k, v in est.items() if k != "max_markers"}
     if filter_fields:
-        from .estimator import make_settings
-
         make_settings(filter_fields, source=src)  # unknown field, wrong type or bad value
     max_markers = _number(
         est.get("max_markers", 16),
@@ -838,3 +823,43 @@ def _parse_faults(value: Any, src: str, duration: float) -> FaultsConfig:
     fd = _number(d.get("false_detections", 0.0), src, "faults.false_detections", lo=0.0, hi=1.0)
     sp = _number(d.get("imu_spikes", 0.0), src, "faults.imu_spikes", lo=0.0, hi=1.0)
     return FaultsConfig(tuple(intervals), fd, sp)
+
+
+# ----------------------------------------------------------------------------------------------
+# Estimator settings (fields of the C++ filter's settings)
+
+_SETTINGS_FIELDS = tuple(
+    name for name in dir(_core.EskfSettings()) if not name.startswith("_") and name != "validate"
+)
+
+
+def make_settings(
+    overrides: _core.EskfSettings | Mapping[str, Any] | None = None,
+    source: str | None = None,
+    base: _core.EskfSettings | None = None,
+) -> _core.EskfSettings:
+    """Build validated :class:`pcnmpc._core.EskfSettings` from ``base`` (default: the defaults) and overrides.
+
+    Raises:
+        ConfigError: an unknown field, a wrong type or a value the filter rejects.
+    """
+    if isinstance(overrides, _core.EskfSettings):
+        s = overrides
+    else:
+        s = base if base is not None else _core.EskfSettings()
+        for key, value in (overrides or {}).items():
+            if key not in _SETTINGS_FIELDS:
+                raise ConfigError(source, f"estimator_settings.{key}", "unknown field")
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(source, f"estimator_settings.{key}", "must be a number")
+            integral = isinstance(getattr(s, key), int)
+            if integral and not (math.isfinite(value) and value == int(value)):
+                raise ConfigError(source, f"estimator_settings.{key}", "must be an integer")
+            setattr(s, key, int(value) if integral else float(value))
+    try:
+        s.validate()
+    except ValueError as exc:  # std::invalid_argument from C++
+        field, _, problem = str(exc).partition(": ")
+        name = field.replace("EskfSettings", "estimator_settings")
+        raise ConfigError(source, name, problem) from None
+    return s

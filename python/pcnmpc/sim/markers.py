@@ -10,62 +10,24 @@ black square), whose +z face is the printed face, parallel to the marker frame's
 ``lift`` (1 mm) in front of it so that it never z-fights with the ground it lies on (the box
 extends behind it). Markers are visual only (``contype = conaffinity = 0``). Tested with
 MuJoCo 4.0.x: texel row 0 maps to the face's +y edge and column 0 to its -x edge, so the image of
-:func:`pcnmpc.tags.tag_image` appears upright with the marker frame's x right and y up.
+:func:`pcnmpc.sim.tags.tag_image` appears upright with the marker frame's x right and y up.
 """
 
 from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from ..rotations import matrix_to_quat, rpy_deg_to_matrix
 from . import tags
 
 TEXTURE_PREFIX = "tag_"
 GEOM_PREFIX = "marker_"
-
-
-def rpy_deg_to_matrix(rpy_deg: Sequence[float]) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll) from ``[roll, pitch, yaw]`` in degrees (formats.md)."""
-    r, p, y = (math.radians(float(a)) for a in rpy_deg)
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(r),
-        math.sin(r),
-        math.cos(p),
-        math.sin(p),
-        math.cos(y),
-        math.sin(y),
-    )
-    Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    Ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    Rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    return Rz @ Ry @ Rx
-
-
-def matrix_to_quat(R: np.ndarray) -> np.ndarray:
-    """Hamilton quaternion ``[w, x, y, z]`` (w >= 0) of a rotation matrix."""
-    R = np.asarray(R, dtype=float)
-    t = np.trace(R)
-    if t > 0.0:
-        s = 2.0 * math.sqrt(1.0 + t)
-        q = np.array(
-            [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
-        )
-    else:
-        i = int(np.argmax(np.diag(R)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * math.sqrt(max(1.0 + R[i, i] - R[j, j] - R[k, k], 1e-300))
-        q = np.empty(4)
-        q[0] = (R[k, j] - R[j, k]) / s
-        q[1 + i] = 0.25 * s
-        q[1 + j] = (R[j, i] + R[i, j]) / s
-        q[1 + k] = (R[k, i] + R[i, k]) / s
-    q /= np.linalg.norm(q)
-    return -q if q[0] < 0.0 else q
 
 
 @dataclass(frozen=True)

@@ -27,25 +27,17 @@ from typing import Any
 
 import numpy as np
 
-from . import _core
-from .config import ControllerConfig, PlatformConfig, _parse_controller
-from .errors import ConfigError
+from .. import _core
+from ..config import ControllerConfig, PlatformConfig, _parse_controller
+from ..errors import ConfigError
+from ..rotations import yaw_to_quaternion
 
-__all__ = ["Controller", "ControllerStats", "ControllerWeights", "yaw_to_quaternion"]
+__all__ = ["Controller", "ControllerStats", "ControllerWeights"]
 
 ReferenceFunction = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 _VECTOR_WEIGHTS = ("position", "velocity", "orientation", "angular_velocity")
 _SCALAR_WEIGHTS = ("thrust", "input", "vision")
-
-
-def yaw_to_quaternion(yaw: np.ndarray | float) -> np.ndarray:
-    """Quaternions [w, x, y, z] of pure yaw rotations, shape (n, 4)."""
-    y = np.atleast_1d(np.asarray(yaw, dtype=float))
-    q = np.zeros((y.size, 4))
-    q[:, 0] = np.cos(0.5 * y)
-    q[:, 3] = np.sin(0.5 * y)
-    return q
 
 
 @dataclass(frozen=True)

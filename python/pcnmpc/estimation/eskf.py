@@ -1,7 +1,7 @@
 """ESKF-SLAM front door: feed IMU samples and marker detections in time order, read the estimate.
 
 The filter itself (paper Sec. III, design.md) is the C++ class ``pcnmpc._core.Eskf``; this
-module adds argument checking, the conversion of :class:`pcnmpc.observation.MarkerObservation`
+module adds argument checking, the conversion of :class:`pcnmpc.vision.MarkerObservation`
 lists and the controller-facing outputs (state in the controller's layout, marker positions and
 weights).
 
@@ -18,59 +18,24 @@ seen, and above 0.9 while it is seen at the camera rate.
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-from . import _core
-from .errors import ConfigError
-from .observation import MarkerObservation
+from .. import _core
+from ..config import make_settings
+from ..errors import ConfigError
+from ..vision.observation import MarkerObservation
 
 EskfSettings = _core.EskfSettings
 EskfStatus = _core.EskfStatus
 EskfStats = _core.EskfStats
 
-__all__ = ["Estimator", "EskfSettings", "EskfStats", "EskfStatus", "benchmark", "make_settings"]
+__all__ = ["Estimator", "EskfSettings", "EskfStats", "EskfStatus", "make_settings"]
 
 _MIN_GYRO_NOISE = 1e-4  # rad/s
 _MIN_ACCEL_NOISE = 1e-3  # m/s^2
-_SETTINGS_FIELDS = tuple(
-    name for name in dir(EskfSettings()) if not name.startswith("_") and name != "validate"
-)
-
-
-def make_settings(
-    overrides: EskfSettings | Mapping[str, Any] | None = None,
-    source: str | None = None,
-    base: EskfSettings | None = None,
-) -> EskfSettings:
-    """Build validated :class:`EskfSettings` from ``base`` (default: the defaults) and overrides.
-
-    Raises:
-        ConfigError: an unknown field, a wrong type or a value the filter rejects.
-    """
-    if isinstance(overrides, EskfSettings):
-        s = overrides
-    else:
-        s = base if base is not None else EskfSettings()
-        for key, value in (overrides or {}).items():
-            if key not in _SETTINGS_FIELDS:
-                raise ConfigError(source, f"estimator_settings.{key}", "unknown field")
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(source, f"estimator_settings.{key}", "must be a number")
-            integral = isinstance(getattr(s, key), int)
-            if integral and not (math.isfinite(value) and value == int(value)):
-                raise ConfigError(source, f"estimator_settings.{key}", "must be an integer")
-            setattr(s, key, int(value) if integral else float(value))
-    try:
-        s.validate()
-    except ValueError as exc:  # std::invalid_argument from C++
-        field, _, problem = str(exc).partition(": ")
-        name = field.replace("EskfSettings", "estimator_settings")
-        raise ConfigError(source, name, problem) from None
-    return s
 
 
 def _vec(x: Any, n: int, name: str) -> np.ndarray:
@@ -141,9 +106,9 @@ class Estimator:
         ``pcnmpc.config.load_platform`` accepts. ``kw`` goes to the constructor.
         """
         if not hasattr(platform_config, "imu"):
-            from . import config  # type: ignore[attr-defined]  # the lead's loader
+            from ..config import load_platform
 
-            platform_config = config.load_platform(platform_config)
+            platform_config = load_platform(platform_config)
         imu = platform_config.imu
         return cls(imu.rate, imu.gyro_noise, imu.accel_noise, **kw)
 
@@ -292,86 +257,3 @@ class Estimator:
         if not (math.isfinite(mu) and mu > 0):
             raise ValueError(f"marker_weights: mu must be > 0, got {mu!r}")
         return np.exp(-mu * self.marker_traces())
-
-
-# ---------------------------------------------------------------------------------------------
-
-
-def _timing(samples: Sequence[float]) -> dict[str, float]:
-    a = np.asarray(samples, dtype=float)
-    return {
-        "median": round(float(np.median(a)), 3),
-        "p99": round(float(np.percentile(a, 99)), 3),
-        "min": round(float(a.min()), 3),
-        "samples": int(a.size),
-    }
-
-
-def _bench_one(n: int, repetitions: int, seed: int) -> tuple[list[float], list[float]]:
-    """Predict and marker-update times (us, measured inside C++) with n markers in the map."""
-    rng = np.random.default_rng(seed)
-    s = EskfSettings()
-    s.marker_confirmations = 1
-    f = _core.Eskf(n, s)
-    f.reset(
-        0.0, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3)
-    )
-    cov = np.diag([1e-4, 1e-4, 4e-4, 3e-4, 3e-4, 1e-4])
-    q_down = np.array([0.0, 1.0, 0.0, 0.0])  # marker faces up, body looks down
-    markers = [np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), -1.0]) for _ in range(n)]
-    t = 0.0
-    for i, p in enumerate(markers):
-        f.update_marker(t, i, p, q_down, cov)
-    if f.num_markers != n:
-        raise RuntimeError(f"benchmark: {f.num_markers} of {n} markers mapped")
-    predict_us: list[float] = []
-    update_us: list[float] = []
-    dt = 0.002
-    for k in range(repetitions):
-        t += dt
-        f.predict(t)
-        predict_us.append(f.stats.last_predict_us)
-        f.process_imu(t, np.zeros(3), np.array([0.0, 0.0, 9.81]))
-        i = k % max(n, 1)
-        if n:
-            f.update_marker(t, i, markers[i] + 1e-3 * rng.standard_normal(3), q_down, cov)
-            update_us.append(f.stats.last_update_us)
-    return predict_us, update_us
-
-
-def benchmark(
-    markers: Sequence[int] = (4, 10, 16, 64), repetitions: int = 3000, seed: int = 0
-) -> dict[str, Any]:
-    """ESKF timings in the ``pcnmpc bench --json`` format (formats.md), in microseconds.
-
-    Returns ``eskf_predict_m10``, ``eskf_marker_update_m10`` and ``eskf_scaling`` (with the marker
-    update medians too). Timings come from the filter's own clock (``stats.last_*_us``), so the
-    Python call overhead is not counted.
-    """
-    out: dict[str, Any] = {}
-    sizes = sorted(set(markers) | {10})
-    pred_med: list[float] = []
-    upd_med: list[float] = []
-    t0 = time.perf_counter()
-    for n in sizes:
-        _bench_one(n, 200, seed)  # warm-up
-        p_us, u_us = _bench_one(n, repetitions, seed)
-        if n == 10:
-            out["eskf_predict_m10"] = _timing(p_us)
-            out["eskf_marker_update_m10"] = _timing(u_us)
-        if n in markers:
-            pred_med.append(_timing(p_us)["median"])
-            upd_med.append(_timing(u_us)["median"])
-    out["eskf_scaling"] = {
-        "markers": [n for n in sizes if n in markers],
-        "predict_median_us": pred_med,
-        "marker_update_median_us": upd_med,
-    }
-    out["eskf_bench_wall_s"] = time.perf_counter() - t0
-    return out
-
-
-if __name__ == "__main__":  # python -m pcnmpc.estimator: print the ESKF benchmark as JSON
-    import json
-
-    print(json.dumps(benchmark(), indent=2))

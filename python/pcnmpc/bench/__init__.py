@@ -9,38 +9,14 @@ from __future__ import annotations
 
 import os
 import platform as _platform
-import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from .resources import models_dir
+from .common import time_calls, timing_stats
+from .platform import bench_platform
 
 __all__ = ["register", "run_benchmarks", "time_calls", "timing_stats"]
-
-
-def timing_stats(samples_us: Iterable[float]) -> dict[str, float]:
-    a = np.asarray(list(samples_us), dtype=float)
-    return {
-        "median": round(float(np.median(a)), 3),
-        "p99": round(float(np.percentile(a, 99)), 3),
-        "min": round(float(a.min()), 3),
-        "samples": int(a.size),
-    }
-
-
-def time_calls(fn: Callable[[], Any], reps: int, warmup: int = 10) -> list[float]:
-    """Wall-clock time of each call of ``fn`` in microseconds, after ``warmup`` calls."""
-    for _ in range(warmup):
-        fn()
-    out = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        out.append((time.perf_counter() - t0) * 1e6)
-    return out
 
 
 def _cpu_name() -> str:
@@ -53,22 +29,9 @@ def _cpu_name() -> str:
     return _platform.processor() or _platform.machine()
 
 
-def _bench_platform(quick: bool) -> dict[str, Any]:
-    from .config import load_platform
-
-    out: dict[str, Any] = {}
-    samples = 50 if quick else 300
-    for name in ("quadrotor", "hexarotor_tilted"):
-        model = load_platform(models_dir() / f"{name}.yaml").model()
-        short = "quadrotor" if name == "quadrotor" else "hexarotor"
-        for what in ("dynamics", "dynamics_jacobians", "rk4", "rk4_sensitivities"):
-            out[f"{what}_{short}"] = timing_stats(model.benchmark(what, samples=samples))
-    return out
-
-
 # name -> (function(quick) -> dict of entries). Later pieces register theirs here.
 _BENCHES: dict[str, Callable[[bool], dict[str, Any]]] = {
-    "platform": _bench_platform,
+    "platform": bench_platform,
 }
 
 
@@ -77,10 +40,10 @@ def register(name: str, fn: Callable[[bool], dict[str, Any]]) -> None:
 
 
 def _load_optional_benches() -> None:
-    """Benchmarks of the controller, filter, camera and closed loop live next to their code."""
+    """The benchmarks of the controller, filter, camera and closed loop, one module each."""
     import importlib
 
-    for mod in ("bench_controller", "bench_estimator", "bench_camera", "bench_loop"):
+    for mod in ("controller", "estimator", "camera", "loop"):
         try:
             m = importlib.import_module(f".{mod}", __package__)
         except ImportError:

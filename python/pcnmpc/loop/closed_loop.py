@@ -1,4 +1,4 @@
-"""The closed loop of design.md and the scenario runner.
+"""The closed loop of design.md.
 
 MuJoCo physics at 1 kHz with motor lag, IMU at its rate into the ESKF, camera at its rate (rendered or
 geometric) into the same filter, controller at ``controller.rate`` from the filter's estimate and
@@ -9,7 +9,6 @@ per-marker weights, thrust commands back to the motors. Ground truth reaches the
 from __future__ import annotations
 
 import math
-import signal
 import sys
 import time
 from collections.abc import Callable
@@ -19,14 +18,13 @@ from typing import Any
 
 import numpy as np
 
-from .config import ScenarioConfig, load_scenario
-from .errors import ConfigError, PcnmpcError
-from .io import atomic_write, atomic_write_json
-from .metrics import quat_multiply, quat_to_matrix, summarize, true_visible_log
-from .observation import MarkerObservation
-from .world import World, WorldWarning
+from ..config import ScenarioConfig
+from ..rotations import quat_multiply, quat_to_matrix
+from ..sim.world import World, WorldWarning
+from ..vision.observation import MarkerObservation
+from .metrics import summarize, true_visible_log
 
-__all__ = ["ClosedLoop", "RunResult", "run_demo", "run_scenario", "run_scenario_cli"]
+__all__ = ["ClosedLoop", "RunResult"]
 
 # Envelope outside which a run counts as crashed (besides touching the ground).
 MAX_DISTANCE_M = 100.0
@@ -98,8 +96,8 @@ class ClosedLoop:
         self.marker_ids_true = np.array(sc.markers.ids, dtype=int)
         self.camera = self._make_camera()
         self.estimator = self._make_estimator()
-        from .controller import Controller
-        from .reference import WaypointTrajectory
+        from ..control.controller import Controller
+        from ..control.reference import WaypointTrajectory
 
         self.reference = WaypointTrajectory.from_waypoints(sc.waypoints)
         # The controller knows as many markers as the filter can hold.
@@ -132,7 +130,7 @@ class ClosedLoop:
 
     # ---------------------------------------------------------------- construction
     def _make_camera(self) -> Any:
-        from . import camera as cam
+        from .. import vision as cam
 
         sc = self.scenario
         if sc.camera_mode == "rendered":
@@ -153,7 +151,7 @@ class ClosedLoop:
     def _make_estimator(self) -> Any:
         if self.scenario.estimator == "ground_truth":
             return None
-        from .estimator import Estimator
+        from ..estimation.eskf import Estimator
 
         es = self.scenario.estimator_settings
         est = Estimator.from_platform(
@@ -455,177 +453,3 @@ def _progress(total: float, name: str) -> Any:
         leave=False,
         bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]",
     )
-
-
-# -------------------------------------------------------------------------------------- API
-
-
-def run_scenario(
-    scenario: ScenarioConfig | str | Path,
-    *,
-    out: str | Path | None = None,
-    camera: str | None = None,
-    perception: bool | None = None,
-    plot: bool = False,
-    progress: bool = False,
-    on_control: Callable[[ClosedLoop, float], None] | None = None,
-) -> RunResult:
-    """Run one scenario; with ``out``, write ``log.npz``, ``summary.json`` (and figures) there.
-
-    An interrupted run (Ctrl-C) still writes what it had, with ``completed: false``, then re-raises.
-    """
-    sc = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
-    loop = ClosedLoop(sc, camera_mode=camera, perception=perception, on_control=on_control)
-    out_dir = Path(out) if out is not None else None
-    if out_dir is not None:
-        # A run killed before its end leaves this valid summary (completed: false), never a torn file.
-        out_dir.mkdir(parents=True, exist_ok=True)
-        started = {
-            "scenario": sc.name,
-            "platform": sc.platform.name,
-            "completed": False,
-            "running": True,
-        }
-        atomic_write_json(out_dir / "summary.json", started)
-    try:
-        result = loop.run(progress=progress)
-    except KeyboardInterrupt:
-        result = loop.result()
-        result.summary["completed"] = False
-        result.summary["interrupted"] = True
-        if out_dir is not None:
-            write_outputs(result, out_dir, plot=False)
-        raise
-    result.out_dir = out_dir
-    if out_dir is not None:
-        write_outputs(result, out_dir, plot=plot)
-    return result
-
-
-def write_outputs(result: RunResult, out_dir: Path, *, plot: bool) -> None:
-    """``log.npz`` then ``summary.json`` (atomic), then the figures."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    log = {k: v for k, v in result.log.items() if v.dtype != object}
-    atomic_write(out_dir / "log.npz", lambda fh: np.savez_compressed(fh, **log))
-    atomic_write_json(out_dir / "summary.json", _jsonable(result.summary))
-    if plot:
-        from .plots import plot_run
-
-        plot_run(result.log, result.summary, out_dir)
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    return obj
-
-
-def default_out_dir(name: str) -> Path:
-    return Path("runs") / name
-
-
-def run_scenario_cli(
-    path: str,
-    *,
-    out: str | None,
-    camera: str | None,
-    perception: bool | None,
-    plot: bool,
-    as_json: bool,
-    progress: bool,
-) -> int:
-    import json
-
-    sc = load_scenario(path)
-    if perception is False:
-        name = f"{sc.name}_baseline"
-    else:
-        name = sc.name
-    out_dir = Path(out) if out else default_out_dir(name)
-    _sigterm_as_interrupt()
-    try:
-        res = run_scenario(
-            sc, out=out_dir, camera=camera, perception=perception, plot=plot, progress=progress
-        )
-    except KeyboardInterrupt:
-        print(f"interrupted: partial results in {out_dir}", file=sys.stderr)
-        return 130
-    except PcnmpcError:
-        raise
-    s = res.summary
-    if as_json:
-        print(json.dumps(_jsonable(s), indent=2))
-    else:
-        print(_one_line(s, out_dir))
-    return 0
-
-
-def _one_line(s: dict[str, Any], out_dir: Path) -> str:
-    def fmt(v: Any, spec: str) -> str:
-        return "n/a" if v is None else format(v, spec)
-
-    return (
-        f"{s['scenario']} ({s['platform']}, {s['camera_mode']}, perception "
-        f"{'on' if s['perception'] else 'off'}): completed={s['completed']} crashed={s['crashed']} "
-        f"min_visible={s['min_visible']} below_min={s['visible_time_below_min_s']:.2f}s "
-        f"tracking_rmse={fmt(s['tracking_rmse_m'], '.3f')}m final_err={fmt(s['final_position_error_m'], '.3f')}m "
-        f"est_rmse={fmt(s['estimation_position_rmse_m'], '.3f')}m "
-        f"mpc={fmt(s['mpc_solve_ms']['median'], '.2f')}ms rtf={fmt(s['real_time_factor'], '.1f')} -> {out_dir}"
-    )
-
-
-def _sigterm_as_interrupt() -> None:
-    """SIGTERM ends a run like Ctrl-C: outputs are written with ``completed: false``."""
-
-    def handler(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    try:
-        signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not in the main thread
-        pass
-
-
-def run_demo(*, out: str | None = None, plot: bool = True, progress: bool = True) -> int:
-    """The default scenario (``examples/demo.yaml``) and its baseline, with figures: a new user's
-    first command. The comparison figure shows what the perception terms do."""
-    from .plots import plot_comparison
-    from .resources import examples_dir
-
-    path = examples_dir() / "demo.yaml"
-    if not path.is_file():
-        raise ConfigError(str(path), "", "the demo scenario is missing from this installation")
-    out_dir = Path(out) if out else default_out_dir("demo")
-    sc = load_scenario(path)
-    _sigterm_as_interrupt()
-    try:
-        on = run_scenario(sc, out=out_dir, plot=plot, progress=progress)
-        off = run_scenario(
-            sc, out=out_dir / "baseline", perception=False, plot=plot, progress=progress
-        )
-    except KeyboardInterrupt:
-        print(f"interrupted: partial results in {out_dir}", file=sys.stderr)
-        return 130
-    print(_one_line(on.summary, out_dir))
-    print(_one_line(off.summary, out_dir / "baseline"))
-    if plot:
-        fig = plot_comparison(
-            on.log,
-            off.log,
-            out_dir / "comparison.png",
-            title=sc.name,
-            n_min=sc.controller.min_visible,
-        )
-        print(f"perception on vs off: {fig}")
-    return 0

@@ -14,9 +14,10 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .config import PlatformConfig
+from ..config import PlatformConfig
+from ..rotations import yaw_quaternion
 
-__all__ = ["CAMERA_NAME", "build_mjcf", "camera_xyaxes", "yaw_quaternion"]
+__all__ = ["CAMERA_NAME", "build_mjcf", "camera_xyaxes"]
 
 CAMERA_NAME = "onboard"
 _VEHICLE = "vehicle"
@@ -33,11 +34,6 @@ def camera_xyaxes(R_BC: np.ndarray) -> np.ndarray:
     """
     R = np.asarray(R_BC, dtype=float)
     return np.concatenate([R[:, 0], -R[:, 1]])
-
-
-def yaw_quaternion(yaw_deg: float) -> np.ndarray:
-    h = 0.5 * np.radians(yaw_deg)
-    return np.array([np.cos(h), 0.0, 0.0, np.sin(h)])
 
 
 def build_mjcf(

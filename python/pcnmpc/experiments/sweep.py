@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from .config import (
+from ..config import (
     _kind,
     _list,
     _mapping,
@@ -37,8 +37,8 @@ from .config import (
     load_scenario,
     load_yaml,
 )
-from .errors import ConfigError
-from .io import atomic_write_json, atomic_write_text
+from ..errors import ConfigError
+from ..io import atomic_write_json, atomic_write_text, jsonable
 
 __all__ = [
     "Executor",
@@ -222,13 +222,13 @@ class Executor(Protocol):
 
 def run_task(task: SweepTask) -> dict[str, Any]:
     """Run one task in this process; returns its summary (``status`` ok or failed), never raises."""
-    from .runner import run_scenario
+    from ..loop.run import run_closed_loop
 
     out = Path(task.out_dir)
     t0 = time.perf_counter()
     try:
         sc = load_scenario(task.scenario, name=f"{task.run_id}")
-        res = run_scenario(sc, out=out)
+        res = run_closed_loop(sc, out=out)
         summary = dict(res.summary)
         summary["status"] = "ok"
     except KeyboardInterrupt:
@@ -250,9 +250,7 @@ def run_task(task: SweepTask) -> dict[str, Any]:
 
 
 def _write_record(out: Path, summary: dict[str, Any]) -> None:
-    from .runner import _jsonable
-
-    atomic_write_json(out / "summary.json", _jsonable(summary))
+    atomic_write_json(out / "summary.json", jsonable(summary))
 
 
 def _worker_main(task: SweepTask) -> None:

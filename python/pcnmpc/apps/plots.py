@@ -38,7 +38,7 @@ def roll_pitch_deg(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _save(fig: Any, path: Path) -> None:
-    from .io import atomic_write
+    from ..io import atomic_write
 
     def write(fh: Any) -> None:
         fig.savefig(fh, format="png", dpi=130, bbox_inches="tight")
@@ -153,7 +153,7 @@ def plot_run(log: dict[str, np.ndarray], summary: dict[str, Any], out_dir: Path)
     axs[0].set_ylabel("position error [cm]")
     axs[0].legend(ncol=3)
     axs[0].grid(alpha=0.3)
-    from .metrics import quat_angle_deg
+    from ..rotations import quat_angle_deg
 
     axs[1].plot(t, quat_angle_deg(log["q_est"], log["q_true"]))
     axs[1].set_ylabel("attitude error [deg]")

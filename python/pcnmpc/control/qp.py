@@ -33,7 +33,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ._core import (
+from .._core import (
     OcpQp,
     OcpQpDims,
     OcpQpSolution,

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .errors import PcnmpcError
+from ..errors import PcnmpcError
 
 __all__ = ["main"]
 
@@ -17,7 +17,7 @@ EXIT_USER_ERROR = 2
 
 
 def _validate(args: argparse.Namespace) -> int:
-    from .config import load_platform, load_scenario, load_yaml
+    from ..config import load_platform, load_scenario, load_yaml
 
     path = Path(args.file)
     data = load_yaml(path)
@@ -28,7 +28,7 @@ def _validate(args: argparse.Namespace) -> int:
         and "platform" not in data
         and {"scenario", "seeds", "grid", "variants"} & set(data)
     ):
-        from .sweep import load_sweep
+        from ..experiments.sweep import load_sweep
 
         cfg = load_sweep(path)
     else:
@@ -39,7 +39,7 @@ def _validate(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from .runner import run_scenario_cli
+    from .run import run_scenario_cli
 
     return run_scenario_cli(
         args.scenario,
@@ -53,13 +53,13 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from .runner import run_demo
+    from .demo import run_demo
 
     return run_demo(out=args.out, plot=args.plot, progress=not args.quiet)
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from .bench import run_benchmarks
+    from ..bench import run_benchmarks
 
     result: dict[str, Any] = run_benchmarks(quick=args.quick, only=args.only)
     if args.json:
@@ -71,15 +71,15 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from .sweep import run_sweep_cli
+    from ..experiments.sweep import run_sweep_cli
 
     return run_sweep_cli(args.file, out=args.out, workers=args.workers, progress=not args.quiet)
 
 
 def _mjcf(args: argparse.Namespace) -> int:
-    from .config import load_platform
-    from .io import atomic_write_text
-    from .mjcf import build_mjcf
+    from ..config import load_platform
+    from ..io import atomic_write_text
+    from ..sim.mjcf import build_mjcf
 
     xml = build_mjcf(load_platform(args.platform))
     if args.output:

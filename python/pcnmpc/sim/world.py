@@ -18,9 +18,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco  # noqa: E402  (MUJOCO_GL must be set before the import)
 
-from .config import MarkersConfig, PlatformConfig  # noqa: E402
-from .errors import PcnmpcError  # noqa: E402
-from .mjcf import CAMERA_NAME, build_mjcf, yaw_quaternion  # noqa: E402
+from ..config import MarkersConfig, PlatformConfig  # noqa: E402
+from ..errors import PcnmpcError  # noqa: E402
+from ..rotations import yaw_quaternion  # noqa: E402
+from .mjcf import CAMERA_NAME, build_mjcf  # noqa: E402
 
 __all__ = ["ImuSample", "World", "WorldWarning"]
 

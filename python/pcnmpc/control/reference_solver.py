@@ -63,7 +63,7 @@ def paper_ocp_settings(settings: Any) -> Any:
     """The paper's OCP (eq. 19) in our settings: the sigmoid row of eq. 14a/15 on the FoV itself,
     none of the perception-only regularisation of our default (margin rows, view rate, tilt,
     terminal acceleration), full SQP steps. Returns the modified copy."""
-    from . import _core
+    from .. import _core
 
     s = settings
     s.step_penalty_position = s.step_penalty_attitude = 0.0

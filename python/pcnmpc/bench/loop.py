@@ -5,12 +5,12 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from .resources import examples_dir
+from ..resources import examples_dir
 
 
 def _rtf(camera: str, duration: float) -> float:
-    from .config import load_scenario
-    from .runner import ClosedLoop
+    from ..config import load_scenario
+    from ..loop.closed_loop import ClosedLoop
 
     sc = load_scenario(examples_dir() / "fig2_upper.yaml").with_changes(
         duration=duration, camera_mode=camera

@@ -9,8 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from .bench import timing_stats
-from .resources import models_dir
+from ..resources import models_dir
+from .common import timing_stats
 
 __all__ = ["BENCHMARKS", "rti_timings"]
 
@@ -32,9 +32,9 @@ def rti_timings(
     warmup: int = 50,
 ) -> dict[str, Any]:
     """Closed loop on the C++ model: per-step prepare + feedback time (us) and QP iterations."""
-    from . import _core
-    from .config import load_platform
-    from .controller import Controller
+    from .. import _core
+    from ..config import load_platform
+    from ..control.controller import Controller
 
     plat = load_platform(models_dir() / f"{platform_name}.yaml")
     model = plat.model()
@@ -88,9 +88,9 @@ def _bench_rti(quick: bool) -> dict[str, Any]:
 def _bench_reference_solver(quick: bool) -> dict[str, Any]:
     """Same OCP, same warm start: our SQP (RTI iterations at a fixed time) to convergence vs
     CasADi + fatrop, quadrotor, 10 markers, perception on."""
-    from .config import load_platform
-    from .controller import Controller
-    from .reference_solver import CasadiOcp, paper_ocp_settings
+    from ..config import load_platform
+    from ..control.controller import Controller
+    from ..control.reference_solver import CasadiOcp, paper_ocp_settings
 
     plat = load_platform(models_dir() / "quadrotor.yaml")
     ctl = Controller(plat, {"perception": True, "min_visible": 2})

@@ -1,0 +1,105 @@
+"""The geometric camera: the true corners projected with the platform's intrinsics plus Gaussian pixel
+noise ``sigma_c``, then the shared pose path (the fast mode of tests and sweeps)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+
+from .. import _core
+from ..rotations import quat_to_matrix
+from ..sim.markers import MarkerSpec, check_markers
+from .detector import Detection
+from .observation import CameraStats, MarkerObservation, Prediction
+from .pose import PoseEstimator, PoseSettings
+
+__all__ = ["GeometricCamera"]
+
+
+class GeometricCamera:
+    """Projected true corners plus Gaussian pixel noise, then the shared pose path.
+
+    A marker is seen when all corners are in front of the camera (depth > 1 cm) and the gates of
+    :class:`PoseSettings` pass on the true corners: inside the image by ``border_px``, shortest
+    side >= ``min_side_px`` and view angle <= ``max_view_angle_deg`` (75 deg by default). The noisy
+    corners then go through the same gates and IPPE as a rendered image's.
+
+    Args:
+        params: the platform camera (its ``pixel_noise`` is sigma_c).
+        markers: the scene's markers.
+        size: side of the black square, m.
+        rng: random generator of the pixel noise.
+        settings: shared pose settings.
+    """
+
+    def __init__(
+        self,
+        params: Any,
+        markers: Iterable[MarkerSpec],
+        size: float,
+        rng: np.random.Generator,
+        settings: PoseSettings | None = None,
+    ) -> None:
+        self.estimator = PoseEstimator(params, size, settings)
+        self.markers = check_markers(markers)
+        self.rng = rng
+        self.stats = CameraStats()
+        self._noise = float(self.estimator.params.pixel_noise)
+        self._P = np.array([m.p_WM for m in self.markers]).reshape(-1, 3)
+        self._R = np.array([m.R_WM for m in self.markers]).reshape(-1, 3, 3)
+        self._geom = _core.CameraModel(self.estimator.params, 0.01)
+
+    def marker_poses_camera(
+        self, p_WB: np.ndarray, q_WB: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """True marker poses in the camera frame: p_CM (n, 3) and R_CM (n, 3, 3)."""
+        est = self.estimator
+        R_WB = quat_to_matrix(np.asarray(q_WB, dtype=float))
+        R_WC = R_WB @ np.asarray(est.params.R_BC)
+        p_WC = np.asarray(p_WB, dtype=float) + R_WB @ np.asarray(est.params.p_BC)
+        p_CM = (self._P - p_WC) @ R_WC
+        R_CM = np.einsum("ji,njk->nik", R_WC, self._R)
+        return p_CM, R_CM
+
+    def project(self, p_WB: np.ndarray, q_WB: np.ndarray) -> dict[int, np.ndarray]:
+        """Noise-free corners (4, 2) of the markers that pass the visibility gates, by id."""
+        p_CM, R_CM = self.marker_poses_camera(p_WB, q_WB)
+        est = self.estimator
+        out = {}
+        for i, m in enumerate(self.markers):
+            status, c, _ = self._geom.project_marker(est.size, p_CM[i], R_CM[i])
+            if status != _core.CameraStatus.ok:
+                continue
+            c = c.reshape(4, 2)
+            if est.corner_gates(c) is not None:
+                continue
+            if est.view_cosine(p_CM[i], R_CM[i]) < est._cos_max:
+                continue
+            out[m.id] = c
+        return out
+
+    def observe(
+        self,
+        t: float,
+        p_WB: np.ndarray | None = None,
+        q_WB: np.ndarray | None = None,
+        predicted: Prediction | None = None,
+    ) -> list[MarkerObservation]:
+        """Observations at time ``t`` of a body at the true pose ``(p_WB, q_WB [w, x, y, z])``."""
+        if p_WB is None or q_WB is None:
+            raise ValueError("GeometricCamera.observe needs the true body pose p_WB, q_WB")
+        t0 = time.perf_counter()
+        self.stats.frames += 1
+        dets = [
+            Detection(i, c + self.rng.normal(0.0, self._noise, size=(4, 2)))
+            for i, c in self.project(p_WB, q_WB).items()
+        ]
+        t1 = time.perf_counter()
+        out = self.estimator.estimate_all(t, dets, predicted, self.stats)
+        t2 = time.perf_counter()
+        self.stats.render_ms, self.stats.detect_ms = 0.0, (t1 - t0) * 1e3
+        self.stats.pose_ms, self.stats.total_ms = (t2 - t1) * 1e3, (t2 - t0) * 1e3
+        return out

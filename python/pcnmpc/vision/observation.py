@@ -1,0 +1,80 @@
+"""The camera front end's types, shared by the rendered and the geometric camera: what they output
+(:class:`MarkerObservation`, fed to the filter), what they count (:class:`CameraStats`), what the loop
+calls (:class:`Camera`) and the filter's prediction they take (:data:`Prediction`)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class MarkerObservation:
+    """One detected marker at one camera frame.
+
+    Attributes:
+        id: tag id.
+        t: timestamp of the image, s.
+        p_B: marker origin in the body frame, shape (3,).
+        q_B: marker orientation in the body frame, Hamilton [w, x, y, z], shape (4,).
+        cov: 6x6 covariance of [position, rotation vector], the rotation vector being the local
+            (right) perturbation ``q_B (x) Exp(dtheta)`` (design.md), both in the body frame's units.
+        corners: the 4 corner pixels in AprilTag order, shape (4, 2).
+        reprojection_error: RMS reprojection error of the chosen pose, px.
+    """
+
+    id: int
+    t: float
+    p_B: np.ndarray
+    q_B: np.ndarray
+    cov: np.ndarray
+    corners: np.ndarray
+    reprojection_error: float = 0.0
+
+
+REJECT_REASONS = (
+    "hamming",
+    "decision_margin",
+    "unknown_id",
+    "border",
+    "small",
+    "behind",
+    "oblique",
+    "reprojection",
+    "degenerate",
+)
+
+
+@dataclass
+class CameraStats:
+    """Counters and timings of a camera (last frame timings, cumulated counters)."""
+
+    frames: int = 0
+    observations: int = 0
+    ambiguous: int = 0
+    rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REJECT_REASONS, 0))
+    render_ms: float = 0.0
+    detect_ms: float = 0.0
+    pose_ms: float = 0.0
+    total_ms: float = 0.0
+
+
+Prediction = Mapping[int, tuple[np.ndarray, np.ndarray]]
+"""Predicted marker poses in the body frame, ``{id: (p_BM (3,), q_BM [w, x, y, z])}``."""
+
+
+class Camera(Protocol):
+    """What the closed loop calls at the camera rate, in either mode."""
+
+    stats: CameraStats
+
+    def observe(
+        self,
+        t: float,
+        p_WB: np.ndarray | None = None,
+        q_WB: np.ndarray | None = None,
+        predicted: Prediction | None = None,
+    ) -> list[MarkerObservation]: ...
