@@ -49,6 +49,7 @@ def _run(args: argparse.Namespace) -> int:
         plot=args.plot,
         as_json=args.json,
         progress=not args.quiet,
+        mcap=args.mcap,
     )
 
 
@@ -73,7 +74,21 @@ def _bench(args: argparse.Namespace) -> int:
 def _sweep(args: argparse.Namespace) -> int:
     from ..experiments.sweep import run_sweep_cli
 
-    return run_sweep_cli(args.file, out=args.out, workers=args.workers, progress=not args.quiet)
+    return run_sweep_cli(
+        args.file,
+        out=args.out,
+        workers=args.workers,
+        progress=not args.quiet,
+        executor=args.executor,
+        address=args.address,
+    )
+
+
+def _export_mcap(args: argparse.Namespace) -> int:
+    from ..io.mcap import export_run
+
+    print(export_run(args.run_dir, args.output))
+    return 0
 
 
 def _mjcf(args: argparse.Namespace) -> int:
@@ -104,6 +119,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--plot", action="store_true", help="write the figures as PNG")
     r.add_argument("--json", action="store_true", help="print summary.json to standard output")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--mcap", action="store_true", help="also write run.mcap (Foxglove schemas)")
     r.set_defaults(func=_run)
 
     d = sub.add_parser("demo", help="run the default scenario (a new user's first command)")
@@ -129,7 +145,22 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="output folder (default runs/<sweep name>/)")
     s.add_argument("--workers", type=int, help="worker processes (default: number of cores)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument(
+        "--executor",
+        choices=("process", "ray"),
+        default="process",
+        help="process: worker processes here (default); ray: one Ray task per run",
+    )
+    s.add_argument(
+        "--address",
+        help="with --executor ray: join this cluster (auto, HOST:PORT) instead of a local one",
+    )
     s.set_defaults(func=_sweep)
+
+    e = sub.add_parser("export-mcap", help="convert a run folder's log into run.mcap (Foxglove)")
+    e.add_argument("run_dir", help="a run folder (with log.npz and summary.json)")
+    e.add_argument("-o", "--output", help="write here instead of RUN_DIR/run.mcap")
+    e.set_defaults(func=_export_mcap)
 
     x = sub.add_parser("mjcf", help="print (or write) the MJCF generated from a platform file")
     x.add_argument("platform", help="platform YAML file")

@@ -28,24 +28,39 @@ def run_scenario(
     plot: bool = False,
     progress: bool = False,
     on_control: Callable[[ClosedLoop, float], None] | None = None,
+    mcap: bool = False,
 ) -> RunResult:
-    """Run one scenario; with ``out``, write ``log.npz``, ``summary.json`` (and with ``plot`` the
-    figures) there.
+    """Run one scenario; with ``out``, write ``log.npz``, ``summary.json`` (with ``plot`` the
+    figures, with ``mcap`` the Foxglove-readable ``run.mcap``, images included in rendered mode)
+    there.
 
     An interrupted run (Ctrl-C) still writes what it had, with ``completed: false``, then re-raises.
     """
+    sc = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
+    images = None
+    if mcap:
+        from ..io.mcap import ImageRecorder
 
-    def figures(result: RunResult, out_dir: Path) -> None:
-        plot_run(result.log, result.summary, out_dir)
+        images = ImageRecorder() if (camera or sc.camera_mode) == "rendered" else None
+
+    def outputs(result: RunResult, out_dir: Path) -> None:
+        if plot:
+            plot_run(result.log, result.summary, out_dir)
+        if mcap:
+            from ..io.mcap import write_mcap
+
+            frames = images.frames if images is not None else ()
+            write_mcap(out_dir / "run.mcap", result.log, result.summary, images=frames)
 
     return run_closed_loop(
-        scenario,
+        sc,
         out=out,
         camera=camera,
         perception=perception,
         progress=progress,
         on_control=on_control,
-        on_written=figures if plot else None,
+        on_written=outputs if (plot or mcap) else None,
+        on_camera=images,
     )
 
 
@@ -58,6 +73,7 @@ def run_scenario_cli(
     plot: bool,
     as_json: bool,
     progress: bool,
+    mcap: bool = False,
 ) -> int:
     import json
 
@@ -70,7 +86,13 @@ def run_scenario_cli(
     _sigterm_as_interrupt()
     try:
         res = run_scenario(
-            sc, out=out_dir, camera=camera, perception=perception, plot=plot, progress=progress
+            sc,
+            out=out_dir,
+            camera=camera,
+            perception=perception,
+            plot=plot,
+            progress=progress,
+            mcap=mcap,
         )
     except KeyboardInterrupt:
         print(f"interrupted: partial results in {out_dir}", file=sys.stderr)

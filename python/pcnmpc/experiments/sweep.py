@@ -48,6 +48,7 @@ __all__ = [
     "SweepTask",
     "aggregate",
     "load_sweep",
+    "make_executor",
     "run_sweep",
     "run_sweep_cli",
 ]
@@ -480,11 +481,33 @@ def _write_tables(out_dir: Path, records: list[dict[str, Any]]) -> dict[str, Any
     return agg
 
 
-def run_sweep_cli(path: str, *, out: str | None, workers: int | None, progress: bool) -> int:
+def make_executor(kind: str, *, workers: int | None = None, address: str | None = None) -> Executor:
+    """The executor named on the command line: ``process`` (this machine) or ``ray``."""
+    if kind == "process":
+        if address is not None:
+            raise ConfigError(None, "--address", "only with --executor ray")
+        return LocalProcessExecutor(workers)
+    if kind == "ray":
+        from .ray_executor import RayExecutor
+
+        return RayExecutor(address, num_cpus=workers)
+    raise ConfigError(None, "--executor", f"must be process or ray, got {kind!r}")
+
+
+def run_sweep_cli(
+    path: str,
+    *,
+    out: str | None,
+    workers: int | None,
+    progress: bool,
+    executor: str = "process",
+    address: str | None = None,
+) -> int:
     cfg = load_sweep(path)
     out_dir = Path(out) if out else Path("runs") / cfg.name
+    ex = make_executor(executor, workers=workers or cfg.workers, address=address)
     try:
-        agg = run_sweep(cfg, out=out_dir, workers=workers, progress=progress)
+        agg = run_sweep(cfg, out=out_dir, executor=ex, progress=progress)
     except KeyboardInterrupt:
         print(
             f"interrupted: finished runs are kept in {out_dir}; run again to resume",

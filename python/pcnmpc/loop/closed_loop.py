@@ -66,6 +66,8 @@ class ClosedLoop:
         perception: override of ``controller.perception`` (False: the baseline).
         on_control: called as ``on_control(loop, t)`` before every controller cycle; change weights,
             ``n_min`` or markers of ``loop.controller`` there (interactive tuning).
+        on_camera: called as ``on_camera(loop, t, observations)`` after every camera frame that was
+            not dropped (recorders: the rendered image is ``loop.camera.last_image``).
     """
 
     def __init__(
@@ -75,6 +77,7 @@ class ClosedLoop:
         camera_mode: str | None = None,
         perception: bool | None = None,
         on_control: Callable[[ClosedLoop, float], None] | None = None,
+        on_camera: Callable[[ClosedLoop, float, list[MarkerObservation]], None] | None = None,
     ) -> None:
         if camera_mode is not None:
             scenario = scenario.with_changes(camera_mode=camera_mode)
@@ -83,6 +86,7 @@ class ClosedLoop:
         self.scenario = sc = scenario
         self.platform = plat = sc.platform
         self.on_control = on_control
+        self.on_camera = on_camera
         self.rng = np.random.default_rng(sc.seed)
         self.world = World(
             plat,
@@ -121,6 +125,7 @@ class ClosedLoop:
             "imu_spikes_injected": 0,
         }
         self.log = _Log()
+        self.detections = _Log()  # one row per accepted observation: t, id, corners (MCAP export)
         self._steps = 0
         self.crashed = False
         self.crash_reason = ""
@@ -193,8 +198,11 @@ class ClosedLoop:
         self.counters["detections"] += len(obs)
         for o in obs:
             self._last_seen[o.id] = t
+            self.detections.add(det_t=t, det_id=o.id, det_corners=o.corners)
         if self.estimator is not None and obs:
             self.estimator.markers(t, obs)
+        if self.on_camera is not None:
+            self.on_camera(self, t, obs)
 
     def _predicted_markers(self) -> dict[int, tuple[np.ndarray, np.ndarray]] | None:
         """Poses of the mapped markers in the body frame, from the filter (never the truth): they
@@ -310,8 +318,29 @@ class ClosedLoop:
             slack=float(st.slack_max),
             visible_predicted_min=float(st.visible_predicted_min),
             n_min=int(ctl.min_visible),
+            **self._map_and_plan(),
         )
         return cmd
+
+    def _map_and_plan(self) -> dict[str, np.ndarray]:
+        """The filter's marker map (NaN where a marker is not mapped) and the planned positions."""
+        m = len(self.marker_ids_true)
+        p_map, q_map = np.full((m, 3), np.nan), np.full((m, 4), np.nan)
+        if self.estimator is not None:
+            index = {int(i): k for k, i in enumerate(self.marker_ids_true)}
+            for i, p, q in zip(
+                self.estimator.marker_ids(),
+                self.estimator.marker_positions(),
+                self.estimator.marker_quaternions(),
+                strict=True,
+            ):
+                if int(i) in index:
+                    p_map[index[int(i)]], q_map[index[int(i)]] = p, q
+        return {
+            "marker_p_est": p_map,
+            "marker_q_est": q_map,
+            "plan_p": self.controller.predicted_states()[:, 0:3],
+        }
 
     def _check_crash(self) -> None:
         s = self.world.state()
@@ -388,6 +417,15 @@ class ClosedLoop:
         log["goal"] = np.asarray(sc.waypoints[-1].position, dtype=float)
         log["marker_ids"] = self.marker_ids_true
         log["marker_positions"] = self.marker_positions_true
+        log["marker_quaternions"] = np.array([m.q_WM for m in self.world.marker_specs]).reshape(
+            -1, 4
+        )
+        log["marker_size"] = np.array(sc.markers.size)
+        cam = self.platform.camera
+        log["camera_p_BC"], log["camera_R_BC"] = np.asarray(cam.position), np.asarray(cam.R_BC)
+        log["camera_resolution"] = np.array(cam.resolution, dtype=int)
+        log["camera_fov_h"] = np.array(cam.fov_h)
+        log.update(self.detections.arrays())
         extra: dict[str, Any] = {
             "crash_reason": self.crash_reason or None,
             "thrust_bounds": [self.platform.thrust.min, self.platform.thrust.max],

@@ -23,6 +23,7 @@ def run_closed_loop(
     progress: bool = False,
     on_control: Callable[[ClosedLoop, float], None] | None = None,
     on_written: Callable[[RunResult, Path], None] | None = None,
+    on_camera: Callable[..., None] | None = None,
 ) -> RunResult:
     """Run one scenario; with ``out``, write ``log.npz`` and ``summary.json`` there.
 
@@ -31,7 +32,9 @@ def run_closed_loop(
     re-raises.
     """
     sc = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
-    loop = ClosedLoop(sc, camera_mode=camera, perception=perception, on_control=on_control)
+    loop = ClosedLoop(
+        sc, camera_mode=camera, perception=perception, on_control=on_control, on_camera=on_camera
+    )
     out_dir = Path(out) if out is not None else None
     if out_dir is not None:
         # A run killed before its end leaves this valid summary (completed: false), never a torn file.
