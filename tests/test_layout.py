@@ -16,7 +16,8 @@ PKG = Path(pcnmpc.__file__).resolve().parent
 
 # Lowest first. A room may import its own modules and those of the layers below it.
 LAYERS: list[set[str]] = [
-    {"_core", "errors", "rotations", "io", "resources"},
+    {"_core", "errors", "rotations", "resources"},
+    {"io"},
     {"config"},
     {"sim"},
     {"vision"},
