@@ -180,11 +180,13 @@ class ClosedLoop:
     def _camera_frame(self, t: float) -> None:
         sc = self.scenario
         self.counters["camera_frames"] += 1
+        self.last_frame_time, self.last_observations = t, []  # what the camera saw (the apps)
         if any(a <= t < b for a, b in sc.faults.camera_dropout):
             self.counters["camera_dropped_frames"] += 1
             return
         s = self.world.state()
         obs = self.camera.observe(t, s[0:3], s[3:7], self._predicted_markers())
+        self.last_observations = obs
         if sc.faults.false_detections > 0.0 and self.rng.random() < sc.faults.false_detections:
             fake = self._false_detection(t, obs)
             if fake is not None:
@@ -330,17 +332,106 @@ class ClosedLoop:
             self.crashed = True
             self.crash_reason = reason
 
-    # ---------------------------------------------------------------- the loop
-    def run(self, progress: bool = False) -> RunResult:
-        """Run to the scenario's duration (or until a crash or Ctrl-C); returns summary and log."""
-        sc = self.scenario
-        n_steps = int(round(sc.duration / self.dt))
-        bar = _progress(n_steps * self.dt, sc.name) if progress else None
+    # ---------------------------------------------------------------- stepping API
+    # ``step(dt)`` / ``paused`` / ``reset()``: the one loop, used by ``run()`` as well as by the
+    # tuning app and by scripts or a REPL. Everything below is driven by ``_advance``.
+    #
+    #   loop = ClosedLoop(load_scenario("examples/fig2_lower.yaml"))
+    #   loop.step()            # exactly one control cycle (controller, then physics and sensors)
+    #   loop.step(0.5)         # the control cycles due in the next 0.5 s of simulated time
+    #   loop.controller.weights.vision = 10.0   # takes effect at the next cycle
+    #   loop.paused = True     # step(dt) now holds the time; step() still runs one cycle
+    #   loop.reset()           # t = 0, same seed: the first run again
+    #   result = loop.run()    # the rest of the scenario, then summary and log
+
+    @property
+    def n_steps(self) -> int:
+        """Physics steps of the whole scenario (``duration / timestep``)."""
+        return int(round(self.scenario.duration / self.dt))
+
+    @property
+    def control_period(self) -> float:
+        """Simulated time of one control cycle, s."""
+        return self.ctrl_every * self.dt
+
+    @property
+    def time(self) -> float:
+        """Simulated time, s."""
+        return self.world.time
+
+    @property
+    def cycles(self) -> int:
+        """Control cycles run so far (rows of the log)."""
+        return len(self.log.rows.get("t", ()))
+
+    @property
+    def done(self) -> bool:
+        """The scenario's duration is reached or the vehicle crashed: ``step`` does nothing more."""
+        return self.crashed or self._steps >= self.n_steps
+
+    @property
+    def paused(self) -> bool:
+        """While True, ``step(dt)`` holds the simulated time (a paced driver's clock stops);
+        ``step()`` without ``dt`` still runs one cycle. ``run()`` is not paced and ignores it."""
+        return getattr(self, "_paused", False)
+
+    @paused.setter
+    def paused(self, value: bool) -> None:
+        self._paused = bool(value)
+
+    def step(self, dt: float | None = None) -> int:
+        """Advance the closed loop; returns the number of control cycles run.
+
+        ``dt=None``: exactly one control cycle (the controller at the current time, then the
+        physics, IMU and camera up to the next controller tick), paused or not. ``dt`` in seconds:
+        the control cycles that fall due in ``dt`` of simulated time; a remainder shorter than a
+        cycle is carried over to the next call, so a driver can pass wall-clock intervals (times a
+        speed factor). Cycles always run whole and in order, so any sequence of calls flies
+        exactly what ``run()`` flies. Settings changed between two calls (directly on
+        ``controller`` or in ``on_control``) act at the next cycle. Nothing happens once ``done``.
+        """
+        if dt is None:
+            cycles = 1
+        else:
+            if not math.isfinite(dt) or dt < 0.0:
+                raise ValueError(f"step: dt must be finite and >= 0, got {dt}")
+            if self.paused:
+                return 0
+            self._step_carry = getattr(self, "_step_carry", 0.0) + dt
+            cycles = int(math.floor(self._step_carry / self.control_period + 1e-9))
+            self._step_carry = max(0.0, self._step_carry - cycles * self.control_period)
+        before = self.cycles
+        if cycles > 0 and not self.done:
+            # Cycle boundaries are controller ticks: a multiple of ctrl_every physics steps.
+            start = self._steps - self._steps % self.ctrl_every
+            self._advance(start + cycles * self.ctrl_every)
+        return self.cycles - before
+
+    def reset(self, scenario: ScenarioConfig | None = None) -> None:
+        """Back to t = 0 with the same seed: world, camera, filter, controller and log built anew
+        from ``scenario`` (default: this loop's, with its overrides), exactly as a new
+        ``ClosedLoop`` would be. ``on_control`` and ``paused`` are kept."""
+        paused, on_control = self.paused, self.on_control
+        close = getattr(self.camera, "close", None)
+        if close is not None:
+            close()  # the rendered camera's GL context
+        scenario = scenario or self.scenario
+        # The same constructor on a cleared object, so a reset loop cannot drift from a new one.
+        self.__dict__.clear()
+        self.__init__(scenario, on_control=on_control)  # type: ignore[misc]
+        self.paused = paused
+
+    def _advance(self, target_steps: int) -> None:
+        """Physics, sensors and controller cycles up to ``target_steps`` physics steps (at most
+        the scenario's end), or until a crash. The only stepping loop (``run`` and ``step``)."""
+        target = min(int(target_steps), self.n_steps)
         wall0 = time.perf_counter()
-        completed = False
-        cmd = self.world.command()
+        bar = getattr(self, "_bar", None)
+        cmd = getattr(self, "_cmd", None)
+        if cmd is None:
+            cmd = self.world.command()
         try:
-            while self._steps < n_steps:
+            while self._steps < target:
                 if self._steps % self.ctrl_every == 0:
                     if self._steps:
                         self._check_crash()
@@ -352,7 +443,7 @@ class ClosedLoop:
                 # Step in one go up to the next event: a controller tick or a camera frame.
                 to_ctrl = self.ctrl_every - self._steps % self.ctrl_every
                 to_cam = max(1, math.ceil((self._next_cam - self.world.time) / self.dt - 1e-6))
-                n = min(to_ctrl, to_cam, n_steps - self._steps)
+                n = min(to_ctrl, to_cam, target - self._steps)
                 self.world.step(cmd, n)
                 self._steps += n
                 self._feed_imu()
@@ -360,17 +451,28 @@ class ClosedLoop:
                 if t + 1e-9 >= self._next_cam:
                     self._camera_frame(t)
                     self._next_cam += self.cam_period
-            completed = not self.crashed
         except WorldWarning as exc:
             self.crashed, self.crash_reason = True, str(exc)
+        finally:
+            self._cmd = cmd
+            self.wall_time_s = getattr(self, "wall_time_s", 0.0) + time.perf_counter() - wall0
+            self._completed = self._steps >= self.n_steps and not self.crashed
+
+    # ---------------------------------------------------------------- the loop
+    def run(self, progress: bool = False) -> RunResult:
+        """Run to the scenario's duration (or until a crash or Ctrl-C); returns summary and log.
+
+        Continues from where ``step`` left the loop (from the start on a new or reset loop)."""
+        self._bar = _progress(self.n_steps * self.dt, self.scenario.name) if progress else None
+        try:
+            self._advance(self.n_steps)
         except KeyboardInterrupt:
             self.stopped_early = True
             raise
         finally:
-            if bar is not None:
-                bar.close()
-            self.wall_time_s = time.perf_counter() - wall0
-            self._completed = completed
+            if self._bar is not None:
+                self._bar.close()
+            self._bar = None
         return self.result()
 
     def result(self) -> RunResult:
