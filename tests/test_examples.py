@@ -36,3 +36,11 @@ def test_camera_figures_script_runs(tmp_path):
     res = load("camera_figures").run(tmp_path, frames=3, decimations=((2.0, True),))
     assert res["rendered"][0]["accuracy"]["detection_rate"] > 0.5
     assert (tmp_path / "camera_figures.json").is_file()
+
+
+def test_gym_rollout_script_runs(tmp_path):
+    pytest.importorskip("gymnasium")
+    res = load("gym_rollout").run(seeds=1, duration=0.5, out=tmp_path, plot=True, vector=False)
+    assert set(res["policies"]) == {"mpc", "mpc_baseline", "random"}
+    assert res["policies"]["mpc"]["crashes"] == 0
+    assert (tmp_path / "gym_rollout.png").stat().st_size > 1000

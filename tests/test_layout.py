@@ -23,7 +23,7 @@ LAYERS: list[set[str]] = [
     {"vision"},
     {"estimation", "control"},
     {"loop"},
-    {"experiments"},
+    {"experiments", "gym"},
     {"bench"},
     {"apps"},
 ]

@@ -68,6 +68,9 @@ class ClosedLoop:
             ``n_min`` or markers of ``loop.controller`` there (interactive tuning).
         on_camera: called as ``on_camera(loop, t, observations)`` after every camera frame that was
             not dropped (recorders: the rendered image is ``loop.camera.last_image``).
+        policy: called as ``policy(loop, t, x_est)`` at every control cycle instead of the N-MPC;
+            returns the thrust command (np,), which is clipped to the thrust bounds. The markers and
+            the reference still reach ``loop.controller`` (a policy may use it). Default: the N-MPC.
     """
 
     def __init__(
@@ -78,6 +81,7 @@ class ClosedLoop:
         perception: bool | None = None,
         on_control: Callable[[ClosedLoop, float], None] | None = None,
         on_camera: Callable[[ClosedLoop, float, list[MarkerObservation]], None] | None = None,
+        policy: Callable[[ClosedLoop, float, np.ndarray], np.ndarray] | None = None,
     ) -> None:
         if camera_mode is not None:
             scenario = scenario.with_changes(camera_mode=camera_mode)
@@ -87,6 +91,7 @@ class ClosedLoop:
         self.platform = plat = sc.platform
         self.on_control = on_control
         self.on_camera = on_camera
+        self.policy = policy
         self.rng = np.random.default_rng(sc.seed)
         self.world = World(
             plat,
@@ -291,7 +296,11 @@ class ClosedLoop:
         else:
             ctl.set_markers(pos, lambdas=weights)
         # The thrusts are not measured: the controller uses its last command (the paper's choice).
-        cmd = ctl.step(t, x_est)
+        if self.policy is None:
+            cmd = ctl.step(t, x_est)
+        else:
+            th = self.platform.thrust
+            cmd = np.clip(np.asarray(self.policy(self, t, x_est), dtype=float), th.min, th.max)
         st = ctl.stats
         s = self.world.state()
         self.log.add(
