@@ -20,6 +20,7 @@ __all__ = [
     "quat_to_matrix",
     "quats_to_matrices",
     "rotation_error_deg",
+    "rotvec_to_matrix",
     "rpy_deg_to_matrix",
     "yaw_quaternion",
     "yaw_to_quaternion",
@@ -100,6 +101,17 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
         q[1 + k] = (R[k, i] + R[i, k]) / s
     q /= np.linalg.norm(q)
     return -q if q[0] < 0.0 else q
+
+
+def rotvec_to_matrix(v: Sequence[float] | np.ndarray) -> np.ndarray:
+    """``Exp``: the rotation matrix of a rotation vector (axis times angle), by Rodrigues' formula."""
+    v = np.asarray(v, dtype=float)
+    a = float(np.linalg.norm(v))
+    if a < 1e-12:
+        return np.eye(3)
+    k = v / a
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(a) * kx + (1.0 - math.cos(a)) * (kx @ kx)
 
 
 def rpy_deg_to_matrix(rpy_deg: Sequence[float] | np.ndarray) -> np.ndarray:

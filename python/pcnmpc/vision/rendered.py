@@ -19,6 +19,7 @@ from .detector import AprilTagDetector, Detection, DetectorSettings, refine_corn
 from .intrinsics import _camera_id, check_mujoco_camera, fovy_deg, to_core_params
 from .observation import CameraStats, MarkerObservation, Prediction
 from .pose import PoseEstimator, PoseSettings
+from .sensor import SensorModel
 
 __all__ = ["NEAR_CLIP_M", "RenderedCamera", "mocap_scene_xml", "select_gl_backend"]
 
@@ -75,6 +76,9 @@ class RenderedCamera:
         settings: shared pose settings.
         known_ids: if given, detections of other ids are rejected (``unknown_id``).
         check_mount: also check the camera's mount in its body against ``p_BC, R_BC``.
+        sensor: the sensor model applied to each render (:mod:`pcnmpc.vision.sensor`); None: the
+            ideal image (MuJoCo's, as it is).
+        rng: the sensor's noise generator (default: seeded 0).
         geomgroup: visible geom groups (6 flags); None = MuJoCo's default (0, 1, 2).
     """
 
@@ -91,6 +95,8 @@ class RenderedCamera:
         known_ids: Iterable[int] | None = None,
         check_mount: bool = True,
         geomgroup: Sequence[int] | None = None,
+        sensor: SensorModel | None = None,
+        rng: np.random.Generator | None = None,
     ) -> None:
         backend = select_gl_backend()
         if not backend and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
@@ -131,17 +137,38 @@ class RenderedCamera:
         self._cam.fixedcamid = self.camera_id
         self._rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
         self._gray = np.empty((self.height, self.width), dtype=np.uint8)
+        self.sensor = sensor if sensor is not None and not sensor.ideal else None
+        self._rng = rng if rng is not None else np.random.default_rng(0)
+        self._K = self.estimator.intrinsics.matrix
+        self._mj_velocity = np.zeros(6)
         self._detector = AprilTagDetector(self.detector_settings)
 
-    def render(self) -> np.ndarray:
-        """Render the current MjData from the camera: grayscale uint8 (height, width), row 0 on top.
+    def render(self, omega_C: np.ndarray | None = None) -> np.ndarray:
+        """Render the current MjData from the camera: grayscale uint8 (height, width), row 0 on top,
+        through the sensor model if there is one.
 
-        The returned array is reused by the next call: copy it to keep it.
+        ``omega_C``: the camera's angular velocity (rad/s, OpenCV camera frame) for the motion
+        blur; default: MuJoCo's velocity of the camera. The returned array is reused by the next
+        call: copy it to keep it.
         """
         self._renderer.update_scene(self.data, camera=self._cam, scene_option=self._option)
         self._renderer.render(out=self._rgb)
         cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._gray)
+        if self.sensor is not None:
+            if omega_C is None:
+                omega_C = self.angular_velocity()
+            self._gray[...] = self.sensor.apply(self._gray, self._K, omega_C, self._rng)
         return self._gray
+
+    def angular_velocity(self) -> np.ndarray:
+        """The camera's angular velocity in its OpenCV frame, rad/s (MuJoCo's camera: y up, -z)."""
+        import mujoco
+
+        mujoco.mj_objectVelocity(
+            self.model, self.data, mujoco.mjtObj.mjOBJ_CAMERA, self.camera_id, self._mj_velocity, 1
+        )
+        w = self._mj_velocity[:3]
+        return np.array([w[0], -w[1], -w[2]])
 
     @property
     def last_image(self) -> np.ndarray:

@@ -1,0 +1,145 @@
+"""The rendered camera's sensor model: noise statistics, blur, ideal images bit for bit, and the
+calibration of sigma_c and the detection rate against the tag's size."""
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from pcnmpc import vision
+from pcnmpc.sim.markers import MarkerSpec
+from pcnmpc.vision.calibration import CalibrationGrid, calibrate, interp_table
+from pcnmpc.vision.sensor import SensorModel, blur_extent_px
+
+K = vision.intrinsics(vision.default_camera_params()).matrix
+
+
+def test_noise_follows_shot_and_read_noise():
+    """On a flat grey image the output's variance is (e + read^2) / (electrons per level)^2."""
+    s = SensorModel(exposure_ms=0.0)
+    for level in (20, 128, 230):
+        img = np.full((240, 320), level, dtype=np.uint8)
+        out = s.apply(img, K, np.zeros(3), np.random.default_rng(level)).astype(float)
+        epl = s.electrons_per_level
+        expected = math.sqrt(level * epl + s.read_noise**2) / epl
+        assert abs(out.mean() - level) < 0.05
+        # Rounding to integers adds 1/12 of a level squared.
+        assert out.std() == pytest.approx(math.sqrt(expected**2 + 1 / 12), rel=0.03)
+    # More gain, more noise at the same brightness.
+    lo = SensorModel(exposure_ms=0.0, gain=1.0).apply(img, K, np.zeros(3), np.random.default_rng(0))
+    hi = SensorModel(exposure_ms=0.0, gain=8.0).apply(img, K, np.zeros(3), np.random.default_rng(0))
+    assert hi.astype(float).std() > 1.8 * lo.astype(float).std()
+
+
+def test_same_seed_same_image_and_ideal_is_the_input():
+    img = (np.random.default_rng(1).random((120, 160)) * 255).astype(np.uint8)
+    w = np.array([1.0, -2.0, 0.5])
+    a = SensorModel().apply(img, K, w, np.random.default_rng(3))
+    b = SensorModel().apply(img, K, w, np.random.default_rng(3))
+    c = SensorModel().apply(img, K, w, np.random.default_rng(4))
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert np.array_equal(SensorModel(ideal=True).apply(img, K, w, np.random.default_rng(3)), img)
+
+
+def test_blur_spreads_an_edge_by_the_rotation_over_the_exposure():
+    """A vertical edge under a rotation about the camera's y axis spreads over f * w * tau px."""
+    img = np.zeros((200, 400), dtype=np.uint8)
+    img[:, 200:] = 200
+    Kc = np.array([[300.0, 0.0, 200.0], [0.0, 300.0, 100.0], [0.0, 0.0, 1.0]])
+    s = SensorModel(exposure_ms=10.0, blur_samples=16, read_noise=0.0, full_well=1e9)
+    w = np.array([0.0, 4.0, 0.0])
+    out = s.blur(img, Kc, w)
+    row = out[100]
+    ramp = np.flatnonzero((row > 10) & (row < 190))
+    width = ramp.max() - ramp.min() + 1
+    assert width == pytest.approx(300.0 * 4.0 * 0.010, abs=2.5)  # 12 px
+    # The extent is the largest flow over the image: (1 + x^2) times the centre's at the border.
+    extent = blur_extent_px(Kc, w, 0.010, 400, 200)
+    assert 12.0 * (1 + (200 / 300) ** 2) < extent < 1.1 * 12.0 * (1 + (200 / 300) ** 2)
+    # Below a quarter of a pixel nothing is done.
+    np.testing.assert_array_equal(s.blur(img, Kc, np.array([0.0, 1e-3, 0.0])), img)
+
+
+def test_bad_sensor_fields_are_named():
+    with pytest.raises(ValueError, match="camera.sensor.gain"):
+        SensorModel(gain=0.5)
+    with pytest.raises(ValueError, match="camera.sensor.colour: unknown field"):
+        SensorModel.from_mapping({"colour": 1})
+
+
+def _scene(params, dist=1.2):
+    marker = MarkerSpec(7, (0.0, 0.0, 0.0), (0.0, 0.0, 15.0))
+    model = mujoco.MjModel.from_xml_string(vision.mocap_scene_xml(params, [marker], 0.2))
+    data = mujoco.MjData(model)
+    p, q = vision.look_at(params, (0.0, 0.0, 0.0), (0.2, 0.1, dist))
+    data.mocap_pos[0], data.mocap_quat[0] = p, q
+    mujoco.mj_forward(model, data)
+    return model, data
+
+
+def test_ideal_sensor_reproduces_the_mujoco_image_bit_for_bit():
+    import cv2
+
+    params = vision.default_camera_params()
+    model, data = _scene(params)
+    with vision.RenderedCamera(model, data, params, 0.2, sensor=SensorModel(ideal=True)) as cam:
+        img = cam.render().copy()
+    r = mujoco.Renderer(model, params.height, params.width)
+    opt = mujoco.MjvOption()
+    opt.sitegroup[:] = 0
+    for flag in ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX", "mjRND_FOG", "mjRND_HAZE"):
+        r.scene.flags[getattr(mujoco.mjtRndFlag, flag)] = 0
+    r.update_scene(data, camera="onboard", scene_option=opt)
+    ref = cv2.cvtColor(r.render(), cv2.COLOR_RGB2GRAY)
+    r.close()
+    np.testing.assert_array_equal(img, ref)
+
+
+def test_camera_angular_velocity_is_read_in_the_opencv_frame():
+    from pcnmpc.config import load_platform
+    from pcnmpc.resources import models_dir
+    from pcnmpc.sim.world import World
+
+    plat = load_platform(models_dir() / "quadrotor.yaml")
+    from pcnmpc.config import load_scenario
+    from pcnmpc.resources import examples_dir
+
+    sc = load_scenario(examples_dir() / "fig2_upper.yaml")
+    world = World(plat, sc.markers, seed=0)
+    w_B = np.array([0.7, -1.1, 0.4])
+    world.data.qvel[3:6] = w_B  # a free joint's angular velocity is in the body frame
+    mujoco.mj_forward(world.model, world.data)
+    cam = vision.RenderedCamera(
+        world.model, world.data, plat.camera, sc.markers.size, sensor=SensorModel()
+    )
+    np.testing.assert_allclose(cam.angular_velocity(), plat.camera.R_BC.T @ w_B, atol=1e-12)
+    cam.close()
+
+
+@pytest.fixture(scope="module")
+def calibration():
+    from pcnmpc.config import load_platform
+    from pcnmpc.resources import models_dir
+
+    plat = load_platform(models_dir() / "quadrotor.yaml")
+    grid = CalibrationGrid(distances_m=(0.6, 1.2, 2.4, 3.6), incidences_deg=(0.0, 45.0), views=3)
+    return plat, grid, calibrate(plat.camera, SensorModel(), grid=grid, seed=0)
+
+
+@pytest.mark.slow
+def test_calibration_matches_an_independent_sample_and_detection_falls_with_blur(calibration):
+    plat, grid, cal = calibration
+    table = cal["pixel_noise"]
+    assert len(table["side_px"]) >= 3 and all(s > 0 for s in table["sigma_px"])
+    # Another seed, the same grid: the measured corner noise agrees with the table within the
+    # sampling error of a few dozen views per bin.
+    other = calibrate(plat.camera, SensorModel(), grid=grid, seed=11)["pixel_noise"]
+    for side, sigma in zip(other["side_px"], other["sigma_px"], strict=True):
+        ref = interp_table(side, table["side_px"], table["sigma_px"])
+        assert sigma == pytest.approx(ref, rel=0.5, abs=0.05)
+    rates = {r["rate_rad_s"]: r for r in cal["by_rate"]}
+    assert rates[5.0]["detection_rate"] < rates[0.0]["detection_rate"]
+    assert rates[5.0]["corner_rms_px"] > rates[0.0]["corner_rms_px"]
+    # Small tags are found less often than large ones.
+    assert table["detection_rate"][0] < table["detection_rate"][-1]
