@@ -19,8 +19,8 @@ $(PY):
 $(VENV)/.deps: $(PY) constraints.txt pyproject.toml
 	$(PIP) install --upgrade "pip>=24"
 	$(PIP) install -c constraints.txt scikit-build-core pybind11 cmeel-eigen \
-	  numpy pyyaml mujoco opencv-python-headless pupil-apriltags matplotlib tqdm \
-	  pytest hypothesis scipy osqp casadi ruff
+	  numpy pyyaml pydantic mujoco opencv-python-headless pupil-apriltags matplotlib tqdm \
+	  pytest hypothesis scipy osqp casadi jsonschema ruff
 	@touch $@
 
 # Non-isolated, incremental (scikit-build-core keeps build/<wheel tag>).

@@ -1,12 +1,19 @@
-"""Where the bundled platform files and scenarios are (installed package or source tree)."""
+"""Where the bundled platform files and scenarios are (installed package or source tree).
+
+A bundled file can be named without its folder: ``quadrotor`` is ``models/quadrotor.yaml`` and
+``fig2_upper`` is ``examples/fig2_upper.yaml`` (:func:`bundled`, used by the loaders in
+:mod:`pcnmpc.config`).
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["examples_dir", "models_dir"]
+__all__ = ["KINDS", "bundled", "bundled_names", "examples_dir", "is_bare_name", "models_dir"]
 
 _PKG = Path(__file__).resolve().parent
+
+KINDS = ("models", "examples")  # the bundled folders: platforms, and scenarios and sweeps
 
 
 def _find(name: str) -> Path:
@@ -25,3 +32,36 @@ def models_dir() -> Path:
 
 def examples_dir() -> Path:
     return _find("examples")
+
+
+def is_bare_name(ref: str | Path) -> bool:
+    """A name such as ``quadrotor``: no folder, no suffix (so it may name a bundled file)."""
+    s = str(ref)
+    return (
+        bool(s) and "/" not in s and "\\" not in s and Path(s).suffix == "" and s not in (".", "..")
+    )
+
+
+def bundled_names(kinds: tuple[str, ...] = KINDS) -> list[str]:
+    """The names of the bundled YAML files in these folders (``models``, ``examples``), sorted."""
+    names: set[str] = set()
+    for kind in kinds:
+        try:
+            names.update(p.stem for p in _find(kind).glob("*.yaml"))
+        except FileNotFoundError:
+            continue
+    return sorted(names)
+
+
+def bundled(name: str, kinds: tuple[str, ...] = KINDS) -> Path | None:
+    """The bundled ``<kind>/<name>.yaml`` of the first folder that has it, or None."""
+    if not is_bare_name(name):
+        return None
+    for kind in kinds:
+        try:
+            path = _find(kind) / f"{name}.yaml"
+        except FileNotFoundError:
+            continue
+        if path.is_file():
+            return path
+    return None

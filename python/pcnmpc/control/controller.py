@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from .. import _core
-from ..config import ControllerConfig, PlatformConfig, _parse_controller
+from ..config import ControllerConfig, PlatformConfig, controller_config
 from ..errors import ConfigError
 from ..rotations import yaw_to_quaternion
 
@@ -117,7 +117,7 @@ def _as_controller_config(settings: Any) -> ControllerConfig:
     if isinstance(settings, ControllerConfig):
         return settings
     if isinstance(settings, Mapping):
-        return _parse_controller(dict(settings), "controller settings")
+        return controller_config(settings, "controller settings")
     raise TypeError("settings must be a ControllerConfig, a mapping (formats.md) or None")
 
 

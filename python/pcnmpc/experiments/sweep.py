@@ -28,15 +28,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from ..config import (
-    _kind,
-    _list,
-    _mapping,
-    _number,
-    _string,
-    load_scenario,
-    load_yaml,
-)
+from pydantic import ValidationError
+
+from ..config import SweepSpec, load_scenario, resolve_file
+from ..config._spec import config_error, kind
+from ..config.files import read_yaml
 from ..errors import ConfigError
 from ..io import atomic_write_json, atomic_write_text, jsonable
 
@@ -99,96 +95,67 @@ class SweepConfig:
         )
 
 
-_SWEEP_REQUIRED = ("name", "scenario")
-_SWEEP_OPTIONAL = ("seeds", "grid", "variants", "workers")
-
-
 def load_sweep(source: str | Path | Mapping[str, Any]) -> SweepConfig:
-    """Load and validate a sweep file; every variant's scenario is validated up front."""
+    """Load and validate a sweep file (a path or a bundled name such as ``sweep_fig2_mc``);
+    every variant's scenario is validated up front."""
     if isinstance(source, Mapping):
         data, src, base = source, "<sweep>", Path.cwd()
     else:
-        path = Path(source)
-        data, src, base = load_yaml(path), str(path), path.resolve().parent
-    d = _mapping(data, src, "", _SWEEP_REQUIRED, _SWEEP_OPTIONAL)
-    name = _string(d["name"], src, "name")
-    if any(c in name for c in "/\\") or name in (".", ".."):
-        raise ConfigError(src, "name", "must be a plain name (it names the output folder)")
-    sc_raw = _string(d["scenario"], src, "scenario")
-    sc_path = Path(sc_raw)
-    if not sc_path.is_absolute():
-        sc_path = base / sc_path
-    if not sc_path.is_file():
-        raise ConfigError(src, "scenario", f"scenario file not found: {sc_raw}")
-    sc_data = load_yaml(sc_path)
+        path, src = resolve_file(source, kinds=("examples",))
+        data, base = read_yaml(path, src), path.resolve().parent
+    try:
+        spec = SweepSpec.model_validate(data)
+    except ValidationError as exc:
+        raise config_error(exc, src) from None
+    sc_path, sc_shown = resolve_file(
+        spec.scenario, base=base, kinds=("examples",), source=src, field="scenario", what="scenario"
+    )
+    sc_data = read_yaml(sc_path, sc_shown)
     if not isinstance(sc_data, Mapping):
-        raise ConfigError(str(sc_path), "<root>", f"expected a mapping, got {_kind(sc_data)}")
+        raise ConfigError(sc_shown, "<root>", f"expected a mapping, got {kind(sc_data)}")
     sc_data = dict(sc_data)
-    # The platform path is relative to the scenario file: make it absolute for the workers.
-    if isinstance(sc_data.get("platform"), str) and not Path(sc_data["platform"]).is_absolute():
-        sc_data["platform"] = str((sc_path.resolve().parent / sc_data["platform"]).resolve())
-    seeds = _parse_seeds(d.get("seeds", [sc_data.get("seed", 0)]), src)
-    if "grid" in d and "variants" in d:
-        raise ConfigError(src, "grid", "give either grid or variants, not both")
-    variants: list[dict[str, Any]]
-    if "grid" in d:
-        g = _mapping(
-            d["grid"], src, "grid", (), tuple(d["grid"]) if isinstance(d["grid"], Mapping) else ()
+    # The platform is named relative to the scenario file: make it absolute for the workers.
+    if isinstance(sc_data.get("platform"), str) and sc_data["platform"]:
+        ppath, _ = resolve_file(
+            sc_data["platform"],
+            base=sc_path.resolve().parent,
+            kinds=("models",),
+            source=sc_shown,
+            field="platform",
+            what="platform",
         )
-        keys = list(g)
-        values = []
-        for k in keys:
-            if k == "seed":
-                raise ConfigError(src, f"grid.{k}", "use seeds: for seeds")
-            values.append(_list(g[k], src, f"grid.{k}"))
+        sc_data["platform"] = str(ppath.resolve())
+    seed0 = sc_data.get("seed", 0)
+    seeds = spec.seed_list(seed0 if isinstance(seed0, int) and not isinstance(seed0, bool) else 0)
+    variants: list[dict[str, Any]]
+    if spec.grid is not None:
+        keys = list(spec.grid)
         variants = [
-            dict(zip(keys, combo, strict=True)) for combo in itertools.product(*values)
+            dict(zip(keys, combo, strict=True))
+            for combo in itertools.product(*(spec.grid[k] for k in keys))
         ] or [{}]
-    elif "variants" in d:
-        raw = _list(d["variants"], src, "variants")
-        variants = []
-        for i, v in enumerate(raw):
-            m = _mapping(v, src, f"variants[{i}]", (), tuple(v) if isinstance(v, Mapping) else ())
-            variants.append(dict(m))
+    elif spec.variants is not None:
+        variants = [dict(v) for v in spec.variants]
     else:
         variants = [{}]
-    workers = None
-    if d.get("workers") is not None:
-        workers = int(_number(d["workers"], src, "workers", integer=True, lo=1, hi=256))
     # Validate every variant now: a typo fails before any run starts.
     for i, v in enumerate(variants):
         data = copy.deepcopy(sc_data)
         for key, value in v.items():
             try:
                 _set_dotted(data, key, value)
-            except (KeyError, TypeError):
+            except (KeyError, TypeError, IndexError, ValueError):
                 raise ConfigError(
                     src, f"variant {i}: {key}", "not a field of the scenario"
                 ) from None
-        try:
-            load_scenario(data, name=f"{sc_path} (sweep variant {i}: {_short(v)})")
-        except ConfigError as exc:
-            raise ConfigError(exc.source, exc.field, exc.problem) from None
-    return SweepConfig(name, sc_path, sc_data, tuple(seeds), tuple(variants), workers, src)
+        load_scenario(data, name=f"{sc_shown} (sweep variant {i}: {_short(v)})")
+    return SweepConfig(
+        spec.name, sc_path, sc_data, tuple(seeds), tuple(variants), spec.workers, src
+    )
 
 
 def _short(v: Mapping[str, Any]) -> str:
     return ", ".join(f"{k}={val}" for k, val in v.items()) or "base"
-
-
-def _parse_seeds(value: Any, src: str) -> list[int]:
-    if isinstance(value, Mapping):
-        m = _mapping(value, src, "seeds", ("count",), ("start",))
-        start = int(_number(m.get("start", 0), src, "seeds.start", integer=True, nonneg=True))
-        count = int(_number(m["count"], src, "seeds.count", integer=True, lo=1, hi=100000))
-        return list(range(start, start + count))
-    raw = _list(value, src, "seeds")
-    seeds = [
-        int(_number(s, src, f"seeds[{i}]", integer=True, nonneg=True)) for i, s in enumerate(raw)
-    ]
-    if len(set(seeds)) != len(seeds):
-        raise ConfigError(src, "seeds", "duplicate seeds")
-    return seeds
 
 
 def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:

@@ -1,0 +1,90 @@
+"""Sweep files (docs/sweep.md): the model of the file.
+
+Loading (the scenario it names, every variant checked up front) and running are in
+:mod:`pcnmpc.experiments.sweep`, which builds on :class:`SweepSpec`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Annotated, Any
+
+from pydantic import Discriminator, Field, Tag, field_validator, model_validator
+
+from ._spec import Int, Name, Spec, fail
+
+__all__ = ["SeedRange", "SweepSpec"]
+
+
+class SeedRange(Spec):
+    start: Int = Field(0, ge=0)
+    count: Int = Field(ge=1, le=100000)
+
+
+def _seeds_kind(value: Any) -> str | None:
+    if isinstance(value, (list, tuple)):
+        return "<list>"
+    return "<range>" if isinstance(value, Mapping) else None
+
+
+Seeds = Annotated[
+    Annotated[list[Annotated[Int, Field(ge=0)]], Field(min_length=1), Tag("<list>")]
+    | Annotated[SeedRange, Tag("<range>")],
+    Discriminator(
+        _seeds_kind,
+        custom_error_type="config",
+        custom_error_message="expected a list of seeds or {start: S, count: N}",
+    ),
+]
+
+
+class SweepSpec(Spec):
+    """A sweep file: a scenario times seeds and a grid (or a list) of variants."""
+
+    name: Name = Field(description="names the output folder runs/<name>/")
+    scenario: Name = Field(description="a scenario file (relative to this file) or a bundled name")
+    seeds: Seeds | None = Field(None, description="default: the scenario's seed")
+    grid: dict[str, Annotated[list[Any], Field(min_length=1)]] | None = Field(
+        None, description="dotted scenario field -> values; every combination is a variant"
+    )
+    variants: Annotated[list[dict[str, Any]], Field(min_length=1)] | None = Field(
+        None, description="instead of grid: a list of {dotted field: value}"
+    )
+    workers: Annotated[Int, Field(ge=1, le=256)] | None = Field(
+        None, description="worker processes (default: number of cores)"
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _grid_or_variants(cls, data: Any) -> Any:
+        if isinstance(data, Mapping) and "grid" in data and "variants" in data:
+            fail("give either grid or variants, not both", "grid")
+        return data
+
+    @field_validator("name")
+    @classmethod
+    def _plain(cls, v: str) -> str:
+        if any(c in v for c in "/\\") or v in (".", ".."):
+            fail("must be a plain name (it names the output folder)")
+        return v
+
+    @field_validator("seeds")
+    @classmethod
+    def _unique(cls, v: Any) -> Any:
+        if isinstance(v, list) and len(set(v)) != len(v):
+            fail("duplicate seeds")
+        return v
+
+    @field_validator("grid")
+    @classmethod
+    def _no_seed(cls, v: dict[str, list[Any]] | None) -> dict[str, list[Any]] | None:
+        if v is not None and "seed" in v:
+            fail("use seeds: for seeds", "seed")
+        return v
+
+    def seed_list(self, default: int) -> list[int]:
+        if self.seeds is None:
+            return [default]
+        if isinstance(self.seeds, SeedRange):
+            return list(range(self.seeds.start, self.seeds.start + self.seeds.count))
+        return list(self.seeds)
