@@ -12,8 +12,15 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import Discriminator, Field, StrictBool, Tag, ValidationError, create_model
-from pydantic import model_validator
+from pydantic import (
+    Discriminator,
+    Field,
+    StrictBool,
+    Tag,
+    ValidationError,
+    create_model,
+    model_validator,
+)
 
 from .. import _core
 from ..errors import ConfigError
