@@ -89,6 +89,13 @@ def _mjcf(args: argparse.Namespace) -> int:
     return 0
 
 
+def _schema(args: argparse.Namespace) -> int:
+    from ..config import json_schema
+
+    print(json.dumps(json_schema(args.kind), indent=2))
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="pcnmpc",
@@ -135,6 +142,10 @@ def _parser() -> argparse.ArgumentParser:
     x.add_argument("platform", help="platform YAML file")
     x.add_argument("-o", "--output", help="write to this file instead of standard output")
     x.set_defaults(func=_mjcf)
+
+    j = sub.add_parser("schema", help="print the JSON Schema of a platform, scenario or sweep file")
+    j.add_argument("kind", choices=("platform", "scenario", "sweep"))
+    j.set_defaults(func=_schema)
     return p
 
 

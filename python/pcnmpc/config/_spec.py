@@ -166,8 +166,14 @@ def _integer(value: Any) -> Any:
 Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 """A finite number (an integer is a number; a boolean is not)."""
 
-Int = Annotated[int, BeforeValidator(_integer), Field(strict=True)]
-"""An integer (``25`` or ``25.0``; not ``2.5``, not a boolean)."""
+
+def integer(**bounds: int) -> Any:
+    """An integer (``25`` or ``25.0``; not ``2.5``, not a boolean) within ``ge``/``le`` bounds."""
+    # The bounds sit on the int itself (before the coercion), so that the JSON Schema shows them.
+    return Annotated[int, Field(strict=True, **bounds), BeforeValidator(_integer)]
+
+
+Int = integer()
 
 Name = Annotated[str, Field(strict=True, min_length=1)]
 """A non-empty string."""

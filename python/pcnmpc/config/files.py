@@ -18,19 +18,19 @@ from ..errors import ConfigError
 
 __all__ = ["load_yaml", "resolve_file"]
 
-_WHAT = {"models": "platform", "examples": "scenario"}
+_WHAT = {"models": "platforms", "examples": "examples"}
 
 
 def _bundled_list(kinds: tuple[str, ...]) -> str:
     names = resources.bundled_names(kinds)
-    what = " or ".join(f"{_WHAT.get(k, k)}s" for k in kinds)
+    what = " and ".join(_WHAT.get(k, k) for k in kinds)
     return f"bundled {what}: {', '.join(names)}" if names else f"no bundled {what}"
 
 
-def _directory(path: Path, shown: str) -> str:
+def _directory(path: Path) -> str:
     inside = sorted(p.name for p in path.glob("*.yaml"))
     hint = f" (its YAML files: {', '.join(inside[:8])}{', ...' if len(inside) > 8 else ''})"
-    return f"{shown} is a directory, not a YAML file" + (hint if inside else "")
+    return f"is a directory, not a YAML file{hint if inside else ''}"
 
 
 def resolve_file(
@@ -51,17 +51,18 @@ def resolve_file(
     folder = (base or Path.cwd()).resolve()
     p = Path(ref).expanduser()
     full = p if p.is_absolute() else folder / p
+    named = bool(source or field)  # named in a file ("file: field: problem"), or on its own
 
     def error(problem: str) -> ConfigError:
-        # Named in a file: "file: field: problem"; on its own: "ref: problem".
-        return (
-            ConfigError(source, field, problem)
-            if source or field
-            else ConfigError(str(ref), "", problem)
-        )
+        if named:
+            return ConfigError(source, field, f"{what} file {ref} {problem}")
+        return ConfigError(str(ref), "", problem)
 
-    where = "" if p.is_absolute() else f" (resolved against {folder}: {full.resolve()})"
-    prefix = f"{what} file not found: {ref}" if source or field else "file not found"
+    def not_found(rest: str) -> ConfigError:
+        if named:
+            return ConfigError(source, field, f"{what} file not found: {ref}{rest}")
+        return ConfigError(str(ref), "", f"file not found{rest}")
+
     if resources.is_bare_name(ref):
         for candidate in (folder / f"{p}.yaml", full):
             if candidate.is_file():
@@ -70,19 +71,23 @@ def resolve_file(
         if found is not None:
             return found, str(found)
         if full.is_dir():
-            raise error(_directory(full, str(ref)))
-        raise error(
-            f"{prefix}: neither {folder / p}.yaml nor a bundled file of that name "
-            f"({_bundled_list(kinds)})"
+            raise error(_directory(full))
+        raise not_found(
+            f": neither {folder / p}.yaml nor a bundled file of that name ({_bundled_list(kinds)})"
         )
     if full.is_file():
-        return full, str(full if source or field else ref)
+        return full, str(full if named else ref)
     if full.is_dir():
-        raise error(_directory(full, str(ref)))
+        raise error(_directory(full))
+    where = "" if p.is_absolute() else f" (resolved against {folder}: {full.resolve()})"
     hint = ""
-    if resources.bundled(p.stem, kinds) is not None and p.suffix in (".yaml", ".yml"):
-        hint = f"; the bundled {_WHAT.get(kinds[0], what)} is named {p.stem} (without .yaml)"
-    raise error(f"{prefix}{where}{hint}")
+    if p.suffix in (".yaml", ".yml") and resources.bundled(p.stem, kinds) is not None:
+        hint = (
+            f"; for the bundled one write {field}: {p.stem}"
+            if field
+            else f"; the bundled one is named {p.stem}"
+        )
+    raise not_found(f"{where}{hint}")
 
 
 def load_yaml(path: str | Path, *, kinds: tuple[str, ...] = resources.KINDS) -> Any:

@@ -28,7 +28,7 @@ from pydantic import (
 from .. import _core
 from ..errors import ConfigError
 from ..rotations import rpy_deg_to_matrix
-from ._spec import Int, Name, Number, Spec, Vec3, config_error, fail, vector
+from ._spec import Name, Number, Spec, Vec3, config_error, fail, integer, vector
 from .files import read_yaml, resolve_file
 
 __all__ = [
@@ -120,9 +120,9 @@ class CameraSpec(Spec):
         description="horizontal field of view, rad, in (0, pi)",
         json_schema_extra={"exclusiveMinimum": 0.0, "exclusiveMaximum": math.pi},
     )
-    resolution: vector(
-        2, Annotated[Int, Field(ge=16, le=8192)], what="expected [width, height]"
-    ) = Field([640, 480], description="width, height in pixels")
+    resolution: vector(2, integer(ge=16, le=8192), what="expected [width, height]") = Field(
+        [640, 480], description="width, height in pixels"
+    )
     pixel_noise: Number = Field(1.0, ge=0.0, description="sigma_c, px")
     rate: Number = Field(60.0, gt=0.0, le=1000.0, description="Hz")
 

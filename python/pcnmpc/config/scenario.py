@@ -25,7 +25,7 @@ from pydantic import (
 from .. import _core
 from ..errors import ConfigError
 from ..rotations import rpy_deg_to_matrix
-from ._spec import Int, Name, Number, Spec, Vec3, config_error, fail, kind, vector
+from ._spec import Int, Name, Number, Spec, Vec3, config_error, fail, integer, kind, vector
 from .files import read_yaml, resolve_file
 from .platform import PlatformConfig, PlatformSpec, platform_from_data, platform_from_spec
 
@@ -118,7 +118,7 @@ class ControllerSpec(Spec):
     rate: Number = Field(100.0, gt=0.0, le=1000.0, description="Hz")
     perception: StrictBool = Field(True, description="false: the baseline, no visibility terms")
     min_visible: Int = Field(2, ge=0, description="n_min")
-    max_visible: Annotated[Int, Field(ge=0)] | None = Field(None, description="n_max, null: none")
+    max_visible: integer(ge=0) | None = Field(None, description="n_max, null: none")
     steepness: Number = Field(100.0, gt=0.0, description="nu")
     quality_decay: Number = Field(1.0, gt=0.0, description="mu")
     count_model: Literal["margin", "sigmoid"] = Field(

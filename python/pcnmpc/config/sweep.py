@@ -11,7 +11,7 @@ from typing import Annotated, Any
 
 from pydantic import Discriminator, Field, Tag, field_validator, model_validator
 
-from ._spec import Int, Name, Spec, fail
+from ._spec import Int, Name, Spec, fail, integer
 
 __all__ = ["SeedRange", "SweepSpec"]
 
@@ -28,7 +28,7 @@ def _seeds_kind(value: Any) -> str | None:
 
 
 Seeds = Annotated[
-    Annotated[list[Annotated[Int, Field(ge=0)]], Field(min_length=1), Tag("<list>")]
+    Annotated[list[integer(ge=0)], Field(min_length=1), Tag("<list>")]
     | Annotated[SeedRange, Tag("<range>")],
     Discriminator(
         _seeds_kind,
@@ -50,7 +50,7 @@ class SweepSpec(Spec):
     variants: Annotated[list[dict[str, Any]], Field(min_length=1)] | None = Field(
         None, description="instead of grid: a list of {dotted field: value}"
     )
-    workers: Annotated[Int, Field(ge=1, le=256)] | None = Field(
+    workers: integer(ge=1, le=256) | None = Field(
         None, description="worker processes (default: number of cores)"
     )
 
