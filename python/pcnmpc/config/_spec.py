@@ -132,7 +132,8 @@ def config_error(
 class Spec(BaseModel):
     """A section of a file: strict types, unknown fields rejected (with the allowed ones named)."""
 
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    # defer_build: the validators are built on first use, not when pcnmpc is imported.
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, defer_build=True)
 
     @model_validator(mode="before")
     @classmethod
