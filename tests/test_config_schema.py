@@ -136,3 +136,39 @@ def test_schema_of_an_unknown_kind_is_a_usage_error(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["schema", "robot"])
     assert exc.value.code == 2
+
+
+@pytest.mark.parametrize(
+    "kind, data, message",
+    [
+        (
+            "platform",
+            _with(QUAD, ["inertia"], [[0.015, 0, 0], [0, 0.015, "x"], [0, 0, 0.027]]),
+            "<platform>: inertia[1][2]: expected a number, got a string",
+        ),
+        (
+            "platform",
+            _with(QUAD, ["inertia"], [0.015, 0.015]),
+            "<platform>: inertia: expected a diagonal [Jxx, Jyy, Jzz] or a 3x3 list",
+        ),
+        (
+            "scenario",
+            _with(SCENARIO, ["controller", "weights", "velocity"], [1, -1, 1]),
+            "<scenario>: controller.weights.velocity[1]: must be >= 0.0, got -1",
+        ),
+        (
+            "scenario",
+            _with(SCENARIO, ["platform"], {**QUAD, "mass": "heavy"}),
+            "<scenario>: platform.mass: expected a number, got a string",
+        ),
+        (
+            "scenario",
+            _with(SCENARIO, ["platform"], {**QUAD, "thrust": {**QUAD["thrust"], "max": 2.0}}),
+            "<scenario>: platform.thrust.max: hover infeasible",
+        ),
+    ],
+)
+def test_error_paths_through_unions_name_fields_only(kind, data, message, tmp_path):
+    with pytest.raises(ConfigError) as exc:
+        _load(kind, data, tmp_path)
+    assert str(exc.value).startswith(message), str(exc.value)

@@ -18,6 +18,7 @@ from pydantic import (
     BeforeValidator,
     ConfigDict,
     Field,
+    Tag,
     ValidationError,
     model_validator,
 )
@@ -31,6 +32,15 @@ from ..errors import ConfigError
 def fail(problem: str, *at: str | int) -> NoReturn:
     """Reject a value with ``problem``; ``at`` names a field below the one being validated."""
     raise PydanticCustomError("config", "{problem}", {"problem": problem, "at": at})
+
+
+_TAGS: set[str] = set()
+
+
+def tag(name: str) -> Tag:
+    """The tag of one member of a union chosen by a function (not a field: left out of paths)."""
+    _TAGS.add(name)
+    return Tag(name)
 
 
 def kind(value: Any) -> str:
@@ -113,10 +123,7 @@ def config_error(
 ) -> ConfigError:
     """The first error of ``exc`` as ``ConfigError(source, field.path, problem)``."""
     err = exc.errors(include_url=False)[0]
-    # Tags of the unions (``<path>``, ``<mapping>``, ...) are not fields: leave them out.
-    loc: list[str | int] = [*prefix] + [
-        p for p in err["loc"] if not (isinstance(p, str) and p.startswith("<"))
-    ]
+    loc: list[str | int] = [*prefix] + [p for p in err["loc"] if p not in _TAGS]
     if err["type"] == "config":
         ctx = err.get("ctx") or {}
         loc += list(ctx.get("at", ()))

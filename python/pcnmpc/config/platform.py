@@ -19,7 +19,6 @@ from pydantic import (
     BeforeValidator,
     Discriminator,
     Field,
-    Tag,
     ValidationError,
     field_validator,
     model_validator,
@@ -28,7 +27,7 @@ from pydantic import (
 from .. import _core
 from ..errors import ConfigError
 from ..rotations import rpy_deg_to_matrix
-from ._spec import Name, Number, Spec, Vec3, config_error, fail, integer, vector
+from ._spec import Name, Number, Spec, Vec3, config_error, fail, integer, tag, vector
 from .files import read_yaml, resolve_file
 
 __all__ = [
@@ -158,7 +157,7 @@ def _inertia_shape(value: Any) -> str | None:
 
 
 Inertia = Annotated[
-    Annotated[Vec3, Tag("<diagonal>")] | Annotated[vector(3, Vec3), Tag("<matrix>")],
+    Annotated[Vec3, tag("<diagonal>")] | Annotated[vector(3, Vec3), tag("<matrix>")],
     Discriminator(
         _inertia_shape,
         custom_error_type="config",

@@ -16,7 +16,6 @@ from pydantic import (
     Discriminator,
     Field,
     StrictBool,
-    Tag,
     ValidationError,
     create_model,
     model_validator,
@@ -25,7 +24,7 @@ from pydantic import (
 from .. import _core
 from ..errors import ConfigError
 from ..rotations import rpy_deg_to_matrix
-from ._spec import Int, Name, Number, Spec, Vec3, config_error, fail, integer, kind, vector
+from ._spec import Int, Name, Number, Spec, Vec3, config_error, fail, integer, kind, tag, vector
 from .files import read_yaml, resolve_file
 from .platform import PlatformConfig, PlatformSpec, platform_from_data, platform_from_spec
 
@@ -97,7 +96,7 @@ def _scalar_or_vector(value: Any) -> str:
 
 NonNeg = Annotated[Number, Field(ge=0.0)]
 Weight3 = Annotated[
-    Annotated[NonNeg, Tag("<scalar>")] | Annotated[vector(3, NonNeg), Tag("<vector>")],
+    Annotated[NonNeg, tag("<scalar>")] | Annotated[vector(3, NonNeg), tag("<vector>")],
     Discriminator(_scalar_or_vector),
 ]
 
@@ -195,7 +194,7 @@ def _platform_kind(value: Any) -> str | None:
 
 
 PlatformRef = Annotated[
-    Annotated[Name, Tag("<path>")] | Annotated[PlatformSpec, Tag("<mapping>")],
+    Annotated[Name, tag("<path>")] | Annotated[PlatformSpec, tag("<mapping>")],
     Discriminator(
         _platform_kind,
         custom_error_type="config",

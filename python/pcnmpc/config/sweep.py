@@ -9,9 +9,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Annotated, Any
 
-from pydantic import Discriminator, Field, Tag, field_validator, model_validator
+from pydantic import Discriminator, Field, field_validator, model_validator
 
-from ._spec import Int, Name, Spec, fail, integer
+from ._spec import Int, Name, Spec, fail, integer, tag
 
 __all__ = ["SeedRange", "SweepSpec"]
 
@@ -28,8 +28,8 @@ def _seeds_kind(value: Any) -> str | None:
 
 
 Seeds = Annotated[
-    Annotated[list[integer(ge=0)], Field(min_length=1), Tag("<list>")]
-    | Annotated[SeedRange, Tag("<range>")],
+    Annotated[list[integer(ge=0)], Field(min_length=1), tag("<list>")]
+    | Annotated[SeedRange, tag("<range>")],
     Discriminator(
         _seeds_kind,
         custom_error_type="config",
