@@ -337,16 +337,19 @@ class ControllerConfig:
         )
 
 
+_FAULTS_DEFAULTS = FaultsSpec()
+
+
 @dataclass(frozen=True)
 class FaultsConfig:
     camera_dropout: tuple[tuple[float, float], ...] = ()
-    false_detections: float = 0.0
-    imu_spikes: float = 0.0
+    false_detections: float = _FAULTS_DEFAULTS.false_detections
+    imu_spikes: float = _FAULTS_DEFAULTS.imu_spikes
 
 
 @dataclass(frozen=True)
 class EstimatorSettingsConfig:
-    max_markers: int = 16
+    max_markers: int = EstimatorSettingsSpec().max_markers
     # The fields of pcnmpc.estimation.EskfSettings the file sets (process noises, gates, ...).
     filter: dict[str, float] = field(default_factory=dict)
 
