@@ -10,7 +10,7 @@ import pytest
 from pcnmpc import vision
 from pcnmpc.sim.markers import MarkerSpec
 from pcnmpc.vision.calibration import CalibrationGrid, calibrate, interp_table
-from pcnmpc.vision.sensor import SensorModel, blur_extent_px
+from pcnmpc.vision.sensor import SensorModel, apply_sensor, blur, blur_extent_px
 
 K = vision.intrinsics(vision.default_camera_params()).matrix
 
@@ -20,26 +20,32 @@ def test_noise_follows_shot_and_read_noise():
     s = SensorModel(exposure_ms=0.0)
     for level in (20, 128, 230):
         img = np.full((240, 320), level, dtype=np.uint8)
-        out = s.apply(img, K, np.zeros(3), np.random.default_rng(level)).astype(float)
+        out = apply_sensor(s, img, K, np.zeros(3), np.random.default_rng(level)).astype(float)
         epl = s.electrons_per_level
         expected = math.sqrt(level * epl + s.read_noise**2) / epl
         assert abs(out.mean() - level) < 0.05
         # Rounding to integers adds 1/12 of a level squared.
         assert out.std() == pytest.approx(math.sqrt(expected**2 + 1 / 12), rel=0.03)
     # More gain, more noise at the same brightness.
-    lo = SensorModel(exposure_ms=0.0, gain=1.0).apply(img, K, np.zeros(3), np.random.default_rng(0))
-    hi = SensorModel(exposure_ms=0.0, gain=8.0).apply(img, K, np.zeros(3), np.random.default_rng(0))
+    lo = apply_sensor(
+        SensorModel(exposure_ms=0.0, gain=1.0), img, K, np.zeros(3), np.random.default_rng(0)
+    )
+    hi = apply_sensor(
+        SensorModel(exposure_ms=0.0, gain=8.0), img, K, np.zeros(3), np.random.default_rng(0)
+    )
     assert hi.astype(float).std() > 1.8 * lo.astype(float).std()
 
 
 def test_same_seed_same_image_and_ideal_is_the_input():
     img = (np.random.default_rng(1).random((120, 160)) * 255).astype(np.uint8)
     w = np.array([1.0, -2.0, 0.5])
-    a = SensorModel().apply(img, K, w, np.random.default_rng(3))
-    b = SensorModel().apply(img, K, w, np.random.default_rng(3))
-    c = SensorModel().apply(img, K, w, np.random.default_rng(4))
+    a = apply_sensor(SensorModel(), img, K, w, np.random.default_rng(3))
+    b = apply_sensor(SensorModel(), img, K, w, np.random.default_rng(3))
+    c = apply_sensor(SensorModel(), img, K, w, np.random.default_rng(4))
     assert np.array_equal(a, b) and not np.array_equal(a, c)
-    assert np.array_equal(SensorModel(ideal=True).apply(img, K, w, np.random.default_rng(3)), img)
+    assert np.array_equal(
+        apply_sensor(SensorModel(ideal=True), img, K, w, np.random.default_rng(3)), img
+    )
 
 
 def test_blur_spreads_an_edge_by_the_rotation_over_the_exposure():
@@ -49,7 +55,7 @@ def test_blur_spreads_an_edge_by_the_rotation_over_the_exposure():
     Kc = np.array([[300.0, 0.0, 200.0], [0.0, 300.0, 100.0], [0.0, 0.0, 1.0]])
     s = SensorModel(exposure_ms=10.0, blur_samples=16, read_noise=0.0, full_well=1e9)
     w = np.array([0.0, 4.0, 0.0])
-    out = s.blur(img, Kc, w)
+    out = blur(s, img, Kc, w)
     row = out[100]
     ramp = np.flatnonzero((row > 10) & (row < 190))
     width = ramp.max() - ramp.min() + 1
@@ -58,11 +64,11 @@ def test_blur_spreads_an_edge_by_the_rotation_over_the_exposure():
     extent = blur_extent_px(Kc, w, 0.010, 400, 200)
     assert 12.0 * (1 + (200 / 300) ** 2) < extent < 1.1 * 12.0 * (1 + (200 / 300) ** 2)
     # Below a quarter of a pixel nothing is done.
-    np.testing.assert_array_equal(s.blur(img, Kc, np.array([0.0, 1e-3, 0.0])), img)
+    np.testing.assert_array_equal(blur(s, img, Kc, np.array([0.0, 1e-3, 0.0])), img)
 
 
 def test_bad_sensor_fields_are_named():
-    with pytest.raises(ValueError, match="camera.sensor.gain"):
+    with pytest.raises(ValueError, match="camera.sensor.gain: must be >= 1"):
         SensorModel(gain=0.5)
     with pytest.raises(ValueError, match="camera.sensor.colour: unknown field"):
         SensorModel.from_mapping({"colour": 1})
@@ -143,3 +149,57 @@ def test_calibration_matches_an_independent_sample_and_detection_falls_with_blur
     assert rates[5.0]["corner_rms_px"] > rates[0.0]["corner_rms_px"]
     # Small tags are found less often than large ones.
     assert table["detection_rate"][0] < table["detection_rate"][-1]
+
+
+@pytest.mark.slow
+def test_pose_nees_in_band_with_the_calibrated_sigma(calibration):
+    """Rendered views through the sensor model: with sigma_c from the calibrated table the pose
+    covariance is consistent (NEES near or below its 6 degrees of freedom, the 99 % gate rarely
+    crossed); with the platform's 1 px it is far too cautious."""
+    import dataclasses
+
+    from pcnmpc.config import PixelNoiseTable
+
+    plat, _, cal = calibration
+    t = cal["pixel_noise"]
+    table = PixelNoiseTable(tuple(t["side_px"]), tuple(t["sigma_px"]), tuple(t["detection_rate"]))
+    marker = MarkerSpec(7, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    model = mujoco.MjModel.from_xml_string(
+        vision.mocap_scene_xml(plat.camera, [marker], 0.2, floor=False)
+    )
+    data = mujoco.MjData(model)
+    results = {}
+    for name, cam_cfg in (
+        ("table", dataclasses.replace(plat.camera, pixel_noise_table=table)),
+        ("scalar", plat.camera),
+    ):
+        rng = np.random.default_rng(5)
+        nees = []
+        with vision.RenderedCamera(
+            model, data, cam_cfg, 0.2, sensor=plat.camera.sensor, check_mount=False
+        ) as cam:
+            for _ in range(80):
+                d, inc, az = (
+                    rng.uniform(0.6, 3.0),
+                    math.radians(rng.uniform(0, 55)),
+                    rng.uniform(0, 6.3),
+                )
+                eye = d * np.array(
+                    [math.sin(inc) * math.cos(az), math.sin(inc) * math.sin(az), math.cos(inc)]
+                )
+                p, q = vision.look_at(plat.camera, (0.0, 0.0, 0.0), eye)
+                data.mocap_pos[0], data.mocap_quat[0] = p, q
+                mujoco.mj_forward(model, data)
+                obs = cam.observe_image(0.0, cam.render(omega_C=0.5 * rng.normal(size=3)))
+                if obs:
+                    e = vision.pose_error(obs[0], *vision.marker_in_body(marker, p, q))
+                    # The mirror IPPE pose (a wrong mode, not a noise sample) is the pose
+                    # hypotheses' business (tests/test_pose_hypotheses.py), not the covariance's.
+                    if np.degrees(np.linalg.norm(e[3:])) < 15.0:
+                        nees.append(float(e @ np.linalg.solve(obs[0].cov, e)))
+        results[name] = np.array(nees)
+    n = results["table"]
+    assert len(n) > 50
+    assert 0.8 < np.median(n) < 8.0 and n.mean() < 10.0 and (n > 16.81).mean() <= 0.05
+    # The platform's 1 px: the covariance is far too cautious.
+    assert np.median(results["scalar"]) < 0.2 * np.median(n)

@@ -91,6 +91,49 @@ def _export_mcap(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate_camera(args: argparse.Namespace) -> int:
+    import yaml
+
+    from ..config import load_platform, load_yaml
+    from ..io import atomic_write_text
+    from ..vision.calibration import CalibrationGrid, calibrate
+
+    if not args.tag_size > 0.0:
+        raise PcnmpcError(f"--tag-size: must be > 0, got {args.tag_size}")
+    if args.views < 1:
+        raise PcnmpcError(f"--views: must be >= 1, got {args.views}")
+    plat = load_platform(args.platform)
+    result = calibrate(
+        plat.camera,
+        plat.camera.sensor,
+        tag_size=args.tag_size,
+        grid=CalibrationGrid(views=args.views),
+        seed=args.seed,
+    )
+    result["platform"] = plat.name
+    if args.output:
+        data = load_yaml(args.platform)
+        data.setdefault("camera", {})["pixel_noise"] = result["pixel_noise"]
+        atomic_write_text(Path(args.output), yaml.safe_dump(data, sort_keys=False))
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    t = result["pixel_noise"]
+    print(f"{plat.name}: rendered camera under its sensor model, {result['views']} views")
+    print(f"{'tag side [px]':>14s} {'sigma_c [px]':>13s} {'detected':>9s} {'views':>6s}")
+    for side, sig, rate, n in zip(
+        t["side_px"], t["sigma_px"], t["detection_rate"], result["views_per_bin"], strict=True
+    ):
+        print(f"{side:14.1f} {sig:13.3f} {rate:9.0%} {n:6d}")
+    print(f"{'rate [rad/s]':>14s} {'corner rms [px]':>16s} {'detected':>9s}")
+    for r in result["by_rate"]:
+        rms = "n/a" if r["corner_rms_px"] is None else f"{r['corner_rms_px']:.3f}"
+        print(f"{r['rate_rad_s']:14.1f} {rms:>16s} {r['detection_rate']:9.0%}")
+    if args.output:
+        print(f"platform with the calibrated pixel_noise: {args.output}")
+    return 0
+
+
 def _mjcf(args: argparse.Namespace) -> int:
     from ..config import load_platform
     from ..io import atomic_write_text
@@ -168,6 +211,20 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("run_dir", help="a run folder (with log.npz and summary.json)")
     e.add_argument("-o", "--output", help="write here instead of RUN_DIR/run.mcap")
     e.set_defaults(func=_export_mcap)
+
+    c = sub.add_parser(
+        "calibrate-camera",
+        help="corner noise and detection rate of the rendered camera under its sensor model",
+    )
+    c.add_argument("platform", help="platform YAML file or bundled name")
+    c.add_argument("--json", action="store_true", help="print the result as JSON")
+    c.add_argument("--tag-size", type=float, default=0.2, help="side of the black square, m")
+    c.add_argument("--views", type=int, default=3, help="views per grid point")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument(
+        "-o", "--output", help="write the platform file with the calibrated pixel_noise table here"
+    )
+    c.set_defaults(func=_calibrate_camera)
 
     x = sub.add_parser("mjcf", help="print (or write) the MJCF generated from a platform file")
     x.add_argument("platform", help="platform YAML file")

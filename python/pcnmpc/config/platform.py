@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
+    AfterValidator,
     BeforeValidator,
     Discriminator,
     Field,
@@ -32,6 +33,8 @@ from .files import read_yaml, resolve_file
 
 __all__ = [
     "CameraConfig",
+    "PixelNoiseTable",
+    "SensorModel",
     "ImuConfig",
     "PlatformConfig",
     "PlatformSpec",
@@ -110,6 +113,62 @@ _LOOK = {
 }
 
 
+class SensorSpec(Spec):
+    """The onboard camera's sensor (``camera.sensor``): what the rendered camera adds to MuJoCo's
+    image (:mod:`pcnmpc.vision.sensor`)."""
+
+    ideal: bool = Field(False, description="true: MuJoCo's image as it is (no sensor effects)")
+    exposure_ms: Number = Field(4.0, ge=0.0, le=100.0, description="exposure time, ms (blur)")
+    full_well: Number = Field(10000.0, gt=0.0, description="photo-electrons at full scale, gain 1")
+    read_noise: Number = Field(4.0, ge=0.0, description="read noise, electrons rms")
+    gain: Number = Field(
+        2.0, ge=1.0, description="electrons per grey level: full_well / (255 gain)"
+    )
+    blur_samples: integer(ge=1, le=32) = Field(4, description="sub-frames over the exposure")
+
+
+def _increasing(v: list[float]) -> list[float]:
+    if any(b <= a for a, b in zip(v, v[1:], strict=False)):
+        fail("must be increasing")
+    return v
+
+
+class PixelNoiseTableSpec(Spec):
+    """sigma_c (and the detection rate) against the tag's side in the image, as written by
+    ``pcnmpc calibrate-camera``."""
+
+    side_px: Annotated[
+        list[Annotated[Number, Field(gt=0.0)]], Field(min_length=1), AfterValidator(_increasing)
+    ] = Field(description="tag side, px (increasing)")
+    sigma_px: list[Annotated[Number, Field(gt=0.0)]] = Field(description="sigma_c at each side, px")
+    detection_rate: list[Annotated[Number, Field(ge=0.0, le=1.0)]] | None = Field(
+        None, description="share of views detected at each side"
+    )
+
+    @model_validator(mode="after")
+    def _lengths(self) -> PixelNoiseTableSpec:
+        n = len(self.side_px)
+        if len(self.sigma_px) != n:
+            fail(f"needs one value per side_px ({n}), got {len(self.sigma_px)}", "sigma_px")
+        if self.detection_rate is not None and len(self.detection_rate) != n:
+            fail(
+                f"needs one value per side_px ({n}), got {len(self.detection_rate)}",
+                "detection_rate",
+            )
+        return self
+
+
+PixelNoise = Annotated[
+    Annotated[Annotated[Number, Field(ge=0.0)], tag("<sigma_c>")]
+    | Annotated[PixelNoiseTableSpec, tag("<table>")],
+    Discriminator(
+        lambda v: "<table>" if isinstance(v, (Mapping, PixelNoiseTableSpec)) else "<sigma_c>",
+        custom_error_type="config",
+        custom_error_message="expected sigma_c in px, or a table {side_px, sigma_px, detection_rate}",
+    ),
+]
+
+
 class CameraSpec(Spec):
     position: Vec3 = Field([0.0, 0.0, -0.05], description="p_BC, m, body frame")
     rpy_deg: Vec3 | None = Field(None, description="camera (OpenCV) frame in the body; or look")
@@ -122,8 +181,11 @@ class CameraSpec(Spec):
     resolution: vector(2, integer(ge=16, le=8192), what="expected [width, height]") = Field(
         [640, 480], description="width, height in pixels"
     )
-    pixel_noise: Number = Field(1.0, ge=0.0, description="sigma_c, px")
+    pixel_noise: PixelNoise = Field(
+        1.0, description="sigma_c, px; or a table against the tag's side (calibrate-camera)"
+    )
     rate: Number = Field(60.0, gt=0.0, le=1000.0, description="Hz")
+    sensor: SensorSpec = Field(default_factory=SensorSpec, description="rendered camera's sensor")
 
     @field_validator("fov_h")
     @classmethod
@@ -193,6 +255,14 @@ class PlatformSpec(Spec):
         return v
 
 
+def _pixel_noise(v: float | PixelNoiseTableSpec) -> tuple[float, PixelNoiseTable | None]:
+    if not isinstance(v, PixelNoiseTableSpec):
+        return float(v), None
+    rate = tuple(v.detection_rate) if v.detection_rate is not None else None
+    table = PixelNoiseTable(tuple(v.side_px), tuple(v.sigma_px), rate)
+    return float(np.median(v.sigma_px)), table
+
+
 def inertia_matrix(v: list[Any]) -> np.ndarray:
     J = np.array(v, dtype=float)
     return J if J.ndim == 2 else np.diag(J)
@@ -217,13 +287,86 @@ class ThrustLimits:
 
 
 @dataclass(frozen=True)
+class SensorModel:
+    """The rendered camera's sensor (platform file ``camera.sensor``; :mod:`pcnmpc.vision.sensor`
+    applies it). Defaults: a 60 Hz global-shutter grayscale machine-vision camera under indoor
+    light, the paper's kind: 4 ms exposure, 10 000 e- full well, 4 e- read noise, gain 2.
+
+    Attributes:
+        ideal: True: no sensor effects (MuJoCo's image as it is).
+        exposure_ms: exposure time, ms (motion blur); 0 = none.
+        full_well: photo-electrons at full scale at gain 1.
+        read_noise: read noise, electrons rms.
+        gain: electrons per grey level are ``full_well / (255 gain)``; >= 1.
+        blur_samples: sub-frames averaged over the exposure (1 = no blur).
+    """
+
+    ideal: bool = False
+    exposure_ms: float = 4.0
+    full_well: float = 10000.0
+    read_noise: float = 4.0
+    gain: float = 2.0
+    blur_samples: int = 4
+
+    def __post_init__(self) -> None:
+        try:  # the file's rules, in one place
+            SensorSpec.model_validate(self.to_mapping())
+        except ValidationError as exc:
+            raise ValueError(str(config_error(exc, None, ("camera", "sensor")))) from None
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any] | None) -> SensorModel:
+        """From a ``camera.sensor`` mapping (None: the defaults)."""
+        if data is None:
+            return cls()
+        try:
+            spec = SensorSpec.model_validate(dict(data))
+        except ValidationError as exc:
+            raise ValueError(str(config_error(exc, None, ("camera", "sensor")))) from None
+        return cls(**spec.model_dump())
+
+    def to_mapping(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in SensorSpec.model_fields}
+
+    @property
+    def electrons_per_level(self) -> float:
+        return self.full_well / (255.0 * self.gain)
+
+
+@dataclass(frozen=True)
+class PixelNoiseTable:
+    """sigma_c and the detection rate against the tag's side in the image (px), interpolated
+    linearly and held at the ends (``pcnmpc calibrate-camera`` writes it)."""
+
+    side_px: tuple[float, ...]
+    sigma_px: tuple[float, ...]
+    detection_rate: tuple[float, ...] | None = None
+
+    def sigma(self, side_px: float) -> float:
+        return float(np.interp(float(side_px), self.side_px, self.sigma_px))
+
+    def detection(self, side_px: float) -> float:
+        if self.detection_rate is None:
+            return 1.0
+        return float(np.interp(float(side_px), self.side_px, self.detection_rate))
+
+    def to_mapping(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"side_px": list(self.side_px), "sigma_px": list(self.sigma_px)}
+        if self.detection_rate is not None:
+            out["detection_rate"] = list(self.detection_rate)
+        return out
+
+
+@dataclass(frozen=True)
 class CameraConfig:
     position: np.ndarray  # p_BC, m
     R_BC: np.ndarray  # OpenCV camera frame in the body frame
     fov_h: float
     resolution: tuple[int, int]  # width, height
-    pixel_noise: float
+    pixel_noise: float  # sigma_c, px (with a table: its median, for what needs one number)
     rate: float
+    sensor: SensorModel = SensorModel()
+    pixel_noise_table: PixelNoiseTable | None = None
 
     @property
     def width(self) -> int:
@@ -374,6 +517,7 @@ def platform_from_spec(
     spec: PlatformSpec, src: str | None, prefix: tuple[str | int, ...] = ()
 ) -> PlatformConfig:
     cam = spec.camera
+    sigma_c, noise_table = _pixel_noise(cam.pixel_noise)
     cfg = PlatformConfig(
         name=spec.name,
         mass=spec.mass,
@@ -392,8 +536,10 @@ def platform_from_spec(
             cam.R_BC(),
             cam.fov_h,
             (int(cam.resolution[0]), int(cam.resolution[1])),
-            cam.pixel_noise,
+            sigma_c,
             cam.rate,
+            SensorModel(**cam.sensor.model_dump()),
+            noise_table,
         ),
         imu=ImuConfig(spec.imu.rate, spec.imu.gyro_noise, spec.imu.accel_noise),
         source=src,

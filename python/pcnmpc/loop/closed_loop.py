@@ -150,6 +150,8 @@ class ClosedLoop:
                 params=self.platform.camera,
                 size=sc.markers.size,
                 known_ids=sc.markers.ids,
+                sensor=self.platform.camera.sensor,
+                rng=np.random.default_rng(int(self.rng.integers(2**31))),
             )
         return cam.GeometricCamera(
             self.platform.camera,

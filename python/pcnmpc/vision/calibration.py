@@ -161,7 +161,7 @@ def _tables(
     rows: list[dict[str, Any]], sensor: SensorModel, size: float, grid: CalibrationGrid
 ) -> dict[str, Any]:
     edges = np.asarray(SIDE_BINS_PX)
-    sides, sigmas, rates, counts = [], [], [], []
+    sides, measured, var, rates, counts = [], [], [], [], []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
         sel = [r for r in rows if lo <= r["side_px"] < hi]
         if len(sel) < 3:
@@ -171,17 +171,11 @@ def _tables(
         e = np.concatenate(found) if found else np.zeros(0)
         e = e[np.abs(e) < 5.0]
         sides.append(float(np.median([r["side_px"] for r in sel])))
-        sigmas.append(float(np.sqrt(np.mean(e**2))) if e.size else float("nan"))
+        var.append((float(np.mean(e**2)), e.size))
+        measured.append(float(np.sqrt(var[-1][0])) if e.size else float("nan"))
         rates.append(len(found) / len(sel))
         counts.append(len(sel))
-    # A bin without any detection has no measured noise: hold the neighbour's (the table is for
-    # interpolation; its detection rate of 0 already says the tag is not seen there).
-    s = np.asarray(sigmas)
-    if np.isnan(s).all():
-        s[:] = 1.0
-    else:
-        good = ~np.isnan(s)
-        s[~good] = np.interp(np.flatnonzero(~good), np.flatnonzero(good), s[good])
+    sigma = _smooth_sigma(np.asarray(sides), var)
     by_rate = []
     for rate in grid.rates_rad_s:
         sel = [r for r in rows if r["rate"] == float(rate)]
@@ -199,9 +193,10 @@ def _tables(
     return {
         "pixel_noise": {
             "side_px": [round(v, 2) for v in sides],
-            "sigma_px": [round(float(v), 4) for v in s],
+            "sigma_px": [round(float(v), 4) for v in sigma],
             "detection_rate": [round(v, 4) for v in rates],
         },
+        "sigma_px_measured": [None if np.isnan(v) else round(v, 4) for v in measured],
         "views_per_bin": counts,
         "by_rate": by_rate,
         "views": len(rows),
@@ -214,3 +209,25 @@ def _tables(
             "views": int(grid.views),
         },
     }
+
+
+SIGMA_FLOOR_PX = 0.05
+
+
+def _smooth_sigma(sides: np.ndarray, var: list[tuple[float, int]]) -> np.ndarray:
+    """sigma_c per bin from a fit ``sigma^2 = a + b side`` (a, b >= 0) to the bins' mean squared
+    errors weighted by their sample counts: a few dozen views per bin leave the raw values too
+    noisy to be trusted one by one (a lucky bin would make its tags overconfident). Floored at
+    ``SIGMA_FLOOR_PX``."""
+    v = np.array([m for m, _ in var])
+    w = np.array([float(n) for _, n in var])
+    if not (w > 0).any():
+        return np.full(len(sides), 1.0)
+    # Non-negative least squares on two unknowns: the full fit, else the better one-term fit.
+    sw = np.sqrt(w)
+    fits = [np.linalg.lstsq(np.column_stack([sw, sides * sw]), v * sw, rcond=None)[0]]
+    fits.append(np.array([np.sum(w * v) / np.sum(w), 0.0]))
+    fits.append(np.array([0.0, np.sum(w * sides * v) / np.sum(w * sides**2)]))
+    feasible = [c for c in fits if c.min() >= 0.0]
+    coef = min(feasible, key=lambda c: float(np.sum(w * (c[0] + c[1] * sides - v) ** 2)))
+    return np.maximum(np.sqrt(coef[0] + coef[1] * sides), SIGMA_FLOOR_PX)

@@ -14,7 +14,7 @@ from ..rotations import quat_to_matrix
 from ..sim.markers import MarkerSpec, check_markers
 from .detector import Detection
 from .observation import CameraStats, MarkerObservation, Prediction
-from .pose import PoseEstimator, PoseSettings
+from .pose import PoseEstimator, PoseSettings, side_px
 
 __all__ = ["GeometricCamera"]
 
@@ -93,10 +93,18 @@ class GeometricCamera:
             raise ValueError("GeometricCamera.observe needs the true body pose p_WB, q_WB")
         t0 = time.perf_counter()
         self.stats.frames += 1
-        dets = [
-            Detection(i, c + self.rng.normal(0.0, self._noise, size=(4, 2)))
-            for i, c in self.project(p_WB, q_WB).items()
-        ]
+        table = self.estimator.noise_table
+        dets = []
+        for i, c in self.project(p_WB, q_WB).items():
+            if table is None:
+                dets.append(Detection(i, c + self.rng.normal(0.0, self._noise, size=(4, 2))))
+                continue
+            # A calibrated camera: its noise and its misses at this tag's size.
+            side = side_px(c)
+            if table.detection_rate is not None and self.rng.random() >= table.detection(side):
+                self.stats.rejected["undetected"] += 1
+                continue
+            dets.append(Detection(i, c + self.rng.normal(0.0, table.sigma(side), size=(4, 2))))
         t1 = time.perf_counter()
         out = self.estimator.estimate_all(t, dets, predicted, self.stats)
         t2 = time.perf_counter()

@@ -36,6 +36,7 @@ class MarkerObservation:
 
 
 REJECT_REASONS = (
+    "undetected",
     "hamming",
     "decision_margin",
     "unknown_id",

@@ -23,7 +23,7 @@ from .detector import Detection
 from .intrinsics import intrinsics, to_core_params
 from .observation import CameraStats, MarkerObservation, Prediction
 
-__all__ = ["PoseEstimator", "PoseSettings", "look_at", "marker_in_body", "pose_error"]
+__all__ = ["PoseEstimator", "PoseSettings", "look_at", "marker_in_body", "pose_error", "side_px"]
 
 
 @dataclass(frozen=True)
@@ -100,6 +100,10 @@ class PoseEstimator:
             if self.settings.sigma_c is not None
             else float(self.params.pixel_noise)
         )
+        # A calibrated table (camera.pixel_noise: {side_px, sigma_px}) gives sigma_c per tag size.
+        self.noise_table = (
+            getattr(params, "pixel_noise_table", None) if self.settings.sigma_c is None else None
+        )
         self._cos_max = math.cos(math.radians(self.settings.max_view_angle_deg))
 
     def corner_gates(self, corners: np.ndarray) -> str | None:
@@ -116,6 +120,13 @@ class PoseEstimator:
         if math.sqrt(float(np.min(np.einsum("ij,ij->i", e, e)))) < s.min_side_px:
             return "small"
         return None
+
+    def sigma_c(self, corners: np.ndarray) -> float:
+        """Corner noise (px) for a tag with these image corners: the calibrated table at its mean
+        side, or the one sigma_c."""
+        if self.noise_table is None:
+            return self._sigma
+        return self.noise_table.sigma(side_px(corners))
 
     def view_cosine(self, p_CM: np.ndarray, R_CM: np.ndarray) -> float:
         """Cosine of the angle between the marker normal and the line of sight to the camera."""
@@ -175,7 +186,8 @@ class PoseEstimator:
             return None, "reprojection", ambiguous
         if self.view_cosine(p_CM, R_CM) < self._cos_max:
             return None, "oblique", ambiguous
-        m = self.model.measure(self.size, p_CM, R_CM, self._sigma)
+        sigma = self.sigma_c(corners)
+        m = self.model.measure(self.size, p_CM, R_CM, sigma)
         if m.status != _core.CameraStatus.ok:
             return (
                 None,
@@ -187,7 +199,7 @@ class PoseEstimator:
             # Moments of the two-mode posterior about the chosen mode: cov + w2 d d^T, w2 the
             # likelihood weight of the other IPPE solution under Gaussian corner noise.
             other = sols[1] if chosen is sols[0] else sols[0]
-            dsse = 4.0 * (other[0] ** 2 - err**2) / (self._sigma**2)
+            dsse = 4.0 * (other[0] ** 2 - err**2) / (sigma**2)
             w2 = 1.0 / (1.0 + math.exp(min(0.5 * dsse, 700.0)))
             if w2 > 1e-6:
                 d = np.concatenate([other[1] - p_CM, _rotvec(R_CM.T @ other[2])])
@@ -223,6 +235,12 @@ class PoseEstimator:
                 out.append(obs)
         stats.observations += len(out)
         return out
+
+
+def side_px(corners: np.ndarray) -> float:
+    """Mean side (px) of a tag's image quadrilateral."""
+    c = np.asarray(corners, dtype=float).reshape(4, 2)
+    return float(np.mean(np.linalg.norm(c[[1, 2, 3, 0]] - c, axis=1)))
 
 
 def look_at(

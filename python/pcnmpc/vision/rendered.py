@@ -19,7 +19,7 @@ from .detector import AprilTagDetector, Detection, DetectorSettings, refine_corn
 from .intrinsics import _camera_id, check_mujoco_camera, fovy_deg, to_core_params
 from .observation import CameraStats, MarkerObservation, Prediction
 from .pose import PoseEstimator, PoseSettings
-from .sensor import SensorModel
+from .sensor import SensorModel, apply_sensor
 
 __all__ = ["NEAR_CLIP_M", "RenderedCamera", "mocap_scene_xml", "select_gl_backend"]
 
@@ -157,7 +157,7 @@ class RenderedCamera:
         if self.sensor is not None:
             if omega_C is None:
                 omega_C = self.angular_velocity()
-            self._gray[...] = self.sensor.apply(self._gray, self._K, omega_C, self._rng)
+            self._gray[...] = apply_sensor(self.sensor, self._gray, self._K, omega_C, self._rng)
         return self._gray
 
     def angular_velocity(self) -> np.ndarray:
