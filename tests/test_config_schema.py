@@ -1,7 +1,10 @@
 """``pcnmpc schema``: the JSON Schemas describe every bundled file, and reject malformed ones as the
 loaders do (checked with the independent ``jsonschema`` validator, not with pydantic itself)."""
 
+import contextlib
 import copy
+import functools
+import io
 import json
 
 import jsonschema
@@ -26,10 +29,13 @@ def _kind_of(path):
 BUNDLED = sorted(MODELS.glob("*.yaml")) + sorted(EXAMPLES.glob("*.yaml"))
 
 
-def _schema(kind, capsys):
-    assert main(["schema", kind]) == 0
-    text = capsys.readouterr().out
-    schema = json.loads(text)
+@functools.cache
+def _emitted(kind):
+    """What ``pcnmpc schema KIND`` prints, parsed, and checked to be a valid draft 2020-12 schema."""
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["schema", kind]) == 0
+    schema = json.loads(out.getvalue())
     jsonschema.Draft202012Validator.check_schema(schema)
     return schema
 
@@ -44,8 +50,8 @@ def test_bundled_files_cover_every_kind():
 
 
 @pytest.mark.parametrize("path", BUNDLED, ids=lambda p: f"{p.parent.name}/{p.name}")
-def test_every_bundled_file_validates_against_its_schema(path, capsys):
-    schema = _schema(_kind_of(path), capsys)
+def test_every_bundled_file_validates_against_its_schema(path):
+    schema = _emitted(_kind_of(path))
     data = yaml.safe_load(path.read_text())
     assert _errors(schema, data) == []
 
@@ -106,15 +112,15 @@ def _load(kind, data, tmp_path):
 
 
 @pytest.mark.parametrize("case", sorted(MALFORMED))
-def test_malformed_files_fail_the_schema_and_the_loader(case, capsys, tmp_path):
+def test_malformed_files_fail_the_schema_and_the_loader(case, tmp_path):
     kind, data = MALFORMED[case]
-    assert _errors(_schema(kind, capsys), data), f"{case}: the schema accepts it"
+    assert _errors(_emitted(kind), data), f"{case}: the schema accepts it"
     with pytest.raises(ConfigError):
         _load(kind, data, tmp_path)
 
 
-def test_the_schema_names_every_filter_setting_and_the_defaults_of_the_loader(capsys):
-    schema = _schema("scenario", capsys)
+def test_the_schema_names_every_filter_setting_and_the_defaults_of_the_loader():
+    schema = _emitted("scenario")
     est = schema["$defs"]["EstimatorSettingsSpec"]["properties"]
     fields = {n for n in dir(_core.EskfSettings()) if not n.startswith("_") and n != "validate"}
     assert fields | {"max_markers"} == set(est)
