@@ -167,7 +167,7 @@ Inertia = Annotated[
 
 
 class PlatformSpec(Spec):
-    """A platform file (``models/*.yaml``)."""
+    """A pcnmpc platform file (models/*.yaml): mass, inertia, propellers, thrust, camera, IMU."""
 
     name: Name
     mass: Number = Field(gt=0.0, description="kg")

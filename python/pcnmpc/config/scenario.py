@@ -204,7 +204,7 @@ PlatformRef = Annotated[
 
 
 class ScenarioSpec(Spec):
-    """A scenario file (``examples/*.yaml``)."""
+    """A pcnmpc scenario file (examples/*.yaml): platform, markers, reference, controller, ..."""
 
     name: Name
     platform: PlatformRef = Field(

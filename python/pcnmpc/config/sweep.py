@@ -39,7 +39,7 @@ Seeds = Annotated[
 
 
 class SweepSpec(Spec):
-    """A sweep file: a scenario times seeds and a grid (or a list) of variants."""
+    """A pcnmpc sweep file: a scenario times seeds and a grid (or a list) of variants."""
 
     name: Name = Field(description="names the output folder runs/<name>/")
     scenario: Name = Field(description="a scenario file (relative to this file) or a bundled name")
