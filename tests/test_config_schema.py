@@ -95,6 +95,19 @@ MALFORMED = {
     ),
     "scenario_platform_number": ("scenario", _with(SCENARIO, ["platform"], 3)),
     "scenario_inline_platform_bad": ("scenario", _with(SCENARIO, ["platform"], {"name": "x"})),
+    "platform_direction_and_tilt": (
+        "platform",
+        _with(QUAD, ["propellers", 1, "tilt_deg"], 10.0),
+    ),
+    "platform_neither_direction_nor_tilt": (
+        "platform",
+        _with(QUAD, ["propellers", 1, "direction"], _DELETE),
+    ),
+    "platform_camera_rpy_and_look": ("platform", _with(QUAD, ["camera", "rpy_deg"], [180, 0, -90])),
+    "sweep_grid_and_variants": (
+        "sweep",
+        {"name": "s", "scenario": "fig2_upper", "grid": {"duration": [1.0]}, "variants": [{}]},
+    ),
     "sweep_workers_zero": ("sweep", {"name": "s", "scenario": "fig2_upper", "workers": 0}),
     "sweep_seeds_string": ("sweep", {"name": "s", "scenario": "fig2_upper", "seeds": "many"}),
     "sweep_no_scenario": ("sweep", {"name": "s", "seeds": [0]}),

@@ -17,6 +17,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import (
     BeforeValidator,
+    ConfigDict,
     Discriminator,
     Field,
     ValidationError,
@@ -50,6 +51,17 @@ def _spin(value: Any) -> Any:
 
 
 class PropellerSpec(Spec):
+    # For the schema too: direction, or tilt_deg/tilt_azimuth_deg, not both.
+    model_config = ConfigDict(
+        json_schema_extra={
+            "anyOf": [{"required": [k]} for k in ("direction", "tilt_deg", "tilt_azimuth_deg")],
+            "not": {
+                "required": ["direction"],
+                "anyOf": [{"required": ["tilt_deg"]}, {"required": ["tilt_azimuth_deg"]}],
+            },
+        }
+    )
+
     position: Vec3 = Field(description="m, body frame")
     direction: Vec3 | None = Field(None, description="unit thrust direction, body frame")
     tilt_deg: Annotated[Number, Field(ge=0.0, le=90.0)] | None = Field(
@@ -111,6 +123,8 @@ _LOOK = {
 
 
 class CameraSpec(Spec):
+    model_config = ConfigDict(json_schema_extra={"not": {"required": ["rpy_deg", "look"]}})
+
     position: Vec3 = Field([0.0, 0.0, -0.05], description="p_BC, m, body frame")
     rpy_deg: Vec3 | None = Field(None, description="camera (OpenCV) frame in the body; or look")
     look: Literal["down", "forward"] | None = Field(None, description="default: down")

@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Annotated, Any
 
-from pydantic import Discriminator, Field, field_validator, model_validator
+from pydantic import ConfigDict, Discriminator, Field, field_validator, model_validator
 
 from ._spec import Int, Name, Spec, fail, integer, tag
 
@@ -40,6 +40,8 @@ Seeds = Annotated[
 
 class SweepSpec(Spec):
     """A pcnmpc sweep file: a scenario times seeds and a grid (or a list) of variants."""
+
+    model_config = ConfigDict(json_schema_extra={"not": {"required": ["grid", "variants"]}})
 
     name: Name = Field(description="names the output folder runs/<name>/")
     scenario: Name = Field(description="a scenario file (relative to this file) or a bundled name")
