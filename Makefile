@@ -20,12 +20,12 @@ $(VENV)/.deps: $(PY) constraints.txt pyproject.toml
 	$(PIP) install --upgrade "pip>=24"
 	$(PIP) install -c constraints.txt scikit-build-core pybind11 cmeel-eigen \
 	  numpy pyyaml mujoco opencv-python-headless pupil-apriltags matplotlib tqdm \
-	  pytest hypothesis scipy osqp casadi ruff
+	  pytest hypothesis scipy osqp casadi ruff viser
 	@touch $@
 
 # Non-isolated, incremental (scikit-build-core keeps build/<wheel tag>).
 $(VENV)/.installed: $(VENV)/.sysdeps $(VENV)/.deps $(SOURCES)
-	$(PIP) install --no-build-isolation --no-deps -c constraints.txt ".[test]"
+	$(PIP) install --no-build-isolation --no-deps -c constraints.txt ".[test,ui]"
 	@touch $@
 
 demo: $(VENV)/.installed

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Debian packages for headless off-screen rendering (EGL on Mesa llvmpipe). Installs only what is missing.
+# Debian packages for headless off-screen rendering (EGL on Mesa llvmpipe) and the headless browser of
+# the `pcnmpc tune` page test (chromium). Installs only what is missing.
 set -euo pipefail
-pkgs=(libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libgl1)
+pkgs=(libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libgl1 chromium)
 missing=()
 for p in "${pkgs[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

@@ -1,4 +1,4 @@
-"""The ``pcnmpc`` command line (formats.md): run, demo, validate, bench."""
+"""The ``pcnmpc`` command line (formats.md): run, demo, validate, bench, sweep, tune, mjcf."""
 
 from __future__ import annotations
 
@@ -76,6 +76,14 @@ def _sweep(args: argparse.Namespace) -> int:
     return run_sweep_cli(args.file, out=args.out, workers=args.workers, progress=not args.quiet)
 
 
+def _tune(args: argparse.Namespace) -> int:
+    from .tune import tune_cli
+
+    return tune_cli(
+        args.scenario, port=args.port, host=args.host, camera=args.camera, speed=args.speed
+    )
+
+
 def _mjcf(args: argparse.Namespace) -> int:
     from ..config import load_platform
     from ..io import atomic_write_text
@@ -130,6 +138,23 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, help="worker processes (default: number of cores)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_sweep)
+
+    t = sub.add_parser("tune", help="fly a scenario and tune the controller from a browser page")
+    t.add_argument("scenario", help="scenario YAML file (or the name of a bundled one)")
+    t.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080)")
+    t.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default 127.0.0.1: this machine only; use an SSH tunnel)",
+    )
+    t.add_argument("--camera", choices=("rendered", "geometric"), help="override camera_mode")
+    t.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="times real time (default 1; 0 = as fast as it goes)",
+    )
+    t.set_defaults(func=_tune)
 
     x = sub.add_parser("mjcf", help="print (or write) the MJCF generated from a platform file")
     x.add_argument("platform", help="platform YAML file")

@@ -143,6 +143,11 @@ class RenderedCamera:
         cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._gray)
         return self._gray
 
+    @property
+    def last_image(self) -> np.ndarray:
+        """The last rendered grayscale image (the buffer the next render overwrites)."""
+        return self._gray
+
     def detect(self, image: np.ndarray) -> list[Detection]:
         """AprilTag detections of a grayscale image that pass the Hamming and margin gates."""
         d = self.detector_settings

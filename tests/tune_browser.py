@@ -1,0 +1,164 @@
+"""A headless Chromium driven over the DevTools protocol (tests and figures of ``pcnmpc tune``).
+
+Debian's ``chromium`` without a GPU draws WebGL with SwiftShader (``--enable-unsafe-swiftshader
+--use-angle=swiftshader``). Every host name but this machine's resolves to nothing
+(``--host-resolver-rules``) and every request the page makes is recorded, so a test sees that the
+page needs nothing from outside.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import shutil
+import subprocess
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CHROMIUM_FLAGS = (
+    "--headless=new",
+    "--no-sandbox",
+    "--enable-unsafe-swiftshader",
+    "--use-angle=swiftshader",
+    "--no-first-run",
+    "--disable-extensions",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-default-apps",
+    "--host-resolver-rules=MAP * ~NOTFOUND , EXCLUDE 127.0.0.1, EXCLUDE localhost",
+)
+
+
+def chromium_path() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+class Browser:
+    """One headless Chromium with one page; ``call`` sends a DevTools command."""
+
+    def __init__(self, width: int = 1500, height: int = 1000, timeout: float = 60.0) -> None:
+        from websockets.sync.client import connect
+
+        exe = chromium_path()
+        if exe is None:
+            raise RuntimeError("chromium not found (apt-get install chromium)")
+        self._profile = tempfile.TemporaryDirectory(prefix="pcnmpc-chromium-")
+        self.proc = subprocess.Popen(
+            [
+                exe,
+                *CHROMIUM_FLAGS,
+                f"--window-size={width},{height}",
+                "--remote-debugging-port=0",
+                f"--user-data-dir={self._profile.name}",
+                "about:blank",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        port_file = Path(self._profile.name) / "DevToolsActivePort"
+        deadline = time.monotonic() + timeout
+        while not port_file.is_file() or not port_file.read_text().strip():
+            if time.monotonic() > deadline or self.proc.poll() is not None:
+                self.close()
+                raise RuntimeError("chromium did not start its DevTools endpoint")
+            time.sleep(0.1)
+        port = int(port_file.read_text().split()[0])
+        pages: list[dict[str, Any]] = []
+        while not pages:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10) as r:
+                pages = [p for p in json.load(r) if p.get("type") == "page"]
+            if not pages:
+                time.sleep(0.1)
+        self.ws = connect(pages[0]["webSocketDebuggerUrl"], max_size=64 * 2**20, open_timeout=20)
+        self._id = 0
+        self.events: list[dict[str, Any]] = []
+        for domain in ("Page", "Runtime", "Network"):
+            self.call(f"{domain}.enable")
+
+    def call(self, method: str, timeout: float = 60.0, **params: Any) -> dict[str, Any]:
+        self._id += 1
+        self.ws.send(json.dumps({"id": self._id, "method": method, "params": params}))
+        deadline = time.monotonic() + timeout
+        while True:
+            msg = json.loads(self.ws.recv(timeout=max(0.1, deadline - time.monotonic())))
+            if msg.get("id") == self._id:
+                if "error" in msg:
+                    raise RuntimeError(f"{method}: {msg['error']}")
+                return msg.get("result", {})
+            self.events.append(msg)
+
+    def evaluate(self, expression: str, timeout: float = 60.0) -> Any:
+        r = self.call(
+            "Runtime.evaluate",
+            timeout=timeout,
+            expression=expression,
+            awaitPromise=True,
+            returnByValue=True,
+        )
+        if "exceptionDetails" in r:
+            raise RuntimeError(f"page: {r['exceptionDetails']}")
+        return r["result"].get("value")
+
+    def wait_for(self, expression: str, timeout: float = 90.0) -> float:
+        """Poll until ``expression`` is truthy; returns the seconds it took."""
+        t0 = time.monotonic()
+        while not self.evaluate(expression):
+            if time.monotonic() - t0 > timeout:
+                raise TimeoutError(f"page: {expression!r} still false after {timeout} s")
+            time.sleep(0.25)
+        return time.monotonic() - t0
+
+    def frames_per_second(self, seconds: float = 3.0) -> float:
+        """Frames the page draws per second (requestAnimationFrame callbacks)."""
+        ms = int(seconds * 1000)
+        return float(
+            self.evaluate(
+                "new Promise(r => { let n = 0; const t0 = performance.now();"
+                " function f(t) { n++; if (t - t0 < %d) requestAnimationFrame(f);"
+                " else r(1000 * n / (t - t0)); } requestAnimationFrame(f); })" % ms,
+                timeout=seconds + 30,
+            )
+        )
+
+    def screenshot(self) -> np.ndarray:
+        """The page as an RGB array."""
+        import cv2
+
+        png = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
+        return cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+    def request_urls(self) -> list[str]:
+        return [
+            e["params"]["request"]["url"]
+            for e in self.events
+            if e.get("method") == "Network.requestWillBeSent"
+        ]
+
+    def close(self) -> None:
+        ws = getattr(self, "ws", None)
+        if ws is not None:
+            ws.close()
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._profile.cleanup()
+
+    def __enter__(self) -> Browser:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
