@@ -124,8 +124,8 @@ class Browser:
         return float(
             self.evaluate(
                 "new Promise(r => { let n = 0; const t0 = performance.now();"
-                " function f(t) { n++; if (t - t0 < %d) requestAnimationFrame(f);"
-                " else r(1000 * n / (t - t0)); } requestAnimationFrame(f); })" % ms,
+                f" function f(t) {{ n++; if (t - t0 < {ms}) requestAnimationFrame(f);"
+                " else r(1000 * n / (t - t0)); } requestAnimationFrame(f); })",
                 timeout=seconds + 30,
             )
         )
@@ -135,7 +135,9 @@ class Browser:
         import cv2
 
         png = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
-        return cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        return cv2.cvtColor(
+            cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB
+        )
 
     def request_urls(self) -> list[str]:
         return [

@@ -52,6 +52,9 @@ class SceneView:
         sc = loop.scenario
         scene = server.scene
         scene.set_up_direction("+z")
+        # Shadows cost the most in a software-rendered browser (SwiftShader over SSH) and add
+        # nothing to a tuning view.
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
         markers = sc.markers
         pts = [np.asarray(m.position, float) for m in markers.items]
         t_ref = np.linspace(0.0, sc.duration, max(50, int(sc.duration * 20)))
@@ -141,7 +144,7 @@ class SceneView:
         )
         self._estimated: dict[int, Any] = {}
         self._trail: list[np.ndarray] = []
-        view = center + np.array([-0.35 * side, -0.55 * side, 0.45 * side])
+        view = center + np.array([-0.15 * side, -0.45 * side, 0.35 * side])
         server.initial_camera.position = tuple(view)
         server.initial_camera.look_at = (center[0], center[1], 0.5)
         server.initial_camera.up = (0.0, 0.0, 1.0)
