@@ -164,3 +164,124 @@ class Browser:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+# ---------------------------------------------------------------- the page, for tests and figures
+SCENE_DREW_JS = (
+    "(() => { const cs = [...document.querySelectorAll('canvas')];"
+    " if (!cs.length) return null;"
+    " const r = cs.map(c => c.getBoundingClientRect())"
+    ".sort((a, b) => b.width * b.height - a.width * a.height)[0];"
+    " return [r.left, r.top, r.width, r.height]; })()"
+)
+HIDE_NOTIFICATIONS_JS = (
+    "document.querySelectorAll('[class*=Notification-root]').forEach(e => e.remove()); true"
+)
+
+
+def open_page(b: Browser, url: str, timeout: float = 120.0) -> float:
+    """Load the tuning page and wait until it is connected and its GUI panel is filled."""
+    b.call("Page.navigate", url=url)
+    return b.wait_for(
+        "!!document.body && document.body.innerText.includes('Connected')"
+        " && document.body.innerText.includes('Step one cycle')"
+        " && document.body.innerText.includes('cycles/s')",
+        timeout=timeout,
+    )
+
+
+def scene_region(b: Browser) -> tuple[int, int, int, int]:
+    """(left, top, width, height) of the 3D canvas, in CSS pixels."""
+    rect = b.evaluate(SCENE_DREW_JS)
+    if rect is None:
+        raise AssertionError("the page has no canvas")
+    return tuple(int(round(v)) for v in rect)  # type: ignore[return-value]
+
+
+def panel_region(b: Browser) -> tuple[int, int, int, int] | None:
+    """(left, top, width, height) of the GUI panel (the element that holds the Pause button)."""
+    return b.evaluate(
+        "(() => { const btn = [...document.querySelectorAll('button')]"
+        ".find(e => e.innerText.trim() === 'Step one cycle'); if (!btn) return null;"
+        " let e = btn; for (let i = 0; i < 40 && e.parentElement; i++) { e = e.parentElement;"
+        " const r = e.getBoundingClientRect(); if (r.height > 300) return [r.left, r.top,"
+        " r.width, r.height]; } return null; })()"
+    )
+
+
+def click_slider(b: Browser, label: str, fraction: float) -> None:
+    """Click on the track of the slider labelled ``label`` at ``fraction`` of its width."""
+    rect = b.evaluate(
+        "(() => { const labels = [...document.querySelectorAll('label, div, span')]"
+        f".filter(e => e.innerText && e.innerText.trim() === {label!r});"
+        " for (const l of labels) { let e = l; for (let i = 0; i < 6 && e; i++) {"
+        " const s = e.querySelector && e.querySelector('.mantine-Slider-root');"
+        " if (s) { const r = s.getBoundingClientRect(); return [r.left, r.top, r.width,"
+        " r.height]; } e = e.parentElement; } } return null; })()"
+    )
+    if rect is None:
+        raise AssertionError(f"no slider labelled {label!r}")
+    x = rect[0] + fraction * rect[2]
+    y = rect[1] + 0.5 * rect[3]
+    for kind in ("mousePressed", "mouseReleased"):
+        b.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", clickCount=1)
+
+
+def _measure(seconds: float = 6.0) -> dict[str, object]:
+    """Frames per second on the page, control cycles per second while serving and the time from a
+    slider click in the page to the controller using the value, per camera mode."""
+    import os
+    import platform
+    import threading
+
+    from pcnmpc.apps.tune import TuneApp
+    from pcnmpc.config import load_scenario
+
+    root = Path(__file__).resolve().parents[1]
+    scenario = load_scenario(root / "examples" / "fig2_lower.yaml").with_changes(duration=600.0)
+    out: dict[str, object] = {
+        "machine": f"{platform.processor() or 'cpu'}, {os.cpu_count()} cores",
+        "load_average": os.getloadavg(),
+    }
+    for mode in ("geometric", "rendered"):
+        app = TuneApp(scenario, camera_mode=mode, port=0, speed=1.0)
+        stop = threading.Event()
+        th = threading.Thread(target=app.serve, args=(stop,), daemon=True)
+        th.start()
+        try:
+            with Browser() as b:
+                connect_s = open_page(b, f"http://127.0.0.1:{app.port}/")
+                time.sleep(3.0)
+                c0, w0 = app.loop.cycles, time.perf_counter()
+                fps = b.frames_per_second(seconds)
+                cps = (app.loop.cycles - c0) / (time.perf_counter() - w0)
+                lat = []
+                for frac in (0.8, 0.6, 0.7, 0.5, 0.9):
+                    n = len(app.applied_at)
+                    t_click = time.perf_counter()
+                    click_slider(b, "vision", frac)
+                    t_end = time.monotonic() + 30
+                    while len(app.applied_at) == n and time.monotonic() < t_end:
+                        time.sleep(0.001)
+                    if len(app.applied_at) > n:
+                        lat.append(1e3 * (app.applied_at[n] - t_click))
+                    time.sleep(0.5)
+                out[mode] = {
+                    "page_connect_s": round(connect_s, 1),
+                    "page_frames_per_s": round(fps, 2),
+                    "control_cycles_per_s": round(cps, 1),
+                    "slider_to_controller_ms": sorted(round(v, 1) for v in lat),
+                    "real_time_factor": round(cps * app.loop.control_period, 3),
+                }
+        finally:
+            stop.set()
+            th.join()
+            app.close()
+    return out
+
+
+if __name__ == "__main__":
+    import sys
+
+    if "--measure" in sys.argv:
+        print(json.dumps(_measure(), indent=2))

@@ -120,6 +120,7 @@ class TuneApp:
         self._step_requests = 0
         self._reset_requested = False
         self.apply_latency_s: list[float] = []
+        self.applied_at: list[float] = []  # perf_counter when each change reached the controller
         self.message = ""
         self.loop = ClosedLoop(scenario, on_control=self._on_control)
         if port:
@@ -354,7 +355,9 @@ class TuneApp:
             self._pending = None
         if pending is not None:
             pending.apply(loop.controller)
-            self.apply_latency_s.append(time.perf_counter() - since)
+            now = time.perf_counter()
+            self.applied_at.append(now)
+            self.apply_latency_s.append(now - since)
 
     def tuned_scenario(self) -> ScenarioConfig:
         """The scenario with the page's values (what reset and save fly)."""
