@@ -43,6 +43,25 @@ def chromium_path() -> str | None:
     return None
 
 
+# Counts the animation frames in which a WebGL draw call was made (instrumented before the page runs).
+COUNT_DRAWN_FRAMES_JS = """
+(() => {
+  window.__pcnmpcFrames = 0;
+  let drew = false;
+  for (const C of [window.WebGLRenderingContext, window.WebGL2RenderingContext]) {
+    if (!C) continue;
+    for (const m of ['drawArrays', 'drawElements', 'drawArraysInstanced', 'drawElementsInstanced']) {
+      const f = C.prototype[m];
+      if (!f) continue;
+      C.prototype[m] = function (...a) { drew = true; return f.apply(this, a); };
+    }
+  }
+  function tick() { if (drew) { window.__pcnmpcFrames++; drew = false; } requestAnimationFrame(tick); }
+  requestAnimationFrame(tick);
+})();
+"""
+
+
 class Browser:
     """One headless Chromium with one page; ``call`` sends a DevTools command."""
 
@@ -84,6 +103,7 @@ class Browser:
         self.events: list[dict[str, Any]] = []
         for domain in ("Page", "Runtime", "Network"):
             self.call(f"{domain}.enable")
+        self.call("Page.addScriptToEvaluateOnNewDocument", source=COUNT_DRAWN_FRAMES_JS)
 
     def call(self, method: str, timeout: float = 60.0, **params: Any) -> dict[str, Any]:
         self._id += 1
@@ -117,6 +137,14 @@ class Browser:
                 raise TimeoutError(f"page: {expression!r} still false after {timeout} s")
             time.sleep(0.25)
         return time.monotonic() - t0
+
+    def frames_drawn_per_second(self, seconds: float = 3.0) -> float:
+        """Frames in which the page drew with WebGL, per second (viser renders on demand)."""
+        n0 = self.evaluate("window.__pcnmpcFrames")
+        t0 = time.monotonic()
+        time.sleep(seconds)
+        n1 = self.evaluate("window.__pcnmpcFrames")
+        return (n1 - n0) / (time.monotonic() - t0)
 
     def frames_per_second(self, seconds: float = 3.0) -> float:
         """Frames the page draws per second (requestAnimationFrame callbacks)."""
@@ -253,7 +281,7 @@ def _measure(seconds: float = 6.0) -> dict[str, object]:
                 connect_s = open_page(b, f"http://127.0.0.1:{app.port}/")
                 time.sleep(3.0)
                 c0, w0 = app.loop.cycles, time.perf_counter()
-                fps = b.frames_per_second(seconds)
+                fps = b.frames_drawn_per_second(seconds)
                 cps = (app.loop.cycles - c0) / (time.perf_counter() - w0)
                 lat = []
                 for frac in (0.8, 0.6, 0.7, 0.5, 0.9):
@@ -280,8 +308,45 @@ def _measure(seconds: float = 6.0) -> dict[str, object]:
     return out
 
 
+def _docs_screenshot(path: str, at_time: float = 5.0) -> None:
+    """The README's picture: the page mid-flight (fig2_lower, rendered camera), paused at
+    ``at_time`` so the picture does not depend on the machine's speed."""
+    import threading
+
+    import cv2
+
+    from pcnmpc.apps.tune import TuneApp
+    from pcnmpc.config import load_scenario
+
+    root = Path(__file__).resolve().parents[1]
+    app = TuneApp(
+        load_scenario(root / "examples" / "fig2_lower.yaml"), camera_mode="rendered", port=0
+    )
+    app.loop.paused = True
+    while app.loop.time < at_time - 1e-9:
+        app.loop.step()
+    app.publish(force=True)
+    stop = threading.Event()
+    th = threading.Thread(target=app.serve, args=(stop,), daemon=True)
+    th.start()
+    try:
+        with Browser(width=1600, height=1300) as b:
+            open_page(b, f"http://127.0.0.1:{app.port}/")
+            time.sleep(8.0)
+            b.evaluate(HIDE_NOTIFICATIONS_JS)
+            time.sleep(1.0)
+            shot = b.screenshot()
+            cv2.imwrite(path, cv2.cvtColor(shot, cv2.COLOR_RGB2BGR))
+    finally:
+        stop.set()
+        th.join()
+        app.close()
+
+
 if __name__ == "__main__":
     import sys
 
     if "--measure" in sys.argv:
         print(json.dumps(_measure(), indent=2))
+    if "--screenshot" in sys.argv:
+        _docs_screenshot(sys.argv[sys.argv.index("--screenshot") + 1])

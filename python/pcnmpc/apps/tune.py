@@ -248,18 +248,21 @@ class TuneApp:
             (t_series, series("in view", "#1f77b4"), series("n_min", "#d62728", True)),
             title="markers in view (truth) vs n_min",
             aspect=2.2,
+            scales={"x": {"time": False}},
         )
         g["plot_z"] = gui.add_uplot(
             (*empty, np.zeros(1)),
             (t_series, series("z", "#2ca02c"), series("z ref", "#7f7f7f", True)),
             title="height z and its reference (m)",
             aspect=2.2,
+            scales={"x": {"time": False}},
         )
         g["plot_solver"] = gui.add_uplot(
             (*empty, np.zeros(1)),
             (t_series, series("solve", "#9467bd"), series("period", "#d62728", True)),
             title="solver time (ms) vs control period",
             aspect=2.2,
+            scales={"x": {"time": False}},
         )
 
     def _perception_text(self) -> str:

@@ -55,6 +55,9 @@ class SceneView:
         # Shadows cost the most in a software-rendered browser (SwiftShader over SSH) and add
         # nothing to a tuning view.
         scene.configure_default_lights(enabled=True, cast_shadow=False)
+        # No environment map: the page would wait for its HDR image (the canvas stays faded until
+        # it is decoded, seconds in software WebGL) and it only adds reflections.
+        scene.configure_environment_map(hdri=None)
         markers = sc.markers
         pts = [np.asarray(m.position, float) for m in markers.items]
         t_ref = np.linspace(0.0, sc.duration, max(50, int(sc.duration * 20)))
@@ -144,6 +147,7 @@ class SceneView:
         )
         self._estimated: dict[int, Any] = {}
         self._trail: list[np.ndarray] = []
+        self._trail_from = 0
         view = center + np.array([-0.15 * side, -0.45 * side, 0.35 * side])
         server.initial_camera.position = tuple(view)
         server.initial_camera.look_at = (center[0], center[1], 0.5)
@@ -152,6 +156,8 @@ class SceneView:
     def clear(self) -> None:
         """Forget the flown trail and the estimated markers (after a reset)."""
         self._trail = []
+        self._trail_from = 0
+        self.trail.points = _segments(np.zeros((2, 3)))
         for h in self._estimated.values():
             h.remove()
         self._estimated = {}
@@ -163,8 +169,15 @@ class SceneView:
         self.vehicle.wxyz = q
         t = loop.time
         self.target.position = np.asarray(loop.reference(np.array([t]))[0]).reshape(3)
-        if not self._trail or np.linalg.norm(p - self._trail[-1]) > 0.01:
-            self._trail.append(p.copy())
+        # The flown trail from the log (every cycle), thinned to 1 cm steps.
+        rows = loop.log.rows.get("p_true", [])
+        fresh = False
+        for q_p in rows[self._trail_from :]:
+            if not self._trail or np.linalg.norm(q_p - self._trail[-1]) > 0.01:
+                self._trail.append(np.array(q_p, dtype=float))
+                fresh = True
+        self._trail_from = len(rows)
+        if fresh:
             if len(self._trail) > _TRAIL_MAX:
                 self._trail = self._trail[-_TRAIL_MAX:]
             self.trail.points = _segments(np.array(self._trail))
