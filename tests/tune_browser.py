@@ -98,7 +98,13 @@ class Browser:
                 pages = [p for p in json.load(r) if p.get("type") == "page"]
             if not pages:
                 time.sleep(0.1)
-        self.ws = connect(pages[0]["webSocketDebuggerUrl"], max_size=64 * 2**20, open_timeout=20)
+        # No keepalive pings: a busy software-rendering browser answers them late.
+        self.ws = connect(
+            pages[0]["webSocketDebuggerUrl"],
+            max_size=64 * 2**20,
+            open_timeout=20,
+            ping_interval=None,
+        )
         self._id = 0
         self.events: list[dict[str, Any]] = []
         for domain in ("Page", "Runtime", "Network"):
@@ -240,12 +246,11 @@ def panel_region(b: Browser) -> tuple[int, int, int, int] | None:
 def click_slider(b: Browser, label: str, fraction: float) -> None:
     """Click on the track of the slider labelled ``label`` at ``fraction`` of its width."""
     rect = b.evaluate(
-        "(() => { const labels = [...document.querySelectorAll('label, div, span')]"
-        f".filter(e => e.innerText && e.innerText.trim() === {label!r});"
-        " for (const l of labels) { let e = l; for (let i = 0; i < 6 && e; i++) {"
-        " const s = e.querySelector && e.querySelector('.mantine-Slider-root');"
-        " if (s) { const r = s.getBoundingClientRect(); return [r.left, r.top, r.width,"
-        " r.height]; } e = e.parentElement; } } return null; })()"
+        "(() => { for (const s of document.querySelectorAll('.mantine-Slider-root')) {"
+        " let e = s; for (let i = 0; i < 6 && e; i++) { e = e.parentElement;"
+        f" if (e && e.textContent.trim().startsWith({label!r})) {{"
+        " const r = s.getBoundingClientRect(); return [r.left, r.top, r.width, r.height]; } } }"
+        " return null; })()"
     )
     if rect is None:
         raise AssertionError(f"no slider labelled {label!r}")
@@ -260,6 +265,7 @@ def _measure(seconds: float = 6.0) -> dict[str, object]:
     slider click in the page to the controller using the value, per camera mode."""
     import os
     import platform
+    import sys
     import threading
 
     from pcnmpc.apps.tune import TuneApp
@@ -294,6 +300,7 @@ def _measure(seconds: float = 6.0) -> dict[str, object]:
                     if len(app.applied_at) > n:
                         lat.append(1e3 * (app.applied_at[n] - t_click))
                     time.sleep(0.5)
+                print(mode, fps, cps, lat, file=sys.stderr, flush=True)
                 out[mode] = {
                     "page_connect_s": round(connect_s, 1),
                     "page_frames_per_s": round(fps, 2),
