@@ -245,12 +245,16 @@ def panel_region(b: Browser) -> tuple[int, int, int, int] | None:
 
 def click_slider(b: Browser, label: str, fraction: float) -> None:
     """Click on the track of the slider labelled ``label`` at ``fraction`` of its width."""
-    rect = b.evaluate(
+    find = (
         "(() => { for (const s of document.querySelectorAll('.mantine-Slider-root')) {"
         " let e = s; for (let i = 0; i < 6 && e; i++) { e = e.parentElement;"
-        f" if (e && e.textContent.trim().startsWith({label!r})) {{"
-        " const r = s.getBoundingClientRect(); return [r.left, r.top, r.width, r.height]; } } }"
+        f" if (e && e.textContent.trim().startsWith({label!r})) {{ %s }} }} }}"
         " return null; })()"
+    )
+    b.evaluate(find % "s.scrollIntoView({block: 'center'}); return true;")
+    time.sleep(1.0)
+    rect = b.evaluate(
+        find % "const r = s.getBoundingClientRect(); return [r.left, r.top, r.width, r.height];"
     )
     if rect is None:
         raise AssertionError(f"no slider labelled {label!r}")
@@ -260,13 +264,42 @@ def click_slider(b: Browser, label: str, fraction: float) -> None:
         b.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", clickCount=1)
 
 
+def serve_in_thread(factory: Any) -> tuple[Any, Any, Any]:
+    """Build a TuneApp with ``factory()``, serve it and close it, all in a new thread (the rendered
+    camera's OpenGL context belongs to the thread that made it). Returns (app, stop, thread): set
+    ``stop`` and join ``thread`` to end it."""
+    import queue
+    import threading
+
+    made: queue.Queue = queue.Queue()
+    stop = threading.Event()
+
+    def run() -> None:
+        try:
+            app = factory()
+        except BaseException as exc:  # handed to the caller
+            made.put(exc)
+            return
+        made.put(app)
+        try:
+            app.serve(stop)
+        finally:
+            app.close()
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    app = made.get(timeout=300)
+    if isinstance(app, BaseException):
+        raise app
+    return app, stop, th
+
+
 def _measure(seconds: float = 6.0) -> dict[str, object]:
     """Frames per second on the page, control cycles per second while serving and the time from a
     slider click in the page to the controller using the value, per camera mode."""
     import os
     import platform
     import sys
-    import threading
 
     from pcnmpc.apps.tune import TuneApp
     from pcnmpc.config import load_scenario
@@ -278,10 +311,7 @@ def _measure(seconds: float = 6.0) -> dict[str, object]:
         "load_average": os.getloadavg(),
     }
     for mode in ("geometric", "rendered"):
-        app = TuneApp(scenario, camera_mode=mode, port=0, speed=1.0)
-        stop = threading.Event()
-        th = threading.Thread(target=app.serve, args=(stop,), daemon=True)
-        th.start()
+        app, stop, th = serve_in_thread(lambda m=mode: TuneApp(scenario, camera_mode=m, port=0))
         try:
             with Browser() as b:
                 connect_s = open_page(b, f"http://127.0.0.1:{app.port}/")
@@ -290,6 +320,7 @@ def _measure(seconds: float = 6.0) -> dict[str, object]:
                 fps = b.frames_drawn_per_second(seconds)
                 cps = (app.loop.cycles - c0) / (time.perf_counter() - w0)
                 lat = []
+                n_server = len(app.apply_latency_s)
                 for frac in (0.8, 0.6, 0.7, 0.5, 0.9):
                     n = len(app.applied_at)
                     t_click = time.perf_counter()
@@ -306,12 +337,29 @@ def _measure(seconds: float = 6.0) -> dict[str, object]:
                     "page_frames_per_s": round(fps, 2),
                     "control_cycles_per_s": round(cps, 1),
                     "slider_to_controller_ms": sorted(round(v, 1) for v in lat),
+                    "server_callback_to_controller_ms": sorted(
+                        round(1e3 * v, 1) for v in app.apply_latency_s[n_server:]
+                    ),
                     "real_time_factor": round(cps * app.loop.control_period, 3),
                 }
         finally:
             stop.set()
             th.join()
-            app.close()
+        # The same app without a browser, as fast as it goes (speed 0), for comparison.
+        app, stop, th = serve_in_thread(
+            lambda m=mode: TuneApp(scenario, camera_mode=m, port=0, speed=0.0)
+        )
+        try:
+            time.sleep(3.0)
+            c0, w0 = app.loop.cycles, time.perf_counter()
+            time.sleep(seconds)
+            out[mode]["no_browser_speed0_cycles_per_s"] = round(
+                (app.loop.cycles - c0) / (time.perf_counter() - w0), 1
+            )
+        finally:
+            stop.set()
+            th.join()
+    out["load_average_end"] = os.getloadavg()
     return out
 
 
@@ -347,7 +395,6 @@ def _docs_screenshot(path: str, at_time: float = 5.0) -> None:
     finally:
         stop.set()
         th.join()
-        app.close()
 
 
 if __name__ == "__main__":

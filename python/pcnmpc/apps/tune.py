@@ -9,7 +9,8 @@ control cycle, reset (to the start, same seed) and save (the scenario with the t
 
 Threads: the closed loop, the pacing and the drawing run in one thread (:meth:`TuneApp.tick`);
 the GUI callbacks (viser's threads) only record what changed, under a lock. The changes reach the
-controller in the loop's ``on_control`` callback, between two control cycles.
+controller in the loop's ``on_control`` callback, between two control cycles. With the rendered
+camera, build, tick and close the app in one thread: its OpenGL context belongs to that thread.
 
 From Python (no browser needed)::
 
