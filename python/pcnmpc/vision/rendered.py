@@ -145,7 +145,7 @@ class RenderedCamera:
 
     @property
     def last_image(self) -> np.ndarray:
-        """The last rendered grayscale image (the buffer the next render overwrites)."""
+        """The last rendered grayscale image (the buffer the next :meth:`render` overwrites)."""
         return self._gray
 
     def detect(self, image: np.ndarray) -> list[Detection]:
