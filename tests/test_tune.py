@@ -286,3 +286,21 @@ def test_saved_file_names_its_platform_from_its_own_folder(app, tmp_path):
     text = Path(out).read_text()
     assert "platform: ../../" in text or "platform: /" in text
     assert load_scenario(out).platform.name == app.loop.platform.name
+
+
+def test_reset_keeps_the_callbacks(scenario):
+    seen = {"control": 0, "camera": 0}
+
+    def on_control(loop, t):
+        seen["control"] += 1
+
+    def on_camera(loop, t, obs):
+        seen["camera"] += 1
+
+    loop = ClosedLoop(scenario, on_control=on_control, on_camera=on_camera)
+    loop.step(0.1)
+    loop.reset()
+    before = dict(seen)
+    loop.step(0.1)
+    assert seen["control"] == before["control"] + 10 and seen["camera"] > before["camera"]
+    assert loop.on_control is on_control and loop.on_camera is on_camera

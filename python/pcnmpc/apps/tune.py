@@ -537,7 +537,7 @@ def tune_cli(
     except PortInUseError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USER_ERROR
-    shown = "localhost" if host in ("127.0.0.1", "localhost", "::1") else host
+    shown = "localhost" if host in ("127.0.0.1", "localhost", "::1", "0.0.0.0", "::") else host
     print(f"http://{shown}:{app.port}", flush=True)
     try:
         app.serve()

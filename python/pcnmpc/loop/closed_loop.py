@@ -448,15 +448,17 @@ class ClosedLoop:
     def reset(self, scenario: ScenarioConfig | None = None) -> None:
         """Back to t = 0 with the same seed: world, camera, filter, controller and log built anew
         from ``scenario`` (default: this loop's, with its overrides), exactly as a new
-        ``ClosedLoop`` would be. ``on_control`` and ``paused`` are kept."""
-        paused, on_control = self.paused, self.on_control
+        ``ClosedLoop`` would be. The callbacks (``on_control``, ``on_camera``, ``policy``) and
+        ``paused`` are kept."""
+        paused = self.paused
+        callbacks = {k: getattr(self, k, None) for k in ("on_control", "on_camera", "policy")}
         close = getattr(self.camera, "close", None)
         if close is not None:
             close()  # the rendered camera's GL context
         scenario = scenario or self.scenario
         # The same constructor on a cleared object, so a reset loop cannot drift from a new one.
         self.__dict__.clear()
-        self.__init__(scenario, on_control=on_control)  # type: ignore[misc]
+        self.__init__(scenario, **callbacks)  # type: ignore[misc]
         self.paused = paused
 
     def _advance(self, target_steps: int) -> None:
