@@ -304,3 +304,23 @@ def test_reset_keeps_the_callbacks(scenario):
     loop.step(0.1)
     assert seen["control"] == before["control"] + 10 and seen["camera"] > before["camera"]
     assert loop.on_control is on_control and loop.on_camera is on_camera
+
+
+def test_drawn_projection_matches_the_rendered_image(scenario):
+    """The geometric mode's drawn camera image against MuJoCo's render of the same state: the
+    tags land on the same pixels with the same orientation (a flipped drawing correlates ~0)."""
+    from pcnmpc.apps.tune_scene import _drawn_projection
+
+    loop = ClosedLoop(scenario.with_changes(camera_mode="rendered"))
+    try:
+        loop.step(0.5)
+        rendered = loop.camera.render().astype(float)
+        drawn = _drawn_projection(loop, 1.0, (480, 480))[:, :, 0].astype(float)
+        tags = drawn != 96
+        assert tags.sum() > 2000
+        assert np.corrcoef(rendered[tags], drawn[tags])[0, 1] > 0.7
+        flipped = np.flipud(drawn)
+        sel = flipped != 96
+        assert abs(np.corrcoef(rendered[sel], flipped[sel])[0, 1]) < 0.4
+    finally:
+        loop.camera.close()
