@@ -1,4 +1,5 @@
-"""The ``pcnmpc`` command line (formats.md): run, demo, validate, bench."""
+"""The ``pcnmpc`` command line (formats.md): run, demo, validate, bench, sweep, export-mcap, tune,
+mjcf."""
 
 from __future__ import annotations
 
@@ -134,6 +135,14 @@ def _calibrate_camera(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tune(args: argparse.Namespace) -> int:
+    from .tune import tune_cli
+
+    return tune_cli(
+        args.scenario, port=args.port, host=args.host, camera=args.camera, speed=args.speed
+    )
+
+
 def _mjcf(args: argparse.Namespace) -> int:
     from ..config import load_platform
     from ..io import atomic_write_text
@@ -206,6 +215,23 @@ def _parser() -> argparse.ArgumentParser:
         help="with --executor ray: join this cluster (auto, HOST:PORT) instead of a local one",
     )
     s.set_defaults(func=_sweep)
+
+    t = sub.add_parser("tune", help="fly a scenario and tune the controller from a browser page")
+    t.add_argument("scenario", help="scenario YAML file (or the name of a bundled one)")
+    t.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080)")
+    t.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default 127.0.0.1: this machine only; use an SSH tunnel)",
+    )
+    t.add_argument("--camera", choices=("rendered", "geometric"), help="override camera_mode")
+    t.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="times real time (default 1; 0 = as fast as it goes)",
+    )
+    t.set_defaults(func=_tune)
 
     e = sub.add_parser("export-mcap", help="convert a run folder's log into run.mcap (Foxglove)")
     e.add_argument("run_dir", help="a run folder (with log.npz and summary.json)")

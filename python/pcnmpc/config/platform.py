@@ -18,6 +18,7 @@ import numpy as np
 from pydantic import (
     AfterValidator,
     BeforeValidator,
+    ConfigDict,
     Discriminator,
     Field,
     ValidationError,
@@ -53,6 +54,17 @@ def _spin(value: Any) -> Any:
 
 
 class PropellerSpec(Spec):
+    # For the schema too: direction, or tilt_deg/tilt_azimuth_deg, not both.
+    model_config = ConfigDict(
+        json_schema_extra={
+            "anyOf": [{"required": [k]} for k in ("direction", "tilt_deg", "tilt_azimuth_deg")],
+            "not": {
+                "required": ["direction"],
+                "anyOf": [{"required": ["tilt_deg"]}, {"required": ["tilt_azimuth_deg"]}],
+            },
+        }
+    )
+
     position: Vec3 = Field(description="m, body frame")
     direction: Vec3 | None = Field(None, description="unit thrust direction, body frame")
     tilt_deg: Annotated[Number, Field(ge=0.0, le=90.0)] | None = Field(
@@ -170,6 +182,8 @@ PixelNoise = Annotated[
 
 
 class CameraSpec(Spec):
+    model_config = ConfigDict(json_schema_extra={"not": {"required": ["rpy_deg", "look"]}})
+
     position: Vec3 = Field([0.0, 0.0, -0.05], description="p_BC, m, body frame")
     rpy_deg: Vec3 | None = Field(None, description="camera (OpenCV) frame in the body; or look")
     look: Literal["down", "forward"] | None = Field(None, description="default: down")
@@ -229,7 +243,7 @@ Inertia = Annotated[
 
 
 class PlatformSpec(Spec):
-    """A platform file (``models/*.yaml``)."""
+    """A pcnmpc platform file (models/*.yaml): mass, inertia, propellers, thrust, camera, IMU."""
 
     name: Name
     mass: Number = Field(gt=0.0, description="kg")
