@@ -113,6 +113,7 @@ class ClosedLoop:
         self.cam_period = 1.0 / plat.camera.rate
         self._next_cam = 0.0
         self._last_seen: dict[int, float] = {}
+        self._detected: set[int] = set()  # ids detected in the latest camera frame
         self.counters = {
             "camera_frames": 0,
             "camera_dropped_frames": 0,
@@ -182,6 +183,7 @@ class ClosedLoop:
         self.counters["camera_frames"] += 1
         if any(a <= t < b for a, b in sc.faults.camera_dropout):
             self.counters["camera_dropped_frames"] += 1
+            self._detected = set()
             return
         s = self.world.state()
         obs = self.camera.observe(t, s[0:3], s[3:7], self._predicted_markers())
@@ -191,6 +193,7 @@ class ClosedLoop:
                 obs = [*obs, fake]
                 self.counters["false_detections_injected"] += 1
         self.counters["detections"] += len(obs)
+        self._detected = {o.id for o in obs}
         for o in obs:
             self._last_seen[o.id] = t
         if self.estimator is not None and obs:
@@ -237,12 +240,13 @@ class ClosedLoop:
         )
 
     # ---------------------------------------------------------------- controller cycle
-    def _estimate_std(self) -> float:
-        """RMS of the filter's position standard deviations (0 with ground truth)."""
+    def _estimate_std(self) -> tuple[np.ndarray, np.ndarray]:
+        """The filter's standard deviations of position (m, world axes) and of the attitude error
+        (deg, body axes: dtheta = Log(q_est^-1 q), the local perturbation); zeros with ground truth."""
         if self.estimator is None:
-            return 0.0
-        P = self.estimator.covariance_body()
-        return float(np.sqrt(np.trace(P[:3, :3]) / 3.0))
+            return np.zeros(3), np.zeros(3)
+        d = np.sqrt(np.maximum(np.diag(self.estimator.covariance_body())[:6], 0.0))
+        return d[:3], np.degrees(d[3:6])
 
     def _estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """(state 13, marker ids, world positions, weights, covariance traces) for the controller.
@@ -284,6 +288,8 @@ class ClosedLoop:
         cmd = ctl.step(t, x_est)
         st = ctl.stats
         s = self.world.state()
+        p_std, theta_std = self._estimate_std()
+        detected = np.isin(self.marker_ids_true, list(self._detected))
         self.log.add(
             t=t,
             p_true=s[0:3],
@@ -292,7 +298,9 @@ class ClosedLoop:
             w_true=s[10:13],
             thrust_true=s[13:],
             p_est=x_est[0:3],
-            p_est_std=self._estimate_std(),
+            p_est_std=float(np.sqrt(np.mean(p_std**2))),
+            p_est_std_xyz=p_std,
+            theta_est_std_deg=theta_std,
             q_est=x_est[3:7],
             v_est=x_est[7:10],
             w_est=x_est[10:13],
@@ -309,7 +317,8 @@ class ClosedLoop:
             feedback_us=float(st.feedback_us),
             slack=float(st.slack_max),
             visible_predicted_min=float(st.visible_predicted_min),
-            n_min=int(ctl.min_visible),
+            detected_mask=detected,
+            **_settings_in_force(ctl),
         )
         return cmd
 
@@ -410,6 +419,21 @@ class ClosedLoop:
             extra=extra,
         )
         return RunResult(summary, log)
+
+
+def _settings_in_force(ctl: Any) -> dict[str, Any]:
+    """The tunables of the controller at this step (after ``on_control``): the log keeps them per
+    step, so a live change (a script, a tuning page) is judged against the value then in force."""
+    w = ctl.weights.as_dict()
+    out: dict[str, Any] = {
+        "n_min": float(ctl.min_visible),
+        "n_max": float(ctl.max_visible_value),  # inf: no upper bound
+        "nu": float(ctl.steepness),
+        "mu": float(ctl.quality_decay),
+        "perception_on": bool(ctl.perception),
+    }
+    out.update({f"weight_{k}": np.asarray(v, dtype=float) for k, v in w.items()})
+    return out
 
 
 def _tilt_deg(q: np.ndarray) -> float:

@@ -10,6 +10,9 @@ import numpy as np
 from ..rotations import quat_angle_deg, quats_to_matrices
 
 __all__ = [
+    "SETTING_KEYS",
+    "setting_changes",
+    "settings_changes",
     "true_visible",
     "true_visible_log",
     "summarize",
@@ -61,6 +64,54 @@ def true_visible_log(
     return (cz > 1e-6) & inside
 
 
+def _number(v: float) -> int | float:
+    v = float(v)
+    return int(v) if v.is_integer() else v
+
+
+# Per-step settings of the log (closed_loop._settings_in_force): what on_control can change.
+SETTING_KEYS = (
+    "n_min",
+    "n_max",
+    "nu",
+    "mu",
+    "perception_on",
+    "weight_position",
+    "weight_velocity",
+    "weight_orientation",
+    "weight_angular_velocity",
+    "weight_thrust",
+    "weight_input",
+    "weight_vision",
+)
+
+
+def setting_changes(t: np.ndarray, values: np.ndarray) -> list[list[Any]]:
+    """``[[t, new value], ...]`` for every step where a per-step setting differs from the step
+    before (the initial value is not a change); vector settings give their new vector."""
+    t = np.asarray(t, dtype=float)
+    v = np.asarray(values, dtype=float)
+    if len(v) < 2 or len(v) != len(t):
+        return []
+    flat = v.reshape(len(v), -1)
+    idx = np.flatnonzero(np.any(flat[1:] != flat[:-1], axis=1)) + 1
+    if v.ndim == 1:
+        return [[round(float(t[i]), 6), _number(v[i])] for i in idx]
+    return [[round(float(t[i]), 6), [_number(x) for x in flat[i]]] for i in idx]
+
+
+def settings_changes(log: dict[str, np.ndarray]) -> dict[str, list[list[Any]]]:
+    """:func:`setting_changes` of every per-step setting of the log that changed during the run."""
+    t = log.get("t", np.zeros(0))
+    out = {}
+    for k in SETTING_KEYS:
+        if k in log:
+            ch = setting_changes(t, log[k])
+            if ch:
+                out[k] = ch
+    return out
+
+
 def _rmse(x: np.ndarray) -> float | None:
     if x.size == 0 or not np.isfinite(x).all():
         return None
@@ -87,6 +138,10 @@ def summarize(
     n = int(t.size)
     dt = float(np.median(np.diff(t))) if n > 1 else 0.0
     vis = log.get("visible_count", np.zeros(0))
+    # n_min in force at each step (a script or a tuning page may change it); else the scenario's.
+    n_min_t = np.asarray(log.get("n_min", np.full(n, float(n_min))), dtype=float)
+    if n_min_t.shape != (n,):
+        n_min_t = np.full(n, float(n_min))
     p_true = log.get("p_true", np.zeros((0, 3)))
     p_ref = log.get("p_ref", np.zeros((0, 3)))
     p_est = log.get("p_est", np.zeros((0, 3)))
@@ -113,8 +168,10 @@ def summarize(
         "completed": bool(completed),
         "crashed": bool(crashed),
         "min_visible": int(vis.min()) if n else 0,
-        "visible_time_below_min_s": round(float(np.sum(vis < n_min) * dt), 6),
-        "n_min": int(n_min),
+        "visible_time_below_min_s": round(float(np.sum(vis < n_min_t) * dt), 6),
+        "n_min": _number(n_min_t[0]) if n else _number(n_min),
+        "n_min_changes": setting_changes(t, n_min_t),
+        "settings_changes": settings_changes(log),
         "tracking_rmse_m": _rmse(track),
         "final_position_error_m": final_err,
         "estimation_position_rmse_m": _rmse(est),
