@@ -1,9 +1,12 @@
 """Change the controller's weights and constraints while the vehicle flies (interactive tuning).
 
-The paper's Fig. 2 (lower) case: with ``n_min = 2`` the quadrotor hovers above its goal, where a single
-marker is in view. At ``--relax-at`` seconds the script sets ``n_min = 1`` from Python, between two
-control cycles, and the vehicle descends to the goal; at ``--vision-at`` it raises the perception weight
-``w``. No rebuild, no restart: the same controller object keeps running.
+The paper's Fig. 2 (lower) case: the goal (2, 0, 1) sees a single marker, so with ``n_min = 2`` the
+quadrotor holds above it (z about 1.34 m) where two are in view. At ``--vision-at`` seconds the script
+changes the perception weight ``w``, at ``--relax-at`` it sets ``n_min = 1``, from Python, between two
+control cycles, and the vehicle descends towards the goal (it settles a few centimetres above it: the
+perception cost still pulls the camera towards the markers). No rebuild, no restart: the same
+controller object keeps running. The log records the settings in force at every step and the summary
+judges the visible count against the ``n_min`` then in force (``n_min_changes``, ``settings_changes``).
 
     python examples/live_tuning.py --plot
 """
@@ -36,7 +39,8 @@ def run(
 ) -> dict[str, Any]:
     """Fly the scenario, change ``w`` at ``vision_at`` and ``n_min`` to 1 at ``relax_at``.
 
-    Returns the heights before and after relaxing ``n_min`` and the run's summary.
+    Returns the heights z (world, m) over the second before relaxing ``n_min`` and over the last
+    second, the goal's height, the changes made and the run's summary.
     """
     sc = load_scenario(scenario).with_changes(duration=duration)
     changes: list[tuple[float, str]] = []
@@ -55,7 +59,7 @@ def run(
     log = result.log
     t, z = log["t"], log["p_true"][:, 2]
     before = float(np.mean(z[(t > relax_at - 1.0) & (t <= relax_at)]))
-    after = float(np.mean(z[t > duration - 1.0]))
+    after = float(np.mean(z[t > t[-1] - 1.0]))
     if out is not None:
         write_outputs(result, Path(out))
         if plot:
@@ -63,6 +67,7 @@ def run(
     return {
         "z_before_relax": before,
         "z_after_relax": after,
+        "z_goal": float(log["goal"][2]),
         "changes": changes,
         "summary": result.summary,
     }
@@ -91,8 +96,17 @@ def main() -> None:
     )
     for t, what in r["changes"]:
         print(f"t = {t:5.2f} s: changed {what}")
+    zg = r["z_goal"]
+    zb, za = r["z_before_relax"], r["z_after_relax"]
     print(
-        f"height above the goal with n_min = 2: {r['z_before_relax']:.2f} m; with n_min = 1: {r['z_after_relax']:.2f} m"
+        f"height z with n_min = 2 (the second before {a.relax_at:g} s): {zb:.3f} m, "
+        f"{zb - zg:+.3f} m from the goal's z = {zg:.2f} m"
+    )
+    print(f"height z with n_min = 1 (the last second): {za:.3f} m, {za - zg:+.3f} m from the goal")
+    s = r["summary"]
+    print(
+        f"summary: n_min {s['n_min']} then {s['n_min_changes']}, time below the n_min in force "
+        f"{s['visible_time_below_min_s']:.2f} s, fewest markers truly in view {s['min_visible']}"
     )
     print(f"outputs in {a.out}")
 

@@ -2,7 +2,9 @@
 
 For each of Fig. 2 (upper, lower), Fig. 3 and Fig. 4 (quadrotor, hexarotor) this runs the scenario
 with the perception terms and without them (the baseline: the same controller), writes both runs'
-outputs under ``--out``, one comparison figure per case and a markdown table of the summaries.
+outputs under ``--out``, one comparison figure per case (for Fig. 3 in the paper's layout: also
+roll/pitch and the six thrusts with their bounds), every figure of ``plot_run`` for the perception
+runs of ``--details`` (default: Fig. 3), and a markdown table of the summaries.
 
     python examples/paper_figures.py --out docs/figures          # geometric camera
     python examples/paper_figures.py --cases fig2_upper --camera rendered
@@ -19,6 +21,13 @@ from pcnmpc.apps.plots import plot_comparison
 
 HERE = Path(__file__).resolve().parent
 CASES = ["fig2_upper", "fig2_lower", "fig3_hexarotor", "fig4_quadrotor", "fig4_hexarotor"]
+TITLES = {
+    "fig2_upper": "Fig. 2 (upper): quadrotor, 2 m forward at z = 1 m",
+    "fig2_lower": "Fig. 2 (lower): one marker visible from the goal, n_min = 2",
+    "fig3_hexarotor": "Fig. 3: tilted hexarotor, 4 m forward at z = 1.5 m",
+    "fig4_quadrotor": "Fig. 4 (top): quadrotor, 16 m path, markers aside",
+    "fig4_hexarotor": "Fig. 4 (bottom): tilted hexarotor, same path and weights",
+}
 COLUMNS = [
     ("perception", "perception"),
     ("min_visible", "min visible"),
@@ -27,6 +36,8 @@ COLUMNS = [
     ("final_position_error_m", "final error [m]"),
     ("estimation_position_rmse_m", "estimation RMSE [m]"),
     ("crashed", "crashed"),
+    ("solve_max_ms", "max solve [ms]"),
+    ("qp_failures", "QP failures"),
 ]
 
 
@@ -37,8 +48,12 @@ def run(
     camera: str | None = None,
     duration: float | None = None,
     plot: bool = False,
+    details: list[str] | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """Run each case and its baseline; returns ``{case: {"on": summary, "off": summary}}``."""
+    """Run each case and its baseline; returns ``{case: {"on": summary, "off": summary}}``.
+
+    ``plot``: every run's own figures; ``details``: those of the perception runs of these cases.
+    """
     out = Path(out)
     results: dict[str, dict[str, Any]] = {}
     for name in cases or CASES:
@@ -50,15 +65,25 @@ def run(
             sc = load_scenario(HERE / f"{name}.yaml")
             if duration is not None:
                 sc = sc.with_changes(duration=duration)
+            own = plot or (perception and name in (details or ()))
             res = run_scenario(
-                sc, perception=perception, camera=camera, out=out / f"{name}_{key}", plot=plot
+                sc, perception=perception, camera=camera, out=out / f"{name}_{key}", plot=own
             )
             pair[key], logs[key] = res.summary, res.log
+            pair[key]["solve_max_ms"] = res.summary["mpc_solve_ms"]["max"]
         plot_comparison(
-            logs["on"], logs["off"], out / f"{name}.png", title=name, n_min=int(pair["on"]["n_min"])
+            logs["on"],
+            logs["off"],
+            out / f"{name}.png",
+            title=TITLES.get(name, name),
+            n_min=pair["on"]["n_min"],
+            attitude=name.startswith("fig3"),
+            thrust_bounds=tuple(pair["on"]["thrust_bounds"]),
         )
         results[name] = pair
-    (out / "results.md").write_text(markdown_table(results))
+    from pcnmpc.io import atomic_write_text
+
+    atomic_write_text(out / "results.md", markdown_table(results))
     return results
 
 
@@ -89,8 +114,15 @@ def main() -> None:
     ap.add_argument("--out", default="runs/paper")
     ap.add_argument("--camera", choices=("geometric", "rendered"))
     ap.add_argument("--plot", action="store_true", help="also every run's own figures")
+    ap.add_argument(
+        "--details",
+        nargs="*",
+        default=["fig3_hexarotor"],
+        choices=CASES,
+        help="cases whose perception run gets all its own figures (default: fig3_hexarotor)",
+    )
     a = ap.parse_args()
-    results = run(a.cases, out=a.out, camera=a.camera, plot=a.plot)
+    results = run(a.cases, out=a.out, camera=a.camera, plot=a.plot, details=a.details)
     print(markdown_table(results))
     print(f"figures in {a.out}")
 
