@@ -285,17 +285,23 @@ def _xy_panel(
         cbar_fig.colorbar(lc, ax=ax, label=cbar_label, shrink=0.9, pad=0.01)
 
 
-def _xy_height(log: dict[str, np.ndarray], width: float) -> float:
-    """Figure height (inches) for an equal-aspect (x, y) panel ``width`` inches wide, plus room for
-    the title and the legend below."""
+def _xy_aspect(log: dict[str, np.ndarray]) -> float:
+    """y span / x span of the (x, y) panel's data (path, reference, markers)."""
     m = np.asarray(log.get("marker_positions", np.zeros((0, 3))), float).reshape(-1, 3)
     p = np.concatenate([log["p_true"][:, :2], log["p_ref"][:, :2], m[:, :2]])
     span = np.maximum(p.max(axis=0) - p.min(axis=0), 0.5)
-    return float(np.clip(width * span[1] / span[0] + 1.8, 3.8, 9.0))
+    return float(span[1] / span[0])
+
+
+def _xy_height(log: dict[str, np.ndarray], width: float) -> float:
+    """Figure height (inches) for an equal-aspect (x, y) panel ``width`` inches wide, plus room for
+    the title and the legend below."""
+    return float(np.clip(width * _xy_aspect(log) + 1.8, 3.8, 9.0))
 
 
 def _mark_changes(ax: Any, summary: dict[str, Any] | None, *, text: bool = True) -> None:
-    """Vertical lines where a setting was changed during the run (on_control, a tuning page)."""
+    """Vertical lines where a setting was changed during the run (on_control, a tuning page), with
+    the new values written above the axes."""
     if not summary:
         return
     changes = summary.get("settings_changes") or {}
@@ -316,9 +322,10 @@ def _mark_changes(ax: Any, summary: dict[str, Any] | None, *, text: bool = True)
                 ", ".join(labels),
                 (t, 1.0),
                 xycoords=("data", "axes fraction"),
-                xytext=(3, -3),
+                xytext=(0, 2),
                 textcoords="offset points",
-                va="top",
+                va="bottom",
+                ha="center",
                 fontsize=7,
                 color="tab:purple",
             )
@@ -581,12 +588,12 @@ def _visibility_figure(log: dict[str, np.ndarray], summary: dict[str, Any], titl
         borderaxespad=0.0,
         fontsize=8,
     )
-    ax.set_title(f"markers in view, {title}", fontsize=10)
+    fig.suptitle(f"markers in view, {title}", fontsize=10, x=0.02, ha="left")
     n_min = _n_min_series(log, summary.get("n_min"))
     n_max = np.asarray(log["n_max"], float) if "n_max" in log else None
     _count_axes(axs[1], log, None, n_min, n_max, detected=True)
-    _mark_changes(axs[1], summary)
-    _mark_changes(axs[0], summary, text=False)
+    _mark_changes(axs[0], summary)
+    _mark_changes(axs[1], summary, text=False)
     _legend_right(axs[1])
     return fig
 
@@ -666,15 +673,16 @@ def _solver_figure(log: dict[str, np.ndarray], title: str) -> Any:
     ax.annotate(
         f"max {s['total_ms'][k]:.2f} ms at {t[k]:.2f} s",
         (t[k], s["total_ms"][k]),
-        xytext=(6, 4),
+        xytext=(6, 4) if t[k] < 0.5 * (t[0] + t[-1]) else (-6, 4),
         textcoords="offset points",
+        ha="left" if t[k] < 0.5 * (t[0] + t[-1]) else "right",
         fontsize=8,
         color="tab:red" if ov[k] else "0.2",
     )
     lo = np.nanmin(np.concatenate([s["prepare_ms"], s["feedback_ms"], s["total_ms"]]))
     hi = max(float(np.nanmax(s["total_ms"])), s["period_ms"])
     ax.set_ylim(max(lo / 2.0, 1e-3), hi * 3.0)
-    ax.set_ylabel("time [ms] (log)")
+    ax.set_ylabel("wall time [ms] (log)")
     ax.grid(alpha=0.3, which="both")
     ax.set_title(
         f"solver, {title}: median prepare {np.nanmedian(s['prepare_ms']):.2f} ms, feedback "
@@ -741,26 +749,41 @@ def plot_comparison(
     """A run against its baseline: (x, y) with z as colour, markers in view against the ``n_min``
     in force (the run's per-step log, else ``n_min``), x/y/z against time with the reference; with
     ``attitude`` also roll/pitch of both and the run's thrusts with ``thrust_bounds`` (Fig. 3)."""
-    rows = 3 if attitude else 2
-    fig = _figure(13, 8.6 if attitude else 6.6)
-    gs = fig.add_gridspec(rows, 3, height_ratios=[1.6, 1, 1.1][:rows])
-    ax = fig.add_subplot(gs[0, :2])
+    square = _xy_aspect(run) > 0.6 and not attitude
+    if square:
+        # A path that fills the plane (Fig. 4): the (x, y) panel tall on the left, every time
+        # series in one column on the right, sharing the time axis.
+        fig = _figure(14, 7.8)
+        gs = fig.add_gridspec(4, 2, width_ratios=[1.25, 1])
+        ax = fig.add_subplot(gs[:, 0])
+        axc = fig.add_subplot(gs[0, 1])
+        axs = [fig.add_subplot(gs[i, 1], sharex=axc) for i in (1, 2, 3)]
+    else:
+        rows = 3 if attitude else 2
+        fig = _figure(13, 8.6 if attitude else 6.6)
+        gs = fig.add_gridspec(rows, 3, height_ratios=[1.6, 1, 1.1][:rows])
+        ax = fig.add_subplot(gs[0, :2])
+        axc = fig.add_subplot(gs[0, 2])
+        axs = [fig.add_subplot(gs[1, i]) for i in range(3)]
+        for a in axs[1:]:
+            a.sharex(axs[0])
     _xy_panel(ax, run, baseline, cbar_fig=fig, cbar_label="z [m] (perception on)")
-    ax.set_title(title, fontsize=11, loc="left")
+    fig.suptitle(title, fontsize=11, x=0.01, ha="left")
     handles, labels = ax.get_legend_handles_labels()
-    axc = fig.add_subplot(gs[0, 2])
     _count_axes(axc, run, baseline, _n_min_series(run, n_min))
     axc.set_title("markers truly in view", fontsize=9)
     for h, lab in zip(*axc.get_legend_handles_labels(), strict=True):
         if lab not in ("perception on", "baseline"):
             handles.append(h)
             labels.append(lab)
-    axs = [fig.add_subplot(gs[1, i]) for i in range(3)]
-    for a in axs[1:]:
-        a.sharex(axs[0])
     _position_axes(axs, run, baseline)
-    for a in axs:
-        a.set_xlabel("t [s]")
+    if square:
+        for a in [axc, *axs[:-1]]:
+            a.tick_params(labelbottom=False)
+            a.set_xlabel("")
+    else:
+        for a in axs:
+            a.set_xlabel("t [s]")
     if attitude:
         ax1 = fig.add_subplot(gs[2, 0])
         _roll_pitch_axes(ax1, run, baseline)
@@ -772,7 +795,7 @@ def plot_comparison(
         _thrust_axes(ax2, run, thrust_bounds)
         ax2.set_title("propeller thrusts, perception on", fontsize=9)
         _legend_right(ax2, ncols=1)
-    fig.legend(handles, labels, loc="outside upper center", ncols=min(len(labels), 5), fontsize=8)
+    fig.legend(handles, labels, loc="outside lower center", ncols=min(len(labels), 6), fontsize=8)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     _save(fig, out_path)
