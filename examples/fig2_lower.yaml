@@ -1,7 +1,8 @@
 # Paper Fig. 2 (lower): the same motion, but only one marker is visible from the goal (2, 0, 1): the
 # next one is 1.4 m ahead. Keeping n_min = 2 markers in view, the quadrotor does not descend to the
-# goal but hovers higher (about 1.5 m) where both are in view. Set `min_visible: 1` (live, see
-# examples/live_tuning.py) and it descends to the goal.
+# goal but climbs to 1.48 m on the way and holds z = 1.33 m at 9 s, where two are in view. Set
+# `min_visible: 1` (live, see examples/live_tuning.py) and it descends towards the goal: 1.07 m
+# after 20 s (with w = 2 as well: 1.125 m; the perception cost keeps pulling the camera up).
 name: fig2_lower
 platform: ../models/quadrotor.yaml
 duration: 9.0

@@ -1,10 +1,11 @@
 """Change the controller's weights and constraints while the vehicle flies (interactive tuning).
 
 The paper's Fig. 2 (lower) case: the goal (2, 0, 1) sees a single marker, so with ``n_min = 2`` the
-quadrotor holds above it (z about 1.34 m) where two are in view. At ``--vision-at`` seconds the script
-changes the perception weight ``w``, at ``--relax-at`` it sets ``n_min = 1``, from Python, between two
-control cycles, and the vehicle descends towards the goal (it settles a few centimetres above it: the
-perception cost still pulls the camera towards the markers). No rebuild, no restart: the same
+quadrotor holds above it, where two are in view. At ``--vision-at`` seconds the script changes the
+perception weight ``w``, at ``--relax-at`` it sets ``n_min = 1``, from Python, between two control
+cycles, and the vehicle descends towards the goal. With the defaults it holds z = 1.39 m before 7 s
+and is at 1.16 m over the last second (11 s); with both changes at 6 s and 20 s of flight it settles
+at 1.125 m, not on the goal: with one marker in view the perception cost still pulls the camera up. No rebuild, no restart: the same
 controller object keeps running. The log records the settings in force at every step and the summary
 judges the visible count against the ``n_min`` then in force (``n_min_changes``, ``settings_changes``).
 

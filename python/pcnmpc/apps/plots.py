@@ -623,6 +623,20 @@ def _estimation_figure(log: dict[str, np.ndarray], title: str) -> Any:
         ax.set_ylabel("Log($q_{est}^{-1} q$) [deg]")
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3)
+    h0, l0 = axs[0, 0].get_legend_handles_labels()
+    h1, l1 = axs[1, 0].get_legend_handles_labels()
+    fig.legend(
+        h0 + h1,
+        [
+            "position: $\\pm 3\\sigma$ of the filter",
+            "position error",
+            "attitude: $\\pm 3\\sigma$",
+            "attitude error",
+        ],
+        loc="outside lower center",
+        ncols=4,
+        fontsize=8,
+    )
     frac = _inside_fraction(b)
     fig.suptitle(
         f"estimation errors with the filter's $\\pm 3\\sigma$, {title}; inside the band: position "
