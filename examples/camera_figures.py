@@ -12,7 +12,6 @@ frame time is measured on the same 8-tag scene.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 from pathlib import Path
@@ -96,32 +95,41 @@ def run(
     geo = benchmark_frames("geometric", frames=5 * frames)
     print(f"geometric frame median {geo['median'] / 1e3:.3f} ms")
     result = {"rendered": rows, "geometric": geo, "cpus": os.cpu_count(), "load": os.getloadavg()}
-    (out / "camera_figures.json").write_text(json.dumps(result, indent=2))
+    from pcnmpc.io import atomic_write_json, jsonable
+
+    atomic_write_json(out / "camera_figures.json", jsonable(result))
     if plot and len(rows) > 1:
         _plot(rows, out)
     return result
 
 
 def _plot(rows: list[dict], out: Path) -> None:
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from pcnmpc.io import atomic_write
+
     no_refine = rows[-1]
     rows = rows[:-1]
     decs = [r["decimation"] for r in rows]
-    fig, ax = plt.subplots(1, 3, figsize=(12, 3.6))
+    period_ms = 1000.0 / float(vision.default_camera_params().rate)
+    fig, ax = plt.subplots(1, 3, figsize=(13, 4.2), layout="constrained")
     stages = ("render_us", "detect_us", "pose_us")
     bottom = np.zeros(len(rows))
     for st in stages:
         vals = np.array([r["frame"][st] / 1e3 for r in rows])
         ax[0].bar([str(d) for d in decs], vals, bottom=bottom, label=st[:-3])
         bottom += vals
-    ax[0].axhline(15.0, color="k", ls="--", lw=0.8)
-    ax[0].set(xlabel="decimation", ylabel="ms (medians)", title="rendered frame, 640x480, 8 tags")
-    ax[0].legend()
+    ax[0].axhline(period_ms, color="k", ls="--", lw=0.8, label=f"camera period {period_ms:.1f} ms")
+    ax[0].set(
+        xlabel="AprilTag decimation",
+        ylabel="frame time [ms] (medians)",
+        title="rendered frame, 640x480, 8 tags",
+    )
+    ax[0].set_ylim(0, 1.35 * max(float(bottom.max()), period_ms))
+    ax[0].legend(loc="upper right", ncols=2, fontsize=8)
     ax[1].plot(decs, [r["accuracy"]["orientation_error_deg_p95"] for r in rows], "o-", label="p95")
     ax[1].plot(
         decs, [r["accuracy"]["orientation_error_deg_median"] for r in rows], "s-", label="median"
@@ -129,12 +137,24 @@ def _plot(rows: list[dict], out: Path) -> None:
     ax[1].plot(
         [1.5], [no_refine["accuracy"]["orientation_error_deg_p95"]], "rx", label="p95, no refine"
     )
-    ax[1].set(xlabel="decimation", ylabel="deg", title="orientation error, 0.2 m tag, 0.5-3 m")
-    ax[1].legend()
+    ax[1].set(
+        xlabel="AprilTag decimation",
+        ylabel="orientation error [deg]",
+        title="pose error, 0.2 m tag, 0.5-3 m, 0-60 deg",
+    )
+    ax[1].set_ylim(bottom=0)
+    ax[1].legend(loc="upper left", bbox_to_anchor=(0.0, -0.18), ncols=3, fontsize=8)
     ax[2].plot(decs, [r["accuracy"]["detection_rate"] for r in rows], "o-")
-    ax[2].set(xlabel="decimation", ylabel="fraction", title="detection rate (0-60 deg views)")
-    fig.tight_layout()
-    fig.savefig(out / "camera_decimation.png", dpi=110)
+    ax[2].set(
+        xlabel="AprilTag decimation",
+        ylabel="detection rate [-]",
+        title="detection rate (0-60 deg views)",
+    )
+    ax[2].set_ylim(0, 1.05)
+    for a in ax:
+        a.grid(alpha=0.3)
+    atomic_write(out / "camera_decimation.png", lambda fh: fig.savefig(fh, format="png", dpi=110))
+    plt.close(fig)
     print(f"wrote {out / 'camera_figures.json'} and {out / 'camera_decimation.png'}")
 
 

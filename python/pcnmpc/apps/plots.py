@@ -220,7 +220,7 @@ def _figure(w: float, h: float, **kw: Any) -> Any:
 
 
 def _title(summary: dict[str, Any]) -> str:
-    on = "on" if summary.get("perception", True) else "off (baseline)"
+    on = "on" if summary.get("perception", True) else "off: the baseline"
     return f"{summary.get('scenario', '')} ({summary.get('platform', '')}, perception {on})"
 
 
@@ -448,7 +448,9 @@ def _count_axes(
     if baseline is not None:
         ax.step(baseline["t"], baseline["visible_count"], where="post", label="baseline", **BASE)
     if n_min is not None:
-        ax.step(t, n_min, where="post", label="$n_{min}$ in force", **NMIN)
+        off = "perception_on" in run and not np.asarray(run["perception_on"], bool).any()
+        label = "$n_{min}$ (not enforced: perception off)" if off else "$n_{min}$ in force"
+        ax.step(t, n_min, where="post", label=label, **NMIN)
         # The zone the constraint forbids, so a count sitting on n_min still reads as "at the limit".
         ax.fill_between(t, -1.0, n_min, step="post", color="tab:red", alpha=0.07, lw=0, zorder=1)
         below = vis < n_min
