@@ -247,7 +247,11 @@ def _xy_panel(
     ax.add_collection(lc)
     # A proxy for the legend (a LineCollection shows as a grey bar).
     ax.plot(
-        [], [], color=_plt().get_cmap("viridis")(0.6), lw=2.6, label="perception on (z: colour)"
+        [],
+        [],
+        color=_plt().get_cmap("viridis")(0.6),
+        lw=2.6,
+        label="perception on (z: colour)" if baseline is not None else "vehicle (z: colour)",
     )
     extra = []
     if baseline is not None:
