@@ -52,6 +52,8 @@ RUN = {"color": "tab:blue", "ls": "-", "lw": 1.6, "zorder": 3}
 BASE = {"color": "0.1", "ls": "-.", "lw": 1.3, "zorder": 4}
 NMIN = {"color": "tab:red", "ls": "--", "lw": 1.4, "zorder": 5}
 DPI = 130
+BOUND_TOL_N = 0.02  # a thrust this close to a bound counts as on it (the QP stays interior)
+THRUST_LEGEND = f"propeller (time within\n{BOUND_TOL_N:g} N of a bound)"
 
 
 def _plt() -> Any:
@@ -394,12 +396,12 @@ def _thrust_axes(ax: Any, log: dict[str, np.ndarray], bounds: tuple[float, float
     thr = np.asarray(log["thrust_true"], float)
     dt = _period_s(log)
     cmap = _plt().get_cmap("tab10")
-    lo_t = bound_time(thr, bounds[0], dt) if bounds else np.zeros(thr.shape[1])
-    hi_t = bound_time(thr, bounds[1], dt) if bounds else np.zeros(thr.shape[1])
+    lo_t = bound_time(thr, bounds[0], dt, BOUND_TOL_N) if bounds else np.zeros(thr.shape[1])
+    hi_t = bound_time(thr, bounds[1], dt, BOUND_TOL_N) if bounds else np.zeros(thr.shape[1])
     for i in range(thr.shape[1]):
         note = []
         if lo_t[i] > 0:
-            note.append(f"{lo_t[i]:.2f} s at min")
+            note.append(f"{lo_t[i]:.2f} s at min")  # of the true (lagging) thrust
         if hi_t[i] > 0:
             note.append(f"{hi_t[i]:.2f} s at max")
         label = f"$\\gamma_{i + 1}$" + (f" ({', '.join(note)})" if note else "")
@@ -553,7 +555,7 @@ def plot_run(log: dict[str, np.ndarray], summary: dict[str, Any], out_dir: Path)
     fig = _figure(9, 4)
     ax = fig.add_subplot()
     _thrust_axes(ax, log, bounds)
-    _legend_right(ax, title="propeller")
+    _legend_right(ax, title=THRUST_LEGEND)
     ax.set_title(f"propeller thrusts and their bounds, {title}", fontsize=10)
     save(fig, "thrusts.png")
 
@@ -751,7 +753,7 @@ def _overview_figure(
     _legend_right(ax1)
     ax2 = fig.add_subplot(gs[2], sharex=ax1)
     _thrust_axes(ax2, run, bounds)
-    _legend_right(ax2, title="propeller" + (" (perception on)" if baseline is not None else ""))
+    _legend_right(ax2, title=THRUST_LEGEND)
     return fig
 
 
@@ -814,7 +816,7 @@ def plot_comparison(
         ax2 = fig.add_subplot(gs[2, 1:], sharex=ax1)
         _thrust_axes(ax2, run, thrust_bounds)
         ax2.set_title("propeller thrusts, perception on", fontsize=9)
-        _legend_right(ax2, ncols=1)
+        _legend_right(ax2, ncols=1, title=THRUST_LEGEND)
     fig.legend(handles, labels, loc="outside lower center", ncols=min(len(labels), 6), fontsize=8)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
