@@ -103,8 +103,9 @@ def machine_note() -> str:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     return (
         f"\nSolve times are wall-clock prepare + feedback on {os.cpu_count()} cores with a load "
-        f"average of {load:.1f} when the runs ended: a maximum above the 10 ms control period with "
-        "the usual QP iterations is the machine preempting the process, not the solver.\n"
+        f"average of {load:.1f} when the runs ended. On a loaded machine a maximum far above the "
+        "median while the QP takes its usual iterations (see a run's solver.png) is the process "
+        "being preempted, not the solver.\n"
     )
 
 
