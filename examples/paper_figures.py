@@ -8,6 +8,7 @@ runs of ``--details`` (default: Fig. 3), and a markdown table of the summaries.
 
     python examples/paper_figures.py --out docs/figures          # geometric camera
     python examples/paper_figures.py --cases fig2_upper --camera rendered
+    python examples/paper_figures.py --out docs/figures --replot  # figures again, from the logs
 """
 
 from __future__ import annotations
@@ -70,22 +71,55 @@ def run(
                 sc, perception=perception, camera=camera, out=out / f"{name}_{key}", plot=own
             )
             pair[key], logs[key] = res.summary, res.log
-            ms = res.summary["mpc_solve_ms"]
-            pair[key]["solve_ms"] = f"{ms['median']:.2f} / {ms['max']:.1f}"
-        plot_comparison(
-            logs["on"],
-            logs["off"],
-            out / f"{name}.png",
-            title=TITLES.get(name, name),
-            n_min=pair["on"]["n_min"],
-            attitude=name.startswith("fig3"),
-            thrust_bounds=tuple(pair["on"]["thrust_bounds"]),
-        )
+        _compare(name, logs, pair, out)
         results[name] = pair
     from pcnmpc.io import atomic_write_text
 
     atomic_write_text(out / "results.md", markdown_table(results) + machine_note())
     return results
+
+
+def replot(
+    cases: list[str] | None = None,
+    *,
+    out: str | Path = "runs/paper",
+    plot: bool = False,
+    details: list[str] | None = None,
+) -> None:
+    """Draw the figures again from the logs a previous :func:`run` left in ``out`` (no flight;
+    ``results.md`` is left as it was)."""
+    import json
+
+    import numpy as np
+
+    from pcnmpc.apps.plots import plot_run
+
+    out = Path(out)
+    for name in cases or CASES:
+        pair, logs = {}, {}
+        for key in ("on", "off"):
+            d = out / f"{name}_{key}"
+            with np.load(d / "log.npz") as f:
+                logs[key] = dict(f)
+            pair[key] = json.loads((d / "summary.json").read_text())
+            if plot or (key == "on" and name in (details or ())):
+                plot_run(logs[key], pair[key], d)
+        _compare(name, logs, pair, out)
+
+
+def _compare(name: str, logs: dict[str, Any], pair: dict[str, Any], out: Path) -> None:
+    for s in pair.values():
+        ms = s["mpc_solve_ms"]
+        s["solve_ms"] = f"{ms['median']:.2f} / {ms['max']:.1f}"
+    plot_comparison(
+        logs["on"],
+        logs["off"],
+        out / f"{name}.png",
+        title=TITLES.get(name, name),
+        n_min=pair["on"]["n_min"],
+        attitude=name.startswith("fig3"),
+        thrust_bounds=tuple(pair["on"]["thrust_bounds"]),
+    )
 
 
 def _fmt(v: Any) -> str:
@@ -135,7 +169,16 @@ def main() -> None:
         choices=CASES,
         help="cases whose perception run gets all its own figures (default: fig3_hexarotor)",
     )
+    ap.add_argument(
+        "--replot",
+        action="store_true",
+        help="only draw the figures again from the logs of an earlier run in --out",
+    )
     a = ap.parse_args()
+    if a.replot:
+        replot(a.cases, out=a.out, plot=a.plot, details=a.details)
+        print(f"figures in {a.out}")
+        return
     results = run(a.cases, out=a.out, camera=a.camera, plot=a.plot, details=a.details)
     print(markdown_table(results))
     print(f"figures in {a.out}")

@@ -338,7 +338,14 @@ def _mark_changes(ax: Any, summary: dict[str, Any] | None, *, text: bool = True)
 
 
 def _legend_right(ax: Any, **kw: Any) -> None:
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8, **kw)
+    ax.legend(
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        borderaxespad=0.0,
+        fontsize=8,
+        title_fontsize=8,
+        **kw,
+    )
 
 
 def _position_axes(
