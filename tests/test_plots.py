@@ -8,6 +8,7 @@ import pytest
 from pcnmpc.apps import plots
 from pcnmpc.config import load_scenario
 from pcnmpc.loop import ClosedLoop
+from pcnmpc.loop.metrics import settings_changes as summarize_changes
 from pcnmpc.loop.metrics import summarize, true_visible
 from pcnmpc.rotations import matrix_to_quat, quat_angle_deg, rpy_deg_to_matrix
 
@@ -254,6 +255,8 @@ def test_the_log_holds_the_settings_in_force_at_every_step():
             ctl.set_weight("position", [1.0, 2.0, 3.0])
         if math.isclose(t, 0.2, abs_tol=1e-9):
             ctl.perception = False
+            ctl.count_model = "sigmoid"
+            ctl.tilt_limit = (30.0, 2.0)
 
     log = ClosedLoop(sc, on_control=tune).run().log
     t = log["t"]
@@ -268,3 +271,14 @@ def test_the_log_holds_the_settings_in_force_at_every_step():
         log["perception_on"][t < 0.2 - 1e-9].all()
         and not log["perception_on"][t > 0.2 - 1e-9].any()
     )
+    assert (log["count_model"][t > 0.2 - 1e-9] == "sigmoid").all()
+    assert (log["count_model"][t < 0.2 - 1e-9] == "margin").all()
+    np.testing.assert_allclose(log["tilt_limit"][-1], [30.0, 2.0])
+    # Every change is in the summary's list, at the step it took effect.
+    ch = summarize_changes(log)
+    assert ch["count_model"] == [[pytest.approx(0.2), "sigmoid"]]
+    assert ch["n_min"] == [[pytest.approx(0.1), 1]]
+    assert ch["perception_on"] == [[pytest.approx(0.2), False]]
+    assert ch["weight_position"] == [[pytest.approx(0.1), [1, 2, 3]]]
+    assert ch["tilt_limit"][0][1] == [pytest.approx(30.0), 2]
+    assert "weight_vision" not in ch and "reach" not in ch

@@ -315,11 +315,12 @@ def _mark_changes(ax: Any, summary: dict[str, Any] | None, *, text: bool = True)
     for k, lst in changes.items():
         for t, v in lst:
             name = k.removeprefix("weight_")
-            val = (
-                f"{v:g}"
-                if isinstance(v, (int, float))
-                else "[" + ", ".join(f"{x:g}" for x in v) + "]"
-            )
+            if isinstance(v, str):
+                val = v
+            elif isinstance(v, (int, float)):
+                val = f"{v:g}"
+            else:
+                val = "[" + ", ".join(f"{x:g}" for x in v) + "]"
             at.setdefault(float(t), []).append(f"{name} = {val}")
     for t, labels in sorted(at.items()):
         ax.axvline(t, color="tab:purple", lw=1.0, ls=":", zorder=1)

@@ -580,6 +580,15 @@ def _settings_in_force(ctl: Any) -> dict[str, Any]:
         "nu": float(ctl.steepness),
         "mu": float(ctl.quality_decay),
         "perception_on": bool(ctl.perception),
+        "count_model": str(ctl.count_model),
+        "fov_margin": float(ctl.fov_margin),
+        "marker_radius": float(ctl.marker_radius),
+        "reach": float(ctl.reach),
+        "depth_steepness": float(ctl.depth_steepness),
+        "min_depth": float(ctl.min_depth),
+        "view_rate_weight": float(ctl.view_rate_weight),
+        "tilt_limit": np.asarray(ctl.tilt_limit, dtype=float),  # [deg, weight]
+        "slack_penalty": np.asarray(ctl.slack_penalty, dtype=float),  # [L1, quadratic]
     }
     out.update({f"weight_{k}": np.asarray(v, dtype=float) for k, v in w.items()})
     return out

@@ -76,6 +76,15 @@ SETTING_KEYS = (
     "nu",
     "mu",
     "perception_on",
+    "count_model",
+    "fov_margin",
+    "marker_radius",
+    "reach",
+    "depth_steepness",
+    "min_depth",
+    "view_rate_weight",
+    "tilt_limit",
+    "slack_penalty",
     "weight_position",
     "weight_velocity",
     "weight_orientation",
@@ -90,9 +99,14 @@ def setting_changes(t: np.ndarray, values: np.ndarray) -> list[list[Any]]:
     """``[[t, new value], ...]`` for every step where a per-step setting differs from the step
     before (the initial value is not a change); vector settings give their new vector."""
     t = np.asarray(t, dtype=float)
-    v = np.asarray(values, dtype=float)
+    v = np.asarray(values)
     if len(v) < 2 or len(v) != len(t):
         return []
+    if v.dtype.kind in "USb":  # a named or on/off setting (count_model, perception_on)
+        idx = np.flatnonzero(v[1:] != v[:-1]) + 1
+        cast = bool if v.dtype.kind == "b" else str
+        return [[round(float(t[i]), 6), cast(v[i])] for i in idx]
+    v = v.astype(float)
     flat = v.reshape(len(v), -1)
     idx = np.flatnonzero(np.any(flat[1:] != flat[:-1], axis=1)) + 1
     if v.ndim == 1:
