@@ -11,6 +11,16 @@ from test_controller import hover_state
 
 casadi = pytest.importorskip("casadi")
 
+NONUNIFORM_WEIGHTS = {
+    "position": [8.0, 12.0, 15.0],
+    "velocity": [0.5, 1.5, 2.0],
+    "orientation": [1.0, 1.0, 50.0],
+    "angular_velocity": [0.05, 0.2, 0.1],
+    "thrust": 0.02,
+    "input": 0.002,
+    "vision": 3.0,
+}
+
 
 @pytest.mark.parametrize("perception", [False, True])
 def test_converged_sqp_matches_casadi(quadrotor, perception):
@@ -19,6 +29,11 @@ def test_converged_sqp_matches_casadi(quadrotor, perception):
     ctl = Controller(quadrotor, {"perception": perception, "min_visible": 2})
     ctl.set_markers(np.array([[0.3, 0.2, 0], [0.5, -0.3, 0], [-0.4, 0.1, 0]]))
     ctl.set_reference([0.8, 0.3, 1.2], yaw=0.3)
+    # Non-uniform weights on every weighted term, none at its default: a weight lost (or an axis
+    # swapped) in the cost's Hessian or gradient moves the converged plan away from CasADi's. The
+    # yaw reference 0.3 with a heavy yaw weight keeps the orientation error off zero.
+    for name, value in NONUNIFORM_WEIGHTS.items():
+        setattr(ctl.weights, name, value)
     core = ctl.core
     s = paper_ocp_settings(core.settings)  # the paper's OCP, full SQP steps
     q = s.qp

@@ -539,13 +539,15 @@ def test_augmentation_cross_covariances() -> None:
     assert est.marker_ids().tolist() == [0, 1, 7]
 
 
-def test_marker_update_equals_dense_reference() -> None:
-    """One marker update against a dense numpy ESKF update (K, Joseph form, injection, reset
-    P <- M P M^T of the right-invariant coordinates), built from eskf_marker_model."""
-    est, rng = filter_with_markers(3)
+def check_marker_update_against_dense_reference(
+    est: Estimator, rng: np.random.Generator, slot: int = 1
+) -> np.ndarray:
+    """One marker update of ``est`` against a dense numpy ESKF update (K, Joseph form, injection,
+    reset P <- M P M^T of the right-invariant coordinates), built from eskf_marker_model.
+    Returns the error-state correction dx of the reference."""
     P = est.covariance()
     x = est.state()
-    slot = 1
+    n = len(est.marker_ids())
     o = 15 + 6 * slot
     mp, mq = est.marker_positions()[slot], est.marker_quaternions()[slot]
     hp, hq, Hs = (np.asarray(m) for m in _core.eskf_marker_model(x[:3], x[3:7], mp, mq))
@@ -562,12 +564,13 @@ def test_marker_update_equals_dense_reference() -> None:
     IKH = np.eye(N) - K @ H
     P_post = IKH @ P @ IKH.T + K @ C @ K.T  # Joseph form
     # Reset to the new estimate, M = T(x_new)^-1 T(x_old) (see eskf.hpp): world vectors couple to
-    # the body rotation error, rotation blocks turn by Exp(-dtheta).
+    # the body rotation error through the rotation BEFORE the update, rotation blocks turn by
+    # Exp(-dtheta).
     R_old = rotm(x[3:7])
     Mr = np.eye(N)
-    for off in [0, 6, 12] + [15 + 6 * i for i in range(3)]:
+    for off in [0, 6, 12] + [15 + 6 * i for i in range(n)]:
         Mr[off : off + 3, 3:6] = -skew(dx[off : off + 3]) @ R_old
-    for off in [3] + [15 + 6 * i + 3 for i in range(3)]:
+    for off in [3] + [15 + 6 * i + 3 for i in range(n)]:
         Mr[off : off + 3, off : off + 3] = rotm(qexp(-dx[off : off + 3]))
     P_ref = Mr @ P_post @ Mr.T
     assert (
@@ -581,6 +584,28 @@ def test_marker_update_equals_dense_reference() -> None:
     np.testing.assert_allclose(qerr(qmul(x[3:7], qexp(dx[3:6])), x1[3:7]), 0, atol=1e-12)
     np.testing.assert_allclose(est.marker_positions()[slot], mp + dx[o : o + 3], atol=1e-12)
     assert abs(np.linalg.norm(x1[3:7]) - 1) < 1e-14
+    return dx
+
+
+def test_marker_update_equals_dense_reference() -> None:
+    """Markers mapped just before the update: the update corrects mostly the marker."""
+    est, rng = filter_with_markers(3)
+    check_marker_update_against_dense_reference(est, rng)
+
+
+def test_marker_update_after_propagation_equals_dense_reference() -> None:
+    """1 s of IMU propagation between mapping and update: the body has drifted from the map, the
+    update corrects the body attitude by about 1e-3 rad and so exercises the reset's coupling of
+    the world vectors to the body rotation error (-[d_k]x R_old, R_old the rotation before the
+    update: with the rotation after it the covariance is off by far more than 1e-8)."""
+    est, rng = filter_with_markers(3)
+    gyro, accel = rng.normal(0, 0.3, 3), np.array([0, 0, G]) + rng.normal(0, 0.3, 3)
+    t0 = est.time
+    for k in range(1, int(IMU_RATE) + 1):
+        est.imu(t0 + k / IMU_RATE, gyro, accel)
+    assert est.time == pytest.approx(t0 + 1.0)
+    dx = check_marker_update_against_dense_reference(est, rng)
+    assert np.linalg.norm(dx[3:6]) > 2e-4  # the body attitude is really corrected
 
 
 def test_reset_sets_initial_covariance_and_clears_map() -> None:
