@@ -6,7 +6,7 @@ PIP       := $(PY) -m pip --disable-pip-version-check -q
 export MUJOCO_GL ?= egl
 SOURCES   := $(shell find cpp python -type f \( -name '*.cpp' -o -name '*.hpp' -o -name '*.py' -o -name '*.pyi' -o -name '*.typed' \) 2>/dev/null) CMakeLists.txt pyproject.toml
 
-.PHONY: demo test bench lint format dev devtest clean sysdeps
+.PHONY: demo test bench lint format dev devtest mutate clean sysdeps
 
 $(VENV)/.sysdeps: .ci/sysdeps.sh
 	@mkdir -p $(VENV)
@@ -40,14 +40,14 @@ bench: $(VENV)/.installed
 CXX_SOURCES := $(wildcard cpp/src/*.cpp cpp/include/pcnmpc/*.hpp cpp/bindings/*.cpp cpp/bindings/*.hpp)
 
 lint: $(VENV)/.deps
-	$(VENV)/bin/ruff check python tests examples
-	$(VENV)/bin/ruff format --check python tests examples
+	$(VENV)/bin/ruff check python tests examples tools
+	$(VENV)/bin/ruff format --check python tests examples tools
 	@if command -v clang-format >/dev/null; then clang-format --dry-run -Werror $(CXX_SOURCES); \
 	else echo "clang-format not found: C++ style not checked"; fi
 
 format: $(VENV)/.deps
-	$(VENV)/bin/ruff format python tests examples
-	$(VENV)/bin/ruff check --fix python tests examples
+	$(VENV)/bin/ruff format python tests examples tools
+	$(VENV)/bin/ruff check --fix python tests examples tools
 	@if command -v clang-format >/dev/null; then clang-format -i $(CXX_SOURCES); fi
 
 # Developer loop: in-tree build of the extension into python/pcnmpc, tests from the source tree.
@@ -59,6 +59,13 @@ dev: $(VENV)/.deps
 
 devtest: dev
 	PYTHONPATH=$(abspath python) $(PY) -m pytest $(PYTEST_ARGS)
+
+# Mutation check (issue 20), NOT part of `make test`: each mutant of tools/mutants.toml is planted,
+# built (C++: incremental, build/mutate), tested with its targeted tests and reverted; reports the
+# survivors and the survival rate (also build/mutate/report.json). Needs a clean tree.
+# MUTATE_ARGS="--only reset,weights" or "--suite-rev main" (the tests of another revision).
+mutate: $(VENV)/.deps
+	$(PY) tools/mutate.py $(MUTATE_ARGS)
 
 clean:
 	rm -rf build python/pcnmpc/_core*.so

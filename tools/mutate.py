@@ -4,14 +4,16 @@ run the tests that should catch it, revert. Not part of ``make test``: ``make mu
 
 The mutants are plain text substitutions listed in tools/mutants.toml (file, original text, mutated
 text, the targeted tests). Each one is applied, the extension rebuilt in-tree when a C++ file
-changed (incremental, ``cmake --build build/dev -j2`` as in the developer loop), its targeted tests
-run with a per-mutant timeout, and the file reverted, always (try/finally, also on Ctrl-C or
-SIGTERM); afterwards the tree is checked to be exactly as before. A mutant is *killed* when its
-tests fail (or time out), *survives* when they pass. The tool refuses to run on a dirty tree.
+changed (incremental ``cmake --build build/mutate -j2``, copied into python/pcnmpc as the developer
+loop does), its targeted tests run with a per-mutant timeout, and the file reverted, always
+(try/finally, also on Ctrl-C or SIGTERM); afterwards the tree is checked to be exactly as before
+and the extension of the unmutated tree is put back. A mutant is *killed* when its tests fail (or
+time out), *survives* when they pass. The tool refuses to run on a dirty tree, and exits 1 when a
+mutant survives.
 
     python tools/mutate.py                     # all mutants, report on stdout and in JSON
     python tools/mutate.py --list              # the table
-    python tools/mutate.py --only eskf-reset-coupling,loop-imu-stamp
+    python tools/mutate.py --only reset,loop-imu-stamp-world-time   # ids or kinds
     python tools/mutate.py --suite-rev main    # the tests as they are at another revision
 
 ``--suite-rev REV`` runs the targeted tests of REV (tests/, models/, examples/ and pyproject.toml
@@ -137,14 +139,6 @@ def tree_status() -> str:
     return git("status", "--porcelain", "--untracked-files=all")
 
 
-def python_exe() -> str:
-    venv = Path("/work/main/.venv/bin/python")
-    for cand in (ROOT / ".venv" / "bin" / "python", venv):
-        if cand.is_file():
-            return str(cand)
-    return sys.executable
-
-
 # ------------------------------------------------------------------------------------ build
 
 
@@ -154,7 +148,8 @@ def ext_path() -> Path | None:
 
 
 def build(build_dir: Path, py: str, timeout: float) -> tuple[bool, float, str]:
-    """Incremental in-tree build of the extension, copied into python/pcnmpc (developer loop)."""
+    """Incremental in-tree build of the extension, copied into python/pcnmpc (as the developer
+    loop does, in a build directory of its own)."""
     t0 = time.perf_counter()
     cmds = []
     if not (build_dir / "CMakeCache.txt").is_file():
@@ -169,6 +164,9 @@ def build(build_dir: Path, py: str, timeout: float) -> tuple[bool, float, str]:
                 "-B",
                 str(build_dir),
                 "-DCMAKE_BUILD_TYPE=Release",
+                # Its own build directory without link-time optimisation: a mutant recompiles one
+                # file and relinks in seconds (the LTO link of build/dev alone takes ~30 s here).
+                "-DCMAKE_INTERPROCEDURAL_OPTIMIZATION=OFF",
                 f"-DPython_EXECUTABLE={py}",
                 f"-Dpybind11_DIR={pb}",
             ]
@@ -293,7 +291,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--list", action="store_true", help="print the table and exit")
     ap.add_argument("--timeout", type=float, default=240.0, help="per-mutant test timeout, s")
     ap.add_argument("--build-timeout", type=float, default=900.0)
-    ap.add_argument("--build-dir", type=Path, default=ROOT / "build" / "dev")
+    ap.add_argument(
+        "--build-dir",
+        type=Path,
+        default=ROOT / "build" / "mutate",
+        help="CMake build directory (configured on first use: Release, no LTO)",
+    )
     ap.add_argument("--suite-rev", help="run the targeted tests as they are at this revision")
     ap.add_argument("--json", type=Path, default=ROOT / "build" / "mutate" / "report.json")
     ap.add_argument("--no-baseline", action="store_true", help="skip the unmutated test run")
@@ -323,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run(mutants: list[Mutant], args: argparse.Namespace, status0: str) -> int:
-    py = python_exe()
+    py = sys.executable  # the venv that runs this script runs the tests and the build
     # Order by file: consecutive mutants of one file recompile one object only.
     order = {f: i for i, f in enumerate(dict.fromkeys(m.file for m in mutants))}
     mutants = sorted(mutants, key=lambda m: (not m.cxx, order[m.file]))
@@ -388,11 +391,6 @@ def run(mutants: list[Mutant], args: argparse.Namespace, status0: str) -> int:
                 f"build {res.build_s:4.0f} s  tests {res.test_s:4.0f} s",
                 flush=True,
             )
-        if mutant_built:
-            # Leave the build directory as the sources are (one incremental build).
-            ok, dt, _ = build(args.build_dir, py, args.build_timeout)
-            print(f"[build] unmutated tree again: {'ok' if ok else 'FAILED'} ({dt:.0f} s)")
-            mutant_built = not ok
     except KeyboardInterrupt:
         interrupted = True
         print("\nmutate: interrupted, reverting", file=sys.stderr)
@@ -403,7 +401,9 @@ def run(mutants: list[Mutant], args: argparse.Namespace, status0: str) -> int:
         if so_backup is not None and so is not None:
             shutil.copy2(so_backup, so)  # the unmutated extension, as before the run
             so_backup.unlink()
-        if mutant_built:  # no extension of a mutant may be copied from the build directory
+        if mutant_built:
+            # No extension of a mutant may be copied from the build directory; its objects are
+            # older than the reverted sources, so the next build recompiles them.
             for f in args.build_dir.glob("_core*.so"):
                 f.unlink()
         suite.close()
