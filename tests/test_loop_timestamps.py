@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pcnmpc.config import load_scenario
-from pcnmpc.runner import ClosedLoop
+from pcnmpc.loop.closed_loop import ClosedLoop
 
 from conftest import EXAMPLES
 
