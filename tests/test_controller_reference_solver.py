@@ -41,6 +41,9 @@ def test_converged_sqp_matches_casadi(quadrotor, perception):
     q.max_iter = 100
     s.qp = q
     core.settings = s
+    W = core.settings.weights  # what both solvers read
+    for name, value in NONUNIFORM_WEIGHTS.items():
+        np.testing.assert_array_equal(getattr(W, name), value)
     x0 = hover_state(quadrotor)
     core.initialize(x0)
     X0, U0 = ctl.predicted_states(), ctl.predicted_inputs()
