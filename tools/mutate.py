@@ -15,11 +15,14 @@ mutant survives.
     python tools/mutate.py --list              # the table
     python tools/mutate.py --only reset,loop-imu-stamp-world-time   # ids or kinds
     python tools/mutate.py --suite-rev main    # the tests as they are at another revision
+    python tools/mutate.py --compare-rev main  # both suites on the same builds
+    python tools/mutate.py --all               # also the mutants marked extended
 
 ``--suite-rev REV`` runs the targeted tests of REV (tests/, models/, examples/ and pyproject.toml
 extracted to a temporary directory) against the mutated package of this tree: the survival rate of
 an older suite. Targeted tests that do not exist at REV are left out (a mutant without any test
-left survives).
+left survives). ``--compare-rev REV`` runs this tree's tests and those of REV on every mutant, with
+one build per mutant: before and after a change of the suite in one run.
 """
 
 from __future__ import annotations
@@ -58,6 +61,7 @@ class Mutant:
     mutated: str
     tests: tuple[str, ...]
     note: str = ""
+    extended: bool = False  # only with --all (or --only): keeps the default run short
 
     @property
     def cxx(self) -> bool:
@@ -65,14 +69,23 @@ class Mutant:
 
 
 @dataclass
+class Outcome:
+    """A mutant under one suite."""
+
+    status: str  # killed | survived | timeout | error
+    tests: list[str]
+    test_s: float = 0.0
+    detail: str = ""
+
+
+@dataclass
 class Result:
     id: str
     kind: str
     file: str
-    status: str  # killed | survived | timeout | build_error | error
-    tests: list[str] = field(default_factory=list)
+    status: str  # of the main suite: killed | survived | timeout | build_error | error
     build_s: float = 0.0
-    test_s: float = 0.0
+    suites: dict[str, Outcome] = field(default_factory=dict)
     detail: str = ""
 
 
@@ -96,6 +109,7 @@ def load_table(path: Path) -> list[Mutant]:
                 mutated=m["mutated"],
                 tests=tuple(m["tests"]),
                 note=m.get("note", ""),
+                extended=bool(m.get("extended", False)),
             )
         except KeyError as e:
             raise Abort(f"{path}: mutant #{i + 1}: missing field {e}") from None
@@ -227,6 +241,7 @@ class Suite:
 
     def __init__(self, rev: str | None) -> None:
         self.rev = rev
+        self.name = rev or "HEAD"
         self.tmp: tempfile.TemporaryDirectory | None = None
         self.root = ROOT
         if rev is not None:
@@ -289,6 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--table", type=Path, default=TABLE)
     ap.add_argument("--only", help="comma-separated mutant ids (or kinds)")
     ap.add_argument("--list", action="store_true", help="print the table and exit")
+    ap.add_argument("--all", action="store_true", help="also the extended mutants of the table")
     ap.add_argument("--timeout", type=float, default=240.0, help="per-mutant test timeout, s")
     ap.add_argument("--build-timeout", type=float, default=900.0)
     ap.add_argument(
@@ -298,12 +314,19 @@ def main(argv: list[str] | None = None) -> int:
         help="CMake build directory (configured on first use: Release, no LTO)",
     )
     ap.add_argument("--suite-rev", help="run the targeted tests as they are at this revision")
+    ap.add_argument(
+        "--compare-rev",
+        help="also run the targeted tests of this revision on every mutant (same builds): "
+        "the survival rates of two suites in one run",
+    )
     ap.add_argument("--json", type=Path, default=ROOT / "build" / "mutate" / "report.json")
     ap.add_argument("--no-baseline", action="store_true", help="skip the unmutated test run")
     args = ap.parse_args(argv)
 
     try:
         mutants = load_table(args.table)
+        if not args.all and not args.only:
+            mutants = [m for m in mutants if not m.extended]
         if args.only:
             want = {s.strip() for s in args.only.split(",") if s.strip()}
             mutants = [m for m in mutants if m.id in want or m.kind in want]
@@ -325,6 +348,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def object_of(build_dir: Path, source: str) -> Path | None:
+    """The object file of a C++ source in the build directory (Makefile or Ninja layout)."""
+    found = [p for p in build_dir.rglob(Path(source).name + ".o") if source in p.as_posix()]
+    return found[0] if len(found) == 1 else None
+
+
 def run(mutants: list[Mutant], args: argparse.Namespace, status0: str) -> int:
     py = sys.executable  # the venv that runs this script runs the tests and the build
     # Order by file: consecutive mutants of one file recompile one object only.
@@ -333,6 +362,7 @@ def run(mutants: list[Mutant], args: argparse.Namespace, status0: str) -> int:
     originals = {m.file: (ROOT / m.file).read_bytes() for m in mutants}
     need_build = any(m.cxx for m in mutants)
     so_backup: Path | None = None
+    objects: dict[str, tuple[Path, bytes]] = {}  # unmutated objects, restored after a revert
 
     def backup_extension() -> Path | None:
         so = ext_path()
@@ -343,15 +373,25 @@ def run(mutants: list[Mutant], args: argparse.Namespace, status0: str) -> int:
         shutil.copy2(so, name)
         return Path(name)
 
+    def restore_object(source: str) -> None:
+        # The reverted source would compile to the saved object: put it back, newer than the
+        # source, so that the next build only relinks (no second compile per file switch).
+        if source in objects:
+            obj, data = objects.pop(source)
+            obj.write_bytes(data)
+            os.utime(obj)
+
     def on_term(signum, frame):  # SIGTERM like Ctrl-C: unwind through the finally blocks
         raise KeyboardInterrupt
 
     old_term = signal.signal(signal.SIGTERM, on_term)
-    suite = Suite(args.suite_rev)
+    suites = [Suite(args.suite_rev)]
+    if args.compare_rev:
+        suites.append(Suite(args.compare_rev))
     results: list[Result] = []
     t_start = time.perf_counter()
     interrupted = False
-    baseline_s = 0.0
+    baseline_s: dict[str, float] = {}
     mutant_built = False  # build_dir holds objects of a mutant
     try:
         if need_build:
@@ -360,17 +400,30 @@ def run(mutants: list[Mutant], args: argparse.Namespace, status0: str) -> int:
             if not ok:
                 raise Abort("the unmutated tree does not build:\n" + out)
         so_backup = backup_extension()
-        targeted = {m.id: [t for t in m.tests if suite.available(t)] for m in mutants}
+        targeted = {
+            (su.name, m.id): [t for t in m.tests if su.available(t)]
+            for su in suites
+            for m in mutants
+        }
         if not args.no_baseline:
-            union = sorted({t for ts in targeted.values() for t in ts})
-            st, baseline_s, tail = run_tests(suite, union, py, 4 * args.timeout)
-            print(f"[baseline] {len(union)} targets: {st} ({baseline_s:.0f} s)", flush=True)
-            if st != "passed":
-                raise Abort("the targeted tests fail on the unmutated tree:\n" + tail)
+            for su in suites:
+                union = sorted({t for m in mutants for t in targeted[su.name, m.id]})
+                st, baseline_s[su.name], tail = run_tests(su, union, py, 4 * args.timeout)
+                print(
+                    f"[baseline] suite {su.name}, {len(union)} targets: {st} "
+                    f"({baseline_s[su.name]:.0f} s)",
+                    flush=True,
+                )
+                if st != "passed":
+                    raise Abort(f"the targeted tests of {su.name} fail unmutated:\n" + tail)
         for i, m in enumerate(mutants, 1):
-            res = Result(m.id, m.kind, m.file, "error", targeted[m.id])
+            res = Result(m.id, m.kind, m.file, "error")
             path = ROOT / m.file
             try:
+                if m.cxx and m.file not in objects and path.suffix == ".cpp":
+                    obj = object_of(args.build_dir, m.file)
+                    if obj is not None:
+                        objects[m.file] = (obj, obj.read_bytes())
                 path.write_text(originals[m.file].decode().replace(m.original, m.mutated, 1))
                 if m.cxx:
                     mutant_built = True
@@ -378,17 +431,25 @@ def run(mutants: list[Mutant], args: argparse.Namespace, status0: str) -> int:
                     if not ok:
                         res.status, res.detail = "build_error", out[-500:]
                 if res.status != "build_error":
-                    if not res.tests:
-                        res.status, res.detail = "survived", "no targeted test in this suite"
-                    else:
-                        st, res.test_s, res.detail = run_tests(suite, res.tests, py, args.timeout)
-                        res.status = {"passed": "survived", "failed": "killed"}.get(st, st)
+                    for su in suites:
+                        tests = targeted[su.name, m.id]
+                        oc = Outcome("survived", tests, detail="no targeted test in this suite")
+                        if tests:
+                            st, oc.test_s, oc.detail = run_tests(su, tests, py, args.timeout)
+                            oc.status = {"passed": "survived", "failed": "killed"}.get(st, st)
+                        res.suites[su.name] = oc
+                    res.status = res.suites[suites[0].name].status
             finally:
                 path.write_bytes(originals[m.file])
+                nxt = mutants[i].file if i < len(mutants) else None
+                if nxt != m.file:
+                    restore_object(m.file)
             results.append(res)
+            line = "  ".join(
+                f"{name}: {oc.status:8s} {oc.test_s:4.0f} s" for name, oc in res.suites.items()
+            )
             print(
-                f"[{i}/{len(mutants)}] {m.id:40s} {res.status:11s} "
-                f"build {res.build_s:4.0f} s  tests {res.test_s:4.0f} s",
+                f"[{i}/{len(mutants)}] {m.id:40s} build {res.build_s:4.0f} s  {line or res.status}",
                 flush=True,
             )
     except KeyboardInterrupt:
@@ -397,16 +458,19 @@ def run(mutants: list[Mutant], args: argparse.Namespace, status0: str) -> int:
     finally:
         for f, data in originals.items():
             (ROOT / f).write_bytes(data)  # newer than any mutant object: make rebuilds them
+        for f in list(objects):
+            restore_object(f)
         so = ext_path()
         if so_backup is not None and so is not None:
             shutil.copy2(so_backup, so)  # the unmutated extension, as before the run
             so_backup.unlink()
         if mutant_built:
-            # No extension of a mutant may be copied from the build directory; its objects are
-            # older than the reverted sources, so the next build recompiles them.
+            # No extension of a mutant may be copied from the build directory (relinked next
+            # time, from the unmutated objects or sources).
             for f in args.build_dir.glob("_core*.so"):
                 f.unlink()
-        suite.close()
+        for su in suites:
+            su.close()
         signal.signal(signal.SIGTERM, old_term)
         status1 = tree_status()
         if status1 != status0:
@@ -414,60 +478,81 @@ def run(mutants: list[Mutant], args: argparse.Namespace, status0: str) -> int:
     if status1 != status0:
         return 3
     total = time.perf_counter() - t_start
-    return report(results, args, total, baseline_s, interrupted)
+    return report(results, [su.name for su in suites], args, total, baseline_s, interrupted)
+
+
+def suite_summary(results: list[Result], name: str) -> dict:
+    oc = {r.id: r.suites[name] for r in results if name in r.suites}
+    counted = [i for i, o in oc.items() if o.status in ("killed", "survived", "timeout")]
+    survivors = [i for i in counted if oc[i].status == "survived"]
+    return {
+        "counted": len(counted),
+        "killed": sum(oc[i].status == "killed" for i in counted),
+        "timeout": sum(oc[i].status == "timeout" for i in counted),
+        "survived": len(survivors),
+        "error": sum(o.status == "error" for o in oc.values()),
+        "survival_rate": len(survivors) / len(counted) if counted else None,
+        "survivors": survivors,
+        "test_s": round(sum(o.test_s for o in oc.values()), 1),
+    }
 
 
 def report(
     results: list[Result],
+    suites: list[str],
     args: argparse.Namespace,
     total: float,
-    baseline_s: float,
+    baseline_s: dict[str, float],
     interrupted: bool,
 ) -> int:
-    counted = [r for r in results if r.status in ("killed", "survived", "timeout")]
-    survivors = [r for r in counted if r.status == "survived"]
-    rate = len(survivors) / len(counted) if counted else float("nan")
+    per_suite = {name: suite_summary(results, name) for name in suites}
+    build_s = sum(r.build_s for r in results)
     summary = {
-        "suite": args.suite_rev or "HEAD",
         "commit": git("rev-parse", "HEAD").strip(),
+        "suite": suites[0],
         "mutants": len(results),
-        "counted": len(counted),
-        "killed": sum(r.status == "killed" for r in results),
-        "timeout": sum(r.status == "timeout" for r in results),
-        "survived": len(survivors),
-        "build_error": sum(r.status == "build_error" for r in results),
-        "error": sum(r.status == "error" for r in results),
-        "survival_rate": rate,
-        "survivors": [r.id for r in survivors],
+        "build_error": [r.id for r in results if r.status == "build_error"],
         "run_time_s": round(total, 1),
-        "baseline_s": round(baseline_s, 1),
-        "build_s": round(sum(r.build_s for r in results), 1),
-        "test_s": round(sum(r.test_s for r in results), 1),
+        "build_s": round(build_s, 1),
+        "baseline_s": {k: round(v, 1) for k, v in baseline_s.items()},
         "interrupted": interrupted,
-        "results": [r.__dict__ for r in results],
+        "suites": per_suite,
+        "results": [
+            {
+                **{k: v for k, v in r.__dict__.items() if k != "suites"},
+                "suites": {n: o.__dict__ for n, o in r.suites.items()},
+            }
+            for r in results
+        ],
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.json.with_name(f".{args.json.name}.tmp")
     tmp.write_text(json.dumps(summary, indent=2) + "\n")
     os.replace(tmp, args.json)
     print()
-    print(
-        f"suite {summary['suite']}: {len(counted)} mutants counted, {summary['killed']} killed, "
-        f"{summary['timeout']} timed out, {len(survivors)} survived; survival rate {rate:.1%}"
-    )
-    for r in survivors:
-        print(f"  survived: {r.id} ({r.kind}, {r.file})")
+    for name, ps in per_suite.items():
+        rate = ps["survival_rate"]
+        print(
+            f"suite {name}: {ps['counted']} mutants counted, {ps['killed']} killed, "
+            f"{ps['timeout']} timed out, {ps['survived']} survived; survival rate "
+            + (f"{rate:.1%}" if rate is not None else "n/a")
+            + f" (tests {ps['test_s']:.0f} s)"
+        )
+        for i in ps["survivors"]:
+            r = next(r for r in results if r.id == i)
+            print(f"  survived: {r.id} ({r.kind}, {r.file})")
     for r in results:
-        if r.status in ("build_error", "error"):
-            print(f"  {r.status}: {r.id}: {r.detail.splitlines()[-1] if r.detail else ''}")
-    print(
-        f"run time {total:.0f} s (builds {summary['build_s']:.0f} s, tests "
-        f"{summary['test_s']:.0f} s, baseline {baseline_s:.0f} s); JSON: {args.json}"
-    )
+        if r.status == "build_error":
+            print(f"  build error: {r.id}: {r.detail.splitlines()[-1] if r.detail else ''}")
+        for name, o in r.suites.items():
+            if o.status == "error":
+                print(f"  error ({name}): {r.id}: {o.detail.splitlines()[-1] if o.detail else ''}")
+    print(f"run time {total:.0f} s (builds {build_s:.0f} s); JSON: {args.json}")
     if interrupted:
         return 130
-    # A check: it fails when a mutant survives (or could not be judged).
-    return 1 if survivors or any(r.status in ("build_error", "error") for r in results) else 0
+    # A check: it fails when a mutant survives the main suite (or could not be judged).
+    main = per_suite[suites[0]]
+    return 1 if main["survived"] or main["error"] or summary["build_error"] else 0
 
 
 if __name__ == "__main__":
