@@ -331,3 +331,92 @@ def test_perception_tunables_from_python(quadrotor):
     ctl.step(0.0, hover_state(quadrotor))
     assert ctl.stats.status == "invalid_input" and "count_rows" in ctl.stats.message
     assert ctl.stats.fallback
+
+
+def test_thrust_and_rate_bounds_sit_on_every_node(platform):
+    """Eq. 19f on every node 1..N and the rate bounds on every input 0..N-1 of the QP, as
+    deviations from the plan it is built around: a bound lost or loosened on one node shows here,
+    also on nodes the closed loop never drives to a bound."""
+    ctl = Controller(platform, {"perception": False})
+    ctl.set_reference([1.0, 0.5, 1.5], yaw=0.3)
+    x0 = hover_state(platform)
+    for _ in range(3):
+        ctl.step(0.0, x0)
+    core = ctl.core
+    core.prepare(0.0)  # the QP of the next feedback, around the current plan
+    X, U = ctl.predicted_states(), ctl.predicted_inputs()
+    th, npr = platform.thrust, core.nu
+    assert core.qp_stage(0)["lbx"].size == 0 and core.qp_stage(core.N)["lbu"].size == 0
+    for k in range(core.N + 1):
+        st = core.qp_stage(k)
+        if k >= 1:
+            np.testing.assert_array_equal(st["idxbx"], 12 + np.arange(npr))  # thrust deviations
+            np.testing.assert_allclose(st["lbx"], th.min - X[k, 13:], atol=1e-12)
+            np.testing.assert_allclose(st["ubx"], th.max - X[k, 13:], atol=1e-12)
+        if k < core.N:
+            np.testing.assert_allclose(st["lbu"], th.rate_min - U[k], atol=1e-12)
+            np.testing.assert_allclose(st["ubu"], th.rate_max - U[k], atol=1e-12)
+
+
+def _qmul(a, b):
+    return np.r_[a[0] * b[0] - a[1:] @ b[1:], a[0] * b[1:] + b[0] * a[1:] + np.cross(a[1:], b[1:])]
+
+
+def _slerp(qa, qb, alpha):
+    """qa Exp(alpha Log(qa^-1 qb)), the geodesic from qa to qb."""
+    d = _qmul(np.r_[qa[0], -qa[1:]], qb)
+    d = d if d[0] >= 0 else -d
+    ang = 2.0 * np.arctan2(np.linalg.norm(d[1:]), d[0])
+    axis = d[1:] / np.linalg.norm(d[1:])
+    return _qmul(qa, np.r_[np.cos(alpha * ang / 2), np.sin(alpha * ang / 2) * axis])
+
+
+def test_shift_by_a_fraction_of_a_node_interpolates_the_plan(quadrotor):
+    """The warm start of the next cycle (prepare(dt_shift), dt_shift = alpha dt): node k moves to
+    the point alpha of the way to node k + 1, linearly and along the geodesic for the attitude."""
+    ctl = Controller(quadrotor, {"perception": False})
+    ctl.set_reference([1.0, 0.5, 1.5], yaw=0.8)  # a turning plan: the attitude changes per node
+    x = hover_state(quadrotor)
+    core = ctl.core
+    core.initialize(x)
+    for _ in range(5):
+        core.prepare(0.0)
+        core.feedback(x)
+    X0, U0 = np.array(core.states).T, np.array(core.inputs).T
+    alpha = 0.3
+    core.prepare(alpha * core.dt)
+    X1, U1 = np.array(core.states).T, np.array(core.inputs).T
+    turned = [
+        np.linalg.norm(_qmul(np.r_[a[0], -a[1:]], b)[1:])
+        for a, b in zip(X0[:-1, 3:7], X0[1:, 3:7], strict=True)
+    ]
+    assert max(turned) > 1e-3
+    for k in range(core.N):
+        np.testing.assert_allclose(
+            X1[k, :3], (1 - alpha) * X0[k, :3] + alpha * X0[k + 1, :3], atol=1e-12
+        )
+        q = _slerp(X0[k, 3:7], X0[k + 1, 3:7], alpha)
+        assert abs(abs(q @ X1[k, 3:7]) - 1.0) < 1e-12, k
+    for k in range(core.N - 1):
+        np.testing.assert_allclose(U1[k], (1 - alpha) * U0[k] + alpha * U0[k + 1], atol=1e-12)
+
+
+@pytest.mark.parametrize("dz", [0.1, -0.1])
+def test_feedback_answers_a_state_off_the_plan(quadrotor, dz):
+    """The measured state enters through its deviation from the plan's first node: measured higher
+    than planned (at hover, on the reference) the thrust drops, lower it rises."""
+    ctl = Controller(quadrotor, {"perception": False})
+    ctl.set_reference([0.0, 0.0, 1.0])
+    x = hover_state(quadrotor)
+    core = ctl.core
+    core.initialize(x)
+    for _ in range(3):
+        core.prepare(0.0)
+        core.feedback(x)
+    core.prepare(0.0)
+    hover = np.array(core.feedback(x)).sum()
+    assert core.stats.status_name == "success"
+    core.prepare(0.0)
+    cmd = np.array(core.feedback(hover_state(quadrotor, (0.0, 0.0, 1.0 + dz))))
+    assert core.stats.status_name == "success" and not core.stats.fallback
+    assert np.sign(hover - cmd.sum()) == np.sign(dz) and abs(hover - cmd.sum()) > 1e-2

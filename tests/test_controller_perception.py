@@ -369,3 +369,46 @@ def test_perception_regularisation_enters_the_qp(quadrotor):
     Q2, q2 = stage(0.0, 7.0, N)
     assert np.allclose(Q2 - Q1, 2 * 7.0 * J.T @ J, atol=1e-5 * np.abs(J.T @ J).max())
     assert np.allclose(q2 - q1, 2 * 7.0 * J.T @ r0, atol=1e-6 * max(1.0, np.abs(J.T @ r0).max()))
+
+
+def test_margin_rows_fade_between_half_reach_and_reach(quadrotor):
+    """A marker between reach / 2 and reach outside the shrunk FoV gets its row with the L1 and
+    quadratic slack weights scaled by the smoothstep fade of its margin (the larger of now and at
+    the node); a marker in view keeps the full weights."""
+    from pcnmpc import _core
+
+    markers = np.array([[0.1, 0.1, 0.0], [1.15, 0.0, 0.0]])
+    ctl = Controller(quadrotor, {"perception": True, "min_visible": 2})
+    ctl.set_markers(markers)
+    ctl.set_reference([0.2, 0.0, 1.0])
+    core = ctl.core
+    core.initialize(hover_state(quadrotor))
+    core.prepare(0.0)
+    s, cam, vis = core.settings, core.camera, core.settings.visibility
+    mk = _core.MarkerSet(16)
+    mk.set(markers.T)
+    sigma = s.slack_l1 / 10.0
+    X = np.array(core.states)
+
+    def margins(k):
+        R, p = plan_rotation(X[:, k]), X[:3, k]
+        return np.array([_core.marker_margin(cam, vis, mk, i, R, p)[0] for i in range(2)])
+
+    def fade(g):
+        u = np.clip((g + s.reach) / (0.5 * s.reach), 0.0, 1.0)
+        return u * u * (3.0 - 2.0 * u)
+
+    g0 = margins(0)
+    faded = []
+    for k in range(1, core.N + 1):
+        st = core.qp_stage(k)
+        f = np.maximum(fade(margins(k)), fade(g0))
+        rows = np.flatnonzero(np.isfinite(st["lg"]))
+        assert rows.size == 2
+        for row in rows:
+            i = int(np.argmin(np.abs(st["lg"][row] + sigma * margins(k))))
+            assert st["lg"][row] == pytest.approx(-sigma * margins(k)[i])
+            assert st["zl"][row] == pytest.approx(f[i] * s.slack_l1 / sigma)
+            assert st["Zl"][row] == pytest.approx(f[i] * s.slack_l2 / sigma**2)
+        faded.append(f[1])
+    assert fade(g0)[0] == 1.0 and 0.05 < min(faded) and max(faded) < 0.95  # really in the band
