@@ -457,7 +457,8 @@ def run(mutants: list[Mutant], args: argparse.Namespace, status0: str) -> int:
         print("\nmutate: interrupted, reverting", file=sys.stderr)
     finally:
         for f, data in originals.items():
-            (ROOT / f).write_bytes(data)  # newer than any mutant object: make rebuilds them
+            if (ROOT / f).read_bytes() != data:  # still mutated (interrupted mid-mutant)
+                (ROOT / f).write_bytes(data)  # newer than its mutant object: make rebuilds it
         for f in list(objects):
             restore_object(f)
         so = ext_path()
