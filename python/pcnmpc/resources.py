@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["examples_dir", "models_dir"]
+__all__ = ["examples_dir", "list_examples", "models_dir"]
 
 _PKG = Path(__file__).resolve().parent
 
@@ -25,3 +25,52 @@ def models_dir() -> Path:
 
 def examples_dir() -> Path:
     return _find("examples")
+
+
+# ---------------------------------------------------------------------------------- the listing
+
+
+def _first_comment(path: Path) -> str:
+    """The first line of a file's leading comment or docstring: what the file is."""
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError):
+        return ""
+    for line in lines[:12]:
+        s = line.strip()
+        if s.startswith("#!") or not s:
+            continue
+        if s.startswith("#"):
+            return s.lstrip("#").strip()
+        if s.startswith(('"""', "'''")):
+            return s.strip("\"' ").strip() or next(
+                (x.strip() for x in lines[lines.index(line) + 1 :] if x.strip()), ""
+            )
+        break
+    return ""
+
+
+def list_examples() -> dict[str, list[tuple[str, Path, str]]]:
+    """The bundled files as ``{kind: [(name, path, what), ...]}``, kinds ``scenarios``, ``sweeps``,
+    ``platforms`` and ``scripts`` (a sweep is a YAML file with a ``scenario:`` and no ``platform:``)."""
+    import yaml
+
+    out: dict[str, list[tuple[str, Path, str]]] = {
+        "scenarios": [],
+        "sweeps": [],
+        "platforms": [],
+        "scripts": [],
+    }
+    ex = examples_dir()
+    for path in sorted(ex.glob("*.yaml")):
+        try:
+            data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        except (OSError, yaml.YAMLError):
+            data = None
+        sweep = isinstance(data, dict) and "scenario" in data and "platform" not in data
+        out["sweeps" if sweep else "scenarios"].append((path.stem, path, _first_comment(path)))
+    for path in sorted(ex.glob("*.py")):
+        out["scripts"].append((path.name, path, _first_comment(path)))
+    for path in sorted(models_dir().glob("*.yaml")):
+        out["platforms"].append((path.stem, path, _first_comment(path)))
+    return out

@@ -1,4 +1,8 @@
-"""The ``pcnmpc`` command line (formats.md): run, demo, validate, bench."""
+"""The ``pcnmpc`` command line (formats.md): run, demo, examples, validate, sweep, bench, mjcf.
+
+Every user mistake (a bad file or field, a bad ``--out``, ``--workers 0``, a GL back end that cannot
+render) is one line on standard error and exit status 2; Ctrl-C is one line and exit status 130.
+"""
 
 from __future__ import annotations
 
@@ -16,10 +20,24 @@ __all__ = ["main"]
 EXIT_USER_ERROR = 2
 
 
+def _bundled(arg: str) -> str:
+    """A file argument as given, or the bundled file of that name (``fig2_upper``, ``quadrotor``)
+    when no such file exists here."""
+    if Path(arg).exists():
+        return arg
+    from ..resources import list_examples
+
+    for items in list_examples().values():
+        for name, path, _ in items:
+            if arg in (name, path.name):
+                return str(path)
+    return arg
+
+
 def _validate(args: argparse.Namespace) -> int:
     from ..config import load_platform, load_scenario, load_yaml
 
-    path = Path(args.file)
+    path = Path(_bundled(args.file))
     data = load_yaml(path)
     if isinstance(data, dict) and "propellers" in data:
         cfg = load_platform(path)
@@ -42,8 +60,9 @@ def _run(args: argparse.Namespace) -> int:
     from .run import run_scenario_cli
 
     return run_scenario_cli(
-        args.scenario,
+        _bundled(args.scenario),
         out=args.out,
+        overwrite=args.overwrite,
         camera=args.camera,
         perception=False if args.no_perception else None,
         plot=args.plot,
@@ -55,7 +74,22 @@ def _run(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
-    return run_demo(out=args.out, plot=args.plot, progress=not args.quiet)
+    return run_demo(out=args.out, overwrite=args.overwrite, plot=args.plot, progress=not args.quiet)
+
+
+def _examples(args: argparse.Namespace) -> int:
+    from .examples import copy_examples, format_examples
+
+    if args.copy is None:
+        print(format_examples())
+        return 0
+    copied = copy_examples(args.copy)
+    dest = Path(args.copy)
+    print(
+        f"copied {len(copied)} files to {dest / 'examples'} and {dest / 'models'}; "
+        f"try: pcnmpc run {dest / 'examples' / 'fig2_upper.yaml'} --plot"
+    )
+    return 0
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -65,15 +99,20 @@ def _bench(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result, indent=2))
     else:
-        for key, value in result.items():
-            print(f"{key}: {value}")
+        from .tables import format_bench
+
+        print(format_bench(result))
     return 0
 
 
 def _sweep(args: argparse.Namespace) -> int:
     from ..experiments.sweep import run_sweep_cli
 
-    return run_sweep_cli(args.file, out=args.out, workers=args.workers, progress=not args.quiet)
+    if args.workers is not None and args.workers < 1:
+        raise PcnmpcError(f"--workers: must be at least 1, got {args.workers}")
+    return run_sweep_cli(
+        _bundled(args.file), out=args.out, workers=args.workers, progress=not args.quiet
+    )
 
 
 def _mjcf(args: argparse.Namespace) -> int:
@@ -81,9 +120,15 @@ def _mjcf(args: argparse.Namespace) -> int:
     from ..io import atomic_write_text
     from ..sim.mjcf import build_mjcf
 
-    xml = build_mjcf(load_platform(args.platform))
+    xml = build_mjcf(load_platform(_bundled(args.platform)))
     if args.output:
-        atomic_write_text(Path(args.output), xml)
+        out = Path(args.output)
+        if out.is_dir():
+            raise PcnmpcError(f"-o {out}: is a folder; give a file path")
+        try:
+            atomic_write_text(out, xml)
+        except OSError as exc:
+            raise PcnmpcError(f"-o {out}: cannot write ({exc.strerror})") from None
     else:
         sys.stdout.write(xml)
     return 0
@@ -94,11 +139,18 @@ def _parser() -> argparse.ArgumentParser:
         prog="pcnmpc",
         description="Perception-constrained N-MPC for multirotors that keep their markers in view.",
     )
+    p.add_argument("--version", action="version", version=f"pcnmpc {_version()}")
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="run one scenario file")
-    r.add_argument("scenario", help="scenario YAML file")
-    r.add_argument("--out", help="output folder (default runs/<name>/)")
+    r.add_argument("scenario", help="scenario YAML file or bundled name (pcnmpc examples)")
+    r.add_argument(
+        "--out",
+        help="output folder, missing or empty (default runs/<name>/, else runs/<name>_2/...)",
+    )
+    r.add_argument(
+        "--overwrite", action="store_true", help="clear the run folder first (only a run folder)"
+    )
     r.add_argument("--camera", choices=("rendered", "geometric"), help="override camera_mode")
     r.add_argument("--no-perception", action="store_true", help="baseline: perception terms off")
     r.add_argument("--plot", action="store_true", help="write the figures as PNG")
@@ -107,13 +159,18 @@ def _parser() -> argparse.ArgumentParser:
     r.set_defaults(func=_run)
 
     d = sub.add_parser("demo", help="run the default scenario (a new user's first command)")
-    d.add_argument("--out", help="output folder (default runs/demo/)")
+    d.add_argument("--out", help="output folder (default runs/demo/, else runs/demo_2/...)")
+    d.add_argument("--overwrite", action="store_true", help="clear the run folder first")
     d.add_argument("--plot", action="store_true", default=True, help=argparse.SUPPRESS)
     d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=_demo)
 
+    e = sub.add_parser("examples", help="list the bundled scenarios, platforms and scripts")
+    e.add_argument("--copy", metavar="DIR", help="copy them into DIR/examples and DIR/models")
+    e.set_defaults(func=_examples)
+
     v = sub.add_parser("validate", help="check a platform, scenario or sweep file")
-    v.add_argument("file")
+    v.add_argument("file", help="a file or a bundled name")
     v.set_defaults(func=_validate)
 
     b = sub.add_parser("bench", help="run the benchmarks")
@@ -125,17 +182,23 @@ def _parser() -> argparse.ArgumentParser:
     b.set_defaults(func=_bench)
 
     s = sub.add_parser("sweep", help="run a scenario over a grid of seeds, weights and faults")
-    s.add_argument("file", help="sweep YAML file")
+    s.add_argument("file", help="sweep YAML file or bundled name")
     s.add_argument("--out", help="output folder (default runs/<sweep name>/)")
     s.add_argument("--workers", type=int, help="worker processes (default: number of cores)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_sweep)
 
     x = sub.add_parser("mjcf", help="print (or write) the MJCF generated from a platform file")
-    x.add_argument("platform", help="platform YAML file")
+    x.add_argument("platform", help="platform YAML file or bundled name")
     x.add_argument("-o", "--output", help="write to this file instead of standard output")
     x.set_defaults(func=_mjcf)
     return p
+
+
+def _version() -> str:
+    from .. import __version__
+
+    return __version__
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -144,6 +207,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args))
     except PcnmpcError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except (PermissionError, IsADirectoryError, NotADirectoryError, FileExistsError) as exc:
+        # A path the user gave that the system refuses (the commands check theirs first).
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

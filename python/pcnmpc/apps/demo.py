@@ -15,17 +15,25 @@ from .run import _one_line, _sigterm_as_interrupt, run_scenario
 __all__ = ["run_demo"]
 
 
-def run_demo(*, out: str | None = None, plot: bool = True, progress: bool = True) -> int:
+def run_demo(
+    *, out: str | None = None, overwrite: bool = False, plot: bool = True, progress: bool = True
+) -> int:
     """The default scenario (``examples/demo.yaml``) and its baseline, with figures: a new user's
     first command. The comparison figure shows what the perception terms do."""
     path = examples_dir() / "demo.yaml"
     if not path.is_file():
         raise ConfigError(str(path), "", "the demo scenario is missing from this installation")
-    out_dir = Path(out) if out else default_out_dir("demo")
+    if out:
+        out_dir = Path(out)
+    elif overwrite:
+        out_dir = Path("runs") / "demo"
+    else:
+        out_dir = default_out_dir("demo")  # runs/demo, or runs/demo_2, ... if taken
     sc = load_scenario(path)
     _sigterm_as_interrupt()
     try:
-        on = run_scenario(sc, out=out_dir, plot=plot, progress=progress)
+        # The baseline goes into a subfolder of the run folder, which the first run has cleared.
+        on = run_scenario(sc, out=out_dir, overwrite=overwrite, plot=plot, progress=progress)
         off = run_scenario(
             sc, out=out_dir / "baseline", perception=False, plot=plot, progress=progress
         )

@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Any
 
 from ..config import ScenarioConfig, load_scenario
-from ..errors import PcnmpcError
 from ..io import jsonable
 from ..loop.closed_loop import ClosedLoop, RunResult
 from ..loop.run import default_out_dir, run_closed_loop
@@ -23,16 +22,22 @@ def run_scenario(
     scenario: ScenarioConfig | str | Path,
     *,
     out: str | Path | None = None,
+    overwrite: bool = False,
     camera: str | None = None,
     perception: bool | None = None,
     plot: bool = False,
     progress: bool = False,
     on_control: Callable[[ClosedLoop, float], None] | None = None,
 ) -> RunResult:
-    """Run one scenario; with ``out``, write ``log.npz``, ``summary.json`` (and with ``plot`` the
-    figures) there.
+    """Run one scenario (a :class:`ScenarioConfig`, a path or a bundled name such as
+    ``"fig2_upper"``) and return its :class:`RunResult` (``summary``, ``log``).
 
-    An interrupted run (Ctrl-C) still writes what it had, with ``completed: false``, then re-raises.
+    With ``out``, write ``log.npz``, ``summary.json``, ``scenario.yaml`` (the scenario as run),
+    ``version`` (and with ``plot`` the figures) there. ``out`` must be missing or empty unless
+    ``overwrite``, which clears the run folder first. ``camera`` (``"rendered"`` or
+    ``"geometric"``) and ``perception`` (False: the baseline) override the scenario.
+    An interrupted run (Ctrl-C) still writes what it had, figures included, with
+    ``completed: false``, then re-raises.
     """
 
     def figures(result: RunResult, out_dir: Path) -> None:
@@ -41,6 +46,7 @@ def run_scenario(
     return run_closed_loop(
         scenario,
         out=out,
+        overwrite=overwrite,
         camera=camera,
         perception=perception,
         progress=progress,
@@ -58,6 +64,7 @@ def run_scenario_cli(
     plot: bool,
     as_json: bool,
     progress: bool,
+    overwrite: bool = False,
 ) -> int:
     import json
 
@@ -66,17 +73,26 @@ def run_scenario_cli(
         name = f"{sc.name}_baseline"
     else:
         name = sc.name
-    out_dir = Path(out) if out else default_out_dir(name)
+    if out:
+        out_dir = Path(out)
+    elif overwrite:
+        out_dir = Path("runs") / name  # the default folder itself, cleared
+    else:
+        out_dir = default_out_dir(name)  # runs/<name>, or runs/<name>_2, ... if taken
     _sigterm_as_interrupt()
     try:
         res = run_scenario(
-            sc, out=out_dir, camera=camera, perception=perception, plot=plot, progress=progress
+            sc,
+            out=out_dir,
+            overwrite=overwrite,
+            camera=camera,
+            perception=perception,
+            plot=plot,
+            progress=progress,
         )
     except KeyboardInterrupt:
         print(f"interrupted: partial results in {out_dir}", file=sys.stderr)
         return 130
-    except PcnmpcError:
-        raise
     s = res.summary
     if as_json:
         print(json.dumps(jsonable(s), indent=2))

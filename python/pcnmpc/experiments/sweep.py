@@ -12,6 +12,7 @@ The executor is one small interface (:class:`Executor`): a distributed engine on
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import io
@@ -20,7 +21,9 @@ import json
 import math
 import multiprocessing as mp
 import os
+import signal
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Mapping, Sequence
@@ -39,6 +42,7 @@ from ..config import (
 )
 from ..errors import ConfigError
 from ..io import atomic_write_json, atomic_write_text, jsonable
+from ..io.folders import OutputError
 
 __all__ = [
     "Executor",
@@ -228,7 +232,8 @@ def run_task(task: SweepTask) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
         sc = load_scenario(task.scenario, name=f"{task.run_id}")
-        res = run_closed_loop(sc, out=out)
+        # The task's folder belongs to the sweep: what an interrupted attempt left is replaced.
+        res = run_closed_loop(sc, out=out, overwrite=True)
         summary = dict(res.summary)
         summary["status"] = "ok"
     except KeyboardInterrupt:
@@ -254,10 +259,27 @@ def _write_record(out: Path, summary: dict[str, Any]) -> None:
 
 
 def _worker_main(task: SweepTask) -> None:
+    # Ctrl-C reaches the whole process group: the parent stops the workers (SIGTERM), so a worker
+    # ignores SIGINT instead of printing its own KeyboardInterrupt traceback.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.environ.setdefault("LP_NUM_THREADS", "1")  # one Mesa thread per renderer process
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("MUJOCO_GL", "egl")
     run_task(task)
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Any:
+    """SIGINT ignored while a worker is started: a spawned child inherits the disposition, so it
+    ignores Ctrl-C from its first instruction on (its imports included)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 class SerialExecutor:
@@ -288,7 +310,8 @@ class LocalProcessExecutor:
                 while pending and len(running) < self.workers:
                     t = pending.pop(0)
                     p = self._ctx.Process(target=_worker_main, args=(t,), daemon=True)
-                    p.start()
+                    with _sigint_ignored():  # the child starts with SIGINT ignored, imports too
+                        p.start()
                     running.append((t, p))
                 still = []
                 for t, p in running:
@@ -358,10 +381,8 @@ def _get(summary: Mapping[str, Any], dotted: str) -> Any:
     return node
 
 
-def aggregate(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """Median and worst case of every table field over the successful runs, and the failures."""
-    ok = [r for r in records if r.get("status") == "ok"]
-    failed = [r for r in records if r.get("status") != "ok"]
+def _field_stats(ok: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Median, worst and best of every table field over ``ok`` (the successful runs of one variant)."""
     fields: dict[str, Any] = {}
     for name, worse in TABLE_FIELDS:
         vals = [_get(r, name) for r in ok]
@@ -382,13 +403,48 @@ def aggregate(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             "median": med,
             "worst": max(nums) if worse > 0 else min(nums),
             "best": min(nums) if worse > 0 else max(nums),
+            "n": len(nums),
         }
+    return fields
+
+
+def _variant_key(record: Mapping[str, Any]) -> str:
+    return json.dumps(jsonable(record.get("overrides") or {}), sort_keys=True)
+
+
+def aggregate(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Statistics per variant (never mixed across variants: ``vision: 0.5`` and ``2.0`` are two
+    rows), each with the median, worst and best of every table field over its successful runs; the
+    counts and the failures of the whole sweep.
+
+    Variants are told apart by their overrides and listed in the order of their first run.
+    """
+    ordered = sorted(records, key=lambda r: str(r.get("run_id")))
+    groups: dict[str, list[Mapping[str, Any]]] = {}
+    for r in ordered:
+        groups.setdefault(_variant_key(r), []).append(r)
+    variants = []
+    for i, rs in enumerate(groups.values()):
+        ok = [r for r in rs if r.get("status") == "ok"]
+        overrides = dict(rs[0].get("overrides") or {})
+        variants.append(
+            {
+                "variant": i,
+                "label": _short(overrides),
+                "overrides": jsonable(overrides),
+                "runs": len(rs),
+                "ok": len(ok),
+                "failed": len(rs) - len(ok),
+                "fields": _field_stats(ok),
+            }
+        )
+    failed = [r for r in ordered if r.get("status") != "ok"]
     return {
         "runs": len(records),
-        "ok": len(ok),
+        "ok": len(records) - len(failed),
         "failed": len(failed),
         "failures": [{"run_id": r.get("run_id"), "error": r.get("error")} for r in failed],
-        "fields": fields,
+        "variants": variants,
     }
 
 
@@ -408,11 +464,33 @@ def _csv(records: Sequence[Mapping[str, Any]]) -> str:
     return buf.getvalue()
 
 
+_UNITS = {"_m": "m", "_s": "s", "_deg": "deg", "_ms.median": "ms", "_ms.p99": "ms", "_ms.max": "ms"}
+
+
+def _label_with_unit(name: str) -> str:
+    for suffix, unit in _UNITS.items():
+        if name.endswith(suffix):
+            return f"{name} [{unit}]"
+    return name
+
+
 def format_table(agg: Mapping[str, Any]) -> str:
+    """The statistics as printed at the end of a sweep: one block per variant."""
     lines = [f"{agg['runs']} runs: {agg['ok']} ok, {agg['failed']} failed"]
-    lines.append(f"{'field':34s} {'median':>10s} {'worst':>10s} {'best':>10s}")
-    for name, v in agg["fields"].items():
-        lines.append(f"{name:34s} {v['median']:10.4g} {v['worst']:10.4g} {v['best']:10.4g}")
+    for v in agg["variants"]:
+        lines.append("")
+        lines.append(
+            f"variant {v['variant']} ({v['label']}): {v['runs']} runs, {v['ok']} ok, "
+            f"{v['failed']} failed"
+        )
+        lines.append(f"  {'field':40s} {'median':>10s} {'worst':>10s} {'best':>10s}")
+        for name, f in v["fields"].items():
+            lines.append(
+                f"  {_label_with_unit(name):40s} {f['median']:10.4g} {f['worst']:10.4g} "
+                f"{f['best']:10.4g}"
+            )
+    if agg["failures"]:
+        lines.append("")
     for f in agg["failures"][:10]:
         lines.append(f"failed {f['run_id']}: {f['error']}")
     return "\n".join(lines)
@@ -432,7 +510,14 @@ def run_sweep(
     """Run (or resume) a sweep; returns the aggregate and writes ``table.csv`` and ``sweep.json``."""
     cfg = sweep if isinstance(sweep, SweepConfig) else load_sweep(sweep)
     out_dir = Path(out) if out is not None else Path("runs") / cfg.name
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputError(f"--out {out_dir}: exists and is not a folder; give a folder path")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(
+            f"--out {out_dir}: cannot create the folder ({exc.strerror}); choose a writable path"
+        ) from None
     tasks = cfg.tasks(out_dir)
     records: dict[str, dict[str, Any]] = {}
     todo = []
@@ -440,10 +525,13 @@ def run_sweep(
         path = Path(t.out_dir) / "summary.json"
         if path.is_file():
             try:
-                records[t.run_id] = json.loads(path.read_text())
-                continue
+                rec = json.loads(path.read_text())
             except json.JSONDecodeError:
-                pass
+                rec = None
+            # A run stopped midway (Ctrl-C) left its "running"/"interrupted" summary: run it again.
+            if isinstance(rec, dict) and rec.get("status") in ("ok", "failed"):
+                records[t.run_id] = rec
+                continue
         todo.append(t)
     bar = None
     if progress:
@@ -481,6 +569,8 @@ def _write_tables(out_dir: Path, records: list[dict[str, Any]]) -> dict[str, Any
 
 
 def run_sweep_cli(path: str, *, out: str | None, workers: int | None, progress: bool) -> int:
+    if workers is not None and workers < 1:
+        raise ConfigError(None, "--workers", f"must be at least 1, got {workers}")
     cfg = load_sweep(path)
     out_dir = Path(out) if out else Path("runs") / cfg.name
     try:

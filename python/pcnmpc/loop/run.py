@@ -1,4 +1,5 @@
-"""Running a scenario into a folder: the closed loop, then ``log.npz`` and ``summary.json``."""
+"""Running a scenario into a folder: the closed loop, then ``log.npz``, ``summary.json`` and the
+record of what ran (``scenario.yaml``, ``version``, ``revision``)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ import numpy as np
 
 from ..config import ScenarioConfig, load_scenario
 from ..io import atomic_write, atomic_write_json, jsonable
+from ..io.folders import prepare_run_dir
 from .closed_loop import ClosedLoop, RunResult
+from .record import write_record
 
 __all__ = ["default_out_dir", "run_closed_loop", "write_outputs"]
 
@@ -18,24 +21,27 @@ def run_closed_loop(
     scenario: ScenarioConfig | str | Path,
     *,
     out: str | Path | None = None,
+    overwrite: bool = False,
     camera: str | None = None,
     perception: bool | None = None,
     progress: bool = False,
     on_control: Callable[[ClosedLoop, float], None] | None = None,
     on_written: Callable[[RunResult, Path], None] | None = None,
 ) -> RunResult:
-    """Run one scenario; with ``out``, write ``log.npz`` and ``summary.json`` there.
+    """Run one scenario; with ``out``, write ``log.npz``, ``summary.json``, ``scenario.yaml`` (the
+    scenario as run, overrides applied), ``version`` and, from a source tree, ``revision`` there.
 
-    ``on_written(result, out)`` is called once they are written (the apps draw their figures
-    there). An interrupted run (Ctrl-C) still writes what it had, with ``completed: false``, then
-    re-raises.
+    ``out`` must be missing or empty, unless ``overwrite`` (then a run folder in it is cleared first;
+    a folder holding anything else is refused: :class:`pcnmpc.io.folders.OutputError`).
+    ``on_written(result, out)`` is called once the files are written, also after Ctrl-C (the apps
+    draw their figures there). An interrupted run (Ctrl-C) writes what it had, with
+    ``completed: false``, then re-raises.
     """
     sc = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
+    out_dir = prepare_run_dir(out, overwrite=overwrite) if out is not None else None
     loop = ClosedLoop(sc, camera_mode=camera, perception=perception, on_control=on_control)
-    out_dir = Path(out) if out is not None else None
     if out_dir is not None:
         # A run killed before its end leaves this valid summary (completed: false), never a torn file.
-        out_dir.mkdir(parents=True, exist_ok=True)
         started = {
             "scenario": sc.name,
             "platform": sc.platform.name,
@@ -43,14 +49,18 @@ def run_closed_loop(
             "running": True,
         }
         atomic_write_json(out_dir / "summary.json", started)
+        write_record(loop.scenario, out_dir)
     try:
         result = loop.run(progress=progress)
     except KeyboardInterrupt:
         result = loop.result()
         result.summary["completed"] = False
         result.summary["interrupted"] = True
+        result.out_dir = out_dir
         if out_dir is not None:
             write_outputs(result, out_dir)
+            if on_written is not None:
+                on_written(result, out_dir)
         raise
     result.out_dir = out_dir
     if out_dir is not None:
@@ -69,4 +79,8 @@ def write_outputs(result: RunResult, out_dir: Path) -> None:
 
 
 def default_out_dir(name: str) -> Path:
-    return Path("runs") / name
+    """``runs/<name>``, or ``runs/<name>_2``, ... when that one holds something already: default
+    folders never collide silently."""
+    from ..io.folders import free_run_dir
+
+    return free_run_dir(Path("runs") / name)

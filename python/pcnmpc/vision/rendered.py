@@ -16,6 +16,7 @@ import numpy as np
 from ..rotations import matrix_to_quat
 from ..sim.markers import MarkerSpec, apply_textures, mjcf_fragments, visual_xml
 from .detector import AprilTagDetector, Detection, DetectorSettings, refine_corners
+from .gl import make_renderer
 from .intrinsics import _camera_id, check_mujoco_camera, fovy_deg, to_core_params
 from .observation import CameraStats, MarkerObservation, Prediction
 from .pose import PoseEstimator, PoseSettings
@@ -92,13 +93,7 @@ class RenderedCamera:
         check_mount: bool = True,
         geomgroup: Sequence[int] | None = None,
     ) -> None:
-        backend = select_gl_backend()
-        if not backend and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-            raise RuntimeError(
-                "no OpenGL backend for off-screen rendering: MuJoCo was imported before MUJOCO_GL "
-                "was set; export MUJOCO_GL=egl (or call pcnmpc.vision.select_gl_backend() before "
-                "importing mujoco)"
-            )
+        select_gl_backend()
         import mujoco
 
         self.estimator = PoseEstimator(params, size, settings)
@@ -118,7 +113,7 @@ class RenderedCamera:
         extent = float(model.stat.extent)
         if float(model.vis.map.znear) * extent > NEAR_CLIP_M:
             model.vis.map.znear = NEAR_CLIP_M / extent  # do not clip a marker 0.2 m away
-        self._renderer = mujoco.Renderer(model, self.height, self.width)
+        self._renderer = make_renderer(model, self.height, self.width)  # or GLBackendError
         flags = self._renderer.scene.flags
         for flag in ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX", "mjRND_FOG", "mjRND_HAZE"):
             flags[getattr(mujoco.mjtRndFlag, flag)] = 0
