@@ -119,6 +119,10 @@ def test_sigkill_leaves_no_corrupt_file(tmp_path):
             assert s["completed"] is False
         elif p.suffix == ".npz":
             np.load(p)
+        elif p.name == "scenario.yaml":
+            assert load_scenario(p).name == "fig2_upper"  # complete: the record of what runs
+        elif p.name in ("version", "revision"):
+            assert p.read_text().endswith("\n")
         else:
             assert p.name.startswith("."), p  # only hidden temporaries may remain
 

@@ -10,6 +10,7 @@ from pcnmpc.errors import ConfigError
 from pcnmpc.experiments.sweep import (
     LocalProcessExecutor,
     SerialExecutor,
+    aggregate,
     format_table,
     load_sweep,
     run_sweep,
@@ -37,10 +38,67 @@ def test_grid_runs_in_processes_and_aggregates(tmp_path):
     assert agg["runs"] == 4 and agg["ok"] == 4
     rows = (tmp_path / "out" / "table.csv").read_text().strip().splitlines()
     assert len(rows) == 5 and "controller.weights.vision" in rows[0]
-    assert (
-        json.loads((tmp_path / "out" / "sweep.json").read_text())["fields"]["min_visible"]["worst"]
-        >= 0
+    # Statistics per variant, each over its own runs only (read back from the run folders).
+    variants = json.loads((tmp_path / "out" / "sweep.json").read_text())["variants"]
+    assert [v["overrides"] for v in variants] == [
+        {"controller.weights.vision": 1.0},
+        {"controller.weights.vision": 5.0},
+    ]
+    for v in variants:
+        runs = [
+            json.loads(f.read_text())
+            for f in sorted((tmp_path / "out").glob("run*/summary.json"))
+            if json.loads(f.read_text())["overrides"] == v["overrides"]
+        ]
+        assert v["runs"] == v["ok"] == len(runs) == 2
+        rmse = sorted(r["tracking_rmse_m"] for r in runs)
+        assert v["fields"]["tracking_rmse_m"]["median"] == pytest.approx(sum(rmse) / 2)
+        assert v["fields"]["tracking_rmse_m"]["worst"] == pytest.approx(rmse[-1])
+    assert "variant 1 (controller.weights.vision=5.0): 2 runs, 2 ok" in format_table(agg)
+
+
+def test_aggregate_never_mixes_variants():
+    def rec(i, vision, rmse, status="ok"):
+        return {
+            "run_id": f"run{i:04d}",
+            "status": status,
+            "overrides": {"controller.weights.vision": vision},
+            "tracking_rmse_m": rmse,
+            "min_visible": 2,
+        }
+
+    recs = [rec(0, 0.5, 0.10), rec(1, 0.5, 0.30), rec(2, 0.5, 0.20), rec(3, 2.0, 1.0)]
+    recs += [rec(4, 2.0, 3.0), rec(5, 2.0, 9.0, status="failed")]
+    agg = aggregate(recs)
+    assert (agg["runs"], agg["ok"], agg["failed"]) == (6, 5, 1)
+    a, b = agg["variants"]
+    assert a["label"] == "controller.weights.vision=0.5" and (a["runs"], a["ok"]) == (3, 3)
+    assert a["fields"]["tracking_rmse_m"] == {"median": 0.2, "worst": 0.3, "best": 0.1, "n": 3}
+    # The failed run's numbers are not part of its variant's statistics.
+    assert (b["runs"], b["ok"], b["failed"]) == (3, 2, 1)
+    assert b["fields"]["tracking_rmse_m"]["median"] == pytest.approx(2.0)
+    assert b["fields"]["tracking_rmse_m"]["worst"] == 3.0
+    assert "tracking_rmse_m [m]" in format_table(agg)
+
+
+def test_interrupted_run_is_run_again_on_resume(tmp_path, monkeypatch):
+    p = write_sweep(tmp_path, seeds=[0, 1])
+    cfg = load_sweep(p)
+    out = tmp_path / "o"
+    run_sweep(cfg, out=out, executor=SerialExecutor())
+    # What a Ctrl-C midway leaves: a summary without a status, next to a partial log.
+    stopped = out / "run0001_v00_seed1" / "summary.json"
+    stopped.write_text(json.dumps({"completed": False, "interrupted": True}))
+    import pcnmpc.loop.run as runner
+
+    real = runner.run_closed_loop
+    calls = []
+    monkeypatch.setattr(
+        runner, "run_closed_loop", lambda sc, **kw: calls.append(sc.seed) or real(sc, **kw)
     )
+    agg = run_sweep(cfg, out=out, executor=SerialExecutor())
+    assert calls == [1] and agg["ok"] == 2
+    assert json.loads(stopped.read_text())["status"] == "ok"
 
 
 def test_failed_run_is_recorded_and_others_go_on_then_resume(tmp_path, monkeypatch):

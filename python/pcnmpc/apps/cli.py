@@ -21,17 +21,9 @@ EXIT_USER_ERROR = 2
 
 
 def _bundled(arg: str) -> str:
-    """A file argument as given, or the bundled file of that name (``fig2_upper``, ``quadrotor``)
-    when no such file exists here."""
-    if Path(arg).exists():
-        return arg
-    from ..resources import list_examples
+    from .examples import bundled_or_path
 
-    for items in list_examples().values():
-        for name, path, _ in items:
-            if arg in (name, path.name):
-                return str(path)
-    return arg
+    return str(bundled_or_path(arg))
 
 
 def _validate(args: argparse.Namespace) -> int:

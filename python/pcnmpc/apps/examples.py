@@ -9,7 +9,7 @@ from pathlib import Path
 from ..errors import PcnmpcError
 from ..resources import examples_dir, list_examples, models_dir
 
-__all__ = ["copy_examples", "format_examples"]
+__all__ = ["bundled_or_path", "copy_examples", "format_examples"]
 
 _HEADINGS = {
     "scenarios": "scenarios (pcnmpc run NAME)",
@@ -17,6 +17,18 @@ _HEADINGS = {
     "platforms": "platforms (platform: NAME in a scenario; pcnmpc validate NAME)",
     "scripts": "scripts (pcnmpc examples --copy DIR, then python DIR/examples/SCRIPT)",
 }
+
+
+def bundled_or_path(arg: str | Path) -> str | Path:
+    """``arg`` as given, or the bundled file of that name (``fig2_upper``, ``quadrotor``,
+    ``sweep_fig2_mc``) when no such file exists here."""
+    if Path(arg).exists() or not isinstance(arg, str):
+        return arg
+    for items in list_examples().values():
+        for name, path, _ in items:
+            if arg in (name, path.name):
+                return str(path)
+    return arg
 
 
 def _what(text: str, width: int = 74) -> str:

@@ -43,6 +43,10 @@ def run_scenario(
     def figures(result: RunResult, out_dir: Path) -> None:
         plot_run(result.log, result.summary, out_dir)
 
+    if isinstance(scenario, str):
+        from .examples import bundled_or_path
+
+        scenario = bundled_or_path(scenario)
     return run_closed_loop(
         scenario,
         out=out,
