@@ -8,6 +8,7 @@ if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
 endif()
 option(PCNMPC_NATIVE "Compile with -march=native (benchmarks only; the wheel stays portable)" OFF)
 
+message(STATUS "pcnmpc: building the C++ core and its Python extension (a few minutes on 2 cores)")
 find_package(Python COMPONENTS Interpreter Development.Module REQUIRED)
 find_package(pybind11 CONFIG REQUIRED)
 
@@ -41,4 +42,6 @@ install(TARGETS _core DESTINATION pcnmpc)
 # Platform files and the paper's scenarios ship with the package, so that `pcnmpc demo` and the
 # examples work after `pip install` too (pcnmpc.resources finds them, or the source tree's copies).
 install(DIRECTORY models/ DESTINATION pcnmpc/data/models FILES_MATCHING PATTERN "*.yaml" PATTERN "*.xml" PATTERN "*.md")
-install(DIRECTORY examples/ DESTINATION pcnmpc/data/examples FILES_MATCHING PATTERN "*.yaml")
+# The example scripts too (`pcnmpc examples --copy DIR` hands them out with the scenarios).
+install(DIRECTORY examples/ DESTINATION pcnmpc/data/examples
+        FILES_MATCHING PATTERN "*.yaml" PATTERN "*.py" PATTERN "__pycache__" EXCLUDE)

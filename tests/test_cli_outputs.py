@@ -31,7 +31,8 @@ def short(name="fig2_upper", duration=0.4, **changes):
 
 def short_file(tmp_path, fname="s.yaml", duration=0.4, **fields):
     d = yaml.safe_load((EXAMPLES / "fig2_upper.yaml").read_text())
-    d["platform"] = str((EXAMPLES / d["platform"]).resolve())
+    if (EXAMPLES / d["platform"]).is_file():  # a relative path (else a bundled name)
+        d["platform"] = str((EXAMPLES / d["platform"]).resolve())
     d.update(duration=duration, **fields)
     p = tmp_path / fname
     p.parent.mkdir(parents=True, exist_ok=True)
@@ -307,3 +308,13 @@ def test_bench_table_has_units(capsys):
     assert main(["bench", "--quick", "--only", "platform"]) == 0
     out = capsys.readouterr().out
     assert "us (median / p99 / min)" in out and "{" not in out
+
+
+def test_citation_and_changelog_follow_the_version():
+    cff = yaml.safe_load((ROOT / "CITATION.cff").read_text())
+    assert cff["cff-version"] == "1.2.0" and cff["version"] == pcnmpc.__version__
+    paper = cff["preferred-citation"]
+    assert paper["title"].startswith("Enforcing Vision-Based Localization")
+    assert [a["family-names"] for a in paper["authors"]] == ["Jacquet", "Franchi"]
+    log = (ROOT / "CHANGELOG.md").read_text()
+    assert "## [Unreleased]" in log and f"## [{pcnmpc.__version__}] - " in log
