@@ -3,8 +3,9 @@
 Runs go to worker processes on this machine (one renderer per process, Mesa limited to one thread);
 each run writes its own folder with ``summary.json`` and ``log.npz``. A run that raises or whose
 process dies is recorded as failed with its error and never stops the others; a sweep started again
-on the same output folder skips the runs that already have a ``summary.json`` (resume). The table of
-all runs is written as ``table.csv`` and ``sweep.json`` (medians and worst cases) and printed.
+on the same output folder skips the runs that already have a finished record (resume). The table of
+all runs is written as ``table.csv``, the statistics per variant (median, worst and best of every
+field) as ``sweep.json``, and printed.
 
 The executor is one small interface (:class:`Executor`): a distributed engine only has to implement
 ``run(tasks, on_done)``. The file format is documented in ``docs/sweep.md``.
