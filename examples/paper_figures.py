@@ -51,7 +51,12 @@ def run(
             if duration is not None:
                 sc = sc.with_changes(duration=duration)
             res = run_scenario(
-                sc, perception=perception, camera=camera, out=out / f"{name}_{key}", plot=plot
+                sc,
+                perception=perception,
+                camera=camera,
+                out=out / f"{name}_{key}",
+                overwrite=True,  # this script regenerates its own folders
+                plot=plot,
             )
             pair[key], logs[key] = res.summary, res.log
         plot_comparison(
