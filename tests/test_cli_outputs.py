@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -286,6 +287,52 @@ def test_ctrl_c_on_a_sweep_is_one_line(tmp_path):
     assert proc.returncode == 130
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("interrupted"), err
+
+
+def _children(pid):
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+def test_sweep_workers_leave_ctrl_c_to_the_parent(tmp_path):
+    """SIGINT that reaches a worker (a terminal sends it to the whole group) neither stops its run
+    nor prints a traceback: the parent alone decides, and stops the workers itself."""
+    short_file(tmp_path, duration=1.5)
+    sweep = tmp_path / "sw.yaml"
+    sweep.write_text(yaml.safe_dump({"name": "sw", "scenario": "s.yaml", "seeds": [0, 1]}))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pcnmpc", "sweep", str(sweep), "--out", str(tmp_path / "out")]
+        + ["--workers", "2", "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.time() + 120
+    kids = []
+    while time.time() < deadline and len(kids) < 2 and proc.poll() is None:
+        kids = [k for k in _children(proc.pid) if k != proc.pid]
+        time.sleep(0.02)
+    assert kids, "no worker started"
+    for _ in range(3):  # while they import and while they fly
+        for k in kids:
+            try:
+                os.kill(k, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+        time.sleep(0.4)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert "2 runs: 2 ok, 0 failed" in out
 
 
 def test_bench_table_has_units(capsys):
