@@ -31,14 +31,12 @@ def bundled_or_path(arg: str | Path) -> str | Path:
     return arg
 
 
-def _what(text: str, width: int = 74) -> str:
-    """The first sentence, cut to ``width`` characters."""
-    for stop in (". ", ": "):
-        if stop in text:
-            text = text.split(stop, 1)[0]
-            break
-    text = text.rstrip(".")
-    return text if len(text) <= width else text[: width - 3].rstrip() + "..."
+def _what(text: str, width: int = 78) -> str:
+    """The first line of the file's own description, cut at a word to ``width`` characters."""
+    text = text.strip()
+    if len(text) <= width:
+        return text
+    return text[: width - 3].rsplit(" ", 1)[0].rstrip(",;:") + "..."
 
 
 def format_examples() -> str:
