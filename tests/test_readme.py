@@ -102,7 +102,8 @@ def venv(tmp_path_factory):
     (Path(site) / "_pcnmpc_test_deps.pth").write_text("\n".join(sorted(deps)) + "\n")
     subprocess.run(
         [sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "--no-index"]
-        + ["--disable-pip-version-check", "-q", str(wheel)],
+        # --ignore-installed: a pcnmpc seen through the .pth is neither reused nor uninstalled.
+        + ["--ignore-installed", "--disable-pip-version-check", "-q", str(wheel)],
         check=True,
         timeout=600,
     )
