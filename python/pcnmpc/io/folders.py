@@ -104,6 +104,14 @@ def free_run_dir(base: str | Path) -> Path:
     k = 1
     while True:
         path = base if k == 1 else base.with_name(f"{base.name}_{k}")
-        if not path.exists() or (path.is_dir() and not any(path.iterdir())):
+        try:
+            path.mkdir(parents=True)  # claimed: a run started at the same time takes the next one
             return path
+        except FileExistsError:
+            if path.is_dir() and not any(path.iterdir()):
+                return path
+        except OSError as exc:
+            raise OutputError(
+                f"{path}: cannot create the folder ({exc.strerror}); give --out a writable path"
+            ) from None
         k += 1
