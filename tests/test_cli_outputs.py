@@ -19,7 +19,7 @@ from pcnmpc import run_scenario
 from pcnmpc.apps.cli import main
 from pcnmpc.apps.tables import format_bench
 from pcnmpc.config import load_scenario
-from pcnmpc.io.folders import OutputError, prepare_run_dir
+from pcnmpc.loop.folders import OutputError, prepare_run_dir
 from pcnmpc.loop.record import _same, scenario_to_mapping, source_revision
 from pcnmpc.resources import list_examples
 

@@ -43,7 +43,7 @@ from ..config import (
 )
 from ..errors import ConfigError
 from ..io import atomic_write_json, atomic_write_text, jsonable
-from ..io.folders import OutputError
+from ..loop.folders import OutputError
 
 __all__ = [
     "Executor",

@@ -10,8 +10,8 @@ import numpy as np
 
 from ..config import ScenarioConfig, load_scenario
 from ..io import atomic_write, atomic_write_json, jsonable
-from ..io.folders import prepare_run_dir
 from .closed_loop import ClosedLoop, RunResult
+from .folders import prepare_run_dir
 from .record import write_record
 
 __all__ = ["default_out_dir", "run_closed_loop", "write_outputs"]
@@ -32,7 +32,7 @@ def run_closed_loop(
     scenario as run, overrides applied), ``version`` and, from a source tree, ``revision`` there.
 
     ``out`` must be missing or empty, unless ``overwrite`` (then a run folder in it is cleared first;
-    a folder holding anything else is refused: :class:`pcnmpc.io.folders.OutputError`).
+    a folder holding anything else is refused: :class:`pcnmpc.loop.folders.OutputError`).
     ``on_written(result, out)`` is called once the files are written, also after Ctrl-C (the apps
     draw their figures there). An interrupted run (Ctrl-C) writes what it had, with
     ``completed: false``, then re-raises.
@@ -81,6 +81,6 @@ def write_outputs(result: RunResult, out_dir: Path) -> None:
 def default_out_dir(name: str) -> Path:
     """``runs/<name>``, or ``runs/<name>_2``, ... when that one holds something already: default
     folders never collide silently."""
-    from ..io.folders import free_run_dir
+    from .folders import free_run_dir
 
     return free_run_dir(Path("runs") / name)
