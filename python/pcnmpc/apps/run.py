@@ -28,34 +28,48 @@ def run_scenario(
     plot: bool = False,
     progress: bool = False,
     on_control: Callable[[ClosedLoop, float], None] | None = None,
+    mcap: bool = False,
 ) -> RunResult:
     """Run one scenario (a :class:`ScenarioConfig`, a path or a bundled name such as
     ``"fig2_upper"``) and return its :class:`RunResult` (``summary``, ``log``).
 
     With ``out``, write ``log.npz``, ``summary.json``, ``scenario.yaml`` (the scenario as run),
-    ``version`` (and with ``plot`` the figures) there. ``out`` must be missing or empty unless
-    ``overwrite``, which clears the run folder first. ``camera`` (``"rendered"`` or
-    ``"geometric"``) and ``perception`` (False: the baseline) override the scenario.
-    An interrupted run (Ctrl-C) still writes what it had, figures included, with
-    ``completed: false``, then re-raises.
+    ``version`` (with ``plot`` the figures, with ``mcap`` the Foxglove-readable ``run.mcap``, images
+    included in rendered mode) there. ``out`` must be missing or empty unless ``overwrite``, which
+    clears the run folder first. ``camera`` (``"rendered"`` or ``"geometric"``) and ``perception``
+    (False: the baseline) override the scenario. An interrupted run (Ctrl-C) still writes what it
+    had, figures included, with ``completed: false``, then re-raises.
     """
-
-    def figures(result: RunResult, out_dir: Path) -> None:
-        plot_run(result.log, result.summary, out_dir)
-
     if isinstance(scenario, str):
         from .examples import bundled_or_path
 
         scenario = bundled_or_path(scenario)
+    sc = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
+    images = None
+    if mcap:
+        from ..io.mcap import ImageRecorder
+
+        images = ImageRecorder() if (camera or sc.camera_mode) == "rendered" else None
+
+    def outputs(result: RunResult, out_dir: Path) -> None:
+        if plot:
+            plot_run(result.log, result.summary, out_dir)
+        if mcap:
+            from ..io.mcap import write_mcap
+
+            frames = images.frames if images is not None else ()
+            write_mcap(out_dir / "run.mcap", result.log, result.summary, images=frames)
+
     return run_closed_loop(
-        scenario,
+        sc,
         out=out,
         overwrite=overwrite,
         camera=camera,
         perception=perception,
         progress=progress,
         on_control=on_control,
-        on_written=figures if plot else None,
+        on_written=outputs if (plot or mcap) else None,
+        on_camera=images,
     )
 
 
@@ -69,6 +83,7 @@ def run_scenario_cli(
     as_json: bool,
     progress: bool,
     overwrite: bool = False,
+    mcap: bool = False,
 ) -> int:
     import json
 
@@ -93,6 +108,7 @@ def run_scenario_cli(
             perception=perception,
             plot=plot,
             progress=progress,
+            mcap=mcap,
         )
     except KeyboardInterrupt:
         print(f"interrupted: partial results in {out_dir}", file=sys.stderr)

@@ -27,6 +27,7 @@ def run_closed_loop(
     progress: bool = False,
     on_control: Callable[[ClosedLoop, float], None] | None = None,
     on_written: Callable[[RunResult, Path], None] | None = None,
+    on_camera: Callable[..., None] | None = None,
 ) -> RunResult:
     """Run one scenario; with ``out``, write ``log.npz``, ``summary.json``, ``scenario.yaml`` (the
     scenario as run, overrides applied), ``version`` and, from a source tree, ``revision`` there.
@@ -39,7 +40,9 @@ def run_closed_loop(
     """
     sc = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
     out_dir = prepare_run_dir(out, overwrite=overwrite) if out is not None else None
-    loop = ClosedLoop(sc, camera_mode=camera, perception=perception, on_control=on_control)
+    loop = ClosedLoop(
+        sc, camera_mode=camera, perception=perception, on_control=on_control, on_camera=on_camera
+    )
     if out_dir is not None:
         # A run killed before its end leaves this valid summary (completed: false), never a torn file.
         started = {
