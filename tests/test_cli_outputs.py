@@ -266,7 +266,7 @@ def test_gl_back_end_glfw_without_display_is_one_line(tmp_path):
 
 @pytest.mark.slow
 def test_ctrl_c_on_a_sweep_is_one_line(tmp_path):
-    short_file(tmp_path, duration=4.0)
+    short_file(tmp_path, duration=8.0)
     sweep = tmp_path / "sw.yaml"
     sweep.write_text(yaml.safe_dump({"name": "sw", "scenario": "s.yaml", "seeds": [0, 1, 2, 3]}))
     out = tmp_path / "out"
@@ -282,9 +282,10 @@ def test_ctrl_c_on_a_sweep_is_one_line(tmp_path):
     while time.time() < deadline and not list(out.glob("run*/scenario.yaml")):
         time.sleep(0.1)
     time.sleep(0.5)
+    assert proc.poll() is None, proc.communicate()  # still flying its first runs
     os.killpg(proc.pid, signal.SIGINT)  # the whole group, workers included
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130
+    stdout, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (stdout, err)
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("interrupted"), err
 
