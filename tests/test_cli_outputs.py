@@ -277,6 +277,9 @@ def test_ctrl_c_on_a_sweep_is_one_line(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,  # its own process group, as a terminal's Ctrl-C sees it
+        # As from a terminal: SIGINT not ignored (a shell's background job ignores it, and pytest
+        # may be one: an ignored SIGINT is inherited through exec).
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.time() + 120
     while time.time() < deadline and not list(out.glob("run*/scenario.yaml")):
