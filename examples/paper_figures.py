@@ -68,7 +68,12 @@ def run(
                 sc = sc.with_changes(duration=duration)
             own = plot or (perception and name in (details or ()))
             res = run_scenario(
-                sc, perception=perception, camera=camera, out=out / f"{name}_{key}", plot=own
+                sc,
+                perception=perception,
+                camera=camera,
+                out=out / f"{name}_{key}",
+                overwrite=True,  # this script regenerates its own folders
+                plot=own,
             )
             pair[key], logs[key] = res.summary, res.log
         _compare(name, logs, pair, out)
