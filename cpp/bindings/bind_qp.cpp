@@ -5,11 +5,13 @@
 #include <pybind11/numpy.h>
 #include <pybind11/stl.h>
 
+#include <optional>
 #include <sstream>
 #include <string>
 
 #include "bindings.hpp"
 #include "pcnmpc/ocp_qp.hpp"
+#include "pcnmpc/ocp_qp_kernels.hpp"
 
 namespace py = pybind11;
 
@@ -115,9 +117,139 @@ std::string dims_repr(const OcpQpDims& d) {
          ", ns=" + list(d.ns) + ")";
 }
 
+// ---- testing hooks of the dense kernels (ocp_qp_kernels.hpp) on unpadded numpy arrays -------
+
+using qp_kernels::DenseKernels;
+using qp_kernels::pad4;
+using RowsPadded = Eigen::MatrixXd;  // column-major, rows padded with zeros to a multiple of 4
+
+const DenseKernels& kernel_set(bool generic) {
+  return generic ? qp_kernels::generic_kernels() : qp_kernels::dense_kernels();
+}
+RowsPadded padded(const Eigen::Ref<const MatrixXd>& m, Eigen::Index cols = -1) {
+  RowsPadded p = RowsPadded::Zero(pad4(static_cast<int>(m.rows())), cols < 0 ? m.cols() : cols);
+  p.topLeftCorner(m.rows(), m.cols()) = m;
+  return p;
+}
+void need(bool ok, const char* what) {
+  if (!ok) throw py::value_error(std::string("qp kernel hook: ") + what);
+}
+
+void bind_kernel_hooks(py::module_& m) {
+  m.def(
+      "_qpk_syrk_add",
+      [](const Eigen::Ref<const MatrixXd>& M, const Eigen::Ref<const MatrixXd>& U, bool generic) {
+        need(M.rows() == M.cols() && U.rows() == M.rows(), "M n x n, U n x k");
+        const int n = static_cast<int>(M.rows()), np = pad4(n);
+        RowsPadded Mp = padded(M, np), Up = padded(U);
+        if (U.cols() > 0)
+          kernel_set(generic).syrk_add(np, n, static_cast<int>(U.cols()), Up.data(), np,
+                                       Mp.data(), np);
+        return MatrixXd(Mp.topLeftCorner(n, n).triangularView<Eigen::Lower>());
+      },
+      py::arg("M"), py::arg("U"), py::arg("generic") = false,
+      "Testing hook: tril(M + U U') through the syrk kernel.");
+  m.def(
+      "_qpk_trmm",
+      [](const Eigen::Ref<const MatrixXd>& X, const Eigen::Ref<const MatrixXd>& L, bool generic) {
+        need(L.rows() == L.cols() && X.cols() == L.rows(), "X r x m, L m x m");
+        const int r = static_cast<int>(X.rows()), mm = static_cast<int>(L.rows()), rp = pad4(r);
+        RowsPadded Xp = padded(X), Lp = L, Yp = RowsPadded::Zero(rp, mm);
+        kernel_set(generic).trmm_rl(rp, mm, Xp.data(), rp, Lp.data(), mm, Yp.data(), rp);
+        return MatrixXd(Yp.topRows(r));
+      },
+      py::arg("X"), py::arg("L"), py::arg("generic") = false,
+      "Testing hook: X tril(L) through the trmm kernel.");
+  m.def(
+      "_qpk_potrf",
+      [](const Eigen::Ref<const MatrixXd>& M, bool generic) {
+        need(M.rows() == M.cols(), "M n x n");
+        const int n = static_cast<int>(M.rows()), np = pad4(n);
+        RowsPadded Mp = padded(M, np);
+        const bool ok = kernel_set(generic).potrf(np, n, Mp.data(), np);
+        return py::make_tuple(ok,
+                              MatrixXd(Mp.topLeftCorner(n, n).triangularView<Eigen::Lower>()));
+      },
+      py::arg("M"), py::arg("generic") = false,
+      "Testing hook: (ok, lower Cholesky factor of tril(M)) through the potrf kernel.");
+  m.def(
+      "_qpk_stat",
+      [](const MatrixXd& R, const MatrixXd& S, const MatrixXd& Q, const MatrixXd& BAt,
+         const VectorXd& z, const VectorXd& pi, std::optional<VectorXd> pim,
+         std::optional<VectorXd> g, bool generic) {
+        const int nu = static_cast<int>(R.rows()), nx = static_cast<int>(Q.rows());
+        const int nz = nu + nx, nx1 = static_cast<int>(BAt.cols());
+        need(S.rows() == nu && S.cols() == nx && BAt.rows() == nz && z.size() == nz &&
+                 pi.size() == nx1 && (!pim || pim->size() == nx) && (!g || g->size() == nz),
+             "sizes of R, S, Q, BAt, z, pi, pim, g");
+        RowsPadded Bp = padded(BAt);
+        VectorXd out = VectorXd::Zero(nz);
+        kernel_set(generic).stat(nu, nx, nx1, R.data(), S.data(), Q.data(), Bp.data(),
+                                 pad4(nz), z.data(), pi.data(), pim ? pim->data() : nullptr,
+                                 g ? g->data() : nullptr, out.data(), false);
+        return out;
+      },
+      py::arg("R"), py::arg("S"), py::arg("Q"), py::arg("BAt"), py::arg("z"), py::arg("pi"),
+      py::arg("pim") = py::none(), py::arg("g") = py::none(), py::arg("generic") = false,
+      "Testing hook: H z + g + BAt pi - [0; pim] through the stat kernel (tril of R, Q read).");
+  m.def(
+      "_qpk_dyn",
+      [](const MatrixXd& BAt, const VectorXd& z, const VectorXd& b, const VectorXd& xn,
+         bool generic) {
+        const int nz = static_cast<int>(BAt.rows()), nx1 = static_cast<int>(BAt.cols());
+        need(z.size() == nz && b.size() == nx1 && xn.size() == nx1, "sizes of BAt, z, b, xn");
+        RowsPadded Bp = padded(BAt);
+        VectorXd out = VectorXd::Zero(nx1);
+        kernel_set(generic).dyn(nz, nx1, Bp.data(), pad4(nz), z.data(), b.data(), xn.data(),
+                                out.data(), false);
+        return out;
+      },
+      py::arg("BAt"), py::arg("z"), py::arg("b"), py::arg("xn"), py::arg("generic") = false,
+      "Testing hook: BAt' z + b - xn through the dyn kernel.");
+  m.def(
+      "_qpk_back",
+      [](const MatrixXd& L, VectorXd h, int nu, const MatrixXd& Lp, const VectorXd& req,
+         const VectorXd& p1, const MatrixXd& BAt, bool generic) {
+        const int nz = static_cast<int>(L.rows()), nx1 = static_cast<int>(Lp.rows());
+        need(L.cols() == nz && h.size() == nz && nu >= 0 && nu <= nz && Lp.cols() == nx1 &&
+                 req.size() == nx1 && p1.size() == nx1 && BAt.rows() == nz &&
+                 BAt.cols() == nx1,
+             "sizes of L, h, nu, Lp, req, p1, BAt");
+        RowsPadded Lpad = padded(L, pad4(nz)), Bp = padded(BAt);
+        VectorXd t1(nx1), t2(nx1);
+        kernel_set(generic).back(nz, nu, Lpad.data(), pad4(nz), h.data(), nx1, Lp.data(), nx1,
+                                 req.data(), p1.data(), Bp.data(), pad4(nz), t1.data(),
+                                 t2.data());
+        return h;
+      },
+      py::arg("L"), py::arg("h"), py::arg("nu"), py::arg("Lp"), py::arg("req"), py::arg("p1"),
+      py::arg("BAt"), py::arg("generic") = false,
+      "Testing hook: the backward Riccati sweep of one node (ocp_qp_kernels.hpp), returns h.");
+  m.def(
+      "_qpk_fwd",
+      [](const MatrixXd& L, const VectorXd& h, VectorXd dz, int nu, const MatrixXd& Lp,
+         const VectorXd& req, const VectorXd& p1, const MatrixXd& BAt, bool generic) {
+        const int nz = static_cast<int>(L.rows()), nx1 = static_cast<int>(Lp.rows());
+        need(L.cols() == nz && h.size() == nz && dz.size() == nz && nu >= 0 && nu <= nz &&
+                 Lp.cols() == nx1 && req.size() == nx1 && p1.size() == nx1 &&
+                 BAt.rows() == nz && BAt.cols() == nx1,
+             "sizes of L, h, dz, nu, Lp, req, p1, BAt");
+        RowsPadded Lpad = padded(L, pad4(nz)), Bp = padded(BAt);
+        VectorXd dxn(nx1), dpi(nx1), t1(nx1);
+        kernel_set(generic).fwd(nz, nu, Lpad.data(), pad4(nz), h.data(), dz.data(), nx1,
+                                Lp.data(), nx1, req.data(), p1.data(), Bp.data(), pad4(nz),
+                                dxn.data(), dpi.data(), t1.data());
+        return py::make_tuple(dz, dxn, dpi);
+      },
+      py::arg("L"), py::arg("h"), py::arg("dz"), py::arg("nu"), py::arg("Lp"), py::arg("req"),
+      py::arg("p1"), py::arg("BAt"), py::arg("generic") = false,
+      "Testing hook: the forward Riccati sweep of one node, returns (dz, dxn, dpi).");
+}
+
 }  // namespace
 
 void bind_qp(py::module_& m) {
+  bind_kernel_hooks(m);
   py::enum_<QpStatus>(m, "QpStatus", "Outcome of OcpQpSolver.solve.")
       .value("Solved", QpStatus::Solved)
       .value("MaxIterations", QpStatus::MaxIterations)

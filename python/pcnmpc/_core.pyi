@@ -86,6 +86,37 @@ class QpStatus:
 
 def _qp_kernels(force_generic: bool = False) -> str: ...
 
+# Testing hooks of the dense kernels (ocp_qp_kernels.hpp) on unpadded arrays.
+def _qpk_syrk_add(M: Array, U: Array, generic: bool = False) -> Array: ...
+def _qpk_trmm(X: Array, L: Array, generic: bool = False) -> Array: ...
+def _qpk_potrf(M: Array, generic: bool = False) -> tuple[bool, Array]: ...
+def _qpk_stat(
+    R: Array,
+    S: Array,
+    Q: Array,
+    BAt: Array,
+    z: Array,
+    pi: Array,
+    pim: Array | None = None,
+    g: Array | None = None,
+    generic: bool = False,
+) -> Array: ...
+def _qpk_dyn(BAt: Array, z: Array, b: Array, xn: Array, generic: bool = False) -> Array: ...
+def _qpk_back(
+    L: Array, h: Array, nu: int, Lp: Array, req: Array, p1: Array, BAt: Array, generic: bool = False
+) -> Array: ...
+def _qpk_fwd(
+    L: Array,
+    h: Array,
+    dz: Array,
+    nu: int,
+    Lp: Array,
+    req: Array,
+    p1: Array,
+    BAt: Array,
+    generic: bool = False,
+) -> tuple[Array, Array, Array]: ...
+
 class OcpQpDims:
     N: int
     nx: list[int]

@@ -1,0 +1,53 @@
+// Dense kernels of the OCP-QP interior-point solver (ocp_qp.cpp holds the algorithm), the way
+// BLASFEO and HPIPM are split: the Riccati factorisation and sweeps call only these.
+//
+// Storage: column-major, leading dimensions given; the matrices of the factorisation have their
+// rows padded with zeros to a multiple of 4 (pad4), so that every column is a whole number of
+// 4-wide vectors. The kernels are compiled twice, generic (two SSE2/NEON registers per 4-vector)
+// and AVX2/FMA, the latter picked at run time when the CPU has it (the wheel stays portable).
+#pragma once
+
+namespace pcnmpc::qp_kernels {
+
+inline int pad4(int n) { return (n + 3) / 4 * 4; }
+
+// One set of kernels. Argument conventions (sizes first, then data with their leading dimension):
+struct DenseKernels {
+  // M[i, j] += sum_p U[i, p] U[j, p] on the 4 x 4 blocks on and below the diagonal: row blocks up
+  // to mp (a multiple of 4, U zero below its real rows), column blocks covering j < n; U mp x k.
+  void (*syrk_add)(int mp, int n, int k, const double* U, int ldu, double* M, int ldm);
+  // Y = X L, L (m x m) lower triangular (its strict upper part is not read), X and Y mp x m.
+  void (*trmm_rl)(int mp, int m, const double* X, int ldx, const double* L, int ldl, double* Y,
+                  int ldy);
+  // In place lower Cholesky factor of the leading n x n block of M (mp padded rows, zero below
+  // n; the rows below n of the factor's columns are computed too). False on a pivot <= 0 or NaN.
+  bool (*potrf)(int mp, int n, double* M, int ldm);
+  // out (= | +=) H z [+ g] + BAt pi - [0; pim], H = [R S; S' Q] (lower triangles of R and Q read;
+  // R nu x nu, S nu x nx, Q nx x nx, all unpadded), BAt (nu + nx) x nx1 with leading dim ldb:
+  // the stationarity of one node for z = [u; x]. g and pim may be null.
+  void (*stat)(int nu, int nx, int nx1, const double* R, const double* S, const double* Q,
+               const double* BAt, int ldb, const double* z, const double* pi, const double* pim,
+               const double* g, double* out, bool acc);
+  // out (= | +=) BAt' z [+ b] - xn: the dynamics residual of one node (b null when acc).
+  void (*dyn)(int nz, int nx1, const double* BAt, int ldb, const double* z, const double* b,
+              const double* xn, double* out, bool acc);
+  // Backward Riccati sweep of a node on h (nz): h += BAt (Lp Lp' req + p1), then the first nu
+  // columns of the forward substitution with L, leaving [Luu^-1 h_u; h_x - Lxu Luu^-1 h_u] in h.
+  // Lp: nx1 x nx1 lower triangular (ldp); t1, t2: nx1 scratch. nx1 = 0: no coupling term.
+  void (*back)(int nz, int nu, const double* L, int ldl, double* h, int nx1, const double* Lp,
+               int ldp, const double* req, const double* p1, const double* BAt, int ldb,
+               double* t1, double* t2);
+  // Forward sweep of a node: du = -Luu^-T (lu + Lxu' dx) from dz = [., dx] and h = [lu; .]
+  // (written into dz[0:nu]), then dxn = BAt' dz + req and dpi = Lp Lp' dxn + p1; t1 nx1 scratch.
+  void (*fwd)(int nz, int nu, const double* L, int ldl, const double* h, double* dz, int nx1,
+              const double* Lp, int ldp, const double* req, const double* p1, const double* BAt,
+              int ldb, double* dxn, double* dpi, double* t1);
+  const char* name;
+};
+
+// The kernels in use ("avx2-fma" or "generic", see pcnmpc::ocp_qp_kernels to force generic).
+const DenseKernels& dense_kernels();
+// The portable ones, whatever the CPU (tests).
+const DenseKernels& generic_kernels();
+
+}  // namespace pcnmpc::qp_kernels

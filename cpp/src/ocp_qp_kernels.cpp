@@ -1,0 +1,475 @@
+// Dense kernels of the OCP-QP solver (declarations and conventions in ocp_qp_kernels.hpp): 4 x 4
+// register blocks with GCC vector extensions, on rows padded to a multiple of 4.
+#include "pcnmpc/ocp_qp_kernels.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+#include "pcnmpc/ocp_qp.hpp"
+
+namespace pcnmpc {
+namespace qp_kernels {
+namespace {
+
+#if defined(__GNUC__) && !defined(__clang__) && (defined(__x86_64__) || defined(__i386__))
+#define PCNMPC_QP_SIMD 1
+#endif
+#if defined(__GNUC__) || defined(__clang__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wpsabi"  // 32-byte vectors only cross always-inline calls
+#define PCNMPC_INLINE inline __attribute__((always_inline))
+// Four doubles: one AVX register (v4n), or two SSE2/NEON registers (v4p) for the generic build,
+// where GCC would otherwise spill emulated 256-bit vectors to the stack.
+typedef double v4n __attribute__((vector_size(32), aligned(8)));  // aligned(8): unaligned access
+typedef double v2 __attribute__((vector_size(16), aligned(8)));
+struct v4p {
+  v2 lo, hi;
+};
+PCNMPC_INLINE v4p operator+(v4p a, v4p b) { return {a.lo + b.lo, a.hi + b.hi}; }
+PCNMPC_INLINE v4p operator-(v4p a, v4p b) { return {a.lo - b.lo, a.hi - b.hi}; }
+PCNMPC_INLINE v4p operator*(v4p a, v4p b) { return {a.lo * b.lo, a.hi * b.hi}; }
+PCNMPC_INLINE v4p operator*(v4p a, double s) { return {a.lo * s, a.hi * s}; }
+PCNMPC_INLINE v4p& operator+=(v4p& a, v4p b) { return a = a + b; }
+PCNMPC_INLINE v4p& operator-=(v4p& a, v4p b) { return a = a - b; }
+template <class V>
+PCNMPC_INLINE V vload(const double* p);
+template <>
+PCNMPC_INLINE v4n vload<v4n>(const double* p) {
+  return *reinterpret_cast<const v4n*>(p);
+}
+template <>
+PCNMPC_INLINE v4p vload<v4p>(const double* p) {
+  return {*reinterpret_cast<const v2*>(p), *reinterpret_cast<const v2*>(p + 2)};
+}
+PCNMPC_INLINE void vstore(double* p, v4n v) { *reinterpret_cast<v4n*>(p) = v; }
+PCNMPC_INLINE void vstore(double* p, v4p v) {
+  *reinterpret_cast<v2*>(p) = v.lo;
+  *reinterpret_cast<v2*>(p + 2) = v.hi;
+}
+PCNMPC_INLINE double hsum(v4n v) { return (v[0] + v[1]) + (v[2] + v[3]); }
+PCNMPC_INLINE double hsum(v4p v) { return (v.lo[0] + v.lo[1]) + (v.hi[0] + v.hi[1]); }
+#else
+#error "pcnmpc's OCP-QP kernels need GCC or Clang vector extensions"
+#endif
+
+// M[i, j] (+/-)= sum_p U[i, p] U[j, p] on the 4 x 4 blocks on and below the diagonal: row blocks
+// up to mp (a multiple of 4, U zero below its real rows), column blocks covering j < n.
+template <class V, bool Sub>
+PCNMPC_INLINE void syrk_impl(int mp, int n, int k, const double* U, int ldu, double* M, int ldm) {
+  for (int j = 0; j < n; j += 4) {
+    for (int i = j; i < mp; i += 4) {
+      double* m0 = M + i + j * ldm;
+      V c0 = vload<V>(m0), c1 = vload<V>(m0 + ldm), c2 = vload<V>(m0 + 2 * ldm),
+        c3 = vload<V>(m0 + 3 * ldm);
+      const double* a = U + i;
+      const double* b = U + j;
+      for (int p = 0; p < k; ++p, a += ldu, b += ldu) {
+        const V av = vload<V>(a);
+        if (Sub) {
+          c0 -= av * b[0];
+          c1 -= av * b[1];
+          c2 -= av * b[2];
+          c3 -= av * b[3];
+        } else {
+          c0 += av * b[0];
+          c1 += av * b[1];
+          c2 += av * b[2];
+          c3 += av * b[3];
+        }
+      }
+      vstore(m0, c0);
+      vstore(m0 + ldm, c1);
+      vstore(m0 + 2 * ldm, c2);
+      vstore(m0 + 3 * ldm, c3);
+    }
+  }
+}
+
+// Y = X L, L (m x m) lower triangular (its strict upper part is not read), X and Y with mp rows.
+template <class V>
+PCNMPC_INLINE void trmm_impl(int mp, int m, const double* X, int ldx, const double* L, int ldl,
+                             double* Y, int ldy) {
+  int j = 0;
+  for (; j + 4 <= m; j += 4) {
+    const double* l0 = L + j * ldl;
+    const double *l1 = l0 + ldl, *l2 = l1 + ldl, *l3 = l2 + ldl;
+    for (int i = 0; i < mp; i += 4) {
+      const double* x = X + i;
+      // the 4 x 4 triangle of L on the diagonal
+      const V a0 = vload<V>(x + j * ldx), a1 = vload<V>(x + (j + 1) * ldx);
+      const V a2 = vload<V>(x + (j + 2) * ldx), a3 = vload<V>(x + (j + 3) * ldx);
+      V c0 = a0 * l0[j] + a1 * l0[j + 1] + a2 * l0[j + 2] + a3 * l0[j + 3];
+      V c1 = a1 * l1[j + 1] + a2 * l1[j + 2] + a3 * l1[j + 3];
+      V c2 = a2 * l2[j + 2] + a3 * l2[j + 3];
+      V c3 = a3 * l3[j + 3];
+      for (int p = j + 4; p < m; ++p) {
+        const V a = vload<V>(x + p * ldx);
+        c0 += a * l0[p];
+        c1 += a * l1[p];
+        c2 += a * l2[p];
+        c3 += a * l3[p];
+      }
+      vstore(Y + i + j * ldy, c0);
+      vstore(Y + i + (j + 1) * ldy, c1);
+      vstore(Y + i + (j + 2) * ldy, c2);
+      vstore(Y + i + (j + 3) * ldy, c3);
+    }
+  }
+  for (; j < m; ++j) {  // remaining columns: Y[:, j] = sum_{p >= j} X[:, p] L[p, j]
+    const double* lj = L + j * ldl;
+    for (int i = 0; i < mp; i += 4) {
+      V c = vload<V>(X + i + j * ldx) * lj[j];
+      for (int p = j + 1; p < m; ++p) c += vload<V>(X + i + p * ldx) * lj[p];
+      vstore(Y + i + j * ldy, c);
+    }
+  }
+}
+
+// In-place lower Cholesky factor of the leading n x n block (mp padded rows, zero below n):
+// right-looking, 4-column panels. False on a non-positive (or NaN) pivot.
+template <class V>
+PCNMPC_INLINE bool potrf_impl(int mp, int n, double* M, int ldm) {
+  for (int jb = 0; jb < n; jb += 4) {
+    const int w = std::min(4, n - jb);
+    for (int c = 0; c < w; ++c) {
+      const int j = jb + c;
+      double* col = M + j * ldm;
+      const double d2 = col[j];
+      if (!(d2 > 0.0)) return false;
+      const double d = std::sqrt(d2), inv = 1.0 / d;
+      col[j] = d;
+      for (int i = j + 1; i < mp; ++i) col[i] *= inv;
+      for (int c2 = c + 1; c2 < w; ++c2) {
+        double* o = M + (jb + c2) * ldm;
+        const double l = col[jb + c2];
+        for (int i = jb + c2; i < mp; ++i) o[i] -= col[i] * l;
+      }
+    }
+    const int r = jb + 4;
+    if (r < n) syrk_impl<V, true>(mp - r, n - r, w, M + r + jb * ldm, ldm, M + r + r * ldm, ldm);
+  }
+  return true;
+}
+
+// ---- BLAS-2 pieces of the Riccati sweeps: 4-row vector blocks, scalar tails ------------------
+
+template <class V>
+PCNMPC_INLINE double dot(int n, const double* a, const double* b) {
+  V acc = {};
+  int i = 0;
+  for (; i + 4 <= n; i += 4) acc += vload<V>(a + i) * vload<V>(b + i);
+  double s = hsum(acc);
+  for (; i < n; ++i) s += a[i] * b[i];
+  return s;
+}
+template <class V>
+PCNMPC_INLINE void axpy(int n, double a, const double* x, double* y) {
+  int i = 0;
+  for (; i + 4 <= n; i += 4) vstore(y + i, vload<V>(y + i) + vload<V>(x + i) * a);
+  for (; i < n; ++i) y[i] += a * x[i];
+}
+
+// y[0:m] += A x, A m x n.
+template <class V>
+PCNMPC_INLINE void gemv_n(int m, int n, const double* A, int lda, const double* x, double* y) {
+  int i = 0;
+  for (; i + 8 <= m; i += 8) {
+    V y0 = vload<V>(y + i), y1 = vload<V>(y + i + 4);
+    const double* a = A + i;
+    for (int j = 0; j < n; ++j, a += lda) {
+      y0 += vload<V>(a) * x[j];
+      y1 += vload<V>(a + 4) * x[j];
+    }
+    vstore(y + i, y0);
+    vstore(y + i + 4, y1);
+  }
+  for (; i + 4 <= m; i += 4) {
+    V y0 = vload<V>(y + i);
+    const double* a = A + i;
+    for (int j = 0; j < n; ++j, a += lda) y0 += vload<V>(a) * x[j];
+    vstore(y + i, y0);
+  }
+  for (; i < m; ++i) {
+    double yi = y[i];
+    for (int j = 0; j < n; ++j) yi += A[i + j * lda] * x[j];
+    y[i] = yi;
+  }
+}
+
+// y[j] = (add ? y[j] : 0) + A[:, j]' x for j < n, A m x n.
+template <class V>
+PCNMPC_INLINE void gemv_t(int m, int n, const double* A, int lda, const double* x, double* y,
+                          bool add) {
+  int j = 0;
+  for (; j + 4 <= n; j += 4) {
+    const double* a0 = A + j * lda;
+    const double *a1 = a0 + lda, *a2 = a1 + lda, *a3 = a2 + lda;
+    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
+    int i = 0;
+    for (; i + 4 <= m; i += 4) {
+      const V xv = vload<V>(x + i);
+      c0 += vload<V>(a0 + i) * xv;
+      c1 += vload<V>(a1 + i) * xv;
+      c2 += vload<V>(a2 + i) * xv;
+      c3 += vload<V>(a3 + i) * xv;
+    }
+    double s0 = hsum(c0), s1 = hsum(c1), s2 = hsum(c2), s3 = hsum(c3);
+    for (; i < m; ++i) {
+      s0 += a0[i] * x[i];
+      s1 += a1[i] * x[i];
+      s2 += a2[i] * x[i];
+      s3 += a3[i] * x[i];
+    }
+    if (add) {
+      y[j] += s0, y[j + 1] += s1, y[j + 2] += s2, y[j + 3] += s3;
+    } else {
+      y[j] = s0, y[j + 1] = s1, y[j + 2] = s2, y[j + 3] = s3;
+    }
+  }
+  for (; j < n; ++j) {
+    const double sj = dot<V>(m, A + j * lda, x);
+    y[j] = add ? y[j] + sj : sj;
+  }
+}
+
+// y = L' x, L lower triangular n x n (strict upper part not read).
+template <class V>
+PCNMPC_INLINE void trmv_lt(int n, const double* L, int ld, const double* x, double* y) {
+  int j = 0;
+  for (; j + 4 <= n; j += 4) {
+    const double* a0 = L + j * ld;
+    const double *a1 = a0 + ld, *a2 = a1 + ld, *a3 = a2 + ld;
+    // the 4 x 4 triangle on the diagonal
+    double s0 = a0[j] * x[j] + a0[j + 1] * x[j + 1] + a0[j + 2] * x[j + 2] + a0[j + 3] * x[j + 3];
+    double s1 = a1[j + 1] * x[j + 1] + a1[j + 2] * x[j + 2] + a1[j + 3] * x[j + 3];
+    double s2 = a2[j + 2] * x[j + 2] + a2[j + 3] * x[j + 3];
+    double s3 = a3[j + 3] * x[j + 3];
+    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
+    int i = j + 4;
+    for (; i + 4 <= n; i += 4) {
+      const V xv = vload<V>(x + i);
+      c0 += vload<V>(a0 + i) * xv;
+      c1 += vload<V>(a1 + i) * xv;
+      c2 += vload<V>(a2 + i) * xv;
+      c3 += vload<V>(a3 + i) * xv;
+    }
+    s0 += hsum(c0), s1 += hsum(c1), s2 += hsum(c2), s3 += hsum(c3);
+    for (; i < n; ++i) {
+      s0 += a0[i] * x[i];
+      s1 += a1[i] * x[i];
+      s2 += a2[i] * x[i];
+      s3 += a3[i] * x[i];
+    }
+    y[j] = s0, y[j + 1] = s1, y[j + 2] = s2, y[j + 3] = s3;
+  }
+  for (; j < n; ++j) y[j] = dot<V>(n - j, L + j + j * ld, x + j);
+}
+
+// y += L x, L lower triangular n x n (strict upper part not read).
+template <class V>
+PCNMPC_INLINE void trmv_ln_add(int n, const double* L, int ld, const double* x, double* y) {
+  int i = 0;
+  for (; i + 4 <= n; i += 4) {
+    V acc = vload<V>(y + i);
+    const double* a = L + i;
+    for (int j = 0; j < i; ++j, a += ld) acc += vload<V>(a) * x[j];
+    vstore(y + i, acc);
+    // the 4 x 4 triangle on the diagonal
+    const double* d = L + i + i * ld;
+    y[i] += d[0] * x[i];
+    y[i + 1] += d[1] * x[i] + d[1 + ld] * x[i + 1];
+    y[i + 2] += d[2] * x[i] + d[2 + ld] * x[i + 1] + d[2 + 2 * ld] * x[i + 2];
+    y[i + 3] +=
+        d[3] * x[i] + d[3 + ld] * x[i + 1] + d[3 + 2 * ld] * x[i + 2] + d[3 + 3 * ld] * x[i + 3];
+  }
+  for (; i < n; ++i) {
+    double s = 0.0;
+    for (int j = 0; j <= i; ++j) s += L[i + j * ld] * x[j];
+    y[i] += s;
+  }
+}
+
+// y += H x, H symmetric n x n given by its lower triangle.
+template <class V>
+PCNMPC_INLINE void symv_l(int n, const double* H, int ld, const double* x, double* y) {
+  int j = 0;
+  for (; j + 4 <= n; j += 4) {
+    const double* a0 = H + j * ld;
+    const double *a1 = a0 + ld, *a2 = a1 + ld, *a3 = a2 + ld;
+    for (int c = 0; c < 4; ++c) {  // the diagonal 4 x 4 block
+      const double* a = H + (j + c) * ld;
+      y[j + c] += a[j + c] * x[j + c];
+      for (int r = c + 1; r < 4; ++r) {
+        y[j + r] += a[j + r] * x[j + c];
+        y[j + c] += a[j + r] * x[j + r];
+      }
+    }
+    const double x0 = x[j], x1 = x[j + 1], x2 = x[j + 2], x3 = x[j + 3];
+    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
+    int i = j + 4;
+    for (; i + 4 <= n; i += 4) {
+      const V b0 = vload<V>(a0 + i), b1 = vload<V>(a1 + i), b2 = vload<V>(a2 + i);
+      const V b3 = vload<V>(a3 + i);
+      vstore(y + i, vload<V>(y + i) + b0 * x0 + b1 * x1 + b2 * x2 + b3 * x3);
+      const V xi = vload<V>(x + i);
+      c0 += b0 * xi;
+      c1 += b1 * xi;
+      c2 += b2 * xi;
+      c3 += b3 * xi;
+    }
+    double s0 = hsum(c0), s1 = hsum(c1), s2 = hsum(c2), s3 = hsum(c3);
+    for (; i < n; ++i) {
+      y[i] += a0[i] * x0 + a1[i] * x1 + a2[i] * x2 + a3[i] * x3;
+      s0 += a0[i] * x[i];
+      s1 += a1[i] * x[i];
+      s2 += a2[i] * x[i];
+      s3 += a3[i] * x[i];
+    }
+    y[j] += s0, y[j + 1] += s1, y[j + 2] += s2, y[j + 3] += s3;
+  }
+  for (; j < n; ++j) {
+    const double* a = H + j * ld;
+    double sj = a[j] * x[j];
+    for (int i = j + 1; i < n; ++i) {
+      y[i] += a[i] * x[j];
+      sj += a[i] * x[i];
+    }
+    y[j] += sj;
+  }
+}
+
+// out (=|+=) H z [+ g] + BAt pi - [0; pim], H = [R S; S' Q] (lower triangles of R and Q): the
+// stationarity of node k for z = [u; x].
+template <class V>
+PCNMPC_INLINE void stat_impl(int nu, int nx, int nx1, const double* R, const double* S,
+                             const double* Q, const double* BAt, int ldb, const double* z,
+                             const double* pi, const double* pim, const double* g, double* out,
+                             bool acc) {
+  const int nz = nu + nx;
+  if (!acc) {
+    for (int i = 0; i < nz; ++i) out[i] = g ? g[i] : 0.0;
+  }
+  symv_l<V>(nu, R, nu, z, out);
+  gemv_n<V>(nu, nx, S, nu, z + nu, out);
+  gemv_t<V>(nu, nx, S, nu, z, out + nu, true);
+  symv_l<V>(nx, Q, nx, z + nu, out + nu);
+  gemv_n<V>(nz, nx1, BAt, ldb, pi, out);
+  if (pim)
+    for (int i = nu; i < nz; ++i) out[i] -= pim[i - nu];
+}
+
+// out (=|+=) BAt' z [+ b] - xn: the dynamics residual of node k.
+template <class V>
+PCNMPC_INLINE void dyn_impl(int nz, int nx1, const double* BAt, int ldb, const double* z,
+                            const double* b, const double* xn, double* out, bool acc) {
+  if (!acc)
+    for (int j = 0; j < nx1; ++j) out[j] = b[j];
+  for (int j = 0; j < nx1; ++j) out[j] -= xn[j];
+  gemv_t<V>(nz, nx1, BAt, ldb, z, out, true);
+}
+
+// Backward Riccati sweep of node k on h (nz): h += BAt (Lp Lp' req + p1), then the first nu
+// columns of the forward substitution with L, leaving [lu; p] = [Luu^-1 h_u; h_x - Lxu lu] in h.
+template <class V>
+PCNMPC_INLINE void back_impl(int nz, int nu, const double* L, int ldl, double* h, int nx1,
+                             const double* Lp, int ldp, const double* req, const double* p1,
+                             const double* BAt, int ldb, double* t1, double* t2) {
+  if (nx1 > 0) {
+    trmv_lt<V>(nx1, Lp, ldp, req, t1);
+    for (int i = 0; i < nx1; ++i) t2[i] = p1[i];
+    trmv_ln_add<V>(nx1, Lp, ldp, t1, t2);
+    gemv_n<V>(nz, nx1, BAt, ldb, t2, h);
+  }
+  for (int j = 0; j < nu; ++j) {
+    const double* c = L + j * ldl;
+    h[j] /= c[j];
+    axpy<V>(nz - j - 1, -h[j], c + j + 1, h + j + 1);
+  }
+}
+
+// Forward sweep of node k: du = -Luu^-T (lu + Lxu' dx) from dz = [., dx] and h = [lu; .], then
+// dx_{k+1} = BAt' dz + req and dpi = Lp Lp' dx_{k+1} + p1.
+template <class V>
+PCNMPC_INLINE void fwd_impl(int nz, int nu, const double* L, int ldl, const double* h, double* dz,
+                            int nx1, const double* Lp, int ldp, const double* req, const double* p1,
+                            const double* BAt, int ldb, double* dxn, double* dpi, double* t1) {
+  for (int j = nu - 1; j >= 0; --j) {
+    const double* c = L + j * ldl;
+    dz[j] = -(h[j] + dot<V>(nz - j - 1, c + j + 1, dz + j + 1)) / c[j];
+  }
+  if (nx1 > 0) {
+    for (int j = 0; j < nx1; ++j) dxn[j] = req[j];
+    gemv_t<V>(nz, nx1, BAt, ldb, dz, dxn, true);
+    trmv_lt<V>(nx1, Lp, ldp, dxn, t1);
+    for (int i = 0; i < nx1; ++i) dpi[i] = p1[i];
+    trmv_ln_add<V>(nx1, Lp, ldp, t1, dpi);
+  }
+}
+
+#define PCNMPC_QP_KERNELS(SUFFIX, ATTR, V)                                                        \
+  ATTR void syrk_add_##SUFFIX(int mp, int n, int k, const double* U, int ldu, double* M,          \
+                              int ldm) {                                                          \
+    syrk_impl<V, false>(mp, n, k, U, ldu, M, ldm);                                                \
+  }                                                                                               \
+  ATTR void trmm_##SUFFIX(int mp, int m, const double* X, int ldx, const double* L, int ldl,      \
+                          double* Y, int ldy) {                                                   \
+    trmm_impl<V>(mp, m, X, ldx, L, ldl, Y, ldy);                                                  \
+  }                                                                                               \
+  ATTR bool potrf_##SUFFIX(int mp, int n, double* M, int ldm) {                                   \
+    return potrf_impl<V>(mp, n, M, ldm);                                                          \
+  }                                                                                               \
+  ATTR void stat_##SUFFIX(int nu, int nx, int nx1, const double* R, const double* S,              \
+                          const double* Q, const double* BAt, int ldb, const double* z,           \
+                          const double* pi, const double* pim, const double* g, double* out,      \
+                          bool acc) {                                                             \
+    stat_impl<V>(nu, nx, nx1, R, S, Q, BAt, ldb, z, pi, pim, g, out, acc);                        \
+  }                                                                                               \
+  ATTR void dyn_##SUFFIX(int nz, int nx1, const double* BAt, int ldb, const double* z,            \
+                         const double* b, const double* xn, double* out, bool acc) {              \
+    dyn_impl<V>(nz, nx1, BAt, ldb, z, b, xn, out, acc);                                           \
+  }                                                                                               \
+  ATTR void back_##SUFFIX(int nz, int nu, const double* L, int ldl, double* h, int nx1,           \
+                          const double* Lp, int ldp, const double* req, const double* p1,         \
+                          const double* BAt, int ldb, double* t1, double* t2) {                   \
+    back_impl<V>(nz, nu, L, ldl, h, nx1, Lp, ldp, req, p1, BAt, ldb, t1, t2);                     \
+  }                                                                                               \
+  ATTR void fwd_##SUFFIX(int nz, int nu, const double* L, int ldl, const double* h, double* dz,   \
+                         int nx1, const double* Lp, int ldp, const double* req, const double* p1, \
+                         const double* BAt, int ldb, double* dxn, double* dpi, double* t1) {      \
+    fwd_impl<V>(nz, nu, L, ldl, h, dz, nx1, Lp, ldp, req, p1, BAt, ldb, dxn, dpi, t1);            \
+  }
+
+PCNMPC_QP_KERNELS(generic, , v4p)
+#ifdef PCNMPC_QP_SIMD
+PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
+#endif
+#undef PCNMPC_QP_KERNELS
+
+bool g_force_generic = false;
+
+}  // namespace
+
+const DenseKernels& generic_kernels() {
+  static const DenseKernels generic{syrk_add_generic, trmm_generic, potrf_generic, stat_generic,
+                                    dyn_generic,      back_generic, fwd_generic,   "generic"};
+  return generic;
+}
+
+const DenseKernels& dense_kernels() {
+#ifdef PCNMPC_QP_SIMD
+  static const DenseKernels avx2{syrk_add_avx2, trmm_avx2, potrf_avx2, stat_avx2,
+                                 dyn_avx2,      back_avx2, fwd_avx2,   "avx2-fma"};
+  static const bool has_avx2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  if (has_avx2 && !g_force_generic) return avx2;
+#endif
+  return generic_kernels();
+}
+
+}  // namespace qp_kernels
+
+const char* ocp_qp_kernels(bool force_generic) {
+  qp_kernels::g_force_generic = force_generic;
+  return qp_kernels::dense_kernels().name;
+}
+
+}  // namespace pcnmpc

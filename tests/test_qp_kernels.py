@@ -1,0 +1,139 @@
+"""The dense kernels of the OCP-QP solver (cpp/src/ocp_qp_kernels.cpp) one by one, against plain
+numpy references, for the sizes the controllers fly (nx 16/18, nu 4/6/8) and odd ones, through
+both the dispatched (AVX2/FMA when present) and the generic kernels."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pcnmpc import _core
+
+# (nu, nx, nx1): the vehicles (quadrotor, hexarotor, octorotor), the first and last nodes (nx 0,
+# nx1 0) and sizes that are not multiples of 4.
+SHAPES = [(4, 16, 16), (6, 18, 18), (8, 20, 20), (4, 0, 16), (0, 16, 0), (3, 5, 7), (1, 1, 1)]
+KERNELS = [False, True]  # generic?
+
+
+def _rng(*key: int) -> np.random.Generator:
+    return np.random.default_rng(abs(hash(key)) % 2**32)
+
+
+def _spd(rng: np.random.Generator, n: int) -> np.ndarray:
+    X = rng.standard_normal((n, n))
+    return X @ X.T + n * np.eye(n)
+
+
+def _lower(rng: np.random.Generator, n: int) -> np.ndarray:
+    return np.linalg.cholesky(_spd(rng, n)) if n else np.zeros((0, 0))
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize("n,k", [(20, 20), (24, 22), (5, 3), (18, 0), (1, 7)])
+def test_syrk_adds_the_lower_triangle_of_u_ut(n: int, k: int, generic: bool) -> None:
+    rng = _rng(n, k)
+    M = rng.standard_normal((n, n))
+    U = rng.standard_normal((n, k))
+    got = _core._qpk_syrk_add(M, U, generic)
+    np.testing.assert_allclose(got, np.tril(M + U @ U.T), rtol=1e-13, atol=1e-12)
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize("r,m", [(20, 16), (24, 18), (5, 3), (7, 9), (1, 1)])
+def test_trmm_multiplies_by_the_lower_triangle(r: int, m: int, generic: bool) -> None:
+    rng = _rng(r, m, 1)
+    X = rng.standard_normal((r, m))
+    L = rng.standard_normal((m, m))  # the strict upper part must not be read
+    got = _core._qpk_trmm(X, L, generic)
+    np.testing.assert_allclose(got, X @ np.tril(L), rtol=1e-13, atol=1e-12)
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize("n", [20, 24, 26, 5, 1])
+def test_potrf_is_the_cholesky_factor(n: int, generic: bool) -> None:
+    rng = _rng(n, 2)
+    M = _spd(rng, n)
+    junk = np.triu(rng.standard_normal((n, n)), 1)  # the strict upper part must not be read
+    ok, L = _core._qpk_potrf(M + junk, generic)
+    assert ok
+    np.testing.assert_allclose(L, np.linalg.cholesky(M), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+def test_potrf_reports_an_indefinite_matrix(generic: bool) -> None:
+    M = np.diag([4.0, 1.0, -1.0, 2.0, 3.0])
+    ok, _ = _core._qpk_potrf(M, generic)
+    assert not ok
+    ok, _ = _core._qpk_potrf(np.diag([1.0, np.nan, 1.0]), generic)
+    assert not ok
+
+
+def _stage(rng: np.random.Generator, nu: int, nx: int, nx1: int) -> dict[str, np.ndarray]:
+    H = _spd(rng, nu + nx)
+    # upper triangles of R and Q hold junk: only the lower triangles may be read
+    R = np.tril(H[:nu, :nu]) + np.triu(rng.standard_normal((nu, nu)), 1)
+    Q = np.tril(H[nu:, nu:]) + np.triu(rng.standard_normal((nx, nx)), 1)
+    return {
+        "H": H,
+        "R": R,
+        "S": H[:nu, nu:].copy(),
+        "Q": Q,
+        "BAt": rng.standard_normal((nu + nx, nx1)),
+    }
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize("nu,nx,nx1", SHAPES)
+def test_stat_is_the_node_stationarity(nu: int, nx: int, nx1: int, generic: bool) -> None:
+    rng = _rng(nu, nx, nx1, 3)
+    d = _stage(rng, nu, nx, nx1)
+    z = rng.standard_normal(nu + nx)
+    pi = rng.standard_normal(nx1)
+    pim = rng.standard_normal(nx)
+    g = rng.standard_normal(nu + nx)
+    want = d["H"] @ z + g + d["BAt"] @ pi - np.concatenate([np.zeros(nu), pim])
+    got = _core._qpk_stat(d["R"], d["S"], d["Q"], d["BAt"], z, pi, pim, g, generic)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-11)
+    got = _core._qpk_stat(d["R"], d["S"], d["Q"], d["BAt"], z, pi, None, None, generic)
+    np.testing.assert_allclose(got, d["H"] @ z + d["BAt"] @ pi, rtol=1e-12, atol=1e-11)
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize("nu,nx,nx1", SHAPES)
+def test_dyn_is_the_dynamics_residual(nu: int, nx: int, nx1: int, generic: bool) -> None:
+    rng = _rng(nu, nx, nx1, 4)
+    BAt = rng.standard_normal((nu + nx, nx1))
+    z, b, xn = rng.standard_normal(nu + nx), rng.standard_normal(nx1), rng.standard_normal(nx1)
+    got = _core._qpk_dyn(BAt, z, b, xn, generic)
+    np.testing.assert_allclose(got, BAt.T @ z + b - xn, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize("nu,nx,nx1", SHAPES)
+def test_riccati_sweeps_solve_the_node_system(nu: int, nx: int, nx1: int, generic: bool) -> None:
+    """back + fwd of one node against the dense formulas: with M = L L' = [Muu Mux; Mxu Mxx],
+    back leaves [Luu^-1 h_u; h_x - Lxu Luu^-1 h_u] for h = h0 + BAt (P req + p1), P = Lp Lp', and
+    fwd gives du = -Luu^-T (lu + Lxu' dx), dxn = BAt' dz + req, dpi = P dxn + p1."""
+    rng = _rng(nu, nx, nx1, 5)
+    nz = nu + nx
+    L = _lower(rng, nz) + np.triu(rng.standard_normal((nz, nz)), 1)  # junk above the diagonal
+    Lt = np.tril(L)
+    Lp = _lower(rng, nx1)
+    P = Lp @ Lp.T
+    BAt = rng.standard_normal((nz, nx1))
+    h0 = rng.standard_normal(nz)
+    req, p1 = rng.standard_normal(nx1), rng.standard_normal(nx1)
+    h = _core._qpk_back(L, h0, nu, Lp, req, p1, BAt, generic)
+    hh = h0 + BAt @ (P @ req + p1)
+    Luu, Lxu = Lt[:nu, :nu], Lt[nu:, :nu]
+    lu = np.linalg.solve(Luu, hh[:nu]) if nu else np.zeros(0)
+    want = np.concatenate([lu, hh[nu:] - Lxu @ lu])
+    np.testing.assert_allclose(h, want, rtol=1e-11, atol=1e-11)
+
+    dx = rng.standard_normal(nx)
+    dz0 = np.concatenate([np.full(nu, np.nan), dx])  # du is written, never read
+    dz, dxn, dpi = _core._qpk_fwd(L, h, dz0, nu, Lp, req, p1, BAt, generic)
+    du = -np.linalg.solve(Luu.T, lu + Lxu.T @ dx) if nu else np.zeros(0)
+    np.testing.assert_allclose(dz, np.concatenate([du, dx]), rtol=1e-11, atol=1e-11)
+    np.testing.assert_allclose(dxn, BAt.T @ dz + req, rtol=1e-11, atol=1e-11)
+    np.testing.assert_allclose(dpi, P @ dxn + p1, rtol=1e-11, atol=1e-11)
