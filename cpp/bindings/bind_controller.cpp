@@ -386,7 +386,10 @@ void bind_rti(py::module_& m) {
             }
             return d;
           },
-          py::arg("k"), "Data of stage k of the last QP (tests and debugging).");
+          py::arg("k"), "Data of stage k of the last QP (tests and debugging).")
+      .def(
+          "qp_copy", [](const RtiController& c) { return OcpQp(c.qp()); },
+          "A copy of the last QP (x0 embedded after feedback): recorded for benchmarks.");
 }
 
 }  // namespace

@@ -80,7 +80,7 @@ def _load_optional_benches() -> None:
     """Benchmarks of the controller, filter, camera and closed loop live next to their code."""
     import importlib
 
-    for mod in ("bench_controller", "bench_estimator", "bench_camera", "bench_loop"):
+    for mod in ("bench_controller", "bench_qp", "bench_estimator", "bench_camera", "bench_loop"):
         try:
             m = importlib.import_module(f".{mod}", __package__)
         except ImportError:

@@ -5,6 +5,7 @@ the CasADi reference solver on the same OCP."""
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -30,8 +31,13 @@ def rti_timings(
     perception: bool = True,
     steps: int = 400,
     warmup: int = 50,
+    parts: dict[str, Any] | None = None,
+    on_step: Callable[[int, Any], None] | None = None,
 ) -> dict[str, Any]:
-    """Closed loop on the C++ model: per-step prepare + feedback time (us) and QP iterations."""
+    """Closed loop on the C++ model: per-step prepare + feedback time (us) and QP iterations.
+
+    ``parts`` (if given) receives the ``prepare`` and ``feedback`` timings apart; ``on_step(i,
+    controller)`` is called after every cycle ``i`` (warm-up included), e.g. to record its QP."""
     from . import _core
     from .config import load_platform
     from .controller import Controller
@@ -55,12 +61,16 @@ def rti_timings(
     ctl.set_reference_function(reference)
     x = np.concatenate([[0, 0, 1.2, 1, 0, 0, 0], np.zeros(6), plat.hover_thrusts()])
     dt = 1.0 / ctl.rate
-    us, its = [], []
+    us, its, prep, feed = [], [], [], []
     for i in range(warmup + steps):
         cmd = ctl.step(i * dt, x)
         st = ctl.stats
+        if on_step is not None:
+            on_step(i, ctl)
         if i >= warmup:
             us.append(st.prepare_us + st.feedback_us)
+            prep.append(st.prepare_us)
+            feed.append(st.feedback_us)
             its.append(st.qp_iterations)
         u = (cmd - x[13:]) / dt
         x = np.asarray(model.rk4(data, x, u, dt)[0])
@@ -69,16 +79,28 @@ def rti_timings(
     out = timing_stats(us)
     out["qp_iterations_median"] = float(np.median(its))
     out["qp_iterations_max"] = int(np.max(its))
+    if parts is not None:
+        parts["prepare"] = timing_stats(prep)
+        parts["feedback"] = timing_stats(feed)
     return out
 
 
-def _bench_rti(quick: bool) -> dict[str, Any]:
+def _bench_rti_vehicle(name: str, plat: str, quick: bool) -> dict[str, Any]:
     steps = 100 if quick else 400
     out: dict[str, Any] = {}
-    for name, plat in (("quadrotor", "quadrotor"), ("hexarotor", "hexarotor_tilted")):
-        out[f"rti_{name}_n25_m10"] = rti_timings(plat, 25, 10, True, steps)
-        out[f"rti_{name}_n25_m64"] = rti_timings(plat, 25, 64, True, steps)
-        out[f"rti_{name}_n25_baseline"] = rti_timings(plat, 25, 10, False, steps)
+    parts: dict[str, Any] = {}
+    out[f"rti_{name}_n25_m10"] = rti_timings(plat, 25, 10, True, steps, parts=parts)
+    if name == "quadrotor":  # the split, to compare the QP and the rest with another solver
+        out[f"rti_prepare_{name}_n25_m10"] = parts["prepare"]
+        out[f"rti_feedback_{name}_n25_m10"] = parts["feedback"]
+    out[f"rti_{name}_n25_m64"] = rti_timings(plat, 25, 64, True, steps)
+    out[f"rti_{name}_n25_baseline"] = rti_timings(plat, 25, 10, False, steps)
+    return out
+
+
+def _bench_rti_scaling(quick: bool) -> dict[str, Any]:
+    steps = 100 if quick else 400
+    out: dict[str, Any] = {}
     nodes = [10, 25, 50, 100]
     med = [rti_timings("quadrotor", n, 10, True, steps // 2)["median"] for n in nodes]
     out["rti_scaling"] = {"nodes": nodes, "median_us": med}
@@ -133,4 +155,9 @@ def _bench_reference_solver(quick: bool) -> dict[str, Any]:
     }
 
 
-BENCHMARKS = {"rti": _bench_rti, "reference_solver": _bench_reference_solver}
+BENCHMARKS = {
+    "rti_quadrotor": lambda quick: _bench_rti_vehicle("quadrotor", "quadrotor", quick),
+    "rti_hexarotor": lambda quick: _bench_rti_vehicle("hexarotor", "hexarotor_tilted", quick),
+    "rti_scaling": _bench_rti_scaling,
+    "reference_solver": _bench_reference_solver,
+}
