@@ -177,3 +177,37 @@ def test_quat_multiply_is_the_hamilton_product():
         quat_to_matrix(quat_multiply(a, b)), quat_to_matrix(a) @ quat_to_matrix(b), atol=1e-12
     )
     np.testing.assert_allclose(quat_multiply([1, 0, 0, 0], b), b)
+
+
+def _ring_platform(n: int) -> _core.Platform:
+    """n propellers on a ring, alternating spins, tilted a little (a generic, not a bundled one)."""
+    p = _core.PlatformParams()
+    p.mass = 1.5
+    p.inertia = np.diag([0.02, 0.025, 0.04])
+    p.drag_coefficient = 0.016
+    a = 2 * np.pi * np.arange(n) / n
+    p.positions = np.vstack([0.25 * np.cos(a), 0.25 * np.sin(a), np.zeros(n)])
+    d = np.vstack([0.1 * np.sin(a), -0.1 * np.cos(a), np.ones(n)])
+    p.directions = d / np.linalg.norm(d, axis=0)
+    p.spins = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+    p.thrust_min, p.thrust_max = 0.0, 10.0
+    return _core.Platform(p)
+
+
+@pytest.mark.parametrize("n", [4, 5, 6, 8])
+def test_fixed_size_rk4_equals_the_dynamic_one(n):
+    """rk4 takes fixed sizes for np 4, 6, 8 (other np: the dynamic path): same step, same
+    sensitivities, on and off the unit sphere."""
+    m = _ring_platform(n)
+    data = _core.PlatformData(m)
+    rng = np.random.default_rng(n)
+    for unit, dt in ((True, 0.08), (False, 0.02)):
+        x = random_state(rng, n, unit)
+        u = rng.normal(size=n) * 10
+        fixed = m.rk4(data, x, u, dt)
+        dyn = m._rk4_generic(data, x, u, dt)
+        for a, b in zip(fixed, dyn, strict=True):
+            assert a.shape == b.shape
+            np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13)
+        Jx_fd = central_diff(lambda z, u=u: m.rk4(data, z, u, dt)[0], x)
+        assert rel_err(fixed[1], Jx_fd) < 1e-6

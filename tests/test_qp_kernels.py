@@ -1,6 +1,7 @@
 """The dense kernels of the OCP-QP solver (cpp/src/ocp_qp_kernels.cpp) one by one, against plain
-numpy references, for the sizes the controllers fly (nx 16/18, nu 4/6/8) and odd ones, through
-both the dispatched (AVX2/FMA when present) and the generic kernels."""
+numpy references, for the sizes the controllers fly (nx 16/18, nu 4/6/8: the fixed-size kernels)
+and odd ones (run-time sizes), through both the dispatched (AVX2/FMA when present) and the
+generic kernels."""
 
 from __future__ import annotations
 
@@ -11,7 +12,16 @@ from pcnmpc import _core
 
 # (nu, nx, nx1): the vehicles (quadrotor, hexarotor, octorotor), the first and last nodes (nx 0,
 # nx1 0) and sizes that are not multiples of 4.
-SHAPES = [(4, 16, 16), (6, 18, 18), (8, 20, 20), (4, 0, 16), (0, 16, 0), (3, 5, 7), (1, 1, 1)]
+SHAPES = [
+    (4, 16, 16),
+    (6, 18, 18),
+    (8, 20, 20),
+    (4, 0, 16),
+    (0, 16, 0),
+    (3, 5, 7),
+    (1, 1, 1),
+    (4, 16, 12),
+]
 KERNELS = [False, True]  # generic?
 
 
@@ -29,32 +39,38 @@ def _lower(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 @pytest.mark.parametrize("generic", KERNELS)
-@pytest.mark.parametrize("n,k", [(20, 20), (24, 22), (5, 3), (18, 0), (1, 7)])
-def test_syrk_adds_the_lower_triangle_of_u_ut(n: int, k: int, generic: bool) -> None:
+@pytest.mark.parametrize(
+    "n,k,nu", [(20, 20, 4), (20, 16, 4), (24, 22, 6), (28, 24, 8), (24, 22, -1), (5, 3, -1)]
+)
+def test_syrk_adds_the_lower_triangle_of_u_ut(n: int, k: int, nu: int, generic: bool) -> None:
     rng = _rng(n, k)
     M = rng.standard_normal((n, n))
     U = rng.standard_normal((n, k))
-    got = _core._qpk_syrk_add(M, U, generic)
+    got = _core._qpk_syrk_add(M, U, generic, nu)
     np.testing.assert_allclose(got, np.tril(M + U @ U.T), rtol=1e-13, atol=1e-12)
 
 
 @pytest.mark.parametrize("generic", KERNELS)
-@pytest.mark.parametrize("r,m", [(20, 16), (24, 18), (5, 3), (7, 9), (1, 1)])
-def test_trmm_multiplies_by_the_lower_triangle(r: int, m: int, generic: bool) -> None:
+@pytest.mark.parametrize(
+    "r,m,nu", [(20, 16, 4), (24, 18, 6), (28, 20, 8), (20, 16, -1), (5, 3, -1), (7, 9, -1)]
+)
+def test_trmm_multiplies_by_the_lower_triangle(r: int, m: int, nu: int, generic: bool) -> None:
     rng = _rng(r, m, 1)
     X = rng.standard_normal((r, m))
     L = rng.standard_normal((m, m))  # the strict upper part must not be read
-    got = _core._qpk_trmm(X, L, generic)
+    got = _core._qpk_trmm(X, L, generic, nu)
     np.testing.assert_allclose(got, X @ np.tril(L), rtol=1e-13, atol=1e-12)
 
 
 @pytest.mark.parametrize("generic", KERNELS)
-@pytest.mark.parametrize("n", [20, 24, 26, 5, 1])
-def test_potrf_is_the_cholesky_factor(n: int, generic: bool) -> None:
+@pytest.mark.parametrize(
+    "n,nu", [(20, 4), (24, 6), (28, 8), (20, -1), (26, -1), (5, -1), (1, -1), (7, -1)]
+)
+def test_potrf_is_the_cholesky_factor(n: int, nu: int, generic: bool) -> None:
     rng = _rng(n, 2)
     M = _spd(rng, n)
     junk = np.triu(rng.standard_normal((n, n)), 1)  # the strict upper part must not be read
-    ok, L = _core._qpk_potrf(M + junk, generic)
+    ok, L = _core._qpk_potrf(M + junk, generic, nu)
     assert ok
     np.testing.assert_allclose(L, np.linalg.cholesky(M), rtol=1e-12, atol=1e-12)
 
@@ -65,6 +81,10 @@ def test_potrf_reports_an_indefinite_matrix(generic: bool) -> None:
     ok, _ = _core._qpk_potrf(M, generic)
     assert not ok
     ok, _ = _core._qpk_potrf(np.diag([1.0, np.nan, 1.0]), generic)
+    assert not ok
+    M = np.eye(20)
+    M[17, 17] = -1.0  # in the last panel of a fixed-size (quadrotor) factorisation
+    ok, _ = _core._qpk_potrf(M, generic, 4)
     assert not ok
 
 

@@ -74,6 +74,16 @@ void bind_platform(py::module_& m) {
           py::arg("data"), py::arg("x"), py::arg("u"), py::arg("dt"),
           "Returns (x_next, J_next_x, J_next_u).")
       .def(
+          "_rk4_generic",
+          [](const Platform& p, PlatformData& d, const VectorXd& x, const VectorXd& u, double dt) {
+            VectorXd xn(p.nx());
+            MatrixXd Jx, Ju;
+            p.rk4_generic(d, x, u, dt, xn, &Jx, &Ju);
+            return py::make_tuple(xn, Jx, Ju);
+          },
+          py::arg("data"), py::arg("x"), py::arg("u"), py::arg("dt"),
+          "Testing hook: rk4 on the dynamic-size path (the fixed-size one serves np 4, 6, 8).")
+      .def(
           "benchmark",
           [](const Platform& p, const std::string& what, int samples, int batch, double dt) {
             // Times in C++ (no Python call overhead): one sample = mean of `batch` calls, in us.

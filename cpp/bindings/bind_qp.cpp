@@ -123,8 +123,10 @@ using qp_kernels::DenseKernels;
 using qp_kernels::pad4;
 using RowsPadded = Eigen::MatrixXd;  // column-major, rows padded with zeros to a multiple of 4
 
-const DenseKernels& kernel_set(bool generic) {
-  return generic ? qp_kernels::generic_kernels() : qp_kernels::dense_kernels();
+// The kernels the solver uses for a node of shape (nu, nx, nx1): compiled for the sizes of the
+// vehicles' inner nodes, else run-time sizes.
+const DenseKernels& kernel_set(bool generic, int nu, int nx, int nx1) {
+  return qp_kernels::kernels_for(nu, nx, nx1, generic);
 }
 RowsPadded padded(const Eigen::Ref<const MatrixXd>& m, Eigen::Index cols = -1) {
   RowsPadded p = RowsPadded::Zero(pad4(static_cast<int>(m.rows())), cols < 0 ? m.cols() : cols);
@@ -138,39 +140,41 @@ void need(bool ok, const char* what) {
 void bind_kernel_hooks(py::module_& m) {
   m.def(
       "_qpk_syrk_add",
-      [](const Eigen::Ref<const MatrixXd>& M, const Eigen::Ref<const MatrixXd>& U, bool generic) {
+      [](const Eigen::Ref<const MatrixXd>& M, const Eigen::Ref<const MatrixXd>& U, bool generic,
+         int nu) {
         need(M.rows() == M.cols() && U.rows() == M.rows(), "M n x n, U n x k");
         const int n = static_cast<int>(M.rows()), np = pad4(n);
         RowsPadded Mp = padded(M, np), Up = padded(U);
         if (U.cols() > 0)
-          kernel_set(generic).syrk_add(np, n, static_cast<int>(U.cols()), Up.data(), np,
+          kernel_set(generic, nu, n - nu, n - nu).syrk_add(np, n, static_cast<int>(U.cols()), Up.data(), np,
                                        Mp.data(), np);
         return MatrixXd(Mp.topLeftCorner(n, n).triangularView<Eigen::Lower>());
       },
-      py::arg("M"), py::arg("U"), py::arg("generic") = false,
-      "Testing hook: tril(M + U U') through the syrk kernel.");
+      py::arg("M"), py::arg("U"), py::arg("generic") = false, py::arg("nu") = -1,
+      "Testing hook: tril(M + U U') through the syrk kernel (of a node with nu inputs).");
   m.def(
       "_qpk_trmm",
-      [](const Eigen::Ref<const MatrixXd>& X, const Eigen::Ref<const MatrixXd>& L, bool generic) {
+      [](const Eigen::Ref<const MatrixXd>& X, const Eigen::Ref<const MatrixXd>& L, bool generic,
+         int nu) {
         need(L.rows() == L.cols() && X.cols() == L.rows(), "X r x m, L m x m");
         const int r = static_cast<int>(X.rows()), mm = static_cast<int>(L.rows()), rp = pad4(r);
         RowsPadded Xp = padded(X), Lp = L, Yp = RowsPadded::Zero(rp, mm);
-        kernel_set(generic).trmm_rl(rp, mm, Xp.data(), rp, Lp.data(), mm, Yp.data(), rp);
+        kernel_set(generic, nu, r - nu, mm).trmm_rl(rp, mm, Xp.data(), rp, Lp.data(), mm, Yp.data(), rp);
         return MatrixXd(Yp.topRows(r));
       },
-      py::arg("X"), py::arg("L"), py::arg("generic") = false,
-      "Testing hook: X tril(L) through the trmm kernel.");
+      py::arg("X"), py::arg("L"), py::arg("generic") = false, py::arg("nu") = -1,
+      "Testing hook: X tril(L) through the trmm kernel (of a node with nu inputs).");
   m.def(
       "_qpk_potrf",
-      [](const Eigen::Ref<const MatrixXd>& M, bool generic) {
+      [](const Eigen::Ref<const MatrixXd>& M, bool generic, int nu) {
         need(M.rows() == M.cols(), "M n x n");
         const int n = static_cast<int>(M.rows()), np = pad4(n);
         RowsPadded Mp = padded(M, np);
-        const bool ok = kernel_set(generic).potrf(np, n, Mp.data(), np);
+        const bool ok = kernel_set(generic, nu, n - nu, n - nu).potrf(np, n, Mp.data(), np);
         return py::make_tuple(ok,
                               MatrixXd(Mp.topLeftCorner(n, n).triangularView<Eigen::Lower>()));
       },
-      py::arg("M"), py::arg("generic") = false,
+      py::arg("M"), py::arg("generic") = false, py::arg("nu") = -1,
       "Testing hook: (ok, lower Cholesky factor of tril(M)) through the potrf kernel.");
   m.def(
       "_qpk_stat",
@@ -184,7 +188,7 @@ void bind_kernel_hooks(py::module_& m) {
              "sizes of R, S, Q, BAt, z, pi, pim, g");
         RowsPadded Bp = padded(BAt);
         VectorXd out = VectorXd::Zero(nz);
-        kernel_set(generic).stat(nu, nx, nx1, R.data(), S.data(), Q.data(), Bp.data(),
+        kernel_set(generic, nu, nx, nx1).stat(nu, nx, nx1, R.data(), S.data(), Q.data(), Bp.data(),
                                  pad4(nz), z.data(), pi.data(), pim ? pim->data() : nullptr,
                                  g ? g->data() : nullptr, out.data(), false);
         return out;
@@ -200,7 +204,7 @@ void bind_kernel_hooks(py::module_& m) {
         need(z.size() == nz && b.size() == nx1 && xn.size() == nx1, "sizes of BAt, z, b, xn");
         RowsPadded Bp = padded(BAt);
         VectorXd out = VectorXd::Zero(nx1);
-        kernel_set(generic).dyn(nz, nx1, Bp.data(), pad4(nz), z.data(), b.data(), xn.data(),
+        kernel_set(generic, nz - nx1, nx1, nx1).dyn(nz, nx1, Bp.data(), pad4(nz), z.data(), b.data(), xn.data(),
                                 out.data(), false);
         return out;
       },
@@ -217,7 +221,7 @@ void bind_kernel_hooks(py::module_& m) {
              "sizes of L, h, nu, Lp, req, p1, BAt");
         RowsPadded Lpad = padded(L, pad4(nz)), Bp = padded(BAt);
         VectorXd t1(nx1), t2(nx1);
-        kernel_set(generic).back(nz, nu, Lpad.data(), pad4(nz), h.data(), nx1, Lp.data(), nx1,
+        kernel_set(generic, nu, nz - nu, nx1).back(nz, nu, Lpad.data(), pad4(nz), h.data(), nx1, Lp.data(), nx1,
                                  req.data(), p1.data(), Bp.data(), pad4(nz), t1.data(),
                                  t2.data());
         return h;
@@ -236,7 +240,7 @@ void bind_kernel_hooks(py::module_& m) {
              "sizes of L, h, dz, nu, Lp, req, p1, BAt");
         RowsPadded Lpad = padded(L, pad4(nz)), Bp = padded(BAt);
         VectorXd dxn(nx1), dpi(nx1), t1(nx1);
-        kernel_set(generic).fwd(nz, nu, Lpad.data(), pad4(nz), h.data(), dz.data(), nx1,
+        kernel_set(generic, nu, nz - nu, nx1).fwd(nz, nu, Lpad.data(), pad4(nz), h.data(), dz.data(), nx1,
                                 Lp.data(), nx1, req.data(), p1.data(), Bp.data(), pad4(nz),
                                 dxn.data(), dpi.data(), t1.data());
         return py::make_tuple(dz, dxn, dpi);

@@ -36,7 +36,6 @@ using Eigen::Upper;
 using Eigen::VectorXd;
 using Eigen::VectorXi;
 using qp_kernels::DenseKernels;
-using qp_kernels::dense_kernels;
 using qp_kernels::pad4;
 
 namespace {
@@ -292,6 +291,7 @@ struct OcpQpSolver::Workspace {
   // Per node: BAt = [B'; A'], G = [D C]' (nz x ng: each general row a contiguous column), the
   // Cholesky factor L of M_k (its trailing nx x nx block is chol(P_k)), U = [BAt Lp | G w^1/2].
   std::vector<MatrixXd> BAt, G, L, U;
+  std::vector<MatrixXd> H;  // [R S; S' Q] (lower triangle), rows and columns padded like L
   std::vector<VectorXi> bidx, soft, srow;  // z-index of box rows; row -> soft j or -1; j -> row
   // Stacked over the nodes.
   VectorXd z, dz, dz0, rs, grad, h;                                                   // sum nz
@@ -302,7 +302,7 @@ struct OcpQpSolver::Workspace {
   int m = 0;  // number of present inequalities
   const OcpQp* qp = nullptr;
   const QpSettings* s = nullptr;
-  const DenseKernels* kern_ = nullptr;  // chosen per solve (see ocp_qp_kernels)
+  std::vector<const DenseKernels*> kn;  // per node, chosen per solve (see ocp_qp_kernels)
 
   explicit Workspace(const OcpQpDims& d) : N(d.N) {
     Index oz = 0, oy = 0, ox = 0, ou = 0, oc = 0, ot = 0, os = 0;
@@ -337,6 +337,8 @@ struct OcpQpSolver::Workspace {
       BAt.push_back(MatrixXd::Zero(pad4(n.nz), n.nx1));
       G.push_back(MatrixXd::Zero(n.nz, n.ng));
       L.push_back(MatrixXd::Zero(pad4(n.nz), pad4(n.nz)));
+      H.push_back(MatrixXd::Zero(pad4(n.nz), pad4(n.nz)));
+      kn.push_back(nullptr);
       U.push_back(MatrixXd::Zero(pad4(n.nz), n.nx1 + n.ng));
       bidx.push_back(VectorXi::Zero(n.nb));
       soft.push_back(VectorXi::Constant(n.nc, -1));
@@ -368,6 +370,9 @@ struct OcpQpSolver::Workspace {
         BAt[k].middleRows(n.nu, n.nx) = qp->A[k].transpose();
         bvec.segment(n.oy, n.nx1) = qp->b[k];
       }
+      H[k].topLeftCorner(n.nu, n.nu).triangularView<Lower>() = qp->R[k];
+      H[k].block(n.nu, 0, n.nx, n.nu) = qp->S[k].transpose();
+      H[k].block(n.nu, n.nu, n.nx, n.nx).triangularView<Lower>() = qp->Q[k];
       G[k].topRows(n.nu) = qp->D[k].transpose();
       G[k].bottomRows(n.nx) = qp->C[k].transpose();
       for (int i = 0; i < n.nbu; ++i) bidx[k](i) = qp->idxbu[k](i);
@@ -570,7 +575,7 @@ struct OcpQpSolver::Workspace {
       rk.array() *= mask.segment(n.ot, n.nt).array();
       // Stationarity.
       auto rsk = rs.segment(n.oz, n.nz);
-      kern_->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
+      kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
                   BAt[k].data(), pad4(n.nz), zk.data(), pi.data() + n.oy,
                   k > 0 ? pi.data() + nd[k - 1].oy : nullptr, grad.data() + n.oz, rsk.data(),
                   false);
@@ -584,7 +589,7 @@ struct OcpQpSolver::Workspace {
       }
       // Dynamics.
       if (k < N)
-        kern_->dyn(n.nz, n.nx1, BAt[k].data(), pad4(n.nz), zk.data(), bvec.data() + n.oy,
+        kn[k]->dyn(n.nz, n.nx1, BAt[k].data(), pad4(n.nz), zk.data(), bvec.data() + n.oy,
                    z.data() + nd[k + 1].oz + nd[k + 1].nu, req.data() + n.oy, false);
     }
     res.stat = std::max({inf_norm(rs), inf_norm(rsl), inf_norm(rsu)});
@@ -665,9 +670,7 @@ struct OcpQpSolver::Workspace {
     if (n.nz == 0) return true;
     const int np = pad4(n.nz);
     MatrixXd& Lk = L[k];
-    Lk.topLeftCorner(n.nu, n.nu).triangularView<Lower>() = qp->R[k];
-    Lk.block(n.nu, 0, n.nx, n.nu) = qp->S[k].transpose();
-    Lk.block(n.nu, n.nu, n.nx, n.nx).triangularView<Lower>() = qp->Q[k];
+    Lk = H[k];  // one contiguous copy (same size: no allocation); its upper part is never read
     Lk.diagonal().head(n.nz).array() += reg;
     const auto wk = wrow.segment(n.oc, n.nc);
     for (int i = 0; i < n.nb; ++i) Lk(bidx[k](i), bidx[k](i)) += wk(i);
@@ -675,15 +678,15 @@ struct OcpQpSolver::Workspace {
     if (k < N && n.nx1 > 0) {
       const Node& nn = nd[k + 1];
       const int np1 = pad4(nn.nz);
-      kern_->trmm_rl(np, n.nx1, BAt[k].data(), np, L[k + 1].data() + nn.nu + nn.nu * np1, np1,
+      kn[k]->trmm_rl(np, n.nx1, BAt[k].data(), np, L[k + 1].data() + nn.nu + nn.nu * np1, np1,
                      Uk.data(), np);
     }
     for (int j = 0; j < n.ng; ++j)
       Uk.col(n.nx1 + j).head(n.nz) = std::sqrt(wk(n.nb + j)) * G[k].col(j);
     if (Uk.cols() > 0)
-      kern_->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np);
+      kn[k]->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np);
     dmax = Lk.diagonal().head(n.nz).cwiseAbs().maxCoeff();
-    return kern_->potrf(np, n.nz, Lk.data(), np);
+    return kn[k]->potrf(np, n.nz, Lk.data(), np);
   }
 
   // ---- Newton step --------------------------------------------------------------------------
@@ -699,7 +702,7 @@ struct OcpQpSolver::Workspace {
       const bool next = k < N && n.nx1 > 0;
       const Node& nn = nd[next ? k + 1 : k];
       const int ld1 = pad4(nn.nz);
-      kern_->back(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, next ? n.nx1 : 0,
+      kn[k]->back(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, next ? n.nx1 : 0,
                   next ? L[k + 1].data() + nn.nu * (ld1 + 1) : nullptr, ld1, req.data() + n.oy,
                   next ? h.data() + nn.oz + nn.nu : nullptr, BAt[k].data(), pad4(n.nz),
                   tmp1.data() + n.oy, tmp2.data() + n.oy);
@@ -717,7 +720,7 @@ struct OcpQpSolver::Workspace {
       const bool next = k < N && n.nx1 > 0;
       const Node& nn = nd[next ? k + 1 : k];
       const int ld1 = pad4(nn.nz);
-      kern_->fwd(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, dz.data() + n.oz,
+      kn[k]->fwd(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, dz.data() + n.oz,
                  next ? n.nx1 : 0, next ? L[k + 1].data() + nn.nu * (ld1 + 1) : nullptr, ld1,
                  req.data() + n.oy, next ? h.data() + nn.oz + nn.nu : nullptr, BAt[k].data(),
                  pad4(n.nz), next ? dz.data() + nn.oz + nn.nu : nullptr, dpi.data() + n.oy,
@@ -785,7 +788,7 @@ struct OcpQpSolver::Workspace {
       const Node& n = nd[k];
       const auto dzk = dz.segment(n.oz, n.nz);
       auto rsk = rs.segment(n.oz, n.nz);
-      kern_->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
+      kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
                   BAt[k].data(), pad4(n.nz), dzk.data(), dpi.data() + n.oy,
                   k > 0 ? dpi.data() + nd[k - 1].oy : nullptr, nullptr, rsk.data(), true);
       forces(k, dlam, rsk);
@@ -797,7 +800,7 @@ struct OcpQpSolver::Workspace {
         rsu(q) += mk(n.us(j)) * (Zu(q) * dsu(q) - dlk(n.up(row)) - dlk(n.us(j)));
       }
       if (k < N)
-        kern_->dyn(n.nz, n.nx1, BAt[k].data(), pad4(n.nz), dzk.data(), nullptr,
+        kn[k]->dyn(n.nz, n.nx1, BAt[k].data(), pad4(n.nz), dzk.data(), nullptr,
                    dz.data() + nd[k + 1].oz + nd[k + 1].nu, req.data() + n.oy, true);
     }
     rin.setZero();
@@ -919,7 +922,7 @@ struct OcpQpSolver::Workspace {
       const Node& n = nd[k];
       const auto zk = z.segment(n.oz, n.nz);
       auto hz = rs.segment(n.oz, n.nz);
-      kern_->stat(n.nu, n.nx, 0, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(), nullptr, 1,
+      kn[k]->stat(n.nu, n.nx, 0, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(), nullptr, 1,
                   zk.data(), nullptr, nullptr, nullptr, hz.data(), false);
       f += zk.dot(0.5 * hz + grad.segment(n.oz, n.nz));
     }
@@ -972,7 +975,10 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
 
   Workspace& w = *ws_;
   const QpSettings& st = settings_;
-  w.kern_ = &dense_kernels();
+  for (int k = 0; k <= dims_.N; ++k) {
+    const Node& n = w.nd[k];
+    w.kn[k] = &qp_kernels::kernels_for(n.nu, n.nx, n.nx1);
+  }
   w.qp = &qp;
   w.s = &st;
   bool trivially_infeasible = false;

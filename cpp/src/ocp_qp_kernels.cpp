@@ -17,6 +17,8 @@ namespace {
 #if defined(__GNUC__) || defined(__clang__)
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wpsabi"  // 32-byte vectors only cross always-inline calls
+// With constant sizes GCC reasons about the (dead) remainder loops and warns falsely.
+#pragma GCC diagnostic ignored "-Waggressive-loop-optimizations"
 #define PCNMPC_INLINE inline __attribute__((always_inline))
 // Four doubles: one AVX register (v4n), or two SSE2/NEON registers (v4p) for the generic build,
 // where GCC would otherwise spill emulated 256-bit vectors to the stack.
@@ -126,26 +128,45 @@ PCNMPC_INLINE void trmm_impl(int mp, int m, const double* X, int ldx, const doub
 }
 
 // In-place lower Cholesky factor of the leading n x n block (mp padded rows, zero below n):
-// right-looking, 4-column panels. False on a non-positive (or NaN) pivot.
+// right-looking, 4-column panels: the 4 x 4 diagonal block in scalars, the rows below it as
+// 4-row vector blocks (a triangular solve with the diagonal block), then the trailing update.
+// False on a non-positive (or NaN) pivot.
 template <class V>
 PCNMPC_INLINE bool potrf_impl(int mp, int n, double* M, int ldm) {
   for (int jb = 0; jb < n; jb += 4) {
     const int w = std::min(4, n - jb);
-    for (int c = 0; c < w; ++c) {
+    double inv[4] = {0.0, 0.0, 0.0, 0.0};
+    for (int c = 0; c < w; ++c) {  // the diagonal block
       const int j = jb + c;
       double* col = M + j * ldm;
       const double d2 = col[j];
       if (!(d2 > 0.0)) return false;
-      const double d = std::sqrt(d2), inv = 1.0 / d;
+      const double d = std::sqrt(d2);
+      inv[c] = 1.0 / d;
       col[j] = d;
-      for (int i = j + 1; i < mp; ++i) col[i] *= inv;
+      for (int i = j + 1; i < jb + w; ++i) col[i] *= inv[c];
       for (int c2 = c + 1; c2 < w; ++c2) {
         double* o = M + (jb + c2) * ldm;
         const double l = col[jb + c2];
-        for (int i = jb + c2; i < mp; ++i) o[i] -= col[i] * l;
+        for (int i = jb + c2; i < jb + w; ++i) o[i] -= col[i] * l;
       }
     }
     const int r = jb + 4;
+    if (r >= mp) break;  // w < 4 only on the last panel, which has no rows below (mp = pad4(n))
+    double* c0 = M + jb * ldm;
+    double *c1 = c0 + ldm, *c2 = c1 + ldm, *c3 = c2 + ldm;
+    const double l10 = c0[jb + 1], l20 = c0[jb + 2], l30 = c0[jb + 3];
+    const double l21 = c1[jb + 2], l31 = c1[jb + 3], l32 = c2[jb + 3];
+    for (int i = r; i < mp; i += 4) {
+      const V x0 = vload<V>(c0 + i) * inv[0];
+      const V x1 = (vload<V>(c1 + i) - x0 * l10) * inv[1];
+      const V x2 = (vload<V>(c2 + i) - x0 * l20 - x1 * l21) * inv[2];
+      const V x3 = (vload<V>(c3 + i) - x0 * l30 - x1 * l31 - x2 * l32) * inv[3];
+      vstore(c0 + i, x0);
+      vstore(c1 + i, x1);
+      vstore(c2 + i, x2);
+      vstore(c3 + i, x3);
+    }
     if (r < n) syrk_impl<V, true>(mp - r, n - r, w, M + r + jb * ldm, ldm, M + r + r * ldm, ldm);
   }
   return true;
@@ -445,7 +466,86 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
 #endif
 #undef PCNMPC_QP_KERNELS
 
+// Fixed-size sets: the same kernels with one node shape (nu, nx, nx1) as compile-time constants,
+// so that the loops unroll; syrk's k (nx1 + ng) stays a run-time size. Any other call (other
+// sizes or leading dimensions) takes the run-time-size path.
+#define PCNMPC_QP_FIXED(SUFFIX, ATTR, V)                                                          \
+  template <int NU, int NX, int NX1>                                                              \
+  struct Fixed_##SUFFIX {                                                                         \
+    static constexpr int NZ = NU + NX, NP = pad4(NZ);                                             \
+    ATTR static void syrk_add(int mp, int n, int k, const double* U, int ldu, double* M,          \
+                              int ldm) {                                                          \
+      if (mp == NP && n == NZ && ldu == NP && ldm == NP)                                          \
+        syrk_impl<V, false>(NP, NZ, k, U, NP, M, NP);                                             \
+      else                                                                                        \
+        syrk_impl<V, false>(mp, n, k, U, ldu, M, ldm);                                            \
+    }                                                                                             \
+    ATTR static void trmm(int mp, int m, const double* X, int ldx, const double* L, int ldl,      \
+                          double* Y, int ldy) {                                                   \
+      if (mp == NP && m == NX1 && ldx == NP && ldy == NP)                                         \
+        trmm_impl<V>(NP, NX1, X, NP, L, ldl, Y, NP);                                              \
+      else                                                                                        \
+        trmm_impl<V>(mp, m, X, ldx, L, ldl, Y, ldy);                                              \
+    }                                                                                             \
+    ATTR static bool potrf(int mp, int n, double* M, int ldm) {                                   \
+      if (mp == NP && n == NZ && ldm == NP) return potrf_impl<V>(NP, NZ, M, NP);                  \
+      return potrf_impl<V>(mp, n, M, ldm);                                                        \
+    }                                                                                             \
+    ATTR static void stat(int nu, int nx, int nx1, const double* R, const double* S,              \
+                          const double* Q, const double* BAt, int ldb, const double* z,           \
+                          const double* pi, const double* pim, const double* g, double* out,      \
+                          bool acc) {                                                             \
+      if (nu == NU && nx == NX && nx1 == NX1 && ldb == NP)                                        \
+        stat_impl<V>(NU, NX, NX1, R, S, Q, BAt, NP, z, pi, pim, g, out, acc);                     \
+      else                                                                                        \
+        stat_impl<V>(nu, nx, nx1, R, S, Q, BAt, ldb, z, pi, pim, g, out, acc);                    \
+    }                                                                                             \
+    ATTR static void dyn(int nz, int nx1, const double* BAt, int ldb, const double* z,            \
+                         const double* b, const double* xn, double* out, bool acc) {              \
+      if (nz == NZ && nx1 == NX1 && ldb == NP)                                                    \
+        dyn_impl<V>(NZ, NX1, BAt, NP, z, b, xn, out, acc);                                        \
+      else                                                                                        \
+        dyn_impl<V>(nz, nx1, BAt, ldb, z, b, xn, out, acc);                                       \
+    }                                                                                             \
+    ATTR static void back(int nz, int nu, const double* L, int ldl, double* h, int nx1,           \
+                          const double* Lp, int ldp, const double* req, const double* p1,         \
+                          const double* BAt, int ldb, double* t1, double* t2) {                   \
+      if (nz == NZ && nu == NU && ldl == NP && nx1 == NX1 && ldb == NP)                           \
+        back_impl<V>(NZ, NU, L, NP, h, NX1, Lp, ldp, req, p1, BAt, NP, t1, t2);                   \
+      else                                                                                        \
+        back_impl<V>(nz, nu, L, ldl, h, nx1, Lp, ldp, req, p1, BAt, ldb, t1, t2);                 \
+    }                                                                                             \
+    ATTR static void fwd(int nz, int nu, const double* L, int ldl, const double* h, double* dz,   \
+                         int nx1, const double* Lp, int ldp, const double* req,                   \
+                         const double* p1, const double* BAt, int ldb, double* dxn, double* dpi,  \
+                         double* t1) {                                                            \
+      if (nz == NZ && nu == NU && ldl == NP && nx1 == NX1 && ldb == NP)                           \
+        fwd_impl<V>(NZ, NU, L, NP, h, dz, NX1, Lp, ldp, req, p1, BAt, NP, dxn, dpi, t1);          \
+      else                                                                                        \
+        fwd_impl<V>(nz, nu, L, ldl, h, dz, nx1, Lp, ldp, req, p1, BAt, ldb, dxn, dpi, t1);        \
+    }                                                                                             \
+    static const DenseKernels& set(const char* name) {                                            \
+      static const DenseKernels k{syrk_add, trmm, potrf, stat, dyn, back, fwd, name};             \
+      return k;                                                                                   \
+    }                                                                                             \
+  };
+
+PCNMPC_QP_FIXED(generic, , v4p)
+#ifdef PCNMPC_QP_SIMD
+PCNMPC_QP_FIXED(avx2, __attribute__((target("avx2,fma"))), v4n)
+#endif
+#undef PCNMPC_QP_FIXED
+
 bool g_force_generic = false;
+
+bool use_avx2() {
+#ifdef PCNMPC_QP_SIMD
+  static const bool has_avx2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  return has_avx2 && !g_force_generic;
+#else
+  return false;
+#endif
+}
 
 }  // namespace
 
@@ -459,10 +559,29 @@ const DenseKernels& dense_kernels() {
 #ifdef PCNMPC_QP_SIMD
   static const DenseKernels avx2{syrk_add_avx2, trmm_avx2, potrf_avx2, stat_avx2,
                                  dyn_avx2,      back_avx2, fwd_avx2,   "avx2-fma"};
-  static const bool has_avx2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-  if (has_avx2 && !g_force_generic) return avx2;
+  if (use_avx2()) return avx2;
 #endif
   return generic_kernels();
+}
+
+const DenseKernels& kernels_for(int nu, int nx, int nx1, bool generic) {
+  const bool avx2 = !generic && use_avx2();
+  // The inner nodes of the vehicles we fly: quadrotor, hexarotor, octorotor (nx = 12 + np).
+#ifdef PCNMPC_QP_SIMD
+#define PCNMPC_QP_SHAPE(NU, NX)                                                                  \
+  if (nu == NU && nx == NX && nx1 == NX) {                                                       \
+    if (avx2) return Fixed_avx2<NU, NX, NX>::set("avx2-fma/" #NU "x" #NX);                       \
+    return Fixed_generic<NU, NX, NX>::set("generic/" #NU "x" #NX);                               \
+  }
+#else
+#define PCNMPC_QP_SHAPE(NU, NX)                                                                  \
+  if (nu == NU && nx == NX && nx1 == NX) return Fixed_generic<NU, NX, NX>::set("generic/" #NU "x" #NX);
+#endif
+  PCNMPC_QP_SHAPE(4, 16)
+  PCNMPC_QP_SHAPE(6, 18)
+  PCNMPC_QP_SHAPE(8, 20)
+#undef PCNMPC_QP_SHAPE
+  return avx2 ? dense_kernels() : generic_kernels();
 }
 
 }  // namespace qp_kernels

@@ -9,7 +9,7 @@
 
 namespace pcnmpc::qp_kernels {
 
-inline int pad4(int n) { return (n + 3) / 4 * 4; }
+constexpr int pad4(int n) { return (n + 3) / 4 * 4; }
 
 // One set of kernels. Argument conventions (sizes first, then data with their leading dimension):
 struct DenseKernels {
@@ -49,5 +49,9 @@ struct DenseKernels {
 const DenseKernels& dense_kernels();
 // The portable ones, whatever the CPU (tests).
 const DenseKernels& generic_kernels();
+// The kernels for a node of that shape: compiled for its sizes when it is an inner node of the
+// vehicles we fly (nu, nx = nx1: 4, 16 / 6, 18 / 8, 20), else the run-time-size ones; generic:
+// the portable build (also when ocp_qp_kernels(true) forced it).
+const DenseKernels& kernels_for(int nu, int nx, int nx1, bool generic = false);
 
 }  // namespace pcnmpc::qp_kernels

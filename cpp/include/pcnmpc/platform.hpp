@@ -88,6 +88,10 @@ class Platform {
   void rk4(PlatformData& data, const Eigen::Ref<const VectorXd>& x,
            const Eigen::Ref<const VectorXd>& u, double dt, Eigen::Ref<VectorXd> x_next,
            MatrixXd* J_next_x = nullptr, MatrixXd* J_next_u = nullptr) const;
+  // The same on dynamic sizes (the fallback for other np; rk4 uses fixed sizes for np 4, 6, 8).
+  void rk4_generic(PlatformData& data, const Eigen::Ref<const VectorXd>& x,
+                   const Eigen::Ref<const VectorXd>& u, double dt, Eigen::Ref<VectorXd> x_next,
+                   MatrixXd* J_next_x = nullptr, MatrixXd* J_next_u = nullptr) const;
 
   // Thrusts that hold the level body still (q = identity): Gf g = m g e_z, Gt g = 0, within the
   // bounds, closest to the middle of the thrust range. Empty vector when no such thrusts exist.
