@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from pcnmpc import _core
-from pcnmpc.bench_qp import load_qps, record_qps, save_qps, solve_timings
+from pcnmpc.bench.qp import load_qps, record_qps, save_qps, solve_timings
 
 
 def test_recorded_qp_round_trips_and_solves(tmp_path: Path) -> None:

@@ -1,0 +1,604 @@
+"""The closed loop of design.md.
+
+MuJoCo physics at 1 kHz with motor lag, IMU at its rate into the ESKF, camera at its rate (rendered or
+geometric) into the same filter, controller at ``controller.rate`` from the filter's estimate and
+per-marker weights, thrust commands back to the motors. Ground truth reaches the controller only with
+``estimator: ground_truth``; it is used otherwise for the metrics alone.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import ScenarioConfig
+from ..rotations import quat_multiply, quat_to_matrix
+from ..sim.world import World, WorldWarning
+from ..vision.observation import MarkerObservation
+from .metrics import summarize, true_visible_log
+
+__all__ = ["ClosedLoop", "RunResult"]
+
+# Envelope outside which a run counts as crashed (besides touching the ground).
+MAX_DISTANCE_M = 100.0
+MAX_ESTIMATE_ERROR_M = 2.0
+MAX_TILT_DEG = 89.0
+
+
+@dataclass
+class RunResult:
+    summary: dict[str, Any]
+    log: dict[str, np.ndarray]
+    out_dir: Path | None = None
+
+
+@dataclass
+class _Log:
+    rows: dict[str, list[Any]] = field(default_factory=dict)
+
+    def add(self, **values: Any) -> None:
+        for k, v in values.items():
+            self.rows.setdefault(k, []).append(v)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {}
+        for k, v in self.rows.items():
+            try:
+                out[k] = np.asarray(v)
+            except ValueError:  # ragged rows
+                out[k] = np.asarray(v, dtype=object)
+        return out
+
+
+class ClosedLoop:
+    """One scenario's world, camera, estimator and controller, stepped together.
+
+    Args:
+        scenario: a validated scenario (see :func:`pcnmpc.config.load_scenario`).
+        camera_mode: override of ``scenario.camera_mode``.
+        perception: override of ``controller.perception`` (False: the baseline).
+        on_control: called as ``on_control(loop, t)`` before every controller cycle; change weights,
+            ``n_min`` or markers of ``loop.controller`` there (interactive tuning).
+        on_camera: called as ``on_camera(loop, t, observations)`` after every camera frame that was
+            not dropped (recorders: the rendered image is ``loop.camera.last_image``).
+        policy: called as ``policy(loop, t, x_est)`` at every control cycle instead of the N-MPC;
+            returns the thrust command (np,), which is clipped to the thrust bounds. The markers and
+            the reference still reach ``loop.controller`` (a policy may use it). Default: the N-MPC.
+    """
+
+    def __init__(
+        self,
+        scenario: ScenarioConfig,
+        *,
+        camera_mode: str | None = None,
+        perception: bool | None = None,
+        on_control: Callable[[ClosedLoop, float], None] | None = None,
+        on_camera: Callable[[ClosedLoop, float, list[MarkerObservation]], None] | None = None,
+        policy: Callable[[ClosedLoop, float, np.ndarray], np.ndarray] | None = None,
+    ) -> None:
+        if camera_mode is not None:
+            scenario = scenario.with_changes(camera_mode=camera_mode)
+        if perception is not None:
+            scenario = scenario.with_controller(perception=perception)
+        self.scenario = sc = scenario
+        self.platform = plat = sc.platform
+        self.on_control = on_control
+        self.on_camera = on_camera
+        self.policy = policy
+        self.rng = np.random.default_rng(sc.seed)
+        self.world = World(
+            plat,
+            sc.markers,
+            seed=int(self.rng.integers(2**31)),
+            initial_position=sc.initial_position,
+            initial_yaw_deg=sc.initial_yaw_deg,
+        )
+        self.dt = self.world.timestep
+        self.marker_positions_true = sc.markers.positions()
+        self.marker_ids_true = np.array(sc.markers.ids, dtype=int)
+        self.camera = self._make_camera()
+        self.estimator = self._make_estimator()
+        from ..control.controller import Controller
+        from ..control.reference import WaypointTrajectory
+
+        self.reference = WaypointTrajectory.from_waypoints(sc.waypoints)
+        # The controller knows as many markers as the filter can hold.
+        self.controller = Controller(
+            plat,
+            sc.controller,
+            max_markers=sc.estimator_settings.max_markers,
+            marker_size=sc.markers.size,
+        )
+        self.controller.count_model = sc.controller.count_model
+        self.controller.set_reference_function(self.reference)
+        self.ctrl_every = max(1, round(1.0 / (sc.controller.rate * self.dt)))
+        self.cam_period = 1.0 / plat.camera.rate
+        self._next_cam = 0.0
+        self._last_seen: dict[int, float] = {}
+        self.counters = {
+            "camera_frames": 0,
+            "camera_dropped_frames": 0,
+            "detections": 0,
+            "false_detections_injected": 0,
+            "imu_spikes_injected": 0,
+        }
+        self.log = _Log()
+        self.detections = _Log()  # one row per accepted observation: t, id, corners (MCAP export)
+        self._steps = 0
+        self.crashed = False
+        self.crash_reason = ""
+        self.stopped_early = False
+        cam = plat.camera
+        self._vis_args = (cam.position, cam.R_BC, cam.tan_half_h, cam.tan_half_v)
+
+    # ---------------------------------------------------------------- construction
+    def _make_camera(self) -> Any:
+        from .. import vision as cam
+
+        sc = self.scenario
+        if sc.camera_mode == "rendered":
+            return cam.RenderedCamera(
+                self.world.model,
+                self.world.data,
+                params=self.platform.camera,
+                size=sc.markers.size,
+                known_ids=sc.markers.ids,
+            )
+        return cam.GeometricCamera(
+            self.platform.camera,
+            self.world.marker_specs,
+            sc.markers.size,
+            np.random.default_rng(int(self.rng.integers(2**31))),
+        )
+
+    def _make_estimator(self) -> Any:
+        if self.scenario.estimator == "ground_truth":
+            return None
+        from ..estimation.eskf import Estimator
+
+        es = self.scenario.estimator_settings
+        est = Estimator.from_platform(
+            self.platform, max_markers=es.max_markers, settings=dict(es.filter)
+        )
+        s = self.world.state()
+        est.reset(0.0, s[0:3], s[3:7])
+        return est
+
+    # ---------------------------------------------------------------- one physics step
+    def _feed_imu(self) -> None:
+        faults = self.scenario.faults
+        for smp in self.world.pop_imu():
+            gyro, accel = smp.gyro, smp.accel
+            if faults.imu_spikes > 0.0 and self.rng.random() < faults.imu_spikes:
+                gyro, accel = gyro.copy(), accel.copy()
+                axis = int(self.rng.integers(3))
+                if self.rng.random() < 0.5:
+                    gyro[axis] += self.rng.choice([-1.0, 1.0]) * 20.0
+                else:
+                    accel[axis] += self.rng.choice([-1.0, 1.0]) * 80.0
+                self.counters["imu_spikes_injected"] += 1
+            if self.estimator is not None:
+                self.estimator.imu(smp.t, gyro, accel)
+
+    def _camera_frame(self, t: float) -> None:
+        sc = self.scenario
+        self.counters["camera_frames"] += 1
+        self.last_frame_time, self.last_observations = t, []  # what the camera saw (the apps)
+        if any(a <= t < b for a, b in sc.faults.camera_dropout):
+            self.counters["camera_dropped_frames"] += 1
+            return
+        s = self.world.state()
+        obs = self.camera.observe(t, s[0:3], s[3:7], self._predicted_markers())
+        self.last_observations = obs
+        if sc.faults.false_detections > 0.0 and self.rng.random() < sc.faults.false_detections:
+            fake = self._false_detection(t, obs)
+            if fake is not None:
+                obs = [*obs, fake]
+                self.counters["false_detections_injected"] += 1
+        self.counters["detections"] += len(obs)
+        for o in obs:
+            self._last_seen[o.id] = t
+            self.detections.add(det_t=t, det_id=o.id, det_corners=o.corners)
+        if self.estimator is not None and obs:
+            self.estimator.markers(t, obs)
+        if self.on_camera is not None:
+            self.on_camera(self, t, obs)
+
+    def _predicted_markers(self) -> dict[int, tuple[np.ndarray, np.ndarray]] | None:
+        """Poses of the mapped markers in the body frame, from the filter (never the truth): they
+        resolve the two-fold ambiguity of IPPE on small or distant tags."""
+        est = self.estimator
+        if est is None or len(est.marker_ids()) == 0:
+            return None
+        x = est.state()
+        R_WB = quat_to_matrix(x[3:7])
+        q_inv = np.array([x[3], -x[4], -x[5], -x[6]])
+        out = {}
+        for i, p, q in zip(
+            est.marker_ids(), est.marker_positions(), est.marker_quaternions(), strict=True
+        ):
+            out[int(i)] = (R_WB.T @ (p - x[0:3]), quat_multiply(q_inv, q))
+        return out
+
+    def _false_detection(self, t: float, obs: list[MarkerObservation]) -> MarkerObservation | None:
+        """A lie of the detector: a known id with a wrong pose, or a wrong id."""
+        template = obs[0] if obs else None
+        if template is None:
+            return None
+        if self.rng.random() < 0.5:
+            # Wrong pose for a known id: displaced by 0.3-0.8 m and rotated by 20-60 degrees.
+            d = self.rng.normal(size=3)
+            d *= self.rng.uniform(0.3, 0.8) / np.linalg.norm(d)
+            axis = self.rng.normal(size=3)
+            axis /= np.linalg.norm(axis)
+            ang = math.radians(self.rng.uniform(20.0, 60.0))
+            dq = np.concatenate([[math.cos(ang / 2)], math.sin(ang / 2) * axis])
+            q = quat_multiply(template.q_B, dq)
+            return MarkerObservation(
+                template.id, t, template.p_B + d, q, template.cov, template.corners, 0.0
+            )
+        # Wrong id: an id that is not in the scene, at the pose of a real marker.
+        unused = sorted(set(range(587)) - set(self.marker_ids_true.tolist()))
+        fake_id = int(self.rng.choice(unused[:200]))
+        return MarkerObservation(
+            fake_id, t, template.p_B, template.q_B, template.cov, template.corners, 0.0
+        )
+
+    # ---------------------------------------------------------------- controller cycle
+    def _estimate_std(self) -> float:
+        """RMS of the filter's position standard deviations (0 with ground truth)."""
+        if self.estimator is None:
+            return 0.0
+        P = self.estimator.covariance_body()
+        return float(np.sqrt(np.trace(P[:3, :3]) / 3.0))
+
+    def _estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """(state 13, marker ids, world positions, weights, covariance traces) for the controller.
+
+        With the ESKF the controller gets the traces and computes lambda_i = exp(-mu tr P_i) (eq. 17)
+        itself, so a live change of ``quality_decay`` acts at once.
+        """
+        if self.estimator is None:
+            s = self.world.state()[:13]
+            t = self.world.time
+            ids = np.array(sorted(self._last_seen), dtype=int)
+            idx = [int(np.flatnonzero(self.marker_ids_true == i)[0]) for i in ids]
+            pos = self.marker_positions_true[idx].reshape(-1, 3)
+            # Ground truth has no covariance: a marker keeps full weight while it is seen, and the
+            # weight decays over a second once it is lost (as the filter's does).
+            age = np.array([t - self._last_seen[i] for i in ids])
+            w = np.exp(-np.maximum(age - 0.1, 0.0) * 3.0)
+            return s, ids, pos, w, None
+        est = self.estimator
+        traces = est.marker_traces()
+        mu = self.controller.quality_decay
+        return est.state(), est.marker_ids(), est.marker_positions(), np.exp(-mu * traces), traces
+
+    def _control(self, t: float) -> np.ndarray:
+        if self.on_control is not None:
+            self.on_control(self, t)
+        x_est, ids, pos, weights, traces = self._estimate()
+        ctl = self.controller
+        cap = self.scenario.estimator_settings.max_markers
+        if len(ids) > cap:  # ground truth knows every marker seen: keep the best-weighted ones
+            keep = np.sort(np.argsort(-weights, kind="stable")[:cap])
+            ids, pos, weights = ids[keep], pos[keep], weights[keep]
+            traces = None if traces is None else traces[keep]
+        if traces is not None:
+            ctl.set_markers(pos, traces=traces)
+        else:
+            ctl.set_markers(pos, lambdas=weights)
+        # The thrusts are not measured: the controller uses its last command (the paper's choice).
+        if self.policy is None:
+            cmd = ctl.step(t, x_est)
+        else:
+            th = self.platform.thrust
+            cmd = np.clip(np.asarray(self.policy(self, t, x_est), dtype=float), th.min, th.max)
+        st = ctl.stats
+        s = self.world.state()
+        self.log.add(
+            t=t,
+            p_true=s[0:3],
+            q_true=s[3:7],
+            v_true=s[7:10],
+            w_true=s[10:13],
+            thrust_true=s[13:],
+            p_est=x_est[0:3],
+            p_est_std=self._estimate_std(),
+            q_est=x_est[3:7],
+            v_est=x_est[7:10],
+            w_est=x_est[10:13],
+            thrust_cmd=cmd,
+            input=ctl.input,
+            markers_known=len(ids),
+            marker_weights=_pad(weights, len(self.marker_ids_true), ids, self.marker_ids_true),
+            qp_ok=bool(st.ok),
+            qp_status=str(st.status),
+            qp_iterations=int(st.qp_iterations),
+            fallback=bool(st.fallback),
+            solve_us=float(st.prepare_us + st.feedback_us),
+            prepare_us=float(st.prepare_us),
+            feedback_us=float(st.feedback_us),
+            slack=float(st.slack_max),
+            visible_predicted_min=float(st.visible_predicted_min),
+            n_min=int(ctl.min_visible),
+            **self._map_and_plan(),
+        )
+        return cmd
+
+    def _map_and_plan(self) -> dict[str, np.ndarray]:
+        """The filter's marker map (NaN where a marker is not mapped) and the planned positions."""
+        m = len(self.marker_ids_true)
+        p_map, q_map = np.full((m, 3), np.nan), np.full((m, 4), np.nan)
+        if self.estimator is not None:
+            index = {int(i): k for k, i in enumerate(self.marker_ids_true)}
+            for i, p, q in zip(
+                self.estimator.marker_ids(),
+                self.estimator.marker_positions(),
+                self.estimator.marker_quaternions(),
+                strict=True,
+            ):
+                if int(i) in index:
+                    p_map[index[int(i)]], q_map[index[int(i)]] = p, q
+        return {
+            "marker_p_est": p_map,
+            "marker_q_est": q_map,
+            "plan_p": self.controller.predicted_states()[:, 0:3],
+        }
+
+    def _check_crash(self) -> None:
+        s = self.world.state()
+        reason = ""
+        if self.world.touching_ground():
+            reason = "touched the ground"
+        elif not np.isfinite(s).all() or np.linalg.norm(s[:3]) > MAX_DISTANCE_M:
+            reason = "left the envelope"
+        elif _tilt_deg(s[3:7]) > MAX_TILT_DEG:
+            reason = "flipped over"
+        elif self.estimator is not None:
+            err = np.linalg.norm(self.estimator.state()[:3] - s[:3])
+            if not np.isfinite(err) or err > MAX_ESTIMATE_ERROR_M:
+                reason = "estimate diverged"
+        if reason:
+            self.crashed = True
+            self.crash_reason = reason
+
+    # ---------------------------------------------------------------- stepping API
+    # ``step(dt)`` / ``paused`` / ``reset()``: the one loop, used by ``run()`` as well as by the
+    # tuning app and by scripts or a REPL. Everything below is driven by ``_advance``.
+    #
+    #   loop = ClosedLoop(load_scenario("examples/fig2_lower.yaml"))
+    #   loop.step()            # exactly one control cycle (controller, then physics and sensors)
+    #   loop.step(0.5)         # the control cycles due in the next 0.5 s of simulated time
+    #   loop.controller.weights.vision = 10.0   # takes effect at the next cycle
+    #   loop.paused = True     # step(dt) now holds the time; step() still runs one cycle
+    #   loop.reset()           # t = 0, same seed: the first run again
+    #   result = loop.run()    # the rest of the scenario, then summary and log
+
+    @property
+    def n_steps(self) -> int:
+        """Physics steps of the whole scenario (``duration / timestep``)."""
+        return int(round(self.scenario.duration / self.dt))
+
+    @property
+    def control_period(self) -> float:
+        """Simulated time of one control cycle, s."""
+        return self.ctrl_every * self.dt
+
+    @property
+    def time(self) -> float:
+        """Simulated time, s."""
+        return self.world.time
+
+    @property
+    def cycles(self) -> int:
+        """Control cycles run so far (rows of the log)."""
+        return len(self.log.rows.get("t", ()))
+
+    @property
+    def done(self) -> bool:
+        """The scenario's duration is reached or the vehicle crashed: ``step`` does nothing more."""
+        return self.crashed or self._steps >= self.n_steps
+
+    @property
+    def paused(self) -> bool:
+        """While True, ``step(dt)`` holds the simulated time (a paced driver's clock stops);
+        ``step()`` without ``dt`` still runs one cycle. ``run()`` is not paced and ignores it."""
+        return getattr(self, "_paused", False)
+
+    @paused.setter
+    def paused(self, value: bool) -> None:
+        self._paused = bool(value)
+
+    def step(self, dt: float | None = None) -> int:
+        """Advance the closed loop; returns the number of control cycles run.
+
+        ``dt=None``: exactly one control cycle (the controller at the current time, then the
+        physics, IMU and camera up to the next controller tick), paused or not. ``dt`` in seconds:
+        the control cycles that fall due in ``dt`` of simulated time; a remainder shorter than a
+        cycle is carried over to the next call, so a driver can pass wall-clock intervals (times a
+        speed factor). Cycles always run whole and in order, so any sequence of calls flies
+        exactly what ``run()`` flies. Settings changed between two calls (directly on
+        ``controller`` or in ``on_control``) act at the next cycle. Nothing happens once ``done``.
+        """
+        if dt is None:
+            cycles = 1
+        else:
+            if not math.isfinite(dt) or dt < 0.0:
+                raise ValueError(f"step: dt must be finite and >= 0, got {dt}")
+            if self.paused:
+                return 0
+            self._step_carry = getattr(self, "_step_carry", 0.0) + dt
+            cycles = int(math.floor(self._step_carry / self.control_period + 1e-9))
+            self._step_carry = max(0.0, self._step_carry - cycles * self.control_period)
+        before = self.cycles
+        if cycles > 0 and not self.done:
+            # Cycle boundaries are controller ticks: a multiple of ctrl_every physics steps.
+            start = self._steps - self._steps % self.ctrl_every
+            self._advance(start + cycles * self.ctrl_every)
+        return self.cycles - before
+
+    def reset(self, scenario: ScenarioConfig | None = None) -> None:
+        """Back to t = 0 with the same seed: world, camera, filter, controller and log built anew
+        from ``scenario`` (default: this loop's, with its overrides), exactly as a new
+        ``ClosedLoop`` would be. ``on_control`` and ``paused`` are kept."""
+        paused, on_control = self.paused, self.on_control
+        close = getattr(self.camera, "close", None)
+        if close is not None:
+            close()  # the rendered camera's GL context
+        scenario = scenario or self.scenario
+        # The same constructor on a cleared object, so a reset loop cannot drift from a new one.
+        self.__dict__.clear()
+        self.__init__(scenario, on_control=on_control)  # type: ignore[misc]
+        self.paused = paused
+
+    def _advance(self, target_steps: int) -> None:
+        """Physics, sensors and controller cycles up to ``target_steps`` physics steps (at most
+        the scenario's end), or until a crash. The only stepping loop (``run`` and ``step``)."""
+        target = min(int(target_steps), self.n_steps)
+        wall0 = time.perf_counter()
+        bar = getattr(self, "_bar", None)
+        cmd = getattr(self, "_cmd", None)
+        if cmd is None:
+            cmd = self.world.command()
+        try:
+            while self._steps < target:
+                if self._steps % self.ctrl_every == 0:
+                    if self._steps:
+                        self._check_crash()
+                        if self.crashed:
+                            break
+                    cmd = self._control(self.world.time)
+                    if bar is not None and self._steps % (10 * self.ctrl_every) == 0:
+                        bar.update(round(10 * self.ctrl_every * self.dt, 6))
+                # Step in one go up to the next event: a controller tick or a camera frame.
+                to_ctrl = self.ctrl_every - self._steps % self.ctrl_every
+                to_cam = max(1, math.ceil((self._next_cam - self.world.time) / self.dt - 1e-6))
+                n = min(to_ctrl, to_cam, target - self._steps)
+                self.world.step(cmd, n)
+                self._steps += n
+                self._feed_imu()
+                t = self.world.time
+                if t + 1e-9 >= self._next_cam:
+                    self._camera_frame(t)
+                    self._next_cam += self.cam_period
+        except WorldWarning as exc:
+            self.crashed, self.crash_reason = True, str(exc)
+        finally:
+            self._cmd = cmd
+            self.wall_time_s = getattr(self, "wall_time_s", 0.0) + time.perf_counter() - wall0
+            self._completed = self._steps >= self.n_steps and not self.crashed
+
+    # ---------------------------------------------------------------- the loop
+    def run(self, progress: bool = False) -> RunResult:
+        """Run to the scenario's duration (or until a crash or Ctrl-C); returns summary and log.
+
+        Continues from where ``step`` left the loop (from the start on a new or reset loop)."""
+        self._bar = _progress(self.n_steps * self.dt, self.scenario.name) if progress else None
+        try:
+            self._advance(self.n_steps)
+        except KeyboardInterrupt:
+            self.stopped_early = True
+            raise
+        finally:
+            if self._bar is not None:
+                self._bar.close()
+            self._bar = None
+        return self.result()
+
+    def result(self) -> RunResult:
+        sc = self.scenario
+        log = self.log.arrays()
+        # Reference and ground-truth visibility, computed once for the whole log (vectorised).
+        n = len(log.get("t", ()))
+        if n:
+            p_ref, v_ref, yaw_ref = self.reference(log["t"])
+            log.update(p_ref=p_ref, v_ref=v_ref, yaw_ref=yaw_ref)
+            mask = true_visible_log(
+                log["p_true"], log["q_true"], *self._vis_args, self.marker_positions_true
+            )
+            log.update(visible_mask=mask, visible_count=mask.sum(axis=1))
+        log["goal"] = np.asarray(sc.waypoints[-1].position, dtype=float)
+        log["marker_ids"] = self.marker_ids_true
+        log["marker_positions"] = self.marker_positions_true
+        log["marker_quaternions"] = np.array([m.q_WM for m in self.world.marker_specs]).reshape(
+            -1, 4
+        )
+        log["marker_size"] = np.array(sc.markers.size)
+        cam = self.platform.camera
+        log["camera_p_BC"], log["camera_R_BC"] = np.asarray(cam.position), np.asarray(cam.R_BC)
+        log["camera_resolution"] = np.array(cam.resolution, dtype=int)
+        log["camera_fov_h"] = np.array(cam.fov_h)
+        log.update(self.detections.arrays())
+        extra: dict[str, Any] = {
+            "crash_reason": self.crash_reason or None,
+            "thrust_bounds": [self.platform.thrust.min, self.platform.thrust.max],
+            **self.counters,
+        }
+        if self.estimator is not None:
+            extra["estimator"] = _stats_dict(self.estimator.stats)
+        summary = summarize(
+            log,
+            scenario=sc.name,
+            platform=self.platform.name,
+            camera_mode=sc.camera_mode,
+            perception=sc.controller.perception,
+            n_min=sc.controller.min_visible,
+            duration=sc.duration,
+            completed=getattr(self, "_completed", False),
+            crashed=self.crashed,
+            thrust_bounds=(self.platform.thrust.min, self.platform.thrust.max),
+            wall_time_s=getattr(self, "wall_time_s", 0.0),
+            extra=extra,
+        )
+        return RunResult(summary, log)
+
+
+def _tilt_deg(q: np.ndarray) -> float:
+    """Angle between the body z axis and the world z axis."""
+    w, x, y, z = q / np.linalg.norm(q)
+    return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
+
+
+def _pad(values: np.ndarray, n: int, ids: np.ndarray, all_ids: np.ndarray) -> np.ndarray:
+    """Per-marker values in the scenario's marker order (0 for markers the estimator does not know)."""
+    out = np.zeros(n)
+    if len(ids):
+        ids = np.asarray(ids)
+        match = ids[:, None] == np.asarray(all_ids)[None, :]
+        rows, cols = np.nonzero(match)
+        out[cols] = np.asarray(values)[rows]
+    return out
+
+
+def _stats_dict(stats: Any) -> dict[str, Any]:
+    if isinstance(stats, dict):
+        return stats
+    out = {}
+    for k in dir(stats):
+        if k.startswith("_"):
+            continue
+        v = getattr(stats, k)
+        if isinstance(v, (int, float, bool, str)) and not callable(v):
+            out[k] = v
+    return out
+
+
+def _progress(total: float, name: str) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(
+        total=round(total, 3),
+        desc=name,
+        unit="sim s",
+        file=sys.stderr,
+        leave=False,
+        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]",
+    )
