@@ -359,7 +359,8 @@ void bind_qp(py::module_& m) {
       .def_readwrite("gondzio_max", &QpSettings::gondzio_max)
       .def_readwrite("itref_max", &QpSettings::itref_max)
       .def_readwrite("itref_mu", &QpSettings::itref_mu)
-      .def_readwrite("check_input", &QpSettings::check_input);
+      .def_readwrite("check_input", &QpSettings::check_input)
+      .def_readwrite("estimate_residuals", &QpSettings::estimate_residuals);
 
   py::class_<QpStats>(m, "QpStats")
       .def(py::init<>())

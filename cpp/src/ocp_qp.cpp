@@ -603,6 +603,28 @@ struct OcpQpSolver::Workspace {
     return res;
   }
 
+  // The residuals after a step of length a along an exact Newton direction: the stationarity,
+  // dynamics and inequality residuals are linear in the iterate, so they shrink by (1 - a) (up to
+  // the rounding of the linear solve); complementarity and the dual norm are computed afresh.
+  Residuals scaled_residuals(double a, const Residuals& prev) {
+    const double f = 1.0 - a;
+    rs *= f;
+    rsl *= f;
+    rsu *= f;
+    req *= f;
+    rin *= f;
+    Residuals res;
+    res.stat = f * prev.stat;
+    res.eq = f * prev.eq;
+    res.ineq = f * prev.ineq;
+    if (lam.size()) {
+      res.comp = lam.cwiseProduct(t).maxCoeff();
+      res.mu = m > 0 ? lam.dot(t) / m : 0.0;
+    }
+    res.ynorm = std::max(inf_norm(lam), inf_norm(pi));
+    return res;
+  }
+
   // Farkas certificate of the constraint set in the current duals (rule in the header).
   bool infeasible(double ynorm) {
     if (!(ynorm >= s->infeas_dual)) return false;
@@ -874,17 +896,7 @@ struct OcpQpSolver::Workspace {
   }
 
   double max_step() const {
-    double a = 1.0;
-    const Index n = lam.size();
-    const double* T = t.data();
-    const double* DT = dt.data();
-    const double* LA = lam.data();
-    const double* DL = dlam.data();
-    for (Index i = 0; i < n; ++i) {
-      if (DT[i] < 0.0) a = std::min(a, -T[i] / DT[i]);
-      if (DL[i] < 0.0) a = std::min(a, -LA[i] / DL[i]);
-    }
-    return a;
+    return kn[0]->step(static_cast<int>(lam.size()), t.data(), dt.data(), lam.data(), dlam.data());
   }
 
   double mu_after(double a) const {
@@ -1011,6 +1023,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
   };
   if (!warm && !trivially_infeasible && !mehrotra_start()) return finish(QpStatus::NumericalError);
   bool warm_phase = warm;
+  bool exact = true;  // res holds the true residuals (not the (1 - alpha) estimate)
   int short_steps = 0;
   if (trivially_infeasible) status = QpStatus::Infeasible;
   for (; !trivially_infeasible; ++it) {
@@ -1065,7 +1078,8 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
       w.newton();
     }
     // Iterative refinement once the Riccati recursion sees large W (t -> 0 on active sides).
-    if (st.itref_max > 0 && res.mu < st.itref_mu) {
+    const bool refine = st.itref_max > 0 && res.mu < st.itref_mu;  // overwrites the residuals
+    if (refine) {
       const double thr = 0.1 * std::min(st.tol_stat, st.tol_eq);
       double e = w.linear_residual();
       for (int r = 0; r < st.itref_max && e > thr; ++r) {
@@ -1086,7 +1100,18 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
     }
     w.update(alpha);
     stats_.alpha = alpha;
-    res = w.residuals();
+    // Residuals computed only when a termination test could pass (always on the true residuals):
+    // otherwise the linear ones follow from the step (1 - alpha), which is exact for the Newton
+    // system; near the end (refinement) they are always computed.
+    exact = refine || !st.estimate_residuals;
+    if (exact) {
+      res = w.residuals();
+    } else {
+      res = w.scaled_residuals(alpha, res);
+      exact = res.stat <= st.tol_stat && res.eq <= st.tol_eq && res.ineq <= st.tol_ineq &&
+              res.comp <= st.tol_comp;
+      if (exact) res = w.residuals();
+    }
     if (alpha < 1e-12) {
       status = w.infeasible(res.ynorm) ? QpStatus::Infeasible : QpStatus::NumericalError;
       ++it;
@@ -1101,6 +1126,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
       ++stats_.restarts;
       w.initialize(nullptr);
       res = w.residuals();
+      exact = true;
       ++it;
       if (!mehrotra_start()) {
         status = QpStatus::NumericalError;
@@ -1109,6 +1135,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
       --it;  // the loop increment counts the next one
     }
   }
+  if (!exact) res = w.residuals();  // the stats report true residuals
   stats_.iterations = it;
   stats_.res_stat = res.stat;
   stats_.res_eq = res.eq;

@@ -19,6 +19,7 @@ namespace {
 #pragma GCC diagnostic ignored "-Wpsabi"  // 32-byte vectors only cross always-inline calls
 // With constant sizes GCC reasons about the (dead) remainder loops and warns falsely.
 #pragma GCC diagnostic ignored "-Waggressive-loop-optimizations"
+constexpr double kOnes[4] = {1.0, 1.0, 1.0, 1.0};
 #define PCNMPC_INLINE inline __attribute__((always_inline))
 // Four doubles: one AVX register (v4n), or two SSE2/NEON registers (v4p) for the generic build,
 // where GCC would otherwise spill emulated 256-bit vectors to the stack.
@@ -427,6 +428,40 @@ PCNMPC_INLINE void fwd_impl(int nz, int nu, const double* L, int ldl, const doub
   }
 }
 
+// The largest a <= 1 with t + a dt >= 0 and lam + a dlam >= 0 (t > 0, lam >= 0; absent sides
+// have dt = dlam = 0): branch-free, 4 entries at a time.
+PCNMPC_INLINE v4n vsel_ratio(v4n x, v4n dx) {
+  const v4n nd = -dx;
+  const v4n one = {1.0, 1.0, 1.0, 1.0};
+  return nd > 0.0 ? x / nd : one;
+}
+PCNMPC_INLINE v4n vmin(v4n a, v4n b) { return a < b ? a : b; }
+PCNMPC_INLINE v4p vsel_ratio(v4p x, v4p dx) {
+  const v2 one = {1.0, 1.0};
+  const v2 nlo = -dx.lo, nhi = -dx.hi;
+  return {nlo > 0.0 ? x.lo / nlo : one, nhi > 0.0 ? x.hi / nhi : one};
+}
+PCNMPC_INLINE v4p vmin(v4p a, v4p b) {
+  return {a.lo < b.lo ? a.lo : b.lo, a.hi < b.hi ? a.hi : b.hi};
+}
+template <class V>
+PCNMPC_INLINE double step_impl(int n, const double* t, const double* dt, const double* l,
+                               const double* dl) {
+  V a = vload<V>(kOnes);
+  int i = 0;
+  for (; i + 4 <= n; i += 4) {
+    a = vmin(a, vsel_ratio(vload<V>(t + i), vload<V>(dt + i)));
+    a = vmin(a, vsel_ratio(vload<V>(l + i), vload<V>(dl + i)));
+  }
+  double out = 1.0;
+  for (int c = 0; c < 4; ++c) out = std::min(out, reinterpret_cast<const double*>(&a)[c]);
+  for (; i < n; ++i) {
+    if (dt[i] < 0.0) out = std::min(out, -t[i] / dt[i]);
+    if (dl[i] < 0.0) out = std::min(out, -l[i] / dl[i]);
+  }
+  return out;
+}
+
 #define PCNMPC_QP_KERNELS(SUFFIX, ATTR, V)                                                        \
   ATTR void syrk_add_##SUFFIX(int mp, int n, int k, const double* U, int ldu, double* M,          \
                               int ldm) {                                                          \
@@ -438,6 +473,10 @@ PCNMPC_INLINE void fwd_impl(int nz, int nu, const double* L, int ldl, const doub
   }                                                                                               \
   ATTR bool potrf_##SUFFIX(int mp, int n, double* M, int ldm) {                                   \
     return potrf_impl<V>(mp, n, M, ldm);                                                          \
+  }                                                                                               \
+  ATTR double step_##SUFFIX(int n, const double* t, const double* dt, const double* l,            \
+                            const double* dl) {                                                   \
+    return step_impl<V>(n, t, dt, l, dl);                                                         \
   }                                                                                               \
   ATTR void stat_##SUFFIX(int nu, int nx, int nx1, const double* R, const double* S,              \
                           const double* Q, const double* BAt, int ldb, const double* z,           \
@@ -524,8 +563,12 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
       else                                                                                        \
         fwd_impl<V>(nz, nu, L, ldl, h, dz, nx1, Lp, ldp, req, p1, BAt, ldb, dxn, dpi, t1);        \
     }                                                                                             \
+    ATTR static double step(int n, const double* t, const double* dt, const double* l,            \
+                            const double* dl) {                                                   \
+      return step_impl<V>(n, t, dt, l, dl);                                                       \
+    }                                                                                             \
     static const DenseKernels& set(const char* name) {                                            \
-      static const DenseKernels k{syrk_add, trmm, potrf, stat, dyn, back, fwd, name};             \
+      static const DenseKernels k{syrk_add, trmm, potrf, stat, dyn, back, fwd, step, name};       \
       return k;                                                                                   \
     }                                                                                             \
   };
@@ -550,15 +593,16 @@ bool use_avx2() {
 }  // namespace
 
 const DenseKernels& generic_kernels() {
-  static const DenseKernels generic{syrk_add_generic, trmm_generic, potrf_generic, stat_generic,
-                                    dyn_generic,      back_generic, fwd_generic,   "generic"};
+  static const DenseKernels generic{syrk_add_generic, trmm_generic, potrf_generic,
+                                    stat_generic,     dyn_generic,  back_generic,
+                                    fwd_generic,      step_generic, "generic"};
   return generic;
 }
 
 const DenseKernels& dense_kernels() {
 #ifdef PCNMPC_QP_SIMD
-  static const DenseKernels avx2{syrk_add_avx2, trmm_avx2, potrf_avx2, stat_avx2,
-                                 dyn_avx2,      back_avx2, fwd_avx2,   "avx2-fma"};
+  static const DenseKernels avx2{syrk_add_avx2, trmm_avx2, potrf_avx2, stat_avx2, dyn_avx2,
+                                 back_avx2,     fwd_avx2,  step_avx2,  "avx2-fma"};
   if (use_avx2()) return avx2;
 #endif
   return generic_kernels();

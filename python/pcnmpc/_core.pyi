@@ -246,6 +246,7 @@ class QpSettings:
     itref_max: int
     itref_mu: float
     check_input: bool
+    estimate_residuals: bool
     def __init__(self) -> None: ...
 
 class QpStats:

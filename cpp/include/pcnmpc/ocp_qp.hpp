@@ -86,6 +86,10 @@ struct QpSettings {
   int itref_max = 2;    // iterative-refinement passes per iteration (when mu < itref_mu)
   double itref_mu = 1e-4;
   bool check_input = true;  // scan the data for NaN/inf (cheap)
+  // Between two termination tests that cannot pass, take the linear residuals as (1 - alpha) times
+  // the last ones instead of recomputing them (exact for the Newton step up to rounding; the
+  // tests themselves, and every iteration with refinement, use the true residuals).
+  bool estimate_residuals = true;
 };
 
 struct QpStats {
