@@ -682,7 +682,8 @@ const VectorXd& RtiController::feedback(const Eigen::Ref<const VectorXd>& x0) {
   qp.b[0] = b0_prep_;
   qp.b[0].noalias() += A0_full_ * dx0_;
 
-  if (settings_.warm_start_duals && plan_solved_) {
+  const bool warm_duals = use_on_ ? settings_.warm_start_duals : settings_.warm_start_duals_off;
+  if (warm_duals && plan_solved_) {
     // The QP is in deltas from the shifted plan: the primal guess is 0; the multipliers (and soft
     // slacks) of the last solve are those of nearly the same problem (shifted by < 1 node).
     for (int k = 0; k <= N_; ++k) {

@@ -470,6 +470,7 @@ class RtiSettings:
     slack_l2: float
     replan_defect: float
     warm_start_duals: bool
+    warm_start_duals_off: bool
     count_model: CountModel
     count_rows: int
     reach: float

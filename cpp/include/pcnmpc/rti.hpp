@@ -95,6 +95,9 @@ struct RtiSettings {
   // iterations (hexarotor 8 -> 5) but occasional 50-iteration failures with the present solver
   // (its warm start jams; the rows may refer to other markers from one cycle to the next): off.
   bool warm_start_duals = false;
+  // The same without the perception rows (perception off: boxes only, nothing re-assigned between
+  // cycles): 2 -> 1.3 QP iterations on the bench loop, never a failure there; on.
+  bool warm_start_duals_off = true;
   double replan_defect = 1.0;  // a plan with a shooting gap above this is dropped (restart at x0)
   CountModel count_model = CountModel::Margin;
   int count_rows = 4;  // margin model: QP rows per node (fixed at construction), >= ceil(n_min)
