@@ -533,16 +533,24 @@ void RtiController::build_stage_cost(int k) {
   }
 }
 
+namespace {
+// x * 0 is NaN exactly for NaN and inf: one vectorised sum instead of a test per entry.
+template <class M>
+bool all_finite(const M& m) {
+  return m.size() == 0 || std::isfinite((m.array() * 0.0).sum());
+}
+}  // namespace
+
 bool RtiController::qp_data_finite() const {
   const OcpQp& qp = use_on_ ? *qp_on_ : *qp_off_;
-  if (!A0_full_.allFinite() || !b0_prep_.allFinite()) return false;
+  if (!all_finite(A0_full_) || !all_finite(b0_prep_)) return false;
   for (int k = 0; k <= N_; ++k) {
-    if (!qp.Q[k].allFinite() || !qp.q[k].allFinite() || !qp.R[k].allFinite() ||
-        !qp.r[k].allFinite() || !qp.C[k].allFinite() || !qp.lbx[k].allFinite() ||
-        !qp.ubx[k].allFinite() || !qp.lbu[k].allFinite() || !qp.ubu[k].allFinite())
+    if (!all_finite(qp.Q[k]) || !all_finite(qp.q[k]) || !all_finite(qp.R[k]) ||
+        !all_finite(qp.r[k]) || !all_finite(qp.C[k]) || !all_finite(qp.lbx[k]) ||
+        !all_finite(qp.ubx[k]) || !all_finite(qp.lbu[k]) || !all_finite(qp.ubu[k]))
       return false;
     if (qp.lg[k].hasNaN() || qp.ug[k].hasNaN()) return false;
-    if (k < N_ && (!qp.A[k].allFinite() || !qp.B[k].allFinite() || !qp.b[k].allFinite()))
+    if (k < N_ && (!all_finite(qp.A[k]) || !all_finite(qp.B[k]) || !all_finite(qp.b[k])))
       return false;
   }
   return true;
