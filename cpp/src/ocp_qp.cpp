@@ -16,6 +16,8 @@
 // trailing block of chol(M_k) is Lp_k (the Schur complement Q - S' R^-1 S is P_k).
 #include "pcnmpc/ocp_qp.hpp"
 
+#include "pcnmpc/ocp_qp_kernels.hpp"
+
 #include <Eigen/Cholesky>
 #include <algorithm>
 #include <chrono>
@@ -33,6 +35,8 @@ using Eigen::MatrixXd;
 using Eigen::Upper;
 using Eigen::VectorXd;
 using Eigen::VectorXi;
+using qp_kernels::DenseKernels;
+using qp_kernels::pad4;
 
 namespace {
 constexpr double kInf = std::numeric_limits<double>::infinity();
@@ -255,486 +259,6 @@ bool solution_finite(const OcpQpSolution& s) {
 }  // namespace
 
 // ---------------------------------------------------------------------------------------------
-// Dense kernels of the factorisation (the hot spot): M += U U', U = X L (L lower triangular) and
-// the Cholesky factorisation, on column-major storage whose rows are padded with zeros to a
-// multiple of 4, in 4 x 4 register blocks (GCC vector extensions). Compiled twice: generic and
-// with AVX2/FMA, the latter picked at run time when the CPU has it (the wheel stays portable).
-
-namespace {
-
-int pad4(int n) { return (n + 3) / 4 * 4; }
-
-#if defined(__GNUC__) && !defined(__clang__) && (defined(__x86_64__) || defined(__i386__))
-#define PCNMPC_QP_SIMD 1
-#endif
-#if defined(__GNUC__) || defined(__clang__)
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wpsabi"  // 32-byte vectors only cross always-inline calls
-#define PCNMPC_INLINE inline __attribute__((always_inline))
-// Four doubles: one AVX register (v4n), or two SSE2/NEON registers (v4p) for the generic build,
-// where GCC would otherwise spill emulated 256-bit vectors to the stack.
-typedef double v4n __attribute__((vector_size(32), aligned(8)));  // aligned(8): unaligned access
-typedef double v2 __attribute__((vector_size(16), aligned(8)));
-struct v4p {
-  v2 lo, hi;
-};
-PCNMPC_INLINE v4p operator+(v4p a, v4p b) { return {a.lo + b.lo, a.hi + b.hi}; }
-PCNMPC_INLINE v4p operator-(v4p a, v4p b) { return {a.lo - b.lo, a.hi - b.hi}; }
-PCNMPC_INLINE v4p operator*(v4p a, v4p b) { return {a.lo * b.lo, a.hi * b.hi}; }
-PCNMPC_INLINE v4p operator*(v4p a, double s) { return {a.lo * s, a.hi * s}; }
-PCNMPC_INLINE v4p& operator+=(v4p& a, v4p b) { return a = a + b; }
-PCNMPC_INLINE v4p& operator-=(v4p& a, v4p b) { return a = a - b; }
-template <class V>
-PCNMPC_INLINE V vload(const double* p);
-template <>
-PCNMPC_INLINE v4n vload<v4n>(const double* p) {
-  return *reinterpret_cast<const v4n*>(p);
-}
-template <>
-PCNMPC_INLINE v4p vload<v4p>(const double* p) {
-  return {*reinterpret_cast<const v2*>(p), *reinterpret_cast<const v2*>(p + 2)};
-}
-PCNMPC_INLINE void vstore(double* p, v4n v) { *reinterpret_cast<v4n*>(p) = v; }
-PCNMPC_INLINE void vstore(double* p, v4p v) {
-  *reinterpret_cast<v2*>(p) = v.lo;
-  *reinterpret_cast<v2*>(p + 2) = v.hi;
-}
-PCNMPC_INLINE double hsum(v4n v) { return (v[0] + v[1]) + (v[2] + v[3]); }
-PCNMPC_INLINE double hsum(v4p v) { return (v.lo[0] + v.lo[1]) + (v.hi[0] + v.hi[1]); }
-#else
-#error "pcnmpc's OCP-QP kernels need GCC or Clang vector extensions"
-#endif
-
-// M[i, j] (+/-)= sum_p U[i, p] U[j, p] on the 4 x 4 blocks on and below the diagonal: row blocks
-// up to mp (a multiple of 4, U zero below its real rows), column blocks covering j < n.
-template <class V, bool Sub>
-PCNMPC_INLINE void syrk_impl(int mp, int n, int k, const double* U, int ldu, double* M, int ldm) {
-  for (int j = 0; j < n; j += 4) {
-    for (int i = j; i < mp; i += 4) {
-      double* m0 = M + i + j * ldm;
-      V c0 = vload<V>(m0), c1 = vload<V>(m0 + ldm), c2 = vload<V>(m0 + 2 * ldm),
-        c3 = vload<V>(m0 + 3 * ldm);
-      const double* a = U + i;
-      const double* b = U + j;
-      for (int p = 0; p < k; ++p, a += ldu, b += ldu) {
-        const V av = vload<V>(a);
-        if (Sub) {
-          c0 -= av * b[0];
-          c1 -= av * b[1];
-          c2 -= av * b[2];
-          c3 -= av * b[3];
-        } else {
-          c0 += av * b[0];
-          c1 += av * b[1];
-          c2 += av * b[2];
-          c3 += av * b[3];
-        }
-      }
-      vstore(m0, c0);
-      vstore(m0 + ldm, c1);
-      vstore(m0 + 2 * ldm, c2);
-      vstore(m0 + 3 * ldm, c3);
-    }
-  }
-}
-
-// Y = X L, L (m x m) lower triangular (its strict upper part is not read), X and Y with mp rows.
-template <class V>
-PCNMPC_INLINE void trmm_impl(int mp, int m, const double* X, int ldx, const double* L, int ldl,
-                             double* Y, int ldy) {
-  int j = 0;
-  for (; j + 4 <= m; j += 4) {
-    const double* l0 = L + j * ldl;
-    const double *l1 = l0 + ldl, *l2 = l1 + ldl, *l3 = l2 + ldl;
-    for (int i = 0; i < mp; i += 4) {
-      const double* x = X + i;
-      // the 4 x 4 triangle of L on the diagonal
-      const V a0 = vload<V>(x + j * ldx), a1 = vload<V>(x + (j + 1) * ldx);
-      const V a2 = vload<V>(x + (j + 2) * ldx), a3 = vload<V>(x + (j + 3) * ldx);
-      V c0 = a0 * l0[j] + a1 * l0[j + 1] + a2 * l0[j + 2] + a3 * l0[j + 3];
-      V c1 = a1 * l1[j + 1] + a2 * l1[j + 2] + a3 * l1[j + 3];
-      V c2 = a2 * l2[j + 2] + a3 * l2[j + 3];
-      V c3 = a3 * l3[j + 3];
-      for (int p = j + 4; p < m; ++p) {
-        const V a = vload<V>(x + p * ldx);
-        c0 += a * l0[p];
-        c1 += a * l1[p];
-        c2 += a * l2[p];
-        c3 += a * l3[p];
-      }
-      vstore(Y + i + j * ldy, c0);
-      vstore(Y + i + (j + 1) * ldy, c1);
-      vstore(Y + i + (j + 2) * ldy, c2);
-      vstore(Y + i + (j + 3) * ldy, c3);
-    }
-  }
-  for (; j < m; ++j) {  // remaining columns: Y[:, j] = sum_{p >= j} X[:, p] L[p, j]
-    const double* lj = L + j * ldl;
-    for (int i = 0; i < mp; i += 4) {
-      V c = vload<V>(X + i + j * ldx) * lj[j];
-      for (int p = j + 1; p < m; ++p) c += vload<V>(X + i + p * ldx) * lj[p];
-      vstore(Y + i + j * ldy, c);
-    }
-  }
-}
-
-// In-place lower Cholesky factor of the leading n x n block (mp padded rows, zero below n):
-// right-looking, 4-column panels. False on a non-positive (or NaN) pivot.
-template <class V>
-PCNMPC_INLINE bool potrf_impl(int mp, int n, double* M, int ldm) {
-  for (int jb = 0; jb < n; jb += 4) {
-    const int w = std::min(4, n - jb);
-    for (int c = 0; c < w; ++c) {
-      const int j = jb + c;
-      double* col = M + j * ldm;
-      const double d2 = col[j];
-      if (!(d2 > 0.0)) return false;
-      const double d = std::sqrt(d2), inv = 1.0 / d;
-      col[j] = d;
-      for (int i = j + 1; i < mp; ++i) col[i] *= inv;
-      for (int c2 = c + 1; c2 < w; ++c2) {
-        double* o = M + (jb + c2) * ldm;
-        const double l = col[jb + c2];
-        for (int i = jb + c2; i < mp; ++i) o[i] -= col[i] * l;
-      }
-    }
-    const int r = jb + 4;
-    if (r < n) syrk_impl<V, true>(mp - r, n - r, w, M + r + jb * ldm, ldm, M + r + r * ldm, ldm);
-  }
-  return true;
-}
-
-// ---- BLAS-2 pieces of the Riccati sweeps: 4-row vector blocks, scalar tails ------------------
-
-template <class V>
-PCNMPC_INLINE double dot(int n, const double* a, const double* b) {
-  V acc = {};
-  int i = 0;
-  for (; i + 4 <= n; i += 4) acc += vload<V>(a + i) * vload<V>(b + i);
-  double s = hsum(acc);
-  for (; i < n; ++i) s += a[i] * b[i];
-  return s;
-}
-template <class V>
-PCNMPC_INLINE void axpy(int n, double a, const double* x, double* y) {
-  int i = 0;
-  for (; i + 4 <= n; i += 4) vstore(y + i, vload<V>(y + i) + vload<V>(x + i) * a);
-  for (; i < n; ++i) y[i] += a * x[i];
-}
-
-// y[0:m] += A x, A m x n.
-template <class V>
-PCNMPC_INLINE void gemv_n(int m, int n, const double* A, int lda, const double* x, double* y) {
-  int i = 0;
-  for (; i + 8 <= m; i += 8) {
-    V y0 = vload<V>(y + i), y1 = vload<V>(y + i + 4);
-    const double* a = A + i;
-    for (int j = 0; j < n; ++j, a += lda) {
-      y0 += vload<V>(a) * x[j];
-      y1 += vload<V>(a + 4) * x[j];
-    }
-    vstore(y + i, y0);
-    vstore(y + i + 4, y1);
-  }
-  for (; i + 4 <= m; i += 4) {
-    V y0 = vload<V>(y + i);
-    const double* a = A + i;
-    for (int j = 0; j < n; ++j, a += lda) y0 += vload<V>(a) * x[j];
-    vstore(y + i, y0);
-  }
-  for (; i < m; ++i) {
-    double yi = y[i];
-    for (int j = 0; j < n; ++j) yi += A[i + j * lda] * x[j];
-    y[i] = yi;
-  }
-}
-
-// y[j] = (add ? y[j] : 0) + A[:, j]' x for j < n, A m x n.
-template <class V>
-PCNMPC_INLINE void gemv_t(int m, int n, const double* A, int lda, const double* x, double* y,
-                          bool add) {
-  int j = 0;
-  for (; j + 4 <= n; j += 4) {
-    const double* a0 = A + j * lda;
-    const double *a1 = a0 + lda, *a2 = a1 + lda, *a3 = a2 + lda;
-    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
-    int i = 0;
-    for (; i + 4 <= m; i += 4) {
-      const V xv = vload<V>(x + i);
-      c0 += vload<V>(a0 + i) * xv;
-      c1 += vload<V>(a1 + i) * xv;
-      c2 += vload<V>(a2 + i) * xv;
-      c3 += vload<V>(a3 + i) * xv;
-    }
-    double s0 = hsum(c0), s1 = hsum(c1), s2 = hsum(c2), s3 = hsum(c3);
-    for (; i < m; ++i) {
-      s0 += a0[i] * x[i];
-      s1 += a1[i] * x[i];
-      s2 += a2[i] * x[i];
-      s3 += a3[i] * x[i];
-    }
-    if (add) {
-      y[j] += s0, y[j + 1] += s1, y[j + 2] += s2, y[j + 3] += s3;
-    } else {
-      y[j] = s0, y[j + 1] = s1, y[j + 2] = s2, y[j + 3] = s3;
-    }
-  }
-  for (; j < n; ++j) {
-    const double sj = dot<V>(m, A + j * lda, x);
-    y[j] = add ? y[j] + sj : sj;
-  }
-}
-
-// y = L' x, L lower triangular n x n (strict upper part not read).
-template <class V>
-PCNMPC_INLINE void trmv_lt(int n, const double* L, int ld, const double* x, double* y) {
-  int j = 0;
-  for (; j + 4 <= n; j += 4) {
-    const double* a0 = L + j * ld;
-    const double *a1 = a0 + ld, *a2 = a1 + ld, *a3 = a2 + ld;
-    // the 4 x 4 triangle on the diagonal
-    double s0 = a0[j] * x[j] + a0[j + 1] * x[j + 1] + a0[j + 2] * x[j + 2] + a0[j + 3] * x[j + 3];
-    double s1 = a1[j + 1] * x[j + 1] + a1[j + 2] * x[j + 2] + a1[j + 3] * x[j + 3];
-    double s2 = a2[j + 2] * x[j + 2] + a2[j + 3] * x[j + 3];
-    double s3 = a3[j + 3] * x[j + 3];
-    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
-    int i = j + 4;
-    for (; i + 4 <= n; i += 4) {
-      const V xv = vload<V>(x + i);
-      c0 += vload<V>(a0 + i) * xv;
-      c1 += vload<V>(a1 + i) * xv;
-      c2 += vload<V>(a2 + i) * xv;
-      c3 += vload<V>(a3 + i) * xv;
-    }
-    s0 += hsum(c0), s1 += hsum(c1), s2 += hsum(c2), s3 += hsum(c3);
-    for (; i < n; ++i) {
-      s0 += a0[i] * x[i];
-      s1 += a1[i] * x[i];
-      s2 += a2[i] * x[i];
-      s3 += a3[i] * x[i];
-    }
-    y[j] = s0, y[j + 1] = s1, y[j + 2] = s2, y[j + 3] = s3;
-  }
-  for (; j < n; ++j) y[j] = dot<V>(n - j, L + j + j * ld, x + j);
-}
-
-// y += L x, L lower triangular n x n (strict upper part not read).
-template <class V>
-PCNMPC_INLINE void trmv_ln_add(int n, const double* L, int ld, const double* x, double* y) {
-  int i = 0;
-  for (; i + 4 <= n; i += 4) {
-    V acc = vload<V>(y + i);
-    const double* a = L + i;
-    for (int j = 0; j < i; ++j, a += ld) acc += vload<V>(a) * x[j];
-    vstore(y + i, acc);
-    // the 4 x 4 triangle on the diagonal
-    const double* d = L + i + i * ld;
-    y[i] += d[0] * x[i];
-    y[i + 1] += d[1] * x[i] + d[1 + ld] * x[i + 1];
-    y[i + 2] += d[2] * x[i] + d[2 + ld] * x[i + 1] + d[2 + 2 * ld] * x[i + 2];
-    y[i + 3] +=
-        d[3] * x[i] + d[3 + ld] * x[i + 1] + d[3 + 2 * ld] * x[i + 2] + d[3 + 3 * ld] * x[i + 3];
-  }
-  for (; i < n; ++i) {
-    double s = 0.0;
-    for (int j = 0; j <= i; ++j) s += L[i + j * ld] * x[j];
-    y[i] += s;
-  }
-}
-
-// y += H x, H symmetric n x n given by its lower triangle.
-template <class V>
-PCNMPC_INLINE void symv_l(int n, const double* H, int ld, const double* x, double* y) {
-  int j = 0;
-  for (; j + 4 <= n; j += 4) {
-    const double* a0 = H + j * ld;
-    const double *a1 = a0 + ld, *a2 = a1 + ld, *a3 = a2 + ld;
-    for (int c = 0; c < 4; ++c) {  // the diagonal 4 x 4 block
-      const double* a = H + (j + c) * ld;
-      y[j + c] += a[j + c] * x[j + c];
-      for (int r = c + 1; r < 4; ++r) {
-        y[j + r] += a[j + r] * x[j + c];
-        y[j + c] += a[j + r] * x[j + r];
-      }
-    }
-    const double x0 = x[j], x1 = x[j + 1], x2 = x[j + 2], x3 = x[j + 3];
-    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
-    int i = j + 4;
-    for (; i + 4 <= n; i += 4) {
-      const V b0 = vload<V>(a0 + i), b1 = vload<V>(a1 + i), b2 = vload<V>(a2 + i);
-      const V b3 = vload<V>(a3 + i);
-      vstore(y + i, vload<V>(y + i) + b0 * x0 + b1 * x1 + b2 * x2 + b3 * x3);
-      const V xi = vload<V>(x + i);
-      c0 += b0 * xi;
-      c1 += b1 * xi;
-      c2 += b2 * xi;
-      c3 += b3 * xi;
-    }
-    double s0 = hsum(c0), s1 = hsum(c1), s2 = hsum(c2), s3 = hsum(c3);
-    for (; i < n; ++i) {
-      y[i] += a0[i] * x0 + a1[i] * x1 + a2[i] * x2 + a3[i] * x3;
-      s0 += a0[i] * x[i];
-      s1 += a1[i] * x[i];
-      s2 += a2[i] * x[i];
-      s3 += a3[i] * x[i];
-    }
-    y[j] += s0, y[j + 1] += s1, y[j + 2] += s2, y[j + 3] += s3;
-  }
-  for (; j < n; ++j) {
-    const double* a = H + j * ld;
-    double sj = a[j] * x[j];
-    for (int i = j + 1; i < n; ++i) {
-      y[i] += a[i] * x[j];
-      sj += a[i] * x[i];
-    }
-    y[j] += sj;
-  }
-}
-
-// out (=|+=) H z [+ g] + BAt pi - [0; pim], H = [R S; S' Q] (lower triangles of R and Q): the
-// stationarity of node k for z = [u; x].
-template <class V>
-PCNMPC_INLINE void stat_impl(int nu, int nx, int nx1, const double* R, const double* S,
-                             const double* Q, const double* BAt, int ldb, const double* z,
-                             const double* pi, const double* pim, const double* g, double* out,
-                             bool acc) {
-  const int nz = nu + nx;
-  if (!acc) {
-    for (int i = 0; i < nz; ++i) out[i] = g ? g[i] : 0.0;
-  }
-  symv_l<V>(nu, R, nu, z, out);
-  gemv_n<V>(nu, nx, S, nu, z + nu, out);
-  gemv_t<V>(nu, nx, S, nu, z, out + nu, true);
-  symv_l<V>(nx, Q, nx, z + nu, out + nu);
-  gemv_n<V>(nz, nx1, BAt, ldb, pi, out);
-  if (pim)
-    for (int i = nu; i < nz; ++i) out[i] -= pim[i - nu];
-}
-
-// out (=|+=) BAt' z [+ b] - xn: the dynamics residual of node k.
-template <class V>
-PCNMPC_INLINE void dyn_impl(int nz, int nx1, const double* BAt, int ldb, const double* z,
-                            const double* b, const double* xn, double* out, bool acc) {
-  if (!acc)
-    for (int j = 0; j < nx1; ++j) out[j] = b[j];
-  for (int j = 0; j < nx1; ++j) out[j] -= xn[j];
-  gemv_t<V>(nz, nx1, BAt, ldb, z, out, true);
-}
-
-// Backward Riccati sweep of node k on h (nz): h += BAt (Lp Lp' req + p1), then the first nu
-// columns of the forward substitution with L, leaving [lu; p] = [Luu^-1 h_u; h_x - Lxu lu] in h.
-template <class V>
-PCNMPC_INLINE void back_impl(int nz, int nu, const double* L, int ldl, double* h, int nx1,
-                             const double* Lp, int ldp, const double* req, const double* p1,
-                             const double* BAt, int ldb, double* t1, double* t2) {
-  if (nx1 > 0) {
-    trmv_lt<V>(nx1, Lp, ldp, req, t1);
-    for (int i = 0; i < nx1; ++i) t2[i] = p1[i];
-    trmv_ln_add<V>(nx1, Lp, ldp, t1, t2);
-    gemv_n<V>(nz, nx1, BAt, ldb, t2, h);
-  }
-  for (int j = 0; j < nu; ++j) {
-    const double* c = L + j * ldl;
-    h[j] /= c[j];
-    axpy<V>(nz - j - 1, -h[j], c + j + 1, h + j + 1);
-  }
-}
-
-// Forward sweep of node k: du = -Luu^-T (lu + Lxu' dx) from dz = [., dx] and h = [lu; .], then
-// dx_{k+1} = BAt' dz + req and dpi = Lp Lp' dx_{k+1} + p1.
-template <class V>
-PCNMPC_INLINE void fwd_impl(int nz, int nu, const double* L, int ldl, const double* h, double* dz,
-                            int nx1, const double* Lp, int ldp, const double* req, const double* p1,
-                            const double* BAt, int ldb, double* dxn, double* dpi, double* t1) {
-  for (int j = nu - 1; j >= 0; --j) {
-    const double* c = L + j * ldl;
-    dz[j] = -(h[j] + dot<V>(nz - j - 1, c + j + 1, dz + j + 1)) / c[j];
-  }
-  if (nx1 > 0) {
-    for (int j = 0; j < nx1; ++j) dxn[j] = req[j];
-    gemv_t<V>(nz, nx1, BAt, ldb, dz, dxn, true);
-    trmv_lt<V>(nx1, Lp, ldp, dxn, t1);
-    for (int i = 0; i < nx1; ++i) dpi[i] = p1[i];
-    trmv_ln_add<V>(nx1, Lp, ldp, t1, dpi);
-  }
-}
-
-#define PCNMPC_QP_KERNELS(SUFFIX, ATTR, V)                                                        \
-  ATTR void syrk_add_##SUFFIX(int mp, int n, int k, const double* U, int ldu, double* M,          \
-                              int ldm) {                                                          \
-    syrk_impl<V, false>(mp, n, k, U, ldu, M, ldm);                                                \
-  }                                                                                               \
-  ATTR void trmm_##SUFFIX(int mp, int m, const double* X, int ldx, const double* L, int ldl,      \
-                          double* Y, int ldy) {                                                   \
-    trmm_impl<V>(mp, m, X, ldx, L, ldl, Y, ldy);                                                  \
-  }                                                                                               \
-  ATTR bool potrf_##SUFFIX(int mp, int n, double* M, int ldm) {                                   \
-    return potrf_impl<V>(mp, n, M, ldm);                                                          \
-  }                                                                                               \
-  ATTR void stat_##SUFFIX(int nu, int nx, int nx1, const double* R, const double* S,              \
-                          const double* Q, const double* BAt, int ldb, const double* z,           \
-                          const double* pi, const double* pim, const double* g, double* out,      \
-                          bool acc) {                                                             \
-    stat_impl<V>(nu, nx, nx1, R, S, Q, BAt, ldb, z, pi, pim, g, out, acc);                        \
-  }                                                                                               \
-  ATTR void dyn_##SUFFIX(int nz, int nx1, const double* BAt, int ldb, const double* z,            \
-                         const double* b, const double* xn, double* out, bool acc) {              \
-    dyn_impl<V>(nz, nx1, BAt, ldb, z, b, xn, out, acc);                                           \
-  }                                                                                               \
-  ATTR void back_##SUFFIX(int nz, int nu, const double* L, int ldl, double* h, int nx1,           \
-                          const double* Lp, int ldp, const double* req, const double* p1,         \
-                          const double* BAt, int ldb, double* t1, double* t2) {                   \
-    back_impl<V>(nz, nu, L, ldl, h, nx1, Lp, ldp, req, p1, BAt, ldb, t1, t2);                     \
-  }                                                                                               \
-  ATTR void fwd_##SUFFIX(int nz, int nu, const double* L, int ldl, const double* h, double* dz,   \
-                         int nx1, const double* Lp, int ldp, const double* req, const double* p1, \
-                         const double* BAt, int ldb, double* dxn, double* dpi, double* t1) {      \
-    fwd_impl<V>(nz, nu, L, ldl, h, dz, nx1, Lp, ldp, req, p1, BAt, ldb, dxn, dpi, t1);            \
-  }
-
-PCNMPC_QP_KERNELS(generic, , v4p)
-#ifdef PCNMPC_QP_SIMD
-PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
-#endif
-#undef PCNMPC_QP_KERNELS
-
-struct DenseKernels {
-  void (*syrk_add)(int, int, int, const double*, int, double*, int);
-  void (*trmm_rl)(int, int, const double*, int, const double*, int, double*, int);
-  bool (*potrf)(int, int, double*, int);
-  void (*stat)(int, int, int, const double*, const double*, const double*, const double*, int,
-               const double*, const double*, const double*, const double*, double*, bool);
-  void (*dyn)(int, int, const double*, int, const double*, const double*, const double*, double*,
-              bool);
-  void (*back)(int, int, const double*, int, double*, int, const double*, int, const double*,
-               const double*, const double*, int, double*, double*);
-  void (*fwd)(int, int, const double*, int, const double*, double*, int, const double*, int,
-              const double*, const double*, const double*, int, double*, double*, double*);
-  const char* name;
-};
-
-bool g_force_generic = false;
-
-const DenseKernels& dense_kernels() {
-  static const DenseKernels generic{syrk_add_generic, trmm_generic, potrf_generic, stat_generic,
-                                    dyn_generic,      back_generic, fwd_generic,   "generic"};
-#ifdef PCNMPC_QP_SIMD
-  static const DenseKernels avx2{syrk_add_avx2, trmm_avx2, potrf_avx2, stat_avx2,
-                                 dyn_avx2,      back_avx2, fwd_avx2,   "avx2-fma"};
-  static const bool has_avx2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-  if (has_avx2 && !g_force_generic) return avx2;
-#endif
-  return generic;
-}
-
-}  // namespace
-
-const char* ocp_qp_kernels(bool force_generic) {
-  g_force_generic = force_generic;
-  return dense_kernels().name;
-}
-
-// ---------------------------------------------------------------------------------------------
 // Workspace: sizes and offsets of the nodes, per-node matrices, and the iterate, step and residual
 // vectors of all nodes stored contiguously, so that element-wise work is one loop over all nodes.
 
@@ -767,6 +291,7 @@ struct OcpQpSolver::Workspace {
   // Per node: BAt = [B'; A'], G = [D C]' (nz x ng: each general row a contiguous column), the
   // Cholesky factor L of M_k (its trailing nx x nx block is chol(P_k)), U = [BAt Lp | G w^1/2].
   std::vector<MatrixXd> BAt, G, L, U;
+  std::vector<MatrixXd> H;  // [R S; S' Q] (lower triangle), rows and columns padded like L
   std::vector<VectorXi> bidx, soft, srow;  // z-index of box rows; row -> soft j or -1; j -> row
   // Stacked over the nodes.
   VectorXd z, dz, dz0, rs, grad, h;                                                   // sum nz
@@ -777,7 +302,7 @@ struct OcpQpSolver::Workspace {
   int m = 0;  // number of present inequalities
   const OcpQp* qp = nullptr;
   const QpSettings* s = nullptr;
-  const DenseKernels* kern_ = nullptr;  // chosen per solve (see ocp_qp_kernels)
+  std::vector<const DenseKernels*> kn;  // per node, chosen per solve (see ocp_qp_kernels)
 
   explicit Workspace(const OcpQpDims& d) : N(d.N) {
     Index oz = 0, oy = 0, ox = 0, ou = 0, oc = 0, ot = 0, os = 0;
@@ -812,6 +337,8 @@ struct OcpQpSolver::Workspace {
       BAt.push_back(MatrixXd::Zero(pad4(n.nz), n.nx1));
       G.push_back(MatrixXd::Zero(n.nz, n.ng));
       L.push_back(MatrixXd::Zero(pad4(n.nz), pad4(n.nz)));
+      H.push_back(MatrixXd::Zero(pad4(n.nz), pad4(n.nz)));
+      kn.push_back(nullptr);
       U.push_back(MatrixXd::Zero(pad4(n.nz), n.nx1 + n.ng));
       bidx.push_back(VectorXi::Zero(n.nb));
       soft.push_back(VectorXi::Constant(n.nc, -1));
@@ -843,6 +370,9 @@ struct OcpQpSolver::Workspace {
         BAt[k].middleRows(n.nu, n.nx) = qp->A[k].transpose();
         bvec.segment(n.oy, n.nx1) = qp->b[k];
       }
+      H[k].topLeftCorner(n.nu, n.nu).triangularView<Lower>() = qp->R[k];
+      H[k].block(n.nu, 0, n.nx, n.nu) = qp->S[k].transpose();
+      H[k].block(n.nu, n.nu, n.nx, n.nx).triangularView<Lower>() = qp->Q[k];
       G[k].topRows(n.nu) = qp->D[k].transpose();
       G[k].bottomRows(n.nx) = qp->C[k].transpose();
       for (int i = 0; i < n.nbu; ++i) bidx[k](i) = qp->idxbu[k](i);
@@ -1045,7 +575,7 @@ struct OcpQpSolver::Workspace {
       rk.array() *= mask.segment(n.ot, n.nt).array();
       // Stationarity.
       auto rsk = rs.segment(n.oz, n.nz);
-      kern_->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
+      kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
                   BAt[k].data(), pad4(n.nz), zk.data(), pi.data() + n.oy,
                   k > 0 ? pi.data() + nd[k - 1].oy : nullptr, grad.data() + n.oz, rsk.data(),
                   false);
@@ -1059,7 +589,7 @@ struct OcpQpSolver::Workspace {
       }
       // Dynamics.
       if (k < N)
-        kern_->dyn(n.nz, n.nx1, BAt[k].data(), pad4(n.nz), zk.data(), bvec.data() + n.oy,
+        kn[k]->dyn(n.nz, n.nx1, BAt[k].data(), pad4(n.nz), zk.data(), bvec.data() + n.oy,
                    z.data() + nd[k + 1].oz + nd[k + 1].nu, req.data() + n.oy, false);
     }
     res.stat = std::max({inf_norm(rs), inf_norm(rsl), inf_norm(rsu)});
@@ -1067,6 +597,28 @@ struct OcpQpSolver::Workspace {
     res.ineq = inf_norm(rin);
     if (lam.size()) {
       res.comp = lam.cwiseProduct(t).maxCoeff();  // 0 on absent sides
+      res.mu = m > 0 ? lam.dot(t) / m : 0.0;
+    }
+    res.ynorm = std::max(inf_norm(lam), inf_norm(pi));
+    return res;
+  }
+
+  // The residuals after a step of length a along an exact Newton direction: the stationarity,
+  // dynamics and inequality residuals are linear in the iterate, so they shrink by (1 - a) (up to
+  // the rounding of the linear solve); complementarity and the dual norm are computed afresh.
+  Residuals scaled_residuals(double a, const Residuals& prev) {
+    const double f = 1.0 - a;
+    rs *= f;
+    rsl *= f;
+    rsu *= f;
+    req *= f;
+    rin *= f;
+    Residuals res;
+    res.stat = f * prev.stat;
+    res.eq = f * prev.eq;
+    res.ineq = f * prev.ineq;
+    if (lam.size()) {
+      res.comp = lam.cwiseProduct(t).maxCoeff();
       res.mu = m > 0 ? lam.dot(t) / m : 0.0;
     }
     res.ynorm = std::max(inf_norm(lam), inf_norm(pi));
@@ -1140,9 +692,7 @@ struct OcpQpSolver::Workspace {
     if (n.nz == 0) return true;
     const int np = pad4(n.nz);
     MatrixXd& Lk = L[k];
-    Lk.topLeftCorner(n.nu, n.nu).triangularView<Lower>() = qp->R[k];
-    Lk.block(n.nu, 0, n.nx, n.nu) = qp->S[k].transpose();
-    Lk.block(n.nu, n.nu, n.nx, n.nx).triangularView<Lower>() = qp->Q[k];
+    Lk = H[k];  // one contiguous copy (same size: no allocation); its upper part is never read
     Lk.diagonal().head(n.nz).array() += reg;
     const auto wk = wrow.segment(n.oc, n.nc);
     for (int i = 0; i < n.nb; ++i) Lk(bidx[k](i), bidx[k](i)) += wk(i);
@@ -1150,15 +700,15 @@ struct OcpQpSolver::Workspace {
     if (k < N && n.nx1 > 0) {
       const Node& nn = nd[k + 1];
       const int np1 = pad4(nn.nz);
-      kern_->trmm_rl(np, n.nx1, BAt[k].data(), np, L[k + 1].data() + nn.nu + nn.nu * np1, np1,
+      kn[k]->trmm_rl(np, n.nx1, BAt[k].data(), np, L[k + 1].data() + nn.nu + nn.nu * np1, np1,
                      Uk.data(), np);
     }
     for (int j = 0; j < n.ng; ++j)
       Uk.col(n.nx1 + j).head(n.nz) = std::sqrt(wk(n.nb + j)) * G[k].col(j);
     if (Uk.cols() > 0)
-      kern_->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np);
+      kn[k]->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np);
     dmax = Lk.diagonal().head(n.nz).cwiseAbs().maxCoeff();
-    return kern_->potrf(np, n.nz, Lk.data(), np);
+    return kn[k]->potrf(np, n.nz, Lk.data(), np);
   }
 
   // ---- Newton step --------------------------------------------------------------------------
@@ -1174,7 +724,7 @@ struct OcpQpSolver::Workspace {
       const bool next = k < N && n.nx1 > 0;
       const Node& nn = nd[next ? k + 1 : k];
       const int ld1 = pad4(nn.nz);
-      kern_->back(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, next ? n.nx1 : 0,
+      kn[k]->back(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, next ? n.nx1 : 0,
                   next ? L[k + 1].data() + nn.nu * (ld1 + 1) : nullptr, ld1, req.data() + n.oy,
                   next ? h.data() + nn.oz + nn.nu : nullptr, BAt[k].data(), pad4(n.nz),
                   tmp1.data() + n.oy, tmp2.data() + n.oy);
@@ -1192,7 +742,7 @@ struct OcpQpSolver::Workspace {
       const bool next = k < N && n.nx1 > 0;
       const Node& nn = nd[next ? k + 1 : k];
       const int ld1 = pad4(nn.nz);
-      kern_->fwd(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, dz.data() + n.oz,
+      kn[k]->fwd(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, dz.data() + n.oz,
                  next ? n.nx1 : 0, next ? L[k + 1].data() + nn.nu * (ld1 + 1) : nullptr, ld1,
                  req.data() + n.oy, next ? h.data() + nn.oz + nn.nu : nullptr, BAt[k].data(),
                  pad4(n.nz), next ? dz.data() + nn.oz + nn.nu : nullptr, dpi.data() + n.oy,
@@ -1260,7 +810,7 @@ struct OcpQpSolver::Workspace {
       const Node& n = nd[k];
       const auto dzk = dz.segment(n.oz, n.nz);
       auto rsk = rs.segment(n.oz, n.nz);
-      kern_->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
+      kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
                   BAt[k].data(), pad4(n.nz), dzk.data(), dpi.data() + n.oy,
                   k > 0 ? dpi.data() + nd[k - 1].oy : nullptr, nullptr, rsk.data(), true);
       forces(k, dlam, rsk);
@@ -1272,7 +822,7 @@ struct OcpQpSolver::Workspace {
         rsu(q) += mk(n.us(j)) * (Zu(q) * dsu(q) - dlk(n.up(row)) - dlk(n.us(j)));
       }
       if (k < N)
-        kern_->dyn(n.nz, n.nx1, BAt[k].data(), pad4(n.nz), dzk.data(), nullptr,
+        kn[k]->dyn(n.nz, n.nx1, BAt[k].data(), pad4(n.nz), dzk.data(), nullptr,
                    dz.data() + nd[k + 1].oz + nd[k + 1].nu, req.data() + n.oy, true);
     }
     rin.setZero();
@@ -1346,17 +896,7 @@ struct OcpQpSolver::Workspace {
   }
 
   double max_step() const {
-    double a = 1.0;
-    const Index n = lam.size();
-    const double* T = t.data();
-    const double* DT = dt.data();
-    const double* LA = lam.data();
-    const double* DL = dlam.data();
-    for (Index i = 0; i < n; ++i) {
-      if (DT[i] < 0.0) a = std::min(a, -T[i] / DT[i]);
-      if (DL[i] < 0.0) a = std::min(a, -LA[i] / DL[i]);
-    }
-    return a;
+    return kn[0]->step(static_cast<int>(lam.size()), t.data(), dt.data(), lam.data(), dlam.data());
   }
 
   double mu_after(double a) const {
@@ -1394,7 +934,7 @@ struct OcpQpSolver::Workspace {
       const Node& n = nd[k];
       const auto zk = z.segment(n.oz, n.nz);
       auto hz = rs.segment(n.oz, n.nz);
-      kern_->stat(n.nu, n.nx, 0, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(), nullptr, 1,
+      kn[k]->stat(n.nu, n.nx, 0, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(), nullptr, 1,
                   zk.data(), nullptr, nullptr, nullptr, hz.data(), false);
       f += zk.dot(0.5 * hz + grad.segment(n.oz, n.nz));
     }
@@ -1447,7 +987,10 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
 
   Workspace& w = *ws_;
   const QpSettings& st = settings_;
-  w.kern_ = &dense_kernels();
+  for (int k = 0; k <= dims_.N; ++k) {
+    const Node& n = w.nd[k];
+    w.kn[k] = &qp_kernels::kernels_for(n.nu, n.nx, n.nx1);
+  }
   w.qp = &qp;
   w.s = &st;
   bool trivially_infeasible = false;
@@ -1480,6 +1023,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
   };
   if (!warm && !trivially_infeasible && !mehrotra_start()) return finish(QpStatus::NumericalError);
   bool warm_phase = warm;
+  bool exact = true;  // res holds the true residuals (not the (1 - alpha) estimate)
   int short_steps = 0;
   if (trivially_infeasible) status = QpStatus::Infeasible;
   for (; !trivially_infeasible; ++it) {
@@ -1534,7 +1078,8 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
       w.newton();
     }
     // Iterative refinement once the Riccati recursion sees large W (t -> 0 on active sides).
-    if (st.itref_max > 0 && res.mu < st.itref_mu) {
+    const bool refine = st.itref_max > 0 && res.mu < st.itref_mu;  // overwrites the residuals
+    if (refine) {
       const double thr = 0.1 * std::min(st.tol_stat, st.tol_eq);
       double e = w.linear_residual();
       for (int r = 0; r < st.itref_max && e > thr; ++r) {
@@ -1555,7 +1100,18 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
     }
     w.update(alpha);
     stats_.alpha = alpha;
-    res = w.residuals();
+    // Residuals computed only when a termination test could pass (always on the true residuals):
+    // otherwise the linear ones follow from the step (1 - alpha), which is exact for the Newton
+    // system; near the end (refinement) they are always computed.
+    exact = refine || !st.estimate_residuals;
+    if (exact) {
+      res = w.residuals();
+    } else {
+      res = w.scaled_residuals(alpha, res);
+      exact = res.stat <= st.tol_stat && res.eq <= st.tol_eq && res.ineq <= st.tol_ineq &&
+              res.comp <= st.tol_comp;
+      if (exact) res = w.residuals();
+    }
     if (alpha < 1e-12) {
       status = w.infeasible(res.ynorm) ? QpStatus::Infeasible : QpStatus::NumericalError;
       ++it;
@@ -1570,6 +1126,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
       ++stats_.restarts;
       w.initialize(nullptr);
       res = w.residuals();
+      exact = true;
       ++it;
       if (!mehrotra_start()) {
         status = QpStatus::NumericalError;
@@ -1578,6 +1135,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
       --it;  // the loop increment counts the next one
     }
   }
+  if (!exact) res = w.residuals();  // the stats report true residuals
   stats_.iterations = it;
   stats_.res_stat = res.stat;
   stats_.res_eq = res.eq;
