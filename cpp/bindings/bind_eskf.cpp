@@ -68,6 +68,9 @@ void bind_eskf(py::module_& m) {
       .def_readwrite("gate_accel", &EskfSettings::gate_accel)
       .def_readwrite("imu_lockout_samples", &EskfSettings::imu_lockout_samples)
       .def_readwrite("gate_marker", &EskfSettings::gate_marker)
+      .def_readwrite("gate_marker_position", &EskfSettings::gate_marker_position)
+      .def_readwrite("marker_recovery_rejections", &EskfSettings::marker_recovery_rejections)
+      .def_readwrite("marker_hypothesis_resolved", &EskfSettings::marker_hypothesis_resolved)
       .def_readwrite("variance_floor", &EskfSettings::variance_floor)
       .def_readwrite("max_dt", &EskfSettings::max_dt)
       .def_readwrite("initial_position_sigma", &EskfSettings::initial_position_sigma)
@@ -91,6 +94,12 @@ void bind_eskf(py::module_& m) {
       .def_readonly("markers_initialized", &EskfStats::markers_initialized)
       .def_readonly("markers_ignored", &EskfStats::markers_ignored)
       .def_readonly("markers_unconfirmed", &EskfStats::markers_unconfirmed)
+      .def_readonly("markers_ambiguous", &EskfStats::markers_ambiguous)
+      .def_readonly("markers_resolved", &EskfStats::markers_resolved)
+      .def_readonly("markers_flipped", &EskfStats::markers_flipped)
+      .def_readonly("markers_reinitialized", &EskfStats::markers_reinitialized)
+      .def_readonly("marker_position_only", &EskfStats::marker_position_only)
+      .def_readonly("candidates_restarted", &EskfStats::candidates_restarted)
       .def_readonly("nonfinite", &EskfStats::nonfinite)
       .def_readonly("invalid", &EskfStats::invalid)
       .def_readonly("stale", &EskfStats::stale)
@@ -103,6 +112,15 @@ void bind_eskf(py::module_& m) {
       .def_readonly("last_update_us", &EskfStats::last_update_us)
       .def_readonly("total_update_us", &EskfStats::total_update_us);
 
+  py::class_<MarkerAlternative>(m, "MarkerAlternative")
+      .def(py::init<>())
+      .def_readwrite("p_B", &MarkerAlternative::p_B)
+      .def_readwrite("q_B_wxyz", &MarkerAlternative::q_B_wxyz)
+      .def_readwrite("cov", &MarkerAlternative::cov)
+      .def_readwrite("cov_chosen", &MarkerAlternative::cov_chosen)
+      .def_readwrite("weight", &MarkerAlternative::weight)
+      .def_readwrite("corner_weight", &MarkerAlternative::corner_weight);
+
   py::class_<Eskf>(m, "Eskf")
       .def(py::init<int, const EskfSettings&>(), py::arg("capacity"),
            py::arg("settings") = EskfSettings())
@@ -114,8 +132,24 @@ void bind_eskf(py::module_& m) {
       .def("predict", &Eskf::predict, py::arg("t"))
       .def("update_gyro", &Eskf::update_gyro, py::arg("t"), py::arg("w_meas"))
       .def("update_accel", &Eskf::update_accel, py::arg("t"), py::arg("f_meas"))
-      .def("update_marker", &Eskf::update_marker, py::arg("t"), py::arg("id"), py::arg("p_B"),
-           py::arg("q_B_wxyz"), py::arg("cov"))
+      .def(
+          "update_marker",
+          [](Eskf& f, double t, int id, const Vector3d& p_B, const Vector4d& q_B,
+             const Matrix6d& cov, const MarkerAlternative* alt) {
+            return f.update_marker(t, id, p_B, q_B, cov, alt);
+          },
+          py::arg("t"), py::arg("id"), py::arg("p_B"), py::arg("q_B_wxyz"), py::arg("cov"),
+          py::arg("alt") = nullptr)
+      .def(
+          "predict_marker",
+          [](const Eskf& f, int id) -> py::object {
+            MarkerPrediction pr;
+            if (!f.predict_marker(id, pr)) return py::none();
+            return py::make_tuple(pr.p_B, Vector4d(so3::wxyz(pr.q_B)), pr.S, pr.ambiguous);
+          },
+          py::arg("id"),
+          "(p_B, q_B [w x y z], S = H P H^T (6, 6), ambiguous) of a mapped marker, else None.")
+      .def("marker_ambiguous", &Eskf::marker_ambiguous, py::arg("slot"))
       .def(
           "process_imu",
           [](Eskf& f, double t, const Vector3d& gyro, const Vector3d& accel) {

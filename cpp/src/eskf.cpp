@@ -108,6 +108,11 @@ void EskfSettings::validate() const {
   require(pos(gate_accel), "gate_accel", "must be > 0 (chi-square threshold)");
   require(imu_lockout_samples >= 1, "imu_lockout_samples", "must be >= 1");
   require(pos(gate_marker), "gate_marker", "must be > 0 (chi-square threshold)");
+  require(pos(gate_marker_position), "gate_marker_position", "must be > 0 (chi-square threshold)");
+  require(marker_recovery_rejections >= 1, "marker_recovery_rejections", "must be >= 1");
+  require(std::isfinite(marker_hypothesis_resolved) && marker_hypothesis_resolved > 0.0 &&
+              marker_hypothesis_resolved < 0.5,
+          "marker_hypothesis_resolved", "must be in (0, 0.5)");
   require(nonneg(variance_floor), "variance_floor", "must be >= 0");
   require(pos(max_dt), "max_dt", "must be > 0");
   require(pos(initial_position_sigma), "initial_position_sigma", "must be > 0");
@@ -127,6 +132,9 @@ Eskf::Eskf(int capacity, const EskfSettings& settings) : settings_(settings), ca
   mq_.assign(capacity, Quaterniond::Identity());
   t_seen_.assign(capacity, 0.0);
   candidates_.assign(8, Candidate());
+  trackers_.assign(capacity, Tracker());
+  tracking_.assign(capacity, 0);
+  mirror_rejections_.assign(capacity, 0);
   P_.setZero(nmax, nmax);
   cross_.setZero(kBody, 6 * capacity);
   PHt_.setZero(nmax, 6);
@@ -156,6 +164,8 @@ void Eskf::reset(double t, const Vector3d& p, const Quaterniond& q, const Vector
   n_ = 0;
   std::fill(ids_.begin(), ids_.end(), -1);
   std::fill(candidates_.begin(), candidates_.end(), Candidate());
+  std::fill(tracking_.begin(), tracking_.end(), 0);
+  std::fill(mirror_rejections_.begin(), mirror_rejections_.end(), 0);
   P_.setZero();
   const EskfSettings& s = settings_;
   auto set_block = [this](int off, double sigma) {
@@ -517,36 +527,296 @@ void Eskf::augment(int id, double t, const Vector3d& p_B, const Quaterniond& q_B
   ++n_;
 }
 
-// Counts sightings of a new id at distinct times within the window; true when confirmed.
-bool Eskf::confirm_new(int id, double t) {
+void Eskf::reinitialize(int s, double t, const Vector3d& p_B, const Quaterniond& q_B,
+                        const Matrix6d& cov) {
+  const int N = dim();
+  const int o = kBody + 6 * s;
+  const Matrix3d R = x_.q.toRotationMatrix();
+  Matrix6d Jx = Matrix6d::Zero();  // as in augment()
+  Jx.block<3, 3>(0, 0).setIdentity();
+  Jx.block<3, 3>(0, 3) = -R * so3::skew(p_B);
+  Jx.block<3, 3>(3, 3) = q_B.toRotationMatrix().transpose();
+  Matrix6d Jn = Matrix6d::Zero();
+  Jn.block<3, 3>(0, 0) = -R;
+  Jn.block<3, 3>(3, 3) = -Matrix3d::Identity();
+  // The old estimate is forgotten: cross terms only through the body, as for a new marker.
+  for (int c = 0; c < N; ++c) {
+    if (c >= o && c < o + 6) continue;
+    const Vector6d col = Jx * P_.block<6, 1>(0, c);
+    P_.block<6, 1>(o, c) = col;
+    P_.block<1, 6>(c, o) = col.transpose();
+  }
+  const Matrix6d Pii = Jx * P_.block<6, 6>(0, 0) * Jx.transpose() + Jn * cov * Jn.transpose();
+  P_.block<6, 6>(o, o) = 0.5 * (Pii + Pii.transpose());
+  mp_[s] = x_.p + R * p_B;
+  mq_[s] = (x_.q * q_B).normalized();
+  t_seen_[s] = t;
+}
+
+void Eskf::inflate(int s, double w, const Vector6d& d) {
+  const int o = kBody + 6 * s;
+  P_.block<6, 6>(o, o).noalias() += w * d * d.transpose();
+}
+
+// Body-frame marker pose to the world: p_W = p + R p_B, q_W = q (x) q_B, covariance with the
+// Jacobians of augment() (body pose and measurement errors).
+void Eskf::to_world(const Vector3d& p_B, const Quaterniond& q_B, const Matrix6d& cov,
+                    Vector3d& p_W, Quaterniond& q_W, Matrix6d& cov_W) const {
+  const Matrix3d R = x_.q.toRotationMatrix();
+  Matrix6d Jx = Matrix6d::Zero();
+  Jx.block<3, 3>(0, 0).setIdentity();
+  Jx.block<3, 3>(0, 3) = -R * so3::skew(p_B);
+  Jx.block<3, 3>(3, 3) = q_B.toRotationMatrix().transpose();
+  Matrix6d Jn = Matrix6d::Zero();
+  Jn.block<3, 3>(0, 0) = -R;
+  Jn.block<3, 3>(3, 3) = -Matrix3d::Identity();
+  p_W = x_.p + R * p_B;
+  q_W = (x_.q * q_B).normalized();
+  cov_W = Jx * P_.block<6, 6>(0, 0) * Jx.transpose() + Jn * cov * Jn.transpose();
+}
+
+void Eskf::make_sighting(const Vector3d& p_B, const Quaterniond& q_B, const Matrix6d& cov,
+                         const MarkerAlternative* alt, Sighting& s) const {
+  s.n = alt ? 2 : 1;
+  const double w = alt ? std::clamp(alt->corner_weight, 0.0, 1.0) : 0.0;
+  to_world(p_B, q_B, alt ? alt->cov_chosen : cov, s.p[0], s.q[0], s.cov[0]);
+  s.log_w[0] = std::log(std::max(1.0 - w, 1e-300));
+  if (alt) {
+    to_world(alt->p_B, so3::quat(alt->q_B_wxyz).normalized(), alt->cov, s.p[1], s.q[1], s.cov[1]);
+    s.log_w[1] = std::log(std::max(w, 1e-300));
+  }
+}
+
+void Eskf::seed(Tracker& tr, const Sighting& s) {
+  for (int k = 0; k < 2; ++k) {
+    Hypothesis& h = tr.h[k];
+    h.alive = k < s.n;
+    tr.agreed[k] = h.alive ? 1 : 0;
+    if (!h.alive) continue;
+    h.p = s.p[k];
+    h.q = s.q[k];
+    h.cov = s.cov[k];
+    h.log_w = s.log_w[k];
+  }
+}
+
+// Each hypothesis takes the sighting's mode that explains it best: its score gains the mode's
+// corner log-weight plus the log density of the world-frame difference (the true mode stays put,
+// the mirror swings with the viewpoint); a difference within gate_marker is fused into it.
+void Eskf::track(Tracker& tr, const Sighting& s, int match[2]) const {
+  for (int k = 0; k < 2; ++k) {
+    match[k] = -1;
+    Hypothesis& h = tr.h[k];
+    if (!h.alive) continue;
+    double best = -std::numeric_limits<double>::infinity(), best_d2 = 0.0;
+    int bj = -1;
+    Vector6d br = Vector6d::Zero();
+    Matrix6d bS = Matrix6d::Identity();
+    for (int j = 0; j < s.n; ++j) {
+      Vector6d r;
+      r.head<3>() = s.p[j] - h.p;
+      r.tail<3>() = so3::log(h.q.conjugate() * s.q[j]);
+      const Matrix6d S = h.cov + s.cov[j];
+      const Eigen::LLT<Matrix6d> llt(S);
+      if (llt.info() != Eigen::Success) continue;
+      const double d2 = r.dot(llt.solve(r));
+      const double logdet = 2.0 * llt.matrixLLT().diagonal().array().log().sum();
+      const double score = s.log_w[j] - 0.5 * d2 - 0.5 * logdet;
+      if (score > best) {
+        best = score;
+        best_d2 = d2;
+        bj = j;
+        br = r;
+        bS = S;
+      }
+    }
+    if (bj < 0) continue;
+    h.log_w += best;
+    if (!(best_d2 <= settings_.gate_marker)) continue;
+    match[k] = bj;
+    ++tr.agreed[k];
+    const Matrix6d K = h.cov * bS.inverse();
+    const Vector6d dx = K * br;
+    h.p += dx.head<3>();
+    h.q = (h.q * so3::exp(dx.tail<3>())).normalized();
+    const Matrix6d C = (Matrix6d::Identity() - K) * h.cov;
+    h.cov = 0.5 * (C + C.transpose());
+  }
+  const double m = std::max(tr.h[0].alive ? tr.h[0].log_w : -1e300,
+                            tr.h[1].alive ? tr.h[1].log_w : -1e300);
+  for (Hypothesis& h : tr.h)
+    if (h.alive) h.log_w -= m;
+}
+
+double Eskf::rival_weight(const Tracker& tr, int k) const {
+  const Hypothesis &a = tr.h[k], &b = tr.h[1 - k];
+  if (!b.alive) return 0.0;
+  Vector6d r;
+  r.head<3>() = b.p - a.p;
+  r.tail<3>() = so3::log(a.q.conjugate() * b.q);
+  const Matrix6d S = a.cov + b.cov;
+  const Eigen::LLT<Matrix6d> llt(S);
+  if (llt.info() == Eigen::Success && r.dot(llt.solve(r)) <= settings_.gate_marker)
+    return 0.0;  // the two hypotheses agree: nothing left to resolve
+  return 1.0 / (1.0 + std::exp(std::min(a.log_w - b.log_w, 700.0)));
+}
+
+// A new id: hypotheses over its confirmation sightings, mapped when one of them agreed with every
+// sighting (see the top of eskf.hpp).
+EskfStatus Eskf::new_marker(double t, int id, const Vector3d& p_B, const Quaterniond& q_B,
+                            const Matrix6d& cov, const MarkerAlternative* alt) {
+  Sighting sg;
+  make_sighting(p_B, q_B, cov, alt, sg);
   const int need = settings_.marker_confirmations;
-  if (need <= 1) return true;
+  const double window = settings_.marker_confirmation_window;
   Candidate* c = nullptr;
   for (Candidate& k : candidates_)
     if (k.id == id) c = &k;
-  if (c && t - c->t_first > settings_.marker_confirmation_window) c->id = -1;  // expired
+  if (c && t - c->t_first > window) c->id = -1;  // expired
+  int match[2] = {0, 1};
   if (!c || c->id != id) {
     // A free or expired entry, else the oldest.
     c = &candidates_[0];
     for (Candidate& k : candidates_) {
-      const bool free = k.id < 0 || t - k.t_first > settings_.marker_confirmation_window;
+      const bool free = k.id < 0 || t - k.t_first > window;
       if (free || k.t_first < c->t_first) c = &k;
       if (free) break;
     }
-    *c = Candidate{id, t, t, 1};
-    return false;
-  }
-  if (t > c->t_last + kTimeEps) {
+    c->id = id;
+    c->t_first = c->t_last = t;
+    c->count = 1;
+    seed(c->tracker, sg);
+  } else {
+    if (!(t > c->t_last + kTimeEps)) return EskfStatus::Pending;  // same frame again
+    Tracker tr = c->tracker;
+    track(tr, sg, match);
+    if (match[0] < 0 && match[1] < 0) {
+      // No hypothesis agrees with this sighting: start again from it (a ghost or a wrong id).
+      c->t_first = c->t_last = t;
+      c->count = 1;
+      seed(c->tracker, sg);
+      ++stats_.candidates_restarted;
+      return EskfStatus::Pending;
+    }
+    c->tracker = tr;
     ++c->count;
     c->t_last = t;
   }
-  if (c->count < need) return false;
+  if (c->count < need) return EskfStatus::Pending;
+  // The best hypothesis that agreed with every sighting.
+  const Tracker& tr = c->tracker;
+  int k = -1;
+  for (int i = 0; i < 2; ++i)
+    if (tr.h[i].alive && tr.agreed[i] == c->count && match[i] >= 0 &&
+        (k < 0 || tr.h[i].log_w > tr.h[k].log_w))
+      k = i;
+  if (k < 0) return EskfStatus::Pending;
+  const int j = match[k];
+  const bool mode0 = j == 0 || !alt;
+  const Vector3d pj = mode0 ? p_B : alt->p_B;
+  const Quaterniond qj = mode0 ? q_B : so3::quat(alt->q_B_wxyz).normalized();
+  const Matrix6d& Cj = mode0 ? (alt ? alt->cov_chosen : cov) : alt->cov;
+  const int slot = n_;
+  augment(id, t, pj, qj, Cj);
+  tracking_[slot] = 0;
+  mirror_rejections_[slot] = 0;
+  const double w_rival = rival_weight(tr, k);
+  if (w_rival > settings_.marker_hypothesis_resolved) {
+    // Still ambiguous: map on position, orientation inflated by the two-hypothesis moment.
+    const Hypothesis &a = tr.h[k], &b = tr.h[1 - k];
+    Vector6d d;
+    d.head<3>() = b.p - a.p;
+    d.tail<3>() = so3::log(a.q.conjugate() * b.q);
+    inflate(slot, w_rival, d);
+    Tracker& mine = trackers_[slot];
+    mine.h[0] = a;
+    mine.h[1] = b;
+    mine.agreed[0] = tr.agreed[k];
+    mine.agreed[1] = tr.agreed[1 - k];
+    tracking_[slot] = 1;
+    ++stats_.markers_ambiguous;
+  }
   c->id = -1;
+  ++stats_.markers_initialized;
+  return EskfStatus::Initialized;
+}
+
+// S = H P H^T of marker slot s's pose in the body frame (paper eq. 12), with the prediction.
+static void marker_innovation_cov(const Eigen::MatrixXd& P, int o,
+                                  const Eigen::Matrix<double, 6, 12>& H, Matrix6d& S) {
+  const int off[4] = {Eskf::kP, Eskf::kTheta, o, o + 3};
+  Eigen::Matrix<double, 12, 12> Ps;
+  for (int a = 0; a < 4; ++a)
+    for (int b = 0; b < 4; ++b) Ps.block<3, 3>(3 * a, 3 * b) = P.block<3, 3>(off[a], off[b]);
+  S.noalias() = H * Ps * H.transpose();
+  S = 0.5 * (S + S.transpose()).eval();
+}
+
+bool Eskf::predict_marker(int id, MarkerPrediction& out) const {
+  const int slot = slot_of(id);
+  if (slot < 0 || !initialized_) return false;
+  Eigen::Matrix<double, 6, 12> H;
+  marker_model(x_.p, x_.q, mp_[slot], mq_[slot], out.p_B, out.q_B, &H);
+  marker_innovation_cov(P_, kBody + 6 * slot, H, out.S);
+  out.ambiguous = tracking_[slot] != 0;
   return true;
+}
+
+// A mapped marker whose orientation is not resolved: track both hypotheses, fuse the position.
+EskfStatus Eskf::ambiguous_update(double t, int slot, const Vector3d& p_B, const Quaterniond& q_B,
+                                  const Matrix6d& cov, const MarkerAlternative* alt) {
+  Sighting sg;
+  make_sighting(p_B, q_B, cov, alt, sg);
+  Tracker tr = trackers_[slot];
+  int match[2];
+  track(tr, sg, match);
+  if (match[0] >= 0 || match[1] >= 0) trackers_[slot] = tr;  // else an outlier: not scored
+  const double thr = settings_.marker_hypothesis_resolved;
+  const Tracker& T = trackers_[slot];
+  if (rival_weight(T, 0) < thr) {
+    tracking_[slot] = 0;  // resolved on the mapped hypothesis: full updates from now on
+    ++stats_.markers_resolved;
+    return EskfStatus::Accepted;  // caller goes on with the full update
+  }
+  if (rival_weight(T, 1) < thr && match[1] >= 0) {
+    // Resolved on the other hypothesis: the marker is re-initialised on it.
+    const bool mode0 = match[1] == 0 || !alt;
+    const Vector3d pj = mode0 ? p_B : alt->p_B;
+    const Quaterniond qj = mode0 ? q_B : so3::quat(alt->q_B_wxyz).normalized();
+    reinitialize(slot, t, pj, qj, mode0 ? (alt ? alt->cov_chosen : cov) : alt->cov);
+    tracking_[slot] = 0;
+    mirror_rejections_[slot] = 0;
+    ++stats_.markers_resolved;
+    ++stats_.markers_flipped;
+    return EskfStatus::Initialized;
+  }
+  // Position-only update (the rows of eq. 12 for h_p).
+  Vector3d h_p;
+  Quaterniond h_q;
+  Eigen::Matrix<double, 6, 12> H;
+  marker_model(x_.p, x_.q, mp_[slot], mq_[slot], h_p, h_q, &H);
+  const Vector3d r = p_B - h_p;
+  const Matrix3d R = cov.topLeftCorner<3, 3>();
+  const int o = kBody + 6 * slot;
+  const int off[3] = {kP, kTheta, o};
+  const Eigen::Matrix<double, 3, 3> blk[3] = {H.block<3, 3>(0, 0), H.block<3, 3>(0, 3),
+                                              H.block<3, 3>(0, 6)};
+  double nis = 0.0;
+  const EskfStatus st =
+      kalman_update<3>(r, R, off, blk, 3, settings_.gate_marker_position, &nis);
+  stats_.last_nis_marker = nis;
+  if (st == EskfStatus::Accepted) ++stats_.marker_position_only;
+  return st == EskfStatus::Accepted ? EskfStatus::Pending : st;  // Pending: fused, not full
 }
 
 EskfStatus Eskf::update_marker(double t, int id, const Vector3d& p_B,
                                const Eigen::Vector4d& q_B_wxyz, const Matrix6d& cov) {
+  return update_marker(t, id, p_B, q_B_wxyz, cov, nullptr);
+}
+
+EskfStatus Eskf::update_marker(double t, int id, const Vector3d& p_B,
+                               const Eigen::Vector4d& q_B_wxyz, const Matrix6d& cov,
+                               const MarkerAlternative* alt) {
   EskfStatus st = check_time(t);
   if (st != EskfStatus::Accepted) return st;
   if (!p_B.allFinite() || !q_B_wxyz.allFinite() || !cov.allFinite()) {
@@ -555,31 +825,56 @@ EskfStatus Eskf::update_marker(double t, int id, const Vector3d& p_B,
   }
   const double qn = q_B_wxyz.norm();
   const Matrix6d C = 0.5 * (cov + cov.transpose());
-  if (qn < 0.5 || qn > 1.5 ||
-      (cov - cov.transpose()).cwiseAbs().maxCoeff() >
-          1e-9 * std::max(1.0, cov.cwiseAbs().maxCoeff()) ||
-      Eigen::LLT<Matrix6d>(C).info() != Eigen::Success) {
+  auto bad_cov = [](const Matrix6d& M) {
+    return (M - M.transpose()).cwiseAbs().maxCoeff() >
+               1e-9 * std::max(1.0, M.cwiseAbs().maxCoeff()) ||
+           Eigen::LLT<Matrix6d>(0.5 * (M + M.transpose())).info() != Eigen::Success;
+  };
+  if (qn < 0.5 || qn > 1.5 || bad_cov(cov)) {
     ++stats_.invalid;
     return EskfStatus::RejectedInvalid;
+  }
+  if (alt) {
+    const double an = alt->q_B_wxyz.norm();
+    if (!alt->p_B.allFinite() || !alt->q_B_wxyz.allFinite() || !alt->cov.allFinite() ||
+        !alt->cov_chosen.allFinite() || !std::isfinite(alt->weight) ||
+        !std::isfinite(alt->corner_weight)) {
+      ++stats_.nonfinite;
+      return EskfStatus::RejectedNonFinite;
+    }
+    if (an < 0.5 || an > 1.5 || bad_cov(alt->cov) || bad_cov(alt->cov_chosen)) {
+      ++stats_.invalid;
+      return EskfStatus::RejectedInvalid;
+    }
   }
   predict(t);
   const auto t0 = Clock::now();
   const Quaterniond z_q = so3::quat(q_B_wxyz / qn);
   const int slot = slot_of(id);
+  auto finish = [&](EskfStatus s) {
+    stats_.last_update_us = elapsed_us(t0);
+    stats_.total_update_us += stats_.last_update_us;
+    return s;
+  };
   if (slot < 0) {
     if (n_ >= capacity_) {
       ++stats_.markers_ignored;
       return EskfStatus::IgnoredCapacity;
     }
-    if (!confirm_new(id, t)) {
-      ++stats_.markers_unconfirmed;
-      return EskfStatus::Pending;
+    st = new_marker(t, id, p_B, z_q, C, alt);
+    if (st == EskfStatus::Pending) ++stats_.markers_unconfirmed;
+    return finish(st);
+  }
+  if (tracking_[slot]) {
+    st = ambiguous_update(t, slot, p_B, z_q, C, alt);
+    if (st == EskfStatus::Pending || st == EskfStatus::Accepted) t_seen_[slot] = t;
+    if (st == EskfStatus::Pending) {
+      ++stats_.marker_accepted;
+      return finish(EskfStatus::Accepted);
     }
-    augment(id, t, p_B, z_q, C);
-    ++stats_.markers_initialized;
-    stats_.last_update_us = elapsed_us(t0);
-    stats_.total_update_us += stats_.last_update_us;
-    return EskfStatus::Initialized;
+    if (st == EskfStatus::RejectedGate) ++stats_.marker_rejected;
+    if (st != EskfStatus::Accepted) return finish(st);
+    // resolved on the mapped hypothesis: the full update below
   }
   Vector3d h_p;
   Quaterniond h_q;
@@ -592,15 +887,53 @@ EskfStatus Eskf::update_marker(double t, int id, const Vector3d& p_B,
   const int off[4] = {kP, kTheta, o, o + 3};
   const Eigen::Matrix<double, 6, 3> blk[4] = {H.middleCols<3>(0), H.middleCols<3>(3),
                                               H.middleCols<3>(6), H.middleCols<3>(9)};
+  Matrix6d S;  // predictive covariance before the update, for the recovery test
+  if (alt) marker_innovation_cov(P_, o, H, S);
   st = kalman_update<6>(r, C, off, blk, 4, settings_.gate_marker, &stats_.last_nis_marker);
   if (st == EskfStatus::Accepted) {
     ++stats_.marker_accepted;
     t_seen_[slot] = t;
+    mirror_rejections_[slot] = 0;
   }
-  if (st == EskfStatus::RejectedGate) ++stats_.marker_rejected;
-  stats_.last_update_us = elapsed_us(t0);
-  stats_.total_update_us += stats_.last_update_us;
-  return st;
+  if (st == EskfStatus::RejectedGate) {
+    ++stats_.marker_rejected;
+    if (alt) {
+      // Recovery: position consistent, mapped orientation near one mode and far from the other.
+      const Matrix3d Spp = S.topLeftCorner<3, 3>() + alt->cov_chosen.topLeftCorner<3, 3>();
+      const Vector3d rp = r.head<3>();
+      const bool pos_ok = rp.dot(Spp.ldlt().solve(rp)) <= settings_.gate_marker_position;
+      const Quaterniond a_q = so3::quat(alt->q_B_wxyz).normalized();
+      const double ang_c = so3::log(h_q.conjugate() * z_q).norm();
+      const double ang_a = so3::log(h_q.conjugate() * a_q).norm();
+      const bool mirror = pos_ok && std::min(ang_c, ang_a) < 0.5 * std::max(ang_c, ang_a);
+      if (mirror && ++mirror_rejections_[slot] >= settings_.marker_recovery_rejections) {
+        // Re-initialise on the far mode and track both (the near one may still be right).
+        const bool far_chosen = ang_c > ang_a;
+        const Vector3d pf = far_chosen ? p_B : alt->p_B;
+        const Quaterniond qf = far_chosen ? z_q : a_q;
+        const Matrix6d& Cf = far_chosen ? alt->cov_chosen : alt->cov;
+        const Vector3d pn = far_chosen ? alt->p_B : p_B;
+        const Quaterniond qn_ = far_chosen ? a_q : z_q;
+        const Matrix6d& Cn = far_chosen ? alt->cov : alt->cov_chosen;
+        reinitialize(slot, t, pf, qf, Cf);
+        Tracker& tr = trackers_[slot];
+        to_world(pf, qf, Cf, tr.h[0].p, tr.h[0].q, tr.h[0].cov);
+        to_world(pn, qn_, Cn, tr.h[1].p, tr.h[1].q, tr.h[1].cov);
+        tr.h[0].log_w = tr.h[1].log_w = 0.0;
+        tr.h[0].alive = tr.h[1].alive = true;
+        tr.agreed[0] = tr.agreed[1] = 1;
+        Vector6d d;
+        d.head<3>() = tr.h[1].p - tr.h[0].p;
+        d.tail<3>() = so3::log(tr.h[0].q.conjugate() * tr.h[1].q);
+        inflate(slot, 0.5, d);
+        tracking_[slot] = 1;
+        mirror_rejections_[slot] = 0;
+        ++stats_.markers_reinitialized;
+        st = EskfStatus::Initialized;
+      }
+    }
+  }
+  return finish(st);
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -24,6 +24,22 @@
 // estimate (see Eskf::inject), which keeps global yaw and translation unobservable, as they are;
 // the plain ESKF reset lets the filter gain spurious yaw information and grow overconfident.
 //
+// Two-mode marker poses (IPPE ambiguity, issue 12): a small or oblique tag's corners fit two poses
+// (the true one and its mirror about the line of sight). With a MarkerAlternative the filter
+// - maps a new id by confirmed hypothesis: both modes of each confirmation sighting are taken to
+//   the world through the body pose; two hypotheses (seeded by the first sighting's modes) are
+//   scored by how well later sightings agree with them (the true mode stays fixed in the world,
+//   the mirror swings with the viewpoint); confirmation needs a hypothesis every sighting agreed
+//   with (Mahalanobis within gate_marker). A tag still ambiguous then is mapped with the better
+//   hypothesis, its orientation block inflated by the two-hypothesis moment w d d^T, and is fused
+//   on position only (gate_marker_position) while the tracking goes on, until one hypothesis has
+//   posterior weight above 1 - marker_hypothesis_resolved (the mapped orientation is then kept or
+//   replaced by the other one);
+// - recovers a marker mapped on the wrong mode: when its observations are rejected again and again
+//   (marker_recovery_rejections in a row) while the position innovation is consistent and the
+//   mapped orientation sits near one mode and far from the other (the mirror case), the marker is
+//   re-initialised from the far mode and tracked as ambiguous (EskfStats::markers_reinitialized).
+//
 // Capacity n is fixed at construction; all storage is allocated there. Prediction touches the
 // body block and its cross terms only (O(n)); an update costs O((15 + 6 n)^2).
 #pragma once
@@ -65,6 +81,11 @@ struct EskfSettings {
   double gate_gyro = 11.345;    // 3 dof
   double gate_accel = 11.345;   // 3 dof
   double gate_marker = 16.812;  // 6 dof
+  double gate_marker_position = 11.345;  // 3 dof: position-only updates and the recovery test
+  // Marker recovery: consecutive mirror-like rejections before a marker is re-initialised.
+  int marker_recovery_rejections = 5;
+  // Posterior weight of the other hypothesis below which a marker's orientation counts resolved.
+  double marker_hypothesis_resolved = 0.01;
   // Gate lock-out recovery: a spike is one sample, a model gone wrong (an aggressive manoeuvre the
   // random walks did not expect) rejects sample after sample. After this many consecutive gyro or
   // accelerometer rejections the filter trusts the sensor: it inflates the covariance of w or a by
@@ -105,6 +126,12 @@ struct EskfStats {
   std::int64_t marker_accepted = 0, marker_rejected = 0;
   std::int64_t markers_initialized = 0, markers_ignored = 0;  // augmented / over capacity
   std::int64_t markers_unconfirmed = 0;  // sightings of not yet confirmed new ids
+  std::int64_t markers_ambiguous = 0;    // mapped while both IPPE hypotheses had weight
+  std::int64_t markers_resolved = 0;     // ambiguous markers whose orientation resolved
+  std::int64_t markers_flipped = 0;      // ... resolved on the other hypothesis than mapped
+  std::int64_t markers_reinitialized = 0;      // marker recovery (mirror-mode lock-out ended)
+  std::int64_t marker_position_only = 0;       // position-only updates fused (ambiguous markers)
+  std::int64_t candidates_restarted = 0;  // confirmation sightings that disagreed: restarted
   std::int64_t nonfinite = 0, invalid = 0, stale = 0, not_initialized = 0;
   double last_nis_gyro = 0.0, last_nis_accel = 0.0, last_nis_marker = 0.0;
   double last_predict_us = 0.0, total_predict_us = 0.0;  // predict(t) calls that moved time
@@ -132,6 +159,28 @@ struct EskfBodyState {
   Eigen::Vector3d a = Eigen::Vector3d::Zero();  // world
 };
 
+// The other IPPE pose of the same corners (the mirror mode) in the body frame, with the
+// posterior weight the front end gave it, and the chosen mode's own covariance (the cov passed
+// with the chosen pose may carry the two-mode moment inflation; the hypothesis tests need the
+// modes' own first-order covariances).
+struct MarkerAlternative {
+  Eigen::Vector3d p_B = Eigen::Vector3d::Zero();
+  Eigen::Vector4d q_B_wxyz = Eigen::Vector4d(1.0, 0.0, 0.0, 0.0);
+  Matrix6d cov = Matrix6d::Identity();         // this mode's own covariance
+  Matrix6d cov_chosen = Matrix6d::Identity();  // the chosen mode's own covariance
+  double weight = 0.0;         // posterior weight of this mode (corners and prediction), [0, 1]
+  double corner_weight = 0.0;  // its weight by the corner likelihood alone, [0, 1]
+};
+
+// Predicted pose of a mapped marker in the body frame and its predictive covariance H P H^T
+// (6x6 of [position, rotation vector], without the measurement noise).
+struct MarkerPrediction {
+  Eigen::Vector3d p_B = Eigen::Vector3d::Zero();
+  Eigen::Quaterniond q_B = Eigen::Quaterniond::Identity();
+  Matrix6d S = Matrix6d::Zero();
+  bool ambiguous = false;  // mapped, orientation not resolved yet
+};
+
 class Eskf {
  public:
   static constexpr int kBody = 15;
@@ -154,6 +203,13 @@ class Eskf {
   // local perturbation q_B (x) Exp(dtheta) (paper eqs. 10-12). First sighting augments the state.
   EskfStatus update_marker(double t, int id, const Eigen::Vector3d& p_B,
                            const Eigen::Vector4d& q_B_wxyz, const Matrix6d& cov);
+  // The same with the other IPPE mode of the corners (see the top of this file); alt may be null.
+  EskfStatus update_marker(double t, int id, const Eigen::Vector3d& p_B,
+                           const Eigen::Vector4d& q_B_wxyz, const Matrix6d& cov,
+                           const MarkerAlternative* alt);
+  // Prediction of a mapped marker at the filter time (no prediction step); false if unknown.
+  bool predict_marker(int id, MarkerPrediction& out) const;
+  bool marker_ambiguous(int slot) const { return slot >= 0 && slot < n_ && tracking_[slot] != 0; }
 
   void set_settings(const EskfSettings& settings);  // validates; keeps the state
   const EskfSettings& settings() const { return settings_; }
@@ -209,9 +265,46 @@ class Eskf {
   void predict_step(double dt);
   void inject(int N);
   void symmetrize_and_floor(int N);
-  bool confirm_new(int id, double t);
+  // World-frame pose hypotheses of one tag (its two IPPE modes), scored over sightings.
+  struct Hypothesis {
+    Eigen::Vector3d p = Eigen::Vector3d::Zero();
+    Eigen::Quaterniond q = Eigen::Quaterniond::Identity();
+    Matrix6d cov = Matrix6d::Zero();  // [dp world, dtheta local]
+    double log_w = 0.0;
+    bool alive = false;
+  };
+  struct Tracker {
+    Hypothesis h[2];
+    int agreed[2] = {0, 0};  // sightings each hypothesis agreed with (the seed included)
+  };
+  struct Sighting {  // the modes of one observation in the world frame
+    int n = 0;
+    Eigen::Vector3d p[2];
+    Eigen::Quaterniond q[2];
+    Matrix6d cov[2];
+    double log_w[2] = {0.0, 0.0};
+  };
+  void to_world(const Eigen::Vector3d& p_B, const Eigen::Quaterniond& q_B, const Matrix6d& cov,
+                Eigen::Vector3d& p_W, Eigen::Quaterniond& q_W, Matrix6d& cov_W) const;
+  void make_sighting(const Eigen::Vector3d& p_B, const Eigen::Quaterniond& q_B,
+                     const Matrix6d& cov, const MarkerAlternative* alt, Sighting& s) const;
+  static void seed(Tracker& tr, const Sighting& s);
+  // Scores and fuses a sighting; returns the mode index each hypothesis matched (-1: disagreed).
+  void track(Tracker& tr, const Sighting& s, int match[2]) const;
+  // Weight of hypothesis k's rival (0 when it is dead or merged with k).
+  double rival_weight(const Tracker& tr, int k) const;
+  EskfStatus new_marker(double t, int id, const Eigen::Vector3d& p_B, const Eigen::Quaterniond& q_B,
+                        const Matrix6d& cov, const MarkerAlternative* alt);
+  EskfStatus ambiguous_update(double t, int slot, const Eigen::Vector3d& p_B,
+                              const Eigen::Quaterniond& q_B, const Matrix6d& cov,
+                              const MarkerAlternative* alt);
   void augment(int id, double t, const Eigen::Vector3d& p_B, const Eigen::Quaterniond& q_B,
                const Matrix6d& cov);
+  // Re-initialises slot s in place from a body-frame pose (as augment, cross terms renewed).
+  void reinitialize(int s, double t, const Eigen::Vector3d& p_B, const Eigen::Quaterniond& q_B,
+                    const Matrix6d& cov);
+  // Inflates slot s's covariance block by w d d^T (two-hypothesis moment).
+  void inflate(int s, double w, const Vector6d& d);
 
   EskfSettings settings_;
   EskfStats stats_;
@@ -229,7 +322,11 @@ class Eskf {
     int id = -1;
     double t_first = 0.0, t_last = 0.0;
     int count = 0;
+    Tracker tracker;
   };
+  std::vector<Tracker> trackers_;  // per slot: hypotheses of an ambiguous marker
+  std::vector<char> tracking_;     // per slot: orientation not resolved yet
+  std::vector<int> mirror_rejections_;  // per slot: consecutive mirror-like rejections
   std::vector<Candidate> candidates_;                 // new ids awaiting confirmation, fixed size
   Eigen::MatrixXd P_;                                 // (15 + 6 cap)^2, active block top-left
   Eigen::Matrix<double, 15, Eigen::Dynamic> cross_;   // workspace, 15 x 6 cap
