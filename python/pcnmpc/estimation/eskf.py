@@ -38,6 +38,20 @@ _MIN_GYRO_NOISE = 1e-4  # rad/s
 _MIN_ACCEL_NOISE = 1e-3  # m/s^2
 
 
+def _alternative(o: MarkerObservation) -> Any:
+    """The other IPPE mode of an observation for the filter, or None."""
+    if o.alt_p_B is None or o.alt_q_B is None or o.alt_cov is None:
+        return None
+    a = _core.MarkerAlternative()
+    a.p_B = np.asarray(o.alt_p_B, dtype=float)
+    a.q_B_wxyz = np.asarray(o.alt_q_B, dtype=float)
+    a.cov = np.asarray(o.alt_cov, dtype=float)
+    a.cov_chosen = np.asarray(o.mode_cov if o.mode_cov is not None else o.cov, dtype=float)
+    a.weight = float(o.alt_weight)
+    a.corner_weight = float(o.alt_corner_weight)
+    return a
+
+
 def _vec(x: Any, n: int, name: str) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.ndim == 0:
@@ -174,8 +188,20 @@ class Estimator:
                 np.asarray(o.p_B, dtype=float),
                 np.asarray(o.q_B, dtype=float),
                 np.asarray(o.cov, dtype=float),
+                _alternative(o),
             )
         return statuses
+
+    def predicted_markers(self) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """The mapped markers' predicted poses in the body frame with ``S = H P H^T``:
+        ``{id: (p_B, q_B [w x y z], S (6, 6))}`` (a :data:`pcnmpc.vision.Prediction`)."""
+        f = self._filter
+        out = {}
+        for i in self.marker_ids():
+            pr = f.predict_marker(int(i))
+            if pr is not None:
+                out[int(i)] = (np.asarray(pr[0]), np.asarray(pr[1]), np.asarray(pr[2]))
+        return out
 
     def predict(self, t: float) -> EskfStatus:
         """Propagate to ``t`` without a measurement (the IMU and marker calls do this already)."""

@@ -196,21 +196,14 @@ class ClosedLoop:
         if self.estimator is not None and obs:
             self.estimator.markers(t, obs)
 
-    def _predicted_markers(self) -> dict[int, tuple[np.ndarray, np.ndarray]] | None:
-        """Poses of the mapped markers in the body frame, from the filter (never the truth): they
-        resolve the two-fold ambiguity of IPPE on small or distant tags."""
+    def _predicted_markers(self) -> dict[int, tuple[np.ndarray, ...]] | None:
+        """Poses of the mapped markers in the body frame with their predictive covariance
+        ``H P H^T``, from the filter (never the truth): the pose path weighs the two IPPE modes
+        of small or distant tags by them."""
         est = self.estimator
         if est is None or len(est.marker_ids()) == 0:
             return None
-        x = est.state()
-        R_WB = quat_to_matrix(x[3:7])
-        q_inv = np.array([x[3], -x[4], -x[5], -x[6]])
-        out = {}
-        for i, p, q in zip(
-            est.marker_ids(), est.marker_positions(), est.marker_quaternions(), strict=True
-        ):
-            out[int(i)] = (R_WB.T @ (p - x[0:3]), quat_multiply(q_inv, q))
-        return out
+        return est.predicted_markers()
 
     def _false_detection(self, t: float, obs: list[MarkerObservation]) -> MarkerObservation | None:
         """A lie of the detector: a known id with a wrong pose, or a wrong id."""

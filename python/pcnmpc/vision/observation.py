@@ -24,6 +24,12 @@ class MarkerObservation:
             (right) perturbation ``q_B (x) Exp(dtheta)`` (design.md), both in the body frame's units.
         corners: the 4 corner pixels in AprilTag order, shape (4, 2).
         reprojection_error: RMS reprojection error of the chosen pose, px.
+        mode_cov: the chosen IPPE mode's own covariance (``cov`` may carry the two-mode moment
+            inflation), None when there is no other mode.
+        alt_p_B, alt_q_B, alt_cov: the other IPPE mode of the same corners (the mirror pose) and
+            its own covariance, None when there is none.
+        alt_weight: its posterior weight (corner likelihood times the prediction), [0, 1].
+        alt_corner_weight: its weight by the corner likelihood alone, [0, 1].
     """
 
     id: int
@@ -33,6 +39,12 @@ class MarkerObservation:
     cov: np.ndarray
     corners: np.ndarray
     reprojection_error: float = 0.0
+    mode_cov: np.ndarray | None = None
+    alt_p_B: np.ndarray | None = None
+    alt_q_B: np.ndarray | None = None
+    alt_cov: np.ndarray | None = None
+    alt_weight: float = 0.0
+    alt_corner_weight: float = 0.0
 
 
 REJECT_REASONS = (
@@ -62,8 +74,9 @@ class CameraStats:
     total_ms: float = 0.0
 
 
-Prediction = Mapping[int, tuple[np.ndarray, np.ndarray]]
-"""Predicted marker poses in the body frame, ``{id: (p_BM (3,), q_BM [w, x, y, z])}``."""
+Prediction = Mapping[int, tuple[np.ndarray, ...]]
+"""Predicted marker poses in the body frame, ``{id: (p_BM (3,), q_BM [w, x, y, z][, S (6, 6)])}``,
+``S = H P H^T`` the filter's predictive covariance of the pose (without the measurement's)."""
 
 
 class Camera(Protocol):

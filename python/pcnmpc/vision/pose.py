@@ -1,8 +1,29 @@
 """The shared pose path of both cameras: the 4 corners of a tag in AprilTag's order -> IPPE
-(``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)``, both solutions kept) -> choice by reprojection
-error and, when the caller predicts the pose, by agreement with the prediction -> gates -> pose
-covariance ``sigma_c^2 (J^T J)^-1`` of paper eq. 9 from the C++ core -> transport into the body frame ->
-:class:`pcnmpc.vision.observation.MarkerObservation`.
+(``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)``, both solutions kept and refined) -> pose
+covariance ``sigma_c^2 (J^T J)^-1`` of paper eq. 9 for each mode (C++ core), with a tilt floor ->
+choice of the mode by posterior (corner likelihood times the filter's predictive density) -> gates
+-> transport into the body frame -> :class:`pcnmpc.vision.observation.MarkerObservation`, which
+carries the other mode too (the filter maps new tags by confirmed hypothesis, see
+``cpp/include/pcnmpc/eskf.hpp``).
+
+IPPE ambiguity (issue 12). For a small or oblique tag both IPPE poses (the true one and its mirror
+about the line of sight) explain the corners within the noise. Neither is pruned by its
+reprojection error alone: each mode ``j`` gets the log posterior
+
+    log w_j = -SSE_j / (2 sigma_c^2) - 1/2 r_j^T S_j^-1 r_j - 1/2 log det S_j,
+
+``r_j`` its difference to the predicted pose, ``S_j = H P H^T + R_j`` (the filter's predictive
+covariance plus the mode's own), the second and third terms only with a prediction. The mode of
+highest posterior is chosen; while the other one keeps posterior weight ``w2`` the covariance gets
+the two-mode moment ``w2 d d^T`` (``d`` the difference between the modes).
+
+Tilt floor. Near frontal the corners depend on a tilt ``theta`` of the tag about an in-plane axis
+only to second order (foreshortening ``cos theta ~ 1 - theta^2 / 2``: the 4 corners move by
+``s theta^2 / 4``, ``s`` the side in px, so ``SSE ~ s^2 theta^4 / 4``), and the first-order
+covariance at the noisy estimate is too small (NEES 11-14 below 10 deg incidence at 16-60 px).
+The likelihood ``exp(-s^2 theta^4 / (8 sigma_c^2))`` has variance
+``2 sqrt(2) Gamma(3/4) / Gamma(1/4) sigma_c / s = 0.956 sigma_c / s`` (rad^2): the variance of
+each in-plane rotation axis is kept at least that (``PoseSettings.tilt_floor``).
 """
 
 from __future__ import annotations
@@ -36,12 +57,13 @@ class PoseSettings:
         max_view_angle_deg: reject a tag whose normal makes a larger angle with the line of sight
             (seen too obliquely; 75 deg by default: corners of grazing tags are biased by blur).
         max_reprojection_px: reject a pose whose RMS corner reprojection error exceeds this.
-        ambiguity_ratio, ambiguity_px: the second IPPE solution is a candidate when its RMS
-            reprojection error is below ``max(ratio * e1, e1 + px)``, ``e1`` the best error.
-        inflate_ambiguous: unless a prediction chose between two candidates, add ``w2 d d^T`` to
-            the covariance, ``d`` the difference to the other IPPE solution and ``w2`` its
-            likelihood weight ``1 / (1 + exp(dSSE / (2 sigma_c^2)))``: an ambiguous pose is then
-            flagged by its covariance instead of trusted.
+        ambiguity_ratio, ambiguity_px: no longer used (the modes are chosen by posterior, none
+            is pruned by its reprojection error); kept so that old settings still load.
+        inflate_ambiguous: add ``w2 d d^T`` to the covariance, ``d`` the difference to the other
+            IPPE solution and ``w2`` its posterior weight (corner likelihood times the
+            prediction's density): an ambiguous pose is flagged by its covariance.
+        tilt_floor: keep the variance of the in-plane rotation axes at least
+            ``0.956 sigma_c / side_px`` (second-order tilt ambiguity, see the module text).
         refine: polish both IPPE solutions by Levenberg-Marquardt on the 4 corners (maximum
             likelihood under Gaussian corner noise; halves the orientation error of small tags).
         sigma_c: corner noise standard deviation for the covariance, px; None = the platform's
@@ -55,6 +77,7 @@ class PoseSettings:
     ambiguity_ratio: float = 3.0
     ambiguity_px: float = 1.0
     inflate_ambiguous: bool = True
+    tilt_floor: bool = True
     refine: bool = True
     sigma_c: float | None = None
 
@@ -73,6 +96,45 @@ class PoseSettings:
 
 def _rotvec(R: np.ndarray) -> np.ndarray:
     return cv2.Rodrigues(np.ascontiguousarray(R, dtype=float))[0].reshape(3)
+
+
+_TILT_GRID = np.linspace(0.0, 0.5 * math.pi, 257)
+
+
+def tilt_variance(side_over_sigma: float, cos_view: float) -> float:
+    """Variance (rad^2) of a tag's tilt from its foreshortening alone (module text).
+
+    The corners see the incidence ``phi`` through ``cos phi``: the likelihood of ``phi'`` is
+    ``exp(-(s / sigma_c)^2 (cos phi' - cos phi)^2 / 2)``, ``s`` the side in px. The variance of its
+    lobe ``[0, pi / 2]`` about ``phi`` is ``sigma_c^2 / (s sin phi)^2`` when oblique and
+    ``0.956 sigma_c / s`` at ``phi = 0`` (quartic).
+    """
+    a = 0.5 * side_over_sigma**2
+
+    def lobe(phi: float) -> float:
+        lw = -a * (np.cos(_TILT_GRID) - math.cos(phi)) ** 2
+        w = np.exp(lw - lw.max())
+        return float(w @ (_TILT_GRID - phi) ** 2 / w.sum())
+
+    phi = math.acos(min(1.0, max(-1.0, cos_view)))
+    # The estimated incidence is itself uncertain by about the lobe's width, and the variance grows
+    # towards frontal: take it one standard deviation nearer frontal.
+    return lobe(max(0.0, phi - math.sqrt(lobe(phi))))
+
+
+def _sym(A: np.ndarray) -> np.ndarray:
+    A = np.asarray(A, dtype=float)
+    return 0.5 * (A + A.T)
+
+
+def _weights(log_w: np.ndarray) -> np.ndarray:
+    """Normalised weights of log weights (-inf allowed)."""
+    lw = np.asarray(log_w, dtype=float)
+    m = float(np.max(lw))
+    if not math.isfinite(m):
+        return np.full(lw.shape, 1.0 / lw.size)
+    w = np.exp(lw - m)
+    return w / w.sum()
 
 
 class PoseEstimator:
@@ -127,9 +189,12 @@ class PoseEstimator:
         t: float,
         tag_id: int,
         corners: np.ndarray,
-        predicted: tuple[np.ndarray, np.ndarray] | None = None,
+        predicted: Sequence[Any] | None = None,
     ) -> tuple[MarkerObservation | None, str | None, bool]:
         """Pose of one tag from its corners (AprilTag order, (4, 2) px).
+
+        ``predicted``: the filter's prediction of this tag in the body frame, ``(p_B, q_B)`` or
+        ``(p_B, q_B, S)`` with ``S = H P H^T`` (6x6; zero when left out).
 
         Returns:
             ``(observation or None, reject reason or None, ambiguous)``.
@@ -162,47 +227,97 @@ class PoseEstimator:
         sols.sort(key=lambda e: e[0])
         if len(sols) == 2 and np.linalg.norm(_rotvec(sols[0][2].T @ sols[1][2])) < 1e-6:
             sols = sols[:1]  # both refined into the same minimum
-        e1 = sols[0][0]
-        bound = max(s.ambiguity_ratio * e1, e1 + s.ambiguity_px)
-        cands = [sol for sol in sols if sol[0] <= bound]
-        ambiguous = len(cands) > 1
-        chosen = cands[0]
-        if ambiguous and predicted is not None:
-            R_CM_pred = self._R_BC.T @ quat_to_matrix(predicted[1])
-            chosen = min(cands, key=lambda c: np.linalg.norm(_rotvec(R_CM_pred.T @ c[2])))
-        err, p_CM, R_CM = chosen
+        modes = []
+        for err, p_CM, R_CM in sols:
+            m = self.model.measure(self.size, p_CM, R_CM, self._sigma)
+            if m.status != _core.CameraStatus.ok:
+                modes.append((err, p_CM, R_CM, m, None, None))
+                continue
+            cov_C = self._floored(np.asarray(m.cov_C), corners, self.view_cosine(p_CM, R_CM))
+            cov_B = np.asarray(self.model.covariance_to_body(cov_C)[0])
+            modes.append((err, p_CM, R_CM, m, cov_C, cov_B))
+        # Corner log-likelihood -SSE / (2 sigma^2), SSE = 4 rms^2; then the prediction's density.
+        log_c = np.array([-2.0 * e[0] ** 2 / self._sigma**2 for e in modes])
+        log_p = log_c.copy()
+        if predicted is not None:
+            for j, (_, _, _, m, _, cov_B) in enumerate(modes):
+                log_p[j] += self._log_predictive(m, cov_B, predicted)
+        k = int(np.argmax(log_p))
+        w_post = _weights(log_p)
+        w_corner = _weights(log_c)
+        ambiguous = len(modes) == 2 and float(w_post[1 - k]) > 0.01
+        err, p_CM, R_CM, m, cov_C, cov_B = modes[k]
         if err > s.max_reprojection_px:
             return None, "reprojection", ambiguous
         if self.view_cosine(p_CM, R_CM) < self._cos_max:
             return None, "oblique", ambiguous
-        m = self.model.measure(self.size, p_CM, R_CM, self._sigma)
-        if m.status != _core.CameraStatus.ok:
+        if cov_C is None or cov_B is None:
             return (
                 None,
                 "behind" if m.status == _core.CameraStatus.behind_camera else "degenerate",
                 ambiguous,
             )
-        cov_B = np.asarray(m.cov_B)
-        if len(sols) == 2 and s.inflate_ambiguous and not (ambiguous and predicted is not None):
-            # Moments of the two-mode posterior about the chosen mode: cov + w2 d d^T, w2 the
-            # likelihood weight of the other IPPE solution under Gaussian corner noise.
-            other = sols[1] if chosen is sols[0] else sols[0]
-            dsse = 4.0 * (other[0] ** 2 - err**2) / (self._sigma**2)
-            w2 = 1.0 / (1.0 + math.exp(min(0.5 * dsse, 700.0)))
-            if w2 > 1e-6:
-                d = np.concatenate([other[1] - p_CM, _rotvec(R_CM.T @ other[2])])
-                cov_C = np.asarray(m.cov_C) + w2 * np.outer(d, d)
-                cov_B = np.asarray(self.model.covariance_to_body(cov_C)[0])
+        cov = cov_B
+        alt: dict[str, Any] = {}
+        if len(modes) == 2 and modes[1 - k][4] is not None:
+            o = modes[1 - k]
+            w2 = float(w_post[1 - k])
+            if s.inflate_ambiguous and w2 > 1e-6:
+                # Moments of the two-mode posterior about the chosen mode: cov + w2 d d^T.
+                d = np.concatenate([o[1] - p_CM, _rotvec(R_CM.T @ o[2])])
+                cov = np.asarray(self.model.covariance_to_body(cov_C + w2 * np.outer(d, d))[0])
+            alt = {
+                "mode_cov": _sym(cov_B),
+                "alt_p_B": np.array(o[3].p_BM),
+                "alt_q_B": np.array(o[3].q_BM),
+                "alt_cov": _sym(o[5]),
+                "alt_weight": w2,
+                "alt_corner_weight": float(w_corner[1 - k]),
+            }
         obs = MarkerObservation(
             id=int(tag_id),
             t=float(t),
             p_B=np.array(m.p_BM),
             q_B=np.array(m.q_BM),
-            cov=0.5 * (cov_B + cov_B.T),
+            cov=_sym(cov),
             corners=corners.copy(),
             reprojection_error=float(err),
+            **alt,
         )
         return obs, None, ambiguous
+
+    def _floored(self, cov_C: np.ndarray, corners: np.ndarray, cos_view: float) -> np.ndarray:
+        """Covariance with the in-plane rotation variances raised to the tilt floor."""
+        if not self.settings.tilt_floor:
+            return cov_C
+        side = float(np.mean(np.linalg.norm(corners[[1, 2, 3, 0]] - corners, axis=1)))
+        floor = tilt_variance(side / self._sigma, cos_view)
+        B = cov_C[3:5, 3:5]
+        lam, V = np.linalg.eigh(0.5 * (B + B.T))
+        out = cov_C.copy()
+        out[3:5, 3:5] += (V * np.maximum(floor - lam, 0.0)) @ V.T  # PSD: only raises
+        return out
+
+    @staticmethod
+    def _log_predictive(m: Any, cov_B: np.ndarray | None, predicted: Sequence[Any]) -> float:
+        """log N(r; 0, S + R) of a mode against the prediction ``(p_B, q_B[, S])``."""
+        if cov_B is None:
+            return -math.inf
+        p_pred, q_pred = np.asarray(predicted[0], dtype=float), np.asarray(predicted[1], float)
+        S = np.asarray(predicted[2], dtype=float) if len(predicted) > 2 else np.zeros((6, 6))
+        r = np.concatenate(
+            [
+                np.asarray(m.p_BM) - p_pred,
+                _rotvec(quat_to_matrix(q_pred).T @ quat_to_matrix(np.asarray(m.q_BM))),
+            ]
+        )
+        C = _sym(S + cov_B)
+        try:
+            L = np.linalg.cholesky(C)
+        except np.linalg.LinAlgError:
+            return -math.inf
+        z = np.linalg.solve(L, r)
+        return float(-0.5 * z @ z - np.log(np.diag(L)).sum())
 
     def estimate_all(
         self,
