@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..config import ScenarioConfig
-from ..rotations import quat_multiply, quat_to_matrix
+from ..rotations import quat_multiply
 from ..sim.world import World, WorldWarning
 from ..vision.observation import MarkerObservation
 from .metrics import summarize, true_visible_log
