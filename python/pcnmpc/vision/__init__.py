@@ -20,7 +20,15 @@ from .intrinsics import (
     to_core_params,
 )
 from .observation import REJECT_REASONS, Camera, CameraStats, MarkerObservation, Prediction
-from .pose import PoseEstimator, PoseSettings, look_at, marker_in_body, pose_error
+from .pose import (
+    PoseEstimator,
+    PoseSettings,
+    is_mirror_pose,
+    look_at,
+    marker_in_body,
+    pose_error,
+    tilt_variance,
+)
 from .rendered import NEAR_CLIP_M, RenderedCamera, mocap_scene_xml, select_gl_backend
 
 __all__ = [
@@ -41,7 +49,9 @@ __all__ = [
     "default_camera_params",
     "fovy_deg",
     "intrinsics",
+    "is_mirror_pose",
     "look_at",
+    "tilt_variance",
     "marker_in_body",
     "mocap_scene_xml",
     "mujoco_intrinsics",

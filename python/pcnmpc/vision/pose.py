@@ -18,12 +18,20 @@ highest posterior is chosen; while the other one keeps posterior weight ``w2`` t
 the two-mode moment ``w2 d d^T`` (``d`` the difference between the modes).
 
 Tilt floor. Near frontal the corners depend on a tilt ``theta`` of the tag about an in-plane axis
-only to second order (foreshortening ``cos theta ~ 1 - theta^2 / 2``: the 4 corners move by
-``s theta^2 / 4``, ``s`` the side in px, so ``SSE ~ s^2 theta^4 / 4``), and the first-order
-covariance at the noisy estimate is too small (NEES 11-14 below 10 deg incidence at 16-60 px).
-The likelihood ``exp(-s^2 theta^4 / (8 sigma_c^2))`` has variance
-``2 sqrt(2) Gamma(3/4) / Gamma(1/4) sigma_c / s = 0.956 sigma_c / s`` (rad^2): the variance of
-each in-plane rotation axis is kept at least that (``PoseSettings.tilt_floor``).
+only to second order (foreshortening ``cos theta ~ 1 - theta^2 / 2``), and the first-order
+covariance at the noisy estimate is too small (NEES 11-14 below 10 deg incidence at 16-60 px). Of
+the foreshortening, a shrink by ``theta^2 / 2`` along one axis, half is a change of scale that the
+depth absorbs; the other half moves the 4 corners by ``s theta^2 / 8`` (``s`` the side in px), so
+``SSE ~ s^2 theta^4 / 16``. The likelihood of the incidence ``phi'`` given the estimate ``phi`` is
+then ``exp(-(s / sigma_c)^2 (cos phi' - cos phi)^2 / 8)``; its lobe's variance about ``phi``
+(``1.91 sigma_c / s`` at frontal, ``4 sigma_c^2 / (s sin phi)^2`` when oblique), taken one standard
+deviation nearer frontal (the estimated incidence is itself that uncertain), is a floor on the
+variance of the in-plane rotation axes (``PoseSettings.tilt_floor``), in the quartic regime only:
+once ``tan phi`` exceeds twice the lobe's standard deviation, ``cos`` is linear over the lobe and
+the first-order covariance is right. The floor widens the tilt's marginal and keeps the
+first-order distribution of the rest given the tilt. Measured (640 px, fov pi/2, 1 px noise, with
+a prediction): mean NEES 4.5-7.3 and at most 7 % beyond the 99 % gate on 16-100 px x 0-60 deg
+(without the floor: up to 13.6 and 26 %).
 """
 
 from __future__ import annotations
@@ -44,7 +52,15 @@ from .detector import Detection
 from .intrinsics import intrinsics, to_core_params
 from .observation import CameraStats, MarkerObservation, Prediction
 
-__all__ = ["PoseEstimator", "PoseSettings", "look_at", "marker_in_body", "pose_error"]
+__all__ = [
+    "PoseEstimator",
+    "PoseSettings",
+    "is_mirror_pose",
+    "look_at",
+    "marker_in_body",
+    "pose_error",
+    "tilt_variance",
+]
 
 
 @dataclass(frozen=True)
@@ -62,8 +78,8 @@ class PoseSettings:
         inflate_ambiguous: add ``w2 d d^T`` to the covariance, ``d`` the difference to the other
             IPPE solution and ``w2`` its posterior weight (corner likelihood times the
             prediction's density): an ambiguous pose is flagged by its covariance.
-        tilt_floor: keep the variance of the in-plane rotation axes at least
-            ``0.956 sigma_c / side_px`` (second-order tilt ambiguity, see the module text).
+        tilt_floor: near frontal, keep the variance of the in-plane rotation axes at least the
+            variance of the foreshortening likelihood (second-order tilt ambiguity, module text).
         refine: polish both IPPE solutions by Levenberg-Marquardt on the 4 corners (maximum
             likelihood under Gaussian corner noise; halves the orientation error of small tags).
         sigma_c: corner noise standard deviation for the covariance, px; None = the platform's
@@ -99,17 +115,17 @@ def _rotvec(R: np.ndarray) -> np.ndarray:
 
 
 _TILT_GRID = np.linspace(0.0, 0.5 * math.pi, 257)
+_QUARTIC_REGIME = 2.0
 
 
 def tilt_variance(side_over_sigma: float, cos_view: float) -> float:
     """Variance (rad^2) of a tag's tilt from its foreshortening alone (module text).
 
-    The corners see the incidence ``phi`` through ``cos phi``: the likelihood of ``phi'`` is
-    ``exp(-(s / sigma_c)^2 (cos phi' - cos phi)^2 / 2)``, ``s`` the side in px. The variance of its
-    lobe ``[0, pi / 2]`` about ``phi`` is ``sigma_c^2 / (s sin phi)^2`` when oblique and
-    ``0.956 sigma_c / s`` at ``phi = 0`` (quartic).
+    ``side_over_sigma``: the tag's side in px over sigma_c; ``cos_view``: cosine of the estimated
+    incidence. The lobe ``[0, pi / 2]`` of ``exp(-(s / sigma_c)^2 (cos phi' - cos phi)^2 / 8)``,
+    its variance about ``phi`` evaluated one standard deviation nearer frontal.
     """
-    a = 0.5 * side_over_sigma**2
+    a = 0.125 * side_over_sigma**2
 
     def lobe(phi: float) -> float:
         lw = -a * (np.cos(_TILT_GRID) - math.cos(phi)) ** 2
@@ -119,7 +135,11 @@ def tilt_variance(side_over_sigma: float, cos_view: float) -> float:
     phi = math.acos(min(1.0, max(-1.0, cos_view)))
     # The estimated incidence is itself uncertain by about the lobe's width, and the variance grows
     # towards frontal: take it one standard deviation nearer frontal.
-    return lobe(max(0.0, phi - math.sqrt(lobe(phi))))
+    phi_c = max(0.0, phi - math.sqrt(lobe(phi)))
+    var = lobe(phi_c)
+    # Oblique regime: cos(phi + d) - cos(phi) is linear in d over the lobe (|d| < 2 tan phi) and
+    # the first-order covariance is exact there; the floor is for the quartic regime only.
+    return var if math.tan(phi_c) < _QUARTIC_REGIME * math.sqrt(var) else 0.0
 
 
 def _sym(A: np.ndarray) -> np.ndarray:
@@ -292,11 +312,15 @@ class PoseEstimator:
             return cov_C
         side = float(np.mean(np.linalg.norm(corners[[1, 2, 3, 0]] - corners, axis=1)))
         floor = tilt_variance(side / self._sigma, cos_view)
-        B = cov_C[3:5, 3:5]
-        lam, V = np.linalg.eigh(0.5 * (B + B.T))
-        out = cov_C.copy()
-        out[3:5, 3:5] += (V * np.maximum(floor - lam, 0.0)) @ V.T  # PSD: only raises
-        return out
+        if floor <= 0.0:
+            return cov_C
+        B = 0.5 * (cov_C[3:5, 3:5] + cov_C[3:5, 3:5].T)
+        lam, V = np.linalg.eigh(B)
+        extra = (V * np.maximum(floor - lam, 0.0)) @ V.T
+        # Widen the tilt's marginal, keep the rest's distribution given the tilt (the first-order
+        # one): G = [C_xT C_TT^-1; I] maps the extra tilt variance onto the correlated position.
+        G = np.linalg.solve(B, cov_C[3:5, :]).T
+        return cov_C + G @ extra @ G.T  # PSD: only raises
 
     @staticmethod
     def _log_predictive(m: Any, cov_B: np.ndarray | None, predicted: Sequence[Any]) -> float:
@@ -378,3 +402,21 @@ def pose_error(obs: MarkerObservation, p_BM: np.ndarray, R_BM: np.ndarray) -> np
     """Error ``[p_est - p_true, Log(R_true^T R_est)]``, shape (6,), of an observation."""
     dtheta = _rotvec(np.asarray(R_BM).T @ quat_to_matrix(obs.q_B))
     return np.concatenate([np.asarray(obs.p_B) - np.asarray(p_BM), dtheta])
+
+
+_CHI2_3_99 = 11.345  # chi-square 99 % quantile, 3 dof
+
+
+def is_mirror_pose(obs: MarkerObservation, R_BM: np.ndarray) -> bool:
+    """True when the observation's chosen pose is the mirror one: the other IPPE mode is at most
+    half as far from the true orientation ``R_BM`` and the truth lies outside the chosen mode's own
+    99 % region (near frontal both modes can straddle the truth: neither is then the mirror)."""
+    if obs.alt_q_B is None:
+        return False
+    R = np.asarray(R_BM, dtype=float)
+    e_c = _rotvec(R.T @ quat_to_matrix(obs.q_B))
+    e_a = _rotvec(R.T @ quat_to_matrix(obs.alt_q_B))
+    if np.linalg.norm(e_a) >= 0.5 * np.linalg.norm(e_c):
+        return False
+    C = np.asarray(obs.mode_cov if obs.mode_cov is not None else obs.cov)[3:, 3:]
+    return bool(e_c @ np.linalg.solve(C, e_c) > _CHI2_3_99)
