@@ -133,7 +133,7 @@ def test_tilt_floor_without_floor_is_overconfident() -> None:
     views.est = vision.PoseEstimator(views.params, SIZE, vision.PoseSettings(tilt_floor=False))
     values = []
     for _ in range(200):
-        corners, p_BM, R_BM = views.draw(28, 5)
+        corners, p_BM, R_BM = views.draw(64, 5)
         obs, _, _ = views.est.estimate(0.0, 0, corners, prediction(p_BM, R_BM, views.rng))
         if obs is not None:
             values.append(nees(obs, p_BM, R_BM))
@@ -141,11 +141,10 @@ def test_tilt_floor_without_floor_is_overconfident() -> None:
     # frontal: 2 sqrt(2) Gamma(3/4) / Gamma(1/4) * 2 sigma_c / s (quartic likelihood)
     k = 4.0 * math.sqrt(2.0) * math.gamma(0.75) / math.gamma(0.25)
     assert vision.tilt_variance(28.0, 1.0) == pytest.approx(k / 28.0, rel=0.05)
-    # oblique: about 4 sigma_c^2 / (s sin phi)^2
-    phi = math.radians(50.0)
-    assert vision.tilt_variance(100.0, math.cos(phi)) == pytest.approx(
-        4.0 / (100.0 * math.sin(phi)) ** 2, rel=0.3
-    )
+    # oblique (the first-order regime): no floor; it fades out later for smaller tags
+    assert vision.tilt_variance(100.0, math.cos(math.radians(50.0))) == 0.0
+    assert vision.tilt_variance(16.0, math.cos(math.radians(15.0))) > 0.0
+    assert vision.tilt_variance(100.0, math.cos(math.radians(20.0))) == 0.0
 
 
 # ----------------------------------------------------------------------------- through the filter

@@ -888,7 +888,7 @@ EskfStatus Eskf::update_marker(double t, int id, const Vector3d& p_B,
   const Eigen::Matrix<double, 6, 3> blk[4] = {H.middleCols<3>(0), H.middleCols<3>(3),
                                               H.middleCols<3>(6), H.middleCols<3>(9)};
   Matrix6d S;  // predictive covariance before the update, for the recovery test
-  if (alt) marker_innovation_cov(P_, o, H, S);
+  marker_innovation_cov(P_, o, H, S);
   st = kalman_update<6>(r, C, off, blk, 4, settings_.gate_marker, &stats_.last_nis_marker);
   if (st == EskfStatus::Accepted) {
     ++stats_.marker_accepted;
@@ -897,39 +897,48 @@ EskfStatus Eskf::update_marker(double t, int id, const Vector3d& p_B,
   }
   if (st == EskfStatus::RejectedGate) {
     ++stats_.marker_rejected;
-    if (alt) {
-      // Recovery: position consistent, mapped orientation near one mode and far from the other.
-      const Matrix3d Spp = S.topLeftCorner<3, 3>() + alt->cov_chosen.topLeftCorner<3, 3>();
-      const Vector3d rp = r.head<3>();
-      const bool pos_ok = rp.dot(Spp.ldlt().solve(rp)) <= settings_.gate_marker_position;
-      const Quaterniond a_q = so3::quat(alt->q_B_wxyz).normalized();
-      const double ang_c = so3::log(h_q.conjugate() * z_q).norm();
-      const double ang_a = so3::log(h_q.conjugate() * a_q).norm();
-      const bool mirror = pos_ok && std::min(ang_c, ang_a) < 0.5 * std::max(ang_c, ang_a);
-      if (mirror && ++mirror_rejections_[slot] >= settings_.marker_recovery_rejections) {
-        // Re-initialise on the far mode and track both (the near one may still be right).
-        const bool far_chosen = ang_c > ang_a;
-        const Vector3d pf = far_chosen ? p_B : alt->p_B;
-        const Quaterniond qf = far_chosen ? z_q : a_q;
-        const Matrix6d& Cf = far_chosen ? alt->cov_chosen : alt->cov;
+    // Recovery: the position innovation is consistent, the orientation is not (again and again):
+    // the mapped orientation is lost, typically on the mirror mode (near one mode of the
+    // observation and far from the other). Re-initialise on the far mode (else the chosen one)
+    // and track both modes as for a new ambiguous marker.
+    const Matrix6d& Cc = alt ? alt->cov_chosen : C;
+    const Matrix3d Spp = S.topLeftCorner<3, 3>() + Cc.topLeftCorner<3, 3>();
+    const Vector3d rp = r.head<3>();
+    const bool pos_ok = rp.dot(Spp.ldlt().solve(rp)) <= settings_.gate_marker_position;
+    if (pos_ok && ++mirror_rejections_[slot] >= settings_.marker_recovery_rejections) {
+      bool far_chosen = true;
+      Quaterniond a_q = z_q;
+      if (alt) {
+        a_q = so3::quat(alt->q_B_wxyz).normalized();
+        const double ang_c = so3::log(h_q.conjugate() * z_q).norm();
+        const double ang_a = so3::log(h_q.conjugate() * a_q).norm();
+        const bool mirror = std::min(ang_c, ang_a) < 0.5 * std::max(ang_c, ang_a);
+        far_chosen = !mirror || ang_c > ang_a;
+      }
+      const Vector3d pf = far_chosen || !alt ? p_B : alt->p_B;
+      const Quaterniond qf = far_chosen ? z_q : a_q;
+      const Matrix6d& Cf = far_chosen ? Cc : alt->cov;
+      reinitialize(slot, t, pf, qf, Cf);
+      mirror_rejections_[slot] = 0;
+      ++stats_.markers_reinitialized;
+      st = EskfStatus::Initialized;
+      if (alt) {
         const Vector3d pn = far_chosen ? alt->p_B : p_B;
         const Quaterniond qn_ = far_chosen ? a_q : z_q;
-        const Matrix6d& Cn = far_chosen ? alt->cov : alt->cov_chosen;
-        reinitialize(slot, t, pf, qf, Cf);
+        const Matrix6d& Cn = far_chosen ? alt->cov : Cc;
         Tracker& tr = trackers_[slot];
         to_world(pf, qf, Cf, tr.h[0].p, tr.h[0].q, tr.h[0].cov);
         to_world(pn, qn_, Cn, tr.h[1].p, tr.h[1].q, tr.h[1].cov);
         tr.h[0].log_w = tr.h[1].log_w = 0.0;
         tr.h[0].alive = tr.h[1].alive = true;
         tr.agreed[0] = tr.agreed[1] = 1;
-        Vector6d d;
-        d.head<3>() = tr.h[1].p - tr.h[0].p;
-        d.tail<3>() = so3::log(tr.h[0].q.conjugate() * tr.h[1].q);
-        inflate(slot, 0.5, d);
-        tracking_[slot] = 1;
-        mirror_rejections_[slot] = 0;
-        ++stats_.markers_reinitialized;
-        st = EskfStatus::Initialized;
+        if (rival_weight(tr, 0) > 0.0) {
+          Vector6d d;
+          d.head<3>() = tr.h[1].p - tr.h[0].p;
+          d.tail<3>() = so3::log(tr.h[0].q.conjugate() * tr.h[1].q);
+          inflate(slot, 0.5, d);
+          tracking_[slot] = 1;
+        }
       }
     }
   }

@@ -36,9 +36,11 @@
 //   posterior weight above 1 - marker_hypothesis_resolved (the mapped orientation is then kept or
 //   replaced by the other one);
 // - recovers a marker mapped on the wrong mode: when its observations are rejected again and again
-//   (marker_recovery_rejections in a row) while the position innovation is consistent and the
-//   mapped orientation sits near one mode and far from the other (the mirror case), the marker is
-//   re-initialised from the far mode and tracked as ambiguous (EskfStats::markers_reinitialized).
+//   (marker_recovery_rejections in a row) while the position innovation is consistent, the mapped
+//   orientation is lost. When it sits near one mode of the observation and far from the other
+//   (the mirror case) the marker is re-initialised from the far mode, else from the chosen one,
+//   and tracked as ambiguous while the modes differ (EskfStats::markers_reinitialized). A
+//   position-inconsistent rejection (an outlier) neither counts nor breaks the count.
 //
 // Capacity n is fixed at construction; all storage is allocated there. Prediction touches the
 // body block and its cross terms only (O(n)); an update costs O((15 + 6 n)^2).
@@ -129,7 +131,7 @@ struct EskfStats {
   std::int64_t markers_ambiguous = 0;    // mapped while both IPPE hypotheses had weight
   std::int64_t markers_resolved = 0;     // ambiguous markers whose orientation resolved
   std::int64_t markers_flipped = 0;      // ... resolved on the other hypothesis than mapped
-  std::int64_t markers_reinitialized = 0;      // marker recovery (mirror-mode lock-out ended)
+  std::int64_t markers_reinitialized = 0;      // marker recovery (orientation lock-out ended)
   std::int64_t marker_position_only = 0;       // position-only updates fused (ambiguous markers)
   std::int64_t candidates_restarted = 0;  // confirmation sightings that disagreed: restarted
   std::int64_t nonfinite = 0, invalid = 0, stale = 0, not_initialized = 0;
@@ -326,7 +328,7 @@ class Eskf {
   };
   std::vector<Tracker> trackers_;  // per slot: hypotheses of an ambiguous marker
   std::vector<char> tracking_;     // per slot: orientation not resolved yet
-  std::vector<int> mirror_rejections_;  // per slot: consecutive mirror-like rejections
+  std::vector<int> mirror_rejections_;  // per slot: orientation-only rejections since accepted
   std::vector<Candidate> candidates_;                 // new ids awaiting confirmation, fixed size
   Eigen::MatrixXd P_;                                 // (15 + 6 cap)^2, active block top-left
   Eigen::Matrix<double, 15, Eigen::Dynamic> cross_;   // workspace, 15 x 6 cap

@@ -15,7 +15,10 @@ reprojection error alone: each mode ``j`` gets the log posterior
 ``r_j`` its difference to the predicted pose, ``S_j = H P H^T + R_j`` (the filter's predictive
 covariance plus the mode's own), the second and third terms only with a prediction. The mode of
 highest posterior is chosen; while the other one keeps posterior weight ``w2`` the covariance gets
-the two-mode moment ``w2 d d^T`` (``d`` the difference between the modes).
+the two-mode moment ``w2 d d^T`` (``d`` the difference between the modes). Two modes within each
+other's 99 % region (near frontal they straddle the truth) are one lobe: they are merged into their
+corner-likelihood mixture's mean and covariance, never chosen by the prediction (which would pull
+the map further to the side it leans to).
 
 Tilt floor. Near frontal the corners depend on a tilt ``theta`` of the tag about an in-plane axis
 only to second order (foreshortening ``cos theta ~ 1 - theta^2 / 2``), and the first-order
@@ -256,6 +259,10 @@ class PoseEstimator:
             cov_C = self._floored(np.asarray(m.cov_C), corners, self.view_cosine(p_CM, R_CM))
             cov_B = np.asarray(self.model.covariance_to_body(cov_C)[0])
             modes.append((err, p_CM, R_CM, m, cov_C, cov_B))
+        if len(modes) == 2 and modes[0][4] is not None and modes[1][4] is not None:
+            merged = self._merge(modes, flat)
+            if merged is not None:
+                modes = [merged]
         # Corner log-likelihood -SSE / (2 sigma^2), SSE = 4 rms^2; then the prediction's density.
         log_c = np.array([-2.0 * e[0] ** 2 / self._sigma**2 for e in modes])
         log_p = log_c.copy()
@@ -321,6 +328,26 @@ class PoseEstimator:
         # one): G = [C_xT C_TT^-1; I] maps the extra tilt variance onto the correlated position.
         G = np.linalg.solve(B, cov_C[3:5, :]).T
         return cov_C + G @ extra @ G.T  # PSD: only raises
+
+    def _merge(self, modes: list[Any], flat: np.ndarray) -> tuple[Any, ...] | None:
+        """One mode for two that lie within each other's 99 % region (near frontal they straddle
+        the truth): their corner-likelihood mixture's mean and covariance, or None.
+
+        Choosing either by the prediction would pull the map to the side it already leans to."""
+        (e1, p1, R1, _, C1, _), (e2, p2, R2, _, C2, _) = modes
+        d = np.concatenate([p2 - p1, _rotvec(R1.T @ R2)])
+        if not d @ np.linalg.solve(C1 + C2, d) <= _CHI2_6_99:
+            return None
+        w1, w2 = _weights(np.array([-2.0 * e1**2, -2.0 * e2**2]) / self._sigma**2)
+        p = w1 * p1 + w2 * p2
+        R = R1 @ cv2.Rodrigues(np.ascontiguousarray(w2 * d[3:]))[0]
+        m = self.model.measure(self.size, p, R, self._sigma)
+        if m.status != _core.CameraStatus.ok:
+            return None
+        cov_C = _sym(w1 * C1 + w2 * C2 + w1 * w2 * np.outer(d, d))
+        cov_B = np.asarray(self.model.covariance_to_body(cov_C)[0])
+        err = float(self.model.reprojection_rms(self.size, flat, p, R))
+        return err, p, R, m, cov_C, cov_B
 
     @staticmethod
     def _log_predictive(m: Any, cov_B: np.ndarray | None, predicted: Sequence[Any]) -> float:
@@ -405,6 +432,7 @@ def pose_error(obs: MarkerObservation, p_BM: np.ndarray, R_BM: np.ndarray) -> np
 
 
 _CHI2_3_99 = 11.345  # chi-square 99 % quantile, 3 dof
+_CHI2_6_99 = 16.812  # 6 dof
 
 
 def is_mirror_pose(obs: MarkerObservation, R_BM: np.ndarray) -> bool:
