@@ -7,6 +7,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+import cv2
 import numpy as np
 
 from ..rotations import matrix_to_quat, rpy_deg_to_matrix
@@ -17,6 +18,7 @@ from ..vision import (
     GeometricCamera,
     RenderedCamera,
     default_camera_params,
+    is_mirror_pose,
     marker_in_body,
     mocap_scene_xml,
     pose_error,
@@ -43,7 +45,12 @@ def benchmark_frames(
     Returns:
         ``{"median", "p99", "min"}`` of the frame time in microseconds, the medians of the
         stages (``render_us``, ``detect_us``, ``pose_us``), the median number of markers
-        observed and the worst position (m) and orientation (deg) errors against the truth.
+        observed, and the pose quality against the truth: ``wrong_pose_rate`` (share of the
+        observations whose chosen pose is the mirror one, :func:`pcnmpc.vision.is_mirror_pose`,
+        without a prediction), ``wrong_pose_rate_predicted`` (the same corners again with a
+        filter-like prediction: the truth displaced by a draw of ``S`` = 1 cm, 2 deg, passed with
+        ``S``), ``pose_nees`` and ``pose_nees_predicted`` (mean NEES of the accepted
+        observations, 6 when consistent).
     """
     params = to_core_params(params if params is not None else default_camera_params())
     cols = max(1, math.ceil(math.sqrt(2 * n_markers)))
@@ -69,7 +76,9 @@ def benchmark_frames(
     else:
         raise ValueError(f"mode must be 'rendered' or 'geometric', got {mode!r}")
     totals, stages, seen = [], [], []
-    worst_p = worst_r = 0.0
+    wrong, wrong_pred, nees, nees_pred = [], [], [], []
+    S = np.diag([0.01**2] * 3 + [math.radians(2.0) ** 2] * 3)
+    check_rng = np.random.default_rng(seed + 1)
     for k in range(warmup + frames):
         a = 2.0 * math.pi * k / 120.0
         p_WB = np.array([0.08 * math.cos(a), 0.08 * math.sin(a), 1.2])
@@ -88,9 +97,17 @@ def benchmark_frames(
         seen.append(len(obs))
         by_id = {m.id: m for m in markers}
         for o in obs:
-            e = pose_error(o, *marker_in_body(by_id[o.id], p_WB, q_WB))
-            worst_p = max(worst_p, float(np.linalg.norm(e[:3])))
-            worst_r = max(worst_r, math.degrees(float(np.linalg.norm(e[3:]))))
+            p_BM, R_BM = marker_in_body(by_id[o.id], p_WB, q_WB)
+            wrong.append(is_mirror_pose(o, R_BM))
+            nees.append(_nees(o, p_BM, R_BM))
+            # The same corners with a prediction, outside the timed frame.
+            d = check_rng.multivariate_normal(np.zeros(6), S)
+            R_pred = R_BM @ cv2.Rodrigues(np.ascontiguousarray(d[3:]))[0]
+            pred = (p_BM + d[:3], matrix_to_quat(R_pred), S)
+            op, _, _ = cam.estimator.estimate(o.t, o.id, o.corners, pred)  # type: ignore[attr-defined]
+            if op is not None:
+                wrong_pred.append(is_mirror_pose(op, R_BM))
+                nees_pred.append(_nees(op, p_BM, R_BM))
     if isinstance(cam, RenderedCamera):
         cam.close()
     t = np.asarray(totals)
@@ -104,10 +121,21 @@ def benchmark_frames(
         "pose_us": float(s[2]),
         "markers_in_scene": n_markers,
         "markers_observed_median": float(np.median(seen)),
-        "worst_position_error_m": worst_p,
-        "worst_orientation_error_deg": worst_r,
+        "wrong_pose_rate": _mean(wrong),
+        "wrong_pose_rate_predicted": _mean(wrong_pred),
+        "pose_nees": _mean(nees),
+        "pose_nees_predicted": _mean(nees_pred),
         "resolution": [int(params.width), int(params.height)],
     }
+
+
+def _nees(o: Any, p_BM: np.ndarray, R_BM: np.ndarray) -> float:
+    e = pose_error(o, p_BM, R_BM)
+    return float(e @ np.linalg.solve(o.cov, e))
+
+
+def _mean(values: list[Any]) -> float | None:
+    return float(np.mean(values)) if values else None
 
 
 def _bench_perception(quick: bool) -> dict[str, Any]:
