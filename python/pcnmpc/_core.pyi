@@ -560,6 +560,9 @@ class EskfSettings:
     gate_accel: float
     imu_lockout_samples: int
     gate_marker: float
+    gate_marker_position: float
+    marker_recovery_rejections: int
+    marker_hypothesis_resolved: float
     variance_floor: float
     max_dt: float
     initial_position_sigma: float
@@ -569,6 +572,15 @@ class EskfSettings:
     initial_acceleration_sigma: float
     def __init__(self) -> None: ...
     def validate(self) -> None: ...
+
+class MarkerAlternative:
+    p_B: Array
+    q_B_wxyz: Array
+    cov: Array
+    cov_chosen: Array
+    weight: float
+    corner_weight: float
+    def __init__(self) -> None: ...
 
 class EskfStats:
     predictions: int
@@ -583,6 +595,12 @@ class EskfStats:
     markers_initialized: int
     markers_ignored: int
     markers_unconfirmed: int
+    markers_ambiguous: int
+    markers_resolved: int
+    markers_flipped: int
+    markers_reinitialized: int
+    marker_position_only: int
+    candidates_restarted: int
     nonfinite: int
     invalid: int
     stale: int
@@ -603,8 +621,16 @@ class Eskf:
     def update_gyro(self, t: float, w_meas: Array) -> EskfStatus: ...
     def update_accel(self, t: float, f_meas: Array) -> EskfStatus: ...
     def update_marker(
-        self, t: float, id: int, p_B: Array, q_B_wxyz: Array, cov: Array
+        self,
+        t: float,
+        id: int,
+        p_B: Array,
+        q_B_wxyz: Array,
+        cov: Array,
+        alt: MarkerAlternative | None = None,
     ) -> EskfStatus: ...
+    def predict_marker(self, id: int) -> tuple[Array, Array, Array, bool] | None: ...
+    def marker_ambiguous(self, slot: int) -> bool: ...
     def process_imu(self, t: float, gyro: Array, accel: Array) -> tuple[EskfStatus, EskfStatus]: ...
     @property
     def stats(self) -> EskfStats: ...
