@@ -16,9 +16,9 @@ reprojection error alone: each mode ``j`` gets the log posterior
 covariance plus the mode's own), the second and third terms only with a prediction. The mode of
 highest posterior is chosen; while the other one keeps posterior weight ``w2`` the covariance gets
 the two-mode moment ``w2 d d^T`` (``d`` the difference between the modes). Two modes within each
-other's 99 % region (near frontal they straddle the truth) are one lobe: they are merged into their
-corner-likelihood mixture's mean and covariance, never chosen by the prediction (which would pull
-the map further to the side it leans to).
+other's 99 % region (near frontal they straddle the truth) are one lobe: the corners' favourite is
+kept with the two-mode moment, never the prediction's (which would pull the map further to the side
+it leans to).
 
 Tilt floor. Near frontal the corners depend on a tilt ``theta`` of the tag about an in-plane axis
 only to second order (foreshortening ``cos theta ~ 1 - theta^2 / 2``), and the first-order
@@ -331,22 +331,17 @@ class PoseEstimator:
 
     def _merge(self, modes: list[Any], flat: np.ndarray) -> tuple[Any, ...] | None:
         """One mode for two that lie within each other's 99 % region (near frontal they straddle
-        the truth): their corner-likelihood mixture's mean and covariance, or None.
+        the truth), or None: the one the corners prefer, with the two-mode moment about it.
 
         Choosing either by the prediction would pull the map to the side it already leans to."""
         (e1, p1, R1, _, C1, _), (e2, p2, R2, _, C2, _) = modes
         d = np.concatenate([p2 - p1, _rotvec(R1.T @ R2)])
         if not d @ np.linalg.solve(C1 + C2, d) <= _CHI2_6_99:
             return None
-        w1, w2 = _weights(np.array([-2.0 * e1**2, -2.0 * e2**2]) / self._sigma**2)
-        p = w1 * p1 + w2 * p2
-        R = R1 @ cv2.Rodrigues(np.ascontiguousarray(w2 * d[3:]))[0]
-        m = self.model.measure(self.size, p, R, self._sigma)
-        if m.status != _core.CameraStatus.ok:
-            return None
-        cov_C = _sym(w1 * C1 + w2 * C2 + w1 * w2 * np.outer(d, d))
+        _, w2 = _weights(np.array([-2.0 * e1**2, -2.0 * e2**2]) / self._sigma**2)
+        err, p, R, m, C, _ = modes[0]  # sorted by reprojection error
+        cov_C = _sym(C + w2 * np.outer(d, d)) if self.settings.inflate_ambiguous else C
         cov_B = np.asarray(self.model.covariance_to_body(cov_C)[0])
-        err = float(self.model.reprojection_rms(self.size, flat, p, R))
         return err, p, R, m, cov_C, cov_B
 
     @staticmethod
