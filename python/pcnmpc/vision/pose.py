@@ -16,9 +16,9 @@ reprojection error alone: each mode ``j`` gets the log posterior
 covariance plus the mode's own), the second and third terms only with a prediction. The mode of
 highest posterior is chosen; while the other one keeps posterior weight ``w2`` the covariance gets
 the two-mode moment ``w2 d d^T`` (``d`` the difference between the modes). Two modes within each
-other's 99 % region (near frontal they straddle the truth) are one lobe: the corners' favourite is
-kept with the two-mode moment, never the prediction's (which would pull the map further to the side
-it leans to).
+other's 99 % region (near frontal they straddle the truth) that the prediction does not decide
+between (the corners' favourite keeps posterior weight 0.2 or more) are left to the corners:
+choosing the prediction's side there would pull the map further to the side it leans to.
 
 Tilt floor. Near frontal the corners depend on a tilt ``theta`` of the tag about an in-plane axis
 only to second order (foreshortening ``cos theta ~ 1 - theta^2 / 2``), and the first-order
@@ -259,10 +259,6 @@ class PoseEstimator:
             cov_C = self._floored(np.asarray(m.cov_C), corners, self.view_cosine(p_CM, R_CM))
             cov_B = np.asarray(self.model.covariance_to_body(cov_C)[0])
             modes.append((err, p_CM, R_CM, m, cov_C, cov_B))
-        if len(modes) == 2 and modes[0][4] is not None and modes[1][4] is not None:
-            merged = self._merge(modes, flat)
-            if merged is not None:
-                modes = [merged]
         # Corner log-likelihood -SSE / (2 sigma^2), SSE = 4 rms^2; then the prediction's density.
         log_c = np.array([-2.0 * e[0] ** 2 / self._sigma**2 for e in modes])
         log_p = log_c.copy()
@@ -271,6 +267,8 @@ class PoseEstimator:
                 log_p[j] += self._log_predictive(m, cov_B, predicted)
         k = int(np.argmax(log_p))
         w_post = _weights(log_p)
+        if k != 0 and w_post[0] >= _UNDECIDED and self._overlap(modes):
+            k = 0  # the prediction does not decide between overlapping modes: the corners do
         w_corner = _weights(log_c)
         ambiguous = len(modes) == 2 and float(w_post[1 - k]) > 0.01
         err, p_CM, R_CM, m, cov_C, cov_B = modes[k]
@@ -329,20 +327,14 @@ class PoseEstimator:
         G = np.linalg.solve(B, cov_C[3:5, :]).T
         return cov_C + G @ extra @ G.T  # PSD: only raises
 
-    def _merge(self, modes: list[Any], flat: np.ndarray) -> tuple[Any, ...] | None:
-        """One mode for two that lie within each other's 99 % region (near frontal they straddle
-        the truth), or None: the one the corners prefer, with the two-mode moment about it.
-
-        Choosing either by the prediction would pull the map to the side it already leans to."""
-        (e1, p1, R1, _, C1, _), (e2, p2, R2, _, C2, _) = modes
+    @staticmethod
+    def _overlap(modes: list[Any]) -> bool:
+        """Two modes within each other's 99 % region (near frontal they straddle the truth)."""
+        (_, p1, R1, _, C1, _), (_, p2, R2, _, C2, _) = modes
+        if C1 is None or C2 is None:
+            return False
         d = np.concatenate([p2 - p1, _rotvec(R1.T @ R2)])
-        if not d @ np.linalg.solve(C1 + C2, d) <= _CHI2_6_99:
-            return None
-        _, w2 = _weights(np.array([-2.0 * e1**2, -2.0 * e2**2]) / self._sigma**2)
-        err, p, R, m, C, _ = modes[0]  # sorted by reprojection error
-        cov_C = _sym(C + w2 * np.outer(d, d)) if self.settings.inflate_ambiguous else C
-        cov_B = np.asarray(self.model.covariance_to_body(cov_C)[0])
-        return err, p, R, m, cov_C, cov_B
+        return bool(d @ np.linalg.solve(C1 + C2, d) <= _CHI2_6_99)
 
     @staticmethod
     def _log_predictive(m: Any, cov_B: np.ndarray | None, predicted: Sequence[Any]) -> float:
@@ -428,6 +420,7 @@ def pose_error(obs: MarkerObservation, p_BM: np.ndarray, R_BM: np.ndarray) -> np
 
 _CHI2_3_99 = 11.345  # chi-square 99 % quantile, 3 dof
 _CHI2_6_99 = 16.812  # 6 dof
+_UNDECIDED = 0.2  # posterior weight of the corners' favourite above which it is kept (overlap)
 
 
 def is_mirror_pose(obs: MarkerObservation, R_BM: np.ndarray) -> bool:
