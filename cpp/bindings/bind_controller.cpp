@@ -196,6 +196,7 @@ void bind_rti(py::module_& m) {
       .def_readwrite("slack_l2", &RtiSettings::slack_l2)
       .def_readwrite("replan_defect", &RtiSettings::replan_defect)
       .def_readwrite("warm_start_duals", &RtiSettings::warm_start_duals)
+      .def_readwrite("warm_start_duals_off", &RtiSettings::warm_start_duals_off)
       .def_readwrite("count_model", &RtiSettings::count_model)
       .def_readwrite("count_rows", &RtiSettings::count_rows)
       .def_readwrite("reach", &RtiSettings::reach)
@@ -386,7 +387,10 @@ void bind_rti(py::module_& m) {
             }
             return d;
           },
-          py::arg("k"), "Data of stage k of the last QP (tests and debugging).");
+          py::arg("k"), "Data of stage k of the last QP (tests and debugging).")
+      .def(
+          "qp_copy", [](const RtiController& c) { return OcpQp(c.qp()); },
+          "A copy of the last QP (x0 embedded after feedback): recorded for benchmarks.");
 }
 
 }  // namespace

@@ -66,6 +66,9 @@ class Platform:
     def rk4(
         self, data: PlatformData, x: Array, u: Array, dt: float
     ) -> tuple[Array, Array, Array]: ...
+    def _rk4_generic(
+        self, data: PlatformData, x: Array, u: Array, dt: float
+    ) -> tuple[Array, Array, Array]: ...
     def hover_thrusts(self) -> Array: ...
     def check(self) -> PlatformCheck: ...
 
@@ -85,6 +88,38 @@ class QpStatus:
     def __int__(self) -> int: ...
 
 def _qp_kernels(force_generic: bool = False) -> str: ...
+
+# Testing hooks of the dense kernels (ocp_qp_kernels.hpp) on unpadded arrays: the kernels the
+# solver picks for a node of that shape (nu given, nx = nx1 = n - nu for syrk/trmm/potrf).
+def _qpk_syrk_add(M: Array, U: Array, generic: bool = False, nu: int = -1) -> Array: ...
+def _qpk_trmm(X: Array, L: Array, generic: bool = False, nu: int = -1) -> Array: ...
+def _qpk_potrf(M: Array, generic: bool = False, nu: int = -1) -> tuple[bool, Array]: ...
+def _qpk_stat(
+    R: Array,
+    S: Array,
+    Q: Array,
+    BAt: Array,
+    z: Array,
+    pi: Array,
+    pim: Array | None = None,
+    g: Array | None = None,
+    generic: bool = False,
+) -> Array: ...
+def _qpk_dyn(BAt: Array, z: Array, b: Array, xn: Array, generic: bool = False) -> Array: ...
+def _qpk_back(
+    L: Array, h: Array, nu: int, Lp: Array, req: Array, p1: Array, BAt: Array, generic: bool = False
+) -> Array: ...
+def _qpk_fwd(
+    L: Array,
+    h: Array,
+    dz: Array,
+    nu: int,
+    Lp: Array,
+    req: Array,
+    p1: Array,
+    BAt: Array,
+    generic: bool = False,
+) -> tuple[Array, Array, Array]: ...
 
 class OcpQpDims:
     N: int
@@ -211,6 +246,7 @@ class QpSettings:
     itref_max: int
     itref_mu: float
     check_input: bool
+    estimate_residuals: bool
     def __init__(self) -> None: ...
 
 class QpStats:
@@ -434,6 +470,7 @@ class RtiSettings:
     slack_l2: float
     replan_defect: float
     warm_start_duals: bool
+    warm_start_duals_off: bool
     count_model: CountModel
     count_rows: int
     reach: float
@@ -524,6 +561,7 @@ class RtiController:
         self, x: Array, u: Array, x_next_bar: Array
     ) -> tuple[Array, Array, Array]: ...
     def qp_stage(self, k: int) -> dict[str, Array]: ...
+    def qp_copy(self) -> OcpQp: ...
 
 # --- end controller ------------------------------------------------------------------------------
 
@@ -560,6 +598,9 @@ class EskfSettings:
     gate_accel: float
     imu_lockout_samples: int
     gate_marker: float
+    gate_marker_position: float
+    marker_recovery_rejections: int
+    marker_hypothesis_resolved: float
     variance_floor: float
     max_dt: float
     initial_position_sigma: float
@@ -569,6 +610,15 @@ class EskfSettings:
     initial_acceleration_sigma: float
     def __init__(self) -> None: ...
     def validate(self) -> None: ...
+
+class MarkerAlternative:
+    p_B: Array
+    q_B_wxyz: Array
+    cov: Array
+    cov_chosen: Array
+    weight: float
+    corner_weight: float
+    def __init__(self) -> None: ...
 
 class EskfStats:
     predictions: int
@@ -583,6 +633,12 @@ class EskfStats:
     markers_initialized: int
     markers_ignored: int
     markers_unconfirmed: int
+    markers_ambiguous: int
+    markers_resolved: int
+    markers_flipped: int
+    markers_reinitialized: int
+    marker_position_only: int
+    candidates_restarted: int
     nonfinite: int
     invalid: int
     stale: int
@@ -603,8 +659,16 @@ class Eskf:
     def update_gyro(self, t: float, w_meas: Array) -> EskfStatus: ...
     def update_accel(self, t: float, f_meas: Array) -> EskfStatus: ...
     def update_marker(
-        self, t: float, id: int, p_B: Array, q_B_wxyz: Array, cov: Array
+        self,
+        t: float,
+        id: int,
+        p_B: Array,
+        q_B_wxyz: Array,
+        cov: Array,
+        alt: MarkerAlternative | None = None,
     ) -> EskfStatus: ...
+    def predict_marker(self, id: int) -> tuple[Array, Array, Array, bool] | None: ...
+    def marker_ambiguous(self, slot: int) -> bool: ...
     def process_imu(self, t: float, gyro: Array, accel: Array) -> tuple[EskfStatus, EskfStatus]: ...
     @property
     def stats(self) -> EskfStats: ...

@@ -43,7 +43,7 @@ def _load_optional_benches() -> None:
     """The benchmarks of the controller, filter, camera and closed loop, one module each."""
     import importlib
 
-    for mod in ("controller", "estimator", "camera", "loop"):
+    for mod in ("controller", "qp", "estimator", "camera", "loop"):
         try:
             m = importlib.import_module(f".{mod}", __package__)
         except ImportError:

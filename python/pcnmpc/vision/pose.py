@@ -1,8 +1,40 @@
 """The shared pose path of both cameras: the 4 corners of a tag in AprilTag's order -> IPPE
-(``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)``, both solutions kept) -> choice by reprojection
-error and, when the caller predicts the pose, by agreement with the prediction -> gates -> pose
-covariance ``sigma_c^2 (J^T J)^-1`` of paper eq. 9 from the C++ core -> transport into the body frame ->
-:class:`pcnmpc.vision.observation.MarkerObservation`.
+(``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)``, both solutions kept and refined) -> pose
+covariance ``sigma_c^2 (J^T J)^-1`` of paper eq. 9 for each mode (C++ core), with a tilt floor ->
+choice of the mode by posterior (corner likelihood times the filter's predictive density) -> gates
+-> transport into the body frame -> :class:`pcnmpc.vision.observation.MarkerObservation`, which
+carries the other mode too (the filter maps new tags by confirmed hypothesis, see
+``cpp/include/pcnmpc/eskf.hpp``).
+
+IPPE ambiguity (issue 12). For a small or oblique tag both IPPE poses (the true one and its mirror
+about the line of sight) explain the corners within the noise. Neither is pruned by its
+reprojection error alone: each mode ``j`` gets the log posterior
+
+    log w_j = -SSE_j / (2 sigma_c^2) - 1/2 r_j^T S_j^-1 r_j - 1/2 log det S_j,
+
+``r_j`` its difference to the predicted pose, ``S_j = H P H^T + R_j`` (the filter's predictive
+covariance plus the mode's own), the second and third terms only with a prediction. The mode of
+highest posterior is chosen; while the other one keeps posterior weight ``w2`` the covariance gets
+the two-mode moment ``w2 d d^T`` (``d`` the difference between the modes). Two modes within each
+other's 99 % region (near frontal they straddle the truth) that the prediction does not decide
+between (the corners' favourite keeps posterior weight 0.2 or more) are left to the corners:
+choosing the prediction's side there would pull the map further to the side it leans to.
+
+Tilt floor. Near frontal the corners depend on a tilt ``theta`` of the tag about an in-plane axis
+only to second order (foreshortening ``cos theta ~ 1 - theta^2 / 2``), and the first-order
+covariance at the noisy estimate is too small (NEES 11-14 below 10 deg incidence at 16-60 px). Of
+the foreshortening, a shrink by ``theta^2 / 2`` along one axis, half is a change of scale that the
+depth absorbs; the other half moves the 4 corners by ``s theta^2 / 8`` (``s`` the side in px), so
+``SSE ~ s^2 theta^4 / 16``. The likelihood of the incidence ``phi'`` given the estimate ``phi`` is
+then ``exp(-(s / sigma_c)^2 (cos phi' - cos phi)^2 / 8)``; its lobe's variance about ``phi``
+(``1.91 sigma_c / s`` at frontal, ``4 sigma_c^2 / (s sin phi)^2`` when oblique), taken one standard
+deviation nearer frontal (the estimated incidence is itself that uncertain), is a floor on the
+variance of the in-plane rotation axes (``PoseSettings.tilt_floor``), in the quartic regime only:
+once ``tan phi`` exceeds twice the lobe's standard deviation, ``cos`` is linear over the lobe and
+the first-order covariance is right. The floor widens the tilt's marginal and keeps the
+first-order distribution of the rest given the tilt. Measured (640 px, fov pi/2, 1 px noise, with
+a prediction): mean NEES 4.5-7.3 and at most 7 % beyond the 99 % gate on 16-100 px x 0-60 deg
+(without the floor: up to 13.6 and 26 %).
 """
 
 from __future__ import annotations
@@ -23,7 +55,16 @@ from .detector import Detection
 from .intrinsics import intrinsics, to_core_params
 from .observation import CameraStats, MarkerObservation, Prediction
 
-__all__ = ["PoseEstimator", "PoseSettings", "look_at", "marker_in_body", "pose_error", "side_px"]
+__all__ = [
+    "PoseEstimator",
+    "PoseSettings",
+    "is_mirror_pose",
+    "look_at",
+    "marker_in_body",
+    "pose_error",
+    "side_px",
+    "tilt_variance",
+]
 
 
 @dataclass(frozen=True)
@@ -36,12 +77,13 @@ class PoseSettings:
         max_view_angle_deg: reject a tag whose normal makes a larger angle with the line of sight
             (seen too obliquely; 75 deg by default: corners of grazing tags are biased by blur).
         max_reprojection_px: reject a pose whose RMS corner reprojection error exceeds this.
-        ambiguity_ratio, ambiguity_px: the second IPPE solution is a candidate when its RMS
-            reprojection error is below ``max(ratio * e1, e1 + px)``, ``e1`` the best error.
-        inflate_ambiguous: unless a prediction chose between two candidates, add ``w2 d d^T`` to
-            the covariance, ``d`` the difference to the other IPPE solution and ``w2`` its
-            likelihood weight ``1 / (1 + exp(dSSE / (2 sigma_c^2)))``: an ambiguous pose is then
-            flagged by its covariance instead of trusted.
+        ambiguity_ratio, ambiguity_px: no longer used (the modes are chosen by posterior, none
+            is pruned by its reprojection error); kept so that old settings still load.
+        inflate_ambiguous: add ``w2 d d^T`` to the covariance, ``d`` the difference to the other
+            IPPE solution and ``w2`` its posterior weight (corner likelihood times the
+            prediction's density): an ambiguous pose is flagged by its covariance.
+        tilt_floor: near frontal, keep the variance of the in-plane rotation axes at least the
+            variance of the foreshortening likelihood (second-order tilt ambiguity, module text).
         refine: polish both IPPE solutions by Levenberg-Marquardt on the 4 corners (maximum
             likelihood under Gaussian corner noise; halves the orientation error of small tags).
         sigma_c: corner noise standard deviation for the covariance, px; None = the platform's
@@ -55,6 +97,7 @@ class PoseSettings:
     ambiguity_ratio: float = 3.0
     ambiguity_px: float = 1.0
     inflate_ambiguous: bool = True
+    tilt_floor: bool = True
     refine: bool = True
     sigma_c: float | None = None
 
@@ -73,6 +116,49 @@ class PoseSettings:
 
 def _rotvec(R: np.ndarray) -> np.ndarray:
     return cv2.Rodrigues(np.ascontiguousarray(R, dtype=float))[0].reshape(3)
+
+
+_TILT_GRID = np.linspace(0.0, 0.5 * math.pi, 257)
+_QUARTIC_REGIME = 2.0
+
+
+def tilt_variance(side_over_sigma: float, cos_view: float) -> float:
+    """Variance (rad^2) of a tag's tilt from its foreshortening alone (module text).
+
+    ``side_over_sigma``: the tag's side in px over sigma_c; ``cos_view``: cosine of the estimated
+    incidence. The lobe ``[0, pi / 2]`` of ``exp(-(s / sigma_c)^2 (cos phi' - cos phi)^2 / 8)``,
+    its variance about ``phi`` evaluated one standard deviation nearer frontal.
+    """
+    a = 0.125 * side_over_sigma**2
+
+    def lobe(phi: float) -> float:
+        lw = -a * (np.cos(_TILT_GRID) - math.cos(phi)) ** 2
+        w = np.exp(lw - lw.max())
+        return float(w @ (_TILT_GRID - phi) ** 2 / w.sum())
+
+    phi = math.acos(min(1.0, max(-1.0, cos_view)))
+    # The estimated incidence is itself uncertain by about the lobe's width, and the variance grows
+    # towards frontal: take it one standard deviation nearer frontal.
+    phi_c = max(0.0, phi - math.sqrt(lobe(phi)))
+    var = lobe(phi_c)
+    # Oblique regime: cos(phi + d) - cos(phi) is linear in d over the lobe (|d| < 2 tan phi) and
+    # the first-order covariance is exact there; the floor is for the quartic regime only.
+    return var if math.tan(phi_c) < _QUARTIC_REGIME * math.sqrt(var) else 0.0
+
+
+def _sym(A: np.ndarray) -> np.ndarray:
+    A = np.asarray(A, dtype=float)
+    return 0.5 * (A + A.T)
+
+
+def _weights(log_w: np.ndarray) -> np.ndarray:
+    """Normalised weights of log weights (-inf allowed)."""
+    lw = np.asarray(log_w, dtype=float)
+    m = float(np.max(lw))
+    if not math.isfinite(m):
+        return np.full(lw.shape, 1.0 / lw.size)
+    w = np.exp(lw - m)
+    return w / w.sum()
 
 
 class PoseEstimator:
@@ -138,9 +224,12 @@ class PoseEstimator:
         t: float,
         tag_id: int,
         corners: np.ndarray,
-        predicted: tuple[np.ndarray, np.ndarray] | None = None,
+        predicted: Sequence[Any] | None = None,
     ) -> tuple[MarkerObservation | None, str | None, bool]:
         """Pose of one tag from its corners (AprilTag order, (4, 2) px).
+
+        ``predicted``: the filter's prediction of this tag in the body frame, ``(p_B, q_B)`` or
+        ``(p_B, q_B, S)`` with ``S = H P H^T`` (6x6; zero when left out).
 
         Returns:
             ``(observation or None, reject reason or None, ambiguous)``.
@@ -150,6 +239,7 @@ class PoseEstimator:
         reason = self.corner_gates(corners)
         if reason is not None:
             return None, reason, False
+        sigma = self.sigma_c(corners)
         img = np.ascontiguousarray(corners[list(tags.IPPE_ORDER)])
         n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
             self._obj, img, self._K, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
@@ -173,48 +263,114 @@ class PoseEstimator:
         sols.sort(key=lambda e: e[0])
         if len(sols) == 2 and np.linalg.norm(_rotvec(sols[0][2].T @ sols[1][2])) < 1e-6:
             sols = sols[:1]  # both refined into the same minimum
-        e1 = sols[0][0]
-        bound = max(s.ambiguity_ratio * e1, e1 + s.ambiguity_px)
-        cands = [sol for sol in sols if sol[0] <= bound]
-        ambiguous = len(cands) > 1
-        chosen = cands[0]
-        if ambiguous and predicted is not None:
-            R_CM_pred = self._R_BC.T @ quat_to_matrix(predicted[1])
-            chosen = min(cands, key=lambda c: np.linalg.norm(_rotvec(R_CM_pred.T @ c[2])))
-        err, p_CM, R_CM = chosen
+        modes = []
+        for err, p_CM, R_CM in sols:
+            m = self.model.measure(self.size, p_CM, R_CM, sigma)
+            if m.status != _core.CameraStatus.ok:
+                modes.append((err, p_CM, R_CM, m, None, None))
+                continue
+            cos_view = self.view_cosine(p_CM, R_CM)
+            cov_C = self._floored(np.asarray(m.cov_C), corners, cos_view, sigma)
+            cov_B = np.asarray(self.model.covariance_to_body(cov_C)[0])
+            modes.append((err, p_CM, R_CM, m, cov_C, cov_B))
+        # Corner log-likelihood -SSE / (2 sigma^2), SSE = 4 rms^2; then the prediction's density.
+        log_c = np.array([-2.0 * e[0] ** 2 / sigma**2 for e in modes])
+        log_p = log_c.copy()
+        if predicted is not None:
+            for j, (_, _, _, m, _, cov_B) in enumerate(modes):
+                log_p[j] += self._log_predictive(m, cov_B, predicted)
+        k = int(np.argmax(log_p))
+        w_post = _weights(log_p)
+        if k != 0 and w_post[0] >= _UNDECIDED and self._overlap(modes):
+            k = 0  # the prediction does not decide between overlapping modes: the corners do
+        w_corner = _weights(log_c)
+        ambiguous = len(modes) == 2 and float(w_post[1 - k]) > 0.01
+        err, p_CM, R_CM, m, cov_C, cov_B = modes[k]
         if err > s.max_reprojection_px:
             return None, "reprojection", ambiguous
         if self.view_cosine(p_CM, R_CM) < self._cos_max:
             return None, "oblique", ambiguous
-        sigma = self.sigma_c(corners)
-        m = self.model.measure(self.size, p_CM, R_CM, sigma)
-        if m.status != _core.CameraStatus.ok:
+        if cov_C is None or cov_B is None:
             return (
                 None,
                 "behind" if m.status == _core.CameraStatus.behind_camera else "degenerate",
                 ambiguous,
             )
-        cov_B = np.asarray(m.cov_B)
-        if len(sols) == 2 and s.inflate_ambiguous and not (ambiguous and predicted is not None):
-            # Moments of the two-mode posterior about the chosen mode: cov + w2 d d^T, w2 the
-            # likelihood weight of the other IPPE solution under Gaussian corner noise.
-            other = sols[1] if chosen is sols[0] else sols[0]
-            dsse = 4.0 * (other[0] ** 2 - err**2) / (sigma**2)
-            w2 = 1.0 / (1.0 + math.exp(min(0.5 * dsse, 700.0)))
-            if w2 > 1e-6:
-                d = np.concatenate([other[1] - p_CM, _rotvec(R_CM.T @ other[2])])
-                cov_C = np.asarray(m.cov_C) + w2 * np.outer(d, d)
-                cov_B = np.asarray(self.model.covariance_to_body(cov_C)[0])
+        cov = cov_B
+        alt: dict[str, Any] = {}
+        if len(modes) == 2 and modes[1 - k][4] is not None:
+            o = modes[1 - k]
+            w2 = float(w_post[1 - k])
+            if s.inflate_ambiguous and w2 > 1e-6:
+                # Moments of the two-mode posterior about the chosen mode: cov + w2 d d^T.
+                d = np.concatenate([o[1] - p_CM, _rotvec(R_CM.T @ o[2])])
+                cov = np.asarray(self.model.covariance_to_body(cov_C + w2 * np.outer(d, d))[0])
+            alt = {
+                "mode_cov": _sym(cov_B),
+                "alt_p_B": np.array(o[3].p_BM),
+                "alt_q_B": np.array(o[3].q_BM),
+                "alt_cov": _sym(o[5]),
+                "alt_weight": w2,
+                "alt_corner_weight": float(w_corner[1 - k]),
+            }
         obs = MarkerObservation(
             id=int(tag_id),
             t=float(t),
             p_B=np.array(m.p_BM),
             q_B=np.array(m.q_BM),
-            cov=0.5 * (cov_B + cov_B.T),
+            cov=_sym(cov),
             corners=corners.copy(),
             reprojection_error=float(err),
+            **alt,
         )
         return obs, None, ambiguous
+
+    def _floored(
+        self, cov_C: np.ndarray, corners: np.ndarray, cos_view: float, sigma: float
+    ) -> np.ndarray:
+        """Covariance with the in-plane rotation variances raised to the tilt floor."""
+        if not self.settings.tilt_floor:
+            return cov_C
+        floor = tilt_variance(side_px(corners) / sigma, cos_view)
+        if floor <= 0.0:
+            return cov_C
+        B = 0.5 * (cov_C[3:5, 3:5] + cov_C[3:5, 3:5].T)
+        lam, V = np.linalg.eigh(B)
+        extra = (V * np.maximum(floor - lam, 0.0)) @ V.T
+        # Widen the tilt's marginal, keep the rest's distribution given the tilt (the first-order
+        # one): G = [C_xT C_TT^-1; I] maps the extra tilt variance onto the correlated position.
+        G = np.linalg.solve(B, cov_C[3:5, :]).T
+        return cov_C + G @ extra @ G.T  # PSD: only raises
+
+    @staticmethod
+    def _overlap(modes: list[Any]) -> bool:
+        """Two modes within each other's 99 % region (near frontal they straddle the truth)."""
+        (_, p1, R1, _, C1, _), (_, p2, R2, _, C2, _) = modes
+        if C1 is None or C2 is None:
+            return False
+        d = np.concatenate([p2 - p1, _rotvec(R1.T @ R2)])
+        return bool(d @ np.linalg.solve(C1 + C2, d) <= _CHI2_6_99)
+
+    @staticmethod
+    def _log_predictive(m: Any, cov_B: np.ndarray | None, predicted: Sequence[Any]) -> float:
+        """log N(r; 0, S + R) of a mode against the prediction ``(p_B, q_B[, S])``."""
+        if cov_B is None:
+            return -math.inf
+        p_pred, q_pred = np.asarray(predicted[0], dtype=float), np.asarray(predicted[1], float)
+        S = np.asarray(predicted[2], dtype=float) if len(predicted) > 2 else np.zeros((6, 6))
+        r = np.concatenate(
+            [
+                np.asarray(m.p_BM) - p_pred,
+                _rotvec(quat_to_matrix(q_pred).T @ quat_to_matrix(np.asarray(m.q_BM))),
+            ]
+        )
+        C = _sym(S + cov_B)
+        try:
+            L = np.linalg.cholesky(C)
+        except np.linalg.LinAlgError:
+            return -math.inf
+        z = np.linalg.solve(L, r)
+        return float(-0.5 * z @ z - np.log(np.diag(L)).sum())
 
     def estimate_all(
         self,
@@ -281,3 +437,23 @@ def pose_error(obs: MarkerObservation, p_BM: np.ndarray, R_BM: np.ndarray) -> np
     """Error ``[p_est - p_true, Log(R_true^T R_est)]``, shape (6,), of an observation."""
     dtheta = _rotvec(np.asarray(R_BM).T @ quat_to_matrix(obs.q_B))
     return np.concatenate([np.asarray(obs.p_B) - np.asarray(p_BM), dtheta])
+
+
+_CHI2_3_99 = 11.345  # chi-square 99 % quantile, 3 dof
+_CHI2_6_99 = 16.812  # 6 dof
+_UNDECIDED = 0.2  # posterior weight of the corners' favourite above which it is kept (overlap)
+
+
+def is_mirror_pose(obs: MarkerObservation, R_BM: np.ndarray) -> bool:
+    """True when the observation's chosen pose is the mirror one: the other IPPE mode is at most
+    half as far from the true orientation ``R_BM`` and the truth lies outside the chosen mode's own
+    99 % region (near frontal both modes can straddle the truth: neither is then the mirror)."""
+    if obs.alt_q_B is None:
+        return False
+    R = np.asarray(R_BM, dtype=float)
+    e_c = _rotvec(R.T @ quat_to_matrix(obs.q_B))
+    e_a = _rotvec(R.T @ quat_to_matrix(obs.alt_q_B))
+    if np.linalg.norm(e_a) >= 0.5 * np.linalg.norm(e_c):
+        return False
+    C = np.asarray(obs.mode_cov if obs.mode_cov is not None else obs.cov)[3:, 3:]
+    return bool(e_c @ np.linalg.solve(C, e_c) > _CHI2_3_99)
