@@ -1,0 +1,1 @@
+"""Simulation: the MuJoCo world, its MJCF, the marker textures and random scenes."""
