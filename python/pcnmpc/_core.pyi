@@ -437,6 +437,7 @@ class RtiSettings:
     count_model: CountModel
     count_rows: int
     reach: float
+    swing: float
     view_rate_weight: float
     terminal_accel_weight: float
     tilt_max: float
@@ -524,6 +525,7 @@ class RtiController:
         self, x: Array, u: Array, x_next_bar: Array
     ) -> tuple[Array, Array, Array]: ...
     def qp_stage(self, k: int) -> dict[str, Array]: ...
+    def qp_solution_stage(self, k: int) -> dict[str, Array]: ...
 
 # --- end controller ------------------------------------------------------------------------------
 

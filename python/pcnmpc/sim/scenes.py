@@ -14,8 +14,9 @@ platform's camera model when the scene is generated:
   (15 px) and it is seen at most ``max_view_deg`` (60 deg) off its normal: stricter than the
   detector (whole tag in the image, 10 px, 75 deg), so that the attitude a real flight needs to
   follow the witness does not break it;
-- along the reference flown level, fewer than ``n_min`` markers pass the detector's own gates for
-  at least ``baseline_loss_s`` (0.5 s).
+- along the reference flown level, fewer than ``n_min`` marker centres are inside the FoV (the
+  ground-truth count of ``summary.json``, looser than any detector) for at least
+  ``baseline_loss_s`` (1 s): a controller without the perception terms loses the markers.
 
 A draw that fails either check is redrawn (a bounded number of times, then an error): every scene
 returned is feasible. The scene is a pure function of the seed and the platform file.
@@ -63,8 +64,8 @@ class SceneSettings:
         kappa: fraction of the FoV (tan units) a counted marker's corners must be inside, witness.
         min_side_px: smallest tag side along the witness, px.
         max_view_deg: largest angle between a tag's normal and the line of sight, witness.
-        detector_min_side_px, detector_max_view_deg: the detector's gates (baseline check).
-        baseline_loss_s: the reference flown level must see fewer than n_min for this long.
+        baseline_loss_s: the reference flown level must see fewer than n_min marker centres in
+            its FoV for this long.
         dt: time step of the geometric checks, s.
         attempts: redraws before giving up.
     """
@@ -80,9 +81,7 @@ class SceneSettings:
     kappa: float = 0.75
     min_side_px: float = 15.0
     max_view_deg: float = 60.0
-    detector_min_side_px: float = 10.0
-    detector_max_view_deg: float = 75.0
-    baseline_loss_s: float = 0.5
+    baseline_loss_s: float = 1.0
     dt: float = 0.05
     attempts: int = 200
 
@@ -108,7 +107,7 @@ class GeneratedScene:
         t: sample times of the checks, s.
         witness_position, witness_yaw: the flyable path that keeps ``n_min`` in view (level).
         witness_count: markers counted along it (robust gates), per sample.
-        reference_count: markers passing the detector's gates along the reference flown level.
+        reference_count: marker centres in the FoV along the reference flown level.
         attempt: which draw of the seed passed (0 = the first).
     """
 
@@ -126,7 +125,7 @@ class GeneratedScene:
         return len(self.scenario["markers"]["items"])
 
     def baseline_loss_s(self, n_min: int | None = None) -> float:
-        """Time the level reference sees fewer than ``n_min`` markers (detector gates)."""
+        """Time the level reference sees fewer than ``n_min`` marker centres."""
         n = int(self.scenario["controller"]["min_visible"] if n_min is None else n_min)
         return float(np.sum(self.reference_count < n) * (self.t[1] - self.t[0]))
 
@@ -376,13 +375,16 @@ def _counts(
 ) -> np.ndarray:
     corners, normals = _arrays(d)
     pos, yaw = d.path(t, witness)
-    kw = (
-        dict(kappa=st.kappa, min_side_px=st.min_side_px, max_view_deg=st.max_view_deg)
-        if witness
-        else dict(
-            kappa=1.0, min_side_px=st.detector_min_side_px, max_view_deg=st.detector_max_view_deg
+    if witness:
+        kw: dict[str, float] = dict(
+            kappa=st.kappa, min_side_px=st.min_side_px, max_view_deg=st.max_view_deg
         )
-    )
+    else:
+        # The reference is judged as the runs' metric judges a flight (summary.json
+        # min_visible): a marker counts when its centre is inside the FoV, in front.
+        centres = corners.mean(axis=1, keepdims=True)
+        corners = np.repeat(centres, 4, axis=1)
+        kw = dict(kappa=1.0, min_side_px=0.0, max_view_deg=180.0, min_depth=1e-6)
     return np.array(
         [
             int(visible_mask(platform, p, float(y), corners, normals, **kw).sum())
