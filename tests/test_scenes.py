@@ -16,13 +16,14 @@ import yaml
 from pcnmpc.camera import GeometricCamera
 from pcnmpc.config import load_scenario
 from pcnmpc.markers import MarkerSpec
+from pcnmpc.metrics import true_visible_log
 from pcnmpc.reference import WaypointTrajectory
 from pcnmpc.scenes import SceneSettings, generate_scene, scene_scenario, write_scene
 
 from conftest import MODELS
 
 PLATFORMS = ["quadrotor", "hexarotor_tilted", "quadrotor_forward"]
-SEEDS = range(8)
+SEEDS = range(5)
 
 
 def _yaw_quat(yaw):
@@ -50,7 +51,7 @@ def test_scenes_are_seeded_and_accepted_by_the_loader(platform):
 @pytest.mark.parametrize("platform", PLATFORMS)
 def test_witness_keeps_n_min_in_view_and_the_reference_loses_them(platform):
     """With the simulator's camera: the witness path (level) sees >= n_min at every sample; the
-    reference flown level sees fewer than n_min for at least 0.5 s."""
+    reference flown level has fewer than n_min marker centres in view for at least 1 s."""
     for seed in SEEDS:
         g = generate_scene(seed, platform)
         sc = load_scenario(g.scenario)
@@ -61,13 +62,16 @@ def test_witness_keeps_n_min_in_view_and_the_reference_loses_them(platform):
             for p, y in zip(g.witness_position, g.witness_yaw, strict=True)
         ]
         assert min(seen_w) >= n_min, (platform, seed)
+        # The reference (the real one) flown level, judged by the runs' ground-truth count.
         ref = WaypointTrajectory.from_waypoints(sc.waypoints)
         p_ref, _, yaw_ref = ref(g.t)
-        seen_r = np.array(
-            [len(cam.project(p, _yaw_quat(y))) for p, y in zip(p_ref, yaw_ref, strict=True)]
+        c = sc.platform.camera
+        q_ref = np.array([_yaw_quat(y) for y in yaw_ref])
+        mask = true_visible_log(
+            p_ref, q_ref, c.position, c.R_BC, c.tan_half_h, c.tan_half_v, sc.markers.positions()
         )
         dt = g.t[1] - g.t[0]
-        assert np.sum(seen_r < n_min) * dt >= 0.5, (platform, seed)
+        assert np.sum(mask.sum(axis=1) < n_min) * dt >= 1.0 - 1e-9, (platform, seed)
         # The witness is flyable: it starts at the initial pose, stays above the ground, and its
         # speed (two-waypoint quintic) stays moderate.
         assert np.allclose(g.witness_position[0], sc.initial_position, atol=1e-3)

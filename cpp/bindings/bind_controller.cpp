@@ -199,6 +199,7 @@ void bind_rti(py::module_& m) {
       .def_readwrite("count_model", &RtiSettings::count_model)
       .def_readwrite("count_rows", &RtiSettings::count_rows)
       .def_readwrite("reach", &RtiSettings::reach)
+      .def_readwrite("swing", &RtiSettings::swing)
       .def_readwrite("tilt_max", &RtiSettings::tilt_max)
       .def_readwrite("tilt_weight", &RtiSettings::tilt_weight)
       .def_readwrite("view_rate_weight", &RtiSettings::view_rate_weight)
@@ -386,7 +387,20 @@ void bind_rti(py::module_& m) {
             }
             return d;
           },
-          py::arg("k"), "Data of stage k of the last QP (tests and debugging).");
+          py::arg("k"), "Data of stage k of the last QP (tests and debugging).")
+      .def(
+          "qp_solution_stage",
+          [](const RtiController& c, int k) {
+            const OcpQpSolution& s = c.qp_solution();
+            if (k < 0 || k > c.N()) throw py::index_error("stage out of range");
+            py::dict d;
+            d["x"] = s.x[k];
+            d["u"] = s.u[k];
+            d["sl"] = s.sl[k];
+            d["su"] = s.su[k];
+            return d;
+          },
+          py::arg("k"), "Solution of stage k of the last QP, slacks included (tests).");
 }
 
 }  // namespace

@@ -176,6 +176,9 @@ RtiController::RtiController(const Platform& model, const RtiSettings& settings)
 }
 
 const OcpQp& RtiController::qp() const { return use_on_ ? *qp_on_ : *qp_off_; }
+const OcpQpSolution& RtiController::qp_solution() const {
+  return use_on_ ? *qsol_on_ : *qsol_off_;
+}
 
 void RtiController::reset() {
   have_plan_ = false;
@@ -277,6 +280,7 @@ bool RtiController::settings_valid(const char** why) const {
   if (!(s.replan_defect > 0.0)) return fail("replan_defect must be > 0");
   if (s.count_rows != rows_) return fail("count_rows is fixed at construction");
   if (!(s.reach > 0.0) || !std::isfinite(s.reach)) return fail("reach must be > 0");
+  if (!finite_nonneg(s.swing)) return fail("swing must be finite and >= 0");
   if (!finite_nonneg(s.view_rate_weight) || !finite_nonneg(s.terminal_accel_weight))
     return fail("view_rate_weight and terminal_accel_weight must be >= 0");
   if (!finite_nonneg(s.tilt_weight) || !(s.tilt_max > 0.0) || !(s.tilt_max < M_PI))
@@ -398,6 +402,14 @@ void RtiController::build_count_rows(int k, const Matrix3d& R, const Vector3d& p
       if (margin_[order_[i]] > margin_[order_[best]]) best = i;
     std::swap(order_[j], order_[best]);
   }
+  // Swing of the margins between nodes: the node's velocity (world) and angular velocity (body)
+  // along the pose tangent [dp, dtheta] of the row Jacobians.
+  const auto xk = sol_.x.col(k);
+  Vector6d rate;
+  rate.head<3>() = xk.segment<3>(I::v);
+  rate.tail<3>() = xk.segment<3>(I::w);
+  const double h = st.swing * dt_;
+  constexpr double kRateEps = 1e-2;  // tan units / s: smooth |g'| (no kink at g' = 0)
   int row = 0;
   for (int j = 0; j < n_low && row < rows_; ++j) {
     const int i = order_[j];
@@ -409,7 +421,18 @@ void RtiController::build_count_rows(int k, const Matrix3d& R, const Vector3d& p
     if (!(fade > 0.0)) continue;
     marker_margin(cam_, st.visibility, markers_, i, R, p, &Jg_[i]);
     qp.C[k].row(row).head<6>() = sigma * Jg_[i];
-    qp.lg[k][row] = sigma * (0.0 - g);
+    double g_row = g;
+    if (h > 0.0) {
+      // g - h |g'| >= 0 with g' = J_g [v; w]; its derivative w.r.t. dv, dw is h sgn(g') J_g (the
+      // curvature of g w.r.t. the pose is left out, as in Gauss-Newton). Tangent: dv at 6, dw at 9.
+      const double gd = Jg_[i].dot(rate);
+      const double a = std::sqrt(gd * gd + kRateEps * kRateEps);
+      const double sgn = gd / a;
+      g_row -= h * (a - kRateEps);
+      qp.C[k].row(row).segment<3>(6) = -sigma * h * sgn * Jg_[i].head<3>();
+      qp.C[k].row(row).segment<3>(9) = -sigma * h * sgn * Jg_[i].tail<3>();
+    }
+    qp.lg[k][row] = sigma * (0.0 - g_row);
     qp.zl[k][row] = fade * st.slack_l1 / sigma;
     qp.Zl[k][row] = fade * st.slack_l2 / (sigma * sigma);
     ++row;

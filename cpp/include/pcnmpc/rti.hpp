@@ -99,6 +99,12 @@ struct RtiSettings {
   CountModel count_model = CountModel::Margin;
   int count_rows = 4;  // margin model: QP rows per node (fixed at construction), >= ceil(n_min)
   double reach = 0.5;  // margin model: markers further outside the FoV (tan units) get no row
+  // Margin model: each row holds, to first order, over +-swing * T / N around its node, not only
+  // at it: g - swing dt |g'| >= 0, g' = dg/dt = J_g [v; w] the rate of the margin along the node's
+  // motion (attitude and position). The nodes are 80 ms apart by default: a pitch of 2.6 rad/s
+  // swept a marker held at the image edge out between two nodes. 0.5 covers the midpoints of both
+  // neighbouring intervals (the one before node 1 included); 0 = rows at the nodes only.
+  double swing = 0.5;
   // Perception only: extra weight on the angular velocity. The count rows are sampled at the
   // nodes (every T / N); without it the plan swings the camera between nodes to catch markers at
   // the sampling instants only (cheap attitude wiggles that the continuous view does not have).
@@ -149,7 +155,7 @@ struct RtiStats {
   double res_stat = 0.0, res_eq = 0.0, res_ineq = 0.0, res_comp = 0.0;  // QP KKT residuals
   double defect_max = 0.0;        // largest multiple-shooting gap at the linearisation point
   double slack_max = 0.0;         // largest predicted deficit n_min - count over the nodes
-  double margin_slack_max = 0.0;  // margin model: largest margin slack (tan units)
+  double margin_slack_max = 0.0;  // margin model: largest margin-row slack of the QP (tan units)
   double visible_now = 0.0;       // smooth visible count at x0
   // min over nodes 1..N of the smooth count (eq. 15, FoV itself) of the new plan, linearised
   // (sigmoid model) or at the linearisation points (margin model)
@@ -210,6 +216,7 @@ class RtiController {
   const RtiSolution& solution() const { return sol_; }
   const RtiStats& stats() const { return stats_; }
   const OcpQp& qp() const;  // the QP of the last prepare()/feedback() (for tests)
+  const OcpQpSolution& qp_solution() const;  // its solution (slacks included; for tests)
 
   // Tangent-space helpers (exposed for tests): x (+) dx and y (-) x.
   void retract(const Eigen::Ref<const VectorXd>& x, const Eigen::Ref<const VectorXd>& dx,
