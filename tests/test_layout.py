@@ -26,7 +26,8 @@ LAYERS: list[set[str]] = [
     {"bench"},
     {"apps"},
 ]
-TOP = {"__init__", "__main__"}  # the public face re-exports from every room
+# The public face re-exports from every room; ``pcnmpc.scenes`` is the short name of sim.scenes.
+TOP = {"__init__", "__main__", "scenes"}
 
 
 def _module_name(path: Path) -> str:

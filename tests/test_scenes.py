@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import yaml
 
-from pcnmpc.camera import GeometricCamera
 from pcnmpc.config import load_scenario
-from pcnmpc.markers import MarkerSpec
-from pcnmpc.metrics import true_visible_log
-from pcnmpc.reference import WaypointTrajectory
+from pcnmpc.control.reference import WaypointTrajectory
+from pcnmpc.loop.metrics import true_visible_log
 from pcnmpc.scenes import SceneSettings, generate_scene, scene_scenario, write_scene
+from pcnmpc.sim.markers import MarkerSpec
+from pcnmpc.vision.geometric import GeometricCamera
 
 from conftest import MODELS
 
@@ -148,8 +148,9 @@ def test_settings_and_bad_input():
         generate_scene(0, "nope.yaml")
     # A camera that cannot resolve even the largest tag anywhere: no feasible scene, one error.
     with pytest.raises(ConfigError, match="no feasible scene"):
-        generate_scene(0, MODELS / "quadrotor.yaml", size_range=(0.1, 0.1), min_side_px=200.0,
-                       attempts=3)
+        generate_scene(
+            0, MODELS / "quadrotor.yaml", size_range=(0.1, 0.1), min_side_px=200.0, attempts=3
+        )
 
 
 def test_write_scene_relative_platform_and_cli(tmp_path):
@@ -159,19 +160,36 @@ def test_write_scene_relative_platform_and_cli(tmp_path):
     assert not data["platform"].startswith("/")
     assert load_scenario(out).markers.size == g.scenario["markers"]["size"]
     cli = [sys.executable, "-m", "pcnmpc", "scene"]
-    r = subprocess.run([*cli, "5", "--platform", str(MODELS / "hexarotor_tilted.yaml"), "-o",
-                        str(tmp_path / "c.yaml")], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            *cli,
+            "5",
+            "--platform",
+            str(MODELS / "hexarotor_tilted.yaml"),
+            "-o",
+            str(tmp_path / "c.yaml"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     assert yaml.safe_load((tmp_path / "c.yaml").read_text())["markers"] == data["markers"]
-    r = subprocess.run([*cli, "0", "--platform", "quadrotor_forward", "-o", str(tmp_path / "f.yaml")],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [*cli, "0", "--platform", "quadrotor_forward", "-o", str(tmp_path / "f.yaml")],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
-    v = subprocess.run([sys.executable, "-m", "pcnmpc", "validate", str(tmp_path / "f.yaml")],
-                       capture_output=True, text=True)
+    v = subprocess.run(
+        [sys.executable, "-m", "pcnmpc", "validate", str(tmp_path / "f.yaml")],
+        capture_output=True,
+        text=True,
+    )
     assert v.returncode == 0 and v.stdout.startswith("ok"), v.stderr
     for bad in (["-3", "--platform", "quadrotor"], ["1", "--platform", str(tmp_path / "no.yaml")]):
-        r = subprocess.run([*cli, *bad, "-o", str(tmp_path / "b.yaml")], capture_output=True,
-                           text=True)
+        r = subprocess.run(
+            [*cli, *bad, "-o", str(tmp_path / "b.yaml")], capture_output=True, text=True
+        )
         assert r.returncode == 2
         assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
         assert not (tmp_path / "b.yaml").exists()

@@ -15,6 +15,7 @@ import numpy as np
 
 __all__ = [
     "matrix_to_quat",
+    "matrix_to_rpy_deg",
     "quat_angle_deg",
     "quat_multiply",
     "quat_to_matrix",
@@ -117,6 +118,20 @@ def rpy_deg_to_matrix(rpy_deg: Sequence[float] | np.ndarray) -> np.ndarray:
     ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
     rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
     return rz @ ry @ rx
+
+
+def matrix_to_rpy_deg(R: np.ndarray) -> np.ndarray:
+    """``[r, p, y]`` in degrees with ``R = Rz(y) Ry(p) Rx(r)``: the inverse of rpy_deg_to_matrix
+    (pitch in [-90, 90]; at the gimbal lock the whole rotation about z goes into the yaw)."""
+    R = np.asarray(R, dtype=float)
+    p = -math.asin(max(-1.0, min(1.0, float(R[2, 0]))))
+    if abs(float(R[2, 0])) < 1.0 - 1e-9:
+        r = math.atan2(float(R[2, 1]), float(R[2, 2]))
+        y = math.atan2(float(R[1, 0]), float(R[0, 0]))
+    else:
+        r = 0.0
+        y = math.atan2(-float(R[0, 1]), float(R[1, 1]))
+    return np.degrees([r, p, y])
 
 
 def yaw_quaternion(yaw_deg: float) -> np.ndarray:

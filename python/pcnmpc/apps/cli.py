@@ -1,4 +1,4 @@
-"""The ``pcnmpc`` command line (formats.md): run, demo, validate, bench."""
+"""The ``pcnmpc`` command line (formats.md): run, demo, validate, bench, sweep, scene, mjcf."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ def _validate(args: argparse.Namespace) -> int:
     elif (
         isinstance(data, dict)
         and "platform" not in data
-        and {"scenario", "seeds", "grid", "variants"} & set(data)
+        and {"scenario", "scenes", "seeds", "grid", "variants"} & set(data)
     ):
         from ..experiments.sweep import load_sweep
 
@@ -74,6 +74,21 @@ def _sweep(args: argparse.Namespace) -> int:
     from ..experiments.sweep import run_sweep_cli
 
     return run_sweep_cli(args.file, out=args.out, workers=args.workers, progress=not args.quiet)
+
+
+def _scene(args: argparse.Namespace) -> int:
+    from ..sim.scenes import generate_scene, scene_yaml, write_scene
+
+    scene = generate_scene(args.seed, args.platform, n_min=args.min_visible)
+    if args.output:
+        out = write_scene(Path(args.output), scene)
+        print(
+            f"{out}: {scene.n_markers} markers ({scene.kind}), "
+            f"{scene.scenario['duration']:g} s, n_min {args.min_visible}"
+        )
+    else:
+        sys.stdout.write(scene_yaml(scene))
+    return 0
 
 
 def _mjcf(args: argparse.Namespace) -> int:
@@ -130,6 +145,13 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, help="worker processes (default: number of cores)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_sweep)
+
+    c = sub.add_parser("scene", help="write one generated random scenario (pcnmpc.scenes)")
+    c.add_argument("seed", type=int, help="seed (an integer >= 0): the same seed, the same scene")
+    c.add_argument("--platform", required=True, help="platform YAML file or bundled name")
+    c.add_argument("-o", "--output", help="write to this file instead of standard output")
+    c.add_argument("--min-visible", type=int, default=2, help="n_min to keep in view (default 2)")
+    c.set_defaults(func=_scene)
 
     x = sub.add_parser("mjcf", help="print (or write) the MJCF generated from a platform file")
     x.add_argument("platform", help="platform YAML file")

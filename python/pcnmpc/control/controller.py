@@ -55,7 +55,10 @@ class ControllerStats:
     res_comp: float
     defect_max: float
     slack_max: float  # largest predicted deficit n_min - smooth count over the nodes (markers)
-    margin_slack_max: float  # margin model: largest margin slack of the QP (tan units)
+    margin_slack_max: float  # margin model: largest margin-row slack of the QP (tan units)
+    # The QP's largest slack of the visible-count rows, whichever the count model: the margin rows'
+    # (tan units) or the sigmoid row's (markers).
+    count_slack_max: float
     visible_now: float
     visible_predicted_min: float
     fallback: bool
@@ -348,6 +351,20 @@ class Controller:
         self._update(lambda s: setattr(s, "reach", r))
 
     @property
+    def swing(self) -> float:
+        """Margin model: each count row holds, to first order, over +-swing * T / N around its
+        node (g - swing T/N |dg/dt| >= 0, the margin's rate along the node's velocity and angular
+        velocity), so that the count holds between the nodes too; 0: at the nodes only."""
+        return float(self._rti.settings.swing)
+
+    @swing.setter
+    def swing(self, value: float) -> None:
+        v = float(value)
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError("swing must be finite and >= 0")
+        self._update(lambda s: setattr(s, "swing", v))
+
+    @property
     def view_rate_weight(self) -> float:
         """Extra angular-velocity weight of the perception terms (the rows are sampled at the
         nodes: without it the plan swings the camera between nodes)."""
@@ -630,6 +647,9 @@ class Controller:
                 defect_max=float(s.defect_max),
                 slack_max=float(s.slack_max),
                 margin_slack_max=float(s.margin_slack_max),
+                count_slack_max=float(
+                    s.margin_slack_max if self.count_model == "margin" else s.slack_max
+                ),
                 visible_now=float(s.visible_now),
                 visible_predicted_min=float(s.visible_predicted_min),
                 fallback=bool(s.fallback),

@@ -48,6 +48,7 @@ __all__ = [
     "SweepTask",
     "aggregate",
     "load_sweep",
+    "monte_carlo_figures",
     "run_sweep",
     "run_sweep_cli",
 ]
@@ -57,50 +58,123 @@ __all__ = [
 
 @dataclass(frozen=True)
 class SweepTask:
-    """One run of a sweep: the scenario mapping with its overrides applied, and where it goes."""
+    """One run of a sweep: the scenario mapping with its overrides applied, and where it goes.
+
+    ``scene`` names the platform of a generated scene (``scenes:`` sweeps), else None."""
 
     run_id: str
     seed: int
     overrides: dict[str, Any]
     scenario: dict[str, Any]
     out_dir: str
+    scene: str | None = None
+
+
+@dataclass(frozen=True)
+class SceneBase:
+    """One generated scene of a ``scenes:`` sweep: its platform's name, seed and scenario."""
+
+    platform: str
+    seed: int
+    scenario: dict[str, Any]
 
 
 @dataclass(frozen=True, eq=False)
 class SweepConfig:
+    """A validated sweep file: one scenario times seeds, or generated scenes; times variants."""
+
     name: str
-    scenario_path: Path
-    scenario_data: dict[str, Any]
+    scenario_path: Path | None
+    scenario_data: dict[str, Any] | None
     seeds: tuple[int, ...]
     variants: tuple[dict[str, Any], ...]
     workers: int | None
     source: str
+    scenes: tuple[SceneBase, ...] = ()
+
+    def _bases(self) -> list[tuple[str | None, int, dict[str, Any]]]:
+        if self.scenes:
+            return [(b.platform, b.seed, b.scenario) for b in self.scenes]
+        assert self.scenario_data is not None
+        return [(None, int(seed), self.scenario_data) for seed in self.seeds]
 
     def tasks(self, out_dir: Path) -> list[SweepTask]:
         tasks = []
         k = 0
         for vi, variant in enumerate(self.variants):
-            for seed in self.seeds:
-                data = copy.deepcopy(self.scenario_data)
+            for scene, seed, base in self._bases():
+                data = copy.deepcopy(base)
                 for key, value in variant.items():
                     _set_dotted(data, key, value)
                 data["seed"] = int(seed)
-                run_id = f"run{k:04d}_v{vi:02d}_seed{seed}"
+                tag = f"_{scene}" if scene else ""
+                run_id = f"run{k:04d}_v{vi:02d}{tag}_seed{seed}"
                 tasks.append(
-                    SweepTask(run_id, int(seed), dict(variant), data, str(out_dir / run_id))
+                    SweepTask(run_id, int(seed), dict(variant), data, str(out_dir / run_id), scene)
                 )
                 k += 1
         return tasks
 
     def describe(self) -> str:
+        n = len(self._bases())
+        if self.scenes:
+            plats = sorted({b.platform for b in self.scenes})
+            what = f"{n} generated scenes ({', '.join(plats)})"
+        else:
+            assert self.scenario_data is not None
+            what = f"scenario {self.scenario_data.get('name')}, {n} seeds"
         return (
-            f"sweep {self.name}: scenario {self.scenario_data.get('name')}, {len(self.seeds)} seeds x "
-            f"{len(self.variants)} variants = {len(self.seeds) * len(self.variants)} runs"
+            f"sweep {self.name}: {what} x {len(self.variants)} variants = "
+            f"{n * len(self.variants)} runs"
         )
 
 
-_SWEEP_REQUIRED = ("name", "scenario")
-_SWEEP_OPTIONAL = ("seeds", "grid", "variants", "workers")
+_SWEEP_REQUIRED = ("name",)
+_SWEEP_OPTIONAL = ("scenario", "scenes", "seeds", "grid", "variants", "workers")
+
+
+def _parse_scenes(value: Any, src: str, base: Path) -> tuple[SceneBase, ...]:
+    """``scenes: {platform: FILE or [FILES], seeds: [...] or {start, count}, settings: {...}}``."""
+    from dataclasses import fields
+
+    from ..sim.scenes import SceneSettings, generate_scene
+
+    d = _mapping(value, src, "scenes", ("platform", "seeds"), ("settings",))
+    plats = d["platform"] if isinstance(d["platform"], (list, tuple)) else [d["platform"]]
+    plats = _list(plats, src, "scenes.platform")
+    seeds = _parse_seeds(d["seeds"], src, "scenes.seeds")
+    allowed = tuple(f.name for f in fields(SceneSettings))
+    raw = d.get("settings", {})
+    st_raw = dict(_mapping(raw, src, "scenes.settings", (), allowed))
+    try:
+        settings = SceneSettings(
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in st_raw.items()}
+        )
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(src, "scenes.settings", str(exc)) from None
+    out: list[SceneBase] = []
+    for i, p in enumerate(plats):
+        path_field = (
+            f"scenes.platform[{i}]" if isinstance(d["platform"], list) else "scenes.platform"
+        )
+        name = _string(p, src, path_field)
+        path = Path(name)
+        if not path.is_absolute():
+            path = base / path
+        if not path.is_file():
+            from ..resources import models_dir
+
+            bundled = models_dir() / f"{name}.yaml"
+            if not bundled.is_file():
+                raise ConfigError(src, path_field, f"platform file not found: {name}")
+            path = bundled
+        for seed in seeds:
+            try:
+                g = generate_scene(seed, path, settings)
+            except ConfigError as exc:
+                raise ConfigError(src, path_field, f"{exc}") from None
+            out.append(SceneBase(path.stem, int(seed), g.scenario))
+    return tuple(out)
 
 
 def load_sweep(source: str | Path | Mapping[str, Any]) -> SweepConfig:
@@ -114,20 +188,35 @@ def load_sweep(source: str | Path | Mapping[str, Any]) -> SweepConfig:
     name = _string(d["name"], src, "name")
     if any(c in name for c in "/\\") or name in (".", ".."):
         raise ConfigError(src, "name", "must be a plain name (it names the output folder)")
-    sc_raw = _string(d["scenario"], src, "scenario")
-    sc_path = Path(sc_raw)
-    if not sc_path.is_absolute():
-        sc_path = base / sc_path
-    if not sc_path.is_file():
-        raise ConfigError(src, "scenario", f"scenario file not found: {sc_raw}")
-    sc_data = load_yaml(sc_path)
-    if not isinstance(sc_data, Mapping):
-        raise ConfigError(str(sc_path), "<root>", f"expected a mapping, got {_kind(sc_data)}")
-    sc_data = dict(sc_data)
-    # The platform path is relative to the scenario file: make it absolute for the workers.
-    if isinstance(sc_data.get("platform"), str) and not Path(sc_data["platform"]).is_absolute():
-        sc_data["platform"] = str((sc_path.resolve().parent / sc_data["platform"]).resolve())
-    seeds = _parse_seeds(d.get("seeds", [sc_data.get("seed", 0)]), src)
+    if "scenario" in d and "scenes" in d:
+        raise ConfigError(src, "scenes", "give either scenario (a file) or scenes, not both")
+    if "scenario" not in d and "scenes" not in d:
+        raise ConfigError(src, "scenario", "missing required field (or scenes: generated ones)")
+    scenes: tuple[SceneBase, ...] = ()
+    sc_path: Path | None = None
+    sc_data: dict[str, Any] | None = None
+    if "scenes" in d:
+        if "seeds" in d:
+            raise ConfigError(src, "seeds", "with scenes, give the seeds in scenes.seeds")
+        scenes = _parse_scenes(d["scenes"], src, base)
+        seeds: list[int] = sorted({b.seed for b in scenes})
+        bases = [(f"{b.platform} seed {b.seed}", b.scenario) for b in scenes]
+    else:
+        sc_raw = _string(d["scenario"], src, "scenario")
+        sc_path = Path(sc_raw)
+        if not sc_path.is_absolute():
+            sc_path = base / sc_path
+        if not sc_path.is_file():
+            raise ConfigError(src, "scenario", f"scenario file not found: {sc_raw}")
+        loaded = load_yaml(sc_path)
+        if not isinstance(loaded, Mapping):
+            raise ConfigError(str(sc_path), "<root>", f"expected a mapping, got {_kind(loaded)}")
+        sc_data = dict(loaded)
+        # The platform path is relative to the scenario file: make it absolute for the workers.
+        if isinstance(sc_data.get("platform"), str) and not Path(sc_data["platform"]).is_absolute():
+            sc_data["platform"] = str((sc_path.resolve().parent / sc_data["platform"]).resolve())
+        seeds = _parse_seeds(d.get("seeds", [sc_data.get("seed", 0)]), src)
+        bases = [(str(sc_path), sc_data)]
     if "grid" in d and "variants" in d:
         raise ConfigError(src, "grid", "give either grid or variants, not both")
     variants: list[dict[str, Any]]
@@ -155,39 +244,40 @@ def load_sweep(source: str | Path | Mapping[str, Any]) -> SweepConfig:
     workers = None
     if d.get("workers") is not None:
         workers = int(_number(d["workers"], src, "workers", integer=True, lo=1, hi=256))
-    # Validate every variant now: a typo fails before any run starts.
-    for i, v in enumerate(variants):
-        data = copy.deepcopy(sc_data)
-        for key, value in v.items():
+    # Validate every variant now (of every scene): a typo fails before any run starts.
+    for label, base_data in bases:
+        for i, v in enumerate(variants):
+            data = copy.deepcopy(base_data)
+            for key, value in v.items():
+                try:
+                    _set_dotted(data, key, value)
+                except (KeyError, TypeError, IndexError, ValueError):
+                    raise ConfigError(
+                        src, f"variant {i}: {key}", "not a field of the scenario"
+                    ) from None
             try:
-                _set_dotted(data, key, value)
-            except (KeyError, TypeError):
-                raise ConfigError(
-                    src, f"variant {i}: {key}", "not a field of the scenario"
-                ) from None
-        try:
-            load_scenario(data, name=f"{sc_path} (sweep variant {i}: {_short(v)})")
-        except ConfigError as exc:
-            raise ConfigError(exc.source, exc.field, exc.problem) from None
-    return SweepConfig(name, sc_path, sc_data, tuple(seeds), tuple(variants), workers, src)
+                load_scenario(data, name=f"{label} (sweep variant {i}: {_short(v)})")
+            except ConfigError as exc:
+                raise ConfigError(exc.source, exc.field, exc.problem) from None
+    return SweepConfig(name, sc_path, sc_data, tuple(seeds), tuple(variants), workers, src, scenes)
 
 
 def _short(v: Mapping[str, Any]) -> str:
     return ", ".join(f"{k}={val}" for k, val in v.items()) or "base"
 
 
-def _parse_seeds(value: Any, src: str) -> list[int]:
+def _parse_seeds(value: Any, src: str, path: str = "seeds") -> list[int]:
     if isinstance(value, Mapping):
-        m = _mapping(value, src, "seeds", ("count",), ("start",))
-        start = int(_number(m.get("start", 0), src, "seeds.start", integer=True, nonneg=True))
-        count = int(_number(m["count"], src, "seeds.count", integer=True, lo=1, hi=100000))
+        m = _mapping(value, src, path, ("count",), ("start",))
+        start = int(_number(m.get("start", 0), src, f"{path}.start", integer=True, nonneg=True))
+        count = int(_number(m["count"], src, f"{path}.count", integer=True, lo=1, hi=100000))
         return list(range(start, start + count))
-    raw = _list(value, src, "seeds")
+    raw = _list(value, src, path)
     seeds = [
-        int(_number(s, src, f"seeds[{i}]", integer=True, nonneg=True)) for i, s in enumerate(raw)
+        int(_number(s, src, f"{path}[{i}]", integer=True, nonneg=True)) for i, s in enumerate(raw)
     ]
     if len(set(seeds)) != len(seeds):
-        raise ConfigError(src, "seeds", "duplicate seeds")
+        raise ConfigError(src, path, "duplicate seeds")
     return seeds
 
 
@@ -239,6 +329,8 @@ def run_task(task: SweepTask) -> dict[str, Any]:
             "error": f"{type(exc).__name__}: {exc}",
             "traceback": traceback.format_exc(limit=8),
         }
+    if task.scene is not None:
+        summary["scene"] = task.scene
     summary.update(
         run_id=task.run_id,
         seed=task.seed,
@@ -321,6 +413,8 @@ class LocalProcessExecutor:
             "seed": task.seed,
             "overrides": task.overrides,
         }
+        if task.scene is not None:
+            summary["scene"] = task.scene
         try:
             _write_record(Path(task.out_dir), summary)
         except OSError:  # the folder itself may be what failed: keep the record in the table
@@ -346,6 +440,10 @@ TABLE_FIELDS: list[tuple[str, int]] = [
     ("mpc_solve_ms.max", +1),
     ("qp_failures", +1),
     ("real_time_factor", -1),
+    ("min_visible_frames", -1),
+    ("visible_time_below_min_frames_s", +1),
+    ("count_slack_max", +1),
+    ("marker_rejection_rate", +1),
 ]
 
 
@@ -394,13 +492,15 @@ def aggregate(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
 def _csv(records: Sequence[Mapping[str, Any]]) -> str:
     override_keys = sorted({k for r in records for k in (r.get("overrides") or {})})
-    cols = ["run_id", "seed", "status", *override_keys, *[f for f, _ in TABLE_FIELDS], "error"]
+    scene = ["scene"] if any(r.get("scene") for r in records) else []
+    cols = ["run_id", *scene, "seed", "status", *override_keys]
+    cols += [*[f for f, _ in TABLE_FIELDS], "error"]
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(cols)
     for r in sorted(records, key=lambda r: str(r.get("run_id"))):
         ov = r.get("overrides") or {}
-        row = [r.get("run_id"), r.get("seed"), r.get("status")]
+        row = [r.get("run_id"), *[r.get("scene") for _ in scene], r.get("seed"), r.get("status")]
         row += [ov.get(k) for k in override_keys]
         row += [_get(r, f) for f, _ in TABLE_FIELDS]
         row.append(r.get("error"))
@@ -415,6 +515,18 @@ def format_table(agg: Mapping[str, Any]) -> str:
         lines.append(f"{name:34s} {v['median']:10.4g} {v['worst']:10.4g} {v['best']:10.4g}")
     for f in agg["failures"][:10]:
         lines.append(f"failed {f['run_id']}: {f['error']}")
+    for group, m in (agg.get("monte_carlo") or {}).items():
+        if len(agg.get("monte_carlo") or {}) < 2 and not m.get("runs"):
+            continue
+
+        def pct(v: float | None) -> str:
+            return "n/a" if v is None else f"{100.0 * v:.1f}%"
+
+        lines.append(
+            f"{group}: {m['runs_below_n_min']}/{m['ok']} runs below n_min, "
+            f"{m['runs_reaching_0']} reach 0, rejections median {pct(m['rejection_median'])} "
+            f"worst {pct(m['rejection_worst'])}"
+        )
     return "\n".join(lines)
 
 
@@ -473,8 +585,70 @@ def run_sweep(
     return agg
 
 
+def _median(xs: list[float]) -> float | None:
+    xs = sorted(xs)
+    n = len(xs)
+    if not n:
+        return None
+    return xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2])
+
+
+def monte_carlo_figures(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Counts over runs of one group (issue 12's figures): runs below n_min (at the controller
+    rate or at a camera frame), runs that reach 0 markers, the longest time below n_min, and
+    median and worst marker-update rejection rate, estimation RMSE and count slack."""
+    ok = [r for r in records if r.get("status") == "ok"]
+
+    def num(r: Mapping[str, Any], key: str) -> float | None:
+        v = r.get(key)
+        return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+
+    def below(r: Mapping[str, Any]) -> bool:
+        return (num(r, "visible_time_below_min_s") or 0.0) > 0.0 or (
+            num(r, "visible_time_below_min_frames_s") or 0.0
+        ) > 0.0
+
+    def lowest(r: Mapping[str, Any]) -> float:
+        vals = [num(r, k) for k in ("min_visible", "min_visible_frames")]
+        return min(v for v in vals if v is not None) if any(v is not None for v in vals) else 1
+
+    def series(key: str) -> list[float]:
+        return [v for v in (num(r, key) for r in ok) if v is not None and math.isfinite(v)]
+
+    out: dict[str, Any] = {
+        "runs": len(records),
+        "ok": len(ok),
+        "crashed": sum(1 for r in ok if r.get("crashed")),
+        "runs_below_n_min": sum(1 for r in ok if below(r)),
+        "runs_reaching_0": sum(1 for r in ok if lowest(r) <= 0),
+        "share_never_below_n_min": (sum(1 for r in ok if not below(r)) / len(ok)) if ok else None,
+        "seeds_below_n_min": sorted(int(r.get("seed", -1)) for r in ok if below(r)),
+    }
+    for key, name in (
+        ("visible_time_below_min_s", "time_below_n_min"),
+        ("wrong_pose_rate_at_mapping", "wrong_pose_rate_at_mapping"),
+        ("marker_rejection_rate", "rejection"),
+        ("estimation_position_rmse_m", "estimation_rmse_m"),
+        ("count_slack_max", "count_slack"),
+    ):
+        xs = series(key)
+        out[f"{name}_median"] = _median(xs)
+        out[f"{name}_worst"] = max(xs) if xs else None
+    return out
+
+
+def _group_key(r: Mapping[str, Any]) -> str:
+    ov = r.get("overrides") or {}
+    label = ", ".join(f"{k}={v}" for k, v in sorted(ov.items())) or "base"
+    return f"{r['scene']}: {label}" if r.get("scene") else label
+
+
 def _write_tables(out_dir: Path, records: list[dict[str, Any]]) -> dict[str, Any]:
     agg = aggregate(records)
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in records:
+        groups.setdefault(_group_key(r), []).append(r)
+    agg["monte_carlo"] = {k: monte_carlo_figures(v) for k, v in sorted(groups.items())}
     atomic_write_text(out_dir / "table.csv", _csv(records))
     atomic_write_json(out_dir / "sweep.json", agg)
     return agg

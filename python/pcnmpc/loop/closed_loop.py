@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..config import ScenarioConfig
-from ..rotations import quat_multiply, quat_to_matrix
+from ..rotations import matrix_to_quat, quat_angle_deg, quat_multiply, quat_to_matrix
 from ..sim.world import World, WorldWarning
 from ..vision.observation import MarkerObservation
 from .metrics import summarize, true_visible_log
@@ -30,6 +30,7 @@ __all__ = ["ClosedLoop", "RunResult"]
 MAX_DISTANCE_M = 100.0
 MAX_ESTIMATE_ERROR_M = 2.0
 MAX_TILT_DEG = 89.0
+WRONG_POSE_DEG = 30.0  # a mapped marker this far off in orientation sits on the wrong IPPE mode
 
 
 @dataclass
@@ -121,6 +122,10 @@ class ClosedLoop:
             "imu_spikes_injected": 0,
         }
         self.log = _Log()
+        self._frames = _Log()  # camera-frame samples (their own time base)
+        # Orientation error (deg) of each marker the filter maps, when it first appears.
+        self._mapped_error_deg: dict[int, float] = {}
+        self._true_quat = {m.id: matrix_to_quat(m.rotation) for m in sc.markers.items}
         self._steps = 0
         self.crashed = False
         self.crash_reason = ""
@@ -180,10 +185,12 @@ class ClosedLoop:
     def _camera_frame(self, t: float) -> None:
         sc = self.scenario
         self.counters["camera_frames"] += 1
+        s = self.world.state()
+        # The true pose at every frame: the visible count is judged at the frames too.
+        self._frames.add(frame_t=t, frame_p_true=s[0:3], frame_q_true=s[3:7])
         if any(a <= t < b for a, b in sc.faults.camera_dropout):
             self.counters["camera_dropped_frames"] += 1
             return
-        s = self.world.state()
         obs = self.camera.observe(t, s[0:3], s[3:7], self._predicted_markers())
         if sc.faults.false_detections > 0.0 and self.rng.random() < sc.faults.false_detections:
             fake = self._false_detection(t, obs)
@@ -262,6 +269,12 @@ class ClosedLoop:
             w = np.exp(-np.maximum(age - 0.1, 0.0) * 3.0)
             return s, ids, pos, w, None
         est = self.estimator
+        ids = est.marker_ids()
+        if len(ids) > len(self._mapped_error_deg):
+            for i, q in zip(ids, est.marker_quaternions(), strict=True):
+                if int(i) not in self._mapped_error_deg and int(i) in self._true_quat:
+                    err = float(quat_angle_deg(q, self._true_quat[int(i)])[0])
+                    self._mapped_error_deg[int(i)] = err
         traces = est.marker_traces()
         mu = self.controller.quality_decay
         return est.state(), est.marker_ids(), est.marker_positions(), np.exp(-mu * traces), traces
@@ -308,6 +321,7 @@ class ClosedLoop:
             prepare_us=float(st.prepare_us),
             feedback_us=float(st.feedback_us),
             slack=float(st.slack_max),
+            count_slack=float(st.count_slack_max),
             visible_predicted_min=float(st.visible_predicted_min),
             n_min=int(ctl.min_visible),
         )
@@ -385,6 +399,15 @@ class ClosedLoop:
                 log["p_true"], log["q_true"], *self._vis_args, self.marker_positions_true
             )
             log.update(visible_mask=mask, visible_count=mask.sum(axis=1))
+        frames = self._frames.arrays()
+        if len(frames.get("frame_t", ())):
+            fmask = true_visible_log(
+                frames["frame_p_true"],
+                frames["frame_q_true"],
+                *self._vis_args,
+                self.marker_positions_true,
+            )
+            log.update(frame_t=frames["frame_t"], frame_visible_count=fmask.sum(axis=1))
         log["goal"] = np.asarray(sc.waypoints[-1].position, dtype=float)
         log["marker_ids"] = self.marker_ids_true
         log["marker_positions"] = self.marker_positions_true
@@ -394,7 +417,17 @@ class ClosedLoop:
             **self.counters,
         }
         if self.estimator is not None:
-            extra["estimator"] = _stats_dict(self.estimator.stats)
+            extra["estimator"] = est = _stats_dict(self.estimator.stats)
+            seen = est.get("marker_accepted", 0) + est.get("marker_rejected", 0)
+            # Share of marker updates the filter's gate rejected (issue 12's figure).
+            extra["marker_rejection_rate"] = est.get("marker_rejected", 0) / seen if seen else 0.0
+            # Markers mapped with their orientation more than 30 deg off (the mirror IPPE pose of
+            # a small or oblique tag is 50-107 deg off), against the truth, when first mapped.
+            errs = list(self._mapped_error_deg.values())
+            wrong = sum(1 for e in errs if e > WRONG_POSE_DEG)
+            extra["markers_mapped"] = len(errs)
+            extra["markers_mapped_wrong_pose"] = wrong
+            extra["wrong_pose_rate_at_mapping"] = wrong / len(errs) if errs else 0.0
         summary = summarize(
             log,
             scenario=sc.name,

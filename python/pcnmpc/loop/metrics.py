@@ -133,6 +133,16 @@ def summarize(
         else None,
         "scenario_duration_s": float(duration),
     }
+    # The QP's slack of the visible-count rows (margin rows: tan units; sigmoid row: markers).
+    cs = log.get("count_slack", np.zeros(0))
+    summary["count_slack_max"] = round(float(cs.max()), 6) if cs.size else 0.0
+    # The same ground-truth count at every camera frame (its own rate).
+    fv = log.get("frame_visible_count", np.zeros(0))
+    if fv.size:
+        ft = log["frame_t"]
+        fdt = float(np.median(np.diff(ft))) if ft.size > 1 else 0.0
+        summary["min_visible_frames"] = int(fv.min())
+        summary["visible_time_below_min_frames_s"] = round(float(np.sum(fv < n_min) * fdt), 6)
     if extra:
         summary.update(extra)
     return summary

@@ -32,8 +32,9 @@ from typing import Any
 
 import numpy as np
 
-from ..config import PlatformConfig, load_platform, rpy_deg_to_matrix
+from ..config import PlatformConfig, load_platform
 from ..errors import ConfigError
+from ..rotations import matrix_to_rpy_deg
 
 __all__ = [
     "GeneratedScene",
@@ -136,18 +137,6 @@ class GeneratedScene:
 def _rz(yaw: float) -> np.ndarray:
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _rpy_deg(R: np.ndarray) -> list[float]:
-    """``[r, p, y]`` (degrees) with ``R = Rz(y) Ry(p) Rx(r)``: the inverse of rpy_deg_to_matrix."""
-    p = -math.asin(max(-1.0, min(1.0, float(R[2, 0]))))
-    if abs(float(R[2, 0])) < 1.0 - 1e-9:
-        r = math.atan2(float(R[2, 1]), float(R[2, 2]))
-        y = math.atan2(float(R[1, 0]), float(R[0, 0]))
-    else:  # gimbal lock: put the whole rotation about z into yaw
-        r = 0.0
-        y = math.atan2(-float(R[0, 1]), float(R[1, 1]))
-    return [round(math.degrees(a), 4) for a in (r, p, y)]
 
 
 def _frame_with_normal(n: np.ndarray, spin: float) -> np.ndarray:
@@ -365,7 +354,9 @@ def _place(
 def _arrays(d: _Draw) -> tuple[np.ndarray, np.ndarray]:
     if not d.centres:
         return np.zeros((0, 4, 3)), np.zeros((0, 3))
-    corners = np.array([_corners(d.size, R, c) for R, c in zip(d.rotations, d.centres, strict=True)])
+    corners = np.array(
+        [_corners(d.size, R, c) for R, c in zip(d.rotations, d.centres, strict=True)]
+    )
     normals = np.array([R[:, 2] for R in d.rotations])
     return corners, normals
 
@@ -535,7 +526,7 @@ def _scenario(
             {
                 "id": mid,
                 "position": [round(float(v), 4) for v in c],
-                "rpy_deg": _rpy_deg(d.rotations[int(j)]),
+                "rpy_deg": [round(float(a), 4) for a in matrix_to_rpy_deg(d.rotations[int(j)])],
             }
         )
 
@@ -576,7 +567,9 @@ def scene_scenario(
     return generate_scene(seed, platform, **changes).scenario
 
 
-def scene_yaml(scene: GeneratedScene | Mapping[str, Any], *, relative_to: Path | None = None) -> str:
+def scene_yaml(
+    scene: GeneratedScene | Mapping[str, Any], *, relative_to: Path | None = None
+) -> str:
     """The scenario as YAML text; a platform path is made relative to ``relative_to`` (a folder)."""
     import os
 
