@@ -107,10 +107,12 @@ def run_scenes(
         path = out / run_id / "summary.json"
         if path.is_file():
             try:
-                records[run_id] = json.loads(path.read_text())
-                continue
+                rec = json.loads(path.read_text())
             except json.JSONDecodeError:
-                pass
+                rec = {}
+            if rec.get("status"):  # a finished run (not one that was stopped while running)
+                records[run_id] = rec
+                continue
         tasks.append(SweepTask(run_id, seed, {}, sc, str(out / run_id)))
 
     def done(task: Any, summary: dict[str, Any]) -> None:

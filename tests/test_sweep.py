@@ -70,6 +70,11 @@ def test_failed_run_is_recorded_and_others_go_on_then_resume(tmp_path, monkeypat
     (tmp_path / "o" / "run0002_v00_seed2" / "summary.json").unlink()
     agg = run_sweep(cfg, out=tmp_path / "o", executor=SerialExecutor())
     assert calls == [2] and agg["ok"] == 2
+    # A run killed while running left its "running" summary (no status): it is done again too.
+    path = tmp_path / "o" / "run0000_v00_seed0" / "summary.json"
+    path.write_text(json.dumps({"scenario": "x", "completed": False, "running": True}))
+    agg = run_sweep(cfg, out=tmp_path / "o", executor=SerialExecutor())
+    assert calls == [2, 0] and agg["ok"] == 2 and agg["runs"] == 3
 
 
 def test_worker_crash_is_a_failed_run(tmp_path):
@@ -86,6 +91,83 @@ def test_worker_crash_is_a_failed_run(tmp_path):
     assert done[tasks[1].run_id]["status"] == "ok"
     assert done[bad.run_id]["status"] == "failed"
     assert "exit code" in done[bad.run_id]["error"]
+
+
+def test_generated_scenes_are_a_grid_axis(tmp_path):
+    """``scenes:`` instead of ``scenario:``: platforms x seeds of pcnmpc.scenes, times the grid;
+    every run gets its scene's mapping, the table names the scene, sweep.json has the
+    Monte-Carlo figures of each (platform, variant) group."""
+    from pcnmpc.scenes import scene_scenario
+
+    fwd = (EXAMPLES.parent / "models" / "quadrotor_forward.yaml").resolve()
+    p = tmp_path / "s.yaml"
+    p.write_text(
+        yaml.safe_dump(
+            {
+                "name": "sc",
+                "scenes": {"platform": ["quadrotor", str(fwd)], "seeds": [3, 4]},
+                "grid": {"controller.perception": [True, False], "duration": [0.3]},
+            }
+        )
+    )
+    cfg = load_sweep(p)
+    assert "4 generated scenes" in cfg.describe()
+    tasks = cfg.tasks(tmp_path / "o")
+    assert len(tasks) == 8
+    t = next(t for t in tasks if t.scene == "quadrotor_forward" and t.seed == 4)
+    want = scene_scenario(4, fwd)
+    assert t.scenario["markers"] == want["markers"]
+    assert t.scenario["reference"] == want["reference"]
+    assert t.scenario["duration"] == 0.3 and "quadrotor_forward_seed4" in t.run_id
+    agg = run_sweep(cfg, out=tmp_path / "o", executor=SerialExecutor())
+    assert agg["ok"] == 8, agg["failures"]
+    groups = agg["monte_carlo"]
+    assert len(groups) == 4 and all(g["runs"] == 2 for g in groups.values())
+    assert any(k.startswith("quadrotor_forward: ") and "perception=False" in k for k in groups)
+    header = (tmp_path / "o" / "table.csv").read_text().splitlines()[0].split(",")
+    assert header[1] == "scene" and "count_slack_max" in header
+    assert "runs below n_min" in format_table(agg)
+
+
+BAD_SCENES = {
+    "scenes_and_scenario": ({"scenes": {"platform": "quadrotor", "seeds": [0]}}, "scenes"),
+    "scenes_with_top_seeds": (
+        {"scenario": None, "scenes": {"platform": "quadrotor", "seeds": [0]}, "seeds": [1]},
+        "seeds",
+    ),
+    "scenes_unknown_key": (
+        {"scenario": None, "scenes": {"platform": "quadrotor", "seeds": [0], "colour": 1}},
+        "scenes.colour",
+    ),
+    "scenes_platform_missing": (
+        {"scenario": None, "scenes": {"platform": "nope.yaml", "seeds": [0]}},
+        "scenes.platform",
+    ),
+    "scenes_bad_setting": (
+        {"scenario": None, "scenes": {"platform": "quadrotor", "seeds": [0], "settings": {"x": 1}}},
+        "scenes.settings.x",
+    ),
+    "scenes_bad_seed": (
+        {"scenario": None, "scenes": {"platform": "quadrotor", "seeds": [-2]}},
+        "scenes.seeds[0]",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_SCENES))
+def test_malformed_scenes_blocks(case, tmp_path, capsys):
+    fields, field = BAD_SCENES[case]
+    p = write_sweep(tmp_path, **{k: v for k, v in fields.items() if v is not None})
+    d = yaml.safe_load(p.read_text())
+    if fields.get("scenario", 1) is None:
+        del d["scenario"]
+    p.write_text(yaml.safe_dump(d))
+    with pytest.raises(ConfigError) as exc:
+        load_sweep(p)
+    assert field in str(exc.value)
+    assert main(["validate", str(p)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and field in err[0]
 
 
 BAD_SWEEPS = {

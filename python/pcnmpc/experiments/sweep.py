@@ -552,10 +552,13 @@ def run_sweep(
         path = Path(t.out_dir) / "summary.json"
         if path.is_file():
             try:
-                records[t.run_id] = json.loads(path.read_text())
-                continue
+                rec = json.loads(path.read_text())
             except json.JSONDecodeError:
-                pass
+                rec = {}
+            # A run killed while running left its "running" summary (no status): run it again.
+            if isinstance(rec, dict) and rec.get("status"):
+                records[t.run_id] = rec
+                continue
         todo.append(t)
     bar = None
     if progress:
