@@ -182,26 +182,52 @@ def visible_mask(
     and the angle between its normal and the line of sight is at most ``max_view_deg``. The body
     is level with the given yaw unless ``R_WB`` is given.
     """
+    R = _rz(yaw) if R_WB is None else np.asarray(R_WB, dtype=float)
+    return _track(
+        platform,
+        np.asarray(position, dtype=float)[None],
+        R[None],
+        corners,
+        normals,
+        kappa=kappa,
+        min_side_px=min_side_px,
+        max_view_deg=max_view_deg,
+        min_depth=min_depth,
+    )[0]
+
+
+def _track(
+    platform: PlatformConfig,
+    positions: np.ndarray,
+    rotations: np.ndarray,
+    corners: np.ndarray,
+    normals: np.ndarray,
+    *,
+    kappa: float,
+    min_side_px: float,
+    max_view_deg: float,
+    min_depth: float,
+) -> np.ndarray:
+    """:func:`visible_mask` along body poses (positions (n, 3), rotations (n, 3, 3)): (n, m)."""
     cam = platform.camera
     corners = np.asarray(corners, dtype=float).reshape(-1, 4, 3)
-    if len(corners) == 0:
-        return np.zeros(0, dtype=bool)
-    R = _rz(yaw) if R_WB is None else np.asarray(R_WB, dtype=float)
-    R_WC = R @ cam.R_BC
-    p_WC = np.asarray(position, dtype=float) + R @ cam.position
-    c = (corners - p_WC) @ R_WC  # camera frame (m, 4, 3)
+    n, m = len(positions), len(corners)
+    if m == 0:
+        return np.zeros((n, 0), dtype=bool)
+    R_WC = rotations @ cam.R_BC  # (n, 3, 3)
+    p_WC = positions + rotations @ cam.position  # (n, 3)
+    c = np.einsum("nmki,nij->nmkj", corners[None] - p_WC[:, None, None, :], R_WC)
     z = c[..., 2]
-    ok = (z > min_depth).all(axis=1)
+    ok = (z > min_depth).all(axis=2)
     zs = np.where(z > min_depth, z, 1.0)
     x, y = c[..., 0] / zs, c[..., 1] / zs
-    ok &= (np.abs(x) <= kappa * cam.tan_half_h).all(axis=1)
-    ok &= (np.abs(y) <= kappa * cam.tan_half_v).all(axis=1)
-    px = cam.focal_px * np.stack([x, y], axis=-1)
-    sides = np.linalg.norm(px - np.roll(px, 1, axis=1), axis=-1).min(axis=1)
+    ok &= (np.abs(x) <= kappa * cam.tan_half_h).all(axis=2)
+    ok &= (np.abs(y) <= kappa * cam.tan_half_v).all(axis=2)
+    px = cam.focal_px * np.stack([x, y], axis=-1)  # (n, m, 4, 2)
+    sides = np.linalg.norm(px - np.roll(px, 1, axis=2), axis=-1).min(axis=2)
     ok &= sides >= min_side_px
-    centre = corners.mean(axis=1)
-    los = p_WC - centre
-    cosv = np.einsum("mi,mi->m", normals, los) / np.maximum(np.linalg.norm(los, axis=1), 1e-9)
+    los = p_WC[:, None, :] - corners.mean(axis=1)[None]  # (n, m, 3)
+    cosv = np.einsum("mi,nmi->nm", normals, los) / np.maximum(np.linalg.norm(los, axis=2), 1e-9)
     ok &= cosv >= math.cos(math.radians(max_view_deg))
     return ok
 
@@ -361,27 +387,38 @@ def _arrays(d: _Draw) -> tuple[np.ndarray, np.ndarray]:
     return corners, normals
 
 
+def _kw(st: SceneSettings, witness: bool) -> dict[str, float]:
+    if witness:
+        return dict(
+            kappa=st.kappa, min_side_px=st.min_side_px, max_view_deg=st.max_view_deg, min_depth=0.2
+        )
+    return dict(kappa=1.0, min_side_px=0.0, max_view_deg=180.0, min_depth=1e-6)
+
+
+def _visible(
+    platform: PlatformConfig,
+    d: _Draw,
+    st: SceneSettings,
+    t: np.ndarray,
+    witness: bool,
+    markers: slice = slice(None),
+) -> np.ndarray:
+    """(n_times, n_markers) visibility along the witness or the reference (level)."""
+    corners, normals = _arrays(d)
+    corners, normals = corners[markers], normals[markers]
+    if not witness:
+        # The reference is judged as the runs' metric judges a flight (summary.json
+        # min_visible): a marker counts when its centre is inside the FoV, in front.
+        corners = np.repeat(corners.mean(axis=1, keepdims=True), 4, axis=1)
+    pos, yaw = d.path(t, witness)
+    rot = np.array([_rz(float(y)) for y in yaw]).reshape(-1, 3, 3)
+    return _track(platform, pos, rot, corners, normals, **_kw(st, witness))
+
+
 def _counts(
     platform: PlatformConfig, d: _Draw, st: SceneSettings, t: np.ndarray, witness: bool
 ) -> np.ndarray:
-    corners, normals = _arrays(d)
-    pos, yaw = d.path(t, witness)
-    if witness:
-        kw: dict[str, float] = dict(
-            kappa=st.kappa, min_side_px=st.min_side_px, max_view_deg=st.max_view_deg
-        )
-    else:
-        # The reference is judged as the runs' metric judges a flight (summary.json
-        # min_visible): a marker counts when its centre is inside the FoV, in front.
-        centres = corners.mean(axis=1, keepdims=True)
-        corners = np.repeat(centres, 4, axis=1)
-        kw = dict(kappa=1.0, min_side_px=0.0, max_view_deg=180.0, min_depth=1e-6)
-    return np.array(
-        [
-            int(visible_mask(platform, p, float(y), corners, normals, **kw).sum())
-            for p, y in zip(pos, yaw, strict=True)
-        ]
-    )
+    return _visible(platform, d, st, t, witness).sum(axis=1)
 
 
 def _view_target(
@@ -419,8 +456,8 @@ def _populate(
         tc += float(rng.uniform(0.6, 1.4))
     # Repair: where the witness counts fewer than n_min, add a tag in the view a little later
     # (so that it serves the following samples too), until every sample is covered.
+    counts = _counts(platform, d, st, t, witness=True)
     for _ in range(4 * st.max_markers):
-        counts = _counts(platform, d, st, t, witness=True)
         short = np.flatnonzero(counts < st.n_min)
         if short.size == 0:
             return True
@@ -432,18 +469,9 @@ def _populate(
             target = _view_target(platform, d, pos[ahead], float(yaw[ahead]), rng)
             if target is None or not _place(d, st, rng, target, pos[ahead]):
                 continue
-            corners, normals = _arrays(d)
-            seen = visible_mask(
-                platform,
-                pos[k],
-                float(yaw[k]),
-                corners[-1:],
-                normals[-1:],
-                kappa=st.kappa,
-                min_side_px=st.min_side_px,
-                max_view_deg=st.max_view_deg,
-            )
-            if seen[0]:
+            track = _visible(platform, d, st, t, True, slice(-1, None))[:, 0]
+            if track[k]:
+                counts = counts + track
                 break
             d.centres.pop()
             d.rotations.pop()
