@@ -369,3 +369,63 @@ def test_perception_regularisation_enters_the_qp(quadrotor):
     Q2, q2 = stage(0.0, 7.0, N)
     assert np.allclose(Q2 - Q1, 2 * 7.0 * J.T @ J, atol=1e-5 * np.abs(J.T @ J).max())
     assert np.allclose(q2 - q1, 2 * 7.0 * J.T @ r0, atol=1e-6 * max(1.0, np.abs(J.T @ r0).max()))
+
+
+def _exp_so3(w):
+    a = np.linalg.norm(w)
+    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    if a < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + np.sin(a) / a * K + (1 - np.cos(a)) / a**2 * K @ K
+
+
+def test_margin_rows_hold_between_the_nodes(quadrotor):
+    """Each margin row is g - h |g'| >= 0 with h = swing T/N and g' the margin's rate along the
+    node's velocity and angular velocity (checked against a central difference of the margin
+    along the motion); its Jacobian w.r.t. dv and dw is -h sgn(g') J_g. swing = 0: the old rows."""
+    from pcnmpc import _core
+
+    markers = np.array([[0.1, 0.1, 0], [-0.3, 0.2, 0], [0.4, -0.2, 0], [0.9, 0.0, 0]])
+    ctl = Controller(quadrotor, {"perception": True, "min_visible": 2})
+    assert ctl.swing == 0.5
+    ctl.set_markers(markers)
+    ctl.set_reference([0.2, 0.0, 1.0])
+    core = ctl.core
+    x0 = hover_state(quadrotor)
+    x0[7:10] = [0.6, -0.3, 0.1]  # moving and turning: the margins change between the nodes
+    x0[10:13] = [1.5, -2.6, 0.4]
+    core.initialize(x0)
+    cam, vis = core.camera, core.settings.visibility
+    mk = _core.MarkerSet(16)
+    mk.set(markers.T)
+    sigma = core.settings.slack_l1 / 10.0
+    for swing in (0.5, 0.0):
+        ctl.swing = swing
+        core.prepare(0.0)
+        X = np.array(core.states)
+        checked = 0
+        for k in range(1, core.N + 1):
+            st = core.qp_stage(k)
+            R, p, v, w = plan_rotation(X[:, k]), X[:3, k], X[7:10, k], X[10:13, k]
+            g = np.array([_core.marker_margin(cam, vis, mk, i, R, p)[0] for i in range(4)])
+            for row, i in zip(np.flatnonzero(np.isfinite(st["lg"])), np.argsort(-g), strict=False):
+                gi, Ji = _core.marker_margin(cam, vis, mk, int(i), R, p)
+                gd = Ji @ np.concatenate([v, w])
+
+                def along(eps, i=int(i), R=R, p=p, v=v, w=w):
+                    return _core.marker_margin(cam, vis, mk, i, R @ _exp_so3(w * eps), p + v * eps)[
+                        0
+                    ]
+
+                assert gd == pytest.approx((along(1e-5) - along(-1e-5)) / 2e-5, rel=1e-4, abs=1e-6)
+                a = np.sqrt(gd * gd + 1e-4)
+                want = gi - swing * core.dt * (a - 1e-2)
+                assert st["lg"][row] == pytest.approx(-sigma * want, rel=1e-9, abs=1e-9)
+                sgn = gd / a if swing > 0 else 0.0
+                assert np.allclose(st["C"][row, :6], sigma * Ji)
+                assert np.allclose(st["C"][row, 6:9], -sigma * swing * core.dt * sgn * Ji[:3])
+                assert np.allclose(st["C"][row, 9:12], -sigma * swing * core.dt * sgn * Ji[3:])
+                checked += abs(gd) > 0.1
+        assert checked > 10  # the rates are not negligible: the test sees the swing term
+    with pytest.raises(ValueError):
+        ctl.swing = -1.0
