@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
+from pcnmpc.apps.cli import main
 from pcnmpc.config import load_scenario
 from pcnmpc.control.reference import WaypointTrajectory
 from pcnmpc.loop.metrics import true_visible_log
@@ -146,50 +147,35 @@ def test_settings_and_bad_input():
         generate_scene(-1, "quadrotor")
     with pytest.raises(ConfigError, match="nope.yaml"):
         generate_scene(0, "nope.yaml")
-    # A camera that cannot resolve even the largest tag anywhere: no feasible scene, one error.
-    with pytest.raises(ConfigError, match="no feasible scene"):
-        generate_scene(
-            0, MODELS / "quadrotor.yaml", size_range=(0.1, 0.1), min_side_px=200.0, attempts=3
-        )
+    # Too few tags allowed to cover the path: no feasible scene, one error naming the seed.
+    with pytest.raises(ConfigError, match="no feasible scene for seed 0"):
+        generate_scene(0, MODELS / "quadrotor.yaml", max_markers=2, attempts=3)
 
 
-def test_write_scene_relative_platform_and_cli(tmp_path):
+def test_write_scene_relative_platform_and_cli(tmp_path, capsys):
     g = generate_scene(5, MODELS / "hexarotor_tilted.yaml")
     out = write_scene(tmp_path / "sub" / "s.yaml", g)
     data = yaml.safe_load(out.read_text())
     assert not data["platform"].startswith("/")
     assert load_scenario(out).markers.size == g.scenario["markers"]["size"]
-    cli = [sys.executable, "-m", "pcnmpc", "scene"]
-    r = subprocess.run(
-        [
-            *cli,
-            "5",
-            "--platform",
-            str(MODELS / "hexarotor_tilted.yaml"),
-            "-o",
-            str(tmp_path / "c.yaml"),
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 0, r.stderr
+    plat = str(MODELS / "hexarotor_tilted.yaml")
+    assert main(["scene", "5", "--platform", plat, "-o", str(tmp_path / "c.yaml")]) == 0
     assert yaml.safe_load((tmp_path / "c.yaml").read_text())["markers"] == data["markers"]
-    r = subprocess.run(
-        [*cli, "0", "--platform", "quadrotor_forward", "-o", str(tmp_path / "f.yaml")],
-        capture_output=True,
-        text=True,
+    assert (
+        main(["scene", "0", "--platform", "quadrotor_forward", "-o", str(tmp_path / "f.yaml")]) == 0
     )
-    assert r.returncode == 0, r.stderr
-    v = subprocess.run(
-        [sys.executable, "-m", "pcnmpc", "validate", str(tmp_path / "f.yaml")],
-        capture_output=True,
-        text=True,
-    )
-    assert v.returncode == 0 and v.stdout.startswith("ok"), v.stderr
+    capsys.readouterr()
+    assert main(["validate", str(tmp_path / "f.yaml")]) == 0
+    assert capsys.readouterr().out.startswith("ok")
     for bad in (["-3", "--platform", "quadrotor"], ["1", "--platform", str(tmp_path / "no.yaml")]):
-        r = subprocess.run(
-            [*cli, *bad, "-o", str(tmp_path / "b.yaml")], capture_output=True, text=True
-        )
-        assert r.returncode == 2
-        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+        assert main(["scene", *bad, "-o", str(tmp_path / "b.yaml")]) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
         assert not (tmp_path / "b.yaml").exists()
+    # The module entry point too (the installed command), once.
+    r = subprocess.run(
+        [sys.executable, "-m", "pcnmpc", "scene", "2", "--platform", "quadrotor"],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0 and yaml.safe_load(r.stdout)["name"] == "scene_quadrotor_2"
