@@ -163,6 +163,11 @@ CASES = {
         "controller.count_model",
         "must be one of",
     ),
+    "negative_count_swing": (
+        setv(["controller", "count_swing"], -0.5),
+        "controller.count_swing",
+        ">= 0",
+    ),
     "seed_negative": (setv(["seed"], -1), "seed", ">= 0"),
     "initial_yaw_string": (
         setv(["initial"], {"yaw_deg": "north"}),

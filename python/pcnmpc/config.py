@@ -548,6 +548,9 @@ class ControllerConfig:
             vision=5.0,
         )
     )
+    # Margin model: the count rows hold over +-count_swing * horizon / nodes around each node (to
+    # first order in the node's velocity and angular velocity); 0: at the nodes only.
+    count_swing: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -738,6 +741,7 @@ _CONTROLLER_KEYS = (
     "steepness",
     "quality_decay",
     "count_model",
+    "count_swing",
     "weights",
 )
 _WEIGHT_VECTORS = ("position", "velocity", "orientation", "angular_velocity")
@@ -802,8 +806,11 @@ def _parse_controller(value: Any, src: str) -> ControllerConfig:
     count_model = _string(
         d.get("count_model", base.count_model), src, "controller.count_model", ("margin", "sigmoid")
     )
+    swing = _number(
+        d.get("count_swing", base.count_swing), src, "controller.count_swing", nonneg=True, hi=10.0
+    )
     return ControllerConfig(
-        horizon, nodes, rate, perception, nmin, nmax, steep, decay, count_model, weights
+        horizon, nodes, rate, perception, nmin, nmax, steep, decay, count_model, weights, swing
     )
 
 

@@ -109,6 +109,7 @@ class ClosedLoop:
             marker_size=sc.markers.size,
         )
         self.controller.count_model = sc.controller.count_model
+        self.controller.swing = sc.controller.count_swing
         self.controller.set_reference_function(self.reference)
         self.ctrl_every = max(1, round(1.0 / (sc.controller.rate * self.dt)))
         self.cam_period = 1.0 / plat.camera.rate
