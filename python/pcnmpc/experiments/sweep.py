@@ -630,6 +630,7 @@ def monte_carlo_figures(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     for key, name in (
         ("visible_time_below_min_s", "time_below_n_min"),
         ("wrong_pose_rate_at_mapping", "wrong_pose_rate_at_mapping"),
+        ("wrong_pose_rate_final", "wrong_pose_rate_final"),
         ("marker_rejection_rate", "rejection"),
         ("estimation_position_rmse_m", "estimation_rmse_m"),
         ("count_slack_max", "count_slack"),

@@ -422,6 +422,17 @@ class ClosedLoop:
             extra["markers_mapped"] = len(errs)
             extra["markers_mapped_wrong_pose"] = wrong
             extra["wrong_pose_rate_at_mapping"] = wrong / len(errs) if errs else 0.0
+            # The same judged on the final map (a tag mapped ambiguous may resolve later).
+            final = [
+                float(quat_angle_deg(q, self._true_quat[int(i)])[0])
+                for i, q in zip(
+                    self.estimator.marker_ids(), self.estimator.marker_quaternions(), strict=True
+                )
+                if int(i) in self._true_quat
+            ]
+            extra["wrong_pose_rate_final"] = (
+                sum(1 for e in final if e > WRONG_POSE_DEG) / len(final) if final else 0.0
+            )
         summary = summarize(
             log,
             scenario=sc.name,
