@@ -474,6 +474,7 @@ class RtiSettings:
     count_model: CountModel
     count_rows: int
     reach: float
+    swing: float
     view_rate_weight: float
     terminal_accel_weight: float
     tilt_max: float
@@ -562,6 +563,7 @@ class RtiController:
     ) -> tuple[Array, Array, Array]: ...
     def qp_stage(self, k: int) -> dict[str, Array]: ...
     def qp_copy(self) -> OcpQp: ...
+    def qp_solution_stage(self, k: int) -> dict[str, Array]: ...
 
 # --- end controller ------------------------------------------------------------------------------
 

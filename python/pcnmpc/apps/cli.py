@@ -1,5 +1,5 @@
 """The ``pcnmpc`` command line (formats.md): run, demo, examples, validate, sweep, bench, export-mcap,
-tune, calibrate-camera, schema, mjcf.
+tune, scene, calibrate-camera, schema, mjcf.
 
 Every user mistake (a bad file or field, a bad ``--out``, ``--workers 0``, a GL back end that cannot
 render) is one line on standard error and exit status 2; Ctrl-C is one line and exit status 130.
@@ -31,7 +31,7 @@ def _validate(args: argparse.Namespace) -> int:
     elif (
         isinstance(data, dict)
         and "platform" not in data
-        and {"scenario", "seeds", "grid", "variants"} & set(data)
+        and {"scenario", "scenes", "seeds", "grid", "variants"} & set(data)
     ):
         from ..experiments.sweep import load_sweep
 
@@ -166,6 +166,21 @@ def _tune(args: argparse.Namespace) -> int:
     )
 
 
+def _scene(args: argparse.Namespace) -> int:
+    from ..sim.scenes import generate_scene, scene_yaml, write_scene
+
+    scene = generate_scene(args.seed, args.platform, n_min=args.min_visible)
+    if args.output:
+        out = write_scene(Path(args.output), scene)
+        print(
+            f"{out}: {scene.n_markers} markers ({scene.kind}), "
+            f"{scene.scenario['duration']:g} s, n_min {args.min_visible}"
+        )
+    else:
+        sys.stdout.write(scene_yaml(scene))
+    return 0
+
+
 def _mjcf(args: argparse.Namespace) -> int:
     from ..config import load_platform
     from ..io import atomic_write_text
@@ -292,6 +307,13 @@ def _parser() -> argparse.ArgumentParser:
         "-o", "--output", help="write the platform file with the calibrated pixel_noise table here"
     )
     c.set_defaults(func=_calibrate_camera)
+
+    g = sub.add_parser("scene", help="write one generated random scenario (pcnmpc.scenes)")
+    g.add_argument("seed", type=int, help="seed (an integer >= 0): the same seed, the same scene")
+    g.add_argument("--platform", required=True, help="platform YAML file or bundled name")
+    g.add_argument("-o", "--output", help="write to this file instead of standard output")
+    g.add_argument("--min-visible", type=int, default=2, help="n_min to keep in view (default 2)")
+    g.set_defaults(func=_scene)
 
     x = sub.add_parser("mjcf", help="print (or write) the MJCF generated from a platform file")
     x.add_argument("platform", help="platform YAML file or bundled name")

@@ -39,7 +39,7 @@ from .scenario import (
     make_settings,
 )
 from .schema import SCHEMAS, json_schema
-from .sweep import SweepSpec
+from .sweep import ScenesSpec, SweepSpec
 
 __all__ = [
     "SCHEMAS",
@@ -58,6 +58,7 @@ __all__ = [
     "Propeller",
     "ScenarioConfig",
     "ScenarioSpec",
+    "ScenesSpec",
     "SensorModel",
     "SweepSpec",
     "ThrustLimits",

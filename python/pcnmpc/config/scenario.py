@@ -123,6 +123,13 @@ class ControllerSpec(Spec):
     count_model: Literal["margin", "sigmoid"] = Field(
         "margin", description="how n_min <= #visible <= n_max enters the QP"
     )
+    count_swing: Number = Field(
+        0.5,
+        ge=0.0,
+        le=10.0,
+        description="margin model: the count rows hold over +-count_swing horizon/nodes around "
+        "each node (first order in its velocity and angular velocity); 0: at the nodes only",
+    )
     weights: WeightsSpec = Field(default_factory=WeightsSpec)
 
     @model_validator(mode="after")
@@ -320,6 +327,8 @@ class ControllerConfig:
     weights: ControllerWeights = field(
         default_factory=lambda: ControllerWeights.from_spec(_CONTROLLER_DEFAULTS.weights)
     )
+    # Margin model: the count rows hold over +-count_swing * horizon / nodes around each node.
+    count_swing: float = _CONTROLLER_DEFAULTS.count_swing
 
     @classmethod
     def from_spec(cls, c: ControllerSpec) -> ControllerConfig:
@@ -334,6 +343,7 @@ class ControllerConfig:
             c.quality_decay,
             c.count_model,
             ControllerWeights.from_spec(c.weights),
+            c.count_swing,
         )
 
 

@@ -13,7 +13,7 @@ from pydantic import ConfigDict, Discriminator, Field, field_validator, model_va
 
 from ._spec import Int, Name, Spec, fail, integer, tag
 
-__all__ = ["SeedRange", "SweepSpec"]
+__all__ = ["ScenesSpec", "SeedRange", "SweepSpec"]
 
 
 class SeedRange(Spec):
@@ -38,13 +38,48 @@ Seeds = Annotated[
 ]
 
 
+def _names(value: Any) -> str | None:
+    if isinstance(value, (list, tuple)):
+        return "<list>"
+    return "<name>" if isinstance(value, str) else None
+
+
+class ScenesSpec(Spec):
+    """Generated scenes (:mod:`pcnmpc.sim.scenes`) instead of one scenario file."""
+
+    platform: Annotated[
+        Annotated[Name, tag("<name>")] | Annotated[list[Name], Field(min_length=1), tag("<list>")],
+        Discriminator(
+            _names,
+            custom_error_type="config",
+            custom_error_message="expected a platform file or bundled name, or a list of them",
+        ),
+    ] = Field(description="platform file(s) (relative to this file) or bundled name(s)")
+    seeds: Seeds = Field(description="one scene per seed and platform")
+    settings: dict[str, Any] = Field(
+        default_factory=dict, description="fields of pcnmpc.sim.scenes.SceneSettings"
+    )
+
+    def platforms(self) -> list[str]:
+        return [self.platform] if isinstance(self.platform, str) else list(self.platform)
+
+    def seed_list(self) -> list[int]:
+        if isinstance(self.seeds, SeedRange):
+            return list(range(self.seeds.start, self.seeds.start + self.seeds.count))
+        return list(self.seeds)
+
+
 class SweepSpec(Spec):
-    """A pcnmpc sweep file: a scenario times seeds and a grid (or a list) of variants."""
+    """A pcnmpc sweep file: a scenario (or generated scenes) times seeds and a grid (or a list)
+    of variants."""
 
     model_config = ConfigDict(json_schema_extra={"not": {"required": ["grid", "variants"]}})
 
     name: Name = Field(description="names the output folder runs/<name>/")
-    scenario: Name = Field(description="a scenario file (relative to this file) or a bundled name")
+    scenario: Name | None = Field(
+        None, description="a scenario file (relative to this file) or a bundled name"
+    )
+    scenes: ScenesSpec | None = Field(None, description="instead of scenario: generated scenes")
     seeds: Seeds | None = Field(None, description="default: the scenario's seed")
     grid: dict[str, Annotated[list[Any], Field(min_length=1)]] | None = Field(
         None, description="dotted scenario field -> values; every combination is a variant"
@@ -59,8 +94,15 @@ class SweepSpec(Spec):
     @model_validator(mode="before")
     @classmethod
     def _grid_or_variants(cls, data: Any) -> Any:
-        if isinstance(data, Mapping) and "grid" in data and "variants" in data:
-            fail("give either grid or variants, not both", "grid")
+        if isinstance(data, Mapping):
+            if "grid" in data and "variants" in data:
+                fail("give either grid or variants, not both", "grid")
+            if "scenario" in data and "scenes" in data:
+                fail("give either scenario (a file) or scenes, not both", "scenes")
+            if "scenario" not in data and "scenes" not in data:
+                fail("missing required field (or scenes: generated ones)", "scenario")
+            if "scenes" in data and "seeds" in data:
+                fail("with scenes, give the seeds in scenes.seeds", "seeds")
         return data
 
     @field_validator("name")
