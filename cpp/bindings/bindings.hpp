@@ -7,6 +7,7 @@ namespace pcnmpc::bindings {
 void bind_platform(pybind11::module_& m);
 void bind_qp(pybind11::module_& m);
 void bind_camera(pybind11::module_& m);
+void bind_ippe(pybind11::module_& m);
 void bind_eskf(pybind11::module_& m);
 void bind_controller(pybind11::module_& m);
 }  // namespace pcnmpc::bindings

@@ -328,6 +328,15 @@ class CameraModel:
 
 # --- end camera --------------------------------------------------------------------------------
 
+# --- ippe (bind_ippe.cpp) ---------------------------------------------------------------------
+
+def ippe_square(
+    intrinsics: Intrinsics, size: float, corners: Array
+) -> tuple[CameraStatus, tuple[Array, Array, float], tuple[Array, Array, float]]: ...
+def ippe_square_batch(
+    intrinsics: Intrinsics, size: float, corners: Array
+) -> tuple[npt.NDArray[np.int32], Array, Array, Array]: ...
+
 # --- controller: perception terms and RTI N-MPC (bind_controller.cpp) ---------------------------
 
 class VisibilitySettings:
@@ -606,6 +615,7 @@ class Eskf:
         self, t: float, id: int, p_B: Array, q_B_wxyz: Array, cov: Array
     ) -> EskfStatus: ...
     def process_imu(self, t: float, gyro: Array, accel: Array) -> tuple[EskfStatus, EskfStatus]: ...
+    def process_imu_batch(self, t: Array, gyro: Array, accel: Array) -> npt.NDArray[np.int32]: ...
     @property
     def stats(self) -> EskfStats: ...
     def reset_stats(self) -> None: ...
