@@ -3,6 +3,7 @@
 #include <pybind11/stl.h>
 
 #include <utility>
+#include <vector>
 
 #include "bindings.hpp"
 #include "pcnmpc/eskf.hpp"
@@ -126,6 +127,25 @@ void bind_eskf(py::module_& m) {
           },
           py::arg("t"), py::arg("gyro"), py::arg("accel"),
           "predict(t), update_gyro, update_accel; returns both statuses.")
+      .def(
+          "process_imu_batch",
+          [](Eskf& f, const Eigen::Ref<const Eigen::VectorXd>& t,
+             const Eigen::Ref<const RowsX3>& gyro, const Eigen::Ref<const RowsX3>& accel) {
+            if (gyro.rows() != t.size() || accel.rows() != t.size())
+              throw py::value_error("process_imu_batch: t (k,), gyro and accel (k, 3) expected");
+            std::vector<EskfStatus> st(static_cast<size_t>(2 * t.size()));
+            {
+              py::gil_scoped_release release;
+              f.process_imu_batch(t, gyro, accel, st.data());
+            }
+            py::array_t<int> status({static_cast<py::ssize_t>(t.size()), py::ssize_t(2)});
+            int* out = status.mutable_data();
+            for (size_t i = 0; i < st.size(); ++i) out[i] = static_cast<int>(st[i]);
+            return status;
+          },
+          py::arg("t"), py::arg("gyro"), py::arg("accel"),
+          "process_imu for k samples in one call: t (k,), gyro and accel (k, 3); returns the "
+          "statuses (k, 2) as ints (gyro, accel).")
       // Copies: a settings object is validated on assignment, a stats object is a snapshot.
       .def_property(
           "settings", [](const Eskf& f) { return f.settings(); }, &Eskf::set_settings)

@@ -449,6 +449,23 @@ EskfStatus Eskf::update_gyro(double t, const Vector3d& w_meas) {
   return st;
 }
 
+void Eskf::process_imu_batch(
+    const Eigen::Ref<const Eigen::VectorXd>& t,
+    const Eigen::Ref<const Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>>& gyro,
+    const Eigen::Ref<const Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>>& accel,
+    EskfStatus* status_out) {
+  if (gyro.rows() != t.size() || accel.rows() != t.size())
+    throw std::invalid_argument("Eskf::process_imu_batch: t, gyro and accel need the same rows");
+  for (Eigen::Index i = 0; i < t.size(); ++i) {
+    const EskfStatus sg = update_gyro(t[i], gyro.row(i).transpose());
+    const EskfStatus sa = update_accel(t[i], accel.row(i).transpose());
+    if (status_out != nullptr) {
+      status_out[2 * i] = sg;
+      status_out[2 * i + 1] = sa;
+    }
+  }
+}
+
 EskfStatus Eskf::update_accel(double t, const Vector3d& f_meas) {
   EskfStatus st = check_time(t);
   if (st != EskfStatus::Accepted) return st;

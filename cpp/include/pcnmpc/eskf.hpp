@@ -150,6 +150,14 @@ class Eskf {
   // Each update first predicts to t. Samples older than the filter time are dropped (Stale).
   EskfStatus update_gyro(double t, const Eigen::Vector3d& w_meas);
   EskfStatus update_accel(double t, const Eigen::Vector3d& f_meas);  // specific force, body
+  // k IMU samples in time order, each predicted to and fused as update_gyro then update_accel:
+  // the per-sample loop in one call (one call per physics batch). t (k), gyro and accel k x 3.
+  // Writes the statuses (gyro, accel) of sample i to status_out[2 i], [2 i + 1] when given.
+  void process_imu_batch(
+      const Eigen::Ref<const Eigen::VectorXd>& t,
+      const Eigen::Ref<const Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>>& gyro,
+      const Eigen::Ref<const Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>>& accel,
+      EskfStatus* status_out = nullptr);
   // Pose of marker `id` in the body frame; cov: 6x6 of [position, rotation vector] with the
   // local perturbation q_B (x) Exp(dtheta) (paper eqs. 10-12). First sighting augments the state.
   EskfStatus update_marker(double t, int id, const Eigen::Vector3d& p_B,

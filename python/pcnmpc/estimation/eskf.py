@@ -152,6 +152,23 @@ class Estimator:
             float(t), np.asarray(gyro, dtype=float), np.asarray(accel, dtype=float)
         )
 
+    def imu_batch(self, t: Any, gyro: Any, accel: Any) -> np.ndarray:
+        """k IMU samples in one call: times (k,), gyro and accel (k, 3), in time order.
+
+        The same as :meth:`imu` per sample (predict, gyro update, accelerometer update), without a
+        Python call per sample. Returns the statuses (k, 2) as ints (``int(EskfStatus.X)``).
+        """
+        self._require_initialized()
+        t = np.ascontiguousarray(t, dtype=float).reshape(-1)
+        g = np.ascontiguousarray(gyro, dtype=float)
+        a = np.ascontiguousarray(accel, dtype=float)
+        k = t.shape[0]
+        if g.shape != (k, 3) or a.shape != (k, 3):
+            raise ValueError(
+                f"imu_batch: expected t ({k},), gyro and accel ({k}, 3), got {g.shape}, {a.shape}"
+            )
+        return np.asarray(self._filter.process_imu_batch(t, g, a))
+
     def markers(self, t: float, observations: Iterable[MarkerObservation]) -> list[EskfStatus]:
         """Marker detections of one camera frame taken at time ``t``.
 

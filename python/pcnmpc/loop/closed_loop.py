@@ -174,6 +174,11 @@ class ClosedLoop:
     # ---------------------------------------------------------------- one physics step
     def _feed_imu(self) -> None:
         faults = self.scenario.faults
+        if faults.imu_spikes <= 0.0:  # no per-sample fault draws: one call per physics batch
+            t, gyro, accel = self.world.pop_imu_arrays()
+            if self.estimator is not None and len(t):
+                self.estimator.imu_batch(t, gyro, accel)
+            return
         for smp in self.world.pop_imu():
             gyro, accel = smp.gyro, smp.accel
             if faults.imu_spikes > 0.0 and self.rng.random() < faults.imu_spikes:

@@ -186,8 +186,14 @@ class World:
 
     def pop_imu(self) -> list[ImuSample]:
         """IMU samples produced since the last call, oldest first, with the platform's noise."""
+        t, gyro, accel = self.pop_imu_arrays()
+        return [ImuSample(float(ti), g, a) for ti, g, a in zip(t, gyro, accel, strict=True)]
+
+    def pop_imu_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The samples of :meth:`pop_imu` as arrays: times (k,), gyro (k, 3), accel (k, 3) (the same
+        noise draws; one batch for the filter's ``imu_batch``)."""
         if not self._imu_t:
-            return []
+            return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
         data = np.array(self._imu_raw)
         if self._imu_noise:
             imu = self.platform.imu
@@ -195,9 +201,9 @@ class World:
             noise[:, :3] *= imu.gyro_noise
             noise[:, 3:] *= imu.accel_noise
             data += noise
-        out = [ImuSample(t, row[:3], row[3:]) for t, row in zip(self._imu_t, data, strict=True)]
+        t = np.array(self._imu_t)
         self._imu_t, self._imu_raw = [], []
-        return out
+        return t, data[:, :3], data[:, 3:]
 
     def _check_warnings(self) -> None:
         w = self.data.warning
