@@ -1,5 +1,5 @@
 # Type stubs of the private C++ extension. One section per binding file (cpp/bindings/bind_*.cpp).
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -336,6 +336,27 @@ def ippe_square(
 def ippe_square_batch(
     intrinsics: Intrinsics, size: float, corners: Array
 ) -> tuple[npt.NDArray[np.int32], Array, Array, Array]: ...
+
+# --- geometric camera (bind_geometric_camera.cpp) ---------------------------------------------
+
+class VisibilityGates:
+    border_px: float
+    min_side_px: float
+    cos_max: float
+    @overload
+    def __init__(self) -> None: ...
+    @overload
+    def __init__(self, border_px: float, min_side_px: float, cos_max: float) -> None: ...
+
+def visible_marker_corners(
+    camera: CameraModel,
+    size: float,
+    gates: VisibilityGates,
+    p_WB: Array,
+    R_WB: Array,
+    p_WM: Array,
+    R_WM: Array,
+) -> tuple[npt.NDArray[np.int32], Array]: ...
 
 # --- controller: perception terms and RTI N-MPC (bind_controller.cpp) ---------------------------
 

@@ -51,6 +51,10 @@ class GeometricCamera:
         self._P = np.array([m.p_WM for m in self.markers]).reshape(-1, 3)
         self._R = np.array([m.R_WM for m in self.markers]).reshape(-1, 3, 3)
         self._geom = _core.CameraModel(self.estimator.params, 0.01)
+        self._R9 = np.ascontiguousarray(self._R.reshape(-1, 9))
+        self._ids = [m.id for m in self.markers]
+        s = self.estimator.settings
+        self._gates = _core.VisibilityGates(s.border_px, s.min_side_px, self.estimator._cos_max)
 
     def marker_poses_camera(
         self, p_WB: np.ndarray, q_WB: np.ndarray
@@ -64,22 +68,24 @@ class GeometricCamera:
         R_CM = np.einsum("ji,njk->nik", R_WC, self._R)
         return p_CM, R_CM
 
+    def _visible(self, p_WB: np.ndarray, q_WB: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Indices of the markers that pass the visibility gates and their noise-free corners
+        (k, 8), in C++ (pcnmpc._core.visible_marker_corners: the same gates as PoseEstimator's)."""
+        R_WB = quat_to_matrix(np.asarray(q_WB, dtype=float))
+        return _core.visible_marker_corners(
+            self._geom,
+            self.estimator.size,
+            self._gates,
+            np.asarray(p_WB, dtype=float),
+            R_WB,
+            self._P,
+            self._R9,
+        )
+
     def project(self, p_WB: np.ndarray, q_WB: np.ndarray) -> dict[int, np.ndarray]:
         """Noise-free corners (4, 2) of the markers that pass the visibility gates, by id."""
-        p_CM, R_CM = self.marker_poses_camera(p_WB, q_WB)
-        est = self.estimator
-        out = {}
-        for i, m in enumerate(self.markers):
-            status, c, _ = self._geom.project_marker(est.size, p_CM[i], R_CM[i])
-            if status != _core.CameraStatus.ok:
-                continue
-            c = c.reshape(4, 2)
-            if est.corner_gates(c) is not None:
-                continue
-            if est.view_cosine(p_CM[i], R_CM[i]) < est._cos_max:
-                continue
-            out[m.id] = c
-        return out
+        idx, corners = self._visible(p_WB, q_WB)
+        return {self._ids[i]: c.reshape(4, 2) for i, c in zip(idx, corners, strict=True)}
 
     def observe(
         self,
@@ -93,10 +99,10 @@ class GeometricCamera:
             raise ValueError("GeometricCamera.observe needs the true body pose p_WB, q_WB")
         t0 = time.perf_counter()
         self.stats.frames += 1
-        dets = [
-            Detection(i, c + self.rng.normal(0.0, self._noise, size=(4, 2)))
-            for i, c in self.project(p_WB, q_WB).items()
-        ]
+        idx, corners = self._visible(p_WB, q_WB)
+        # One draw for the frame: the same stream as one (4, 2) draw per visible tag in turn.
+        noisy = corners.reshape(-1, 4, 2) + self.rng.normal(0.0, self._noise, size=(len(idx), 4, 2))
+        dets = [Detection(self._ids[i], noisy[k]) for k, i in enumerate(idx)]
         t1 = time.perf_counter()
         out = self.estimator.estimate_all(t, dets, predicted, self.stats)
         t2 = time.perf_counter()
