@@ -1,5 +1,6 @@
-"""The C++ fast paths of the closed loop (issue 16) against the Python paths they replace: the same
-results for the same seed, up to floating-point rounding."""
+"""The C++ fast paths of the closed loop (issue 16: the geometric camera's projection and gates, IPPE)
+against the Python and OpenCV paths they replace: the same results for the same seed, up to
+floating-point rounding."""
 
 from __future__ import annotations
 
@@ -56,6 +57,31 @@ def test_visible_corners_match_the_python_gates(quadrotor) -> None:
     assert seen > 100  # the gates were exercised on visible tags, not only on empty frames
 
 
+def _opencv_ippe_batch(K: _core.Intrinsics, size: float, corners: np.ndarray):
+    """The former IPPE: OpenCV's SOLVEPNP_IPPE_SQUARE per tag, in the batch entry's layout."""
+    import cv2
+
+    from pcnmpc.sim import tags
+
+    C = np.asarray(corners, dtype=float).reshape(-1, 4, 2)
+    Km = np.array([[K.f, 0.0, K.cx], [0.0, K.f, K.cy], [0.0, 0.0, 1.0]])
+    n = len(C)
+    status, R, t = np.zeros(n, dtype=np.int32), np.zeros((n, 2, 3, 3)), np.zeros((n, 2, 3))
+    for k, c in enumerate(C):
+        m, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+            tags.ippe_object_points(size),
+            np.ascontiguousarray(c[list(tags.IPPE_ORDER)]),
+            Km,
+            None,
+            flags=cv2.SOLVEPNP_IPPE_SQUARE,
+        )
+        assert m == 2
+        for i in range(2):
+            R[k, i] = cv2.Rodrigues(rvecs[i])[0]
+            t[k, i] = tvecs[i].reshape(3)
+    return status, R, t, np.zeros((n, 2))
+
+
 @pytest.fixture(scope="module")
 def short_runs():
     sc = load_scenario(EXAMPLES / "fig2_upper.yaml").with_changes(
@@ -64,6 +90,7 @@ def short_runs():
     fast = ClosedLoop(sc).run()
     mp = pytest.MonkeyPatch()
     mp.setattr(GeometricCamera, "_visible", _python_visible)
+    mp.setattr(_core, "ippe_square_batch", _opencv_ippe_batch)
     try:
         slow = ClosedLoop(sc).run()
     finally:

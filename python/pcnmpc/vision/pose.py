@@ -1,5 +1,6 @@
 """The shared pose path of both cameras: the 4 corners of a tag in AprilTag's order -> IPPE
-(``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)``, both solutions kept and refined) -> pose
+(``pcnmpc._core.ippe_square_batch``, all tags of a frame in one C++ call; the same poses as OpenCV's
+``SOLVEPNP_IPPE_SQUARE``, tests/test_ippe.py; both solutions kept and refined) -> pose
 covariance ``sigma_c^2 (J^T J)^-1`` of paper eq. 9 for each mode (C++ core), with a tilt floor ->
 choice of the mode by posterior (corner likelihood times the filter's predictive density) -> gates
 -> transport into the body frame -> :class:`pcnmpc.vision.observation.MarkerObservation`, which
@@ -178,6 +179,7 @@ class PoseEstimator:
         self.settings = settings or PoseSettings()
         self.intrinsics = intrinsics(self.params)
         self._K = self.intrinsics.matrix
+        self._K_core = self.model.intrinsics
         self._obj = tags.ippe_object_points(self.size)
         self._R_BC = np.asarray(self.params.R_BC)
         self._sigma = (
@@ -213,11 +215,15 @@ class PoseEstimator:
         tag_id: int,
         corners: np.ndarray,
         predicted: Sequence[Any] | None = None,
+        ippe: tuple[int, np.ndarray, np.ndarray] | None = None,
     ) -> tuple[MarkerObservation | None, str | None, bool]:
         """Pose of one tag from its corners (AprilTag order, (4, 2) px).
 
         ``predicted``: the filter's prediction of this tag in the body frame, ``(p_B, q_B)`` or
         ``(p_B, q_B, S)`` with ``S = H P H^T`` (6x6; zero when left out).
+
+        ``ippe``: this tag's entry of a frame's ``_core.ippe_square_batch`` ``(status, R (2, 3, 3),
+        p (2, 3))`` when :meth:`estimate_all` computed them in one call.
 
         Returns:
             ``(observation or None, reject reason or None, ambiguous)``.
@@ -227,15 +233,14 @@ class PoseEstimator:
         reason = self.corner_gates(corners)
         if reason is not None:
             return None, reason, False
-        img = np.ascontiguousarray(corners[list(tags.IPPE_ORDER)])
-        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            self._obj, img, self._K, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
-        )
+        if ippe is None:
+            st, R_ip, p_ip, _ = _core.ippe_square_batch(self._K_core, self.size, corners)
+            ippe = (int(st[0]), R_ip[0], p_ip[0])
         flat = corners.reshape(8)
         sols = []
-        for i in range(int(n)):
-            p = np.asarray(tvecs[i], dtype=float).reshape(3)
-            R = cv2.Rodrigues(np.asarray(rvecs[i], dtype=float))[0]
+        # Both IPPE solutions (C++, as OpenCV's SOLVEPNP_IPPE_SQUARE), the better one first.
+        for i in range(2 if ippe[0] == 0 else 0):
+            p, R = ippe[2][i], ippe[1][i]
             if p[2] <= 0.0:
                 continue
             if s.refine:
@@ -366,9 +371,15 @@ class PoseEstimator:
     ) -> list[MarkerObservation]:
         """:meth:`estimate` for each detection, counting rejections in ``stats``."""
         out = []
-        for det in detections:
+        dets = list(detections)
+        # IPPE of all tags of the frame in one C++ call.
+        corners = np.array([np.asarray(d.corners, dtype=float).reshape(8) for d in dets])
+        st, R_ip, p_ip, _ = _core.ippe_square_batch(self._K_core, self.size, corners.reshape(-1, 8))
+        for k, det in enumerate(dets):
             pred = predicted.get(det.id) if predicted is not None else None
-            obs, reason, ambiguous = self.estimate(t, det.id, det.corners, pred)
+            obs, reason, ambiguous = self.estimate(
+                t, det.id, det.corners, pred, ippe=(int(st[k]), R_ip[k], p_ip[k])
+            )
             stats.ambiguous += int(ambiguous)
             if obs is None:
                 stats.rejected[reason or "degenerate"] += 1
