@@ -35,7 +35,7 @@ def main() -> None:
     def own(name: str) -> float:  # built-ins (C++ and C calls): their own time
         return sum(v[2] for k, v in st.items() if k[0] == "~" and name in k[2])
 
-    total = cum("loop/closed_loop.py", "_advance")
+    total = cum("loop/closed_loop.py", "_advance") or cum("loop/closed_loop.py", "run")
     rows = [
         (
             "controller (Controller.step, set_markers)",
