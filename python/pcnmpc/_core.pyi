@@ -1,5 +1,5 @@
 # Type stubs of the private C++ extension. One section per binding file (cpp/bindings/bind_*.cpp).
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -364,6 +364,36 @@ class CameraModel:
 
 # --- end camera --------------------------------------------------------------------------------
 
+# --- ippe (bind_ippe.cpp) ---------------------------------------------------------------------
+
+def ippe_square(
+    intrinsics: Intrinsics, size: float, corners: Array
+) -> tuple[CameraStatus, tuple[Array, Array, float], tuple[Array, Array, float]]: ...
+def ippe_square_batch(
+    intrinsics: Intrinsics, size: float, corners: Array
+) -> tuple[npt.NDArray[np.int32], Array, Array, Array]: ...
+
+# --- geometric camera (bind_geometric_camera.cpp) ---------------------------------------------
+
+class VisibilityGates:
+    border_px: float
+    min_side_px: float
+    cos_max: float
+    @overload
+    def __init__(self) -> None: ...
+    @overload
+    def __init__(self, border_px: float, min_side_px: float, cos_max: float) -> None: ...
+
+def visible_marker_corners(
+    camera: CameraModel,
+    size: float,
+    gates: VisibilityGates,
+    p_WB: Array,
+    R_WB: Array,
+    p_WM: Array,
+    R_WM: Array,
+) -> tuple[npt.NDArray[np.int32], Array]: ...
+
 # --- controller: perception terms and RTI N-MPC (bind_controller.cpp) ---------------------------
 
 class VisibilitySettings:
@@ -672,6 +702,7 @@ class Eskf:
     def predict_marker(self, id: int) -> tuple[Array, Array, Array, bool] | None: ...
     def marker_ambiguous(self, slot: int) -> bool: ...
     def process_imu(self, t: float, gyro: Array, accel: Array) -> tuple[EskfStatus, EskfStatus]: ...
+    def process_imu_batch(self, t: Array, gyro: Array, accel: Array) -> npt.NDArray[np.int32]: ...
     @property
     def stats(self) -> EskfStats: ...
     def reset_stats(self) -> None: ...
