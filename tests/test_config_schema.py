@@ -23,7 +23,8 @@ from conftest import EXAMPLES, MODELS
 def _kind_of(path):
     if path.parent == MODELS:
         return "platform"
-    return "sweep" if "scenario" in yaml.safe_load(path.read_text()) else "scenario"
+    data = yaml.safe_load(path.read_text())
+    return "sweep" if ("scenario" in data or "scenes" in data) else "scenario"
 
 
 BUNDLED = sorted(MODELS.glob("*.yaml")) + sorted(EXAMPLES.glob("*.yaml"))

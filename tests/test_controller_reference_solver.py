@@ -186,8 +186,9 @@ def _margin_ocp(ctl, x0, X0, U0, rows):
 
 def test_converged_margin_model_sqp_matches_casadi(quadrotor):
     """Margin model with its regularisation, constraint active: from the goal only one marker is
-    in view, the optimum holds both at the edge of the (shrunk) image."""
-    ctl = Controller(quadrotor, {"perception": True, "min_visible": 2})
+    in view, the optimum holds both at the edge of the (shrunk) image. The reference OCP has the
+    rows at the nodes: no swing term (count_swing 0)."""
+    ctl = Controller(quadrotor, {"perception": True, "min_visible": 2, "count_swing": 0.0})
     markers = np.array([[0.0, 0.0, 0.0], [1.5, 0.0, 0.0]])
     ctl.set_markers(markers)
     ctl.set_reference([1.5, 0.0, 1.0])

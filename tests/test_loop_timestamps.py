@@ -25,16 +25,30 @@ def spied_run():
     rec: dict[str, list] = {"popped": [], "imu": [], "imu_world": [], "frames": [], "markers": []}
 
     pop_imu, imu, markers, observe = world.pop_imu, est.imu, est.markers, cam.observe
+    pop_arrays, imu_batch = world.pop_imu_arrays, est.imu_batch
 
     def spy_pop_imu():
         out = pop_imu()
         rec["popped"] += [(s.t, s.gyro.copy(), s.accel.copy()) for s in out]
         return out
 
+    def spy_pop_arrays():  # the batched path (no IMU fault injection)
+        t, gyro, accel = pop_arrays()
+        rec["popped"] += [
+            (float(ti), g.copy(), a.copy()) for ti, g, a in zip(t, gyro, accel, strict=True)
+        ]
+        return t, gyro, accel
+
     def spy_imu(t, gyro, accel):
         rec["imu"].append((t, np.array(gyro, float), np.array(accel, float)))
         rec["imu_world"].append(world.time)
         return imu(t, gyro, accel)
+
+    def spy_imu_batch(t, gyro, accel):
+        for ti, g, a in zip(t, gyro, accel, strict=True):
+            rec["imu"].append((float(ti), np.array(g, float), np.array(a, float)))
+            rec["imu_world"].append(world.time)
+        return imu_batch(t, gyro, accel)
 
     def spy_observe(t, *args, **kwargs):
         rec["frames"].append((t, world.time))
@@ -51,6 +65,7 @@ def spied_run():
         spy_markers,
         spy_observe,
     )
+    world.pop_imu_arrays, est.imu_batch = spy_pop_arrays, spy_imu_batch
     res = loop.run()
     assert res.summary["completed"]
     return loop, rec

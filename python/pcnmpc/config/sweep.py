@@ -73,7 +73,12 @@ class SweepSpec(Spec):
     """A pcnmpc sweep file: a scenario (or generated scenes) times seeds and a grid (or a list)
     of variants."""
 
-    model_config = ConfigDict(json_schema_extra={"not": {"required": ["grid", "variants"]}})
+    model_config = ConfigDict(
+        json_schema_extra={
+            "not": {"required": ["grid", "variants"]},
+            "oneOf": [{"required": ["scenario"]}, {"required": ["scenes"]}],
+        }
+    )
 
     name: Name = Field(description="names the output folder runs/<name>/")
     scenario: Name | None = Field(

@@ -168,6 +168,7 @@ class Controller:
         s.n_min = float(cfg.min_visible)
         s.n_max = math.inf if cfg.max_visible is None else float(cfg.max_visible)
         s.mu = float(cfg.quality_decay)
+        s.swing = float(cfg.count_swing)
         v = s.visibility
         v.nu = float(cfg.steepness)
         s.visibility = v

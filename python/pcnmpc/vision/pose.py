@@ -452,7 +452,7 @@ def pose_error(obs: MarkerObservation, p_BM: np.ndarray, R_BM: np.ndarray) -> np
 
 _CHI2_3_99 = 11.345  # chi-square 99 % quantile, 3 dof
 _CHI2_6_99 = 16.812  # 6 dof
-_UNDECIDED = 0.2  # posterior weight of the corners' favourite above which it is kept (overlap)
+_UNDECIDED = 0.05  # posterior weight of the corners' favourite above which it is kept (overlap)
 
 
 def is_mirror_pose(obs: MarkerObservation, R_BM: np.ndarray) -> bool:
