@@ -189,6 +189,23 @@ def test_the_baseline_is_drawn_above_the_reference_in_its_own_style():
     assert plots.BASE["color"] != plots.RUN["color"]
 
 
+def _summary(log):
+    """The summary of a 6-step synthetic log with n_min = 2 in the scenario."""
+    return summarize(
+        log,
+        scenario="s",
+        platform="p",
+        camera_mode="geometric",
+        perception=True,
+        n_min=2,
+        duration=0.06,
+        completed=True,
+        crashed=False,
+        thrust_bounds=(0.0, 6.0),
+        wall_time_s=1.0,
+    )
+
+
 def test_summary_judges_the_visible_count_against_the_n_min_in_force():
     n = 6
     log = {
@@ -206,19 +223,7 @@ def test_summary_judges_the_visible_count_against_the_n_min_in_force():
         "solve_us": np.full(n, 500.0),
         "qp_ok": np.ones(n, bool),
     }
-    s = summarize(
-        log,
-        scenario="s",
-        platform="p",
-        camera_mode="geometric",
-        perception=True,
-        n_min=2,
-        duration=0.06,
-        completed=True,
-        crashed=False,
-        thrust_bounds=(0.0, 6.0),
-        wall_time_s=1.0,
-    )
+    s = _summary(log)
     # Below the n_min in force at t = 0.01 (1 < 2) and t = 0.04 (0 < 1); not at 0.02, 0.03, 0.05.
     assert s["visible_time_below_min_s"] == pytest.approx(0.02)
     assert s["min_visible"] == 0
@@ -226,19 +231,7 @@ def test_summary_judges_the_visible_count_against_the_n_min_in_force():
     assert s["settings_changes"] == {"n_min": [[0.02, 1]], "weight_vision": [[0.03, 2]]}
     # Without a per-step n_min the scenario's value holds for the whole run.
     del log["n_min"]
-    s = summarize(
-        log,
-        scenario="s",
-        platform="p",
-        camera_mode="geometric",
-        perception=True,
-        n_min=2,
-        duration=0.06,
-        completed=True,
-        crashed=False,
-        thrust_bounds=(0.0, 6.0),
-        wall_time_s=1.0,
-    )
+    s = _summary(log)
     assert s["visible_time_below_min_s"] == pytest.approx(0.05) and s["n_min_changes"] == []
 
 

@@ -63,6 +63,20 @@ void require(bool ok, const char* field, const char* problem) {
   if (!ok) throw std::invalid_argument(std::string("EskfSettings.") + field + ": " + problem);
 }
 
+// Jacobians of a marker's world pose p_i = p + R z_p, q_i = q (x) z_q with respect to the body's
+// [dp, dtheta] (Jx) and the body-frame measurement's errors (Jn):
+//   dp_i = dp - R [z_p]x dtheta - R n_p,  dtheta_i = R(z_q)^T dtheta - n_theta.
+void marker_jacobians(const Matrix3d& R, const Vector3d& p_B, const Quaterniond& q_B, Matrix6d& Jx,
+                      Matrix6d& Jn) {
+  Jx.setZero();
+  Jx.block<3, 3>(0, 0).setIdentity();
+  Jx.block<3, 3>(0, 3) = -R * so3::skew(p_B);
+  Jx.block<3, 3>(3, 3) = q_B.toRotationMatrix().transpose();
+  Jn.setZero();
+  Jn.block<3, 3>(0, 0) = -R;
+  Jn.block<3, 3>(3, 3) = -Matrix3d::Identity();
+}
+
 }  // namespace
 
 const char* to_string(EskfStatus s) {
@@ -520,15 +534,8 @@ void Eskf::augment(int id, double t, const Vector3d& p_B, const Quaterniond& q_B
   const int s = n_;
   const int o = N;
   const Matrix3d R = x_.q.toRotationMatrix();
-  // p_i = p + R z_p, q_i = q (x) z_q; errors:
-  //   dp_i = dp - R [z_p]x dtheta - R n_p,  dtheta_i = R(z_q)^T dtheta - n_theta.
-  Matrix6d Jx = Matrix6d::Zero();
-  Jx.block<3, 3>(0, 0).setIdentity();
-  Jx.block<3, 3>(0, 3) = -R * so3::skew(p_B);
-  Jx.block<3, 3>(3, 3) = q_B.toRotationMatrix().transpose();
-  Matrix6d Jn = Matrix6d::Zero();
-  Jn.block<3, 3>(0, 0) = -R;
-  Jn.block<3, 3>(3, 3) = -Matrix3d::Identity();
+  Matrix6d Jx, Jn;
+  marker_jacobians(R, p_B, q_B, Jx, Jn);
   // New rows: Jx P[body p,theta; :]. Written column-wise into the new block rows and columns.
   for (int c = 0; c < N; c += 1) {
     const Vector6d col = Jx * P_.block<6, 1>(0, c);
@@ -549,13 +556,8 @@ void Eskf::reinitialize(int s, double t, const Vector3d& p_B, const Quaterniond&
   const int N = dim();
   const int o = kBody + 6 * s;
   const Matrix3d R = x_.q.toRotationMatrix();
-  Matrix6d Jx = Matrix6d::Zero();  // as in augment()
-  Jx.block<3, 3>(0, 0).setIdentity();
-  Jx.block<3, 3>(0, 3) = -R * so3::skew(p_B);
-  Jx.block<3, 3>(3, 3) = q_B.toRotationMatrix().transpose();
-  Matrix6d Jn = Matrix6d::Zero();
-  Jn.block<3, 3>(0, 0) = -R;
-  Jn.block<3, 3>(3, 3) = -Matrix3d::Identity();
+  Matrix6d Jx, Jn;
+  marker_jacobians(R, p_B, q_B, Jx, Jn);
   // The old estimate is forgotten: cross terms only through the body, as for a new marker.
   for (int c = 0; c < N; ++c) {
     if (c >= o && c < o + 6) continue;
@@ -580,13 +582,8 @@ void Eskf::inflate(int s, double w, const Vector6d& d) {
 void Eskf::to_world(const Vector3d& p_B, const Quaterniond& q_B, const Matrix6d& cov,
                     Vector3d& p_W, Quaterniond& q_W, Matrix6d& cov_W) const {
   const Matrix3d R = x_.q.toRotationMatrix();
-  Matrix6d Jx = Matrix6d::Zero();
-  Jx.block<3, 3>(0, 0).setIdentity();
-  Jx.block<3, 3>(0, 3) = -R * so3::skew(p_B);
-  Jx.block<3, 3>(3, 3) = q_B.toRotationMatrix().transpose();
-  Matrix6d Jn = Matrix6d::Zero();
-  Jn.block<3, 3>(0, 0) = -R;
-  Jn.block<3, 3>(3, 3) = -Matrix3d::Identity();
+  Matrix6d Jx, Jn;
+  marker_jacobians(R, p_B, q_B, Jx, Jn);
   p_W = x_.p + R * p_B;
   q_W = (x_.q * q_B).normalized();
   cov_W = Jx * P_.block<6, 6>(0, 0) * Jx.transpose() + Jn * cov * Jn.transpose();
