@@ -39,7 +39,7 @@ from ..config._spec import config_error, kind
 from ..config.files import read_yaml
 from ..errors import ConfigError
 from ..io import atomic_write_json, atomic_write_text, jsonable
-from ..loop.folders import OutputError
+from ..loop.folders import make_folder
 
 __all__ = [
     "Executor",
@@ -584,15 +584,7 @@ def run_sweep(
 ) -> dict[str, Any]:
     """Run (or resume) a sweep; returns the aggregate and writes ``table.csv`` and ``sweep.json``."""
     cfg = sweep if isinstance(sweep, SweepConfig) else load_sweep(sweep)
-    out_dir = Path(out) if out is not None else Path("runs") / cfg.name
-    if out_dir.exists() and not out_dir.is_dir():
-        raise OutputError(f"--out {out_dir}: exists and is not a folder; give a folder path")
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(
-            f"--out {out_dir}: cannot create the folder ({exc.strerror}); choose a writable path"
-        ) from None
+    out_dir = make_folder(Path(out) if out is not None else Path("runs") / cfg.name)
     tasks = cfg.tasks(out_dir)
     records: dict[str, dict[str, Any]] = {}
     todo = []

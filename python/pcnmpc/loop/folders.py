@@ -11,7 +11,14 @@ from pathlib import Path
 
 from ..errors import PcnmpcError
 
-__all__ = ["OutputError", "RUN_FILES", "free_run_dir", "prepare_run_dir", "unknown_entries"]
+__all__ = [
+    "OutputError",
+    "RUN_FILES",
+    "free_run_dir",
+    "make_folder",
+    "prepare_run_dir",
+    "unknown_entries",
+]
 
 # What a run writes into its folder (formats.md), and the leftovers of an atomic write. A folder that
 # holds anything else is not cleared by ``overwrite``.
@@ -53,14 +60,9 @@ def _short(names: Iterable[str], n: int = 3) -> str:
     return ", ".join(names[:n]) + more
 
 
-def prepare_run_dir(folder: str | Path, *, overwrite: bool = False, option: str = "--out") -> Path:
-    """Make ``folder`` ready for a new run and return it.
-
-    A missing folder is created; an empty one is used. A non-empty one is refused unless
-    ``overwrite``, which clears it first, and only if everything in it is what a run writes
-    (:data:`RUN_FILES`); anything else is never deleted. Every refusal is one :class:`OutputError`
-    that says what to do.
-    """
+def make_folder(folder: str | Path, option: str = "--out") -> Path:
+    """``folder``, created with its parents if missing; a path that is a file or cannot be created
+    is one :class:`OutputError` naming ``option``."""
     path = Path(folder)
     if path.exists() and not path.is_dir():
         raise OutputError(f"{option} {path}: exists and is not a folder; give a folder path")
@@ -70,6 +72,18 @@ def prepare_run_dir(folder: str | Path, *, overwrite: bool = False, option: str 
         raise OutputError(
             f"{option} {path}: cannot create the folder ({exc.strerror}); choose a writable path"
         ) from None
+    return path
+
+
+def prepare_run_dir(folder: str | Path, *, overwrite: bool = False, option: str = "--out") -> Path:
+    """Make ``folder`` ready for a new run and return it.
+
+    A missing folder is created; an empty one is used. A non-empty one is refused unless
+    ``overwrite``, which clears it first, and only if everything in it is what a run writes
+    (:data:`RUN_FILES`); anything else is never deleted. Every refusal is one :class:`OutputError`
+    that says what to do.
+    """
+    path = make_folder(folder, option)
     if not os.access(path, os.W_OK | os.X_OK):
         raise OutputError(f"{option} {path}: the folder is not writable; choose a writable path")
     entries = sorted(p.name for p in path.iterdir())
