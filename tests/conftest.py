@@ -12,6 +12,22 @@ EXAMPLES = ROOT / "examples"
 PLATFORM_FILES = sorted(MODELS.glob("*.yaml"))
 
 
+def child_env(**extra: str) -> dict[str, str]:
+    """The environment for a child ``python -m pcnmpc``: it imports the pcnmpc this process runs
+    (the installed wheel under ``make test``, the source tree under ``make devtest``)."""
+    import pcnmpc
+
+    env = dict(os.environ, MUJOCO_GL="egl")
+    env["PYTHONPATH"] = os.pathsep.join(
+        [
+            str(Path(pcnmpc.__file__).resolve().parents[1]),
+            *(p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p),
+        ]
+    )
+    env.update(extra)
+    return env
+
+
 @pytest.fixture(scope="session")
 def quadrotor():
     from pcnmpc.config import load_platform

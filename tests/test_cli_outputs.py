@@ -155,15 +155,16 @@ def test_run_folder_records_what_ran_and_flies_it_again(tmp_path):
         if v.dtype != object and not k.endswith("_us"):  # solver timings differ, nothing else
             assert np.array_equal(v, b.log[k], equal_nan=v.dtype.kind == "f"), k
     assert (tmp_path / "a" / "version").read_text() == pcnmpc.__version__ + "\n"
+    from_source = Path(pcnmpc.__file__).resolve().is_relative_to(ROOT.resolve())
     rev = subprocess.run(
         ["git", "-C", str(ROOT), "describe", "--always", "--dirty", "--tags"],
         capture_output=True,
         text=True,
     )
-    if rev.returncode == 0:  # run from a source tree: its revision is recorded
+    if from_source and rev.returncode == 0:  # run from a source tree: its revision is recorded
         assert (tmp_path / "a" / "revision").read_text().strip() == source_revision()
         assert source_revision().split("-dirty")[0] == rev.stdout.strip().split("-dirty")[0]
-    else:
+    else:  # an installed package has no revision to record
         assert not (tmp_path / "a" / "revision").exists()
 
 

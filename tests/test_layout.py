@@ -12,7 +12,10 @@ from pathlib import Path
 
 import pcnmpc
 
-PKG = Path(pcnmpc.__file__).resolve().parent
+from conftest import ROOT
+
+# The source tree, not the installed package (whose wheel also carries data files).
+PKG = ROOT / "python" / "pcnmpc"
 
 # Lowest first. A room may import its own modules and those of the layers below it.
 LAYERS: list[set[str]] = [

@@ -4,7 +4,6 @@ stepping API of ClosedLoop that the page is built on."""
 
 from __future__ import annotations
 
-import os
 import signal
 import socket
 import subprocess
@@ -19,7 +18,7 @@ import pytest
 from pcnmpc.config import load_scenario
 from pcnmpc.loop import ClosedLoop, run_closed_loop
 
-from conftest import EXAMPLES, ROOT
+from conftest import EXAMPLES, child_env
 
 pytest.importorskip("viser")
 
@@ -208,7 +207,7 @@ def test_camera_image_and_scene_in_both_modes(scenario):
 
 # ---------------------------------------------------------------- the command
 def _cli(*args: str) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONPATH=str(ROOT / "python"), MUJOCO_GL="egl")
+    env = child_env()
     return subprocess.Popen(
         [sys.executable, "-m", "pcnmpc", "tune", *args],
         stdout=subprocess.PIPE,
@@ -248,7 +247,7 @@ def test_cli_serves_on_localhost_and_ctrl_c_is_one_line_and_exit_0():
     finally:
         if p.poll() is None:
             p.kill()
-            p.wait()
+        p.communicate()  # reaps the child and closes its pipes, pass or fail
     assert p.returncode == 0, err
     assert out == "" and err.strip() == "stopped"
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import EXAMPLES, ROOT
+from conftest import EXAMPLES, child_env
 
 pytest.importorskip("viser")
 pytest.importorskip("websockets")
@@ -50,7 +50,7 @@ def served():
             pytest.fail("chromium is not installed (.ci/sysdeps.sh installs it)")
         pytest.skip("chromium is not installed (apt-get install chromium)")
     port = _free_port()
-    env = dict(os.environ, PYTHONPATH=str(ROOT / "python"), MUJOCO_GL="egl")
+    env = child_env()
     cmd = [sys.executable, "-m", "pcnmpc", "tune", str(EXAMPLES / "fig2_lower.yaml")]
     p = subprocess.Popen(
         [*cmd, "--port", str(port), "--speed", "0.5"],
@@ -69,7 +69,7 @@ def served():
                 p.wait(60)
             except subprocess.TimeoutExpired:
                 p.kill()
-                p.wait()
+        p.communicate()  # reaps the child and closes its pipes, pass or fail
 
 
 def test_page_connects_draws_the_scene_and_shows_the_panel(served, tmp_path):
