@@ -155,7 +155,7 @@ def test_run_folder_records_what_ran_and_flies_it_again(tmp_path):
         if v.dtype != object and not k.endswith("_us"):  # solver timings differ, nothing else
             assert np.array_equal(v, b.log[k], equal_nan=v.dtype.kind == "f"), k
     assert (tmp_path / "a" / "version").read_text() == pcnmpc.__version__ + "\n"
-    from_source = Path(pcnmpc.__file__).resolve().is_relative_to(ROOT.resolve())
+    from_source = Path(pcnmpc.__file__).resolve().is_relative_to((ROOT / "python").resolve())
     rev = subprocess.run(
         ["git", "-C", str(ROOT), "describe", "--always", "--dirty", "--tags"],
         capture_output=True,
