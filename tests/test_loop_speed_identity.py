@@ -1,6 +1,6 @@
-"""The C++ fast paths of the closed loop (issue 16: the geometric camera's projection and gates, IPPE)
-against the Python and OpenCV paths they replace: the same results for the same seed, up to
-floating-point rounding."""
+"""The C++ fast paths of the closed loop (issue 16: the geometric camera's projection and gates, IPPE,
+the whole per-frame pose path) against the Python and OpenCV paths they replace: the same results for
+the same seed, up to floating-point rounding."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from pcnmpc import _core
 from pcnmpc.config import load_scenario
 from pcnmpc.loop.closed_loop import ClosedLoop
 from pcnmpc.vision.geometric import GeometricCamera
+from pcnmpc.vision.pose import PoseEstimator
 
 from conftest import EXAMPLES
 
@@ -91,6 +92,13 @@ def short_runs():
     mp = pytest.MonkeyPatch()
     mp.setattr(GeometricCamera, "_visible", _python_visible)
     mp.setattr(_core, "ippe_square_batch", _opencv_ippe_batch)
+    init = PoseEstimator.__init__
+
+    def python_pose_path(self, *args, **kwargs) -> None:
+        init(self, *args, **kwargs)
+        self.backend = "python"  # the per-tag Python path, its IPPE from OpenCV (above)
+
+    mp.setattr(PoseEstimator, "__init__", python_pose_path)
     try:
         slow = ClosedLoop(sc).run()
     finally:
@@ -101,6 +109,8 @@ def short_runs():
 def test_short_run_identical_to_the_python_paths(short_runs) -> None:
     fast, slow = short_runs
     assert fast.summary["detections"] == slow.summary["detections"] > 0
+    for key in ("marker_accepted", "marker_rejected"):
+        assert fast.summary["estimator"][key] == slow.summary["estimator"][key], key
     for key in ("p_true", "p_est", "v_est", "marker_p_est"):
         np.testing.assert_allclose(fast.log[key], slow.log[key], rtol=0, atol=1e-9, err_msg=key)
     np.testing.assert_array_equal(fast.log["det_id"], slow.log["det_id"])

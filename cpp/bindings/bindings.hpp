@@ -8,6 +8,7 @@ void bind_platform(pybind11::module_& m);
 void bind_qp(pybind11::module_& m);
 void bind_camera(pybind11::module_& m);
 void bind_ippe(pybind11::module_& m);
+void bind_pose_estimator(pybind11::module_& m);
 void bind_geometric_camera(pybind11::module_& m);
 void bind_eskf(pybind11::module_& m);
 void bind_controller(pybind11::module_& m);

@@ -6,6 +6,7 @@ PYBIND11_MODULE(_core, m) {
   pcnmpc::bindings::bind_qp(m);
   pcnmpc::bindings::bind_camera(m);
   pcnmpc::bindings::bind_ippe(m);
+  pcnmpc::bindings::bind_pose_estimator(m);
   pcnmpc::bindings::bind_geometric_camera(m);
   pcnmpc::bindings::bind_eskf(m);
   pcnmpc::bindings::bind_controller(m);

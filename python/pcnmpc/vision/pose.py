@@ -45,7 +45,6 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 
 from .. import _core
@@ -116,32 +115,61 @@ class PoseSettings:
 
 
 def _rotvec(R: np.ndarray) -> np.ndarray:
-    return cv2.Rodrigues(np.ascontiguousarray(R, dtype=float))[0].reshape(3)
+    """``Log``: the rotation vector of a rotation matrix (angle in [0, pi]), through its quaternion
+    as the C++ core's so3::log (cv2.Rodrigues returns 0 below about 1e-5 rad)."""
+    q = matrix_to_quat(R)
+    v = q[1:]
+    n = float(np.linalg.norm(v))
+    if n < 1e-8:
+        return 2.0 * v / q[0]
+    return (2.0 * math.atan2(n, q[0]) / n) * v
 
 
 _TILT_GRID = np.linspace(0.0, 0.5 * math.pi, 257)
 _QUARTIC_REGIME = 2.0
+# Gauss-Legendre quadrature of the lobe over its support (as cpp/src/pose_estimator.cpp): 2 panels
+# of 20 nodes where the exponent is above -40; about 1e-7 relative to the exact integral, where
+# the former 257-point grid on [0, pi / 2] was off by up to 2 % (tests/test_pose_estimator.py).
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(20)
+_GL_PANELS = 2
+_LOBE_SUPPORT = 40.0
 
 
-def tilt_variance(side_over_sigma: float, cos_view: float) -> float:
+def _lobe(a: float, phi: float) -> float:
+    """Variance about ``phi`` of the lobe ``exp(-a (cos phi' - cos phi)^2)`` on ``[0, pi / 2]``."""
+    c = math.cos(phi)
+    delta = math.sqrt(_LOBE_SUPPORT / a) if a > 0.0 else 2.0
+    lo, hi = math.acos(min(1.0, c + delta)), math.acos(max(0.0, c - delta))
+    h = (hi - lo) / _GL_PANELS
+    mid = lo + h * (np.arange(_GL_PANELS) + 0.5)
+    x = (mid[:, None] + 0.5 * h * _GL_X).ravel()
+    w = np.tile(_GL_W, _GL_PANELS) * np.exp(-a * (np.cos(x) - c) ** 2)
+    den = float(w.sum())
+    return float(w @ (x - phi) ** 2) / den if den > 0.0 else 0.0
+
+
+def _lobe_grid(a: float, phi: float) -> float:
+    """The former lobe variance on a 257-point grid (the reference of the tests)."""
+    lw = -a * (np.cos(_TILT_GRID) - math.cos(phi)) ** 2
+    w = np.exp(lw - lw.max())
+    return float(w @ (_TILT_GRID - phi) ** 2 / w.sum())
+
+
+def tilt_variance(side_over_sigma: float, cos_view: float, *, lobe: Any = None) -> float:
     """Variance (rad^2) of a tag's tilt from its foreshortening alone (module text).
 
     ``side_over_sigma``: the tag's side in px over sigma_c; ``cos_view``: cosine of the estimated
     incidence. The lobe ``[0, pi / 2]`` of ``exp(-(s / sigma_c)^2 (cos phi' - cos phi)^2 / 8)``,
-    its variance about ``phi`` evaluated one standard deviation nearer frontal.
+    its variance about ``phi`` evaluated one standard deviation nearer frontal. ``lobe``: the
+    lobe's variance ``(a, phi) -> rad^2`` (default: the quadrature; tests pass the grid).
     """
+    lobe = lobe or _lobe
     a = 0.125 * side_over_sigma**2
-
-    def lobe(phi: float) -> float:
-        lw = -a * (np.cos(_TILT_GRID) - math.cos(phi)) ** 2
-        w = np.exp(lw - lw.max())
-        return float(w @ (_TILT_GRID - phi) ** 2 / w.sum())
-
     phi = math.acos(min(1.0, max(-1.0, cos_view)))
     # The estimated incidence is itself uncertain by about the lobe's width, and the variance grows
     # towards frontal: take it one standard deviation nearer frontal.
-    phi_c = max(0.0, phi - math.sqrt(lobe(phi)))
-    var = lobe(phi_c)
+    phi_c = max(0.0, phi - math.sqrt(lobe(a, phi)))
+    var = lobe(a, phi_c)
     # Oblique regime: cos(phi + d) - cos(phi) is linear in d over the lobe (|d| < 2 tan phi) and
     # the first-order covariance is exact there; the floor is for the quartic regime only.
     return var if math.tan(phi_c) < _QUARTIC_REGIME * math.sqrt(var) else 0.0
@@ -171,9 +199,18 @@ class PoseEstimator:
         settings: gates and choices.
     """
 
-    def __init__(self, params: Any, size: float, settings: PoseSettings | None = None) -> None:
+    def __init__(
+        self,
+        params: Any,
+        size: float,
+        settings: PoseSettings | None = None,
+        backend: str = "cpp",
+    ) -> None:
         if not (math.isfinite(size) and size > 0.0):
             raise ValueError(f"marker size must be positive, got {size}")
+        if backend not in ("cpp", "python"):
+            raise ValueError(f"PoseEstimator backend must be 'cpp' or 'python', got {backend!r}")
+        self.backend = backend
         self.params = to_core_params(params)
         self.model = _core.CameraModel(self.params)
         self.size = float(size)
@@ -193,6 +230,12 @@ class PoseEstimator:
             getattr(params, "pixel_noise_table", None) if self.settings.sigma_c is None else None
         )
         self._cos_max = math.cos(math.radians(self.settings.max_view_angle_deg))
+        cs = _core.PoseEstimatorSettings()
+        st = self.settings
+        cs.border_px, cs.min_side_px, cs.cos_max_view = st.border_px, st.min_side_px, self._cos_max
+        cs.max_reprojection_px, cs.inflate_ambiguous = st.max_reprojection_px, st.inflate_ambiguous
+        cs.tilt_floor, cs.refine = st.tilt_floor, st.refine
+        self._core = _core.PoseEstimator(self.params, self.size, cs)
 
     def corner_gates(self, corners: np.ndarray) -> str | None:
         """The reject reason of a tag's image corners (border, size), or None."""
@@ -235,11 +278,86 @@ class PoseEstimator:
         ``(p_B, q_B, S)`` with ``S = H P H^T`` (6x6; zero when left out).
 
         ``ippe``: this tag's entry of a frame's ``_core.ippe_square_batch`` ``(status, R (2, 3, 3),
-        p (2, 3))`` when :meth:`estimate_all` computed them in one call.
+        p (2, 3))`` when the Python path's :meth:`estimate_all` computed them in one call.
 
         Returns:
             ``(observation or None, reject reason or None, ambiguous)``.
         """
+        if self.backend == "cpp" and ippe is None:
+            obs, reasons, ambiguous = self._estimate_core(t, [tag_id], [corners], [predicted])
+            return obs[0], reasons[0], bool(ambiguous[0])
+        return self._estimate_python(t, tag_id, corners, predicted, ippe)
+
+    def _estimate_core(
+        self,
+        t: float,
+        ids: Sequence[int],
+        corners: Sequence[np.ndarray],
+        predicted: Sequence[Sequence[Any] | None],
+    ) -> tuple[list[MarkerObservation | None], list[str | None], np.ndarray]:
+        """All tags of a frame in one C++ call (``_core.PoseEstimator.estimate_frame``, the same
+        steps as :meth:`_estimate_python`); per tag: observation or None, reason or None."""
+        n = len(ids)
+        C = np.array(corners, dtype=float).reshape(n, 4, 2)
+        table = self.noise_table
+        if table is None:
+            sigma = np.full(n, self._sigma)
+        else:
+            sides = np.linalg.norm(C[:, [1, 2, 3, 0]] - C, axis=2).mean(axis=1)
+            sigma = np.interp(sides, table.side_px, table.sigma_px)
+        has = np.zeros(n, dtype=bool)
+        P, Q, S = np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6, 6))
+        for k, pr in enumerate(predicted):
+            if pr is not None:
+                has[k] = True
+                P[k], Q[k] = pr[0], pr[1]
+                if len(pr) > 2:
+                    S[k] = pr[2]
+        rej, amb, err, p, q, cov, has_alt, mcov, ap, aq, acov, aw, acw = self._core.estimate_frame(
+            C.reshape(n, 8), sigma, has, P, Q, S
+        )
+        obs: list[MarkerObservation | None] = []
+        reasons: list[str | None] = []
+        alt_flags, err_l, aw_l, acw_l = has_alt.tolist(), err.tolist(), aw.tolist(), acw.tolist()
+        for k, r in enumerate(rej.tolist()):
+            if r:
+                obs.append(None)
+                reasons.append(_CORE_REASONS[r])
+                continue
+            alt: dict[str, Any] = {}
+            if alt_flags[k]:
+                alt = {
+                    "mode_cov": mcov[k],
+                    "alt_p_B": ap[k],
+                    "alt_q_B": aq[k],
+                    "alt_cov": acov[k],
+                    "alt_weight": aw_l[k],
+                    "alt_corner_weight": acw_l[k],
+                }
+            obs.append(
+                MarkerObservation(
+                    id=int(ids[k]),
+                    t=float(t),
+                    p_B=p[k],
+                    q_B=q[k],
+                    cov=cov[k],
+                    corners=C[k],
+                    reprojection_error=err_l[k],
+                    **alt,
+                )
+            )
+            reasons.append(None)
+        return obs, reasons, amb
+
+    def _estimate_python(
+        self,
+        t: float,
+        tag_id: int,
+        corners: np.ndarray,
+        predicted: Sequence[Any] | None = None,
+        ippe: tuple[int, np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[MarkerObservation | None, str | None, bool]:
+        """:meth:`estimate` in Python and numpy (the reference of the C++ path)."""
         s = self.settings
         corners = np.asarray(corners, dtype=float).reshape(4, 2)
         reason = self.corner_gates(corners)
@@ -266,7 +384,7 @@ class PoseEstimator:
         if not sols:
             return None, "behind", False
         sols.sort(key=lambda e: e[0])
-        if len(sols) == 2 and np.linalg.norm(_rotvec(sols[0][2].T @ sols[1][2])) < 1e-6:
+        if len(sols) == 2 and np.linalg.norm(_rotvec(sols[0][2].T @ sols[1][2])) < _SAME_MODE_RAD:
             sols = sols[:1]  # both refined into the same minimum
         modes = []
         for err, p_CM, R_CM in sols:
@@ -385,14 +503,29 @@ class PoseEstimator:
         stats: CameraStats,
     ) -> list[MarkerObservation]:
         """:meth:`estimate` for each detection, counting rejections in ``stats``."""
-        out = []
         dets = list(detections)
+        if self.backend == "cpp":
+            get = predicted.get if predicted is not None else None
+            obs, reasons, amb = self._estimate_core(
+                t,
+                [d.id for d in dets],
+                [d.corners for d in dets],
+                [get(d.id) if get is not None else None for d in dets],
+            )
+            stats.ambiguous += int(amb.sum())
+            out = [o for o in obs if o is not None]
+            for r in reasons:
+                if r is not None:
+                    stats.rejected[r] += 1
+            stats.observations += len(out)
+            return out
+        out = []
         # IPPE of all tags of the frame in one C++ call.
         corners = np.array([np.asarray(d.corners, dtype=float).reshape(8) for d in dets])
         st, R_ip, p_ip, _ = _core.ippe_square_batch(self._K_core, self.size, corners.reshape(-1, 8))
         for k, det in enumerate(dets):
             pred = predicted.get(det.id) if predicted is not None else None
-            obs, reason, ambiguous = self.estimate(
+            obs, reason, ambiguous = self._estimate_python(
                 t, det.id, det.corners, pred, ippe=(int(st[k]), R_ip[k], p_ip[k])
             )
             stats.ambiguous += int(ambiguous)
@@ -453,6 +586,11 @@ def pose_error(obs: MarkerObservation, p_BM: np.ndarray, R_BM: np.ndarray) -> np
 _CHI2_3_99 = 11.345  # chi-square 99 % quantile, 3 dof
 _CHI2_6_99 = 16.812  # 6 dof
 _UNDECIDED = 0.05  # posterior weight of the corners' favourite above which it is kept (overlap)
+# Two refined IPPE modes closer than this are the same minimum (near frontal the refinement stops
+# in a flat valley, 1e-6-1e-5 rad apart; the former cv2.Rodrigues test had this threshold in effect).
+_SAME_MODE_RAD = 1e-5
+# _core.PoseReject's values in order (0 = none).
+_CORE_REASONS = (None, "border", "small", "behind", "oblique", "reprojection", "degenerate")
 
 
 def is_mirror_pose(obs: MarkerObservation, R_BM: np.ndarray) -> bool:
