@@ -99,10 +99,19 @@ def short_runs():
         self.backend = "python"  # the per-tag Python path, its IPPE from OpenCV (above)
 
     mp.setattr(PoseEstimator, "__init__", python_pose_path)
+    calls = []
+    per_tag = PoseEstimator._estimate_python
+
+    def counted(self, *args, **kwargs):
+        calls.append(1)
+        return per_tag(self, *args, **kwargs)
+
+    mp.setattr(PoseEstimator, "_estimate_python", counted)
     try:
         slow = ClosedLoop(sc).run()
     finally:
         mp.undo()
+    assert len(calls) >= slow.summary["detections"] > 0  # the reference ran the Python path
     return fast, slow
 
 
@@ -115,3 +124,31 @@ def test_short_run_identical_to_the_python_paths(short_runs) -> None:
         np.testing.assert_allclose(fast.log[key], slow.log[key], rtol=0, atol=1e-9, err_msg=key)
     np.testing.assert_array_equal(fast.log["det_id"], slow.log["det_id"])
     np.testing.assert_allclose(fast.log["det_corners"], slow.log["det_corners"], atol=1e-9)
+
+
+def test_log_columns_as_the_former_per_value_appends() -> None:
+    """_Log keeps rows and builds the columns when asked: the same columns, in the same key order,
+    as one setdefault-append per value (rows of different keys too, and asked for in between)."""
+    from pcnmpc.loop.closed_loop import _Log
+
+    rows = [
+        {"t": 0.0, "p": np.zeros(3)},
+        {"t": 0.1, "p": np.ones(3)},
+        {"t": 0.2, "x": 5, "p": np.full(3, 2.0)},
+        {"y": "a"},
+        {"t": 0.3, "p": np.full(3, 3.0), "x": 6},
+    ]
+    log, ref = _Log(), {}
+    for k, r in enumerate(rows):
+        log.add(**r)
+        for key, v in r.items():
+            ref.setdefault(key, []).append(v)
+        if k == 1:
+            assert list(log.rows) == ["t", "p"] and len(log.rows["t"]) == 2
+    got = log.rows
+    assert list(got) == list(ref)
+    for key in ref:
+        assert len(got[key]) == len(ref[key]), key
+        for a, b in zip(got[key], ref[key], strict=True):
+            assert a is b, key
+    assert log.arrays()["p"].shape == (4, 3)

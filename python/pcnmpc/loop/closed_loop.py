@@ -42,11 +42,31 @@ class RunResult:
 
 @dataclass
 class _Log:
-    rows: dict[str, list[Any]] = field(default_factory=dict)
+    """Rows of named values; ``rows`` gives them by column (lists, in the order added).
+
+    ``add`` keeps the row as it is and the columns are built when asked (the apps ask while
+    flying, ``arrays`` at the end): one append per row instead of one per value."""
+
+    _cols: dict[str, list[Any]] = field(default_factory=dict)
+    _pending: list[dict[str, Any]] = field(default_factory=list)
 
     def add(self, **values: Any) -> None:
-        for k, v in values.items():
-            self.rows.setdefault(k, []).append(v)
+        self._pending.append(values)
+
+    @property
+    def rows(self) -> dict[str, list[Any]]:
+        pending = self._pending
+        if pending:
+            self._pending = []
+            keys = dict.fromkeys(pending[0])
+            same = all(len(r) == len(keys) and r.keys() == keys.keys() for r in pending)
+            if not same:  # rows of different keys: each column in first-seen order
+                for r in pending:
+                    keys.update(dict.fromkeys(r))
+            for k in keys:
+                col = self._cols.setdefault(k, [])
+                col.extend([r[k] for r in pending] if same else [r[k] for r in pending if k in r])
+        return self._cols
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {}
@@ -104,6 +124,7 @@ class ClosedLoop:
         self.dt = self.world.timestep
         self.marker_positions_true = sc.markers.positions()
         self.marker_ids_true = np.array(sc.markers.ids, dtype=int)
+        self._marker_index = {int(i): k for k, i in enumerate(self.marker_ids_true)}
         self.camera = self._make_camera()
         self.estimator = self._make_estimator()
         from ..control.controller import Controller
@@ -322,7 +343,11 @@ class ClosedLoop:
         st = ctl.stats
         s = self.world.state()
         p_std, theta_std = self._estimate_std()
-        detected = np.isin(self.marker_ids_true, list(self._detected))
+        detected = np.zeros(len(self.marker_ids_true), dtype=bool)  # np.isin without its sort
+        index = self._marker_index
+        for i in self._detected:
+            if i in index:
+                detected[index[i]] = True
         self.log.add(
             t=t,
             p_true=s[0:3],
@@ -362,7 +387,7 @@ class ClosedLoop:
         m = len(self.marker_ids_true)
         p_map, q_map = np.full((m, 3), np.nan), np.full((m, 4), np.nan)
         if self.estimator is not None:
-            index = {int(i): k for k, i in enumerate(self.marker_ids_true)}
+            index = self._marker_index
             for i, p, q in zip(
                 self.estimator.marker_ids(),
                 self.estimator.marker_positions(),

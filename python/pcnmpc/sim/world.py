@@ -84,6 +84,10 @@ class World:
         self._imu_period = 1.0 / platform.imu.rate
         self._gyro_adr = self.model.sensor_adr[self.model.sensor("gyro").id]
         self._accel_adr = self.model.sensor_adr[self.model.sensor("accel").id]
+        # The IMU's 6 sensor values [gyro, accel] in one fancy index (a copy per sample).
+        self._imu_index = np.r_[
+            self._gyro_adr : self._gyro_adr + 3, self._accel_adr : self._accel_adr + 3
+        ]
         self._vehicle_id = self.model.body("vehicle").id
         self._ground_id = self.model.geom("ground").id
         self.camera_id = self.model.camera(CAMERA_NAME).id
@@ -171,17 +175,19 @@ class World:
         d.ctrl[:] = self._cmd
         step = mujoco.mj_step
         sens = d.sensordata
-        g0, a0 = self._gyro_adr, self._accel_adr
+        imu_index = self._imu_index
         raw_t, raw = self._imu_t, self._imu_raw
+        next_imu, period = self._next_imu, self._imu_period
         for _ in range(n):
             t_before = d.time
             step(m, d)
-            if t_before + 1e-9 >= self._next_imu:
+            if t_before + 1e-9 >= next_imu:
                 raw_t.append(t_before)
-                raw.append(np.concatenate([sens[g0 : g0 + 3], sens[a0 : a0 + 3]]))
-                self._next_imu += self._imu_period
-                if self._next_imu <= t_before:  # never fall behind by more than one sample
-                    self._next_imu = t_before + self._imu_period
+                raw.append(sens[imu_index])
+                next_imu += period
+                if next_imu <= t_before:  # never fall behind by more than one sample
+                    next_imu = t_before + period
+        self._next_imu = next_imu
         self._check_warnings()
 
     def pop_imu(self) -> list[ImuSample]:
