@@ -386,16 +386,15 @@ class ClosedLoop:
         """The filter's marker map (NaN where a marker is not mapped) and the planned positions."""
         m = len(self.marker_ids_true)
         p_map, q_map = np.full((m, 3), np.nan), np.full((m, 4), np.nan)
-        if self.estimator is not None:
+        est = self.estimator
+        if est is not None:
             index = self._marker_index
-            for i, p, q in zip(
-                self.estimator.marker_ids(),
-                self.estimator.marker_positions(),
-                self.estimator.marker_quaternions(),
-                strict=True,
-            ):
-                if int(i) in index:
-                    p_map[index[int(i)]], q_map[index[int(i)]] = p, q
+            rows = [(k, index.get(int(i), -1)) for k, i in enumerate(est.marker_ids())]
+            src = [k for k, r in rows if r >= 0]
+            if src:
+                dst = [r for _, r in rows if r >= 0]
+                p_map[dst] = est.marker_positions()[src]
+                q_map[dst] = est.marker_quaternions()[src]
         return {
             "marker_p_est": p_map,
             "marker_q_est": q_map,

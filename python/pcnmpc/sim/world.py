@@ -213,6 +213,8 @@ class World:
 
     def _check_warnings(self) -> None:
         w = self.data.warning
+        if not w.number.any():  # the usual case: one vector test instead of a loop
+            return
         for i in range(len(w)):
             if w[i].number > 0:
                 name = mujoco.mjtWarning(i).name
