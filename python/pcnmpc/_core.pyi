@@ -373,6 +373,65 @@ def ippe_square_batch(
     intrinsics: Intrinsics, size: float, corners: Array
 ) -> tuple[npt.NDArray[np.int32], Array, Array, Array]: ...
 
+# --- pose estimator (bind_pose_estimator.cpp) -------------------------------------------------
+
+class PoseReject:
+    none: PoseReject
+    border: PoseReject
+    small: PoseReject
+    behind: PoseReject
+    oblique: PoseReject
+    reprojection: PoseReject
+    degenerate: PoseReject
+    @property
+    def name(self) -> str: ...
+    @property
+    def value(self) -> int: ...
+
+class PoseEstimatorSettings:
+    border_px: float
+    min_side_px: float
+    cos_max_view: float
+    max_reprojection_px: float
+    inflate_ambiguous: bool
+    tilt_floor: bool
+    refine: bool
+    def __init__(self) -> None: ...
+
+class PoseEstimator:
+    def __init__(
+        self, params: CameraParams, size: float, settings: PoseEstimatorSettings
+    ) -> None: ...
+    @property
+    def size(self) -> float: ...
+    @property
+    def settings(self) -> PoseEstimatorSettings: ...
+    def tilt_variance(self, side_over_sigma: float, cos_view: float) -> float: ...
+    def lobe_variance(self, a: float, phi: float) -> float: ...
+    def estimate_frame(
+        self,
+        corners: Array,
+        sigma_c: Array,
+        has_pred: npt.NDArray[np.bool_],
+        p_pred: Array,
+        q_pred: Array,
+        S_pred: Array,
+    ) -> tuple[
+        npt.NDArray[np.int32],
+        npt.NDArray[np.bool_],
+        Array,
+        Array,
+        Array,
+        Array,
+        npt.NDArray[np.bool_],
+        Array,
+        Array,
+        Array,
+        Array,
+        Array,
+        Array,
+    ]: ...
+
 # --- geometric camera (bind_geometric_camera.cpp) ---------------------------------------------
 
 class VisibilityGates:
