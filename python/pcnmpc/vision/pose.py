@@ -7,6 +7,11 @@ choice of the mode by posterior (corner likelihood times the filter's predictive
 carries the other mode too (the filter maps new tags by confirmed hypothesis, see
 ``cpp/include/pcnmpc/eskf.hpp``).
 
+All of it runs in C++ for all tags of a frame in one call (``_core.PoseEstimator.estimate_frame``,
+cpp/src/pose_estimator.cpp, issue 16); ``PoseEstimator(..., backend="python")`` keeps the same steps
+in Python and numpy as the reference of tests/test_pose_estimator.py (the same results up to
+rounding).
+
 IPPE ambiguity (issue 12). For a small or oblique tag both IPPE poses (the true one and its mirror
 about the line of sight) explain the corners within the noise. Neither is pruned by its
 reprojection error alone: each mode ``j`` gets the log posterior
@@ -33,7 +38,9 @@ deviation nearer frontal (the estimated incidence is itself that uncertain), is 
 variance of the in-plane rotation axes (``PoseSettings.tilt_floor``), in the quartic regime only:
 once ``tan phi`` exceeds twice the lobe's standard deviation, ``cos`` is linear over the lobe and
 the first-order covariance is right. The floor widens the tilt's marginal and keeps the
-first-order distribution of the rest given the tilt. Measured (640 px, fov pi/2, 1 px noise, with
+first-order distribution of the rest given the tilt. The lobe's variance is a 2 x 20-node
+Gauss-Legendre quadrature over its support (1e-7 of the integral; the former 257-point grid on
+``[0, pi / 2]`` was off by up to 2.5 % for big tags near frontal). Measured (640 px, fov pi/2, 1 px noise, with
 a prediction): mean NEES 4.5-7.3 and at most 7 % beyond the 99 % gate on 16-100 px x 0-60 deg
 (without the floor: up to 13.6 and 26 %).
 """
@@ -129,7 +136,7 @@ _TILT_GRID = np.linspace(0.0, 0.5 * math.pi, 257)
 _QUARTIC_REGIME = 2.0
 # Gauss-Legendre quadrature of the lobe over its support (as cpp/src/pose_estimator.cpp): 2 panels
 # of 20 nodes where the exponent is above -40; about 1e-7 relative to the exact integral, where
-# the former 257-point grid on [0, pi / 2] was off by up to 2 % (tests/test_pose_estimator.py).
+# the former 257-point grid on [0, pi / 2] was off by up to 2.5 % (tests/test_pose_estimator.py).
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(20)
 _GL_PANELS = 2
 _LOBE_SUPPORT = 40.0
