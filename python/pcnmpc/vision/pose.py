@@ -40,9 +40,9 @@ once ``tan phi`` exceeds twice the lobe's standard deviation, ``cos`` is linear 
 the first-order covariance is right. The floor widens the tilt's marginal and keeps the
 first-order distribution of the rest given the tilt. The lobe's variance is a 2 x 20-node
 Gauss-Legendre quadrature over its support (1e-7 of the integral; the former 257-point grid on
-``[0, pi / 2]`` was off by up to 2.5 % for big tags near frontal). Measured (640 px, fov pi/2, 1 px noise, with
-a prediction): mean NEES 4.5-7.3 and at most 7 % beyond the 99 % gate on 16-100 px x 0-60 deg
-(without the floor: up to 13.6 and 26 %).
+``[0, pi / 2]`` was off by up to 2.5 % for big tags near frontal). Measured (640 px, fov pi/2,
+1 px noise, with a prediction): mean NEES 4.5-7.3 and at most 7 % beyond the 99 % gate on
+16-100 px x 0-60 deg (without the floor: up to 13.6 and 26 %).
 """
 
 from __future__ import annotations
