@@ -1,6 +1,6 @@
-"""The C++ fast paths of the closed loop (issue 16: the geometric camera's projection and gates, IPPE)
-against the Python and OpenCV paths they replace: the same results for the same seed, up to
-floating-point rounding."""
+"""The C++ fast paths of the closed loop (issue 16: the geometric camera's projection and gates, IPPE,
+the whole per-frame pose path) against the Python and OpenCV paths they replace: the same results for
+the same seed, up to floating-point rounding."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from pcnmpc import _core
 from pcnmpc.config import load_scenario
 from pcnmpc.loop.closed_loop import ClosedLoop
 from pcnmpc.vision.geometric import GeometricCamera
+from pcnmpc.vision.pose import PoseEstimator
 
 from conftest import EXAMPLES
 
@@ -91,17 +92,63 @@ def short_runs():
     mp = pytest.MonkeyPatch()
     mp.setattr(GeometricCamera, "_visible", _python_visible)
     mp.setattr(_core, "ippe_square_batch", _opencv_ippe_batch)
+    init = PoseEstimator.__init__
+
+    def python_pose_path(self, *args, **kwargs) -> None:
+        init(self, *args, **kwargs)
+        self.backend = "python"  # the per-tag Python path, its IPPE from OpenCV (above)
+
+    mp.setattr(PoseEstimator, "__init__", python_pose_path)
+    calls = []
+    per_tag = PoseEstimator._estimate_python
+
+    def counted(self, *args, **kwargs):
+        calls.append(1)
+        return per_tag(self, *args, **kwargs)
+
+    mp.setattr(PoseEstimator, "_estimate_python", counted)
     try:
         slow = ClosedLoop(sc).run()
     finally:
         mp.undo()
+    assert len(calls) >= slow.summary["detections"] > 0  # the reference ran the Python path
     return fast, slow
 
 
 def test_short_run_identical_to_the_python_paths(short_runs) -> None:
     fast, slow = short_runs
     assert fast.summary["detections"] == slow.summary["detections"] > 0
+    for key in ("marker_accepted", "marker_rejected"):
+        assert fast.summary["estimator"][key] == slow.summary["estimator"][key], key
     for key in ("p_true", "p_est", "v_est", "marker_p_est"):
         np.testing.assert_allclose(fast.log[key], slow.log[key], rtol=0, atol=1e-9, err_msg=key)
     np.testing.assert_array_equal(fast.log["det_id"], slow.log["det_id"])
     np.testing.assert_allclose(fast.log["det_corners"], slow.log["det_corners"], atol=1e-9)
+
+
+def test_log_columns_as_the_former_per_value_appends() -> None:
+    """_Log keeps rows and builds the columns when asked: the same columns, in the same key order,
+    as one setdefault-append per value (rows of different keys too, and asked for in between)."""
+    from pcnmpc.loop.closed_loop import _Log
+
+    rows = [
+        {"t": 0.0, "p": np.zeros(3)},
+        {"t": 0.1, "p": np.ones(3)},
+        {"t": 0.2, "x": 5, "p": np.full(3, 2.0)},
+        {"y": "a"},
+        {"t": 0.3, "p": np.full(3, 3.0), "x": 6},
+    ]
+    log, ref = _Log(), {}
+    for k, r in enumerate(rows):
+        log.add(**r)
+        for key, v in r.items():
+            ref.setdefault(key, []).append(v)
+        if k == 1:
+            assert list(log.rows) == ["t", "p"] and len(log.rows["t"]) == 2
+    got = log.rows
+    assert list(got) == list(ref)
+    for key in ref:
+        assert len(got[key]) == len(ref[key]), key
+        for a, b in zip(got[key], ref[key], strict=True):
+            assert a is b, key
+    assert log.arrays()["p"].shape == (4, 3)
