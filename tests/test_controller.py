@@ -333,6 +333,40 @@ def test_perception_tunables_from_python(quadrotor):
     assert ctl.stats.fallback
 
 
+def test_tunables_snapshot_equals_the_properties(quadrotor):
+    ctl = Controller(quadrotor, {"perception": True, "max_visible": 4}, marker_size=0.2)
+    changes = {
+        "min_visible": 1.5,
+        "steepness": 7.0,
+        "quality_decay": 3.0,
+        "count_model": "sigmoid",
+        "fov_margin": 0.07,
+        "marker_radius": 0.11,
+        "reach": 0.9,
+        "depth_steepness": 4.0,
+        "min_depth": 0.3,
+        "view_rate_weight": 1.5,
+        "tilt_limit": (35.0, 2.0),
+        "slack_penalty": (50.0, 5.0),
+    }
+    for stage in ("defaults", "changed"):
+        if stage == "changed":
+            for k, v in changes.items():
+                setattr(ctl, k, v)
+            ctl.weights.position = [1.0, 2.0, 3.0]
+            ctl.weights.vision = 4.5
+            ctl.perception = False
+        snap = ctl.tunables()
+        props = {k: getattr(ctl, k) for k in snap if k != "weights"}
+        assert snap.keys() - {"weights"} == props.keys()
+        for k, v in props.items():
+            assert np.array_equal(np.asarray(snap[k]), np.asarray(v)), (stage, k)
+        for k, v in ctl.weights.as_dict().items():
+            assert np.array_equal(snap["weights"][k], v), (stage, k)
+    assert snap["count_model"] == "sigmoid" and snap["weights"]["vision"] == 4.5
+    assert snap["tilt_limit"] == pytest.approx((35.0, 2.0)) and snap["perception"] is False
+
+
 def test_thrust_and_rate_bounds_sit_on_every_node(platform):
     """Eq. 19f on every node 1..N and the rate bounds on every input 0..N-1 of the QP, as
     deviations from the plan it is built around: a bound lost or loosened on one node shows here,

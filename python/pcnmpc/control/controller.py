@@ -199,6 +199,13 @@ class Controller:
         self._traces: np.ndarray | None = None
         self._lambdas_given: np.ndarray | None = None
         self._ref_yaw = np.zeros(self.N + 1)
+        self._node_offsets = self.dt * np.arange(self.N + 1)
+        # Angular velocities, thrusts and inputs of a reference function's plan (transposed).
+        self._ref_defaults = (
+            np.zeros((3, self.N + 1)),
+            np.ascontiguousarray(np.tile(self._hover, (self.N + 1, 1)).T),
+            np.zeros((self.np, self.N)),
+        )
 
     # ------------------------------------------------------------------ tunables
     def _update(self, fn: Callable[[Any], None]) -> None:
@@ -429,6 +436,32 @@ class Controller:
 
         self._update(f)
 
+    def tunables(self) -> dict[str, Any]:
+        """Every live-tunable value in force, by its property name (``weights`` as a dict), read
+        from one copy of the settings: the same values as the properties, for a per-step log."""
+        s = self._rti.settings
+        v, w = s.visibility, s.weights
+        return {
+            "min_visible": float(s.n_min),
+            "max_visible_value": float(s.n_max),
+            "steepness": float(v.nu),
+            "quality_decay": float(s.mu),
+            "perception": bool(s.perception),
+            "count_model": "sigmoid" if s.count_model == _core.CountModel.Sigmoid else "margin",
+            "fov_margin": float(v.margin),
+            "marker_radius": float(v.marker_radius),
+            "reach": float(s.reach),
+            "depth_steepness": float(v.nu_z),
+            "min_depth": float(v.z_min),
+            "view_rate_weight": float(s.view_rate_weight),
+            "tilt_limit": (math.degrees(float(s.tilt_max)), float(s.tilt_weight)),
+            "slack_penalty": (float(s.slack_l1), float(s.slack_l2)),
+            "weights": {
+                **{k: np.array(getattr(w, k), dtype=float) for k in _VECTOR_WEIGHTS},
+                **{k: float(getattr(w, k)) for k in _SCALAR_WEIGHTS},
+            },
+        }
+
     @property
     def qp_settings(self) -> Any:
         """A copy of the QP solver settings (assign a modified copy back)."""
@@ -442,7 +475,7 @@ class Controller:
     def node_times(self, t: float | None = None) -> np.ndarray:
         """Times of the N+1 nodes of the plan starting at t (default: the last step's time)."""
         t0 = self._t_plan if t is None else float(t)
-        return t0 + self.dt * np.arange(self.N + 1)
+        return t0 + self._node_offsets
 
     def set_reference(
         self,
@@ -510,9 +543,19 @@ class Controller:
     def _apply_reference_function(self, t: float) -> None:
         if self._ref_fn is None:
             return
-        times = self.node_times(t)
+        n = self.N + 1
+        times = float(t) + self._node_offsets
         p, v, yaw = self._ref_fn(times)
-        self._write_reference(p, v, yaw, None, None, None, None)
+        P, V = np.asarray(p, dtype=float), np.asarray(v, dtype=float)
+        y = np.asarray(yaw, dtype=float)
+        if P.shape == V.shape == (n, 3) and y.shape == (n,):  # the usual answer: checked at once
+            if not (np.isfinite(P).all() and np.isfinite(V).all() and np.isfinite(y).all()):
+                raise ValueError("reference function: non-finite positions, velocities or yaw")
+            self._ref_yaw = y.copy()
+            W, G, U = self._ref_defaults
+            self._rti.set_reference(P.T, V.T, yaw_to_quaternion(y).T, W, G, U)
+        else:  # broadcasts and shape errors as for set_reference
+            self._write_reference(p, v, yaw, None, None, None, None)
 
     # ------------------------------------------------------------------ markers
     def set_markers(

@@ -48,6 +48,23 @@ def _slopes(t: np.ndarray, y: np.ndarray) -> np.ndarray:
     return v
 
 
+# Quintic Hermite basis with zero end accelerations, as coefficients of 1, s, ..., s^5 (rows):
+# h00, h10, h11 (the value: y = y1 + h00 (y0 - y1) + h10 v0 + h11 v1), their first (d..) and
+# second (a..) derivatives in s.
+_POWERS = np.arange(6)
+_HERMITE = np.array(
+    [
+        # h00  h10  h11   d00   d10   d11   a00   a10   a11
+        [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -60.0, -36.0, -24.0],
+        [0.0, 0.0, 0.0, -30.0, -18.0, -12.0, 180.0, 96.0, 84.0],
+        [-10.0, -6.0, -4.0, 60.0, 32.0, 28.0, -120.0, -60.0, -60.0],
+        [15.0, 8.0, 7.0, -30.0, -15.0, -15.0, 0.0, 0.0, 0.0],
+        [-6.0, -3.0, -3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    ]
+)
+
+
 class WaypointTrajectory:
     """Smooth trajectory through timed waypoints; holds the first/last waypoint outside.
 
@@ -105,36 +122,27 @@ class WaypointTrajectory:
 
     def sample(self, t: float | Sequence[float] | np.ndarray) -> ReferenceSample:
         tt = np.atleast_1d(np.asarray(t, dtype=float))
-        n, d = tt.size, self._y.shape[1]
-        Y = np.empty((n, d))
-        V = np.zeros((n, d))
-        A = np.zeros((n, d))
-        T = self.times
-        before = tt <= T[0]
-        after = tt >= T[-1]
-        Y[before] = self._y[0]
-        Y[after] = self._y[-1]
-        mid = ~(before | after)
-        if np.any(mid):
-            i = np.clip(np.searchsorted(T, tt[mid], side="right") - 1, 0, T.size - 2)
+        T, Yk = self.times, self._y
+        if T.size == 1:  # one waypoint: a hold
+            Y = np.repeat(Yk, tt.size, axis=0)
+            V = np.zeros_like(Y)
+            A = np.zeros_like(Y)
+        else:
+            # Outside the waypoints s clips to 0 (first segment) or 1 (last), where the basis
+            # gives the end point itself; V and A are zeroed there (the hold).
+            i = np.minimum(np.maximum(np.searchsorted(T, tt, side="right") - 1, 0), T.size - 2)
             h = (T[i + 1] - T[i])[:, None]
-            s = ((tt[mid] - T[i]) / h[:, 0])[:, None]
-            y0, y1 = self._y[i], self._y[i + 1]
+            s = np.minimum(np.maximum((tt - T[i])[:, None] / h, 0.0), 1.0)
+            B = (s**_POWERS) @ _HERMITE  # (n, 9): the columns of _HERMITE
+            y0, y1 = Yk[i], Yk[i + 1]
+            dy = y0 - y1
             v0, v1 = self._v[i] * h, self._v[i + 1] * h  # in segment units
-            # Quintic Hermite basis, zero end accelerations.
-            s2, s3, s4, s5 = s**2, s**3, s**4, s**5
-            h00 = 1 - 10 * s3 + 15 * s4 - 6 * s5
-            h10 = s - 6 * s3 + 8 * s4 - 3 * s5
-            h11 = -4 * s3 + 7 * s4 - 3 * s5
-            d00 = -30 * s2 + 60 * s3 - 30 * s4
-            d10 = 1 - 18 * s2 + 32 * s3 - 15 * s4
-            d11 = -12 * s2 + 28 * s3 - 15 * s4
-            a00 = -60 * s + 180 * s2 - 120 * s3
-            a10 = -36 * s + 96 * s2 - 60 * s3
-            a11 = -24 * s + 84 * s2 - 60 * s3
-            Y[mid] = h00 * y0 + h10 * v0 + (1 - h00) * y1 + h11 * v1
-            V[mid] = (d00 * (y0 - y1) + d10 * v0 + d11 * v1) / h
-            A[mid] = (a00 * (y0 - y1) + a10 * v0 + a11 * v1) / h**2
+            Y = y1 + B[:, 0:1] * dy + B[:, 1:2] * v0 + B[:, 2:3] * v1
+            V = (B[:, 3:4] * dy + B[:, 4:5] * v0 + B[:, 5:6] * v1) / h
+            A = (B[:, 6:7] * dy + B[:, 7:8] * v0 + B[:, 8:9] * v1) / (h * h)
+            hold = (tt <= T[0]) | (tt >= T[-1])
+            V[hold] = 0.0
+            A[hold] = 0.0
         return ReferenceSample(
             position=Y[:, :3],
             velocity=V[:, :3],

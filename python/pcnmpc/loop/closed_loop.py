@@ -644,24 +644,24 @@ class ClosedLoop:
 def _settings_in_force(ctl: Any) -> dict[str, Any]:
     """The tunables of the controller at this step (after ``on_control``): the log keeps them per
     step, so a live change (a script, a tuning page) is judged against the value then in force."""
-    w = ctl.weights.as_dict()
+    v = ctl.tunables()
     out: dict[str, Any] = {
-        "n_min": float(ctl.min_visible),
-        "n_max": float(ctl.max_visible_value),  # inf: no upper bound
-        "nu": float(ctl.steepness),
-        "mu": float(ctl.quality_decay),
-        "perception_on": bool(ctl.perception),
-        "count_model": str(ctl.count_model),
-        "fov_margin": float(ctl.fov_margin),
-        "marker_radius": float(ctl.marker_radius),
-        "reach": float(ctl.reach),
-        "depth_steepness": float(ctl.depth_steepness),
-        "min_depth": float(ctl.min_depth),
-        "view_rate_weight": float(ctl.view_rate_weight),
-        "tilt_limit": np.asarray(ctl.tilt_limit, dtype=float),  # [deg, weight]
-        "slack_penalty": np.asarray(ctl.slack_penalty, dtype=float),  # [L1, quadratic]
+        "n_min": v["min_visible"],
+        "n_max": v["max_visible_value"],  # inf: no upper bound
+        "nu": v["steepness"],
+        "mu": v["quality_decay"],
+        "perception_on": v["perception"],
+        "count_model": v["count_model"],
+        "fov_margin": v["fov_margin"],
+        "marker_radius": v["marker_radius"],
+        "reach": v["reach"],
+        "depth_steepness": v["depth_steepness"],
+        "min_depth": v["min_depth"],
+        "view_rate_weight": v["view_rate_weight"],
+        "tilt_limit": np.asarray(v["tilt_limit"], dtype=float),  # [deg, weight]
+        "slack_penalty": np.asarray(v["slack_penalty"], dtype=float),  # [L1, quadratic]
     }
-    out.update({f"weight_{k}": np.asarray(v, dtype=float) for k, v in w.items()})
+    out.update({f"weight_{k}": np.asarray(x, dtype=float) for k, x in v["weights"].items()})
     return out
 
 
