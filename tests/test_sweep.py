@@ -135,7 +135,9 @@ def test_failed_run_is_recorded_and_others_go_on_then_resume(tmp_path, monkeypat
     assert calls == [2, 0] and agg["ok"] == 2 and agg["runs"] == 3
 
 
-def test_worker_crash_is_a_failed_run(tmp_path):
+@pytest.mark.parametrize("workers", [2, 1])
+def test_worker_crash_is_a_failed_run(tmp_path, workers):
+    """One worker: the run after the crash gets a fresh one."""
     p = write_sweep(tmp_path, seeds=[0, 1], variants=[{"duration": 0.4}])
     cfg = load_sweep(p)
     tasks = cfg.tasks(tmp_path / "o")
@@ -145,10 +147,39 @@ def test_worker_crash_is_a_failed_run(tmp_path):
         tasks[0].run_id, 0, {}, tasks[0].scenario, str(tmp_path / "blocker" / "x")
     )
     done = {}
-    LocalProcessExecutor(2).run([bad, tasks[1]], lambda t, s: done.__setitem__(t.run_id, s))
+    ex = LocalProcessExecutor(workers, tasks_per_worker=4)
+    ex.run([bad, tasks[1]], lambda t, s: done.__setitem__(t.run_id, s))
     assert done[tasks[1].run_id]["status"] == "ok"
     assert done[bad.run_id]["status"] == "failed"
     assert "exit code" in done[bad.run_id]["error"]
+
+
+def _without_timings(d):
+    """A summary without what the clock measured (solver and filter timings, wall time, RTF)."""
+    timed = ("_us", "_ms", "wall_time_s", "real_time_factor")
+    return {
+        k: _without_timings(v) if isinstance(v, dict) else v
+        for k, v in d.items()
+        if not any(k.endswith(t) for t in timed)
+    }
+
+
+def test_a_worker_that_flies_several_runs_gives_what_fresh_processes_give(tmp_path):
+    p = write_sweep(tmp_path, seeds=[0, 1, 2])
+    cfg = load_sweep(p)
+    tables = {}
+    for per in (1, 3):
+        agg = run_sweep(
+            cfg, out=tmp_path / f"o{per}", executor=LocalProcessExecutor(1, tasks_per_worker=per)
+        )
+        assert agg["ok"] == 3
+        tables[per] = [
+            _without_timings(json.loads(f.read_text()))
+            for f in sorted((tmp_path / f"o{per}").glob("run*/summary.json"))
+        ]
+    assert len(tables[1]) == 3 and tables[1] == tables[3]
+    with pytest.raises(ValueError, match="tasks_per_worker"):
+        LocalProcessExecutor(1, tasks_per_worker=0)
 
 
 def test_generated_scenes_are_a_grid_axis(tmp_path):

@@ -10,4 +10,5 @@ PYBIND11_MODULE(_core, m) {
   pcnmpc::bindings::bind_geometric_camera(m);
   pcnmpc::bindings::bind_eskf(m);
   pcnmpc::bindings::bind_controller(m);
+  pcnmpc::bindings::bind_reference(m);
 }

@@ -799,3 +799,9 @@ def eskf_marker_model(
 # --- end eskf ---------------------------------------------------------------------------------
 
 def __getattr__(name: str) -> Any: ...
+
+# --- reference (bind_reference.cpp) -----------------------------------------------------------
+
+def hermite_sample(
+    knot_t: Array, knot_y: Array, knot_v: Array, t: Array
+) -> tuple[Array, Array, Array]: ...

@@ -5,7 +5,8 @@ per axis (zero at the first and last waypoint and where the motion reverses, a w
 mean of the neighbouring slopes elsewhere, so no axis overshoots) and whose end accelerations are
 zero. Position, velocity and acceleration are therefore continuous everywhere (C2), including the
 hold before the first and after the last waypoint. Yaw (degrees in the waypoints, radians out) is
-interpolated the same way, unwrapped.
+interpolated the same way, unwrapped. The segments are evaluated in C++ (``_core.hermite_sample``),
+all node times of a control step in one call.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from .. import _core
 
 __all__ = ["ReferenceSample", "WaypointTrajectory"]
 
@@ -46,23 +49,6 @@ def _slopes(t: np.ndarray, y: np.ndarray) -> np.ndarray:
             hm = (w1 + w2) / (w1 / np.where(same, a, 1.0) + w2 / np.where(same, b, 1.0))
         v[i] = np.where(same, hm, 0.0)
     return v
-
-
-# Quintic Hermite basis with zero end accelerations, as coefficients of 1, s, ..., s^5 (rows):
-# h00, h10, h11 (the value: y = y1 + h00 (y0 - y1) + h10 v0 + h11 v1), their first (d..) and
-# second (a..) derivatives in s.
-_POWERS = np.arange(6)
-_HERMITE = np.array(
-    [
-        # h00  h10  h11   d00   d10   d11   a00   a10   a11
-        [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0],
-        [0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -60.0, -36.0, -24.0],
-        [0.0, 0.0, 0.0, -30.0, -18.0, -12.0, 180.0, 96.0, 84.0],
-        [-10.0, -6.0, -4.0, 60.0, 32.0, 28.0, -120.0, -60.0, -60.0],
-        [15.0, 8.0, 7.0, -30.0, -15.0, -15.0, 0.0, 0.0, 0.0],
-        [-6.0, -3.0, -3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    ]
-)
 
 
 class WaypointTrajectory:
@@ -121,28 +107,8 @@ class WaypointTrajectory:
         return float(self.times[-1])
 
     def sample(self, t: float | Sequence[float] | np.ndarray) -> ReferenceSample:
-        tt = np.atleast_1d(np.asarray(t, dtype=float))
-        T, Yk = self.times, self._y
-        if T.size == 1:  # one waypoint: a hold
-            Y = np.repeat(Yk, tt.size, axis=0)
-            V = np.zeros_like(Y)
-            A = np.zeros_like(Y)
-        else:
-            # Outside the waypoints s clips to 0 (first segment) or 1 (last), where the basis
-            # gives the end point itself; V and A are zeroed there (the hold).
-            i = np.minimum(np.maximum(np.searchsorted(T, tt, side="right") - 1, 0), T.size - 2)
-            h = (T[i + 1] - T[i])[:, None]
-            s = np.minimum(np.maximum((tt - T[i])[:, None] / h, 0.0), 1.0)
-            B = (s**_POWERS) @ _HERMITE  # (n, 9): the columns of _HERMITE
-            y0, y1 = Yk[i], Yk[i + 1]
-            dy = y0 - y1
-            v0, v1 = self._v[i] * h, self._v[i + 1] * h  # in segment units
-            Y = y1 + B[:, 0:1] * dy + B[:, 1:2] * v0 + B[:, 2:3] * v1
-            V = (B[:, 3:4] * dy + B[:, 4:5] * v0 + B[:, 5:6] * v1) / h
-            A = (B[:, 6:7] * dy + B[:, 7:8] * v0 + B[:, 8:9] * v1) / (h * h)
-            hold = (tt <= T[0]) | (tt >= T[-1])
-            V[hold] = 0.0
-            A[hold] = 0.0
+        tt = np.atleast_1d(np.asarray(t, dtype=float)).reshape(-1)
+        Y, V, A = _core.hermite_sample(self.times, self._y, self._v, tt)
         return ReferenceSample(
             position=Y[:, :3],
             velocity=V[:, :3],

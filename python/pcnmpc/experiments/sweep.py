@@ -29,6 +29,7 @@ import time
 import traceback
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from multiprocessing.connection import wait as wait_any
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -313,14 +314,25 @@ def _write_record(out: Path, summary: dict[str, Any]) -> None:
     atomic_write_json(out / "summary.json", jsonable(summary))
 
 
-def _worker_main(task: SweepTask) -> None:
+def _worker_setup() -> None:
     # Ctrl-C reaches the whole process group: the parent stops the workers (SIGTERM), so a worker
     # ignores SIGINT instead of printing its own KeyboardInterrupt traceback.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.environ.setdefault("LP_NUM_THREADS", "1")  # one Mesa thread per renderer process
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("MUJOCO_GL", "egl")
-    run_task(task)
+
+
+def _worker_loop(conn: Any) -> None:
+    """A pool worker: runs the tasks it is sent, one after the other, and answers each with its
+    run id; ``None`` ends it. It pays the imports once, not once per run."""
+    _worker_setup()
+    while True:
+        task = conn.recv()
+        if task is None:
+            return
+        run_task(task)
+        conn.send(task.run_id)
 
 
 @contextlib.contextmanager
@@ -347,42 +359,99 @@ class SerialExecutor:
             on_done(t, run_task(t))
 
 
-class LocalProcessExecutor:
-    """One fresh process per run, ``workers`` at a time: a crash (even a segfault) kills one run only."""
+@dataclass
+class _Worker:
+    process: Any
+    conn: Any
+    task: SweepTask | None = None
+    done: int = 0
 
-    def __init__(self, workers: int | None = None, *, poll_s: float = 0.05) -> None:
+
+class LocalProcessExecutor:
+    """``workers`` worker processes, each flying runs one after the other: a crash (even a
+    segfault) kills one run only, and a fresh worker takes its place.
+
+    Args:
+        workers: processes at a time (default: the CPU count).
+        tasks_per_worker: runs a worker flies before a fresh process replaces it (1: a fresh
+            process per run; more pays Python's and MuJoCo's start-up once for several runs, and
+            the replacement bounds whatever a run leaves behind, such as GL contexts).
+    """
+
+    def __init__(
+        self, workers: int | None = None, *, poll_s: float = 0.05, tasks_per_worker: int = 8
+    ) -> None:
+        if tasks_per_worker < 1:
+            raise ValueError("tasks_per_worker must be at least 1")
         self.workers = max(1, workers or os.cpu_count() or 1)
         self.poll_s = poll_s
+        self.tasks_per_worker = tasks_per_worker
         self._ctx = mp.get_context("spawn")
+
+    def _start(self) -> _Worker:
+        parent, child = self._ctx.Pipe()
+        p = self._ctx.Process(target=_worker_loop, args=(child,), daemon=True)
+        with _sigint_ignored():  # the child starts with SIGINT ignored, imports too
+            p.start()
+        child.close()
+        return _Worker(p, parent)
+
+    @staticmethod
+    def _stop(w: _Worker, *, kill: bool = False) -> None:
+        if kill:
+            if w.process.is_alive():
+                w.process.terminate()
+        else:
+            with contextlib.suppress(OSError):
+                w.conn.send(None)
+        w.process.join(5)
+        if w.process.is_alive():
+            w.process.kill()
+            w.process.join()
+        w.conn.close()
 
     def run(
         self, tasks: Sequence[SweepTask], on_done: Callable[[SweepTask, dict[str, Any]], None]
     ) -> None:
         pending = list(tasks)
-        running: list[tuple[SweepTask, Any]] = []
+        pool: list[_Worker] = []
         try:
-            while pending or running:
-                while pending and len(running) < self.workers:
-                    t = pending.pop(0)
-                    p = self._ctx.Process(target=_worker_main, args=(t,), daemon=True)
-                    with _sigint_ignored():  # the child starts with SIGINT ignored, imports too
-                        p.start()
-                    running.append((t, p))
-                still = []
-                for t, p in running:
-                    if p.is_alive():
-                        still.append((t, p))
-                        continue
-                    p.join()
-                    on_done(t, self._collect(t, p.exitcode))
-                running = still
-                if running:
-                    time.sleep(self.poll_s)
+            while pending or any(w.task is not None for w in pool):
+                # Idle workers get the next tasks; new ones start while there is work for them.
+                for w in pool:
+                    if w.task is None and pending:
+                        w.task = pending.pop(0)
+                        w.conn.send(w.task)
+                while pending and len(pool) < self.workers:
+                    w = self._start()
+                    w.task = pending.pop(0)
+                    w.conn.send(w.task)
+                    pool.append(w)
+                busy = [w for w in pool if w.task is not None]
+                wait_any(
+                    [w.conn for w in busy] + [w.process.sentinel for w in busy],
+                    timeout=max(self.poll_s, 1.0),
+                )
+                for w in busy:
+                    t = w.task
+                    assert t is not None
+                    answered = False
+                    with contextlib.suppress(EOFError, OSError):
+                        answered = w.conn.poll() and w.conn.recv() == t.run_id
+                    if answered:
+                        w.task, w.done = None, w.done + 1
+                        on_done(t, self._collect(t, None))
+                        if w.done >= self.tasks_per_worker or not pending:
+                            self._stop(w)
+                            pool.remove(w)
+                    elif not w.process.is_alive():  # died in the run: that run only failed
+                        w.process.join()
+                        on_done(t, self._collect(t, w.process.exitcode))
+                        w.conn.close()
+                        pool.remove(w)
         finally:
-            for _, p in running:
-                if p.is_alive():
-                    p.terminate()
-                    p.join(5)
+            for w in pool:
+                self._stop(w, kill=w.task is not None)
 
     @staticmethod
     def _collect(task: SweepTask, exitcode: int | None) -> dict[str, Any]:
