@@ -24,9 +24,6 @@ PAT = {
     ],
     "pose C++ (refine_pose, measure)": [r"CameraModel::refine_pose\(", r"CameraModel::measure\("],
     "projection C++ (visible_marker_corners)": [r"pcnmpc::visible_marker_corners\("],
-    "pose estimator C++ (PoseEstimator::estimate_batch)": [
-        r"pcnmpc::PoseEstimator::estimate_batch\("
-    ],
     "reference C++ (hermite_sample)": [r"pcnmpc::hermite_sample\("],
 }
 
