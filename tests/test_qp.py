@@ -302,6 +302,59 @@ def test_random_against_osqp(seed: int, N: int, nx: int, nu: int, osqp_results: 
     osqp_results[seed] = active_counts(prob, sol)
 
 
+def _vehicle_like_qp(seed: int, nx: int, nu: int, ng: int) -> Q.OcpQp:
+    """A random QP with the vehicles' zero blocks: the last nu states (thrusts) are driven by
+    their own inputs only (A rows [0 I], B rows dt I), nothing else enters them, and the general
+    rows touch neither the inputs nor the thrusts."""
+    rng = np.random.default_rng(seed)
+    prob, bar = Q.random_qp(rng, 12, nx, nu, ng=ng, nx0=0)
+    t = nx - nu
+    for k in range(prob.dims.N):
+        A, B = np.array(prob.A[k]), np.array(prob.B[k])
+        A[t:, :] = 0.0
+        B[t:, :] = 0.08 * np.eye(nu)
+        if A.shape[1]:  # (x0 eliminated at node 0)
+            A[t:, t:] = np.eye(nu)
+            A[:, :3] = np.eye(nx, 3)  # positions enter only themselves
+        prob.set_A(k, A)
+        prob.set_B(k, B)  # the bounds still hold along the random trajectory:
+        prob.set_b(k, bar["x"][k + 1] - A @ bar["x"][k] - B @ bar["u"][k])
+    for k in range(prob.dims.N + 1):
+        if prob.dims.ng[k]:
+            C = np.array(prob.C[k])
+            C[:, t:] = 0.0
+            prob.set_C(k, C)
+            prob.set_D(k, np.zeros_like(np.array(prob.D[k])))
+    return prob
+
+
+@pytest.mark.parametrize(("nx", "nu", "ng"), [(16, 4, 4), (18, 6, 4), (16, 4, 0), (9, 3, 2)])
+def test_structured_path_matches_the_dense_path(nx: int, nu: int, ng: int) -> None:
+    """exploit_structure skips exact zero blocks only: the iterates, hence the iteration counts
+    and solutions, are those of the dense factorisation up to rounding, and OSQP agrees."""
+    prob = _vehicle_like_qp(7 + nx + ng, nx, nu, ng)
+    out = []
+    for structure in (True, False):
+        s = Q.QpSettings()
+        s.exploit_structure = structure
+        solver = Q.OcpQpSolver(prob.dims, s)
+        sol = Q.OcpQpSolution(prob.dims)
+        assert solver.solve(prob, sol) == Q.QpStatus.Solved, solver.stats
+        # with rows every node has zero blocks (the rows miss inputs and thrusts); without, node 0
+        # (inputs only: B' is dense) and node N (no dynamics) have none
+        want = (prob.dims.N + 1 if ng else prob.dims.N - 1) if structure else 0
+        assert solver.stats.structured_nodes == want
+        out.append((solver.stats.iterations, sol))
+    (it_s, sol_s), (it_d, sol_d) = out
+    assert it_s == it_d
+    for k in range(prob.dims.N + 1):
+        np.testing.assert_allclose(sol_s.x[k], sol_d.x[k], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(sol_s.u[k], sol_d.u[k], rtol=0, atol=1e-9)
+    ostatus, oobj, _, _ = osqp_solve(prob)
+    assert ostatus == "solved"
+    assert abs(sol_s.objective - oobj) <= 1e-6 * max(1.0, abs(oobj))
+
+
 def test_random_set_has_active_constraints(osqp_results: dict) -> None:
     """The random set exercises every kind of constraint (runs after the parametrized tests)."""
     if len(osqp_results) < len(CASES):

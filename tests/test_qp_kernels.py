@@ -157,3 +157,62 @@ def test_riccati_sweeps_solve_the_node_system(nu: int, nx: int, nx1: int, generi
     np.testing.assert_allclose(dz, np.concatenate([du, dx]), rtol=1e-11, atol=1e-11)
     np.testing.assert_allclose(dxn, BAt.T @ dz + req, rtol=1e-11, atol=1e-11)
     np.testing.assert_allclose(dpi, P @ dxn + p1, rtol=1e-11, atol=1e-11)
+
+
+# ---- the zero-block structure (QpSettings.exploit_structure) -----------------------------------
+
+
+def _zero_tails(rng: np.random.Generator, X: np.ndarray) -> None:
+    """Zero a random tail of columns in each 4-row block of X (some blocks dense, some empty)."""
+    m = X.shape[1]
+    for b in range((X.shape[0] + 3) // 4):
+        X[4 * b : 4 * b + 4, int(rng.integers(0, m + 1)) :] = 0.0
+
+
+@pytest.mark.parametrize("r,m", [(20, 16), (24, 18), (28, 20), (22, 17), (9, 7), (4, 1)])
+def test_row_block_extents_are_the_last_nonzero_columns(r: int, m: int) -> None:
+    rng = _rng(r, m, 6)
+    X = rng.standard_normal((r, m))
+    _zero_tails(rng, X)
+    X[0, m - 1] = np.nan  # NaN is not a zero: the block stays dense
+    got = _core._qpk_row_block_extents(X)
+    want = []
+    for b in range((r + 3) // 4):
+        cols = np.nonzero(np.any(X[4 * b : 4 * b + 4] != 0.0, axis=0))[0]
+        want.append(int(cols[-1]) + 1 if cols.size else 0)
+    assert list(got) == want
+    assert got[0] == m
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize(
+    "r,m,nu", [(20, 16, 4), (24, 18, 6), (28, 20, 8), (20, 16, -1), (22, 17, -1), (9, 7, -1)]
+)
+def test_trmm_with_structure_is_the_dense_product(r: int, m: int, nu: int, generic: bool) -> None:
+    rng = _rng(r, m, 7)
+    for _ in range(5):
+        X = rng.standard_normal((r, m))
+        _zero_tails(rng, X)
+        L = rng.standard_normal((m, m))  # the strict upper part must not be read
+        ext = _core._qpk_row_block_extents(X)
+        got = _core._qpk_trmm(X, L, generic, nu, ext)  # every entry written (zeros included)
+        np.testing.assert_allclose(got, X @ np.tril(L), rtol=1e-13, atol=1e-12)
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize("n,k,nu", [(20, 20, 4), (20, 16, 4), (24, 22, 6), (28, 24, 8), (9, 5, -1)])
+def test_syrk_with_column_ranges_is_the_dense_product(
+    n: int, k: int, nu: int, generic: bool
+) -> None:
+    rng = _rng(n, k, 8)
+    nb = (n + 3) // 4
+    for _ in range(5):
+        U = rng.standard_normal((n, k))
+        lo, hi = np.zeros(nb, np.int32), np.zeros(nb, np.int32)
+        for b in range(nb):
+            lo[b], hi[b] = sorted(rng.integers(0, k + 1, 2))
+            U[4 * b : 4 * b + 4, : lo[b]] = 0.0
+            U[4 * b : 4 * b + 4, hi[b] :] = 0.0
+        M = rng.standard_normal((n, n))
+        got = _core._qpk_syrk_add(M, U, generic, nu, lo, hi)
+        np.testing.assert_allclose(got, np.tril(M + U @ U.T), rtol=1e-13, atol=1e-12)

@@ -5,6 +5,7 @@
 #include <pybind11/numpy.h>
 #include <pybind11/stl.h>
 
+#include <limits>
 #include <optional>
 #include <sstream>
 #include <string>
@@ -141,29 +142,52 @@ void bind_kernel_hooks(py::module_& m) {
   m.def(
       "_qpk_syrk_add",
       [](const Eigen::Ref<const MatrixXd>& M, const Eigen::Ref<const MatrixXd>& U, bool generic,
-         int nu) {
+         int nu, std::optional<Eigen::VectorXi> lo, std::optional<Eigen::VectorXi> hi) {
         need(M.rows() == M.cols() && U.rows() == M.rows(), "M n x n, U n x k");
         const int n = static_cast<int>(M.rows()), np = pad4(n);
+        need(lo.has_value() == hi.has_value() && (!lo || (lo->size() == np / 4 &&
+                                                           hi->size() == np / 4)),
+             "lo and hi: both or neither, one entry per 4-row block");
         RowsPadded Mp = padded(M, np), Up = padded(U);
         if (U.cols() > 0)
-          kernel_set(generic, nu, n - nu, n - nu).syrk_add(np, n, static_cast<int>(U.cols()), Up.data(), np,
-                                       Mp.data(), np);
+          kernel_set(generic, nu, n - nu, n - nu)
+              .syrk_add(np, n, static_cast<int>(U.cols()), Up.data(), np, Mp.data(), np,
+                        lo ? lo->data() : nullptr, hi ? hi->data() : nullptr);
         return MatrixXd(Mp.topLeftCorner(n, n).triangularView<Eigen::Lower>());
       },
       py::arg("M"), py::arg("U"), py::arg("generic") = false, py::arg("nu") = -1,
-      "Testing hook: tril(M + U U') through the syrk kernel (of a node with nu inputs).");
+      py::arg("lo") = py::none(), py::arg("hi") = py::none(),
+      "Testing hook: tril(M + U U') through the syrk kernel (of a node with nu inputs); lo, hi:\n"
+      "the nonzero column range of each 4-row block of U (the sums skip the rest).");
+  m.def(
+      "_qpk_row_block_extents",
+      [](const Eigen::Ref<const MatrixXd>& X) {
+        const int r = static_cast<int>(X.rows()), rp = pad4(r);
+        RowsPadded Xp = padded(X);
+        Eigen::VectorXi ext(rp / 4);
+        qp_kernels::row_block_extents(rp, static_cast<int>(X.cols()), Xp.data(), rp, ext.data());
+        return ext;
+      },
+      py::arg("X"), "Testing hook: 1 + the last nonzero column of each 4-row block of X.");
   m.def(
       "_qpk_trmm",
       [](const Eigen::Ref<const MatrixXd>& X, const Eigen::Ref<const MatrixXd>& L, bool generic,
-         int nu) {
+         int nu, std::optional<Eigen::VectorXi> ext) {
         need(L.rows() == L.cols() && X.cols() == L.rows(), "X r x m, L m x m");
         const int r = static_cast<int>(X.rows()), mm = static_cast<int>(L.rows()), rp = pad4(r);
-        RowsPadded Xp = padded(X), Lp = L, Yp = RowsPadded::Zero(rp, mm);
-        kernel_set(generic, nu, r - nu, mm).trmm_rl(rp, mm, Xp.data(), rp, Lp.data(), mm, Yp.data(), rp);
+        need(!ext || ext->size() == rp / 4, "ext: one entry per 4-row block of X");
+        // NaN where the kernel must write (zeros included)
+        RowsPadded Xp = padded(X), Lp = L,
+                   Yp = RowsPadded::Constant(rp, mm, std::numeric_limits<double>::quiet_NaN());
+        kernel_set(generic, nu, r - nu, mm)
+            .trmm_rl(rp, mm, Xp.data(), rp, Lp.data(), mm, Yp.data(), rp,
+                     ext ? ext->data() : nullptr);
         return MatrixXd(Yp.topRows(r));
       },
       py::arg("X"), py::arg("L"), py::arg("generic") = false, py::arg("nu") = -1,
-      "Testing hook: X tril(L) through the trmm kernel (of a node with nu inputs).");
+      py::arg("ext") = py::none(),
+      "Testing hook: X tril(L) through the trmm kernel (of a node with nu inputs); ext: the\n"
+      "structure of X (row_block_extents).");
   m.def(
       "_qpk_potrf",
       [](const Eigen::Ref<const MatrixXd>& M, bool generic, int nu) {
@@ -360,7 +384,8 @@ void bind_qp(py::module_& m) {
       .def_readwrite("itref_max", &QpSettings::itref_max)
       .def_readwrite("itref_mu", &QpSettings::itref_mu)
       .def_readwrite("check_input", &QpSettings::check_input)
-      .def_readwrite("estimate_residuals", &QpSettings::estimate_residuals);
+      .def_readwrite("estimate_residuals", &QpSettings::estimate_residuals)
+      .def_readwrite("exploit_structure", &QpSettings::exploit_structure);
 
   py::class_<QpStats>(m, "QpStats")
       .def(py::init<>())
@@ -376,6 +401,7 @@ void bind_qp(py::module_& m) {
       .def_readonly("refinements", &QpStats::refinements)
       .def_readonly("correctors", &QpStats::correctors)
       .def_readonly("restarts", &QpStats::restarts)
+      .def_readonly("structured_nodes", &QpStats::structured_nodes)
       .def("__repr__", [](const QpStats& s) {
         std::ostringstream o;
         o << "QpStats(status=" << to_string(s.status) << ", iterations=" << s.iterations

@@ -289,10 +289,15 @@ struct OcpQpSolver::Workspace {
   int N = 0;
   std::vector<Node> nd;
   // Per node: BAt = [B'; A'], G = [D C]' (nz x ng: each general row a contiguous column), the
-  // Cholesky factor L of M_k (its trailing nx x nx block is chol(P_k)), U = [BAt Lp | G w^1/2].
+  // Cholesky factor L of M_k (its trailing nx x nx block is chol(P_k)), U = [G w^1/2 | BAt Lp].
   std::vector<MatrixXd> BAt, G, L, U;
   std::vector<MatrixXd> H;  // [R S; S' Q] (lower triangle), rows and columns padded like L
   std::vector<VectorXi> bidx, soft, srow;  // z-index of box rows; row -> soft j or -1; j -> row
+  // Zero-block structure per node (QpSettings::exploit_structure), per 4-row block of z: BAt's
+  // extents (trmm_rl) and U's nonzero column ranges [ulo, uhi) (syrk_add); sparse: any of them
+  // smaller than dense (else the dense kernels run).
+  std::vector<VectorXi> ext, ulo, uhi;
+  std::vector<char> sparse;
   // Stacked over the nodes.
   VectorXd z, dz, dz0, rs, grad, h;                                                   // sum nz
   VectorXd pi, dpi, dpi0, req, bvec, tmp1, tmp2;                                      // sum nx1
@@ -343,6 +348,10 @@ struct OcpQpSolver::Workspace {
       bidx.push_back(VectorXi::Zero(n.nb));
       soft.push_back(VectorXi::Constant(n.nc, -1));
       srow.push_back(VectorXi::Zero(n.ns));
+      ext.push_back(VectorXi::Zero(pad4(n.nz) / 4));
+      ulo.push_back(VectorXi::Zero(pad4(n.nz) / 4));
+      uhi.push_back(VectorXi::Zero(pad4(n.nz) / 4));
+      sparse.push_back(0);
     }
     for (VectorXd* w : {&z, &dz, &dz0, &rs, &grad, &h}) w->setZero(oz);
     for (VectorXd* w : {&pi, &dpi, &dpi0, &req, &bvec, &tmp1, &tmp2}) w->setZero(oy);
@@ -405,6 +414,7 @@ struct OcpQpSolver::Workspace {
         mk(n.ls(j)) = mk(n.lo(srow[k](j)));
         mk(n.us(j)) = mk(n.up(srow[k](j)));
       }
+      find_structure(k);
       Zl.segment(n.os, n.ns) = qp->Zl[k];
       Zu.segment(n.os, n.ns) = qp->Zu[k];
       zl.segment(n.os, n.ns) = qp->zl[k];
@@ -412,6 +422,34 @@ struct OcpQpSolver::Workspace {
     }
     m = static_cast<int>(mask.sum());
     return true;
+  }
+
+  // The zero blocks of node k's BAt and G (exact), in the layout U = [G w^1/2 | BAt Lp]: row block
+  // b of U is zero outside [ulo, uhi), ulo = 0 if G has a nonzero there (else ng), uhi = ng +
+  // the extent of BAt's row block.
+  void find_structure(int k) {
+    const Node& n = nd[k];
+    sparse[k] = 0;
+    if (!s->exploit_structure || n.nz == 0) return;
+    const int np = pad4(n.nz), nblk = np / 4;
+    VectorXi& e = ext[k];
+    if (k < N && n.nx1 > 0)
+      qp_kernels::row_block_extents(np, n.nx1, BAt[k].data(), np, e.data());
+    else
+      e.setZero();
+    bool sp = false;
+    for (int b = 0; b < nblk; ++b) {
+      bool g_nz = false;
+      const int r0 = 4 * b, r1 = std::min(r0 + 4, n.nz);
+      for (int j = 0; j < n.ng && !g_nz; ++j) {
+        const double* g = G[k].data() + static_cast<Index>(j) * n.nz;
+        for (int r = r0; r < r1; ++r) g_nz = g_nz || g[r] != 0.0;
+      }
+      ulo[k](b) = g_nz ? 0 : n.ng;
+      uhi[k](b) = n.ng + e(b);
+      sp = sp || e(b) < n.nx1 || (n.ng > 0 && !g_nz);
+    }
+    sparse[k] = sp ? 1 : 0;
   }
 
   // ---- small per-node helpers ---------------------------------------------------------------
@@ -696,17 +734,18 @@ struct OcpQpSolver::Workspace {
     Lk.diagonal().head(n.nz).array() += reg;
     const auto wk = wrow.segment(n.oc, n.nc);
     for (int i = 0; i < n.nb; ++i) Lk(bidx[k](i), bidx[k](i)) += wk(i);
-    MatrixXd& Uk = U[k];
+    MatrixXd& Uk = U[k];  // [G w^1/2 | BAt Lp]
+    const bool sp = sparse[k] != 0;
     if (k < N && n.nx1 > 0) {
       const Node& nn = nd[k + 1];
       const int np1 = pad4(nn.nz);
       kn[k]->trmm_rl(np, n.nx1, BAt[k].data(), np, L[k + 1].data() + nn.nu + nn.nu * np1, np1,
-                     Uk.data(), np);
+                     Uk.data() + static_cast<Index>(n.ng) * np, np, sp ? ext[k].data() : nullptr);
     }
-    for (int j = 0; j < n.ng; ++j)
-      Uk.col(n.nx1 + j).head(n.nz) = std::sqrt(wk(n.nb + j)) * G[k].col(j);
+    for (int j = 0; j < n.ng; ++j) Uk.col(j).head(n.nz) = std::sqrt(wk(n.nb + j)) * G[k].col(j);
     if (Uk.cols() > 0)
-      kn[k]->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np);
+      kn[k]->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np,
+                      sp ? ulo[k].data() : nullptr, sp ? uhi[k].data() : nullptr);
     dmax = Lk.diagonal().head(n.nz).cwiseAbs().maxCoeff();
     return kn[k]->potrf(np, n.nz, Lk.data(), np);
   }
@@ -995,6 +1034,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
   w.s = &st;
   bool trivially_infeasible = false;
   if (!w.setup(trivially_infeasible)) return finish(QpStatus::InvalidInput);
+  for (int k = 0; k <= dims_.N; ++k) stats_.structured_nodes += w.sparse[k];
   const bool warm = st.warm_start && solution_finite(sol);
   w.initialize(warm ? &sol : nullptr);
   if (warm && st.warm_duals && st.warm_adapt > 0.0) {

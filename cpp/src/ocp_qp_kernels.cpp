@@ -57,16 +57,23 @@ PCNMPC_INLINE double hsum(v4p v) { return (v.lo[0] + v.lo[1]) + (v.hi[0] + v.hi[
 
 // M[i, j] (+/-)= sum_p U[i, p] U[j, p] on the 4 x 4 blocks on and below the diagonal: row blocks
 // up to mp (a multiple of 4, U zero below its real rows), column blocks covering j < n.
-template <class V, bool Sub>
-PCNMPC_INLINE void syrk_impl(int mp, int n, int k, const double* U, int ldu, double* M, int ldm) {
+// lo, hi (null: 0, k): per 4-row block of U, the columns outside [lo, hi) are zero in that block,
+// so block (i, j) only sums over the intersection of the two ranges.
+// Sp = false: dense (lo, hi not read; the loops keep their compile-time bounds).
+template <class V, bool Sub, bool Sp = false>
+PCNMPC_INLINE void syrk_impl(int mp, int n, int k, const double* U, int ldu, double* M, int ldm,
+                             const int* lo = nullptr, const int* hi = nullptr) {
   for (int j = 0; j < n; j += 4) {
     for (int i = j; i < mp; i += 4) {
+      const int p0 = Sp ? std::max(lo[i >> 2], lo[j >> 2]) : 0;
+      const int p1 = Sp ? std::min(hi[i >> 2], hi[j >> 2]) : k;
+      if (Sp && p0 >= p1) continue;
       double* m0 = M + i + j * ldm;
       V c0 = vload<V>(m0), c1 = vload<V>(m0 + ldm), c2 = vload<V>(m0 + 2 * ldm),
         c3 = vload<V>(m0 + 3 * ldm);
-      const double* a = U + i;
-      const double* b = U + j;
-      for (int p = 0; p < k; ++p, a += ldu, b += ldu) {
+      const double* a = U + i + p0 * ldu;
+      const double* b = U + j + p0 * ldu;
+      for (int p = p0; p < p1; ++p, a += ldu, b += ldu) {
         const V av = vload<V>(a);
         if (Sub) {
           c0 -= av * b[0];
@@ -89,28 +96,49 @@ PCNMPC_INLINE void syrk_impl(int mp, int n, int k, const double* U, int ldu, dou
 }
 
 // Y = X L, L (m x m) lower triangular (its strict upper part is not read), X and Y with mp rows.
-template <class V>
+// ext (null: m): per 4-row block of X, its columns from ext on are zero, so that Y's are too
+// (written as zeros) and the sums stop there.
+template <class V, bool Sp>
 PCNMPC_INLINE void trmm_impl(int mp, int m, const double* X, int ldx, const double* L, int ldl,
-                             double* Y, int ldy) {
+                             double* Y, int ldy, const int* ext) {
+  const V zero = {};
   int j = 0;
   for (; j + 4 <= m; j += 4) {
     const double* l0 = L + j * ldl;
     const double *l1 = l0 + ldl, *l2 = l1 + ldl, *l3 = l2 + ldl;
     for (int i = 0; i < mp; i += 4) {
       const double* x = X + i;
-      // the 4 x 4 triangle of L on the diagonal
-      const V a0 = vload<V>(x + j * ldx), a1 = vload<V>(x + (j + 1) * ldx);
-      const V a2 = vload<V>(x + (j + 2) * ldx), a3 = vload<V>(x + (j + 3) * ldx);
-      V c0 = a0 * l0[j] + a1 * l0[j + 1] + a2 * l0[j + 2] + a3 * l0[j + 3];
-      V c1 = a1 * l1[j + 1] + a2 * l1[j + 2] + a3 * l1[j + 3];
-      V c2 = a2 * l2[j + 2] + a3 * l2[j + 3];
-      V c3 = a3 * l3[j + 3];
-      for (int p = j + 4; p < m; ++p) {
-        const V a = vload<V>(x + p * ldx);
-        c0 += a * l0[p];
-        c1 += a * l1[p];
-        c2 += a * l2[p];
-        c3 += a * l3[p];
+      const int e = Sp ? ext[i >> 2] : m;
+      V c0 = zero, c1 = zero, c2 = zero, c3 = zero;
+      if (e >= j + 4) {
+        // the 4 x 4 triangle of L on the diagonal
+        const V a0 = vload<V>(x + j * ldx), a1 = vload<V>(x + (j + 1) * ldx);
+        const V a2 = vload<V>(x + (j + 2) * ldx), a3 = vload<V>(x + (j + 3) * ldx);
+        c0 = a0 * l0[j] + a1 * l0[j + 1] + a2 * l0[j + 2] + a3 * l0[j + 3];
+        c1 = a1 * l1[j + 1] + a2 * l1[j + 2] + a3 * l1[j + 3];
+        c2 = a2 * l2[j + 2] + a3 * l2[j + 3];
+        c3 = a3 * l3[j + 3];
+        for (int p = j + 4; p < e; ++p) {
+          const V a = vload<V>(x + p * ldx);
+          c0 += a * l0[p];
+          c1 += a * l1[p];
+          c2 += a * l2[p];
+          c3 += a * l3[p];
+        }
+      } else if (Sp && e > j) {  // the structure ends inside the diagonal triangle
+        const V a0 = vload<V>(x + j * ldx);
+        c0 = a0 * l0[j];
+        if (e > j + 1) {
+          const V a1 = vload<V>(x + (j + 1) * ldx);
+          c0 += a1 * l0[j + 1];
+          c1 = a1 * l1[j + 1];
+          if (e > j + 2) {
+            const V a2 = vload<V>(x + (j + 2) * ldx);
+            c0 += a2 * l0[j + 2];
+            c1 += a2 * l1[j + 2];
+            c2 = a2 * l2[j + 2];
+          }
+        }
       }
       vstore(Y + i + j * ldy, c0);
       vstore(Y + i + (j + 1) * ldy, c1);
@@ -121,10 +149,24 @@ PCNMPC_INLINE void trmm_impl(int mp, int m, const double* X, int ldx, const doub
   for (; j < m; ++j) {  // remaining columns: Y[:, j] = sum_{p >= j} X[:, p] L[p, j]
     const double* lj = L + j * ldl;
     for (int i = 0; i < mp; i += 4) {
-      V c = vload<V>(X + i + j * ldx) * lj[j];
-      for (int p = j + 1; p < m; ++p) c += vload<V>(X + i + p * ldx) * lj[p];
+      const int e = Sp ? ext[i >> 2] : m;
+      V c = zero;
+      for (int p = j; p < e; ++p) c += vload<V>(X + i + p * ldx) * lj[p];
       vstore(Y + i + j * ldy, c);
     }
+  }
+}
+
+// ext[b] = 1 + the last column of X (mp x m) with a nonzero entry in rows 4b..4b+3 (0: none).
+// NaN counts as nonzero, so a non-finite X keeps the dense extents.
+inline void row_block_extents_impl(int mp, int m, const double* X, int ldx, int* ext) {
+  for (int i = 0; i < mp; i += 4) {
+    int e = m;
+    for (; e > 0; --e) {
+      const double* c = X + i + (e - 1) * ldx;
+      if (c[0] != 0.0 || c[1] != 0.0 || c[2] != 0.0 || c[3] != 0.0) break;
+    }
+    ext[i >> 2] = e;
   }
 }
 
@@ -463,13 +505,19 @@ PCNMPC_INLINE double step_impl(int n, const double* t, const double* dt, const d
 }
 
 #define PCNMPC_QP_KERNELS(SUFFIX, ATTR, V)                                                        \
-  ATTR void syrk_add_##SUFFIX(int mp, int n, int k, const double* U, int ldu, double* M,          \
-                              int ldm) {                                                          \
-    syrk_impl<V, false>(mp, n, k, U, ldu, M, ldm);                                                \
+  ATTR void syrk_add_##SUFFIX(int mp, int n, int k, const double* U, int ldu, double* M, int ldm, \
+                              const int* lo, const int* hi) {                                     \
+    if (lo)                                                                                       \
+      syrk_impl<V, false, true>(mp, n, k, U, ldu, M, ldm, lo, hi);                                \
+    else                                                                                          \
+      syrk_impl<V, false>(mp, n, k, U, ldu, M, ldm);                                              \
   }                                                                                               \
   ATTR void trmm_##SUFFIX(int mp, int m, const double* X, int ldx, const double* L, int ldl,      \
-                          double* Y, int ldy) {                                                   \
-    trmm_impl<V>(mp, m, X, ldx, L, ldl, Y, ldy);                                                  \
+                          double* Y, int ldy, const int* ext) {                                   \
+    if (ext)                                                                                      \
+      trmm_impl<V, true>(mp, m, X, ldx, L, ldl, Y, ldy, ext);                                     \
+    else                                                                                          \
+      trmm_impl<V, false>(mp, m, X, ldx, L, ldl, Y, ldy, nullptr);                                \
   }                                                                                               \
   ATTR bool potrf_##SUFFIX(int mp, int n, double* M, int ldm) {                                   \
     return potrf_impl<V>(mp, n, M, ldm);                                                          \
@@ -513,18 +561,28 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
   struct Fixed_##SUFFIX {                                                                         \
     static constexpr int NZ = NU + NX, NP = pad4(NZ);                                             \
     ATTR static void syrk_add(int mp, int n, int k, const double* U, int ldu, double* M,          \
-                              int ldm) {                                                          \
-      if (mp == NP && n == NZ && ldu == NP && ldm == NP)                                          \
+                              int ldm, const int* lo, const int* hi) {                            \
+      const bool fixed = mp == NP && n == NZ && ldu == NP && ldm == NP;                           \
+      if (fixed && lo)                                                                            \
+        syrk_impl<V, false, true>(NP, NZ, k, U, NP, M, NP, lo, hi);                               \
+      else if (fixed)                                                                             \
         syrk_impl<V, false>(NP, NZ, k, U, NP, M, NP);                                             \
+      else if (lo)                                                                                \
+        syrk_impl<V, false, true>(mp, n, k, U, ldu, M, ldm, lo, hi);                              \
       else                                                                                        \
         syrk_impl<V, false>(mp, n, k, U, ldu, M, ldm);                                            \
     }                                                                                             \
     ATTR static void trmm(int mp, int m, const double* X, int ldx, const double* L, int ldl,      \
-                          double* Y, int ldy) {                                                   \
-      if (mp == NP && m == NX1 && ldx == NP && ldy == NP)                                         \
-        trmm_impl<V>(NP, NX1, X, NP, L, ldl, Y, NP);                                              \
+                          double* Y, int ldy, const int* ext) {                                   \
+      const bool fixed = mp == NP && m == NX1 && ldx == NP && ldy == NP;                          \
+      if (fixed && ext)                                                                           \
+        trmm_impl<V, true>(NP, NX1, X, NP, L, ldl, Y, NP, ext);                                   \
+      else if (fixed)                                                                             \
+        trmm_impl<V, false>(NP, NX1, X, NP, L, ldl, Y, NP, nullptr);                              \
+      else if (ext)                                                                               \
+        trmm_impl<V, true>(mp, m, X, ldx, L, ldl, Y, ldy, ext);                                   \
       else                                                                                        \
-        trmm_impl<V>(mp, m, X, ldx, L, ldl, Y, ldy);                                              \
+        trmm_impl<V, false>(mp, m, X, ldx, L, ldl, Y, ldy, nullptr);                              \
     }                                                                                             \
     ATTR static bool potrf(int mp, int n, double* M, int ldm) {                                   \
       if (mp == NP && n == NZ && ldm == NP) return potrf_impl<V>(NP, NZ, M, NP);                  \
@@ -536,6 +594,8 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
                           bool acc) {                                                             \
       if (nu == NU && nx == NX && nx1 == NX1 && ldb == NP)                                        \
         stat_impl<V>(NU, NX, NX1, R, S, Q, BAt, NP, z, pi, pim, g, out, acc);                     \
+      else if (nu == NU && nx == NX && nx1 == 0) /* the objective's H z */                        \
+        stat_impl<V>(NU, NX, 0, R, S, Q, BAt, ldb, z, pi, pim, g, out, acc);                      \
       else                                                                                        \
         stat_impl<V>(nu, nx, nx1, R, S, Q, BAt, ldb, z, pi, pim, g, out, acc);                    \
     }                                                                                             \
@@ -591,6 +651,10 @@ bool use_avx2() {
 }
 
 }  // namespace
+
+void row_block_extents(int mp, int m, const double* X, int ldx, int* ext) {
+  row_block_extents_impl(mp, m, X, ldx, ext);
+}
 
 const DenseKernels& generic_kernels() {
   static const DenseKernels generic{syrk_add_generic, trmm_generic, potrf_generic,

@@ -611,6 +611,10 @@ void RtiController::prepare(double dt_shift) {
   OcpQp& qp = use_on_ ? *qp_on_ : *qp_off_;
   solver_on_->settings() = settings_.qp;
   solver_off_->settings() = settings_.qp;
+  // The data are scanned for NaN/inf here once (qp_data_finite below, and b_0 in feedback): the
+  // solver's own scan of the same data would be a second one on the hot path.
+  solver_on_->settings().check_input = false;
+  solver_off_->settings().check_input = false;
 
   // Stage 0: its state Jacobian is kept aside for feedback (x0 eliminated).
   double defect = 0.0;
@@ -712,6 +716,13 @@ const VectorXd& RtiController::feedback(const Eigen::Ref<const VectorXd>& x0) {
   difference(last_x0_, sol_.x.col(0), dx0_);
   qp.b[0] = b0_prep_;
   qp.b[0].noalias() += A0_full_ * dx0_;
+  if (!all_finite(qp.b[0])) {  // the one datum not scanned in prepare()
+    stats_.status = RtiStatus::NonFinite;
+    stats_.message = "non-finite QP data (check markers, references and the state)";
+    fallback_command(gamma0_);
+    stats_.feedback_us = elapsed_us(t0);
+    return sol_.thrust_command;
+  }
 
   const bool warm_duals = use_on_ ? settings_.warm_start_duals : settings_.warm_start_duals_off;
   if (warm_duals && plan_solved_) {

@@ -247,6 +247,7 @@ class QpSettings:
     itref_mu: float
     check_input: bool
     estimate_residuals: bool
+    exploit_structure: bool
     def __init__(self) -> None: ...
 
 class QpStats:
@@ -274,6 +275,8 @@ class QpStats:
     def correctors(self) -> int: ...
     @property
     def restarts(self) -> int: ...
+    @property
+    def structured_nodes(self) -> int: ...
     def __init__(self) -> None: ...
 
 class OcpQpSolver:

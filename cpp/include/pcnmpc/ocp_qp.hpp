@@ -90,6 +90,11 @@ struct QpSettings {
   // the last ones instead of recomputing them (exact for the Newton step up to rounding; the
   // tests themselves, and every iteration with refinement, use the true residuals).
   bool estimate_residuals = true;
+  // Skip the zero blocks of the stage matrices in the factorisation: found exactly (every entry
+  // compared with 0) when the QP is set up, per 4-row block of [B'; A'] and of [D C]', so that a
+  // dense stage takes the dense path. E.g. the vehicles' thrust states are driven by their own
+  // inputs only, and the perception rows touch neither inputs nor thrusts. false: always dense.
+  bool exploit_structure = true;
 };
 
 struct QpStats {
@@ -102,6 +107,7 @@ struct QpStats {
   int refinements = 0;  // iterative-refinement passes in total
   int correctors = 0;   // accepted Gondzio correctors in total
   int restarts = 0;     // cold restarts of a warm start (see warm_restart_alpha)
+  int structured_nodes = 0;  // nodes factorised along their zero blocks (exploit_structure)
 };
 
 // Termination (checked at every iterate, residuals as inf-norms):

@@ -15,10 +15,15 @@ constexpr int pad4(int n) { return (n + 3) / 4 * 4; }
 struct DenseKernels {
   // M[i, j] += sum_p U[i, p] U[j, p] on the 4 x 4 blocks on and below the diagonal: row blocks up
   // to mp (a multiple of 4, U zero below its real rows), column blocks covering j < n; U mp x k.
-  void (*syrk_add)(int mp, int n, int k, const double* U, int ldu, double* M, int ldm);
+  // Structure (lo, hi null: dense): U's row block b (rows 4b..4b+3) is zero outside the columns
+  // [lo[b], hi[b]), so that each block product sums over the two ranges' intersection only.
+  void (*syrk_add)(int mp, int n, int k, const double* U, int ldu, double* M, int ldm,
+                   const int* lo, const int* hi);
   // Y = X L, L (m x m) lower triangular (its strict upper part is not read), X and Y mp x m.
+  // Structure (ext null: dense): X's row block b is zero from column ext[b] on (see
+  // row_block_extents); Y's is then too (written as zeros) and the sums stop at ext[b].
   void (*trmm_rl)(int mp, int m, const double* X, int ldx, const double* L, int ldl, double* Y,
-                  int ldy);
+                  int ldy, const int* ext);
   // In place lower Cholesky factor of the leading n x n block of M (mp padded rows, zero below
   // n; the rows below n of the factor's columns are computed too). False on a pivot <= 0 or NaN.
   bool (*potrf)(int mp, int n, double* M, int ldm);
@@ -47,6 +52,10 @@ struct DenseKernels {
   double (*step)(int n, const double* t, const double* dt, const double* l, const double* dl);
   const char* name;
 };
+
+// ext[b] = 1 + the last column of X (mp x m, mp a multiple of 4) with a nonzero entry in rows
+// 4b..4b+3, 0 when there is none (NaN counts as nonzero): the trmm_rl structure of X, exact.
+void row_block_extents(int mp, int m, const double* X, int ldx, int* ext);
 
 // The kernels in use ("avx2-fma" or "generic", see pcnmpc::ocp_qp_kernels to force generic).
 const DenseKernels& dense_kernels();

@@ -123,7 +123,7 @@ struct RtiSettings {
   double tilt_max = 0.6;  // rad (34 deg)
   double tilt_weight = 1e4;
   RtiWeights weights;
-  QpSettings qp = default_qp_settings();
+  QpSettings qp = default_qp_settings();  // check_input is not used: prepare() scans the data
 
   static VisibilitySettings default_visibility() {
     VisibilitySettings v;
