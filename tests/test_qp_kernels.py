@@ -216,3 +216,38 @@ def test_syrk_with_column_ranges_is_the_dense_product(
         M = rng.standard_normal((n, n))
         got = _core._qpk_syrk_add(M, U, generic, nu, lo, hi)
         np.testing.assert_allclose(got, np.tril(M + U @ U.T), rtol=1e-13, atol=1e-12)
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize(
+    "n,k,nu",
+    [(20, 20, 4), (20, 16, 4), (24, 22, 6), (28, 24, 8), (26, 9, -1), (5, 3, -1), (1, 0, -1)],
+)
+@pytest.mark.parametrize("ranges", [False, True])
+def test_syrk_potrf_is_the_cholesky_factor_of_m_plus_u_ut(
+    n: int, k: int, nu: int, generic: bool, ranges: bool
+) -> None:
+    rng = _rng(n, k, 9)
+    nb = (n + 3) // 4
+    U = rng.standard_normal((n, k))
+    lo, hi = np.zeros(nb, np.int32), np.full(nb, k, np.int32)
+    if ranges:
+        for b in range(nb):
+            lo[b], hi[b] = sorted(rng.integers(0, k + 1, 2))
+            U[4 * b : 4 * b + 4, : lo[b]] = 0.0
+            U[4 * b : 4 * b + 4, hi[b] :] = 0.0
+    M = _spd(rng, n)
+    junk = np.triu(rng.standard_normal((n, n)), 1)  # the strict upper part must not be read
+    args = (lo, hi) if ranges else (None, None)
+    ok, L = _core._qpk_syrk_potrf(M + junk, U, generic, nu, *args)
+    assert ok
+    np.testing.assert_allclose(L, np.linalg.cholesky(M + U @ U.T), rtol=1e-11, atol=1e-11)
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+def test_syrk_potrf_reports_an_indefinite_matrix(generic: bool) -> None:
+    M = np.diag([4.0, 1.0, -3.0, 2.0, 3.0, 1.0, 1.0, 1.0, 2.0])
+    U = np.zeros((9, 2))
+    U[2, 0] = 1.0  # -3 + 1 < 0
+    ok, _ = _core._qpk_syrk_potrf(M, U, generic)
+    assert not ok

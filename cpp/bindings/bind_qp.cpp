@@ -160,6 +160,26 @@ void bind_kernel_hooks(py::module_& m) {
       "Testing hook: tril(M + U U') through the syrk kernel (of a node with nu inputs); lo, hi:\n"
       "the nonzero column range of each 4-row block of U (the sums skip the rest).");
   m.def(
+      "_qpk_syrk_potrf",
+      [](const Eigen::Ref<const MatrixXd>& M, const Eigen::Ref<const MatrixXd>& U, bool generic,
+         int nu, std::optional<Eigen::VectorXi> lo, std::optional<Eigen::VectorXi> hi) {
+        need(M.rows() == M.cols() && U.rows() == M.rows(), "M n x n, U n x k");
+        const int n = static_cast<int>(M.rows()), np = pad4(n);
+        need(lo.has_value() == hi.has_value() && (!lo || (lo->size() == np / 4 &&
+                                                           hi->size() == np / 4)),
+             "lo and hi: both or neither, one entry per 4-row block");
+        RowsPadded Mp = padded(M, np), Up = padded(U);
+        const bool ok = kernel_set(generic, nu, n - nu, n - nu)
+                            .syrk_potrf(np, n, static_cast<int>(U.cols()), Up.data(), np,
+                                        Mp.data(), np, lo ? lo->data() : nullptr,
+                                        hi ? hi->data() : nullptr);
+        return py::make_tuple(ok,
+                              MatrixXd(Mp.topLeftCorner(n, n).triangularView<Eigen::Lower>()));
+      },
+      py::arg("M"), py::arg("U"), py::arg("generic") = false, py::arg("nu") = -1,
+      py::arg("lo") = py::none(), py::arg("hi") = py::none(),
+      "Testing hook: (ok, lower Cholesky factor of tril(M) + U U') through the fused kernel.");
+  m.def(
       "_qpk_row_block_extents",
       [](const Eigen::Ref<const MatrixXd>& X) {
         const int r = static_cast<int>(X.rows()), rp = pad4(r);

@@ -715,17 +715,19 @@ struct OcpQpSolver::Workspace {
         wk(row) = w;
       }
       double dmax = 0.0;
-      if (!factor_node(k, s->reg, dmax)) {
+      if (!factor_node(k, s->reg, dmax, true) && !factor_node(k, s->reg, dmax, false)) {
         // Rounding can make a nearly singular M indefinite: retry once with a larger shift.
-        if (!factor_node(k, std::max(s->reg, 1e-8 * (1.0 + dmax)), dmax)) return false;
+        if (!factor_node(k, std::max(s->reg, 1e-8 * (1.0 + dmax)), dmax, false)) return false;
       }
     }
     return true;
   }
 
   // L = chol(M_k), M_k = H + reg I + box weights + G w G' + [B'; A'] P_{k+1} [B A]. L, U and
-  // BAt have their rows padded to a multiple of 4 with zeros for the dense kernels.
-  bool factor_node(int k, double reg, double& dmax) {
+  // BAt have their rows padded to a multiple of 4 with zeros for the dense kernels. fused: M's
+  // U U' term and the factorisation in one pass (dmax not computed); else apart, dmax = the
+  // largest |diagonal entry| of M (for the shift of a retry).
+  bool factor_node(int k, double reg, double& dmax, bool fused) {
     const Node& n = nd[k];
     if (n.nz == 0) return true;
     const int np = pad4(n.nz);
@@ -739,10 +741,16 @@ struct OcpQpSolver::Workspace {
     if (k < N && n.nx1 > 0) {
       const Node& nn = nd[k + 1];
       const int np1 = pad4(nn.nz);
+      // The dense trmm: with BAt's extents it saves 22-36 % of the products but its run-time
+      // loop bounds cost more instructions than that on the quadrotor (callgrind), about 1 % less
+      // on the hexarotor; the extents serve syrk's ranges below.
       kn[k]->trmm_rl(np, n.nx1, BAt[k].data(), np, L[k + 1].data() + nn.nu + nn.nu * np1, np1,
-                     Uk.data() + static_cast<Index>(n.ng) * np, np, sp ? ext[k].data() : nullptr);
+                     Uk.data() + static_cast<Index>(n.ng) * np, np, nullptr);
     }
     for (int j = 0; j < n.ng; ++j) Uk.col(j).head(n.nz) = std::sqrt(wk(n.nb + j)) * G[k].col(j);
+    if (fused)
+      return kn[k]->syrk_potrf(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(),
+                               np, sp ? ulo[k].data() : nullptr, sp ? uhi[k].data() : nullptr);
     if (Uk.cols() > 0)
       kn[k]->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np,
                       sp ? ulo[k].data() : nullptr, sp ? uhi[k].data() : nullptr);

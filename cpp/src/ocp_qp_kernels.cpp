@@ -106,7 +106,48 @@ PCNMPC_INLINE void trmm_impl(int mp, int m, const double* X, int ldx, const doub
   for (; j + 4 <= m; j += 4) {
     const double* l0 = L + j * ldl;
     const double *l1 = l0 + ldl, *l2 = l1 + ldl, *l3 = l2 + ldl;
-    for (int i = 0; i < mp; i += 4) {
+    int i0 = 0;
+    if (!Sp && mp % 8 == 0) {
+      // Dense: two row blocks per pass share the broadcasts of L's entries (8 x 4 accumulators).
+      // Only when the row blocks pair up: with an odd one left (the quadrotor's 20 rows) the
+      // fully unrolled 4-row loop costs fewer instructions (callgrind).
+      for (; i0 + 8 <= mp; i0 += 8) {
+        const double* x = X + i0;
+        const V a0 = vload<V>(x + j * ldx), a1 = vload<V>(x + (j + 1) * ldx);
+        const V a2 = vload<V>(x + (j + 2) * ldx), a3 = vload<V>(x + (j + 3) * ldx);
+        const V e0 = vload<V>(x + 4 + j * ldx), e1 = vload<V>(x + 4 + (j + 1) * ldx);
+        const V e2 = vload<V>(x + 4 + (j + 2) * ldx), e3 = vload<V>(x + 4 + (j + 3) * ldx);
+        V c0 = a0 * l0[j] + a1 * l0[j + 1] + a2 * l0[j + 2] + a3 * l0[j + 3];
+        V c1 = a1 * l1[j + 1] + a2 * l1[j + 2] + a3 * l1[j + 3];
+        V c2 = a2 * l2[j + 2] + a3 * l2[j + 3];
+        V c3 = a3 * l3[j + 3];
+        V d0 = e0 * l0[j] + e1 * l0[j + 1] + e2 * l0[j + 2] + e3 * l0[j + 3];
+        V d1 = e1 * l1[j + 1] + e2 * l1[j + 2] + e3 * l1[j + 3];
+        V d2 = e2 * l2[j + 2] + e3 * l2[j + 3];
+        V d3 = e3 * l3[j + 3];
+        for (int p = j + 4; p < m; ++p) {
+          const V a = vload<V>(x + p * ldx), b = vload<V>(x + 4 + p * ldx);
+          const double s0 = l0[p], s1 = l1[p], s2 = l2[p], s3 = l3[p];
+          c0 += a * s0;
+          c1 += a * s1;
+          c2 += a * s2;
+          c3 += a * s3;
+          d0 += b * s0;
+          d1 += b * s1;
+          d2 += b * s2;
+          d3 += b * s3;
+        }
+        vstore(Y + i0 + j * ldy, c0);
+        vstore(Y + i0 + (j + 1) * ldy, c1);
+        vstore(Y + i0 + (j + 2) * ldy, c2);
+        vstore(Y + i0 + (j + 3) * ldy, c3);
+        vstore(Y + i0 + 4 + j * ldy, d0);
+        vstore(Y + i0 + 4 + (j + 1) * ldy, d1);
+        vstore(Y + i0 + 4 + (j + 2) * ldy, d2);
+        vstore(Y + i0 + 4 + (j + 3) * ldy, d3);
+      }
+    }
+    for (int i = i0; i < mp; i += 4) {
       const double* x = X + i;
       const int e = Sp ? ext[i >> 2] : m;
       V c0 = zero, c1 = zero, c2 = zero, c3 = zero;
@@ -170,47 +211,148 @@ inline void row_block_extents_impl(int mp, int m, const double* X, int ldx, int*
   }
 }
 
+// The 4-column panel at jb of an in-place lower Cholesky factorisation whose columns left of jb
+// are done and whose panel holds its Schur complement: the 4 x 4 diagonal block in scalars, the
+// rows below it as 4-row vector blocks (a triangular solve with the diagonal block). False on a
+// non-positive (or NaN) pivot.
+template <class V>
+PCNMPC_INLINE bool panel_impl(int mp, int n, int jb, double* M, int ldm) {
+  const int w = std::min(4, n - jb);
+  double inv[4] = {0.0, 0.0, 0.0, 0.0};
+  for (int c = 0; c < w; ++c) {  // the diagonal block
+    const int j = jb + c;
+    double* col = M + j * ldm;
+    const double d2 = col[j];
+    if (!(d2 > 0.0)) return false;
+    const double d = std::sqrt(d2);
+    inv[c] = 1.0 / d;
+    col[j] = d;
+    for (int i = j + 1; i < jb + w; ++i) col[i] *= inv[c];
+    for (int c2 = c + 1; c2 < w; ++c2) {
+      double* o = M + (jb + c2) * ldm;
+      const double l = col[jb + c2];
+      for (int i = jb + c2; i < jb + w; ++i) o[i] -= col[i] * l;
+    }
+  }
+  const int r = jb + 4;
+  if (r >= mp) return true;  // w < 4 only on the last panel, which has no rows below
+  double* c0 = M + jb * ldm;
+  double *c1 = c0 + ldm, *c2 = c1 + ldm, *c3 = c2 + ldm;
+  const double l10 = c0[jb + 1], l20 = c0[jb + 2], l30 = c0[jb + 3];
+  const double l21 = c1[jb + 2], l31 = c1[jb + 3], l32 = c2[jb + 3];
+  for (int i = r; i < mp; i += 4) {
+    const V x0 = vload<V>(c0 + i) * inv[0];
+    const V x1 = (vload<V>(c1 + i) - x0 * l10) * inv[1];
+    const V x2 = (vload<V>(c2 + i) - x0 * l20 - x1 * l21) * inv[2];
+    const V x3 = (vload<V>(c3 + i) - x0 * l30 - x1 * l31 - x2 * l32) * inv[3];
+    vstore(c0 + i, x0);
+    vstore(c1 + i, x1);
+    vstore(c2 + i, x2);
+    vstore(c3 + i, x3);
+  }
+  return true;
+}
+
 // In-place lower Cholesky factor of the leading n x n block (mp padded rows, zero below n):
-// right-looking, 4-column panels: the 4 x 4 diagonal block in scalars, the rows below it as
-// 4-row vector blocks (a triangular solve with the diagonal block), then the trailing update.
-// False on a non-positive (or NaN) pivot.
+// right-looking, 4-column panels, each followed by the trailing update. False on a non-positive
+// (or NaN) pivot.
 template <class V>
 PCNMPC_INLINE bool potrf_impl(int mp, int n, double* M, int ldm) {
   for (int jb = 0; jb < n; jb += 4) {
-    const int w = std::min(4, n - jb);
-    double inv[4] = {0.0, 0.0, 0.0, 0.0};
-    for (int c = 0; c < w; ++c) {  // the diagonal block
-      const int j = jb + c;
-      double* col = M + j * ldm;
-      const double d2 = col[j];
-      if (!(d2 > 0.0)) return false;
-      const double d = std::sqrt(d2);
-      inv[c] = 1.0 / d;
-      col[j] = d;
-      for (int i = j + 1; i < jb + w; ++i) col[i] *= inv[c];
-      for (int c2 = c + 1; c2 < w; ++c2) {
-        double* o = M + (jb + c2) * ldm;
-        const double l = col[jb + c2];
-        for (int i = jb + c2; i < jb + w; ++i) o[i] -= col[i] * l;
-      }
-    }
+    if (!panel_impl<V>(mp, n, jb, M, ldm)) return false;
     const int r = jb + 4;
-    if (r >= mp) break;  // w < 4 only on the last panel, which has no rows below (mp = pad4(n))
-    double* c0 = M + jb * ldm;
-    double *c1 = c0 + ldm, *c2 = c1 + ldm, *c3 = c2 + ldm;
-    const double l10 = c0[jb + 1], l20 = c0[jb + 2], l30 = c0[jb + 3];
-    const double l21 = c1[jb + 2], l31 = c1[jb + 3], l32 = c2[jb + 3];
-    for (int i = r; i < mp; i += 4) {
-      const V x0 = vload<V>(c0 + i) * inv[0];
-      const V x1 = (vload<V>(c1 + i) - x0 * l10) * inv[1];
-      const V x2 = (vload<V>(c2 + i) - x0 * l20 - x1 * l21) * inv[2];
-      const V x3 = (vload<V>(c3 + i) - x0 * l30 - x1 * l31 - x2 * l32) * inv[3];
-      vstore(c0 + i, x0);
-      vstore(c1 + i, x1);
-      vstore(c2 + i, x2);
-      vstore(c3 + i, x3);
-    }
+    if (r >= mp) break;
+    const int w = std::min(4, n - jb);
     if (r < n) syrk_impl<V, true>(mp - r, n - r, w, M + r + jb * ldm, ldm, M + r + r * ldm, ldm);
+  }
+  return true;
+}
+
+// chol(M + U U') in place (syrk_add then potrf in one pass, as HPIPM's dsyrk_dpotrf): left-looking,
+// so that each 4 x 4 block of a panel is loaded once, gets its U U' terms (over the ranges lo, hi
+// when Sp) and the factor's columns left of the panel in registers, and is stored once.
+template <class V, bool Sp>
+PCNMPC_INLINE bool syrk_potrf_impl(int mp, int n, int k, const double* U, int ldu, double* M,
+                                   int ldm, const int* lo, const int* hi) {
+  for (int jb = 0; jb < n; jb += 4) {
+    int i = jb;
+    // Two row blocks per pass share the broadcasts of the panel's rows (8 x 4 accumulators): the
+    // union of their U ranges is summed (U is zero outside each, so the extra terms are 0).
+    for (; i + 8 <= mp; i += 8) {
+      double* m0 = M + i + jb * ldm;
+      V c0 = vload<V>(m0), c1 = vload<V>(m0 + ldm), c2 = vload<V>(m0 + 2 * ldm),
+        c3 = vload<V>(m0 + 3 * ldm);
+      V d0 = vload<V>(m0 + 4), d1 = vload<V>(m0 + 4 + ldm), d2 = vload<V>(m0 + 4 + 2 * ldm),
+        d3 = vload<V>(m0 + 4 + 3 * ldm);
+      const int p0 = Sp ? std::max(std::min(lo[i >> 2], lo[(i >> 2) + 1]), lo[jb >> 2]) : 0;
+      const int p1 = Sp ? std::min(std::max(hi[i >> 2], hi[(i >> 2) + 1]), hi[jb >> 2]) : k;
+      const double* a = U + i + p0 * ldu;
+      const double* b = U + jb + p0 * ldu;
+      for (int p = p0; p < p1; ++p, a += ldu, b += ldu) {
+        const V av = vload<V>(a), aw = vload<V>(a + 4);
+        const double b0 = b[0], b1 = b[1], b2 = b[2], b3 = b[3];
+        c0 += av * b0;
+        c1 += av * b1;
+        c2 += av * b2;
+        c3 += av * b3;
+        d0 += aw * b0;
+        d1 += aw * b1;
+        d2 += aw * b2;
+        d3 += aw * b3;
+      }
+      a = M + i;
+      b = M + jb;
+      for (int p = 0; p < jb; ++p, a += ldm, b += ldm) {
+        const V av = vload<V>(a), aw = vload<V>(a + 4);
+        const double b0 = b[0], b1 = b[1], b2 = b[2], b3 = b[3];
+        c0 -= av * b0;
+        c1 -= av * b1;
+        c2 -= av * b2;
+        c3 -= av * b3;
+        d0 -= aw * b0;
+        d1 -= aw * b1;
+        d2 -= aw * b2;
+        d3 -= aw * b3;
+      }
+      vstore(m0, c0);
+      vstore(m0 + ldm, c1);
+      vstore(m0 + 2 * ldm, c2);
+      vstore(m0 + 3 * ldm, c3);
+      vstore(m0 + 4, d0);
+      vstore(m0 + 4 + ldm, d1);
+      vstore(m0 + 4 + 2 * ldm, d2);
+      vstore(m0 + 4 + 3 * ldm, d3);
+    }
+    for (; i < mp; i += 4) {
+      double* m0 = M + i + jb * ldm;
+      V c0 = vload<V>(m0), c1 = vload<V>(m0 + ldm), c2 = vload<V>(m0 + 2 * ldm),
+        c3 = vload<V>(m0 + 3 * ldm);
+      const int p0 = Sp ? std::max(lo[i >> 2], lo[jb >> 2]) : 0;
+      const int p1 = Sp ? std::min(hi[i >> 2], hi[jb >> 2]) : k;
+      const double* a = U + i + p0 * ldu;
+      const double* b = U + jb + p0 * ldu;
+      for (int p = p0; p < p1; ++p, a += ldu, b += ldu) {
+        const V av = vload<V>(a);
+        c0 += av * b[0];
+        c1 += av * b[1];
+        c2 += av * b[2];
+        c3 += av * b[3];
+      }
+      a = M + i;
+      b = M + jb;
+      for (int p = 0; p < jb; ++p, a += ldm, b += ldm) {
+        const V av = vload<V>(a);
+        c0 -= av * b[0];
+        c1 -= av * b[1];
+        c2 -= av * b[2];
+        c3 -= av * b[3];
+      }
+      vstore(m0, c0);
+      vstore(m0 + ldm, c1);
+      vstore(m0 + 2 * ldm, c2);
+      vstore(m0 + 3 * ldm, c3);
+    }
+    if (!panel_impl<V>(mp, n, jb, M, ldm)) return false;
   }
   return true;
 }
@@ -522,6 +664,11 @@ PCNMPC_INLINE double step_impl(int n, const double* t, const double* dt, const d
   ATTR bool potrf_##SUFFIX(int mp, int n, double* M, int ldm) {                                   \
     return potrf_impl<V>(mp, n, M, ldm);                                                          \
   }                                                                                               \
+  ATTR bool syrk_potrf_##SUFFIX(int mp, int n, int k, const double* U, int ldu, double* M,        \
+                                int ldm, const int* lo, const int* hi) {                          \
+    if (lo) return syrk_potrf_impl<V, true>(mp, n, k, U, ldu, M, ldm, lo, hi);                    \
+    return syrk_potrf_impl<V, false>(mp, n, k, U, ldu, M, ldm, nullptr, nullptr);                 \
+  }                                                                                               \
   ATTR double step_##SUFFIX(int n, const double* t, const double* dt, const double* l,            \
                             const double* dl) {                                                   \
     return step_impl<V>(n, t, dt, l, dl);                                                         \
@@ -588,6 +735,14 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
       if (mp == NP && n == NZ && ldm == NP) return potrf_impl<V>(NP, NZ, M, NP);                  \
       return potrf_impl<V>(mp, n, M, ldm);                                                        \
     }                                                                                             \
+    ATTR static bool syrk_potrf(int mp, int n, int k, const double* U, int ldu, double* M,        \
+                                int ldm, const int* lo, const int* hi) {                          \
+      const bool fixed = mp == NP && n == NZ && ldu == NP && ldm == NP;                           \
+      if (fixed && lo) return syrk_potrf_impl<V, true>(NP, NZ, k, U, NP, M, NP, lo, hi);          \
+      if (fixed) return syrk_potrf_impl<V, false>(NP, NZ, k, U, NP, M, NP, nullptr, nullptr);     \
+      if (lo) return syrk_potrf_impl<V, true>(mp, n, k, U, ldu, M, ldm, lo, hi);                  \
+      return syrk_potrf_impl<V, false>(mp, n, k, U, ldu, M, ldm, nullptr, nullptr);               \
+    }                                                                                             \
     ATTR static void stat(int nu, int nx, int nx1, const double* R, const double* S,              \
                           const double* Q, const double* BAt, int ldb, const double* z,           \
                           const double* pi, const double* pim, const double* g, double* out,      \
@@ -628,7 +783,8 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
       return step_impl<V>(n, t, dt, l, dl);                                                       \
     }                                                                                             \
     static const DenseKernels& set(const char* name) {                                            \
-      static const DenseKernels k{syrk_add, trmm, potrf, stat, dyn, back, fwd, step, name};       \
+      static const DenseKernels k{syrk_add, trmm, potrf, stat,       dyn,                         \
+                                  back,     fwd,  step,  syrk_potrf, name};                       \
       return k;                                                                                   \
     }                                                                                             \
   };
@@ -659,14 +815,16 @@ void row_block_extents(int mp, int m, const double* X, int ldx, int* ext) {
 const DenseKernels& generic_kernels() {
   static const DenseKernels generic{syrk_add_generic, trmm_generic, potrf_generic,
                                     stat_generic,     dyn_generic,  back_generic,
-                                    fwd_generic,      step_generic, "generic"};
+                                    fwd_generic,      step_generic, syrk_potrf_generic,
+                                    "generic"};
   return generic;
 }
 
 const DenseKernels& dense_kernels() {
 #ifdef PCNMPC_QP_SIMD
-  static const DenseKernels avx2{syrk_add_avx2, trmm_avx2, potrf_avx2, stat_avx2, dyn_avx2,
-                                 back_avx2,     fwd_avx2,  step_avx2,  "avx2-fma"};
+  static const DenseKernels avx2{syrk_add_avx2, trmm_avx2, potrf_avx2, stat_avx2,
+                                 dyn_avx2,      back_avx2, fwd_avx2,   step_avx2,
+                                 syrk_potrf_avx2, "avx2-fma"};
   if (use_avx2()) return avx2;
 #endif
   return generic_kernels();

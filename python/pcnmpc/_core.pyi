@@ -91,8 +91,26 @@ def _qp_kernels(force_generic: bool = False) -> str: ...
 
 # Testing hooks of the dense kernels (ocp_qp_kernels.hpp) on unpadded arrays: the kernels the
 # solver picks for a node of that shape (nu given, nx = nx1 = n - nu for syrk/trmm/potrf).
-def _qpk_syrk_add(M: Array, U: Array, generic: bool = False, nu: int = -1) -> Array: ...
-def _qpk_trmm(X: Array, L: Array, generic: bool = False, nu: int = -1) -> Array: ...
+def _qpk_syrk_add(
+    M: Array,
+    U: Array,
+    generic: bool = False,
+    nu: int = -1,
+    lo: npt.ArrayLike | None = None,
+    hi: npt.ArrayLike | None = None,
+) -> Array: ...
+def _qpk_syrk_potrf(
+    M: Array,
+    U: Array,
+    generic: bool = False,
+    nu: int = -1,
+    lo: npt.ArrayLike | None = None,
+    hi: npt.ArrayLike | None = None,
+) -> tuple[bool, Array]: ...
+def _qpk_row_block_extents(X: Array) -> Array: ...
+def _qpk_trmm(
+    X: Array, L: Array, generic: bool = False, nu: int = -1, ext: npt.ArrayLike | None = None
+) -> Array: ...
 def _qpk_potrf(M: Array, generic: bool = False, nu: int = -1) -> tuple[bool, Array]: ...
 def _qpk_stat(
     R: Array,

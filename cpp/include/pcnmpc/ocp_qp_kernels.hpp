@@ -50,6 +50,10 @@ struct DenseKernels {
   // The largest a <= 1 with t + a dt >= 0 and l + a dl >= 0 (n entries; t > 0 and l >= 0, entries
   // with l = dl = 0 never bind): the step to the boundary.
   double (*step)(int n, const double* t, const double* dt, const double* l, const double* dl);
+  // syrk_add then potrf in one left-looking pass (each block loaded and stored once): the lower
+  // Cholesky factor of tril(M) + U U' in place; same arguments, same result up to rounding.
+  bool (*syrk_potrf)(int mp, int n, int k, const double* U, int ldu, double* M, int ldm,
+                     const int* lo, const int* hi);
   const char* name;
 };
 
