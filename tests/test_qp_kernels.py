@@ -116,6 +116,18 @@ def test_stat_is_the_node_stationarity(nu: int, nx: int, nx1: int, generic: bool
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-11)
     got = _core._qpk_stat(d["R"], d["S"], d["Q"], d["BAt"], z, pi, None, None, generic)
     np.testing.assert_allclose(got, d["H"] @ z + d["BAt"] @ pi, rtol=1e-12, atol=1e-11)
+    # S passed as null: the products with S are skipped (H without its cross terms), whatever
+    # the S given
+    H0 = d["H"].copy()
+    H0[:nu, nu:] = 0.0
+    H0[nu:, :nu] = 0.0
+    got = _core._qpk_stat(d["R"], d["S"], d["Q"], d["BAt"], z, pi, pim, g, generic, zero_s=True)
+    np.testing.assert_allclose(
+        got,
+        H0 @ z + g + d["BAt"] @ pi - np.concatenate([np.zeros(nu), pim]),
+        rtol=1e-12,
+        atol=1e-11,
+    )
 
 
 @pytest.mark.parametrize("generic", KERNELS)

@@ -224,7 +224,7 @@ void bind_kernel_hooks(py::module_& m) {
       "_qpk_stat",
       [](const MatrixXd& R, const MatrixXd& S, const MatrixXd& Q, const MatrixXd& BAt,
          const VectorXd& z, const VectorXd& pi, std::optional<VectorXd> pim,
-         std::optional<VectorXd> g, bool generic) {
+         std::optional<VectorXd> g, bool generic, bool zero_s) {
         const int nu = static_cast<int>(R.rows()), nx = static_cast<int>(Q.rows());
         const int nz = nu + nx, nx1 = static_cast<int>(BAt.cols());
         need(S.rows() == nu && S.cols() == nx && BAt.rows() == nz && z.size() == nz &&
@@ -232,14 +232,16 @@ void bind_kernel_hooks(py::module_& m) {
              "sizes of R, S, Q, BAt, z, pi, pim, g");
         RowsPadded Bp = padded(BAt);
         VectorXd out = VectorXd::Zero(nz);
-        kernel_set(generic, nu, nx, nx1).stat(nu, nx, nx1, R.data(), S.data(), Q.data(), Bp.data(),
+        kernel_set(generic, nu, nx, nx1).stat(nu, nx, nx1, R.data(), zero_s ? nullptr : S.data(), Q.data(), Bp.data(),
                                  pad4(nz), z.data(), pi.data(), pim ? pim->data() : nullptr,
                                  g ? g->data() : nullptr, out.data(), false);
         return out;
       },
       py::arg("R"), py::arg("S"), py::arg("Q"), py::arg("BAt"), py::arg("z"), py::arg("pi"),
       py::arg("pim") = py::none(), py::arg("g") = py::none(), py::arg("generic") = false,
-      "Testing hook: H z + g + BAt pi - [0; pim] through the stat kernel (tril of R, Q read).");
+      py::arg("zero_s") = false,
+      "Testing hook: H z + g + BAt pi - [0; pim] through the stat kernel (tril of R, Q read);\n"
+      "zero_s: S passed as null (= 0).");
   m.def(
       "_qpk_dyn",
       [](const MatrixXd& BAt, const VectorXd& z, const VectorXd& b, const VectorXd& xn,

@@ -298,6 +298,7 @@ struct OcpQpSolver::Workspace {
   // smaller than dense (else the dense kernels run).
   std::vector<VectorXi> ext, ulo, uhi;
   std::vector<char> sparse;
+  std::vector<char> s_zero;  // S_k == 0 exactly (the stationarity products skip it)
   // Stacked over the nodes.
   VectorXd z, dz, dz0, rs, grad, h;                                                   // sum nz
   VectorXd pi, dpi, dpi0, req, bvec, tmp1, tmp2;                                      // sum nx1
@@ -352,6 +353,7 @@ struct OcpQpSolver::Workspace {
       ulo.push_back(VectorXi::Zero(pad4(n.nz) / 4));
       uhi.push_back(VectorXi::Zero(pad4(n.nz) / 4));
       sparse.push_back(0);
+      s_zero.push_back(0);
     }
     for (VectorXd* w : {&z, &dz, &dz0, &rs, &grad, &h}) w->setZero(oz);
     for (VectorXd* w : {&pi, &dpi, &dpi0, &req, &bvec, &tmp1, &tmp2}) w->setZero(oy);
@@ -381,6 +383,7 @@ struct OcpQpSolver::Workspace {
       }
       H[k].topLeftCorner(n.nu, n.nu).triangularView<Lower>() = qp->R[k];
       H[k].block(n.nu, 0, n.nx, n.nu) = qp->S[k].transpose();
+      s_zero[k] = s->exploit_structure && (qp->S[k].array() == 0.0).all() ? 1 : 0;
       H[k].block(n.nu, n.nu, n.nx, n.nx).triangularView<Lower>() = qp->Q[k];
       G[k].topRows(n.nu) = qp->D[k].transpose();
       G[k].bottomRows(n.nx) = qp->C[k].transpose();
@@ -613,7 +616,7 @@ struct OcpQpSolver::Workspace {
       rk.array() *= mask.segment(n.ot, n.nt).array();
       // Stationarity.
       auto rsk = rs.segment(n.oz, n.nz);
-      kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
+      kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), s_zero[k] ? nullptr : qp->S[k].data(), qp->Q[k].data(),
                   BAt[k].data(), pad4(n.nz), zk.data(), pi.data() + n.oy,
                   k > 0 ? pi.data() + nd[k - 1].oy : nullptr, grad.data() + n.oz, rsk.data(),
                   false);
@@ -857,7 +860,7 @@ struct OcpQpSolver::Workspace {
       const Node& n = nd[k];
       const auto dzk = dz.segment(n.oz, n.nz);
       auto rsk = rs.segment(n.oz, n.nz);
-      kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
+      kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), s_zero[k] ? nullptr : qp->S[k].data(), qp->Q[k].data(),
                   BAt[k].data(), pad4(n.nz), dzk.data(), dpi.data() + n.oy,
                   k > 0 ? dpi.data() + nd[k - 1].oy : nullptr, nullptr, rsk.data(), true);
       forces(k, dlam, rsk);
@@ -981,7 +984,7 @@ struct OcpQpSolver::Workspace {
       const Node& n = nd[k];
       const auto zk = z.segment(n.oz, n.nz);
       auto hz = rs.segment(n.oz, n.nz);
-      kn[k]->stat(n.nu, n.nx, 0, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(), nullptr, 1,
+      kn[k]->stat(n.nu, n.nx, 0, qp->R[k].data(), s_zero[k] ? nullptr : qp->S[k].data(), qp->Q[k].data(), nullptr, 1,
                   zk.data(), nullptr, nullptr, nullptr, hz.data(), false);
       f += zk.dot(0.5 * hz + grad.segment(n.oz, n.nz));
     }

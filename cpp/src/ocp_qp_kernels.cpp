@@ -556,8 +556,10 @@ PCNMPC_INLINE void stat_impl(int nu, int nx, int nx1, const double* R, const dou
     for (int i = 0; i < nz; ++i) out[i] = g ? g[i] : 0.0;
   }
   symv_l<V>(nu, R, nu, z, out);
-  gemv_n<V>(nu, nx, S, nu, z + nu, out);
-  gemv_t<V>(nu, nx, S, nu, z, out + nu, true);
+  if (S) {  // null: S = 0 (the controller's QPs have no cross terms)
+    gemv_n<V>(nu, nx, S, nu, z + nu, out);
+    gemv_t<V>(nu, nx, S, nu, z, out + nu, true);
+  }
   symv_l<V>(nx, Q, nx, z + nu, out + nu);
   gemv_n<V>(nz, nx1, BAt, ldb, pi, out);
   if (pim)

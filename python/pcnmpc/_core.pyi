@@ -122,6 +122,7 @@ def _qpk_stat(
     pim: Array | None = None,
     g: Array | None = None,
     generic: bool = False,
+    zero_s: bool = False,
 ) -> Array: ...
 def _qpk_dyn(BAt: Array, z: Array, b: Array, xn: Array, generic: bool = False) -> Array: ...
 def _qpk_back(

@@ -29,7 +29,7 @@ struct DenseKernels {
   bool (*potrf)(int mp, int n, double* M, int ldm);
   // out (= | +=) H z [+ g] + BAt pi - [0; pim], H = [R S; S' Q] (lower triangles of R and Q read;
   // R nu x nu, S nu x nx, Q nx x nx, all unpadded), BAt (nu + nx) x nx1 with leading dim ldb:
-  // the stationarity of one node for z = [u; x]. g and pim may be null.
+  // the stationarity of one node for z = [u; x]. g and pim may be null; S null: S = 0.
   void (*stat)(int nu, int nx, int nx1, const double* R, const double* S, const double* Q,
                const double* BAt, int ldb, const double* z, const double* pi, const double* pim,
                const double* g, double* out, bool acc);
