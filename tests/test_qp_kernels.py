@@ -116,6 +116,18 @@ def test_stat_is_the_node_stationarity(nu: int, nx: int, nx1: int, generic: bool
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-11)
     got = _core._qpk_stat(d["R"], d["S"], d["Q"], d["BAt"], z, pi, None, None, generic)
     np.testing.assert_allclose(got, d["H"] @ z + d["BAt"] @ pi, rtol=1e-12, atol=1e-11)
+    # S passed as null: the products with S are skipped (H without its cross terms), whatever
+    # the S given
+    H0 = d["H"].copy()
+    H0[:nu, nu:] = 0.0
+    H0[nu:, :nu] = 0.0
+    got = _core._qpk_stat(d["R"], d["S"], d["Q"], d["BAt"], z, pi, pim, g, generic, zero_s=True)
+    np.testing.assert_allclose(
+        got,
+        H0 @ z + g + d["BAt"] @ pi - np.concatenate([np.zeros(nu), pim]),
+        rtol=1e-12,
+        atol=1e-11,
+    )
 
 
 @pytest.mark.parametrize("generic", KERNELS)
@@ -157,3 +169,97 @@ def test_riccati_sweeps_solve_the_node_system(nu: int, nx: int, nx1: int, generi
     np.testing.assert_allclose(dz, np.concatenate([du, dx]), rtol=1e-11, atol=1e-11)
     np.testing.assert_allclose(dxn, BAt.T @ dz + req, rtol=1e-11, atol=1e-11)
     np.testing.assert_allclose(dpi, P @ dxn + p1, rtol=1e-11, atol=1e-11)
+
+
+# ---- the zero-block structure (QpSettings.exploit_structure) -----------------------------------
+
+
+def _zero_tails(rng: np.random.Generator, X: np.ndarray) -> None:
+    """Zero a random tail of columns in each 4-row block of X (some blocks dense, some empty)."""
+    m = X.shape[1]
+    for b in range((X.shape[0] + 3) // 4):
+        X[4 * b : 4 * b + 4, int(rng.integers(0, m + 1)) :] = 0.0
+
+
+@pytest.mark.parametrize("r,m", [(20, 16), (24, 18), (28, 20), (22, 17), (9, 7), (4, 1)])
+def test_row_block_extents_are_the_last_nonzero_columns(r: int, m: int) -> None:
+    rng = _rng(r, m, 6)
+    X = rng.standard_normal((r, m))
+    _zero_tails(rng, X)
+    X[0, m - 1] = np.nan  # NaN is not a zero: the block stays dense
+    got = _core._qpk_row_block_extents(X)
+    want = []
+    for b in range((r + 3) // 4):
+        cols = np.nonzero(np.any(X[4 * b : 4 * b + 4] != 0.0, axis=0))[0]
+        want.append(int(cols[-1]) + 1 if cols.size else 0)
+    assert list(got) == want
+    assert got[0] == m
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize(
+    "r,m,nu", [(20, 16, 4), (24, 18, 6), (28, 20, 8), (20, 16, -1), (22, 17, -1), (9, 7, -1)]
+)
+def test_trmm_with_structure_is_the_dense_product(r: int, m: int, nu: int, generic: bool) -> None:
+    rng = _rng(r, m, 7)
+    for _ in range(5):
+        X = rng.standard_normal((r, m))
+        _zero_tails(rng, X)
+        L = rng.standard_normal((m, m))  # the strict upper part must not be read
+        ext = _core._qpk_row_block_extents(X)
+        got = _core._qpk_trmm(X, L, generic, nu, ext)  # every entry written (zeros included)
+        np.testing.assert_allclose(got, X @ np.tril(L), rtol=1e-13, atol=1e-12)
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize("n,k,nu", [(20, 20, 4), (20, 16, 4), (24, 22, 6), (28, 24, 8), (9, 5, -1)])
+def test_syrk_with_column_ranges_is_the_dense_product(
+    n: int, k: int, nu: int, generic: bool
+) -> None:
+    rng = _rng(n, k, 8)
+    nb = (n + 3) // 4
+    for _ in range(5):
+        U = rng.standard_normal((n, k))
+        lo, hi = np.zeros(nb, np.int32), np.zeros(nb, np.int32)
+        for b in range(nb):
+            lo[b], hi[b] = sorted(rng.integers(0, k + 1, 2))
+            U[4 * b : 4 * b + 4, : lo[b]] = 0.0
+            U[4 * b : 4 * b + 4, hi[b] :] = 0.0
+        M = rng.standard_normal((n, n))
+        got = _core._qpk_syrk_add(M, U, generic, nu, lo, hi)
+        np.testing.assert_allclose(got, np.tril(M + U @ U.T), rtol=1e-13, atol=1e-12)
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize(
+    "n,k,nu",
+    [(20, 20, 4), (20, 16, 4), (24, 22, 6), (28, 24, 8), (26, 9, -1), (5, 3, -1), (1, 0, -1)],
+)
+@pytest.mark.parametrize("ranges", [False, True])
+def test_syrk_potrf_is_the_cholesky_factor_of_m_plus_u_ut(
+    n: int, k: int, nu: int, generic: bool, ranges: bool
+) -> None:
+    rng = _rng(n, k, 9)
+    nb = (n + 3) // 4
+    U = rng.standard_normal((n, k))
+    lo, hi = np.zeros(nb, np.int32), np.full(nb, k, np.int32)
+    if ranges:
+        for b in range(nb):
+            lo[b], hi[b] = sorted(rng.integers(0, k + 1, 2))
+            U[4 * b : 4 * b + 4, : lo[b]] = 0.0
+            U[4 * b : 4 * b + 4, hi[b] :] = 0.0
+    M = _spd(rng, n)
+    junk = np.triu(rng.standard_normal((n, n)), 1)  # the strict upper part must not be read
+    args = (lo, hi) if ranges else (None, None)
+    ok, L = _core._qpk_syrk_potrf(M + junk, U, generic, nu, *args)
+    assert ok
+    np.testing.assert_allclose(L, np.linalg.cholesky(M + U @ U.T), rtol=1e-11, atol=1e-11)
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+def test_syrk_potrf_reports_an_indefinite_matrix(generic: bool) -> None:
+    M = np.diag([4.0, 1.0, -3.0, 2.0, 3.0, 1.0, 1.0, 1.0, 2.0])
+    U = np.zeros((9, 2))
+    U[2, 0] = 1.0  # -3 + 1 < 0
+    ok, _ = _core._qpk_syrk_potrf(M, U, generic)
+    assert not ok

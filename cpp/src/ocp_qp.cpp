@@ -289,10 +289,16 @@ struct OcpQpSolver::Workspace {
   int N = 0;
   std::vector<Node> nd;
   // Per node: BAt = [B'; A'], G = [D C]' (nz x ng: each general row a contiguous column), the
-  // Cholesky factor L of M_k (its trailing nx x nx block is chol(P_k)), U = [BAt Lp | G w^1/2].
+  // Cholesky factor L of M_k (its trailing nx x nx block is chol(P_k)), U = [G w^1/2 | BAt Lp].
   std::vector<MatrixXd> BAt, G, L, U;
   std::vector<MatrixXd> H;  // [R S; S' Q] (lower triangle), rows and columns padded like L
   std::vector<VectorXi> bidx, soft, srow;  // z-index of box rows; row -> soft j or -1; j -> row
+  // Zero-block structure per node (QpSettings::exploit_structure), per 4-row block of z: BAt's
+  // extents (trmm_rl) and U's nonzero column ranges [ulo, uhi) (syrk_add); sparse: any of them
+  // smaller than dense (else the dense kernels run).
+  std::vector<VectorXi> ext, ulo, uhi;
+  std::vector<char> sparse;
+  std::vector<char> s_zero;  // S_k == 0 exactly (the stationarity products skip it)
   // Stacked over the nodes.
   VectorXd z, dz, dz0, rs, grad, h;                                                   // sum nz
   VectorXd pi, dpi, dpi0, req, bvec, tmp1, tmp2;                                      // sum nx1
@@ -343,6 +349,11 @@ struct OcpQpSolver::Workspace {
       bidx.push_back(VectorXi::Zero(n.nb));
       soft.push_back(VectorXi::Constant(n.nc, -1));
       srow.push_back(VectorXi::Zero(n.ns));
+      ext.push_back(VectorXi::Zero(pad4(n.nz) / 4));
+      ulo.push_back(VectorXi::Zero(pad4(n.nz) / 4));
+      uhi.push_back(VectorXi::Zero(pad4(n.nz) / 4));
+      sparse.push_back(0);
+      s_zero.push_back(0);
     }
     for (VectorXd* w : {&z, &dz, &dz0, &rs, &grad, &h}) w->setZero(oz);
     for (VectorXd* w : {&pi, &dpi, &dpi0, &req, &bvec, &tmp1, &tmp2}) w->setZero(oy);
@@ -372,6 +383,7 @@ struct OcpQpSolver::Workspace {
       }
       H[k].topLeftCorner(n.nu, n.nu).triangularView<Lower>() = qp->R[k];
       H[k].block(n.nu, 0, n.nx, n.nu) = qp->S[k].transpose();
+      s_zero[k] = s->exploit_structure && (qp->S[k].array() == 0.0).all() ? 1 : 0;
       H[k].block(n.nu, n.nu, n.nx, n.nx).triangularView<Lower>() = qp->Q[k];
       G[k].topRows(n.nu) = qp->D[k].transpose();
       G[k].bottomRows(n.nx) = qp->C[k].transpose();
@@ -405,6 +417,7 @@ struct OcpQpSolver::Workspace {
         mk(n.ls(j)) = mk(n.lo(srow[k](j)));
         mk(n.us(j)) = mk(n.up(srow[k](j)));
       }
+      find_structure(k);
       Zl.segment(n.os, n.ns) = qp->Zl[k];
       Zu.segment(n.os, n.ns) = qp->Zu[k];
       zl.segment(n.os, n.ns) = qp->zl[k];
@@ -412,6 +425,34 @@ struct OcpQpSolver::Workspace {
     }
     m = static_cast<int>(mask.sum());
     return true;
+  }
+
+  // The zero blocks of node k's BAt and G (exact), in the layout U = [G w^1/2 | BAt Lp]: row block
+  // b of U is zero outside [ulo, uhi), ulo = 0 if G has a nonzero there (else ng), uhi = ng +
+  // the extent of BAt's row block.
+  void find_structure(int k) {
+    const Node& n = nd[k];
+    sparse[k] = 0;
+    if (!s->exploit_structure || n.nz == 0) return;
+    const int np = pad4(n.nz), nblk = np / 4;
+    VectorXi& e = ext[k];
+    if (k < N && n.nx1 > 0)
+      qp_kernels::row_block_extents(np, n.nx1, BAt[k].data(), np, e.data());
+    else
+      e.setZero();
+    bool sp = false;
+    for (int b = 0; b < nblk; ++b) {
+      bool g_nz = false;
+      const int r0 = 4 * b, r1 = std::min(r0 + 4, n.nz);
+      for (int j = 0; j < n.ng && !g_nz; ++j) {
+        const double* g = G[k].data() + static_cast<Index>(j) * n.nz;
+        for (int r = r0; r < r1; ++r) g_nz = g_nz || g[r] != 0.0;
+      }
+      ulo[k](b) = g_nz ? 0 : n.ng;
+      uhi[k](b) = n.ng + e(b);
+      sp = sp || e(b) < n.nx1 || (n.ng > 0 && !g_nz);
+    }
+    sparse[k] = sp ? 1 : 0;
   }
 
   // ---- small per-node helpers ---------------------------------------------------------------
@@ -575,7 +616,7 @@ struct OcpQpSolver::Workspace {
       rk.array() *= mask.segment(n.ot, n.nt).array();
       // Stationarity.
       auto rsk = rs.segment(n.oz, n.nz);
-      kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
+      kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), s_zero[k] ? nullptr : qp->S[k].data(), qp->Q[k].data(),
                   BAt[k].data(), pad4(n.nz), zk.data(), pi.data() + n.oy,
                   k > 0 ? pi.data() + nd[k - 1].oy : nullptr, grad.data() + n.oz, rsk.data(),
                   false);
@@ -677,17 +718,19 @@ struct OcpQpSolver::Workspace {
         wk(row) = w;
       }
       double dmax = 0.0;
-      if (!factor_node(k, s->reg, dmax)) {
+      if (!factor_node(k, s->reg, dmax, true) && !factor_node(k, s->reg, dmax, false)) {
         // Rounding can make a nearly singular M indefinite: retry once with a larger shift.
-        if (!factor_node(k, std::max(s->reg, 1e-8 * (1.0 + dmax)), dmax)) return false;
+        if (!factor_node(k, std::max(s->reg, 1e-8 * (1.0 + dmax)), dmax, false)) return false;
       }
     }
     return true;
   }
 
   // L = chol(M_k), M_k = H + reg I + box weights + G w G' + [B'; A'] P_{k+1} [B A]. L, U and
-  // BAt have their rows padded to a multiple of 4 with zeros for the dense kernels.
-  bool factor_node(int k, double reg, double& dmax) {
+  // BAt have their rows padded to a multiple of 4 with zeros for the dense kernels. fused: M's
+  // U U' term and the factorisation in one pass (dmax not computed); else apart, dmax = the
+  // largest |diagonal entry| of M (for the shift of a retry).
+  bool factor_node(int k, double reg, double& dmax, bool fused) {
     const Node& n = nd[k];
     if (n.nz == 0) return true;
     const int np = pad4(n.nz);
@@ -696,17 +739,24 @@ struct OcpQpSolver::Workspace {
     Lk.diagonal().head(n.nz).array() += reg;
     const auto wk = wrow.segment(n.oc, n.nc);
     for (int i = 0; i < n.nb; ++i) Lk(bidx[k](i), bidx[k](i)) += wk(i);
-    MatrixXd& Uk = U[k];
+    MatrixXd& Uk = U[k];  // [G w^1/2 | BAt Lp]
+    const bool sp = sparse[k] != 0;
     if (k < N && n.nx1 > 0) {
       const Node& nn = nd[k + 1];
       const int np1 = pad4(nn.nz);
+      // The dense trmm: with BAt's extents it saves 22-36 % of the products but its run-time
+      // loop bounds cost more instructions than that on the quadrotor (callgrind), about 1 % less
+      // on the hexarotor; the extents serve syrk's ranges below.
       kn[k]->trmm_rl(np, n.nx1, BAt[k].data(), np, L[k + 1].data() + nn.nu + nn.nu * np1, np1,
-                     Uk.data(), np);
+                     Uk.data() + static_cast<Index>(n.ng) * np, np, nullptr);
     }
-    for (int j = 0; j < n.ng; ++j)
-      Uk.col(n.nx1 + j).head(n.nz) = std::sqrt(wk(n.nb + j)) * G[k].col(j);
+    for (int j = 0; j < n.ng; ++j) Uk.col(j).head(n.nz) = std::sqrt(wk(n.nb + j)) * G[k].col(j);
+    if (fused)
+      return kn[k]->syrk_potrf(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(),
+                               np, sp ? ulo[k].data() : nullptr, sp ? uhi[k].data() : nullptr);
     if (Uk.cols() > 0)
-      kn[k]->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np);
+      kn[k]->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np,
+                      sp ? ulo[k].data() : nullptr, sp ? uhi[k].data() : nullptr);
     dmax = Lk.diagonal().head(n.nz).cwiseAbs().maxCoeff();
     return kn[k]->potrf(np, n.nz, Lk.data(), np);
   }
@@ -810,7 +860,7 @@ struct OcpQpSolver::Workspace {
       const Node& n = nd[k];
       const auto dzk = dz.segment(n.oz, n.nz);
       auto rsk = rs.segment(n.oz, n.nz);
-      kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(),
+      kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), s_zero[k] ? nullptr : qp->S[k].data(), qp->Q[k].data(),
                   BAt[k].data(), pad4(n.nz), dzk.data(), dpi.data() + n.oy,
                   k > 0 ? dpi.data() + nd[k - 1].oy : nullptr, nullptr, rsk.data(), true);
       forces(k, dlam, rsk);
@@ -934,7 +984,7 @@ struct OcpQpSolver::Workspace {
       const Node& n = nd[k];
       const auto zk = z.segment(n.oz, n.nz);
       auto hz = rs.segment(n.oz, n.nz);
-      kn[k]->stat(n.nu, n.nx, 0, qp->R[k].data(), qp->S[k].data(), qp->Q[k].data(), nullptr, 1,
+      kn[k]->stat(n.nu, n.nx, 0, qp->R[k].data(), s_zero[k] ? nullptr : qp->S[k].data(), qp->Q[k].data(), nullptr, 1,
                   zk.data(), nullptr, nullptr, nullptr, hz.data(), false);
       f += zk.dot(0.5 * hz + grad.segment(n.oz, n.nz));
     }
@@ -995,6 +1045,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
   w.s = &st;
   bool trivially_infeasible = false;
   if (!w.setup(trivially_infeasible)) return finish(QpStatus::InvalidInput);
+  for (int k = 0; k <= dims_.N; ++k) stats_.structured_nodes += w.sparse[k];
   const bool warm = st.warm_start && solution_finite(sol);
   w.initialize(warm ? &sol : nullptr);
   if (warm && st.warm_duals && st.warm_adapt > 0.0) {

@@ -91,8 +91,26 @@ def _qp_kernels(force_generic: bool = False) -> str: ...
 
 # Testing hooks of the dense kernels (ocp_qp_kernels.hpp) on unpadded arrays: the kernels the
 # solver picks for a node of that shape (nu given, nx = nx1 = n - nu for syrk/trmm/potrf).
-def _qpk_syrk_add(M: Array, U: Array, generic: bool = False, nu: int = -1) -> Array: ...
-def _qpk_trmm(X: Array, L: Array, generic: bool = False, nu: int = -1) -> Array: ...
+def _qpk_syrk_add(
+    M: Array,
+    U: Array,
+    generic: bool = False,
+    nu: int = -1,
+    lo: npt.ArrayLike | None = None,
+    hi: npt.ArrayLike | None = None,
+) -> Array: ...
+def _qpk_syrk_potrf(
+    M: Array,
+    U: Array,
+    generic: bool = False,
+    nu: int = -1,
+    lo: npt.ArrayLike | None = None,
+    hi: npt.ArrayLike | None = None,
+) -> tuple[bool, Array]: ...
+def _qpk_row_block_extents(X: Array) -> Array: ...
+def _qpk_trmm(
+    X: Array, L: Array, generic: bool = False, nu: int = -1, ext: npt.ArrayLike | None = None
+) -> Array: ...
 def _qpk_potrf(M: Array, generic: bool = False, nu: int = -1) -> tuple[bool, Array]: ...
 def _qpk_stat(
     R: Array,
@@ -104,6 +122,7 @@ def _qpk_stat(
     pim: Array | None = None,
     g: Array | None = None,
     generic: bool = False,
+    zero_s: bool = False,
 ) -> Array: ...
 def _qpk_dyn(BAt: Array, z: Array, b: Array, xn: Array, generic: bool = False) -> Array: ...
 def _qpk_back(
@@ -247,6 +266,7 @@ class QpSettings:
     itref_mu: float
     check_input: bool
     estimate_residuals: bool
+    exploit_structure: bool
     def __init__(self) -> None: ...
 
 class QpStats:
@@ -274,6 +294,8 @@ class QpStats:
     def correctors(self) -> int: ...
     @property
     def restarts(self) -> int: ...
+    @property
+    def structured_nodes(self) -> int: ...
     def __init__(self) -> None: ...
 
 class OcpQpSolver:

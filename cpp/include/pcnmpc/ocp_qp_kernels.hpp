@@ -15,16 +15,21 @@ constexpr int pad4(int n) { return (n + 3) / 4 * 4; }
 struct DenseKernels {
   // M[i, j] += sum_p U[i, p] U[j, p] on the 4 x 4 blocks on and below the diagonal: row blocks up
   // to mp (a multiple of 4, U zero below its real rows), column blocks covering j < n; U mp x k.
-  void (*syrk_add)(int mp, int n, int k, const double* U, int ldu, double* M, int ldm);
+  // Structure (lo, hi null: dense): U's row block b (rows 4b..4b+3) is zero outside the columns
+  // [lo[b], hi[b]), so that each block product sums over the two ranges' intersection only.
+  void (*syrk_add)(int mp, int n, int k, const double* U, int ldu, double* M, int ldm,
+                   const int* lo, const int* hi);
   // Y = X L, L (m x m) lower triangular (its strict upper part is not read), X and Y mp x m.
+  // Structure (ext null: dense): X's row block b is zero from column ext[b] on (see
+  // row_block_extents); Y's is then too (written as zeros) and the sums stop at ext[b].
   void (*trmm_rl)(int mp, int m, const double* X, int ldx, const double* L, int ldl, double* Y,
-                  int ldy);
+                  int ldy, const int* ext);
   // In place lower Cholesky factor of the leading n x n block of M (mp padded rows, zero below
   // n; the rows below n of the factor's columns are computed too). False on a pivot <= 0 or NaN.
   bool (*potrf)(int mp, int n, double* M, int ldm);
   // out (= | +=) H z [+ g] + BAt pi - [0; pim], H = [R S; S' Q] (lower triangles of R and Q read;
   // R nu x nu, S nu x nx, Q nx x nx, all unpadded), BAt (nu + nx) x nx1 with leading dim ldb:
-  // the stationarity of one node for z = [u; x]. g and pim may be null.
+  // the stationarity of one node for z = [u; x]. g and pim may be null; S null: S = 0.
   void (*stat)(int nu, int nx, int nx1, const double* R, const double* S, const double* Q,
                const double* BAt, int ldb, const double* z, const double* pi, const double* pim,
                const double* g, double* out, bool acc);
@@ -45,8 +50,16 @@ struct DenseKernels {
   // The largest a <= 1 with t + a dt >= 0 and l + a dl >= 0 (n entries; t > 0 and l >= 0, entries
   // with l = dl = 0 never bind): the step to the boundary.
   double (*step)(int n, const double* t, const double* dt, const double* l, const double* dl);
+  // syrk_add then potrf in one left-looking pass (each block loaded and stored once): the lower
+  // Cholesky factor of tril(M) + U U' in place; same arguments, same result up to rounding.
+  bool (*syrk_potrf)(int mp, int n, int k, const double* U, int ldu, double* M, int ldm,
+                     const int* lo, const int* hi);
   const char* name;
 };
+
+// ext[b] = 1 + the last column of X (mp x m, mp a multiple of 4) with a nonzero entry in rows
+// 4b..4b+3, 0 when there is none (NaN counts as nonzero): the trmm_rl structure of X, exact.
+void row_block_extents(int mp, int m, const double* X, int ldx, int* ext);
 
 // The kernels in use ("avx2-fma" or "generic", see pcnmpc::ocp_qp_kernels to force generic).
 const DenseKernels& dense_kernels();
