@@ -9,8 +9,11 @@ page needs nothing from outside.
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
+import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -71,7 +74,9 @@ class Browser:
         exe = chromium_path()
         if exe is None:
             raise RuntimeError("chromium not found (apt-get install chromium)")
-        self._profile = tempfile.TemporaryDirectory(prefix="pcnmpc-chromium-")
+        self._profile = tempfile.TemporaryDirectory(
+            prefix="pcnmpc-chromium-", ignore_cleanup_errors=True
+        )
         self.proc = subprocess.Popen(
             [
                 exe,
@@ -83,6 +88,7 @@ class Browser:
             ],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            start_new_session=True,  # its helper processes in one group, stopped together
         )
         port_file = Path(self._profile.name) / "DevToolsActivePort"
         deadline = time.monotonic() + timeout
@@ -191,6 +197,19 @@ class Browser:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        # Chromium's helpers (renderer, GPU, crash handler) can outlive the browser process for a
+        # moment and still write into the profile: stop the whole group, then remove the profile
+        # (retrying while a straggler's last write lands).
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        for _ in range(50):
+            try:
+                shutil.rmtree(self._profile.name)
+                break
+            except FileNotFoundError:
+                break
+            except OSError:
+                time.sleep(0.1)
         self._profile.cleanup()
 
     def __enter__(self) -> Browser:
