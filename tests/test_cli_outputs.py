@@ -267,7 +267,7 @@ def test_gl_back_end_glfw_without_display_is_one_line(tmp_path):
 
 @pytest.mark.slow
 def test_ctrl_c_on_a_sweep_is_one_line(tmp_path):
-    short_file(tmp_path, duration=8.0)
+    short_file(tmp_path, duration=60.0)  # still flying when the signal comes, however fast
     sweep = tmp_path / "sw.yaml"
     sweep.write_text(yaml.safe_dump({"name": "sw", "scenario": "s.yaml", "seeds": [0, 1, 2, 3]}))
     out = tmp_path / "out"

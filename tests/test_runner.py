@@ -86,14 +86,21 @@ def test_keyboard_interrupt_leaves_a_valid_partial_summary(tmp_path):
 
 
 def start_run_in_background(out, settle_s):
-    """``pcnmpc run`` in a subprocess, returned once it has started writing into ``out``."""
+    """``pcnmpc run`` in a subprocess, returned once it has started writing into ``out``. The run
+    lasts 120 s of flight (seconds of wall time even at 20x) so that a signal finds it flying."""
+    d = yaml.safe_load((EXAMPLES / "fig2_upper.yaml").read_text())
+    if (EXAMPLES / d["platform"]).is_file():
+        d["platform"] = str((EXAMPLES / d["platform"]).resolve())
+    d["duration"] = 120.0
+    scenario = out.parent / "long_fig2_upper.yaml"
+    scenario.write_text(yaml.safe_dump(d))
     proc = subprocess.Popen(
         [
             sys.executable,
             "-m",
             "pcnmpc",
             "run",
-            str(EXAMPLES / "fig2_upper.yaml"),
+            str(scenario),
             "--out",
             str(out),
             "--quiet",
