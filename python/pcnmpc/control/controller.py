@@ -535,27 +535,22 @@ class Controller:
                 raise ValueError("yaw: non-finite values")
             self._ref_yaw = np.array(y)
             Q = yaw_to_quaternion(y)
-        W = self._nodes(angular_velocities, 3, "angular_velocities", zeros3, n)
-        G = self._nodes(thrusts, self.np, "thrusts", np.tile(self._hover, (n, 1)), n)
-        U = self._nodes(inputs, self.np, "inputs", np.zeros((self.N, self.np)), self.N)
-        self._rti.set_reference(P.T, V.T, Q.T, W.T, G.T, U.T)
+        # Left out: zero angular velocities and inputs, hover thrusts (built once, transposed).
+        W0, G0, U0 = self._ref_defaults
+        W = (
+            W0
+            if angular_velocities is None
+            else self._nodes(angular_velocities, 3, "angular_velocities", zeros3, n).T
+        )
+        G = G0 if thrusts is None else self._nodes(thrusts, self.np, "thrusts", G0.T, n).T
+        U = U0 if inputs is None else self._nodes(inputs, self.np, "inputs", U0.T, self.N).T
+        self._rti.set_reference(P.T, V.T, Q.T, W, G, U)
 
     def _apply_reference_function(self, t: float) -> None:
         if self._ref_fn is None:
             return
-        n = self.N + 1
-        times = float(t) + self._node_offsets
-        p, v, yaw = self._ref_fn(times)
-        P, V = np.asarray(p, dtype=float), np.asarray(v, dtype=float)
-        y = np.asarray(yaw, dtype=float)
-        if P.shape == V.shape == (n, 3) and y.shape == (n,):  # the usual answer: checked at once
-            if not (np.isfinite(P).all() and np.isfinite(V).all() and np.isfinite(y).all()):
-                raise ValueError("reference function: non-finite positions, velocities or yaw")
-            self._ref_yaw = y.copy()
-            W, G, U = self._ref_defaults
-            self._rti.set_reference(P.T, V.T, yaw_to_quaternion(y).T, W, G, U)
-        else:  # broadcasts and shape errors as for set_reference
-            self._write_reference(p, v, yaw, None, None, None, None)
+        p, v, yaw = self._ref_fn(float(t) + self._node_offsets)
+        self._write_reference(p, v, yaw, None, None, None, None)
 
     # ------------------------------------------------------------------ markers
     def set_markers(
