@@ -137,17 +137,24 @@ RowsPadded padded(const Eigen::Ref<const MatrixXd>& m, Eigen::Index cols = -1) {
 void need(bool ok, const char* what) {
   if (!ok) throw py::value_error(std::string("qp kernel hook: ") + what);
 }
+// The arguments of the syrk hooks: M n x n, U n x k, the optional column ranges of U's row
+// blocks. Returns n.
+int check_syrk_args(const Eigen::Ref<const MatrixXd>& M, const Eigen::Ref<const MatrixXd>& U,
+                    const std::optional<Eigen::VectorXi>& lo,
+                    const std::optional<Eigen::VectorXi>& hi) {
+  need(M.rows() == M.cols() && U.rows() == M.rows(), "M n x n, U n x k");
+  const int n = static_cast<int>(M.rows()), blocks = pad4(n) / 4;
+  need(lo.has_value() == hi.has_value() && (!lo || (lo->size() == blocks && hi->size() == blocks)),
+       "lo and hi: both or neither, one entry per 4-row block");
+  return n;
+}
 
 void bind_kernel_hooks(py::module_& m) {
   m.def(
       "_qpk_syrk_add",
       [](const Eigen::Ref<const MatrixXd>& M, const Eigen::Ref<const MatrixXd>& U, bool generic,
          int nu, std::optional<Eigen::VectorXi> lo, std::optional<Eigen::VectorXi> hi) {
-        need(M.rows() == M.cols() && U.rows() == M.rows(), "M n x n, U n x k");
-        const int n = static_cast<int>(M.rows()), np = pad4(n);
-        need(lo.has_value() == hi.has_value() && (!lo || (lo->size() == np / 4 &&
-                                                           hi->size() == np / 4)),
-             "lo and hi: both or neither, one entry per 4-row block");
+        const int n = check_syrk_args(M, U, lo, hi), np = pad4(n);
         RowsPadded Mp = padded(M, np), Up = padded(U);
         if (U.cols() > 0)
           kernel_set(generic, nu, n - nu, n - nu)
@@ -163,11 +170,7 @@ void bind_kernel_hooks(py::module_& m) {
       "_qpk_syrk_potrf",
       [](const Eigen::Ref<const MatrixXd>& M, const Eigen::Ref<const MatrixXd>& U, bool generic,
          int nu, std::optional<Eigen::VectorXi> lo, std::optional<Eigen::VectorXi> hi) {
-        need(M.rows() == M.cols() && U.rows() == M.rows(), "M n x n, U n x k");
-        const int n = static_cast<int>(M.rows()), np = pad4(n);
-        need(lo.has_value() == hi.has_value() && (!lo || (lo->size() == np / 4 &&
-                                                           hi->size() == np / 4)),
-             "lo and hi: both or neither, one entry per 4-row block");
+        const int n = check_syrk_args(M, U, lo, hi), np = pad4(n);
         RowsPadded Mp = padded(M, np), Up = padded(U);
         const bool ok = kernel_set(generic, nu, n - nu, n - nu)
                             .syrk_potrf(np, n, static_cast<int>(U.cols()), Up.data(), np,
