@@ -1,5 +1,6 @@
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -10,6 +11,21 @@ ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"
 EXAMPLES = ROOT / "examples"
 PLATFORM_FILES = sorted(MODELS.glob("*.yaml"))
+
+
+def short_file(folder: Path, fname: str = "s.yaml", duration: Any = 0.4, **fields: Any) -> Path:
+    """fig2_upper.yaml written into ``folder`` with the given duration and fields (its platform
+    made absolute, so that the copy flies from anywhere)."""
+    import yaml
+
+    d = yaml.safe_load((EXAMPLES / "fig2_upper.yaml").read_text())
+    if (EXAMPLES / d["platform"]).is_file():  # a relative path (else a bundled name)
+        d["platform"] = str((EXAMPLES / d["platform"]).resolve())
+    d.update(duration=duration, **fields)
+    p = folder / fname
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(yaml.safe_dump(d))
+    return p
 
 
 def child_env(**extra: str) -> dict[str, str]:

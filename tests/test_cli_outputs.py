@@ -23,22 +23,11 @@ from pcnmpc.loop.folders import OutputError, prepare_run_dir
 from pcnmpc.loop.record import _same, scenario_to_mapping, source_revision
 from pcnmpc.resources import list_examples
 
-from conftest import EXAMPLES, ROOT
+from conftest import EXAMPLES, ROOT, short_file
 
 
 def short(name="fig2_upper", duration=0.4, **changes):
     return load_scenario(EXAMPLES / f"{name}.yaml").with_changes(duration=duration, **changes)
-
-
-def short_file(tmp_path, fname="s.yaml", duration=0.4, **fields):
-    d = yaml.safe_load((EXAMPLES / "fig2_upper.yaml").read_text())
-    if (EXAMPLES / d["platform"]).is_file():  # a relative path (else a bundled name)
-        d["platform"] = str((EXAMPLES / d["platform"]).resolve())
-    d.update(duration=duration, **fields)
-    p = tmp_path / fname
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(yaml.safe_dump(d))
-    return p
 
 
 def one_error_line(capsys):

@@ -9,14 +9,13 @@ import time
 
 import numpy as np
 import pytest
-import yaml
 
 from pcnmpc import run_scenario
 from pcnmpc.apps.cli import main
 from pcnmpc.config import load_scenario
 from pcnmpc.loop import ClosedLoop
 
-from conftest import EXAMPLES
+from conftest import EXAMPLES, short_file
 
 
 def short(name="fig2_upper", duration=1.0, **changes):
@@ -88,12 +87,7 @@ def test_keyboard_interrupt_leaves_a_valid_partial_summary(tmp_path):
 def start_run_in_background(out, settle_s):
     """``pcnmpc run`` in a subprocess, returned once it has started writing into ``out``. The run
     lasts 120 s of flight (seconds of wall time even at 20x) so that a signal finds it flying."""
-    d = yaml.safe_load((EXAMPLES / "fig2_upper.yaml").read_text())
-    if (EXAMPLES / d["platform"]).is_file():
-        d["platform"] = str((EXAMPLES / d["platform"]).resolve())
-    d["duration"] = 120.0
-    scenario = out.parent / "long_fig2_upper.yaml"
-    scenario.write_text(yaml.safe_dump(d))
+    scenario = short_file(out.parent, "long_fig2_upper.yaml", duration=120.0)
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -135,22 +129,14 @@ def test_sigkill_leaves_no_corrupt_file(tmp_path):
 
 
 def test_run_cli_malformed_scenario_exit_2(tmp_path, capsys):
-    d = yaml.safe_load((EXAMPLES / "fig2_upper.yaml").read_text())
-    d["duration"] = "long"
-    d["platform"] = str((EXAMPLES / d["platform"]).resolve())
-    p = tmp_path / "bad.yaml"
-    p.write_text(yaml.safe_dump(d))
+    p = short_file(tmp_path, "bad.yaml", duration="long")
     assert main(["run", str(p), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "duration" in err[0]
 
 
 def test_run_cli_json_prints_summary(tmp_path, capsys):
-    d = yaml.safe_load((EXAMPLES / "fig2_upper.yaml").read_text())
-    d["duration"] = 0.5
-    d["platform"] = str((EXAMPLES / d["platform"]).resolve())
-    p = tmp_path / "s.yaml"
-    p.write_text(yaml.safe_dump(d))
+    p = short_file(tmp_path, duration=0.5)
     assert (
         main(["run", str(p), "--out", str(tmp_path / "o"), "--json", "--quiet", "--no-perception"])
         == 0
