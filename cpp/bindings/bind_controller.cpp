@@ -247,6 +247,8 @@ void bind_rti(py::module_& m) {
           [](RtiController& c, const RtiSettings& s) { c.settings() = s; },
           "A copy of the settings; assign a modified copy back (validated at the next prepare).")
       .def_property_readonly("camera", &RtiController::camera)
+      .def_property_readonly("settings_revision", &RtiController::settings_revision,
+                             "Changes whenever the settings are written (not when read).")
       .def("set_weights", [](RtiController& c, const RtiWeights& w) { c.settings().weights = w; })
       .def("set_visibility",
            [](RtiController& c, const VisibilitySettings& v) { c.settings().visibility = v; })

@@ -31,6 +31,8 @@
 // longer than the control period), this is exactly the planned thrust at the next controller tick.
 #pragma once
 
+#include <cstdint>
+
 #include <Eigen/Core>
 #include <algorithm>
 #include <limits>
@@ -191,8 +193,13 @@ class RtiController {
 
   // Tunables (weights, bounds, nu, ...) may be written between two steps. N, T, max_markers must
   // not change (prepare() reports InvalidInput if they do).
-  RtiSettings& settings() { return settings_; }
+  RtiSettings& settings() {
+    ++settings_revision_;  // any write goes through here: callers may cache what they derive
+    return settings_;
+  }
   const RtiSettings& settings() const { return settings_; }
+  // Changes with every mutable access to the settings (never when they are only read).
+  std::uint64_t settings_revision() const { return settings_revision_; }
   RtiReference& reference() { return ref_; }
   const RtiReference& reference() const { return ref_; }
   MarkerSet& markers() { return markers_; }
@@ -248,6 +255,7 @@ class RtiController {
   Platform model_;
   PlatformData data_;
   RtiSettings settings_;
+  std::uint64_t settings_revision_ = 0;
   CameraGeometry cam_;
   MarkerSet markers_;
   RtiReference ref_;

@@ -31,6 +31,7 @@ from .. import _core
 from ..config import ControllerConfig, PlatformConfig, controller_config
 from ..errors import ConfigError
 from ..rotations import yaw_to_quaternion
+from .reference import WaypointTrajectory
 
 __all__ = ["Controller", "ControllerStats", "ControllerWeights"]
 
@@ -85,7 +86,7 @@ class ControllerWeights:
 
     def __getattr__(self, name: str) -> Any:
         if name in _VECTOR_WEIGHTS or name in _SCALAR_WEIGHTS:
-            value = getattr(self._ctl._rti.settings.weights, name)
+            value = getattr(self._ctl._settings_read().weights, name)
             return np.array(value, dtype=float) if name in _VECTOR_WEIGHTS else float(value)
         raise AttributeError(name)
 
@@ -213,6 +214,14 @@ class Controller:
         fn(s)
         self._rti.settings = s
 
+    def _settings_read(self) -> Any:
+        """The RTI settings for reading (never write into it): one copy, taken again only after a
+        write (``settings_revision`` changes), not one per property read."""
+        rev = self._rti.settings_revision
+        if getattr(self, "_snapshot_rev", None) != rev:
+            self._snapshot, self._snapshot_rev = self._rti.settings, rev
+        return self._snapshot
+
     def set_weight(self, name: str, value: Any) -> None:
         """Set one cost weight (position, velocity, orientation, angular_velocity: 3 or 1 values;
         thrust, input, vision: scalars). Effective at the next step."""
@@ -249,7 +258,7 @@ class Controller:
     @property
     def perception(self) -> bool:
         """False: the same controller without the perception terms (the baseline)."""
-        return bool(self._rti.settings.perception)
+        return bool(self._settings_read().perception)
 
     @perception.setter
     def perception(self, on: bool) -> None:
@@ -257,7 +266,7 @@ class Controller:
 
     @property
     def min_visible(self) -> float:
-        return float(self._rti.settings.n_min)
+        return float(self._settings_read().n_min)
 
     @min_visible.setter
     def min_visible(self, n: float) -> None:
@@ -268,7 +277,7 @@ class Controller:
 
     @property
     def max_visible_value(self) -> float:
-        return float(self._rti.settings.n_max)
+        return float(self._settings_read().n_max)
 
     @property
     def max_visible(self) -> float | None:
@@ -285,7 +294,7 @@ class Controller:
     @property
     def steepness(self) -> float:
         """nu of eq. 15."""
-        return float(self._rti.settings.visibility.nu)
+        return float(self._settings_read().visibility.nu)
 
     @steepness.setter
     def steepness(self, nu: float) -> None:
@@ -294,7 +303,7 @@ class Controller:
     @property
     def depth_steepness(self) -> float:
         """nu_z of the in-front factor (1/m)."""
-        return float(self._rti.settings.visibility.nu_z)
+        return float(self._settings_read().visibility.nu_z)
 
     @depth_steepness.setter
     def depth_steepness(self, nu_z: float) -> None:
@@ -303,7 +312,7 @@ class Controller:
     @property
     def min_depth(self) -> float:
         """Depth (m) where the in-front factor is 1/2."""
-        return float(self._rti.settings.visibility.z_min)
+        return float(self._settings_read().visibility.z_min)
 
     @min_depth.setter
     def min_depth(self, z: float) -> None:
@@ -314,7 +323,9 @@ class Controller:
         """How "n_min <= #visible <= n_max" enters the QP: "margin" (default: one soft row per
         needed marker on its visibility margin, robust under RTI) or "sigmoid" (the paper's single
         row on the sum of sigmoids, eq. 14a/15)."""
-        return "sigmoid" if self._rti.settings.count_model == _core.CountModel.Sigmoid else "margin"
+        return (
+            "sigmoid" if self._settings_read().count_model == _core.CountModel.Sigmoid else "margin"
+        )
 
     @count_model.setter
     def count_model(self, name: str) -> None:
@@ -326,7 +337,7 @@ class Controller:
     @property
     def fov_margin(self) -> float:
         """tan units: a marker counts when its tag is this far inside the image (default 0.03)."""
-        return float(self._rti.settings.visibility.margin)
+        return float(self._settings_read().visibility.margin)
 
     @fov_margin.setter
     def fov_margin(self, m: float) -> None:
@@ -337,7 +348,7 @@ class Controller:
     @property
     def marker_radius(self) -> float:
         """m: radius of the tags around their centres (the FoV shrinks by radius / depth)."""
-        return float(self._rti.settings.visibility.marker_radius)
+        return float(self._settings_read().visibility.marker_radius)
 
     @marker_radius.setter
     def marker_radius(self, r: float) -> None:
@@ -349,7 +360,7 @@ class Controller:
     def reach(self) -> float:
         """tan units: margin model, markers further outside the FoV get no row (fading in from
         reach / 2): an unreachable n_min degrades to keeping the markers within reach."""
-        return float(self._rti.settings.reach)
+        return float(self._settings_read().reach)
 
     @reach.setter
     def reach(self, r: float) -> None:
@@ -363,7 +374,7 @@ class Controller:
         """Margin model: each count row holds, to first order, over +-swing * T / N around its
         node (g - swing T/N |dg/dt| >= 0, the margin's rate along the node's velocity and angular
         velocity), so that the count holds between the nodes too; 0: at the nodes only."""
-        return float(self._rti.settings.swing)
+        return float(self._settings_read().swing)
 
     @swing.setter
     def swing(self, value: float) -> None:
@@ -376,7 +387,7 @@ class Controller:
     def view_rate_weight(self) -> float:
         """Extra angular-velocity weight of the perception terms (the rows are sampled at the
         nodes: without it the plan swings the camera between nodes)."""
-        return float(self._rti.settings.view_rate_weight)
+        return float(self._settings_read().view_rate_weight)
 
     @view_rate_weight.setter
     def view_rate_weight(self, w: float) -> None:
@@ -389,7 +400,7 @@ class Controller:
     def tilt_limit(self) -> tuple[float, float]:
         """(angle in degrees, weight) of the soft tilt cap of the perception terms: visibility is
         never bought with a tilt beyond the angle (weight 0: no cap)."""
-        s = self._rti.settings
+        s = self._settings_read()
         return math.degrees(float(s.tilt_max)), float(s.tilt_weight)
 
     @tilt_limit.setter
@@ -407,7 +418,7 @@ class Controller:
     @property
     def quality_decay(self) -> float:
         """mu of eq. 17 (applied to the traces given to ``set_markers``)."""
-        return float(self._rti.settings.mu)
+        return float(self._settings_read().mu)
 
     @quality_decay.setter
     def quality_decay(self, mu: float) -> None:
@@ -421,7 +432,7 @@ class Controller:
     @property
     def slack_penalty(self) -> tuple[float, float]:
         """(L1, quadratic) penalties of the visible-count slack."""
-        s = self._rti.settings
+        s = self._settings_read()
         return float(s.slack_l1), float(s.slack_l2)
 
     @slack_penalty.setter
@@ -439,7 +450,7 @@ class Controller:
     def tunables(self) -> dict[str, Any]:
         """Every live-tunable value in force, by its property name (``weights`` as a dict), read
         from one copy of the settings: the same values as the properties, for a per-step log."""
-        s = self._rti.settings
+        s = self._settings_read()
         v, w = s.visibility, s.weights
         return {
             "min_visible": float(s.n_min),
@@ -547,9 +558,17 @@ class Controller:
         self._rti.set_reference(P.T, V.T, Q.T, W, G, U)
 
     def _apply_reference_function(self, t: float) -> None:
-        if self._ref_fn is None:
+        f = self._ref_fn
+        if f is None:
             return
-        p, v, yaw = self._ref_fn(float(t) + self._node_offsets)
+        times = float(t) + self._node_offsets
+        if type(f) is WaypointTrajectory:  # the loop's own reference: finite by construction
+            P, V, yaw = f.controller_reference(times)
+            self._ref_yaw = yaw
+            W0, G0, U0 = self._ref_defaults
+            self._rti.set_reference(P, V, yaw_to_quaternion(yaw).T, W0, G0, U0)
+            return
+        p, v, yaw = f(times)
         self._write_reference(p, v, yaw, None, None, None, None)
 
     # ------------------------------------------------------------------ markers

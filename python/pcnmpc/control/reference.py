@@ -117,6 +117,13 @@ class WaypointTrajectory:
             yaw_rate=V[:, 3],
         )
 
+    def controller_reference(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions (3, n), velocities (3, n) and yaw (n,) at the finite times ``t`` (n,), laid out
+        as the controller takes them: what ``__call__`` gives, without its checks and copies (the
+        waypoints were checked when the trajectory was built; the controller's fast path)."""
+        Y, V, _ = _core.hermite_sample(self.times, self._y, self._v, t)
+        return Y[:, :3].T, V[:, :3].T, Y[:, 3]
+
     def __call__(
         self, t: float | Sequence[float] | np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

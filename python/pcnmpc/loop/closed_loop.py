@@ -318,7 +318,7 @@ class ClosedLoop:
                     self._mapped_error_deg[int(i)] = err
         traces = est.marker_traces()
         mu = self.controller.quality_decay
-        return est.state(), est.marker_ids(), est.marker_positions(), np.exp(-mu * traces), traces
+        return est.state(), ids, est.marker_positions(), np.exp(-mu * traces), traces
 
     def _control(self, t: float) -> np.ndarray:
         if self.on_control is not None:
@@ -356,7 +356,7 @@ class ClosedLoop:
             w_true=s[10:13],
             thrust_true=s[13:],
             p_est=x_est[0:3],
-            p_est_std=float(np.sqrt(np.mean(p_std**2))),
+            p_est_std=_rms3(p_std),
             p_est_std_xyz=p_std,
             theta_est_std_deg=theta_std,
             q_est=x_est[3:7],
@@ -365,7 +365,7 @@ class ClosedLoop:
             thrust_cmd=cmd,
             input=ctl.input,
             markers_known=len(ids),
-            marker_weights=_pad(weights, len(self.marker_ids_true), ids, self.marker_ids_true),
+            marker_weights=self._per_marker(weights, ids),
             qp_ok=bool(st.ok),
             qp_status=str(st.status),
             qp_iterations=int(st.qp_iterations),
@@ -377,10 +377,24 @@ class ClosedLoop:
             count_slack=float(st.count_slack_max),
             visible_predicted_min=float(st.visible_predicted_min),
             detected_mask=detected,
-            **_settings_in_force(ctl),
+            **self._settings_in_force(ctl),
             **self._map_and_plan(),
         )
         return cmd
+
+    def _rows_of(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(k, rows): the entries of ``ids`` that are scenario markers and their rows in the
+        scenario's order; cached for the last id list (it changes only when the map grows)."""
+        key = ids.tobytes()
+        cached = getattr(self, "_rows_cache", None)
+        if cached is not None and cached[0] == key:
+            return cached[1], cached[2]
+        index = self._marker_index
+        pairs = [(k, index[int(i)]) for k, i in enumerate(ids) if int(i) in index]
+        src = np.array([k for k, _ in pairs], dtype=np.intp)
+        dst = np.array([r for _, r in pairs], dtype=np.intp)
+        self._rows_cache = (key, src, dst)
+        return src, dst
 
     def _map_and_plan(self) -> dict[str, np.ndarray]:
         """The filter's marker map (NaN where a marker is not mapped) and the planned positions."""
@@ -388,11 +402,8 @@ class ClosedLoop:
         p_map, q_map = np.full((m, 3), np.nan), np.full((m, 4), np.nan)
         est = self.estimator
         if est is not None:
-            index = self._marker_index
-            rows = [(k, index.get(int(i), -1)) for k, i in enumerate(est.marker_ids())]
-            src = [k for k, r in rows if r >= 0]
-            if src:
-                dst = [r for _, r in rows if r >= 0]
+            src, dst = self._rows_of(est.marker_ids())
+            if len(src):
                 p_map[dst] = est.marker_positions()[src]
                 q_map[dst] = est.marker_quaternions()[src]
         return {
@@ -401,18 +412,42 @@ class ClosedLoop:
             "plan_p": self.controller.predicted_states()[:, 0:3],
         }
 
+    def _settings_in_force(self, ctl: Any) -> dict[str, Any]:
+        """The controller's tunables for the log row, rebuilt only after a settings write."""
+        rev = ctl.core.settings_revision
+        cached = getattr(self, "_tunables_cache", None)
+        if cached is None or cached[0] != rev:
+            cached = self._tunables_cache = (rev, _settings_in_force(ctl))
+        return cached[1]
+
+    def _per_marker(self, values: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """Per-marker values in the scenario's marker order (0 for markers not in ``ids``)."""
+        out = np.zeros(len(self.marker_ids_true))
+        if len(ids):
+            src, dst = self._rows_of(np.asarray(ids))
+            out[dst] = np.asarray(values)[src]
+        return out
+
     def _check_crash(self) -> None:
-        s = self.world.state()
+        # Scalar arithmetic on the few numbers it needs: numpy's per-call overhead on 3-vectors
+        # was most of this check's cost (it runs every control cycle).
+        d = self.world.data
+        pose = d.qpos[:7].tolist()
+        x, y, z, qw, qx, qy, qz = pose
+        thrusts = d.act if self.world.model.na else d.ctrl
+        finite = all(map(math.isfinite, pose + d.qvel[:6].tolist() + thrusts.tolist()))
         reason = ""
         if self.world.touching_ground():
             reason = "touched the ground"
-        elif not np.isfinite(s).all() or np.linalg.norm(s[:3]) > MAX_DISTANCE_M:
+        elif not finite or math.sqrt(x * x + y * y + z * z) > MAX_DISTANCE_M:
             reason = "left the envelope"
-        elif _tilt_deg(s[3:7]) > MAX_TILT_DEG:
+        elif _tilt_deg_wxyz(qw, qx, qy, qz) > MAX_TILT_DEG:
             reason = "flipped over"
         elif self.estimator is not None:
-            err = np.linalg.norm(self.estimator.state()[:3] - s[:3])
-            if not np.isfinite(err) or err > MAX_ESTIMATE_ERROR_M:
+            ex, ey, ez = self.estimator.state()[:3].tolist()
+            ex, ey, ez = ex - x, ey - y, ez - z
+            err = math.sqrt(ex * ex + ey * ey + ez * ez)
+            if not math.isfinite(err) or err > MAX_ESTIMATE_ERROR_M:
                 reason = "estimate diverged"
         if reason:
             self.crashed = True
@@ -662,24 +697,23 @@ def _settings_in_force(ctl: Any) -> dict[str, Any]:
         "slack_penalty": np.asarray(v["slack_penalty"], dtype=float),  # [L1, quadratic]
     }
     out.update({f"weight_{k}": np.asarray(x, dtype=float) for k, x in v["weights"].items()})
+    for a in out.values():  # shared by the rows of the log until the next settings write
+        if isinstance(a, np.ndarray):
+            a.flags.writeable = False
     return out
 
 
-def _tilt_deg(q: np.ndarray) -> float:
-    """Angle between the body z axis and the world z axis."""
-    w, x, y, z = q / np.linalg.norm(q)
-    return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
+def _tilt_deg_wxyz(w: float, x: float, y: float, z: float) -> float:
+    """Angle between the body z axis and the world z axis, deg (q = [w x y z], any norm)."""
+    n2 = w * w + x * x + y * y + z * z
+    c = 1.0 - 2.0 * (x * x + y * y) / n2 if n2 > 0.0 else math.nan
+    return math.degrees(math.acos(max(-1.0, min(1.0, c)))) if math.isfinite(c) else math.inf
 
 
-def _pad(values: np.ndarray, n: int, ids: np.ndarray, all_ids: np.ndarray) -> np.ndarray:
-    """Per-marker values in the scenario's marker order (0 for markers the estimator does not know)."""
-    out = np.zeros(n)
-    if len(ids):
-        ids = np.asarray(ids)
-        match = ids[:, None] == np.asarray(all_ids)[None, :]
-        rows, cols = np.nonzero(match)
-        out[cols] = np.asarray(values)[rows]
-    return out
+def _rms3(v: np.ndarray) -> float:
+    """sqrt(mean(v**2)) of a 3-vector, summed in numpy's order (the same bits)."""
+    a, b, c = v.tolist()
+    return math.sqrt((a * a + b * b + c * c) / 3.0)
 
 
 def _stats_dict(stats: Any) -> dict[str, Any]:

@@ -77,6 +77,8 @@ class World:
 
             marker_scene.apply_textures(self.model)
         self.data = mujoco.MjData(self.model)
+        # A live view of MuJoCo's warning counters, tested after every batch of steps.
+        self._warning_counts = self.data.warning.number
         self.np = platform.num_propellers
         self.timestep = timestep
         self._rng = np.random.default_rng(seed)
@@ -139,7 +141,7 @@ class World:
 
     def thrusts(self) -> np.ndarray:
         """Thrusts the motors actually produce now (after the lag), N."""
-        return (self.data.act.copy() if self.model.na else self.data.ctrl.copy()).astype(float)
+        return np.array(self.data.act if self.model.na else self.data.ctrl, dtype=float)
 
     def command(self) -> np.ndarray:
         return self._cmd.copy()
@@ -147,7 +149,7 @@ class World:
     def state(self) -> np.ndarray:
         """Ground truth in the controller layout: [p, q (wxyz), v (world), w (body), gamma]."""
         d = self.data
-        return np.concatenate([d.qpos[:3], d.qpos[3:7], d.qvel[:3], d.qvel[3:6], self.thrusts()])
+        return np.concatenate((d.qpos[:7], d.qvel[:6], d.act if self.model.na else d.ctrl))
 
     def position(self) -> np.ndarray:
         return self.data.qpos[:3].copy()
@@ -212,9 +214,9 @@ class World:
         return t, data[:, :3], data[:, 3:]
 
     def _check_warnings(self) -> None:
-        w = self.data.warning
-        if not w.number.any():  # the usual case: one vector test instead of a loop
+        if not np.count_nonzero(self._warning_counts):  # the usual case: no warning
             return
+        w = self.data.warning
         for i in range(len(w)):
             if w[i].number > 0:
                 name = mujoco.mjtWarning(i).name
