@@ -154,6 +154,9 @@ Eskf::Eskf(int capacity, const EskfSettings& settings) : settings_(settings), ca
   PHt_.setZero(nmax, 6);
   K_.setZero(nmax, 6);
   rows3_.setZero(3, nmax);
+  cols3_.setZero(nmax, 3);
+  reset_C_.assign(capacity, Matrix3d::Zero());
+  reset_E_.assign(capacity, Matrix3d::Zero());
   dx_.setZero(nmax);
 }
 
@@ -374,39 +377,49 @@ void Eskf::inject(int N) {
     mp_[i] += dx_.segment<3>(o);
     mq_[i] = (mq_[i] * so3::exp(dx_.segment<3>(o + 3))).normalized();
   }
-  auto tmp = rows3_.leftCols(N);
-  // Left: M P. Vector rows first, from the body rotation rows before they are rotated.
-  auto couple_rows = [&](int off) {
-    const Matrix3d C = -so3::skew(dx_.segment<3>(off)) * R_old;
-    P_.block(off, 0, 3, N).noalias() += C * P_.block(kTheta, 0, 3, N);
+  // The blocks of M, each computed once for the rows and the columns: C = -[d]x R_old for the
+  // world vectors (p, v, a, then the markers' positions), E = Exp(-dtheta) for the rotations.
+  const auto couple = [&](int off) { return Matrix3d(-so3::skew(dx_.segment<3>(off)) * R_old); };
+  const auto rotate = [&](int off) {
+    return Matrix3d(so3::exp(-dx_.segment<3>(off)).toRotationMatrix());
   };
-  auto rotate_rows = [&](int off) {
-    const Matrix3d E = so3::exp(-dx_.segment<3>(off)).toRotationMatrix();
-    tmp.noalias() = E * P_.block(off, 0, 3, N);
-    P_.block(off, 0, 3, N) = tmp;
-  };
-  couple_rows(kP);
-  couple_rows(kV);
-  couple_rows(kA);
-  for (int i = 0; i < n_; ++i) couple_rows(kBody + 6 * i);
-  rotate_rows(kTheta);
-  for (int i = 0; i < n_; ++i) rotate_rows(kBody + 6 * i + 3);
-  // Right: (M P) M^T, the same on the columns.
-  auto couple_cols = [&](int off) {
-    const Matrix3d C = -so3::skew(dx_.segment<3>(off)) * R_old;
+  const Matrix3d Cp = couple(kP), Cv = couple(kV), Ca = couple(kA), Eb = rotate(kTheta);
+  for (int i = 0; i < n_; ++i) {
+    const int o = kBody + 6 * i;
+    reset_C_[i] = couple(o);
+    reset_E_[i] = rotate(o + 3);
+  }
+  // Left: M P, one column at a time (a column is contiguous; a 3-row block of the column-major
+  // P is not), each vector's rows from the body rotation rows before these are rotated.
+  for (int c = 0; c < N; ++c) {
+    double* col = P_.col(c).data();
+    const Vector3d th = Eigen::Map<const Vector3d>(col + kTheta);
+    Eigen::Map<Vector3d>(col + kP) += Cp * th;
+    Eigen::Map<Vector3d>(col + kV) += Cv * th;
+    Eigen::Map<Vector3d>(col + kA) += Ca * th;
+    Eigen::Map<Vector3d>(col + kTheta) = Eb * th;
+    for (int i = 0; i < n_; ++i) {
+      const int o = kBody + 6 * i;
+      Eigen::Map<Vector3d>(col + o) += reset_C_[i] * th;
+      Eigen::Map<Vector3d> r(col + o + 3);
+      r = (reset_E_[i] * r).eval();
+    }
+  }
+  // Right: (M P) M^T, the same on the column blocks (N x 3, contiguous columns).
+  auto tmp = cols3_.topRows(N);
+  const auto couple_cols = [&](int off, const Matrix3d& C) {
     P_.block(0, off, N, 3).noalias() += P_.block(0, kTheta, N, 3) * C.transpose();
   };
-  auto rotate_cols = [&](int off) {
-    const Matrix3d E = so3::exp(-dx_.segment<3>(off)).toRotationMatrix();
-    tmp.noalias() = E * P_.block(0, off, N, 3).transpose();
-    P_.block(0, off, N, 3) = tmp.transpose();
+  const auto rotate_cols = [&](int off, const Matrix3d& E) {
+    tmp.noalias() = P_.block(0, off, N, 3) * E.transpose();
+    P_.block(0, off, N, 3) = tmp;
   };
-  couple_cols(kP);
-  couple_cols(kV);
-  couple_cols(kA);
-  for (int i = 0; i < n_; ++i) couple_cols(kBody + 6 * i);
-  rotate_cols(kTheta);
-  for (int i = 0; i < n_; ++i) rotate_cols(kBody + 6 * i + 3);
+  couple_cols(kP, Cp);
+  couple_cols(kV, Cv);
+  couple_cols(kA, Ca);
+  for (int i = 0; i < n_; ++i) couple_cols(kBody + 6 * i, reset_C_[i]);
+  rotate_cols(kTheta, Eb);
+  for (int i = 0; i < n_; ++i) rotate_cols(kBody + 6 * i + 3, reset_E_[i]);
 }
 
 template <int M>

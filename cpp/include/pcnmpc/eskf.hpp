@@ -341,7 +341,9 @@ class Eskf {
   Eigen::MatrixXd P_;                                 // (15 + 6 cap)^2, active block top-left
   Eigen::Matrix<double, 15, Eigen::Dynamic> cross_;   // workspace, 15 x 6 cap
   Eigen::Matrix<double, Eigen::Dynamic, 6> PHt_, K_;  // workspaces, N x M
-  Eigen::Matrix<double, 3, Eigen::Dynamic> rows3_;    // workspace for the reset Jacobian
+  Eigen::Matrix<double, 3, Eigen::Dynamic> rows3_;    // workspace for the prediction
+  Eigen::Matrix<double, Eigen::Dynamic, 3> cols3_;    // workspace for the reset Jacobian
+  std::vector<Eigen::Matrix3d> reset_C_, reset_E_;    // per marker blocks of the reset, cap
   Eigen::VectorXd dx_;
 };
 
