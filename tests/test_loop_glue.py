@@ -118,3 +118,17 @@ def test_waypoint_reference_fast_path_equals_the_general_one(loop: ClosedLoop) -
     assert refs[0].keys() == refs[1].keys()
     for k in refs[0]:
         np.testing.assert_array_equal(refs[0][k], refs[1][k], err_msg=k)
+
+
+def test_estimator_snapshot_equals_the_single_reads(loop: ClosedLoop) -> None:
+    est = loop.estimator
+    assert len(est.marker_ids()) > 0
+    snap = est.snapshot()
+    np.testing.assert_array_equal(snap.state, est.state())
+    np.testing.assert_array_equal(snap.marker_ids, est.marker_ids())
+    assert snap.marker_ids.dtype == est.marker_ids().dtype
+    np.testing.assert_array_equal(snap.marker_positions, est.marker_positions())
+    np.testing.assert_array_equal(snap.marker_quaternions, est.marker_quaternions())
+    np.testing.assert_array_equal(snap.marker_traces, est.marker_traces())
+    want = np.sqrt(np.maximum(np.diag(est.covariance_body()), 0.0))
+    np.testing.assert_array_equal(snap.body_std, want)

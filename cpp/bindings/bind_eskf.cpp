@@ -237,7 +237,27 @@ void bind_eskf(py::module_& m) {
              for (int i = 0; i < f.num_markers(); ++i) ts[i] = f.marker_last_seen(i);
              return ts;
            })
-      .def("slot_of", &Eskf::slot_of, py::arg("id"));
+      .def("slot_of", &Eskf::slot_of, py::arg("id"))
+      .def(
+          "snapshot",
+          [](const Eskf& f) {
+            const int n = f.num_markers();
+            Eigen::VectorXi ids(n);
+            RowsX3 pos(n, 3);
+            RowsX4 quat(n, 4);
+            Eigen::VectorXd tr(n);
+            for (int i = 0; i < n; ++i) {
+              ids[i] = f.marker_id(i);
+              pos.row(i) = f.marker_position(i);
+              quat.row(i) = so3::wxyz(f.marker_attitude(i));
+              tr[i] = f.marker_trace(i);
+            }
+            const Eigen::Matrix<double, 15, 1> sd =
+                f.covariance_body().diagonal().cwiseMax(0.0).cwiseSqrt();
+            return py::make_tuple(f.controller_state(), ids, pos, quat, tr, sd);
+          },
+          "(controller_state, marker_ids, marker_positions, marker_quaternions, marker_traces, "
+          "standard deviations of the 15 body errors): what a control cycle reads, in one call.");
 
   // Models, for tests and reuse.
   m.def(

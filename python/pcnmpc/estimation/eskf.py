@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -32,10 +32,28 @@ EskfSettings = _core.EskfSettings
 EskfStatus = _core.EskfStatus
 EskfStats = _core.EskfStats
 
-__all__ = ["Estimator", "EskfSettings", "EskfStats", "EskfStatus", "make_settings"]
+__all__ = [
+    "EskfSettings",
+    "EskfStats",
+    "EskfStatus",
+    "Estimator",
+    "EstimatorSnapshot",
+    "make_settings",
+]
 
 _MIN_GYRO_NOISE = 1e-4  # rad/s
 _MIN_ACCEL_NOISE = 1e-3  # m/s^2
+
+
+class EstimatorSnapshot(NamedTuple):
+    """The filter's estimate at one instant (see :meth:`Estimator.snapshot`)."""
+
+    state: np.ndarray  # (13,) [p, q (w x y z), v (world), w (body)]
+    marker_ids: np.ndarray  # (n,) in slot order
+    marker_positions: np.ndarray  # (n, 3) world
+    marker_quaternions: np.ndarray  # (n, 4) world, [w x y z]
+    marker_traces: np.ndarray  # (n,) weight traces
+    body_std: np.ndarray  # (15,) sqrt of the body covariance's diagonal (negative -> 0)
 
 
 def _alternative(o: MarkerObservation) -> Any:
@@ -286,6 +304,13 @@ class Estimator:
     def marker_quaternions(self) -> np.ndarray:
         """World orientations of the mapped markers [w x y z], (n, 4)."""
         return np.asarray(self._filter.marker_quaternions()).reshape(-1, 4)
+
+    def snapshot(self) -> EstimatorSnapshot:
+        """The values a control cycle reads (:meth:`state`, :meth:`marker_ids`,
+        :meth:`marker_positions`, :meth:`marker_quaternions`, :meth:`marker_traces` and the
+        standard deviations of :meth:`covariance_body`'s diagonal), from one C++ call."""
+        state, ids, pos, quat, traces, std = self._filter.snapshot()
+        return EstimatorSnapshot(state, ids.astype(int), pos, quat, traces, std)
 
     def marker_covariances(self) -> np.ndarray:
         """6x6 covariance blocks of [dp_i, dtheta_i] of the mapped markers, (n, 6, 6)."""

@@ -284,16 +284,20 @@ class ClosedLoop:
         )
 
     # ---------------------------------------------------------------- controller cycle
-    def _estimate_std(self) -> tuple[np.ndarray, np.ndarray]:
+    def _estimate_std(self, snap: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """The filter's standard deviations of position (m, world axes) and of the attitude error
-        (deg, body axes: dtheta = Log(q_est^-1 q), the local perturbation); zeros with ground truth."""
+        (deg, body axes: dtheta = Log(q_est^-1 q), the local perturbation); zeros with ground truth.
+        ``snap``: the cycle's :meth:`Estimator.snapshot` (taken here when not given)."""
         if self.estimator is None:
             return np.zeros(3), np.zeros(3)
-        d = np.sqrt(np.maximum(np.diag(self.estimator.covariance_body())[:6], 0.0))
+        d = (snap or self.estimator.snapshot()).body_std
         return d[:3], np.degrees(d[3:6])
 
-    def _estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-        """(state 13, marker ids, world positions, weights, covariance traces) for the controller.
+    def _estimate(
+        self, snap: Any = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """(state 13, marker ids, world positions, weights, covariance traces) for the controller,
+        from ``snap`` (the cycle's :meth:`Estimator.snapshot`, taken here when not given).
 
         With the ESKF the controller gets the traces and computes lambda_i = exp(-mu tr P_i) (eq. 17)
         itself, so a live change of ``quality_decay`` acts at once.
@@ -309,21 +313,24 @@ class ClosedLoop:
             age = np.array([t - self._last_seen[i] for i in ids])
             w = np.exp(-np.maximum(age - 0.1, 0.0) * 3.0)
             return s, ids, pos, w, None
-        est = self.estimator
-        ids = est.marker_ids()
+        snap = snap or self.estimator.snapshot()
+        ids = snap.marker_ids
         if len(ids) > len(self._mapped_error_deg):
-            for i, q in zip(ids, est.marker_quaternions(), strict=True):
+            for i, q in zip(ids, snap.marker_quaternions, strict=True):
                 if int(i) not in self._mapped_error_deg and int(i) in self._true_quat:
                     err = float(quat_angle_deg(q, self._true_quat[int(i)])[0])
                     self._mapped_error_deg[int(i)] = err
-        traces = est.marker_traces()
+        traces = snap.marker_traces
         mu = self.controller.quality_decay
-        return est.state(), ids, est.marker_positions(), np.exp(-mu * traces), traces
+        return snap.state, ids, snap.marker_positions, np.exp(-mu * traces), traces
 
     def _control(self, t: float) -> np.ndarray:
         if self.on_control is not None:
             self.on_control(self, t)
-        x_est, ids, pos, weights, traces = self._estimate()
+        # The filter's values of this cycle in one call (nothing updates the filter until the
+        # physics resumes).
+        snap = None if self.estimator is None else self.estimator.snapshot()
+        x_est, ids, pos, weights, traces = self._estimate(snap)
         ctl = self.controller
         cap = self.scenario.estimator_settings.max_markers
         if len(ids) > cap:  # ground truth knows every marker seen: keep the best-weighted ones
@@ -342,7 +349,7 @@ class ClosedLoop:
             cmd = np.clip(np.asarray(self.policy(self, t, x_est), dtype=float), th.min, th.max)
         st = ctl.stats
         s = self.world.state()
-        p_std, theta_std = self._estimate_std()
+        p_std, theta_std = self._estimate_std(snap)
         detected = np.zeros(len(self.marker_ids_true), dtype=bool)  # np.isin without its sort
         index = self._marker_index
         for i in self._detected:
@@ -378,7 +385,7 @@ class ClosedLoop:
             visible_predicted_min=float(st.visible_predicted_min),
             detected_mask=detected,
             **self._settings_in_force(ctl),
-            **self._map_and_plan(),
+            **self._map_and_plan(snap),
         )
         return cmd
 
@@ -396,16 +403,17 @@ class ClosedLoop:
         self._rows_cache = (key, src, dst)
         return src, dst
 
-    def _map_and_plan(self) -> dict[str, np.ndarray]:
-        """The filter's marker map (NaN where a marker is not mapped) and the planned positions."""
+    def _map_and_plan(self, snap: Any = None) -> dict[str, np.ndarray]:
+        """The filter's marker map (NaN where a marker is not mapped) and the planned positions;
+        ``snap``: the cycle's :meth:`Estimator.snapshot` (taken here when not given)."""
         m = len(self.marker_ids_true)
         p_map, q_map = np.full((m, 3), np.nan), np.full((m, 4), np.nan)
-        est = self.estimator
-        if est is not None:
-            src, dst = self._rows_of(est.marker_ids())
+        if self.estimator is not None:
+            snap = snap or self.estimator.snapshot()
+            src, dst = self._rows_of(snap.marker_ids)
             if len(src):
-                p_map[dst] = est.marker_positions()[src]
-                q_map[dst] = est.marker_quaternions()[src]
+                p_map[dst] = snap.marker_positions[src]
+                q_map[dst] = snap.marker_quaternions[src]
         return {
             "marker_p_est": p_map,
             "marker_q_est": q_map,
