@@ -132,3 +132,18 @@ def test_estimator_snapshot_equals_the_single_reads(loop: ClosedLoop) -> None:
     np.testing.assert_array_equal(snap.marker_traces, est.marker_traces())
     want = np.sqrt(np.maximum(np.diag(est.covariance_body()), 0.0))
     np.testing.assert_array_equal(snap.body_std, want)
+
+
+def test_batch_predictions_equal_the_single_ones(loop: ClosedLoop) -> None:
+    est = loop.estimator
+    batch = est.predicted_markers()
+    core = est.core
+    want = {}
+    for i in est.marker_ids():
+        pr = core.predict_marker(int(i))
+        if pr is not None:
+            want[int(i)] = pr[:3]
+    assert list(batch) == list(want) and len(want) > 0
+    for i, (p, q, S) in want.items():
+        for a, b in zip(batch[i], (p, q, S), strict=True):
+            np.testing.assert_array_equal(a, b)

@@ -150,6 +150,33 @@ void bind_eskf(py::module_& m) {
           },
           py::arg("id"),
           "(p_B, q_B [w x y z], S = H P H^T (6, 6), ambiguous) of a mapped marker, else None.")
+      .def(
+          "predict_markers",
+          [](const Eskf& f) {
+            // predict_marker of every mapped marker in slot order, those it predicts: one call.
+            std::vector<std::pair<int, MarkerPrediction>> got;
+            got.reserve(static_cast<size_t>(f.num_markers()));
+            MarkerPrediction pr;
+            for (int i = 0; i < f.num_markers(); ++i)
+              if (f.predict_marker(f.marker_id(i), pr)) got.emplace_back(f.marker_id(i), pr);
+            const py::ssize_t k = static_cast<py::ssize_t>(got.size());
+            Eigen::VectorXi ids(k);
+            RowsX3 P(k, 3);
+            RowsX4 Q(k, 4);
+            py::array_t<double> S({k, py::ssize_t(6), py::ssize_t(6)});
+            auto s = S.mutable_unchecked<3>();
+            for (py::ssize_t r = 0; r < k; ++r) {
+              const MarkerPrediction& m = got[static_cast<size_t>(r)].second;
+              ids[r] = got[static_cast<size_t>(r)].first;
+              P.row(r) = m.p_B;
+              Q.row(r) = so3::wxyz(m.q_B);
+              for (int a = 0; a < 6; ++a)
+                for (int b = 0; b < 6; ++b) s(r, a, b) = m.S(a, b);
+            }
+            return py::make_tuple(ids, P, Q, S);
+          },
+          "(ids (k,), p_B (k, 3), q_B [w x y z] (k, 4), S (k, 6, 6)) of the mapped markers that "
+          "predict_marker predicts, in slot order.")
       .def("marker_ambiguous", &Eskf::marker_ambiguous, py::arg("slot"))
       .def(
           "process_imu",

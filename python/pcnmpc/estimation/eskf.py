@@ -230,13 +230,8 @@ class Estimator:
     def predicted_markers(self) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """The mapped markers' predicted poses in the body frame with ``S = H P H^T``:
         ``{id: (p_B, q_B [w x y z], S (6, 6))}`` (a :data:`pcnmpc.vision.Prediction`)."""
-        f = self._filter
-        out = {}
-        for i in self.marker_ids():
-            pr = f.predict_marker(int(i))
-            if pr is not None:
-                out[int(i)] = (np.asarray(pr[0]), np.asarray(pr[1]), np.asarray(pr[2]))
-        return out
+        ids, P, Q, S = self._filter.predict_markers()
+        return {i: (P[k], Q[k], S[k]) for k, i in enumerate(ids.tolist())}
 
     def predict(self, t: float) -> EskfStatus:
         """Propagate to ``t`` without a measurement (the IMU and marker calls do this already)."""
