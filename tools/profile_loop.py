@@ -1,7 +1,9 @@
-"""CPU-time profile of one fig2_upper run (geometric camera), split by component.
+"""CPU-time profile of one fig2_upper run, split by component.
 
-Usage: PYTHONPATH=python python tools/profile_loop.py OUT.prof [duration_s]
+Usage: PYTHONPATH=python python tools/profile_loop.py OUT.prof [duration_s] [geometric|rendered]
 The profiler's timer is time.process_time (the machine is shared: wall time is not the run's).
+In rendered mode the camera's row is split into rendering, the sensor model (of which the motion
+blur), AprilTag detection, corner refinement and the pose path.
 """
 
 import cProfile
@@ -16,9 +18,8 @@ from pcnmpc.loop.closed_loop import ClosedLoop
 def main() -> None:
     out = sys.argv[1]
     dur = float(sys.argv[2]) if len(sys.argv) > 2 else 9.0
-    sc = load_scenario("examples/fig2_upper.yaml").with_changes(
-        duration=dur, camera_mode="geometric"
-    )
+    mode = sys.argv[3] if len(sys.argv) > 3 else "geometric"
+    sc = load_scenario("examples/fig2_upper.yaml").with_changes(duration=dur, camera_mode=mode)
     loop = ClosedLoop(sc)
     pr = cProfile.Profile(time.process_time)
     c0 = time.process_time()
@@ -32,10 +33,18 @@ def main() -> None:
     def cum(path: str, name: str) -> float:
         return sum(v[3] for k, v in st.items() if k[0].endswith(path) and k[2] == name)
 
+    def calls(path: str, name: str) -> int:
+        return sum(v[1] for k, v in st.items() if k[0].endswith(path) and k[2] == name)
+
     def own(name: str) -> float:  # built-ins (C++ and C calls): their own time
         return sum(v[2] for k, v in st.items() if k[0] == "~" and name in k[2])
 
     total = cum("loop/closed_loop.py", "_advance") or cum("loop/closed_loop.py", "run")
+    camera = (
+        cum("vision/rendered.py", "observe")
+        if mode == "rendered"
+        else cum("vision/geometric.py", "observe")
+    )
     rows = [
         (
             "controller (Controller.step, set_markers)",
@@ -50,8 +59,8 @@ def main() -> None:
             f"C++ {own('process_imu') + own('update_marker'):.3f}",
         ),
         (
-            "camera/pose path (GeometricCamera.observe)",
-            cum("vision/geometric.py", "observe"),
+            f"camera/pose path ({'Rendered' if mode == 'rendered' else 'Geometric'}Camera.observe)",
+            camera,
             f"OpenCV IPPE {own('solvePnPGeneric'):.3f}, C++ IPPE {own('ippe_square'):.3f}",
         ),
         ("physics (World.step)", cum("sim/world.py", "step"), f"mj_step {own('mj_step'):.3f}"),
@@ -60,6 +69,32 @@ def main() -> None:
     print(f"run CPU {cpu:.3f} s (profiled), _advance {total:.3f} s")
     for name, v, inner in rows:
         print(f"{name:48s} {v:7.3f} s {100 * v / total:5.1f} %   {inner}")
+    if mode == "rendered":
+        frames = calls("vision/rendered.py", "observe")
+        detect = cum("vision/detector.py", "detect")
+        parts = [
+            (
+                "  rendering (update_scene, render, to gray)",
+                cum("vision/rendered.py", "_render_gl"),
+            ),
+            (
+                "  sensor model (whole image, regions)",
+                cum("vision/sensor.py", "apply_sensor")
+                + cum("vision/sensor.py", "apply_sensor_rects"),
+            ),
+            ("    of which motion blur", cum("vision/sensor.py", "_blur_warps")),
+            ("  AprilTag detection (pupil_apriltags)", detect),
+            ("  corner refinement", cum("vision/detector.py", "refine_corners")),
+            ("  pose path (estimate_all)", cum("vision/pose.py", "estimate_all")),
+        ]
+        cs = loop.camera.stats
+        print(
+            f"camera frames {frames}, whole-image searches {cs.full_frames}, "
+            f"region pixels per region frame "
+            f"{cs.roi_pixels / max(frames - cs.full_frames, 1):.0f}"
+        )
+        for name, v in parts:
+            print(f"{name:48s} {v:7.3f} s {1e3 * v / max(frames, 1):6.2f} ms/frame")
 
 
 if __name__ == "__main__":

@@ -63,9 +63,15 @@ REJECT_REASONS = (
 
 @dataclass
 class CameraStats:
-    """Counters and timings of a camera (last frame timings, cumulated counters)."""
+    """Counters and timings of a camera (last frame timings, cumulated counters).
+
+    ``full_frames``: frames whose whole image was searched for tags (the rendered camera; the
+    others were searched in regions of interest around the predicted tags, ``roi_pixels`` pixels
+    in all)."""
 
     frames: int = 0
+    full_frames: int = 0
+    roi_pixels: int = 0
     observations: int = 0
     ambiguous: int = 0
     rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REJECT_REASONS, 0))

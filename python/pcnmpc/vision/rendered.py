@@ -20,7 +20,8 @@ from .gl import make_renderer
 from .intrinsics import _camera_id, check_mujoco_camera, fovy_deg, to_core_params
 from .observation import CameraStats, MarkerObservation, Prediction
 from .pose import PoseEstimator, PoseSettings
-from .sensor import SensorModel, apply_sensor
+from .roi import Rect, predicted_rects, tile_alignment
+from .sensor import SensorModel, apply_sensor, apply_sensor_rects, blur_extent_px
 
 __all__ = ["NEAR_CLIP_M", "RenderedCamera", "mocap_scene_xml", "select_gl_backend"]
 
@@ -66,6 +67,17 @@ class RenderedCamera:
     0.2 m in a 20 m world), checks the MuJoCo camera against the platform camera
     (:func:`check_mujoco_camera`) and creates the renderer. Shadows, reflections, skybox, fog and
     haze are switched off in the scene flags; sites are hidden.
+
+    Regions of interest (``DetectorSettings.full_frame_every``, default 6): :meth:`observe`, given
+    the filter's prediction, applies the sensor model and the AprilTag detector only in
+    rectangles around the mapped tags predicted in view (:mod:`pcnmpc.vision.roi`), and to the
+    whole image every ``full_frame_every`` frames and whenever no mapped tag is predicted in the
+    image (no map yet, a filter reset, a gap between tags), to find new tags. A tag the filter has
+    not mapped is then found at the next whole-image frame at the latest. The corners are in
+    full-image pixels and refined on the full image, as on a whole-image frame. The rest of the
+    image gets its sensor model when :attr:`last_image` is read (a recorder), with noise of its
+    own stream: the pixels the detector saw are the image's, and a run's results do not depend on
+    whether its images are read. ``full_frame_every=1``: the whole image at every frame.
 
     Args:
         model, data: the compiled MjModel (textures declared by
@@ -131,29 +143,45 @@ class RenderedCamera:
         self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._cam.fixedcamid = self.camera_id
         self._rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
-        self._gray = np.empty((self.height, self.width), dtype=np.uint8)
+        self._clean = np.empty((self.height, self.width), dtype=np.uint8)  # MuJoCo's image
+        self._gray = np.zeros((self.height, self.width), dtype=np.uint8)  # the camera's
         self.sensor = sensor if sensor is not None and not sensor.ideal else None
         self._rng = rng if rng is not None else np.random.default_rng(0)
         self._K = self.estimator.intrinsics.matrix
         self._mj_velocity = np.zeros(6)
         self._detector = AprilTagDetector(self.detector_settings)
+        self._align = tile_alignment(self.detector_settings.decimation)
+        self._since_full = 0  # frames since the last whole-image search
+        self._pending: tuple[int, np.ndarray, list[Rect]] | None = None  # the rest of an ROI frame
+        self.last_rects: list[Rect] | None = None  # the last frame's regions (None: whole image)
 
     def render(self, omega_C: np.ndarray | None = None) -> np.ndarray:
         """Render the current MjData from the camera: grayscale uint8 (height, width), row 0 on top,
-        through the sensor model if there is one.
+        through the sensor model if there is one (the whole image).
 
         ``omega_C``: the camera's angular velocity (rad/s, OpenCV camera frame) for the motion
         blur; default: MuJoCo's velocity of the camera. The returned array is reused by the next
         call: copy it to keep it.
         """
+        self._render_gl()
+        self._sensor_whole(omega_C)
+        return self._gray
+
+    def _sensor_whole(self, omega_C: np.ndarray | None) -> None:
+        self._pending = None
+        self.last_rects = None
+        if self.sensor is None:
+            np.copyto(self._gray, self._clean)
+            return
+        if omega_C is None:
+            omega_C = self.angular_velocity()
+        self._gray[...] = apply_sensor(self.sensor, self._clean, self._K, omega_C, self._rng)
+
+    def _render_gl(self) -> None:
+        """MuJoCo's image of the current MjData into ``self._gray`` (no sensor model)."""
         self._renderer.update_scene(self.data, camera=self._cam, scene_option=self._option)
         self._renderer.render(out=self._rgb)
-        cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._gray)
-        if self.sensor is not None:
-            if omega_C is None:
-                omega_C = self.angular_velocity()
-            self._gray[...] = apply_sensor(self.sensor, self._gray, self._K, omega_C, self._rng)
-        return self._gray
+        cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._clean)
 
     def angular_velocity(self) -> np.ndarray:
         """The camera's angular velocity in its OpenCV frame, rad/s (MuJoCo's camera: y up, -z)."""
@@ -167,14 +195,68 @@ class RenderedCamera:
 
     @property
     def last_image(self) -> np.ndarray:
-        """The last rendered grayscale image (the buffer the next :meth:`render` overwrites)."""
+        """The last rendered grayscale image (the buffer the next :meth:`render` overwrites).
+
+        After a frame searched in regions only, the sensor model of the rest of the image is
+        applied now (noise from the frame's own seed; the regions keep the pixels the detector
+        saw)."""
+        if self._pending is not None:
+            seed, omega_C, rects = self._pending
+            self._pending = None
+            assert self.sensor is not None
+            full = apply_sensor(
+                self.sensor, self._clean, self._K, omega_C, np.random.default_rng(seed)
+            )
+            for x0, y0, x1, y1 in rects:
+                full[y0:y1, x0:x1] = self._gray[y0:y1, x0:x1]
+            self._gray[...] = full
         return self._gray
 
-    def detect(self, image: np.ndarray) -> list[Detection]:
-        """AprilTag detections of a grayscale image that pass the Hamming and margin gates."""
+    def regions(self, predicted: Prediction | None, omega_C: np.ndarray | None) -> list[Rect]:
+        """The rectangles ``(x0, y0, x1, y1)`` around the mapped tags of ``predicted`` that fall in
+        the image (:func:`pcnmpc.vision.roi.predicted_rects` with this camera's settings; the
+        motion blur's extent at ``omega_C`` widens them)."""
+        if not predicted:
+            return []
         d = self.detector_settings
+        blur_px = 0.0
+        if self.sensor is not None and omega_C is not None:
+            tau = 1e-3 * self.sensor.exposure_ms
+            blur_px = blur_extent_px(self._K, omega_C, tau, self.width, self.height)
+        p = self.estimator.params
+        rects, _ = predicted_rects(
+            predicted,
+            self._K,
+            np.asarray(p.p_BC),
+            np.asarray(p.R_BC),
+            self.estimator.size,
+            self.width,
+            self.height,
+            margin_px=d.roi_margin_px,
+            sigmas=d.roi_sigmas,
+            blur_px=blur_px,
+            align=self._align,
+        )
+        return rects
+
+    def detect(self, image: np.ndarray, rects: list[Rect] | None = None) -> list[Detection]:
+        """AprilTag detections of a grayscale image that pass the Hamming and margin gates; with
+        ``rects``, of those rectangles only (corners in the full image's pixels, refined on the
+        full image; a tag found in two rectangles is kept once)."""
+        d = self.detector_settings
+        image = np.ascontiguousarray(image, dtype=np.uint8)
+        if rects is None:
+            raw = [(r, None) for r in self._detector.detect(image)]
+        else:
+            raw, ids = [], set()
+            for x0, y0, x1, y1 in rects:
+                crop = np.ascontiguousarray(image[y0:y1, x0:x1])
+                for r in self._detector.detect(crop):
+                    if int(r.tag_id) not in ids:
+                        ids.add(int(r.tag_id))
+                        raw.append((r, (x0, y0)))
         out = []
-        for r in self._detector.detect(np.ascontiguousarray(image, dtype=np.uint8)):
+        for r, offset in raw:
             if r.hamming > d.max_hamming:
                 self.stats.rejected["hamming"] += 1
             elif r.decision_margin < d.min_decision_margin:
@@ -183,6 +265,8 @@ class RenderedCamera:
                 self.stats.rejected["unknown_id"] += 1
             else:
                 corners = np.asarray(r.corners, dtype=float).reshape(4, 2)
+                if offset is not None:
+                    corners = corners + np.asarray(offset, dtype=float)
                 if d.refine_corners:
                     corners = refine_corners(image, corners)
                 out.append(
@@ -191,13 +275,18 @@ class RenderedCamera:
         return out
 
     def observe_image(
-        self, t: float, image: np.ndarray, predicted: Prediction | None = None
+        self,
+        t: float,
+        image: np.ndarray,
+        predicted: Prediction | None = None,
+        rects: list[Rect] | None = None,
     ) -> list[MarkerObservation]:
-        """Observations from a given grayscale image (of this camera's size)."""
+        """Observations from a given grayscale image (of this camera's size); with ``rects``,
+        detected in those rectangles only (see :meth:`detect`)."""
         if image.shape != (self.height, self.width):
             raise ValueError(f"image shape {image.shape} != ({self.height}, {self.width})")
         t0 = time.perf_counter()
-        dets = self.detect(image)
+        dets = self.detect(image, rects)
         t1 = time.perf_counter()
         out = self.estimator.estimate_all(t, dets, predicted, self.stats)
         self.stats.detect_ms, self.stats.pose_ms = (t1 - t0) * 1e3, (time.perf_counter() - t1) * 1e3
@@ -210,15 +299,50 @@ class RenderedCamera:
         q_WB: np.ndarray | None = None,
         predicted: Prediction | None = None,
     ) -> list[MarkerObservation]:
-        """Render the MjData as it is now, detect, estimate. The pose arguments are not used."""
+        """Render the MjData as it is now, detect (in regions of interest around ``predicted``,
+        see the class text), estimate. The pose arguments are not used."""
         t0 = time.perf_counter()
         self.stats.frames += 1
-        image = self.render()
+        self._render_gl()
+        omega_C = self.angular_velocity() if self.sensor is not None else None
+        rects = self._roi_frame(predicted, omega_C)
+        if rects is None:
+            self._sensor_whole(omega_C)
+            self._since_full = 0
+            self.stats.full_frames += 1
+        else:
+            self._since_full += 1
+            self.last_rects = rects
+            self.stats.roi_pixels += sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in rects)
+            if self.sensor is None:
+                np.copyto(self._gray, self._clean)
+                self._pending = None
+            else:
+                # The rest of the image later, from its own seed (drawn at every such frame).
+                self._pending = (int(self._rng.integers(2**31)), omega_C, rects)
+                apply_sensor_rects(
+                    self.sensor, self._clean, self._K, omega_C, self._rng, rects, self._gray
+                )
         t1 = time.perf_counter()
-        out = self.observe_image(t, image, predicted)
+        out = self.observe_image(t, self._gray, predicted, rects)
         self.stats.render_ms = (t1 - t0) * 1e3
         self.stats.total_ms = (time.perf_counter() - t0) * 1e3
         return out
+
+    def _roi_frame(
+        self, predicted: Prediction | None, omega_C: np.ndarray | None
+    ) -> list[Rect] | None:
+        """This frame's regions of interest, or None to search the whole image."""
+        d = self.detector_settings
+        if int(d.full_frame_every) <= 1 or not predicted:
+            return None
+        if self._since_full + 1 >= int(d.full_frame_every):
+            return None
+        rects = self.regions(predicted, omega_C)
+        area = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in rects)
+        if not rects or area > d.roi_max_fraction * self.width * self.height:
+            return None
+        return rects
 
     def close(self) -> None:
         """Free the renderer's OpenGL context."""

@@ -19,12 +19,14 @@ translation's flow is neglected. A blur below ``0.25`` px at the image border is
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from ..config import SensorModel
 from ..rotations import rotvec_to_matrix
 
-__all__ = ["SensorModel", "apply_sensor", "blur", "blur_extent_px"]
+__all__ = ["SensorModel", "apply_sensor", "apply_sensor_rects", "blur", "blur_extent_px"]
 
 _MIN_BLUR_PX = 0.25
 
@@ -43,12 +45,52 @@ def apply_sensor(
     import cv2
 
     img = blur(model, np.asarray(image, dtype=np.uint8), K, omega_C)
+    # OpenCV's generator (5x faster than NumPy's here), seeded from ours: reproducible per seed.
+    cv2.setRNGSeed(int(rng.integers(2**31)))
+    return _noisy(model, img)
+
+
+def apply_sensor_rects(
+    model: SensorModel,
+    image: np.ndarray,
+    K: np.ndarray,
+    omega_C: np.ndarray,
+    rng: np.random.Generator,
+    rects: Sequence[tuple[int, int, int, int]],
+    out: np.ndarray,
+) -> None:
+    """:func:`apply_sensor` inside the rectangles ``(x0, y0, x1, y1)`` only, written into ``out``
+    (uint8, the image's shape; the rest of ``out`` is left as it is). Each rectangle's blur is the
+    full image's blur there (its sub-frames are warped from the whole mid-exposure image); its
+    noise is drawn for its own pixels (one seed from ``rng`` for the call, the rectangles in turn)."""
+    img = np.asarray(image, dtype=np.uint8)
+    if model.ideal:
+        for x0, y0, x1, y1 in rects:
+            out[y0:y1, x0:x1] = img[y0:y1, x0:x1]
+        return
+    import cv2
+
+    cv2.setRNGSeed(int(rng.integers(2**31)))
+    skip = _skip_blur(model, K, omega_C, img.shape)
+    for rect in rects:
+        x0, y0, x1, y1 = rect
+        sub = (
+            img[y0:y1, x0:x1].astype(np.float32)
+            if skip
+            else _blur_warps(model, img, K, omega_C, rect)
+        )
+        out[y0:y1, x0:x1] = _noisy(model, sub)
+
+
+def _noisy(model: SensorModel, img: np.ndarray) -> np.ndarray:
+    """Shot and read noise, rounding and clipping (float32 mean image -> uint8), drawn from
+    OpenCV's generator as seeded."""
+    import cv2
+
     epl = np.float32(model.electrons_per_level)
     e = img * epl  # electrons
     sigma = np.sqrt(e + np.float32(model.read_noise**2))
     noise = np.empty_like(e)
-    # OpenCV's generator (5x faster than NumPy's here), seeded from ours: reproducible per seed.
-    cv2.setRNGSeed(int(rng.integers(2**31)))
     cv2.randn(noise, 0.0, 1.0)
     e += sigma * noise
     e *= np.float32(1.0) / epl
@@ -60,20 +102,44 @@ def apply_sensor(
 def blur(model: SensorModel, img: np.ndarray, K: np.ndarray, omega_C: np.ndarray) -> np.ndarray:
     """Mean of the sub-frames over the exposure (float32 (H, W)); the image itself (as float32)
     when the blur would stay below a quarter of a pixel."""
-    n = int(model.blur_samples)
-    tau = 1e-3 * model.exposure_ms
-    h, w = img.shape
-    if n < 2 or tau <= 0.0 or blur_extent_px(K, omega_C, tau, w, h) < _MIN_BLUR_PX:
+    if _skip_blur(model, K, omega_C, img.shape):
         return img.astype(np.float32)
+    h, w = img.shape
+    return _blur_warps(model, img, K, omega_C, (0, 0, w, h))
+
+
+def _skip_blur(model: SensorModel, K: np.ndarray, omega_C: np.ndarray, shape: tuple) -> bool:
+    tau = 1e-3 * model.exposure_ms
+    h, w = shape[:2]
+    return (
+        int(model.blur_samples) < 2
+        or tau <= 0.0
+        or blur_extent_px(K, omega_C, tau, w, h) < _MIN_BLUR_PX
+    )
+
+
+def _blur_warps(
+    model: SensorModel,
+    img: np.ndarray,
+    K: np.ndarray,
+    omega_C: np.ndarray,
+    rect: tuple[int, int, int, int],
+) -> np.ndarray:
+    """The mean of the sub-frames inside ``rect`` ``(x0, y0, x1, y1)``, float32: each warp reads
+    the whole image (a translation composed with the homography), writes the rectangle only."""
     import cv2
 
+    n = int(model.blur_samples)
+    tau = 1e-3 * model.exposure_ms
+    x0, y0, x1, y1 = rect
     K = np.asarray(K, dtype=float)
     Kinv = np.linalg.inv(K)
-    acc = np.zeros((h, w), dtype=np.float32)
+    T = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+    acc = np.zeros((y1 - y0, x1 - x0), dtype=np.float32)
     for s in (np.arange(n) + 0.5) / n - 0.5:  # sub-frame times, centred on mid-exposure
-        H = K @ rotvec_to_matrix(np.asarray(omega_C, float) * (s * tau)).T @ Kinv
+        H = T @ K @ rotvec_to_matrix(np.asarray(omega_C, float) * (s * tau)).T @ Kinv
         sub = cv2.warpPerspective(
-            img, H, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+            img, H, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
         )
         cv2.accumulate(sub, acc)
     acc *= np.float32(1.0 / n)

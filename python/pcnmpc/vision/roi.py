@@ -1,0 +1,142 @@
+"""Regions of interest of the rendered camera: where the filter predicts its mapped tags in the image.
+
+Each mapped marker's predicted pose in the body frame ``(p_BM, q_BM, S)`` (``S = H P H^T``, the
+filter's predictive covariance, :data:`pcnmpc.vision.Prediction`) is projected with the camera model;
+the rectangle around its 4 corners is padded by
+
+    pad = side / 8 + margin_px + sigmas * sigma_px + blur_px / 2
+
+``side / 8`` the white ring around the black square (the detector needs it), ``sigma_px`` the
+largest corner standard deviation of the first-order projection of ``S`` (position and the local
+rotation ``R_BM Exp(dtheta)``), ``blur_px`` the motion blur's extent over the exposure. Rectangles
+are aligned to the detector's decimation tiles (:func:`tile_alignment`: the crop's quad
+thresholding then sees the full image's tiles), clipped to the image and merged where they overlap.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..rotations import quat_to_matrix
+from ..sim import tags
+from .observation import Prediction
+
+__all__ = ["Rect", "merge_rects", "predicted_rects", "tile_alignment"]
+
+Rect = tuple[int, int, int, int]
+"""``(x0, y0, x1, y1)``: pixel columns ``x0 .. x1 - 1`` and rows ``y0 .. y1 - 1``."""
+
+_NEAR_M = 0.02  # a corner nearer than this to the camera plane: no rectangle for that tag
+
+
+def tile_alignment(decimation: float) -> int:
+    """Pixels between the origins of the AprilTag detector's threshold tiles (4 decimated pixels):
+    6 at ``quad_decimate = 1.5`` (3 px -> 2), ``4 f`` at an integer factor ``f`` (the detector
+    truncates other factors to an integer)."""
+    if decimation == 1.5:
+        return 6
+    return 4 * max(1, int(decimation))
+
+
+def predicted_rects(
+    predicted: Prediction,
+    K: np.ndarray,
+    p_BC: np.ndarray,
+    R_BC: np.ndarray,
+    size: float,
+    width: int,
+    height: int,
+    *,
+    margin_px: float,
+    sigmas: float,
+    blur_px: float = 0.0,
+    align: int = 1,
+) -> tuple[list[Rect], list[int]]:
+    """Rectangles around the predicted tags that fall at least partly in the image (merged), and
+    the ids of those tags."""
+    if not predicted:
+        return [], []
+    ids = [int(i) for i in predicted]
+    p = np.array([np.asarray(predicted[i][0], float) for i in ids]).reshape(-1, 3)
+    R = np.array([quat_to_matrix(np.asarray(predicted[i][1], float)) for i in ids])
+    S = np.array(
+        [
+            np.asarray(predicted[i][2], float) if len(predicted[i]) > 2 else np.zeros((6, 6))
+            for i in ids
+        ]
+    ).reshape(-1, 6, 6)
+    c_M = tags.corners_marker_frame(size)  # (4, 3)
+    R_CB = np.asarray(R_BC, float).T
+    # Corners in the camera frame, (n, 4, 3).
+    X = np.einsum("ij,nkj->nki", R_CB, p[:, None, :] + np.einsum("nij,kj->nki", R, c_M) - p_BC)
+    f, cx, cy = float(K[0, 0]), float(K[0, 2]), float(K[1, 2])
+    z = X[..., 2]
+    in_front = np.all(z > _NEAR_M, axis=1)
+    zs = np.where(z > _NEAR_M, z, 1.0)
+    u = f * X[..., 0] / zs + cx
+    v = f * X[..., 1] / zs + cy
+    # d(u, v)/dX_C (n, 4, 2, 3) and dX_C/d(p, dtheta) (n, 4, 3, 6).
+    Ju = np.zeros(X.shape[:2] + (2, 3))
+    Ju[..., 0, 0] = Ju[..., 1, 1] = f / zs
+    Ju[..., 0, 2] = -f * X[..., 0] / zs**2
+    Ju[..., 1, 2] = -f * X[..., 1] / zs**2
+    Jx = np.empty(X.shape[:2] + (3, 6))
+    Jx[..., :3] = R_CB
+    # d(R Exp(dtheta) c)/d dtheta = -R [c]x.
+    cx_ = np.zeros((4, 3, 3))
+    cx_[:, 0, 1], cx_[:, 0, 2], cx_[:, 1, 2] = -c_M[:, 2], c_M[:, 1], -c_M[:, 0]
+    cx_[:, 1, 0], cx_[:, 2, 0], cx_[:, 2, 1] = c_M[:, 2], -c_M[:, 1], c_M[:, 0]
+    Jx[..., 3:] = -np.einsum("ij,njl,klm->nkim", R_CB, R, cx_)
+    J = Ju @ Jx  # (n, 4, 2, 6)
+    cov = J @ S[:, None] @ np.swapaxes(J, -1, -2)  # (n, 4, 2, 2)
+    tr = np.maximum(cov[..., 0, 0] + cov[..., 1, 1], 0.0)  # >= the largest eigenvalue
+    sigma_px = np.sqrt(tr.max(axis=1))
+    rects: list[Rect] = []
+    seen: list[int] = []
+    for k, i in enumerate(ids):
+        if not in_front[k] or not np.all(np.isfinite(u[k])) or not np.all(np.isfinite(v[k])):
+            continue
+        side = float(np.max(np.hypot(np.diff(u[k], append=u[k, 0]), np.diff(v[k], append=v[k, 0]))))
+        pad = side / tags.BLACK_CELLS + margin_px + sigmas * float(sigma_px[k]) + 0.5 * blur_px
+        x0, x1 = float(u[k].min()) - pad, float(u[k].max()) + pad
+        y0, y1 = float(v[k].min()) - pad, float(v[k].max()) + pad
+        if x1 <= 0.0 or y1 <= 0.0 or x0 >= width or y0 >= height:
+            continue
+        rects.append(_aligned((x0, y0, x1, y1), align, width, height))
+        seen.append(i)
+    return merge_rects(rects, align, width, height), seen
+
+
+def _aligned(r: Sequence[float], align: int, width: int, height: int) -> Rect:
+    x0 = max(0, int(math.floor(r[0] / align)) * align)
+    y0 = max(0, int(math.floor(r[1] / align)) * align)
+    x1 = min(int(width), int(math.ceil(r[2] / align)) * align)
+    y1 = min(int(height), int(math.ceil(r[3] / align)) * align)
+    return x0, y0, x1, y1
+
+
+def merge_rects(rects: Sequence[Rect], align: int, width: int, height: int) -> list[Rect]:
+    """Rectangles that overlap (or touch) replaced by their bounding box until none do; sorted."""
+    out = [tuple(int(v) for v in r) for r in rects]
+    merged = True
+    while merged:
+        merged = False
+        for a in range(len(out)):
+            for b in range(a + 1, len(out)):
+                ra, rb = out[a], out[b]
+                if ra[0] <= rb[2] and rb[0] <= ra[2] and ra[1] <= rb[3] and rb[1] <= ra[3]:
+                    out[a] = (
+                        min(ra[0], rb[0]),
+                        min(ra[1], rb[1]),
+                        max(ra[2], rb[2]),
+                        max(ra[3], rb[3]),
+                    )
+                    del out[b]
+                    merged = True
+                    break
+            if merged:
+                break
+    return sorted(_aligned(r, align, width, height) for r in out)  # type: ignore[arg-type]
