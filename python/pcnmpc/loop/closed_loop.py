@@ -92,6 +92,9 @@ class ClosedLoop:
         policy: called as ``policy(loop, t, x_est)`` at every control cycle instead of the N-MPC;
             returns the thrust command (np,), which is clipped to the thrust bounds. The markers and
             the reference still reach ``loop.controller`` (a policy may use it). Default: the N-MPC.
+        detector: the rendered camera's AprilTag settings
+            (:class:`pcnmpc.vision.DetectorSettings`; ``full_frame_every=1``: the whole image at
+            every frame, no regions of interest). Default: its defaults.
     """
 
     def __init__(
@@ -103,6 +106,7 @@ class ClosedLoop:
         on_control: Callable[[ClosedLoop, float], None] | None = None,
         on_camera: Callable[[ClosedLoop, float, list[MarkerObservation]], None] | None = None,
         policy: Callable[[ClosedLoop, float, np.ndarray], np.ndarray] | None = None,
+        detector: Any = None,
     ) -> None:
         if camera_mode is not None:
             scenario = scenario.with_changes(camera_mode=camera_mode)
@@ -113,6 +117,7 @@ class ClosedLoop:
         self.on_control = on_control
         self.on_camera = on_camera
         self.policy = policy
+        self.detector_settings = detector
         self.rng = np.random.default_rng(sc.seed)
         self.world = World(
             plat,
@@ -178,6 +183,7 @@ class ClosedLoop:
                 params=self.platform.camera,
                 size=sc.markers.size,
                 known_ids=sc.markers.ids,
+                detector=self.detector_settings,
                 sensor=self.platform.camera.sensor,
                 rng=np.random.default_rng(int(self.rng.integers(2**31))),
             )
@@ -496,10 +502,11 @@ class ClosedLoop:
     def reset(self, scenario: ScenarioConfig | None = None) -> None:
         """Back to t = 0 with the same seed: world, camera, filter, controller and log built anew
         from ``scenario`` (default: this loop's, with its overrides), exactly as a new
-        ``ClosedLoop`` would be. The callbacks (``on_control``, ``on_camera``, ``policy``) and
-        ``paused`` are kept."""
+        ``ClosedLoop`` would be. The callbacks (``on_control``, ``on_camera``, ``policy``), the
+        detector settings and ``paused`` are kept."""
         paused = self.paused
         callbacks = {k: getattr(self, k, None) for k in ("on_control", "on_camera", "policy")}
+        callbacks["detector"] = getattr(self, "detector_settings", None)
         close = getattr(self.camera, "close", None)
         if close is not None:
             close()  # the rendered camera's GL context

@@ -20,7 +20,7 @@ from .gl import make_renderer
 from .intrinsics import _camera_id, check_mujoco_camera, fovy_deg, to_core_params
 from .observation import CameraStats, MarkerObservation, Prediction
 from .pose import PoseEstimator, PoseSettings
-from .roi import Rect, predicted_rects, tile_alignment
+from .roi import Rect, corner_rect, merge_rects, predicted_rects, tile_alignment
 from .sensor import SensorModel, apply_sensor, apply_sensor_rects, blur_extent_px
 
 __all__ = ["NEAR_CLIP_M", "RenderedCamera", "mocap_scene_xml", "select_gl_backend"]
@@ -154,6 +154,7 @@ class RenderedCamera:
         self._since_full = 0  # frames since the last whole-image search
         self._pending: tuple[int, np.ndarray, list[Rect]] | None = None  # the rest of an ROI frame
         self.last_rects: list[Rect] | None = None  # the last frame's regions (None: whole image)
+        self._tracked: dict[int, tuple[np.ndarray, float]] = {}  # unmapped: corners, motion px
 
     def render(self, omega_C: np.ndarray | None = None) -> np.ndarray:
         """Render the current MjData from the camera: grayscale uint8 (height, width), row 0 on top,
@@ -215,7 +216,8 @@ class RenderedCamera:
     def regions(self, predicted: Prediction | None, omega_C: np.ndarray | None) -> list[Rect]:
         """The rectangles ``(x0, y0, x1, y1)`` around the mapped tags of ``predicted`` that fall in
         the image (:func:`pcnmpc.vision.roi.predicted_rects` with this camera's settings; the
-        motion blur's extent at ``omega_C`` widens them)."""
+        motion blur's extent at ``omega_C`` widens them) and around the tags of the last frame
+        that are not mapped (their last corners, :mod:`pcnmpc.vision.roi`)."""
         if not predicted:
             return []
         d = self.detector_settings
@@ -237,7 +239,13 @@ class RenderedCamera:
             blur_px=blur_px,
             align=self._align,
         )
-        return rects
+        for i, (corners, motion) in self._tracked.items():
+            if i not in predicted:
+                pad = 2.0 * d.roi_margin_px + motion + 0.5 * blur_px
+                r = corner_rect(corners, pad, self._align, self.width, self.height)
+                if r is not None:
+                    rects.append(r)
+        return merge_rects(rects, self._align, self.width, self.height)
 
     def detect(self, image: np.ndarray, rects: list[Rect] | None = None) -> list[Detection]:
         """AprilTag detections of a grayscale image that pass the Hamming and margin gates; with
@@ -324,10 +332,25 @@ class RenderedCamera:
                     self.sensor, self._clean, self._K, omega_C, self._rng, rects, self._gray
                 )
         t1 = time.perf_counter()
-        out = self.observe_image(t, self._gray, predicted, rects)
-        self.stats.render_ms = (t1 - t0) * 1e3
-        self.stats.total_ms = (time.perf_counter() - t0) * 1e3
+        dets = self.detect(self._gray, rects)
+        t2 = time.perf_counter()
+        self._track(dets, predicted)
+        out = self.estimator.estimate_all(t, dets, predicted, self.stats)
+        t3 = time.perf_counter()
+        self.stats.render_ms, self.stats.detect_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3
+        self.stats.pose_ms, self.stats.total_ms = (t3 - t2) * 1e3, (t3 - t0) * 1e3
         return out
+
+    def _track(self, dets: list[Detection], predicted: Prediction | None) -> None:
+        """Keep this frame's detections of tags the filter has not mapped, with their motion."""
+        tracked = {}
+        for det in dets:
+            if predicted is not None and det.id in predicted:
+                continue
+            last = self._tracked.get(det.id)
+            motion = 0.0 if last is None else float(np.abs(det.corners - last[0]).max())
+            tracked[det.id] = (det.corners, motion)
+        self._tracked = tracked
 
     def _roi_frame(
         self, predicted: Prediction | None, omega_C: np.ndarray | None

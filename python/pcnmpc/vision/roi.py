@@ -11,6 +11,11 @@ largest corner standard deviation of the first-order projection of ``S`` (positi
 rotation ``R_BM Exp(dtheta)``), ``blur_px`` the motion blur's extent over the exposure. Rectangles
 are aligned to the detector's decimation tiles (:func:`tile_alignment`: the crop's quad
 thresholding then sees the full image's tiles), clipped to the image and merged where they overlap.
+
+A tag the camera found in the last frame but the filter has not mapped yet (the filter confirms a
+new id by 2 sightings within 0.1 s) is followed from its last corners (:func:`corner_rect`), padded
+by twice the margin and its last image motion: otherwise it would be seen only at the whole-image
+searches and never confirmed.
 """
 
 from __future__ import annotations
@@ -24,7 +29,14 @@ from ..rotations import quat_to_matrix
 from ..sim import tags
 from .observation import Prediction
 
-__all__ = ["Rect", "merge_rects", "predicted_rects", "tile_alignment"]
+__all__ = [
+    "Rect",
+    "corner_rect",
+    "merge_rects",
+    "predicted_corners",
+    "predicted_rects",
+    "tile_alignment",
+]
 
 Rect = tuple[int, int, int, int]
 """``(x0, y0, x1, y1)``: pixel columns ``x0 .. x1 - 1`` and rows ``y0 .. y1 - 1``."""
@@ -39,6 +51,60 @@ def tile_alignment(decimation: float) -> int:
     if decimation == 1.5:
         return 6
     return 4 * max(1, int(decimation))
+
+
+def predicted_corners(
+    predicted: Prediction,
+    K: np.ndarray,
+    p_BC: np.ndarray,
+    R_BC: np.ndarray,
+    size: float,
+) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """The predicted tags' corners in the image and their spread.
+
+    Returns:
+        ``(ids, corners (n, 4, 2) px, NaN for a tag with a corner nearer than 2 cm to the camera
+        plane or behind it; sigma_px (n,))``, ``sigma_px`` the square root of the largest trace of
+        a corner's first-order covariance ``J S J^T`` (an upper bound of its largest standard
+        deviation).
+    """
+    ids = [int(i) for i in predicted]
+    n = len(ids)
+    p = np.array([np.asarray(predicted[i][0], float) for i in ids]).reshape(n, 3)
+    R = np.array([quat_to_matrix(np.asarray(predicted[i][1], float)) for i in ids]).reshape(n, 3, 3)
+    S = np.array(
+        [
+            np.asarray(predicted[i][2], float) if len(predicted[i]) > 2 else np.zeros((6, 6))
+            for i in ids
+        ]
+    ).reshape(n, 6, 6)
+    c_M = tags.corners_marker_frame(size)  # (4, 3)
+    R_CB = np.asarray(R_BC, float).T
+    # Corners in the camera frame, (n, 4, 3).
+    X = np.einsum(
+        "ij,nkj->nki", R_CB, p[:, None, :] + np.einsum("nij,kj->nki", R, c_M) - np.asarray(p_BC)
+    )
+    f, cx, cy = float(K[0, 0]), float(K[0, 2]), float(K[1, 2])
+    z = X[..., 2]
+    zs = np.where(z > _NEAR_M, z, 1.0)
+    corners = np.stack([f * X[..., 0] / zs + cx, f * X[..., 1] / zs + cy], axis=-1)
+    corners[~np.all(z > _NEAR_M, axis=1)] = np.nan
+    # d(u, v)/dX_C (n, 4, 2, 3) and dX_C/d(p, dtheta) (n, 4, 3, 6), dtheta the local rotation:
+    # d(R Exp(dtheta) c)/d dtheta = -R [c]x.
+    Ju = np.zeros((n, 4, 2, 3))
+    Ju[..., 0, 0] = Ju[..., 1, 1] = f / zs
+    Ju[..., 0, 2] = -f * X[..., 0] / zs**2
+    Ju[..., 1, 2] = -f * X[..., 1] / zs**2
+    skew = np.zeros((4, 3, 3))
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -c_M[:, 2], c_M[:, 1], -c_M[:, 0]
+    skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = c_M[:, 2], -c_M[:, 1], c_M[:, 0]
+    Jx = np.empty((n, 4, 3, 6))
+    Jx[..., :3] = R_CB
+    Jx[..., 3:] = -np.einsum("ij,njl,klm->nkim", R_CB, R, skew)
+    J = Ju @ Jx  # (n, 4, 2, 6)
+    cov = J @ S[:, None] @ np.swapaxes(J, -1, -2)  # (n, 4, 2, 2)
+    tr = np.maximum(cov[..., 0, 0] + cov[..., 1, 1], 0.0)
+    return ids, corners, np.sqrt(tr.max(axis=1)) if n else np.zeros(0)
 
 
 def predicted_rects(
@@ -59,55 +125,33 @@ def predicted_rects(
     the ids of those tags."""
     if not predicted:
         return [], []
-    ids = [int(i) for i in predicted]
-    p = np.array([np.asarray(predicted[i][0], float) for i in ids]).reshape(-1, 3)
-    R = np.array([quat_to_matrix(np.asarray(predicted[i][1], float)) for i in ids])
-    S = np.array(
-        [
-            np.asarray(predicted[i][2], float) if len(predicted[i]) > 2 else np.zeros((6, 6))
-            for i in ids
-        ]
-    ).reshape(-1, 6, 6)
-    c_M = tags.corners_marker_frame(size)  # (4, 3)
-    R_CB = np.asarray(R_BC, float).T
-    # Corners in the camera frame, (n, 4, 3).
-    X = np.einsum("ij,nkj->nki", R_CB, p[:, None, :] + np.einsum("nij,kj->nki", R, c_M) - p_BC)
-    f, cx, cy = float(K[0, 0]), float(K[0, 2]), float(K[1, 2])
-    z = X[..., 2]
-    in_front = np.all(z > _NEAR_M, axis=1)
-    zs = np.where(z > _NEAR_M, z, 1.0)
-    u = f * X[..., 0] / zs + cx
-    v = f * X[..., 1] / zs + cy
-    # d(u, v)/dX_C (n, 4, 2, 3) and dX_C/d(p, dtheta) (n, 4, 3, 6).
-    Ju = np.zeros(X.shape[:2] + (2, 3))
-    Ju[..., 0, 0] = Ju[..., 1, 1] = f / zs
-    Ju[..., 0, 2] = -f * X[..., 0] / zs**2
-    Ju[..., 1, 2] = -f * X[..., 1] / zs**2
-    Jx = np.empty(X.shape[:2] + (3, 6))
-    Jx[..., :3] = R_CB
-    # d(R Exp(dtheta) c)/d dtheta = -R [c]x.
-    cx_ = np.zeros((4, 3, 3))
-    cx_[:, 0, 1], cx_[:, 0, 2], cx_[:, 1, 2] = -c_M[:, 2], c_M[:, 1], -c_M[:, 0]
-    cx_[:, 1, 0], cx_[:, 2, 0], cx_[:, 2, 1] = c_M[:, 2], -c_M[:, 1], c_M[:, 0]
-    Jx[..., 3:] = -np.einsum("ij,njl,klm->nkim", R_CB, R, cx_)
-    J = Ju @ Jx  # (n, 4, 2, 6)
-    cov = J @ S[:, None] @ np.swapaxes(J, -1, -2)  # (n, 4, 2, 2)
-    tr = np.maximum(cov[..., 0, 0] + cov[..., 1, 1], 0.0)  # >= the largest eigenvalue
-    sigma_px = np.sqrt(tr.max(axis=1))
+    ids, corners, sigma_px = predicted_corners(predicted, K, p_BC, R_BC, size)
     rects: list[Rect] = []
     seen: list[int] = []
     for k, i in enumerate(ids):
-        if not in_front[k] or not np.all(np.isfinite(u[k])) or not np.all(np.isfinite(v[k])):
-            continue
-        side = float(np.max(np.hypot(np.diff(u[k], append=u[k, 0]), np.diff(v[k], append=v[k, 0]))))
-        pad = side / tags.BLACK_CELLS + margin_px + sigmas * float(sigma_px[k]) + 0.5 * blur_px
-        x0, x1 = float(u[k].min()) - pad, float(u[k].max()) + pad
-        y0, y1 = float(v[k].min()) - pad, float(v[k].max()) + pad
-        if x1 <= 0.0 or y1 <= 0.0 or x0 >= width or y0 >= height:
-            continue
-        rects.append(_aligned((x0, y0, x1, y1), align, width, height))
-        seen.append(i)
+        pad = margin_px + sigmas * float(sigma_px[k]) + 0.5 * blur_px
+        r = corner_rect(corners[k], pad, align, width, height)
+        if r is not None:
+            rects.append(r)
+            seen.append(i)
     return merge_rects(rects, align, width, height), seen
+
+
+def corner_rect(
+    corners: np.ndarray, pad: float, align: int, width: int, height: int
+) -> Rect | None:
+    """The aligned rectangle around a tag's corners (4, 2) padded by its white ring (side / 8)
+    and ``pad`` px, clipped to the image; None when it misses the image or a corner is not finite."""
+    c = np.asarray(corners, dtype=float).reshape(4, 2)
+    if not np.all(np.isfinite(c)):
+        return None
+    side = float(np.max(np.linalg.norm(c[[1, 2, 3, 0]] - c, axis=1)))
+    pad = side / tags.BLACK_CELLS + pad
+    x0, y0 = c.min(axis=0) - pad
+    x1, y1 = c.max(axis=0) + pad
+    if x1 <= 0.0 or y1 <= 0.0 or x0 >= width or y0 >= height:
+        return None
+    return _aligned((x0, y0, x1, y1), align, width, height)
 
 
 def _aligned(r: Sequence[float], align: int, width: int, height: int) -> Rect:
