@@ -4,6 +4,7 @@ reflections or anti-aliasing), AprilTag detection, then the shared pose path; an
 from __future__ import annotations
 
 import ctypes
+import math
 import os
 import sys
 import time
@@ -126,12 +127,19 @@ class RenderedCamera:
         apply_textures(model)
         model.vis.quality.shadowsize = 0
         model.vis.quality.offsamples = 0
-        model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), self.width)
-        model.vis.global_.offheight = max(int(model.vis.global_.offheight), self.height)
         extent = float(model.stat.extent)
         if float(model.vis.map.znear) * extent > NEAR_CLIP_M:
             model.vis.map.znear = NEAR_CLIP_M / extent  # do not clip a marker 0.2 m away
-        self._renderer = make_renderer(model, self.height, self.width)  # or GLBackendError
+        # The off-screen buffer of exactly the image's size (a larger one, 640 x 480 for the
+        # world's other views, is cleared whole at every frame: 0.5 ms of 3.5 on llvmpipe); the
+        # model keeps its own size for the renderers made after this one.
+        off = (int(model.vis.global_.offwidth), int(model.vis.global_.offheight))
+        model.vis.global_.offwidth, model.vis.global_.offheight = self.width, self.height
+        try:
+            self._renderer = make_renderer(model, self.height, self.width)  # or GLBackendError
+        finally:
+            model.vis.global_.offwidth = max(off[0], self.width)
+            model.vis.global_.offheight = max(off[1], self.height)
         flags = self._renderer.scene.flags
         for flag in ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX", "mjRND_FOG", "mjRND_HAZE"):
             flags[getattr(mujoco.mjtRndFlag, flag)] = 0
@@ -142,6 +150,7 @@ class RenderedCamera:
         self._cam = mujoco.MjvCamera()
         self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._cam.fixedcamid = self.camera_id
+        self._cull = _FrustumCull(model, self.camera_id, p, self._option)
         self._rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
         self._clean = np.empty((self.height, self.width), dtype=np.uint8)  # MuJoCo's image
         self._gray = np.zeros((self.height, self.width), dtype=np.uint8)  # the camera's
@@ -179,9 +188,21 @@ class RenderedCamera:
         self._gray[...] = apply_sensor(self.sensor, self._clean, self._K, omega_C, self._rng)
 
     def _render_gl(self) -> None:
-        """MuJoCo's image of the current MjData into ``self._gray`` (no sensor model)."""
-        self._renderer.update_scene(self.data, camera=self._cam, scene_option=self._option)
-        self._renderer.render(out=self._rgb)
+        """MuJoCo's image of the current MjData into ``self._clean`` (no sensor model).
+
+        The moving bodies' geoms (the vehicle's own) are left out of the scene when all of them
+        lie outside the camera's view frustum (:class:`_FrustumCull`): they would draw nothing,
+        and llvmpipe still transforms, clips and sorts them (0.25 ms a frame)."""
+        import mujoco
+
+        r = self._renderer
+        if self._cull.outside(self.data):
+            mujoco.mjv_updateScene(
+                self.model, self.data, self._option, None, self._cam, self._cull.catmask, r.scene
+            )
+        else:
+            r.update_scene(self.data, camera=self._cam, scene_option=self._option)
+        r.render(out=self._rgb)
         cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._clean)
 
     def angular_velocity(self) -> np.ndarray:
@@ -378,6 +399,68 @@ class RenderedCamera:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class _FrustumCull:
+    """Whether every geom of a moving body (MuJoCo's ``mjCAT_DYNAMIC``) in a visible group lies
+    outside the camera's view frustum: all 8 corners of its bounding box (``geom_aabb``, 1 mm
+    added) beyond the near plane or beyond one side plane. The scene can then be built without
+    them and renders the same image."""
+
+    def __init__(self, model: Any, camera_id: int, params: Any, option: Any) -> None:
+        import mujoco
+
+        self.catmask = int(mujoco.mjtCatBit.mjCAT_STATIC) | int(mujoco.mjtCatBit.mjCAT_DECOR)
+        self.camera_id = int(camera_id)
+        groups = np.asarray(option.geomgroup, dtype=bool)
+        ids = [
+            g
+            for g in range(model.ngeom)
+            if int(model.body_weldid[model.geom_bodyid[g]]) != 0  # MuJoCo's "dynamic"
+            and groups[min(max(int(model.geom_group[g]), 0), len(groups) - 1)]
+        ]
+        self.ids = np.array(ids, dtype=int)
+        aabb = np.asarray(model.geom_aabb, dtype=float).reshape(-1, 6)[self.ids]
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        # Box corners in each geom's frame, (n, 8, 3).
+        self.corners = aabb[:, None, :3] + signs[None] * (aabb[:, None, 3:] + 1e-3)
+        # A plane (infinite) bounds nothing; flexes and skins are dynamic too: never cull then.
+        self.enabled = bool(
+            len(ids)
+            and np.all(np.isfinite(self.corners))
+            and not np.any(
+                np.asarray(model.geom_type)[self.ids] == int(mujoco.mjtGeom.mjGEOM_PLANE)
+            )
+            and int(getattr(model, "nflex", 0)) == 0
+            and int(getattr(model, "nskin", 0)) == 0
+        )
+        near = float(model.vis.map.znear) * float(model.stat.extent)
+        t_h = math.tan(0.5 * float(params.fov_h))
+        t_v = t_h * float(params.height) / float(params.width)
+        # Outward half-spaces n . X > d of the frustum, X in OpenCV's camera frame.
+        self.normals = np.array(
+            [
+                [0.0, 0.0, -1.0],
+                [1.0, 0.0, -t_h],
+                [-1.0, 0.0, -t_h],
+                [0.0, 1.0, -t_v],
+                [0.0, -1.0, -t_v],
+            ]
+        )
+        self.offsets = np.array([-near, 0.0, 0.0, 0.0, 0.0])
+
+    def outside(self, data: Any) -> bool:
+        if not self.enabled:
+            return False
+        R = np.asarray(data.cam_xmat[self.camera_id]).reshape(3, 3)
+        Rg = np.asarray(data.geom_xmat)[self.ids].reshape(-1, 3, 3)
+        pts = np.asarray(data.geom_xpos)[self.ids][:, None, :] + np.einsum(
+            "nij,nkj->nki", Rg, self.corners
+        )
+        X = (pts - data.cam_xpos[self.camera_id]) @ R
+        X[..., 1:] *= -1.0  # MuJoCo's camera (x right, y up, looking along -z) -> OpenCV's
+        beyond = np.all(X @ self.normals.T > self.offsets, axis=1)  # (n, 5): all 8 corners
+        return bool(np.all(np.any(beyond, axis=1)))
 
 
 def mocap_scene_xml(
