@@ -19,6 +19,7 @@ translation's flow is neglected. A blur below ``0.25`` px at the image border is
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -125,24 +126,86 @@ def _blur_warps(
     omega_C: np.ndarray,
     rect: tuple[int, int, int, int],
 ) -> np.ndarray:
-    """The mean of the sub-frames inside ``rect`` ``(x0, y0, x1, y1)``, float32: each warp reads
-    the whole image (a translation composed with the homography), writes the rectangle only."""
+    """The mean of the sub-frames inside ``rect`` ``(x0, y0, x1, y1)``, float32.
+
+    Each warp reads the whole image (a translation composed with the homography) and writes a
+    box of the rectangle. Where the image is constant within the sub-frames' reach (half the blur
+    extent and the bilinear neighbour: the floor around the tags) the mean is that constant, so
+    only the boxes of the tiles where it is not are warped (the same values: a warp of a constant
+    neighbourhood returns it exactly)."""
     import cv2
 
+    x0, y0, x1, y1 = rect
+    h, w = img.shape
+    out = img[y0:y1, x0:x1].astype(np.float32)
     n = int(model.blur_samples)
     tau = 1e-3 * model.exposure_ms
-    x0, y0, x1, y1 = rect
     K = np.asarray(K, dtype=float)
     Kinv = np.linalg.inv(K)
+    w_C = np.asarray(omega_C, dtype=float)
+    # Sub-frame times centred on mid-exposure.
+    Hs = [K @ rotvec_to_matrix(w_C * (s * tau)).T @ Kinv for s in (np.arange(n) + 0.5) / n - 0.5]
+    reach = int(math.ceil(0.5 * blur_extent_px(K, w_C, tau, w, h))) + 2
+    # Pixels of the rectangle whose (2 reach + 1)^2 neighbourhood is not constant.
+    xa, ya, xb, yb = max(0, x0 - reach), max(0, y0 - reach), min(w, x1 + reach), min(h, y1 + reach)
+    sub = img[ya:yb, xa:xb]
+    kernel = np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)
+    varies = cv2.dilate(sub, kernel) != cv2.erode(sub, kernel)
+    for bx0, by0, bx1, by1 in _boxes(varies[y0 - ya : y1 - ya, x0 - xa : x1 - xa]):
+        box = (x0 + bx0, y0 + by0, x0 + bx1, y0 + by1)
+        out[by0:by1, bx0:bx1] = _warp_mean(img, Hs, box)
+    return out
+
+
+_TILE_PX = 16
+_STEP_PX = 4
+
+
+def _boxes(mask: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Boxes ``(x0, y0, x1, y1)`` that cover every True pixel of ``mask``: the bounding boxes of the
+    8-connected groups of ``_TILE_PX`` tiles that hold one, or the whole mask when they cover
+    most of it.
+
+    ``mask`` is a non-constant-neighbourhood mask of reach >= 2: each True pixel lies in a True
+    square of 4 x 4 or more (the pixels whose neighbourhood holds the same two differing
+    neighbours), cut to a rectangle that reaches the mask's edge where it is cut. The pixels of a
+    4-px lattice and of the last row and column therefore find every group, and a box grown by
+    3 px covers the pixels between them."""
+    import cv2
+
+    h, w = mask.shape
+    ys = np.unique(np.r_[0:h:_STEP_PX, h - 1])
+    xs = np.unique(np.r_[0:w:_STEP_PX, w - 1])
+    rows, cols = np.nonzero(mask[np.ix_(ys, xs)])
+    if not len(rows):
+        return []
+    t, g = _TILE_PX, _STEP_PX - 1
+    tiles = np.zeros((-(-h // t), -(-w // t)), np.uint8)
+    tiles[ys[rows] // t, xs[cols] // t] = 1
+    if tiles.mean() > 0.6:
+        return [(0, 0, w, h)]
+    n, _, stats, _ = cv2.connectedComponentsWithStats(tiles, connectivity=8)
+    return [
+        (max(0, x * t - g), max(0, y * t - g), min(w, (x + bw) * t + g), min(h, (y + bh) * t + g))
+        for x, y, bw, bh in (map(int, row[:4]) for row in stats[1:n])
+    ]
+
+
+def _warp_mean(
+    img: np.ndarray, Hs: Sequence[np.ndarray], rect: tuple[int, int, int, int]
+) -> np.ndarray:
+    """The mean of the sub-frames warped by the homographies ``Hs`` inside ``rect``, float32."""
+    import cv2
+
+    x0, y0, x1, y1 = rect
     T = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
     acc = np.zeros((y1 - y0, x1 - x0), dtype=np.float32)
-    for s in (np.arange(n) + 0.5) / n - 0.5:  # sub-frame times, centred on mid-exposure
-        H = T @ K @ rotvec_to_matrix(np.asarray(omega_C, float) * (s * tau)).T @ Kinv
+    for H in Hs:
         sub = cv2.warpPerspective(
-            img, H, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+            img, T @ H, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
         )
         cv2.accumulate(sub, acc)
-    acc *= np.float32(1.0 / n)
+    acc *= np.float32(1.0 / len(Hs))
     return acc
 
 
