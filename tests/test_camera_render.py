@@ -290,3 +290,47 @@ def test_in_the_generated_world() -> None:
             assert mahalanobis(o, *vision.marker_in_body(spec, p, q)) < GATE_999
         seen += len(expected)
     assert seen >= 6
+
+
+def test_moving_geoms_outside_the_view_are_left_out_and_the_image_is_the_same() -> None:
+    """A free body's box: left out of the scene only when all its corners are outside the view
+    frustum (then the image is MuJoCo's with it, bit for bit); in view, at the image's edge or
+    just in front of the camera it is drawn."""
+    xml = vision.mocap_scene_xml(QUAD, [MarkerSpec(3, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))], 0.2)
+    xml = xml.replace(
+        "</worldbody>",
+        '<body name="box" pos="0 0 0.5"><freejoint/>'
+        '<geom type="box" size="0.05 0.05 0.05" rgba="0.9 0.1 0.1 1"/></body></worldbody>',
+    )
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    p, q = vision.look_at(QUAD, (0.0, 0.0, 0.0), (0.0, 0.0, 1.5))  # camera 1.5 m above the tag
+    data.mocap_pos[0], data.mocap_quat[0] = p, q
+    cam = vision.RenderedCamera(model, data, QUAD, 0.2, sensor=None, check_mount=False)
+
+    def at(pos):
+        data.qpos[:3] = pos  # the box's free joint (the mocap rig has none)
+        mujoco.mj_forward(model, data)
+        return cam._cull.outside(data)
+
+    def image(cull: bool) -> np.ndarray:
+        cam._cull.enabled = cull
+        cam._render_gl()
+        cam._cull.enabled = True
+        return cam._clean.copy()
+
+    assert not at([0.3, 0.0, 0.5])  # in view between camera and floor
+    in_view = image(True)
+    assert at([0.3, 0.0, 3.0])  # above (behind) the camera
+    cam_z = float(data.cam_xpos[cam.camera_id][2])
+    assert cam_z == pytest.approx(1.5, abs=1e-6)
+    behind = image(True)
+    np.testing.assert_array_equal(behind, image(False))
+    assert np.abs(in_view.astype(int) - behind).sum() > 1000  # the box was drawn in view
+    assert at([5.0, 0.0, 0.5])  # far to the side
+    np.testing.assert_array_equal(image(True), image(False))
+    # Its centre outside the view at the edge, a corner inside: drawn. The view's half width at
+    # the box's depth (1 m) is 1 m (FoV pi/2); the centre 4 cm beyond the edge.
+    assert not at([1.04, 0.0, 0.5])
+    assert not at([0.0, 0.0, 1.5 - 0.06])  # just in front of the camera, around the axis
+    cam.close()

@@ -203,3 +203,90 @@ def test_pose_nees_in_band_with_the_calibrated_sigma(calibration):
     assert 0.8 < np.median(n) < 8.0 and n.mean() < 10.0 and (n > 16.81).mean() <= 0.05
     # The platform's 1 px: the covariance is far too cautious.
     assert np.median(results["scalar"]) < 0.2 * np.median(n)
+
+
+def _reference_blur(s, img, Kc, w):
+    """The warp-mean of the module text, every sub-frame over the whole image."""
+    import cv2
+
+    from pcnmpc.rotations import rotvec_to_matrix
+
+    n, tau = s.blur_samples, 1e-3 * s.exposure_ms
+    h, wd = img.shape
+    acc = np.zeros((h, wd), np.float32)
+    for t in (np.arange(n) + 0.5) / n - 0.5:
+        H = Kc @ rotvec_to_matrix(w * (t * tau)).T @ np.linalg.inv(Kc)
+        sub = cv2.warpPerspective(
+            img, H, (wd, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        )
+        cv2.accumulate(sub, acc)
+    return acc * np.float32(1.0 / n)
+
+
+def _tag_image(rng, h=240, w=320, level=160):
+    """A flat floor with a few tags (and a tag cut by the border), as the loop renders them."""
+    from pcnmpc.sim import tags
+
+    img = np.full((h, w), level, dtype=np.uint8)
+    for k, (x, y) in enumerate([(20, 30), (150, 100), (290, 200), (-10, 150)]):
+        side = int(rng.integers(20, 60))
+        t = tags.tag_image(k, pixels_per_cell=1)
+        t = np.kron(t, np.ones((side // 10 + 1,) * 2, np.uint8))
+        ys, xs = slice(max(y, 0), min(y + t.shape[0], h)), slice(max(x, 0), min(x + t.shape[1], w))
+        img[ys, xs] = t[ys.start - y : ys.stop - y, xs.start - x : xs.stop - x]
+    return img
+
+
+def test_blur_equals_the_warp_mean_of_every_sub_frame_bit_for_bit():
+    """The blur warps only where the image is not constant within the blur's reach; its result is
+    the warp-mean of whole sub-frames exactly, on tag scenes and on a random texture."""
+    rng = np.random.default_rng(2)
+    s = SensorModel(exposure_ms=8.0, blur_samples=5)
+    Kc = np.array([[160.0, 0.0, 160.0], [0.0, 160.0, 120.0], [0.0, 0.0, 1.0]])
+    n_blurred = 0
+    for k in range(12):
+        img = _tag_image(rng) if k < 10 else (rng.random((240, 320)) * 255).astype(np.uint8)
+        w = rng.normal(0.0, 2.0, 3) * (0.2 if k == 3 else 1.0)
+        if blur_extent_px(Kc, w, 8e-3, 320, 240) < 0.25:
+            continue
+        n_blurred += 1
+        np.testing.assert_array_equal(blur(s, img, Kc, w), _reference_blur(s, img, Kc, w))
+    assert n_blurred >= 10
+
+
+def test_sensor_in_rectangles_is_the_whole_images_blur_there_with_its_own_noise():
+    from pcnmpc.vision.sensor import _blur_warps, apply_sensor_rects
+
+    rng = np.random.default_rng(4)
+    img = _tag_image(rng)
+    Kc = np.array([[160.0, 0.0, 160.0], [0.0, 160.0, 120.0], [0.0, 0.0, 1.0]])
+    w = np.array([1.5, -2.0, 0.7])
+    rects = [(12, 18, 84, 96), (144, 96, 216, 168), (282, 192, 320, 240)]
+    s = SensorModel()
+    full = blur(s, img, Kc, w)
+    for x0, y0, x1, y1 in rects:  # the blur of a rectangle is the whole image's there, exactly
+        np.testing.assert_array_equal(
+            _blur_warps(s, img, Kc, w, (x0, y0, x1, y1)), full[y0:y1, x0:x1]
+        )
+    noiseless = SensorModel(read_noise=0.0, full_well=1e12)  # noise far below a grey level
+    whole = apply_sensor(noiseless, img, Kc, w, np.random.default_rng(0))
+    out = np.zeros_like(img)
+    apply_sensor_rects(noiseless, img, Kc, w, np.random.default_rng(0), rects, out)
+    mask = np.zeros(img.shape, bool)
+    for x0, y0, x1, y1 in rects:
+        mask[y0:y1, x0:x1] = True
+    # Equal but where the mean of the sub-frames is a tie of the rounding (k + 1/2).
+    assert np.abs(out[mask].astype(int) - whole[mask]).max() <= 1
+    assert np.mean(out[mask] != whole[mask]) < 0.05
+    assert not out[~mask].any()  # the rest is left alone
+    # With noise: the same statistics inside as the whole image's, reproducible per seed.
+    a, b = np.zeros_like(img), np.zeros_like(img)
+    apply_sensor_rects(SensorModel(), img, Kc, w, np.random.default_rng(1), rects, a)
+    apply_sensor_rects(SensorModel(), img, Kc, w, np.random.default_rng(1), rects, b)
+    np.testing.assert_array_equal(a, b)
+    x0, y0, x1, y1 = rects[0]
+    flat = img[y0:y1, x0:x1] == 160  # floor pixels of the first rectangle
+    sd = (a[y0:y1, x0:x1][flat].astype(float) - whole[y0:y1, x0:x1][flat]).std()
+    epl = SensorModel().electrons_per_level
+    expected = math.sqrt((160 * epl + 4.0**2) / epl**2 + 1 / 12)
+    assert sd == pytest.approx(expected, rel=0.1)
