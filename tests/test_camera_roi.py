@@ -108,8 +108,10 @@ def rendered_run():
 
     def on_camera(lp, t, obs):
         f = frames[-1]
-        f["rects"] = cam.last_rects
+        f["rects"], f["window"] = cam.last_rects, cam.last_window
+        f["window_clean"] = cam._clean.copy()  # before the whole scene is rendered for the image
         f["image"] = cam.last_image.copy()  # the rest of a region frame filled in now
+        f["clean"] = cam._clean.copy()
         f["whole"] = {d.id: d.corners for d in detect(f["image"])}
 
     cam.detect, cam.observe = spy_detect, spy_observe
@@ -143,6 +145,27 @@ def test_regions_find_every_mapped_tag_the_whole_image_finds_with_the_same_corne
         assert set(f["dets"]) == set(f["whole"])
     assert loop.camera.stats.full_frames == len(whole)
     assert res.summary["detections"] > 0 and not res.summary["crashed"]
+
+
+def test_the_rendered_window_is_the_whole_renders_window(rendered_run):
+    """A region frame renders the window around its regions only; its pixels are those of the
+    whole scene rendered at the same instant, up to the rasterizer's rounding: 1 grey level on
+    a few in 1e4 of them, and a pixel whose centre lies on a tag's edge or a texel boundary that
+    falls the other way (a few in 1e6)."""
+    _, _, frames = rendered_run
+    windows = [f for f in frames if f["window"] is not None]
+    assert len(windows) > 0.5 * len(frames)
+    big, differing, total = 0, 0, 0
+    for f in windows:
+        x0, y0, x1, y1 = f["window"]
+        assert (x1 - x0) * (y1 - y0) < 0.7 * 480 * 480
+        for x, y, xe, ye in f["rects"]:  # the regions lie in the window
+            assert x0 <= x and y0 <= y and xe <= x1 and ye <= y1
+        d = np.abs(f["window_clean"][y0:y1, x0:x1].astype(int) - f["clean"][y0:y1, x0:x1])
+        big += int((d > 1).sum())
+        differing += int((d > 0).sum())
+        total += d.size
+    assert differing < 1e-3 * total and big < 1e-5 * total
 
 
 def test_a_region_frame_image_is_noisy_everywhere_and_the_detector_saw_its_pixels(rendered_run):

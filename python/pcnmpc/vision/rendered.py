@@ -161,8 +161,14 @@ class RenderedCamera:
         self._detector = AprilTagDetector(self.detector_settings)
         self._align = tile_alignment(self.detector_settings.decimation)
         self._since_full = 0  # frames since the last whole-image search
-        self._pending: tuple[int, np.ndarray, list[Rect]] | None = None  # the rest of an ROI frame
+        # The rest of a region frame: (seed, omega_C, rects, only a window rendered).
+        self._pending: tuple[int, Any, list[Rect], bool] | None = None
+        # Windows of the scene rendered alone (mujoco.Renderer's context, a private attribute).
+        self._window_rendering = all(
+            hasattr(self._renderer, a) for a in ("_mjr_context", "_gl_context")
+        )
         self.last_rects: list[Rect] | None = None  # the last frame's regions (None: whole image)
+        self.last_window: Rect | None = None  # the window rendered for them (None: whole image)
         self._tracked: dict[int, tuple[np.ndarray, float]] = {}  # unmapped: corners, motion px
 
     def render(self, omega_C: np.ndarray | None = None) -> np.ndarray:
@@ -187,8 +193,10 @@ class RenderedCamera:
             omega_C = self.angular_velocity()
         self._gray[...] = apply_sensor(self.sensor, self._clean, self._K, omega_C, self._rng)
 
-    def _render_gl(self) -> None:
-        """MuJoCo's image of the current MjData into ``self._clean`` (no sensor model).
+    def _render_gl(self, region: Rect | None = None) -> None:
+        """MuJoCo's image of the current MjData into ``self._clean`` (no sensor model); with
+        ``region`` ``(x0, y0, x1, y1)``, of that window only (the rest of ``self._clean`` is left
+        as it was; see :meth:`_render_window`).
 
         The moving bodies' geoms (the vehicle's own) are left out of the scene when all of them
         lie outside the camera's view frustum (:class:`_FrustumCull`): they would draw nothing,
@@ -202,8 +210,41 @@ class RenderedCamera:
             )
         else:
             r.update_scene(self.data, camera=self._cam, scene_option=self._option)
+        if region is not None:
+            self._render_window(region)
+            return
         r.render(out=self._rgb)
         cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._clean)
+
+    def _render_window(self, region: Rect) -> None:
+        """Render the window ``region`` of the scene just built: its frustum is the full one's
+        window (OpenGL's off-axis frustum, ``mjvGLCamera.frustum_*``) in a viewport of the
+        window's size, so its pixels are the full image's there (up to the rasterizer's rounding:
+        at most 1 grey level on about 1e-4 of them; tests/test_camera_roi.py). The full frustum
+        is restored after, so :meth:`_complete` can render the whole scene of the same instant."""
+        import mujoco
+
+        r = self._renderer
+        x0, y0, x1, y1 = region
+        W, H = self.width, self.height
+        cams = [r.scene.camera[k] for k in range(2)]
+        saved = [(c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top) for c in cams]
+        for c, (cx, hw, b, t) in zip(cams, saved, strict=True):
+            if hw == 0.0:  # MuJoCo's default: the half width from the viewport's aspect ratio
+                hw = 0.5 * (W / H) * (t - b)
+            left, right = cx - hw + 2.0 * hw * x0 / W, cx - hw + 2.0 * hw * x1 / W
+            c.frustum_center, c.frustum_width = 0.5 * (left + right), 0.5 * (right - left)
+            c.frustum_top, c.frustum_bottom = t - (t - b) * y0 / H, t - (t - b) * y1 / H
+        try:
+            rect = mujoco.MjrRect(0, 0, x1 - x0, y1 - y0)
+            r._gl_context.make_current()
+            mujoco.mjr_render(rect, r.scene, r._mjr_context)
+            rgb = np.empty((y1 - y0, x1 - x0, 3), dtype=np.uint8)
+            mujoco.mjr_readPixels(rgb, None, rect, r._mjr_context)
+            self._clean[y0:y1, x0:x1] = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)[::-1]  # row 0 on top
+        finally:
+            for c, (cx, hw, b, t) in zip(cams, saved, strict=True):
+                c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top = cx, hw, b, t
 
     def angular_velocity(self) -> np.ndarray:
         """The camera's angular velocity in its OpenCV frame, rad/s (MuJoCo's camera: y up, -z)."""
@@ -222,17 +263,45 @@ class RenderedCamera:
         After a frame searched in regions only, the sensor model of the rest of the image is
         applied now (noise from the frame's own seed; the regions keep the pixels the detector
         saw)."""
-        if self._pending is not None:
-            seed, omega_C, rects = self._pending
-            self._pending = None
-            assert self.sensor is not None
+        self._complete()
+        return self._gray
+
+    def _complete(self) -> None:
+        """The whole image of a frame searched in regions: the scene of that instant rendered
+        whole (when only a window was), the sensor model applied, the regions' pixels kept."""
+        if self._pending is None:
+            return
+        seed, omega_C, rects, windowed = self._pending
+        self._pending = None
+        if windowed:  # the scene still holds the frame's instant (see _render_window)
+            self._renderer.render(out=self._rgb)
+            cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._clean)
+        if self.sensor is None:
+            full = self._clean.copy()
+        else:
             full = apply_sensor(
                 self.sensor, self._clean, self._K, omega_C, np.random.default_rng(seed)
             )
-            for x0, y0, x1, y1 in rects:
-                full[y0:y1, x0:x1] = self._gray[y0:y1, x0:x1]
-            self._gray[...] = full
-        return self._gray
+        for x0, y0, x1, y1 in rects:
+            full[y0:y1, x0:x1] = self._gray[y0:y1, x0:x1]
+        self._gray[...] = full
+
+    def _window(self, rects: list[Rect], omega_C: np.ndarray | None) -> Rect | None:
+        """The window to render for a frame searched in ``rects``: their bounding box grown by the
+        motion blur's reach (the sub-frames read that far), or None (the whole image) when it
+        covers most of the image."""
+        reach = 0
+        if self.sensor is not None and omega_C is not None:
+            tau = 1e-3 * self.sensor.exposure_ms
+            extent = blur_extent_px(self._K, omega_C, tau, self.width, self.height)
+            reach = int(math.ceil(0.5 * extent)) + 2
+        x0 = max(0, min(r[0] for r in rects) - reach)
+        y0 = max(0, min(r[1] for r in rects) - reach)
+        x1 = min(self.width, max(r[2] for r in rects) + reach)
+        y1 = min(self.height, max(r[3] for r in rects) + reach)
+        if (x1 - x0) * (y1 - y0) > 0.7 * self.width * self.height:
+            return None
+        return x0, y0, x1, y1
 
     def regions(self, predicted: Prediction | None, omega_C: np.ndarray | None) -> list[Rect]:
         """The rectangles ``(x0, y0, x1, y1)`` around the mapped tags of ``predicted`` that fall in
@@ -332,10 +401,11 @@ class RenderedCamera:
         see the class text), estimate. The pose arguments are not used."""
         t0 = time.perf_counter()
         self.stats.frames += 1
-        self._render_gl()
         omega_C = self.angular_velocity() if self.sensor is not None else None
         rects = self._roi_frame(predicted, omega_C)
         if rects is None:
+            self.last_window = None
+            self._render_gl()
             self._sensor_whole(omega_C)
             self._since_full = 0
             self.stats.full_frames += 1
@@ -343,12 +413,17 @@ class RenderedCamera:
             self._since_full += 1
             self.last_rects = rects
             self.stats.roi_pixels += sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in rects)
+            window = self._window(rects, omega_C) if self._window_rendering else None
+            self.last_window = window
+            self._render_gl(window)
+            # The rest of the image when it is read, from its own seed (drawn at every such
+            # frame, so that reading it or not leaves the run as it is).
+            seed = int(self._rng.integers(2**31)) if self.sensor is not None else 0
+            self._pending = (seed, omega_C, rects, window is not None and self._window_rendering)
             if self.sensor is None:
-                np.copyto(self._gray, self._clean)
-                self._pending = None
+                for x0, y0, x1, y1 in rects:
+                    self._gray[y0:y1, x0:x1] = self._clean[y0:y1, x0:x1]
             else:
-                # The rest of the image later, from its own seed (drawn at every such frame).
-                self._pending = (int(self._rng.integers(2**31)), omega_C, rects)
                 apply_sensor_rects(
                     self.sensor, self._clean, self._K, omega_C, self._rng, rects, self._gray
                 )

@@ -78,7 +78,7 @@ def apply_sensor_rects(
         sub = (
             img[y0:y1, x0:x1].astype(np.float32)
             if skip
-            else _blur_warps(model, img, K, omega_C, rect)
+            else _blur_warps(model, img, K, omega_C, rect, boxes=False)
         )
         out[y0:y1, x0:x1] = _noisy(model, sub)
 
@@ -125,6 +125,7 @@ def _blur_warps(
     K: np.ndarray,
     omega_C: np.ndarray,
     rect: tuple[int, int, int, int],
+    boxes: bool = True,
 ) -> np.ndarray:
     """The mean of the sub-frames inside ``rect`` ``(x0, y0, x1, y1)``, float32.
 
@@ -132,7 +133,8 @@ def _blur_warps(
     box of the rectangle. Where the image is constant within the sub-frames' reach (half the blur
     extent and the bilinear neighbour: the floor around the tags) the mean is that constant, so
     only the boxes of the tiles where it is not are warped (the same values: a warp of a constant
-    neighbourhood returns it exactly)."""
+    neighbourhood returns it exactly). ``boxes=False``: the whole rectangle (a region of interest
+    around a tag, mostly not constant: the search would cost more than it saves)."""
     import cv2
 
     x0, y0, x1, y1 = rect
@@ -145,6 +147,8 @@ def _blur_warps(
     w_C = np.asarray(omega_C, dtype=float)
     # Sub-frame times centred on mid-exposure.
     Hs = [K @ rotvec_to_matrix(w_C * (s * tau)).T @ Kinv for s in (np.arange(n) + 0.5) / n - 0.5]
+    if not boxes:
+        return _warp_mean(img, Hs, rect)
     reach = int(math.ceil(0.5 * blur_extent_px(K, w_C, tau, w, h))) + 2
     # Pixels of the rectangle whose (2 reach + 1)^2 neighbourhood is not constant.
     xa, ya, xb, yb = max(0, x0 - reach), max(0, y0 - reach), min(w, x1 + reach), min(h, y1 + reach)
