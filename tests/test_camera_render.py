@@ -334,3 +334,43 @@ def test_moving_geoms_outside_the_view_are_left_out_and_the_image_is_the_same() 
     assert not at([1.04, 0.0, 0.5])
     assert not at([0.0, 0.0, 1.5 - 0.06])  # just in front of the camera, around the axis
     cam.close()
+
+
+def test_a_uniformly_lit_plane_is_rendered_as_one_quad_with_the_same_image() -> None:
+    """The world's ground (100 m, grid 0.1 m) under the headlight alone: rendered as one quad,
+    the image is the grid's bit for bit; the model keeps its grid. Under a spotlight, or with a
+    specular headlight on a shiny plane, the grid is kept."""
+    from pcnmpc.vision import rendered
+
+    xml = vision.mocap_scene_xml(QUAD, [MarkerSpec(3, (0.1, 0.0, 0.0), (0.0, 0.0, 20.0))], 0.2)
+    xml = xml.replace('size="20 20 0.1"', 'size="100 100 0.1"')
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    p, q = vision.look_at(QUAD, (0.0, 0.0, 0.0), (0.4, 0.3, 1.2))
+    data.mocap_pos[0], data.mocap_quat[0] = p, q
+    mujoco.mj_forward(model, data)
+    plane = int(np.flatnonzero(model.geom_type == int(mujoco.mjtGeom.mjGEOM_PLANE))[0])
+    images = {}
+    for coarse in (True, False):
+        keep = rendered._coarse_planes
+        if not coarse:
+            rendered._coarse_planes = lambda m: []  # type: ignore[assignment]
+        try:
+            cam = vision.RenderedCamera(model, data, QUAD, 0.2, sensor=None, check_mount=False)
+        finally:
+            rendered._coarse_planes = keep  # type: ignore[assignment]
+        assert model.geom_size[plane][2] == pytest.approx(0.1)  # restored for the others
+        images[coarse] = cam.render().copy()
+        cam.close()
+    np.testing.assert_array_equal(images[True], images[False])
+    assert images[True].std() > 10.0  # the tag is in view
+    assert [g for g, _ in rendered._coarse_planes(model)] == [plane]
+    model.geom_size[plane][2] = 0.1
+    spot = mujoco.MjModel.from_xml_string(
+        xml.replace("<worldbody>", '<worldbody><light pos="0 0 2" dir="0 0 -1" type="spot"/>')
+    )
+    assert rendered._coarse_planes(spot) == []
+    shiny = mujoco.MjModel.from_xml_string(
+        xml.replace('specular="0 0 0"', 'specular="0.3 0.3 0.3"')
+    )
+    assert rendered._coarse_planes(shiny) == []  # the ground has MuJoCo's default specular 0.5

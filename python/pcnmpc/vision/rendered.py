@@ -135,11 +135,14 @@ class RenderedCamera:
         # model keeps its own size for the renderers made after this one.
         off = (int(model.vis.global_.offwidth), int(model.vis.global_.offheight))
         model.vis.global_.offwidth, model.vis.global_.offheight = self.width, self.height
+        planes = _coarse_planes(model)
         try:
             self._renderer = make_renderer(model, self.height, self.width)  # or GLBackendError
         finally:
             model.vis.global_.offwidth = max(off[0], self.width)
             model.vis.global_.offheight = max(off[1], self.height)
+            for g, spacing in planes:
+                model.geom_size[g][2] = spacing
         flags = self._renderer.scene.flags
         for flag in ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX", "mjRND_FOG", "mjRND_HAZE"):
             flags[getattr(mujoco.mjtRndFlag, flag)] = 0
@@ -474,6 +477,41 @@ class RenderedCamera:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _coarse_planes(model: Any) -> list[tuple[int, float]]:
+    """Give the planes that are lit the same everywhere one rendering quad; returns the planes
+    changed and their former grid spacings (to restore once the renderer is made).
+
+    MuJoCo draws a plane as a grid of quads of ``size[2]`` (up to 200 x 200 of them: the world's
+    100 m ground at 0.1 m), built when the renderer is made, and lights it per vertex: the grid
+    only matters when the lighting varies over the plane. Under directional lights only (the
+    headlight is one) without a specular term the plane's colour is one value, and a single quad
+    renders the same pixels; llvmpipe then no longer transforms and clips 80 000 triangles a frame
+    (1.2 ms, a quarter of a 480 x 480 frame). Textured planes are left as they are."""
+    import mujoco
+
+    active = np.flatnonzero(np.asarray(model.light_active, dtype=bool))
+    directional = int(mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    if not all(int(model.light_type[k]) == directional for k in active):
+        return []
+    head = model.vis.headlight
+    no_specular = all(not np.any(model.light_specular[k]) for k in active) and (
+        not int(head.active) or not np.any(np.asarray(head.specular))
+    )
+    out = []
+    for g in range(model.ngeom):
+        if int(model.geom_type[g]) != int(mujoco.mjtGeom.mjGEOM_PLANE):
+            continue
+        mat = int(model.geom_matid[g])
+        if mat >= 0 and np.any(np.asarray(model.mat_texid[mat]) >= 0):
+            continue
+        specular = float(model.mat_specular[mat]) if mat >= 0 else 0.5  # MuJoCo's default
+        size = np.asarray(model.geom_size[g], dtype=float)
+        if (no_specular or specular == 0.0) and size[0] > 0.0 and size[1] > 0.0:
+            out.append((g, float(size[2])))
+            model.geom_size[g][2] = max(size[0], size[1])
+    return out
 
 
 class _FrustumCull:
