@@ -216,12 +216,24 @@ def _warp_mean(
 def blur_extent_px(
     K: np.ndarray, omega_C: np.ndarray, tau: float, width: int, height: int
 ) -> float:
-    """Largest displacement over the exposure ``tau`` among the image corners and centre, px."""
+    """Largest displacement over the exposure ``tau`` among the image corners and centre, px.
+
+    The last answer is kept: a frame asks it up to four times (regions, window, blur)."""
     K = np.asarray(K, dtype=float)
-    H = K @ rotvec_to_matrix(np.asarray(omega_C, float) * tau).T @ np.linalg.inv(K)
+    w = np.asarray(omega_C, dtype=float)
+    key = (w.tobytes(), float(tau), int(width), int(height), K.tobytes())
+    if _extent_cache and _extent_cache[0] == key:
+        return _extent_cache[1]
+    H = K @ rotvec_to_matrix(w * tau).T @ np.linalg.inv(K)
     pts = np.array(
-        [[0, 0], [width, 0], [0, height], [width, height], [width / 2, height / 2]], float
+        [[0, 0, 1], [width, 0, 1], [0, height, 1], [width, height, 1], [width / 2, height / 2, 1]],
+        float,
     )
-    x = np.c_[pts, np.ones(len(pts))] @ H.T
+    x = pts @ H.T
     moved = x[:, :2] / x[:, 2:3]
-    return float(np.max(np.linalg.norm(moved - pts, axis=1)))
+    out = float(np.sqrt(np.max(np.sum((moved - pts[:, :2]) ** 2, axis=1))))
+    _extent_cache[:] = [key, out]
+    return out
+
+
+_extent_cache: list = []
