@@ -108,7 +108,7 @@ def rendered_run():
 
     def on_camera(lp, t, obs):
         f = frames[-1]
-        f["rects"], f["window"] = cam.last_rects, cam.last_window
+        f["rects"], f["windows"] = cam.last_rects, cam.last_windows
         f["window_clean"] = cam._clean.copy()  # before the whole scene is rendered for the image
         f["image"] = cam.last_image.copy()  # the rest of a region frame filled in now
         f["clean"] = cam._clean.copy()
@@ -148,23 +148,26 @@ def test_regions_find_every_mapped_tag_the_whole_image_finds_with_the_same_corne
 
 
 def test_the_rendered_window_is_the_whole_renders_window(rendered_run):
-    """A region frame renders the window around its regions only; its pixels are those of the
+    """A region frame renders the windows around its regions only; their pixels are those of the
     whole scene rendered at the same instant, up to the rasterizer's rounding: 1 grey level on
     a few in 1e4 of them, and a pixel whose centre lies on a tag's edge or a texel boundary that
     falls the other way (a few in 1e6)."""
     _, _, frames = rendered_run
-    windows = [f for f in frames if f["window"] is not None]
-    assert len(windows) > 0.5 * len(frames)
+    windowed = [f for f in frames if f["windows"] is not None]
+    assert len(windowed) > 0.5 * len(frames)
+    assert any(len(f["windows"]) > 1 for f in windowed)
     big, differing, total = 0, 0, 0
-    for f in windows:
-        x0, y0, x1, y1 = f["window"]
-        assert (x1 - x0) * (y1 - y0) < 0.7 * 480 * 480
-        for x, y, xe, ye in f["rects"]:  # the regions lie in the window
-            assert x0 <= x and y0 <= y and xe <= x1 and ye <= y1
-        d = np.abs(f["window_clean"][y0:y1, x0:x1].astype(int) - f["clean"][y0:y1, x0:x1])
-        big += int((d > 1).sum())
-        differing += int((d > 0).sum())
-        total += d.size
+    for f in windowed:
+        assert sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in f["windows"]) < 0.7 * 480 * 480
+        for x, y, xe, ye in f["rects"]:  # each region lies in a window
+            assert any(
+                x0 <= x and y0 <= y and xe <= x1 and ye <= y1 for x0, y0, x1, y1 in f["windows"]
+            )
+        for x0, y0, x1, y1 in f["windows"]:
+            d = np.abs(f["window_clean"][y0:y1, x0:x1].astype(int) - f["clean"][y0:y1, x0:x1])
+            big += int((d > 1).sum())
+            differing += int((d > 0).sum())
+            total += d.size
     assert differing < 1e-3 * total and big < 1e-5 * total
 
 

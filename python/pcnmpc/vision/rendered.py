@@ -164,14 +164,14 @@ class RenderedCamera:
         self._detector = AprilTagDetector(self.detector_settings)
         self._align = tile_alignment(self.detector_settings.decimation)
         self._since_full = 0  # frames since the last whole-image search
-        # The rest of a region frame: (seed, omega_C, rects, only a window rendered).
+        # The rest of a region frame: (seed, omega_C, rects, only windows rendered).
         self._pending: tuple[int, Any, list[Rect], bool] | None = None
         # Windows of the scene rendered alone (mujoco.Renderer's context, a private attribute).
         self._window_rendering = all(
             hasattr(self._renderer, a) for a in ("_mjr_context", "_gl_context")
         )
         self.last_rects: list[Rect] | None = None  # the last frame's regions (None: whole image)
-        self.last_window: Rect | None = None  # the window rendered for them (None: whole image)
+        self.last_windows: list[Rect] | None = None  # the windows rendered (None: whole image)
         self._tracked: dict[int, tuple[np.ndarray, float]] = {}  # unmapped: corners, motion px
 
     def render(self, omega_C: np.ndarray | None = None) -> np.ndarray:
@@ -196,10 +196,10 @@ class RenderedCamera:
             omega_C = self.angular_velocity()
         self._gray[...] = apply_sensor(self.sensor, self._clean, self._K, omega_C, self._rng)
 
-    def _render_gl(self, region: Rect | None = None) -> None:
+    def _render_gl(self, windows: list[Rect] | None = None) -> None:
         """MuJoCo's image of the current MjData into ``self._clean`` (no sensor model); with
-        ``region`` ``(x0, y0, x1, y1)``, of that window only (the rest of ``self._clean`` is left
-        as it was; see :meth:`_render_window`).
+        ``windows`` ``[(x0, y0, x1, y1), ...]``, of those windows only (the rest of
+        ``self._clean`` is left as it was; see :meth:`_render_window`).
 
         The moving bodies' geoms (the vehicle's own) are left out of the scene when all of them
         lie outside the camera's view frustum (:class:`_FrustumCull`): they would draw nothing,
@@ -213,8 +213,9 @@ class RenderedCamera:
             )
         else:
             r.update_scene(self.data, camera=self._cam, scene_option=self._option)
-        if region is not None:
-            self._render_window(region)
+        if windows is not None:
+            for window in windows:
+                self._render_window(window)
             return
         r.render(out=self._rgb)
         cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._clean)
@@ -289,22 +290,29 @@ class RenderedCamera:
             full[y0:y1, x0:x1] = self._gray[y0:y1, x0:x1]
         self._gray[...] = full
 
-    def _window(self, rects: list[Rect], omega_C: np.ndarray | None) -> Rect | None:
-        """The window to render for a frame searched in ``rects``: their bounding box grown by the
-        motion blur's reach (the sub-frames read that far), or None (the whole image) when it
-        covers most of the image."""
+    def _windows(self, rects: list[Rect], omega_C: np.ndarray | None) -> list[Rect] | None:
+        """The windows to render for a frame searched in ``rects``: the rectangles grown by the
+        motion blur's reach (the sub-frames read that far), merged where they overlap, or None
+        (the whole image) when they cover most of the image. Each window costs a render call
+        (0.1-0.3 ms on llvmpipe with the planes in one quad), so nearby windows are merged."""
         reach = 0
         if self.sensor is not None and omega_C is not None:
             tau = 1e-3 * self.sensor.exposure_ms
             extent = blur_extent_px(self._K, omega_C, tau, self.width, self.height)
             reach = int(math.ceil(0.5 * extent)) + 2
-        x0 = max(0, min(r[0] for r in rects) - reach)
-        y0 = max(0, min(r[1] for r in rects) - reach)
-        x1 = min(self.width, max(r[2] for r in rects) + reach)
-        y1 = min(self.height, max(r[3] for r in rects) + reach)
-        if (x1 - x0) * (y1 - y0) > 0.7 * self.width * self.height:
-            return None
-        return x0, y0, x1, y1
+        W, H = self.width, self.height
+        grown = [
+            (max(0, x0 - reach), max(0, y0 - reach), min(W, x1 + reach), min(H, y1 + reach))
+            for x0, y0, x1, y1 in rects
+        ]
+        windows = merge_rects(grown, 1, W, H)
+        x0, y0 = min(r[0] for r in windows), min(r[1] for r in windows)
+        x1, y1 = max(r[2] for r in windows), max(r[3] for r in windows)
+        area = sum((r[2] - r[0]) * (r[3] - r[1]) for r in windows)
+        if (x1 - x0) * (y1 - y0) < area + 0.1 * W * H:
+            windows = [(x0, y0, x1, y1)]  # one window where the gaps between them are small
+            area = (x1 - x0) * (y1 - y0)
+        return None if area > 0.7 * W * H else windows
 
     def regions(self, predicted: Prediction | None, omega_C: np.ndarray | None) -> list[Rect]:
         """The rectangles ``(x0, y0, x1, y1)`` around the mapped tags of ``predicted`` that fall in
@@ -407,7 +415,7 @@ class RenderedCamera:
         omega_C = self.angular_velocity() if self.sensor is not None else None
         rects = self._roi_frame(predicted, omega_C)
         if rects is None:
-            self.last_window = None
+            self.last_windows = None
             self._render_gl()
             self._sensor_whole(omega_C)
             self._since_full = 0
@@ -416,13 +424,13 @@ class RenderedCamera:
             self._since_full += 1
             self.last_rects = rects
             self.stats.roi_pixels += sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in rects)
-            window = self._window(rects, omega_C) if self._window_rendering else None
-            self.last_window = window
-            self._render_gl(window)
+            windows = self._windows(rects, omega_C) if self._window_rendering else None
+            self.last_windows = windows
+            self._render_gl(windows)
             # The rest of the image when it is read, from its own seed (drawn at every such
             # frame, so that reading it or not leaves the run as it is).
             seed = int(self._rng.integers(2**31)) if self.sensor is not None else 0
-            self._pending = (seed, omega_C, rects, window is not None and self._window_rendering)
+            self._pending = (seed, omega_C, rects, windows is not None)
             if self.sensor is None:
                 for x0, y0, x1, y1 in rects:
                     self._gray[y0:y1, x0:x1] = self._clean[y0:y1, x0:x1]
