@@ -61,9 +61,10 @@ class RenderedCamera:
     """Off-screen grayscale render of a MuJoCo camera, AprilTag detection, then the shared path.
 
     On construction it writes the tag textures (:func:`pcnmpc.sim.markers.apply_textures`), turns
-    shadows and anti-aliasing off and enlarges the off-screen buffer if needed
-    (``model.vis.quality.shadowsize = offsamples = 0``, ``model.vis.global_.offwidth/offheight``:
-    the world MJCF should say so itself, see :func:`pcnmpc.sim.markers.visual_xml`), brings the near
+    shadows and anti-aliasing off (``model.vis.quality.shadowsize = offsamples = 0``: the world
+    MJCF should say so itself, see :func:`pcnmpc.sim.markers.visual_xml`), makes the renderer's
+    off-screen buffer the image's size and its uniformly lit planes one quad (the model keeps its
+    own values, :func:`_coarse_planes`), brings the near
     clipping plane to at most ``NEAR_CLIP_M`` (``vis.map.znear`` is relative to ``stat.extent``,
     0.2 m in a 20 m world), checks the MuJoCo camera against the platform camera
     (:func:`check_mujoco_camera`) and creates the renderer. Shadows, reflections, skybox, fog and
@@ -74,11 +75,13 @@ class RenderedCamera:
     rectangles around the mapped tags predicted in view (:mod:`pcnmpc.vision.roi`), and to the
     whole image every ``full_frame_every`` frames and whenever no mapped tag is predicted in the
     image (no map yet, a filter reset, a gap between tags), to find new tags. A tag the filter has
-    not mapped is then found at the next whole-image frame at the latest. The corners are in
-    full-image pixels and refined on the full image, as on a whole-image frame. The rest of the
-    image gets its sensor model when :attr:`last_image` is read (a recorder), with noise of its
-    own stream: the pixels the detector saw are the image's, and a run's results do not depend on
-    whether its images are read. ``full_frame_every=1``: the whole image at every frame.
+    not mapped is then found at the next whole-image frame at the latest (and followed in the
+    frames after it, from its last corners). The corners are in full-image pixels and refined on
+    the full image, as on a whole-image frame. Such a frame renders only windows of the scene
+    around its regions (:meth:`_render_window`); the rest of the image is rendered and gets its
+    sensor model when :attr:`last_image` is read (a recorder), with noise of its own stream: the
+    pixels the detector saw are the image's, and a run's results do not depend on whether its
+    images are read. ``full_frame_every=1``: the whole image at every frame.
 
     Args:
         model, data: the compiled MjModel (textures declared by
