@@ -75,23 +75,28 @@ def main() -> None:
         parts = [
             (
                 "  rendering (update_scene, render, to gray)",
-                cum("vision/rendered.py", "_render_gl"),
+                cum("vision/rendered.py", "_render_gl")
+                or cum("renderer.py", "render") + cum("renderer.py", "update_scene"),
             ),
             (
                 "  sensor model (whole image, regions)",
                 cum("vision/sensor.py", "apply_sensor")
                 + cum("vision/sensor.py", "apply_sensor_rects"),
             ),
-            ("    of which motion blur", cum("vision/sensor.py", "_blur_warps")),
+            (
+                "    of which motion blur",
+                cum("vision/sensor.py", "_blur_warps") or cum("vision/sensor.py", "blur"),
+            ),
             ("  AprilTag detection (pupil_apriltags)", detect),
             ("  corner refinement", cum("vision/detector.py", "refine_corners")),
             ("  pose path (estimate_all)", cum("vision/pose.py", "estimate_all")),
         ]
         cs = loop.camera.stats
+        full = getattr(cs, "full_frames", frames)  # a camera without regions: all whole
         print(
-            f"camera frames {frames}, whole-image searches {cs.full_frames}, "
+            f"camera frames {frames}, whole-image searches {full}, "
             f"region pixels per region frame "
-            f"{cs.roi_pixels / max(frames - cs.full_frames, 1):.0f}"
+            f"{getattr(cs, 'roi_pixels', 0) / max(frames - full, 1):.0f}"
         )
         for name, v in parts:
             print(f"{name:48s} {v:7.3f} s {1e3 * v / max(frames, 1):6.2f} ms/frame")
