@@ -199,3 +199,38 @@ def test_runs_do_not_depend_on_reading_the_images_and_whole_frames_stay_availabl
     assert whole.camera.stats.roi_pixels == 0
     assert res.summary["detections"] > 0
     assert read.camera.stats.full_frames < read.camera.stats.frames / 2
+
+
+def test_the_quad_threshold_above_the_noise_finds_the_same_tags(rendered_run):
+    """``min_white_black_diff`` 15 (the default) against AprilTag's 5 on the loop's noisy
+    frames: the same tags with the same corners (it skips the flat tiles of the floor only)."""
+    from pcnmpc.vision.detector import AprilTagDetector, DetectorSettings, _quad_thresh_params
+
+    loop, _, frames = rendered_run
+    cam = loop.camera
+    assert _quad_thresh_params(cam._detector._det, check=False).min_white_black_diff == 15
+    apriltag_default = AprilTagDetector(DetectorSettings(min_white_black_diff=5))
+    assert _quad_thresh_params(apriltag_default._det, check=False).min_white_black_diff == 5
+    # A fresh detector holds AprilTag 3's defaults where the structure is read.
+    assert _quad_thresh_params(apriltag_default._det).max_nmaxima == 10
+    n = 0
+    for f in frames[::8]:
+        ours = {int(r.tag_id): r.corners for r in cam._detector.detect(f["image"])}
+        theirs = {int(r.tag_id): r.corners for r in apriltag_default.detect(f["image"])}
+        assert ours.keys() == theirs.keys()
+        for i in ours:
+            np.testing.assert_allclose(ours[i], theirs[i], atol=1e-9)
+        n += len(ours)
+    assert n > 20
+
+
+def test_region_settings_are_checked():
+    for bad in (
+        {"full_frame_every": 0},
+        {"roi_margin_px": -1.0},
+        {"roi_sigmas": -0.5},
+        {"roi_max_fraction": 0.0},
+        {"min_white_black_diff": 300},
+    ):
+        with pytest.raises(ValueError, match="DetectorSettings"):
+            vision.DetectorSettings(**bad)

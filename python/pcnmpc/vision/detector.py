@@ -126,12 +126,14 @@ class _DetectorHead(ctypes.Structure):
 _QTP_DEFAULTS = {"min_cluster_pixels": 5, "max_nmaxima": 10, "min_white_black_diff": 5}
 
 
-def _quad_thresh_params(det: Any) -> _QuadThreshParams:
-    """The detector's quad-threshold parameters, after checking that the structure is AprilTag 3's
-    (the fields pupil-apriltags binds agree and the others hold apriltag_detector_create's
-    defaults), or RuntimeError."""
+def _quad_thresh_params(det: Any, check: bool = True) -> _QuadThreshParams:
+    """The detector's quad-threshold parameters; with ``check``, after checking that the
+    structure is AprilTag 3's (the fields pupil-apriltags binds agree and the others hold
+    apriltag_detector_create's defaults: a fresh detector), or RuntimeError."""
     head = ctypes.cast(det.tag_detector_ptr, ctypes.POINTER(_DetectorHead)).contents
     q = head.qtp
+    if not check:
+        return q
     ok = (
         all(getattr(q, k) == v for k, v in _QTP_DEFAULTS.items())
         and abs(q.max_line_fit_mse - 10.0) < 1e-6
