@@ -226,8 +226,9 @@ class RenderedCamera:
     def _render_window(self, region: Rect) -> None:
         """Render the window ``region`` of the scene just built: its frustum is the full one's
         window (OpenGL's off-axis frustum, ``mjvGLCamera.frustum_*``) in a viewport of the
-        window's size, so its pixels are the full image's there (up to the rasterizer's rounding:
-        at most 1 grey level on about 1e-4 of them; tests/test_camera_roi.py). The full frustum
+        window's size, so its pixels are the full image's there (up to the rasterizer's rounding
+        of the single-precision frustum: 1 grey level on 1e-4 to 2e-3 of them, a pixel on a
+        tag's edge falling the other way on 1e-6; tests/test_camera_roi.py). The full frustum
         is restored after, so :meth:`_complete` can render the whole scene of the same instant."""
         import mujoco
 
