@@ -4,6 +4,7 @@ reflections or anti-aliasing), AprilTag detection, then the shared pose path; an
 from __future__ import annotations
 
 import ctypes
+import math
 import os
 import sys
 import time
@@ -20,7 +21,8 @@ from .gl import make_renderer
 from .intrinsics import _camera_id, check_mujoco_camera, fovy_deg, to_core_params
 from .observation import CameraStats, MarkerObservation, Prediction
 from .pose import PoseEstimator, PoseSettings
-from .sensor import SensorModel, apply_sensor
+from .roi import Rect, corner_rect, merge_rects, predicted_rects, tile_alignment
+from .sensor import SensorModel, apply_sensor, apply_sensor_rects, blur_extent_px
 
 __all__ = ["NEAR_CLIP_M", "RenderedCamera", "mocap_scene_xml", "select_gl_backend"]
 
@@ -59,13 +61,27 @@ class RenderedCamera:
     """Off-screen grayscale render of a MuJoCo camera, AprilTag detection, then the shared path.
 
     On construction it writes the tag textures (:func:`pcnmpc.sim.markers.apply_textures`), turns
-    shadows and anti-aliasing off and enlarges the off-screen buffer if needed
-    (``model.vis.quality.shadowsize = offsamples = 0``, ``model.vis.global_.offwidth/offheight``:
-    the world MJCF should say so itself, see :func:`pcnmpc.sim.markers.visual_xml`), brings the near
+    shadows and anti-aliasing off (``model.vis.quality.shadowsize = offsamples = 0``: the world
+    MJCF should say so itself, see :func:`pcnmpc.sim.markers.visual_xml`), makes the renderer's
+    off-screen buffer the image's size and its uniformly lit planes one quad (the model keeps its
+    own values, :func:`_coarse_planes`), brings the near
     clipping plane to at most ``NEAR_CLIP_M`` (``vis.map.znear`` is relative to ``stat.extent``,
     0.2 m in a 20 m world), checks the MuJoCo camera against the platform camera
     (:func:`check_mujoco_camera`) and creates the renderer. Shadows, reflections, skybox, fog and
     haze are switched off in the scene flags; sites are hidden.
+
+    Regions of interest (``DetectorSettings.full_frame_every``, default 6): :meth:`observe`, given
+    the filter's prediction, applies the sensor model and the AprilTag detector only in
+    rectangles around the mapped tags predicted in view (:mod:`pcnmpc.vision.roi`), and to the
+    whole image every ``full_frame_every`` frames and whenever no mapped tag is predicted in the
+    image (no map yet, a filter reset, a gap between tags), to find new tags. A tag the filter has
+    not mapped is then found at the next whole-image frame at the latest (and followed in the
+    frames after it, from its last corners). The corners are in full-image pixels and refined on
+    the full image, as on a whole-image frame. Such a frame renders only windows of the scene
+    around its regions (:meth:`_render_window`); the rest of the image is rendered and gets its
+    sensor model when :attr:`last_image` is read (a recorder), with noise of its own stream: the
+    pixels the detector saw are the image's, and a run's results do not depend on whether its
+    images are read. ``full_frame_every=1``: the whole image at every frame.
 
     Args:
         model, data: the compiled MjModel (textures declared by
@@ -114,12 +130,22 @@ class RenderedCamera:
         apply_textures(model)
         model.vis.quality.shadowsize = 0
         model.vis.quality.offsamples = 0
-        model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), self.width)
-        model.vis.global_.offheight = max(int(model.vis.global_.offheight), self.height)
         extent = float(model.stat.extent)
         if float(model.vis.map.znear) * extent > NEAR_CLIP_M:
             model.vis.map.znear = NEAR_CLIP_M / extent  # do not clip a marker 0.2 m away
-        self._renderer = make_renderer(model, self.height, self.width)  # or GLBackendError
+        # The off-screen buffer of exactly the image's size (a larger one, 640 x 480 for the
+        # world's other views, is cleared whole at every frame: 0.5 ms of 3.5 on llvmpipe); the
+        # model keeps its own size for the renderers made after this one.
+        off = (int(model.vis.global_.offwidth), int(model.vis.global_.offheight))
+        model.vis.global_.offwidth, model.vis.global_.offheight = self.width, self.height
+        planes = _coarse_planes(model)
+        try:
+            self._renderer = make_renderer(model, self.height, self.width)  # or GLBackendError
+        finally:
+            model.vis.global_.offwidth = max(off[0], self.width)
+            model.vis.global_.offheight = max(off[1], self.height)
+            for g, spacing in planes:
+                model.geom_size[g][2] = spacing
         flags = self._renderer.scene.flags
         for flag in ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX", "mjRND_FOG", "mjRND_HAZE"):
             flags[getattr(mujoco.mjtRndFlag, flag)] = 0
@@ -130,30 +156,103 @@ class RenderedCamera:
         self._cam = mujoco.MjvCamera()
         self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._cam.fixedcamid = self.camera_id
+        self._cull = _FrustumCull(model, self.camera_id, p, self._option)
         self._rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
-        self._gray = np.empty((self.height, self.width), dtype=np.uint8)
+        self._clean = np.empty((self.height, self.width), dtype=np.uint8)  # MuJoCo's image
+        self._gray = np.zeros((self.height, self.width), dtype=np.uint8)  # the camera's
         self.sensor = sensor if sensor is not None and not sensor.ideal else None
         self._rng = rng if rng is not None else np.random.default_rng(0)
         self._K = self.estimator.intrinsics.matrix
         self._mj_velocity = np.zeros(6)
         self._detector = AprilTagDetector(self.detector_settings)
+        self._align = tile_alignment(self.detector_settings.decimation)
+        self._since_full = 0  # frames since the last whole-image search
+        # The rest of a region frame: (seed, omega_C, rects, only windows rendered).
+        self._pending: tuple[int, Any, list[Rect], bool] | None = None
+        # Windows of the scene rendered alone (mujoco.Renderer's context, a private attribute).
+        self._window_rendering = all(
+            hasattr(self._renderer, a) for a in ("_mjr_context", "_gl_context")
+        )
+        self.last_rects: list[Rect] | None = None  # the last frame's regions (None: whole image)
+        self.last_windows: list[Rect] | None = None  # the windows rendered (None: whole image)
+        self._tracked: dict[int, tuple[np.ndarray, float]] = {}  # unmapped: corners, motion px
 
     def render(self, omega_C: np.ndarray | None = None) -> np.ndarray:
         """Render the current MjData from the camera: grayscale uint8 (height, width), row 0 on top,
-        through the sensor model if there is one.
+        through the sensor model if there is one (the whole image).
 
         ``omega_C``: the camera's angular velocity (rad/s, OpenCV camera frame) for the motion
         blur; default: MuJoCo's velocity of the camera. The returned array is reused by the next
         call: copy it to keep it.
         """
-        self._renderer.update_scene(self.data, camera=self._cam, scene_option=self._option)
-        self._renderer.render(out=self._rgb)
-        cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._gray)
-        if self.sensor is not None:
-            if omega_C is None:
-                omega_C = self.angular_velocity()
-            self._gray[...] = apply_sensor(self.sensor, self._gray, self._K, omega_C, self._rng)
+        self._render_gl()
+        self._sensor_whole(omega_C)
         return self._gray
+
+    def _sensor_whole(self, omega_C: np.ndarray | None) -> None:
+        self._pending = None
+        self.last_rects = None
+        if self.sensor is None:
+            np.copyto(self._gray, self._clean)
+            return
+        if omega_C is None:
+            omega_C = self.angular_velocity()
+        self._gray[...] = apply_sensor(self.sensor, self._clean, self._K, omega_C, self._rng)
+
+    def _render_gl(self, windows: list[Rect] | None = None) -> None:
+        """MuJoCo's image of the current MjData into ``self._clean`` (no sensor model); with
+        ``windows`` ``[(x0, y0, x1, y1), ...]``, of those windows only (the rest of
+        ``self._clean`` is left as it was; see :meth:`_render_window`).
+
+        The moving bodies' geoms (the vehicle's own) are left out of the scene when all of them
+        lie outside the camera's view frustum (:class:`_FrustumCull`): they would draw nothing,
+        and llvmpipe still transforms, clips and sorts them (0.25 ms a frame)."""
+        import mujoco
+
+        r = self._renderer
+        if self._cull.outside(self.data):
+            mujoco.mjv_updateScene(
+                self.model, self.data, self._option, None, self._cam, self._cull.catmask, r.scene
+            )
+        else:
+            r.update_scene(self.data, camera=self._cam, scene_option=self._option)
+        if windows is not None:
+            for window in windows:
+                self._render_window(window)
+            return
+        r.render(out=self._rgb)
+        cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._clean)
+
+    def _render_window(self, region: Rect) -> None:
+        """Render the window ``region`` of the scene just built: its frustum is the full one's
+        window (OpenGL's off-axis frustum, ``mjvGLCamera.frustum_*``) in a viewport of the
+        window's size, so its pixels are the full image's there (up to the rasterizer's rounding
+        of the single-precision frustum: 1 grey level on 1e-4 to 2e-3 of them, a pixel on a
+        tag's edge falling the other way on 1e-6; tests/test_camera_roi.py). The full frustum
+        is restored after, so :meth:`_complete` can render the whole scene of the same instant."""
+        import mujoco
+
+        r = self._renderer
+        x0, y0, x1, y1 = region
+        W, H = self.width, self.height
+        cams = [r.scene.camera[k] for k in range(2)]
+        saved = [(c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top) for c in cams]
+        for c, (cx, hw, b, t) in zip(cams, saved, strict=True):
+            if hw == 0.0:  # MuJoCo's default: the half width from the viewport's aspect ratio
+                hw = 0.5 * (W / H) * (t - b)
+            left, right = cx - hw + 2.0 * hw * x0 / W, cx - hw + 2.0 * hw * x1 / W
+            c.frustum_center, c.frustum_width = 0.5 * (left + right), 0.5 * (right - left)
+            c.frustum_top, c.frustum_bottom = t - (t - b) * y0 / H, t - (t - b) * y1 / H
+        try:
+            rect = mujoco.MjrRect(0, 0, x1 - x0, y1 - y0)
+            r._gl_context.make_current()
+            mujoco.mjr_render(rect, r.scene, r._mjr_context)
+            rgb = np.empty((y1 - y0, x1 - x0, 3), dtype=np.uint8)
+            mujoco.mjr_readPixels(rgb, None, rect, r._mjr_context)
+            self._clean[y0:y1, x0:x1] = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)[::-1]  # row 0 on top
+        finally:
+            for c, (cx, hw, b, t) in zip(cams, saved, strict=True):
+                c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top = cx, hw, b, t
 
     def angular_velocity(self) -> np.ndarray:
         """The camera's angular velocity in its OpenCV frame, rad/s (MuJoCo's camera: y up, -z)."""
@@ -167,14 +266,110 @@ class RenderedCamera:
 
     @property
     def last_image(self) -> np.ndarray:
-        """The last rendered grayscale image (the buffer the next :meth:`render` overwrites)."""
+        """The last rendered grayscale image (the buffer the next :meth:`render` overwrites).
+
+        After a frame searched in regions only, the sensor model of the rest of the image is
+        applied now (noise from the frame's own seed; the regions keep the pixels the detector
+        saw)."""
+        self._complete()
         return self._gray
 
-    def detect(self, image: np.ndarray) -> list[Detection]:
-        """AprilTag detections of a grayscale image that pass the Hamming and margin gates."""
+    def _complete(self) -> None:
+        """The whole image of a frame searched in regions: the scene of that instant rendered
+        whole (when only a window was), the sensor model applied, the regions' pixels kept."""
+        if self._pending is None:
+            return
+        seed, omega_C, rects, windowed = self._pending
+        self._pending = None
+        if windowed:  # the scene still holds the frame's instant (see _render_window)
+            self._renderer.render(out=self._rgb)
+            cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._clean)
+        if self.sensor is None:
+            full = self._clean.copy()
+        else:
+            full = apply_sensor(
+                self.sensor, self._clean, self._K, omega_C, np.random.default_rng(seed)
+            )
+        for x0, y0, x1, y1 in rects:
+            full[y0:y1, x0:x1] = self._gray[y0:y1, x0:x1]
+        self._gray[...] = full
+
+    def _windows(self, rects: list[Rect], omega_C: np.ndarray | None) -> list[Rect] | None:
+        """The windows to render for a frame searched in ``rects``: the rectangles grown by the
+        motion blur's reach (the sub-frames read that far), merged where they overlap, or None
+        (the whole image) when they cover most of the image. Each window costs a render call
+        (0.1-0.3 ms on llvmpipe with the planes in one quad), so nearby windows are merged."""
+        reach = 0
+        if self.sensor is not None and omega_C is not None:
+            tau = 1e-3 * self.sensor.exposure_ms
+            extent = blur_extent_px(self._K, omega_C, tau, self.width, self.height)
+            reach = int(math.ceil(0.5 * extent)) + 2
+        W, H = self.width, self.height
+        grown = [
+            (max(0, x0 - reach), max(0, y0 - reach), min(W, x1 + reach), min(H, y1 + reach))
+            for x0, y0, x1, y1 in rects
+        ]
+        windows = merge_rects(grown, 1, W, H)
+        x0, y0 = min(r[0] for r in windows), min(r[1] for r in windows)
+        x1, y1 = max(r[2] for r in windows), max(r[3] for r in windows)
+        area = sum((r[2] - r[0]) * (r[3] - r[1]) for r in windows)
+        if (x1 - x0) * (y1 - y0) < area + 0.1 * W * H:
+            windows = [(x0, y0, x1, y1)]  # one window where the gaps between them are small
+            area = (x1 - x0) * (y1 - y0)
+        return None if area > 0.7 * W * H else windows
+
+    def regions(self, predicted: Prediction | None, omega_C: np.ndarray | None) -> list[Rect]:
+        """The rectangles ``(x0, y0, x1, y1)`` around the mapped tags of ``predicted`` that fall in
+        the image (:func:`pcnmpc.vision.roi.predicted_rects` with this camera's settings; the
+        motion blur's extent at ``omega_C`` widens them) and around the tags of the last frame
+        that are not mapped (their last corners, :mod:`pcnmpc.vision.roi`)."""
+        if not predicted:
+            return []
         d = self.detector_settings
+        blur_px = 0.0
+        if self.sensor is not None and omega_C is not None:
+            tau = 1e-3 * self.sensor.exposure_ms
+            blur_px = blur_extent_px(self._K, omega_C, tau, self.width, self.height)
+        p = self.estimator.params
+        rects, _ = predicted_rects(
+            predicted,
+            self._K,
+            np.asarray(p.p_BC),
+            np.asarray(p.R_BC),
+            self.estimator.size,
+            self.width,
+            self.height,
+            margin_px=d.roi_margin_px,
+            sigmas=d.roi_sigmas,
+            blur_px=blur_px,
+            align=self._align,
+        )
+        for i, (corners, motion) in self._tracked.items():
+            if i not in predicted:
+                pad = 2.0 * d.roi_margin_px + motion + 0.5 * blur_px
+                r = corner_rect(corners, pad, self._align, self.width, self.height)
+                if r is not None:
+                    rects.append(r)
+        return merge_rects(rects, self._align, self.width, self.height)
+
+    def detect(self, image: np.ndarray, rects: list[Rect] | None = None) -> list[Detection]:
+        """AprilTag detections of a grayscale image that pass the Hamming and margin gates; with
+        ``rects``, of those rectangles only (corners in the full image's pixels, refined on the
+        full image; a tag found in two rectangles is kept once)."""
+        d = self.detector_settings
+        image = np.ascontiguousarray(image, dtype=np.uint8)
+        if rects is None:
+            raw = [(r, None) for r in self._detector.detect(image)]
+        else:
+            raw, ids = [], set()
+            for x0, y0, x1, y1 in rects:
+                crop = np.ascontiguousarray(image[y0:y1, x0:x1])
+                for r in self._detector.detect(crop):
+                    if int(r.tag_id) not in ids:
+                        ids.add(int(r.tag_id))
+                        raw.append((r, (x0, y0)))
         out = []
-        for r in self._detector.detect(np.ascontiguousarray(image, dtype=np.uint8)):
+        for r, offset in raw:
             if r.hamming > d.max_hamming:
                 self.stats.rejected["hamming"] += 1
             elif r.decision_margin < d.min_decision_margin:
@@ -183,6 +378,8 @@ class RenderedCamera:
                 self.stats.rejected["unknown_id"] += 1
             else:
                 corners = np.asarray(r.corners, dtype=float).reshape(4, 2)
+                if offset is not None:
+                    corners = corners + np.asarray(offset, dtype=float)
                 if d.refine_corners:
                     corners = refine_corners(image, corners)
                 out.append(
@@ -191,13 +388,18 @@ class RenderedCamera:
         return out
 
     def observe_image(
-        self, t: float, image: np.ndarray, predicted: Prediction | None = None
+        self,
+        t: float,
+        image: np.ndarray,
+        predicted: Prediction | None = None,
+        rects: list[Rect] | None = None,
     ) -> list[MarkerObservation]:
-        """Observations from a given grayscale image (of this camera's size)."""
+        """Observations from a given grayscale image (of this camera's size); with ``rects``,
+        detected in those rectangles only (see :meth:`detect`)."""
         if image.shape != (self.height, self.width):
             raise ValueError(f"image shape {image.shape} != ({self.height}, {self.width})")
         t0 = time.perf_counter()
-        dets = self.detect(image)
+        dets = self.detect(image, rects)
         t1 = time.perf_counter()
         out = self.estimator.estimate_all(t, dets, predicted, self.stats)
         self.stats.detect_ms, self.stats.pose_ms = (t1 - t0) * 1e3, (time.perf_counter() - t1) * 1e3
@@ -210,15 +412,71 @@ class RenderedCamera:
         q_WB: np.ndarray | None = None,
         predicted: Prediction | None = None,
     ) -> list[MarkerObservation]:
-        """Render the MjData as it is now, detect, estimate. The pose arguments are not used."""
+        """Render the MjData as it is now, detect (in regions of interest around ``predicted``,
+        see the class text), estimate. The pose arguments are not used."""
         t0 = time.perf_counter()
         self.stats.frames += 1
-        image = self.render()
+        omega_C = self.angular_velocity() if self.sensor is not None else None
+        rects = self._roi_frame(predicted, omega_C)
+        if rects is None:
+            self.last_windows = None
+            self._render_gl()
+            self._sensor_whole(omega_C)
+            self._since_full = 0
+            self.stats.full_frames += 1
+        else:
+            self._since_full += 1
+            self.last_rects = rects
+            self.stats.roi_pixels += sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in rects)
+            windows = self._windows(rects, omega_C) if self._window_rendering else None
+            self.last_windows = windows
+            self._render_gl(windows)
+            # The rest of the image when it is read, from its own seed (drawn at every such
+            # frame, so that reading it or not leaves the run as it is).
+            seed = int(self._rng.integers(2**31)) if self.sensor is not None else 0
+            self._pending = (seed, omega_C, rects, windows is not None)
+            if self.sensor is None:
+                for x0, y0, x1, y1 in rects:
+                    self._gray[y0:y1, x0:x1] = self._clean[y0:y1, x0:x1]
+            else:
+                apply_sensor_rects(
+                    self.sensor, self._clean, self._K, omega_C, self._rng, rects, self._gray
+                )
         t1 = time.perf_counter()
-        out = self.observe_image(t, image, predicted)
-        self.stats.render_ms = (t1 - t0) * 1e3
-        self.stats.total_ms = (time.perf_counter() - t0) * 1e3
+        dets = self.detect(self._gray, rects)
+        t2 = time.perf_counter()
+        self._track(dets, predicted)
+        out = self.estimator.estimate_all(t, dets, predicted, self.stats)
+        t3 = time.perf_counter()
+        self.stats.render_ms, self.stats.detect_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3
+        self.stats.pose_ms, self.stats.total_ms = (t3 - t2) * 1e3, (t3 - t0) * 1e3
         return out
+
+    def _track(self, dets: list[Detection], predicted: Prediction | None) -> None:
+        """Keep this frame's detections of tags the filter has not mapped, with their motion."""
+        tracked = {}
+        for det in dets:
+            if predicted is not None and det.id in predicted:
+                continue
+            last = self._tracked.get(det.id)
+            motion = 0.0 if last is None else float(np.abs(det.corners - last[0]).max())
+            tracked[det.id] = (det.corners, motion)
+        self._tracked = tracked
+
+    def _roi_frame(
+        self, predicted: Prediction | None, omega_C: np.ndarray | None
+    ) -> list[Rect] | None:
+        """This frame's regions of interest, or None to search the whole image."""
+        d = self.detector_settings
+        if int(d.full_frame_every) <= 1 or not predicted:
+            return None
+        if self._since_full + 1 >= int(d.full_frame_every):
+            return None
+        rects = self.regions(predicted, omega_C)
+        area = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in rects)
+        if not rects or area > d.roi_max_fraction * self.width * self.height:
+            return None
+        return rects
 
     def close(self) -> None:
         """Free the renderer's OpenGL context."""
@@ -231,6 +489,103 @@ class RenderedCamera:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _coarse_planes(model: Any) -> list[tuple[int, float]]:
+    """Give the planes that are lit the same everywhere one rendering quad; returns the planes
+    changed and their former grid spacings (to restore once the renderer is made).
+
+    MuJoCo draws a plane as a grid of quads of ``size[2]`` (up to 200 x 200 of them: the world's
+    100 m ground at 0.1 m), built when the renderer is made, and lights it per vertex: the grid
+    only matters when the lighting varies over the plane. Under directional lights only (the
+    headlight is one) without a specular term the plane's colour is one value, and a single quad
+    renders the same pixels; llvmpipe then no longer transforms and clips 80 000 triangles a frame
+    (1.2 ms, a quarter of a 480 x 480 frame). Textured planes are left as they are."""
+    import mujoco
+
+    active = np.flatnonzero(np.asarray(model.light_active, dtype=bool))
+    directional = int(mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    if not all(int(model.light_type[k]) == directional for k in active):
+        return []
+    head = model.vis.headlight
+    no_specular = all(not np.any(model.light_specular[k]) for k in active) and (
+        not int(head.active) or not np.any(np.asarray(head.specular))
+    )
+    out = []
+    for g in range(model.ngeom):
+        if int(model.geom_type[g]) != int(mujoco.mjtGeom.mjGEOM_PLANE):
+            continue
+        mat = int(model.geom_matid[g])
+        if mat >= 0 and np.any(np.asarray(model.mat_texid[mat]) >= 0):
+            continue
+        specular = float(model.mat_specular[mat]) if mat >= 0 else 0.5  # MuJoCo's default
+        size = np.asarray(model.geom_size[g], dtype=float)
+        if (no_specular or specular == 0.0) and size[0] > 0.0 and size[1] > 0.0:
+            out.append((g, float(size[2])))
+            model.geom_size[g][2] = max(size[0], size[1])
+    return out
+
+
+class _FrustumCull:
+    """Whether every geom of a moving body (MuJoCo's ``mjCAT_DYNAMIC``) in a visible group lies
+    outside the camera's view frustum: all 8 corners of its bounding box (``geom_aabb``, 1 mm
+    added) beyond the near plane or beyond one side plane. The scene can then be built without
+    them and renders the same image."""
+
+    def __init__(self, model: Any, camera_id: int, params: Any, option: Any) -> None:
+        import mujoco
+
+        self.catmask = int(mujoco.mjtCatBit.mjCAT_STATIC) | int(mujoco.mjtCatBit.mjCAT_DECOR)
+        self.camera_id = int(camera_id)
+        groups = np.asarray(option.geomgroup, dtype=bool)
+        ids = [
+            g
+            for g in range(model.ngeom)
+            if int(model.body_weldid[model.geom_bodyid[g]]) != 0  # MuJoCo's "dynamic"
+            and groups[min(max(int(model.geom_group[g]), 0), len(groups) - 1)]
+        ]
+        self.ids = np.array(ids, dtype=int)
+        aabb = np.asarray(model.geom_aabb, dtype=float).reshape(-1, 6)[self.ids]
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        # Box corners in each geom's frame, (n, 8, 3).
+        self.corners = aabb[:, None, :3] + signs[None] * (aabb[:, None, 3:] + 1e-3)
+        # A plane (infinite) bounds nothing; flexes and skins are dynamic too: never cull then.
+        self.enabled = bool(
+            len(ids)
+            and np.all(np.isfinite(self.corners))
+            and not np.any(
+                np.asarray(model.geom_type)[self.ids] == int(mujoco.mjtGeom.mjGEOM_PLANE)
+            )
+            and int(getattr(model, "nflex", 0)) == 0
+            and int(getattr(model, "nskin", 0)) == 0
+        )
+        near = float(model.vis.map.znear) * float(model.stat.extent)
+        t_h = math.tan(0.5 * float(params.fov_h))
+        t_v = t_h * float(params.height) / float(params.width)
+        # Outward half-spaces n . X > d of the frustum, X in OpenCV's camera frame.
+        self.normals = np.array(
+            [
+                [0.0, 0.0, -1.0],
+                [1.0, 0.0, -t_h],
+                [-1.0, 0.0, -t_h],
+                [0.0, 1.0, -t_v],
+                [0.0, -1.0, -t_v],
+            ]
+        )
+        self.offsets = np.array([-near, 0.0, 0.0, 0.0, 0.0])
+
+    def outside(self, data: Any) -> bool:
+        if not self.enabled:
+            return False
+        R = np.asarray(data.cam_xmat[self.camera_id]).reshape(3, 3)
+        Rg = np.asarray(data.geom_xmat)[self.ids].reshape(-1, 3, 3)
+        pts = np.asarray(data.geom_xpos)[self.ids][:, None, :] + np.einsum(
+            "nij,nkj->nki", Rg, self.corners
+        )
+        X = (pts - data.cam_xpos[self.camera_id]) @ R
+        X[..., 1:] *= -1.0  # MuJoCo's camera (x right, y up, looking along -z) -> OpenCV's
+        beyond = np.all(X @ self.normals.T > self.offsets, axis=1)  # (n, 5): all 8 corners
+        return bool(np.all(np.any(beyond, axis=1)))
 
 
 def mocap_scene_xml(

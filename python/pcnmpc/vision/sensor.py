@@ -19,12 +19,15 @@ translation's flow is neglected. A blur below ``0.25`` px at the image border is
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 import numpy as np
 
 from ..config import SensorModel
 from ..rotations import rotvec_to_matrix
 
-__all__ = ["SensorModel", "apply_sensor", "blur", "blur_extent_px"]
+__all__ = ["SensorModel", "apply_sensor", "apply_sensor_rects", "blur", "blur_extent_px"]
 
 _MIN_BLUR_PX = 0.25
 
@@ -43,12 +46,52 @@ def apply_sensor(
     import cv2
 
     img = blur(model, np.asarray(image, dtype=np.uint8), K, omega_C)
+    # OpenCV's generator (5x faster than NumPy's here), seeded from ours: reproducible per seed.
+    cv2.setRNGSeed(int(rng.integers(2**31)))
+    return _noisy(model, img)
+
+
+def apply_sensor_rects(
+    model: SensorModel,
+    image: np.ndarray,
+    K: np.ndarray,
+    omega_C: np.ndarray,
+    rng: np.random.Generator,
+    rects: Sequence[tuple[int, int, int, int]],
+    out: np.ndarray,
+) -> None:
+    """:func:`apply_sensor` inside the rectangles ``(x0, y0, x1, y1)`` only, written into ``out``
+    (uint8, the image's shape; the rest of ``out`` is left as it is). Each rectangle's blur is the
+    full image's blur there (its sub-frames are warped from the whole mid-exposure image); its
+    noise is drawn for its own pixels (one seed from ``rng`` for the call, the rectangles in turn)."""
+    img = np.asarray(image, dtype=np.uint8)
+    if model.ideal:
+        for x0, y0, x1, y1 in rects:
+            out[y0:y1, x0:x1] = img[y0:y1, x0:x1]
+        return
+    import cv2
+
+    cv2.setRNGSeed(int(rng.integers(2**31)))
+    skip = _skip_blur(model, K, omega_C, img.shape)
+    for rect in rects:
+        x0, y0, x1, y1 = rect
+        sub = (
+            img[y0:y1, x0:x1].astype(np.float32)
+            if skip
+            else _blur_warps(model, img, K, omega_C, rect, boxes=False)
+        )
+        out[y0:y1, x0:x1] = _noisy(model, sub)
+
+
+def _noisy(model: SensorModel, img: np.ndarray) -> np.ndarray:
+    """Shot and read noise, rounding and clipping (float32 mean image -> uint8), drawn from
+    OpenCV's generator as seeded."""
+    import cv2
+
     epl = np.float32(model.electrons_per_level)
     e = img * epl  # electrons
     sigma = np.sqrt(e + np.float32(model.read_noise**2))
     noise = np.empty_like(e)
-    # OpenCV's generator (5x faster than NumPy's here), seeded from ours: reproducible per seed.
-    cv2.setRNGSeed(int(rng.integers(2**31)))
     cv2.randn(noise, 0.0, 1.0)
     e += sigma * noise
     e *= np.float32(1.0) / epl
@@ -60,35 +103,137 @@ def apply_sensor(
 def blur(model: SensorModel, img: np.ndarray, K: np.ndarray, omega_C: np.ndarray) -> np.ndarray:
     """Mean of the sub-frames over the exposure (float32 (H, W)); the image itself (as float32)
     when the blur would stay below a quarter of a pixel."""
-    n = int(model.blur_samples)
-    tau = 1e-3 * model.exposure_ms
-    h, w = img.shape
-    if n < 2 or tau <= 0.0 or blur_extent_px(K, omega_C, tau, w, h) < _MIN_BLUR_PX:
+    if _skip_blur(model, K, omega_C, img.shape):
         return img.astype(np.float32)
+    h, w = img.shape
+    return _blur_warps(model, img, K, omega_C, (0, 0, w, h))
+
+
+def _skip_blur(model: SensorModel, K: np.ndarray, omega_C: np.ndarray, shape: tuple) -> bool:
+    tau = 1e-3 * model.exposure_ms
+    h, w = shape[:2]
+    return (
+        int(model.blur_samples) < 2
+        or tau <= 0.0
+        or blur_extent_px(K, omega_C, tau, w, h) < _MIN_BLUR_PX
+    )
+
+
+def _blur_warps(
+    model: SensorModel,
+    img: np.ndarray,
+    K: np.ndarray,
+    omega_C: np.ndarray,
+    rect: tuple[int, int, int, int],
+    boxes: bool = True,
+) -> np.ndarray:
+    """The mean of the sub-frames inside ``rect`` ``(x0, y0, x1, y1)``, float32.
+
+    Each warp reads the whole image (a translation composed with the homography) and writes a
+    box of the rectangle. Where the image is constant within the sub-frames' reach (half the blur
+    extent and the bilinear neighbour: the floor around the tags) the mean is that constant, so
+    only the boxes of the tiles where it is not are warped (the same values: a warp of a constant
+    neighbourhood returns it exactly). ``boxes=False``: the whole rectangle (a region of interest
+    around a tag, mostly not constant: the search would cost more than it saves)."""
     import cv2
 
+    x0, y0, x1, y1 = rect
+    h, w = img.shape
+    out = img[y0:y1, x0:x1].astype(np.float32)
+    n = int(model.blur_samples)
+    tau = 1e-3 * model.exposure_ms
     K = np.asarray(K, dtype=float)
     Kinv = np.linalg.inv(K)
-    acc = np.zeros((h, w), dtype=np.float32)
-    for s in (np.arange(n) + 0.5) / n - 0.5:  # sub-frame times, centred on mid-exposure
-        H = K @ rotvec_to_matrix(np.asarray(omega_C, float) * (s * tau)).T @ Kinv
+    w_C = np.asarray(omega_C, dtype=float)
+    # Sub-frame times centred on mid-exposure.
+    Hs = [K @ rotvec_to_matrix(w_C * (s * tau)).T @ Kinv for s in (np.arange(n) + 0.5) / n - 0.5]
+    if not boxes:
+        return _warp_mean(img, Hs, rect)
+    reach = int(math.ceil(0.5 * blur_extent_px(K, w_C, tau, w, h))) + 2
+    # Pixels of the rectangle whose (2 reach + 1)^2 neighbourhood is not constant.
+    xa, ya, xb, yb = max(0, x0 - reach), max(0, y0 - reach), min(w, x1 + reach), min(h, y1 + reach)
+    sub = img[ya:yb, xa:xb]
+    kernel = np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)
+    varies = cv2.dilate(sub, kernel) != cv2.erode(sub, kernel)
+    for bx0, by0, bx1, by1 in _boxes(varies[y0 - ya : y1 - ya, x0 - xa : x1 - xa]):
+        box = (x0 + bx0, y0 + by0, x0 + bx1, y0 + by1)
+        out[by0:by1, bx0:bx1] = _warp_mean(img, Hs, box)
+    return out
+
+
+_TILE_PX = 16
+_STEP_PX = 4
+
+
+def _boxes(mask: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Boxes ``(x0, y0, x1, y1)`` that cover every True pixel of ``mask``: the bounding boxes of the
+    8-connected groups of ``_TILE_PX`` tiles that hold one, or the whole mask when they cover
+    most of it.
+
+    ``mask`` is a non-constant-neighbourhood mask of reach >= 2: each True pixel lies in a True
+    square of 4 x 4 or more (the pixels whose neighbourhood holds the same two differing
+    neighbours), cut to a rectangle that reaches the mask's edge where it is cut. The pixels of a
+    4-px lattice and of the last row and column therefore find every group, and a box grown by
+    3 px covers the pixels between them."""
+    import cv2
+
+    h, w = mask.shape
+    ys = np.unique(np.r_[0:h:_STEP_PX, h - 1])
+    xs = np.unique(np.r_[0:w:_STEP_PX, w - 1])
+    rows, cols = np.nonzero(mask[np.ix_(ys, xs)])
+    if not len(rows):
+        return []
+    t, g = _TILE_PX, _STEP_PX - 1
+    tiles = np.zeros((-(-h // t), -(-w // t)), np.uint8)
+    tiles[ys[rows] // t, xs[cols] // t] = 1
+    if tiles.mean() > 0.6:
+        return [(0, 0, w, h)]
+    n, _, stats, _ = cv2.connectedComponentsWithStats(tiles, connectivity=8)
+    return [
+        (max(0, x * t - g), max(0, y * t - g), min(w, (x + bw) * t + g), min(h, (y + bh) * t + g))
+        for x, y, bw, bh in (map(int, row[:4]) for row in stats[1:n])
+    ]
+
+
+def _warp_mean(
+    img: np.ndarray, Hs: Sequence[np.ndarray], rect: tuple[int, int, int, int]
+) -> np.ndarray:
+    """The mean of the sub-frames warped by the homographies ``Hs`` inside ``rect``, float32."""
+    import cv2
+
+    x0, y0, x1, y1 = rect
+    T = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+    acc = np.zeros((y1 - y0, x1 - x0), dtype=np.float32)
+    for H in Hs:
         sub = cv2.warpPerspective(
-            img, H, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+            img, T @ H, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
         )
         cv2.accumulate(sub, acc)
-    acc *= np.float32(1.0 / n)
+    acc *= np.float32(1.0 / len(Hs))
     return acc
 
 
 def blur_extent_px(
     K: np.ndarray, omega_C: np.ndarray, tau: float, width: int, height: int
 ) -> float:
-    """Largest displacement over the exposure ``tau`` among the image corners and centre, px."""
+    """Largest displacement over the exposure ``tau`` among the image corners and centre, px.
+
+    The last answer is kept: a frame asks it up to four times (regions, window, blur)."""
     K = np.asarray(K, dtype=float)
-    H = K @ rotvec_to_matrix(np.asarray(omega_C, float) * tau).T @ np.linalg.inv(K)
+    w = np.asarray(omega_C, dtype=float)
+    key = (w.tobytes(), float(tau), int(width), int(height), K.tobytes())
+    if _extent_cache and _extent_cache[0] == key:
+        return _extent_cache[1]
+    H = K @ rotvec_to_matrix(w * tau).T @ np.linalg.inv(K)
     pts = np.array(
-        [[0, 0], [width, 0], [0, height], [width, height], [width / 2, height / 2]], float
+        [[0, 0, 1], [width, 0, 1], [0, height, 1], [width, height, 1], [width / 2, height / 2, 1]],
+        float,
     )
-    x = np.c_[pts, np.ones(len(pts))] @ H.T
+    x = pts @ H.T
     moved = x[:, :2] / x[:, 2:3]
-    return float(np.max(np.linalg.norm(moved - pts, axis=1)))
+    out = float(np.sqrt(np.max(np.sum((moved - pts[:, :2]) ** 2, axis=1))))
+    _extent_cache[:] = [key, out]
+    return out
+
+
+_extent_cache: list = []
