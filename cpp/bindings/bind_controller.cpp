@@ -195,6 +195,7 @@ void bind_rti(py::module_& m) {
       .def_readwrite("slack_l1", &RtiSettings::slack_l1)
       .def_readwrite("slack_l2", &RtiSettings::slack_l2)
       .def_readwrite("replan_defect", &RtiSettings::replan_defect)
+      .def_readwrite("prepare_threads", &RtiSettings::prepare_threads)
       .def_readwrite("warm_start_duals", &RtiSettings::warm_start_duals)
       .def_readwrite("warm_start_duals_off", &RtiSettings::warm_start_duals_off)
       .def_readwrite("count_model", &RtiSettings::count_model)

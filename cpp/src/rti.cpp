@@ -78,10 +78,7 @@ RtiController::RtiController(const Platform& model, const RtiSettings& settings)
   if (settings_.count_rows < 1 || settings_.count_rows > 64)
     throw std::invalid_argument("RtiController: count_rows must be in 1..64");
   rows_ = settings_.count_rows;
-  margin_.setZero(markers_.capacity());
   margin0_.setZero(markers_.capacity());
-  Jg_.assign(markers_.capacity(), RowVector6d::Zero());
-  order_.setZero(markers_.capacity());
   auto make_dims = [&](bool perception) {
     OcpQpDims d;
     d.N = N_;
@@ -170,10 +167,21 @@ RtiController::RtiController(const Platform& model, const RtiSettings& settings)
   gamma0_.setZero(np_);
   Jt_.setZero(6, ndx_);
   rt_.setZero(6);
-  Fx_.setZero(nx_, nx_);
-  Fu_.setZero(nx_, nu_);
-  FxE_.setZero(nx_, ndx_);
+  defect_.setZero(N_);
+  for (int t = 0; t < 2; ++t) {  // the second set only serves prepare_threads = 2
+    NodeWork w(model_);
+    w.xnext.setZero(nx_);
+    w.Fx.setZero(nx_, nx_);
+    w.Fu.setZero(nx_, nu_);
+    w.FxE.setZero(nx_, ndx_);
+    w.margin.setZero(markers_.capacity());
+    w.Jg.assign(markers_.capacity(), RowVector6d::Zero());
+    w.order.setZero(markers_.capacity());
+    work_.push_back(std::move(w));
+  }
 }
+
+RtiController::~RtiController() = default;
 
 const OcpQp& RtiController::qp() const { return use_on_ ? *qp_on_ : *qp_off_; }
 const OcpQpSolution& RtiController::qp_solution() const {
@@ -227,7 +235,18 @@ void RtiController::linearize_dynamics(const Eigen::Ref<const VectorXd>& x,
                                        const Eigen::Ref<const VectorXd>& x_next_bar,
                                        Eigen::Ref<VectorXd> b, Eigen::Ref<MatrixXd> A,
                                        Eigen::Ref<MatrixXd> B) {
-  model_.rk4(data_, x, u, dt_, xnext_, &Fx_, &Fu_);
+  linearize_node(work_[0], x, u, x_next_bar, b, A, B);
+}
+
+void RtiController::linearize_node(NodeWork& w, const Eigen::Ref<const VectorXd>& x,
+                                   const Eigen::Ref<const VectorXd>& u,
+                                   const Eigen::Ref<const VectorXd>& x_next_bar,
+                                   Eigen::Ref<VectorXd> b, Eigen::Ref<MatrixXd> A,
+                                   Eigen::Ref<MatrixXd> B) {
+  const VectorXd& xnext_ = w.xnext;
+  const MatrixXd &Fx_ = w.Fx, &Fu_ = w.Fu;
+  MatrixXd& FxE_ = w.FxE;
+  model_.rk4(w.data, x, u, dt_, w.xnext, &w.Fx, &w.Fu);
   // Defect in the tangent space of the next node; the integrated quaternion is renormalised.
   const Eigen::Vector4d y = xnext_.segment<4>(I::q);
   const double ny = y.norm();
@@ -279,6 +298,7 @@ bool RtiController::settings_valid(const char** why) const {
   if (!finite_nonneg(s.mu)) return fail("mu must be finite and >= 0");
   if (!(s.replan_defect > 0.0)) return fail("replan_defect must be > 0");
   if (s.count_rows != rows_) return fail("count_rows is fixed at construction");
+  if (s.prepare_threads < 1 || s.prepare_threads > 2) return fail("prepare_threads must be 1 or 2");
   if (!(s.reach > 0.0) || !std::isfinite(s.reach)) return fail("reach must be > 0");
   if (!finite_nonneg(s.swing)) return fail("swing must be finite and >= 0");
   if (!finite_nonneg(s.view_rate_weight) || !finite_nonneg(s.terminal_accel_weight))
@@ -341,7 +361,10 @@ double RtiController::reach_fade(double g) const {
   return u * u * (3.0 - 2.0 * u);
 }
 
-void RtiController::build_count_rows(int k, const Matrix3d& R, const Vector3d& p) {
+void RtiController::build_count_rows(NodeWork& w, int k, const Matrix3d& R, const Vector3d& p) {
+  VectorXd& margin_ = w.margin;
+  std::vector<RowVector6d>& Jg_ = w.Jg;
+  Eigen::VectorXi& order_ = w.order;
   OcpQp& qp = *qp_on_;
   const RtiSettings& st = settings_;
   // The rows use the shrunk FoV (margin, marker radius); the smooth count reported (nbar_, eq. 14a
@@ -474,7 +497,7 @@ void RtiController::add_terminal_accel_cost(const Matrix3d& R, Eigen::Ref<Matrix
   q.noalias() += 2.0 * wt * Jt_.transpose() * rt_;
 }
 
-void RtiController::build_stage_cost(int k) {
+void RtiController::build_stage_cost(NodeWork& work, int k) {
   OcpQp& qp = use_on_ ? *qp_on_ : *qp_off_;
   const RtiWeights& w = settings_.weights;
   const auto x = sol_.x.col(k);
@@ -529,7 +552,7 @@ void RtiController::build_stage_cost(int k) {
         }
       }
       if (k == N_ && settings_.terminal_accel_weight > 0.0) add_terminal_accel_cost(R, Q, q);
-      build_count_rows(k, R, p);
+      build_count_rows(work, k, R, p);
     } else {
       nbar_[k] =
           markers_.size() > 0 ? visible_count(cam_, settings_.visibility, markers_, R, p) : 0.0;
@@ -579,6 +602,17 @@ bool RtiController::qp_data_finite() const {
   return true;
 }
 
+template <class F>
+void RtiController::for_nodes(int n, F&& f) {
+  if (settings_.prepare_threads < 2) {
+    for (int k = 0; k < n; ++k) f(work_[0], k);
+    return;
+  }
+  if (!helper_) helper_ = std::make_unique<HelperThread>();  // once, at the first use
+  auto item = [&](int t, int k) { f(work_[t], k); };
+  helper_->run(n, item);
+}
+
 void RtiController::prepare(double dt_shift) {
   const auto t0 = Clock::now();
   prepared_ = false;
@@ -619,13 +653,19 @@ void RtiController::prepare(double dt_shift) {
   // Stage 0: its state Jacobian is kept aside for feedback (x0 eliminated).
   double defect = 0.0;
   for (int pass = 0; pass < 2; ++pass) {
-    linearize_dynamics(sol_.x.col(0), sol_.u.col(0), sol_.x.col(1), b0_prep_, A0_full_, qp.B[0]);
-    defect = b0_prep_.lpNorm<Eigen::Infinity>();
-    for (int k = 1; k < N_; ++k) {
-      linearize_dynamics(sol_.x.col(k), sol_.u.col(k), sol_.x.col(k + 1), qp.b[k], qp.A[k],
-                         qp.B[k]);
-      defect = std::max(defect, qp.b[k].lpNorm<Eigen::Infinity>());
-    }
+    for_nodes(N_, [&](NodeWork& w, int k) {
+      if (k == 0) {
+        linearize_node(w, sol_.x.col(0), sol_.u.col(0), sol_.x.col(1), b0_prep_, A0_full_,
+                       qp.B[0]);
+        defect_[0] = b0_prep_.lpNorm<Eigen::Infinity>();
+      } else {
+        linearize_node(w, sol_.x.col(k), sol_.u.col(k), sol_.x.col(k + 1), qp.b[k], qp.A[k],
+                       qp.B[k]);
+        defect_[k] = qp.b[k].lpNorm<Eigen::Infinity>();
+      }
+    });
+    defect = defect_[0];  // in node order, as std::max treats NaN: the serial loop's value
+    for (int k = 1; k < N_; ++k) defect = std::max(defect, defect_[k]);
     // RTI has no globalisation: a plan whose gaps stay this large (a diverged iterate, e.g. across
     // a flip) is dropped and the plan restarts from the last measured state.
     if (pass == 0 && !(defect <= settings_.replan_defect) && have_last_x0_) {
@@ -642,7 +682,7 @@ void RtiController::prepare(double dt_shift) {
       margin0_[i] = marker_margin(cam_, settings_.visibility, markers_, i, R0,
                                   sol_.x.col(0).segment<3>(I::p));
   }
-  for (int k = 0; k <= N_; ++k) build_stage_cost(k);
+  for_nodes(N_ + 1, [&](NodeWork& w, int k) { build_stage_cost(w, k); });
   stats_.defect_max = defect;
   if (!qp_data_finite() || !sol_.x.allFinite() || !sol_.u.allFinite()) {
     stats_.status = RtiStatus::NonFinite;

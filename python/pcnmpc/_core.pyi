@@ -580,6 +580,7 @@ class RtiSettings:
     slack_l1: float
     slack_l2: float
     replan_defect: float
+    prepare_threads: int
     warm_start_duals: bool
     warm_start_duals_off: bool
     count_model: CountModel

@@ -40,6 +40,7 @@
 #include <string>
 #include <vector>
 
+#include "pcnmpc/helper_thread.hpp"
 #include "pcnmpc/ocp_qp.hpp"
 #include "pcnmpc/perception.hpp"
 #include "pcnmpc/platform.hpp"
@@ -101,6 +102,10 @@ struct RtiSettings {
   // cycles): 2 -> 1.3 QP iterations on the bench loop, never a failure there; on.
   bool warm_start_duals_off = true;
   double replan_defect = 1.0;  // a plan with a shooting gap above this is dropped (restart at x0)
+  // Threads of prepare(): 2 shares the nodes' linearisation and cost with one helper thread (the
+  // same results bit for bit). It pays when a core is free for the helper; with every core busy
+  // (a sweep with one worker per core) it costs: 1 by default (docs/qp_speed.md).
+  int prepare_threads = 1;
   CountModel count_model = CountModel::Margin;
   int count_rows = 4;  // margin model: QP rows per node (fixed at construction), >= ceil(n_min)
   double reach = 0.5;  // margin model: markers further outside the FoV (tan units) get no row
@@ -190,6 +195,7 @@ struct RtiSolution {
 class RtiController {
  public:
   RtiController(const Platform& model, const RtiSettings& settings = {});
+  ~RtiController();
 
   // Tunables (weights, bounds, nu, ...) may be written between two steps. N, T, max_markers must
   // not change (prepare() reports InvalidInput if they do).
@@ -242,8 +248,24 @@ class RtiController {
  private:
   bool settings_valid(const char** why) const;  // why: a static string
   void shift(double dt_shift);
-  void build_stage_cost(int k);
-  void build_count_rows(int k, const Matrix3d& R, const Vector3d& p);
+  // Workspaces of one thread of prepare() (everything else a node writes is its own QP data).
+  struct NodeWork {
+    explicit NodeWork(const Platform& model) : data(model) {}
+    PlatformData data;
+    VectorXd xnext;
+    MatrixXd Fx, Fu, FxE;
+    VectorXd margin;               // margins of the markers at one node
+    std::vector<RowVector6d> Jg;   // their pose Jacobians
+    Eigen::VectorXi order;         // marker indices by decreasing margin
+  };
+  void linearize_node(NodeWork& w, const Eigen::Ref<const VectorXd>& x,
+                      const Eigen::Ref<const VectorXd>& u, const Eigen::Ref<const VectorXd>& xnb,
+                      Eigen::Ref<VectorXd> b, Eigen::Ref<MatrixXd> A, Eigen::Ref<MatrixXd> B);
+  // Items 0..n-1 of f(work, item) on the threads of settings_.prepare_threads.
+  template <class F>
+  void for_nodes(int n, F&& f);
+  void build_stage_cost(NodeWork& w, int k);
+  void build_count_rows(NodeWork& w, int k, const Matrix3d& R, const Vector3d& p);
   double reach_fade(double g) const;
   void add_terminal_accel_cost(const Matrix3d& R, Eigen::Ref<MatrixXd> Q, Eigen::Ref<VectorXd> q);
   bool qp_data_finite() const;
@@ -281,14 +303,13 @@ class RtiController {
   VectorXd nbar_;                // N+1 visible counts at the nodes
   std::vector<RowVector6d> Jn_;  // their pose Jacobians
   int rows_;                     // general rows per node of the perception QP
-  VectorXd margin_;              // workspace: margins of the markers at one node
   VectorXd margin0_;             // margins at node 0 (reach)
-  std::vector<RowVector6d> Jg_;  // workspace: their pose Jacobians
-  Eigen::VectorXi order_;        // workspace: marker indices by decreasing margin
+  VectorXd defect_;              // N: per-node shooting gaps of the last linearisation
+  std::vector<NodeWork> work_;   // [0] the calling thread, [1] the helper of prepare_threads 2
+  std::unique_ptr<HelperThread> helper_;  // started by the first prepare() with 2 threads
 
   // Workspaces.
   VectorXd xnext_, xtmp_, dx0_, dtmp_, utmp_, gamma0_;
-  MatrixXd Fx_, Fu_, FxE_;
   MatrixXd Jt_;  // 6 x ndx: terminal acceleration residual Jacobian
   VectorXd rt_;
   RtiSolution sol_;

@@ -33,11 +33,13 @@ def rti_timings(
     warmup: int = 50,
     parts: dict[str, Any] | None = None,
     on_step: Callable[[int, Any], None] | None = None,
+    threads: int = 1,
 ) -> dict[str, Any]:
     """Closed loop on the C++ model: per-step prepare + feedback time (us) and QP iterations.
 
     ``parts`` (if given) receives the ``prepare`` and ``feedback`` timings apart; ``on_step(i,
-    controller)`` is called after every cycle ``i`` (warm-up included), e.g. to record its QP."""
+    controller)`` is called after every cycle ``i`` (warm-up included), e.g. to record its QP;
+    ``threads``: the controller's ``prepare_threads``."""
     from .. import _core
     from ..config import load_platform
     from ..control.controller import Controller
@@ -51,6 +53,7 @@ def rti_timings(
         max_markers=max(16, markers),
     )
     ctl.set_markers(_markers(markers), traces=np.full(markers, 0.05))
+    ctl.prepare_threads = threads
 
     def reference(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         w = 0.4
@@ -93,6 +96,12 @@ def _bench_rti_vehicle(name: str, plat: str, quick: bool) -> dict[str, Any]:
     if name == "quadrotor":  # the split, to compare the QP and the rest with another solver
         out[f"rti_prepare_{name}_n25_m10"] = parts["prepare"]
         out[f"rti_feedback_{name}_n25_m10"] = parts["feedback"]
+        # The same with prepare() on two threads (an option: it pays only with a free core).
+        parts2: dict[str, Any] = {}
+        out[f"rti_{name}_n25_m10_threads2"] = rti_timings(
+            plat, 25, 10, True, steps, parts=parts2, threads=2
+        )
+        out[f"rti_prepare_{name}_n25_m10_threads2"] = parts2["prepare"]
     out[f"rti_{name}_n25_m64"] = rti_timings(plat, 25, 64, True, steps)
     out[f"rti_{name}_n25_baseline"] = rti_timings(plat, 25, 10, False, steps)
     return out

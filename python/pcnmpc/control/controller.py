@@ -474,6 +474,18 @@ class Controller:
         }
 
     @property
+    def prepare_threads(self) -> int:
+        """Threads of the preparation phase: 1, or 2 to share the nodes' linearisation and cost
+        with a helper thread (the same plan bit for bit; it pays only when a core is free)."""
+        return int(self._settings_read().prepare_threads)
+
+    @prepare_threads.setter
+    def prepare_threads(self, n: int) -> None:
+        if int(n) not in (1, 2):
+            raise ValueError(f"prepare_threads must be 1 or 2, got {n}")
+        self._update(lambda s: setattr(s, "prepare_threads", int(n)))
+
+    @property
     def qp_settings(self) -> Any:
         """A copy of the QP solver settings (assign a modified copy back)."""
         return self._rti.settings.qp
