@@ -72,3 +72,35 @@ def test_threads_switch_on_and_off_between_steps_and_are_validated(quadrotor) ->
     cmd = ctl.step(0.1, x)
     assert ctl.stats.status == "invalid_input" and "prepare_threads" in ctl.stats.message
     assert np.all(np.isfinite(cmd))
+
+
+_FORKED: dict[str, object] = {}
+
+
+def test_a_forked_child_prepares_without_the_helper(quadrotor) -> None:
+    import gc
+    import multiprocessing as mp
+
+    x = hover_state(quadrotor, position=(0, 0, 1.5))
+    _FORKED["ctl"] = _controller(quadrotor, 2, True)
+    _FORKED["ctl"].step(0.0, x)  # the helper thread runs in this process now
+    q = mp.get_context("fork").SimpleQueue()
+
+    def child() -> None:
+        c = _FORKED.pop("ctl")
+        q.put(c.step(0.01, x))
+        del c  # the last reference: the destructor must not wait for the parent's thread
+        gc.collect()
+        q.put("destroyed")
+
+    p = mp.get_context("fork").Process(target=child)
+    p.start()
+    p.join(timeout=60)
+    if p.is_alive():  # hung in the destructor: do not leave it behind
+        p.kill()
+        p.join()
+    ctl = _FORKED.pop("ctl")
+    assert p.exitcode == 0
+    cmd = q.get()
+    assert q.get() == "destroyed"
+    np.testing.assert_array_equal(cmd, ctl.step(0.01, x))

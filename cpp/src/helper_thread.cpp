@@ -6,6 +6,11 @@
 #include <mutex>
 #include <thread>
 
+#if defined(__unix__) || defined(__APPLE__)
+#include <unistd.h>
+#define PCNMPC_HAVE_GETPID 1
+#endif
+
 namespace pcnmpc {
 
 namespace {
@@ -33,6 +38,7 @@ struct HelperThread::State {
   std::atomic<bool> open{false};   // the helper may take items
   std::atomic<int> active{0};      // the helper is inside a loop
   std::thread thread;
+  long pid = 0;  // the process that started the thread (a forked child has no helper)
 
   void work() {
     std::uint64_t seen = 0;
@@ -57,11 +63,28 @@ struct HelperThread::State {
   }
 };
 
+namespace {
+long process_id() {
+#ifdef PCNMPC_HAVE_GETPID
+  return static_cast<long>(::getpid());
+#else
+  return 0;
+#endif
+}
+}  // namespace
+
 HelperThread::HelperThread() : s_(std::make_unique<State>()) {
+  s_->pid = process_id();
   s_->thread = std::thread([st = s_.get()] { st->work(); });
 }
 
 HelperThread::~HelperThread() {
+  if (process_id() != s_->pid) {
+    // A forked child: the thread stayed in the parent, there is nothing to join. run() worked
+    // without it (the caller takes every item); the state is left as it is.
+    (void)s_.release();
+    return;
+  }
   {
     std::lock_guard<std::mutex> lk(s_->m);
     s_->stop = true;
