@@ -46,6 +46,8 @@ def test_two_threads_give_the_one_thread_plan_bit_for_bit(request, name, percept
         np.testing.assert_array_equal(cmds[0], cmds[1])
         np.testing.assert_array_equal(one.predicted_states(), two.predicted_states())
         assert one.stats.qp_iterations == two.stats.qp_iterations
+        assert one.core.stats.prepare_helper_nodes == 0
+        assert 0 <= two.core.stats.prepare_helper_nodes <= 2 * one.N + 1  # the nodes of 2 loops
         assert one.stats.status == two.stats.status == "success"
         if i % 40 == 0:
             for a, b in zip(_qp_arrays(one), _qp_arrays(two), strict=True):

@@ -220,6 +220,7 @@ void bind_rti(py::module_& m) {
                              [](const RtiStats& s) { return std::string(to_string(s.qp_status)); })
       .def_readonly("qp_iterations", &RtiStats::qp_iterations)
       .def_readonly("prepare_us", &RtiStats::prepare_us)
+      .def_readonly("prepare_helper_nodes", &RtiStats::prepare_helper_nodes)
       .def_readonly("feedback_us", &RtiStats::feedback_us)
       .def_readonly("res_stat", &RtiStats::res_stat)
       .def_readonly("res_eq", &RtiStats::res_eq)

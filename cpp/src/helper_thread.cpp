@@ -93,7 +93,7 @@ HelperThread::~HelperThread() {
   s_->thread.join();
 }
 
-void HelperThread::run(int n, void (*fn)(void*, int, int), void* ctx) {
+int HelperThread::run(int n, void (*fn)(void*, int, int), void* ctx) {
   State& s = *s_;
   {
     std::lock_guard<std::mutex> lk(s.m);
@@ -105,9 +105,11 @@ void HelperThread::run(int n, void (*fn)(void*, int, int), void* ctx) {
     s.generation.fetch_add(1);
   }
   s.cv.notify_one();
-  for (int i = s.next.fetch_add(1); i < n; i = s.next.fetch_add(1)) fn(ctx, 0, i);
+  int mine = 0;
+  for (int i = s.next.fetch_add(1); i < n; i = s.next.fetch_add(1), ++mine) fn(ctx, 0, i);
   s.open.store(false);
   while (s.active.load() > 0) std::this_thread::yield();  // the helper finishes its last item
+  return n - mine;
 }
 
 }  // namespace pcnmpc

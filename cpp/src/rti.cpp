@@ -610,7 +610,7 @@ void RtiController::for_nodes(int n, F&& f) {
   }
   if (!helper_) helper_ = std::make_unique<HelperThread>();  // once, at the first use
   auto item = [&](int t, int k) { f(work_[t], k); };
-  helper_->run(n, item);
+  stats_.prepare_helper_nodes += helper_->run(n, item);
 }
 
 void RtiController::prepare(double dt_shift) {
@@ -619,6 +619,7 @@ void RtiController::prepare(double dt_shift) {
   prep_ok_ = false;
   stats_.status = RtiStatus::Success;
   stats_.message = "";
+  stats_.prepare_helper_nodes = 0;
   const char* why = "";
   if (!settings_valid(&why)) {
     stats_.status = RtiStatus::InvalidInput;

@@ -604,6 +604,7 @@ class RtiStats:
     qp_status_name: str
     qp_iterations: int
     prepare_us: float
+    prepare_helper_nodes: int
     feedback_us: float
     res_stat: float
     res_eq: float

@@ -15,13 +15,14 @@ class HelperThread {
   HelperThread& operator=(const HelperThread&) = delete;
 
   // fn(ctx, thread, item) for every item in [0, n), thread 0 the caller and 1 the helper; returns
-  // when all are done. fn must not throw. Nothing is allocated.
-  void run(int n, void (*fn)(void*, int, int), void* ctx);
+  // when all are done, with the number of items the helper took. fn must not throw. Nothing is
+  // allocated.
+  int run(int n, void (*fn)(void*, int, int), void* ctx);
 
   // The same for a callable f(thread, item), without a copy of it.
   template <class F>
-  void run(int n, F& f) {
-    run(n, [](void* c, int t, int i) { (*static_cast<F*>(c))(t, i); }, &f);
+  int run(int n, F& f) {
+    return run(n, [](void* c, int t, int i) { (*static_cast<F*>(c))(t, i); }, &f);
   }
 
  private:

@@ -162,6 +162,7 @@ struct RtiStats {
   QpStatus qp_status = QpStatus::Solved;
   int qp_iterations = 0;
   double prepare_us = 0.0, feedback_us = 0.0;
+  int prepare_helper_nodes = 0;  // node items of the last prepare() the helper thread took
   double res_stat = 0.0, res_eq = 0.0, res_ineq = 0.0, res_comp = 0.0;  // QP KKT residuals
   double defect_max = 0.0;        // largest multiple-shooting gap at the linearisation point
   double slack_max = 0.0;         // largest predicted deficit n_min - count over the nodes
