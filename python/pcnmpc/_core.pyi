@@ -580,6 +580,7 @@ class RtiSettings:
     slack_l1: float
     slack_l2: float
     replan_defect: float
+    prepare_threads: int
     warm_start_duals: bool
     warm_start_duals_off: bool
     count_model: CountModel
@@ -603,6 +604,7 @@ class RtiStats:
     qp_status_name: str
     qp_iterations: int
     prepare_us: float
+    prepare_helper_nodes: int
     feedback_us: float
     res_stat: float
     res_eq: float
