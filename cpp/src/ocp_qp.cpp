@@ -200,7 +200,6 @@ bool check_qp(const OcpQp& qp, const OcpQpDims& d, bool scan_values) {
       const int nx1 = d.nx[k + 1];
       if (!shape(qp.A[k], nx1, nx) || !shape(qp.B[k], nx1, nu) || !shape(qp.b[k], nx1))
         return false;
-      if (scan_values && !(finite(qp.A[k]) && finite(qp.B[k]) && finite(qp.b[k]))) return false;
     }
     if (!shape(qp.Q[k], nx, nx) || !shape(qp.S[k], nu, nx) || !shape(qp.R[k], nu, nu) ||
         !shape(qp.q[k], nx) || !shape(qp.r[k], nu) || !shape(qp.idxbx[k], nbx) ||
@@ -212,11 +211,7 @@ bool check_qp(const OcpQp& qp, const OcpQpDims& d, bool scan_values) {
       return false;
     if (!indices_ok(qp.idxbx[k], nx) || !indices_ok(qp.idxbu[k], nu) || !indices_ok(qp.idxs[k], ng))
       return false;
-    if (scan_values) {
-      if (!(finite(qp.Q[k]) && finite(qp.S[k]) && finite(qp.R[k]) && finite(qp.q[k]) &&
-            finite(qp.r[k]) && finite(qp.C[k]) && finite(qp.D[k]) && finite(qp.Zl[k]) &&
-            finite(qp.Zu[k]) && finite(qp.zl[k]) && finite(qp.zu[k])))
-        return false;
+    if (scan_values) {  // the other data are scanned by the solver's setup (its copies)
       if (!lower_bound_ok(qp.lbx[k]) || !lower_bound_ok(qp.lbu[k]) || !lower_bound_ok(qp.lg[k]) ||
           !upper_bound_ok(qp.ubx[k]) || !upper_bound_ok(qp.ubu[k]) || !upper_bound_ok(qp.ug[k]))
         return false;
@@ -306,6 +301,7 @@ struct OcpQpSolver::Workspace {
   VectorXd v, dv, lb, ub, wrow, grow, dl;                                             // sum nc
   VectorXd sl, su, dsl, dsu, dsl0, dsu0, rsl, rsu, Dl, Du, gsl, gsu, Zl, Zu, zl, zu;  // sum ns
   int m = 0;  // number of present inequalities
+  double quad_cost = 0.0;  // 0.5 z'Hz + g'z at the iterate of the last residuals()
   const OcpQp* qp = nullptr;
   const QpSettings* s = nullptr;
   std::vector<const DenseKernels*> kn;  // per node, chosen per solve (see ocp_qp_kernels)
@@ -368,61 +364,73 @@ struct OcpQpSolver::Workspace {
   // ---- setup --------------------------------------------------------------------------------
 
   // Copies the data into the node matrices, builds bounds, masks and soft maps. Returns false on
-  // a soft row listed twice; sets trivially_infeasible if a hard row has a finite lb > ub.
-  bool setup(bool& trivially_infeasible) {
+  // a soft row listed twice, or (scan) on a NaN/inf in the data other than the bounds, found by the
+  // copies themselves (the bounds are checked in check_qp); sets trivially_infeasible if a hard row
+  // has a finite lb > ub.
+  bool setup(bool& trivially_infeasible, bool scan) {
     trivially_infeasible = false;
     m = 0;
+    double nan0 = 0.0;  // the sum of every datum * 0: NaN iff one of them is NaN or inf
     for (int k = 0; k <= N; ++k) {
       const Node& n = nd[k];
-      grad.segment(n.oz, n.nu) = qp->r[k];
-      grad.segment(n.oz + n.nu, n.nx) = qp->q[k];
+      const DenseKernels& kk = *kn[k];
+      const int np = pad4(n.nz);
+      nan0 += kk.copy(n.nu, 1, qp->r[k].data(), n.nu, grad.data() + n.oz, n.nu);
+      nan0 += kk.copy(n.nx, 1, qp->q[k].data(), n.nx, grad.data() + n.oz + n.nu, n.nx);
       if (k < N) {
-        BAt[k].topRows(n.nu) = qp->B[k].transpose();
-        BAt[k].middleRows(n.nu, n.nx) = qp->A[k].transpose();
-        bvec.segment(n.oy, n.nx1) = qp->b[k];
+        double* bat = BAt[k].data();
+        nan0 += kk.transpose(n.nx1, n.nu, qp->B[k].data(), n.nx1, bat, np);
+        nan0 += kk.transpose(n.nx1, n.nx, qp->A[k].data(), n.nx1, bat + n.nu, np);
+        nan0 += kk.copy(n.nx1, 1, qp->b[k].data(), n.nx1, bvec.data() + n.oy, n.nx1);
       }
-      H[k].topLeftCorner(n.nu, n.nu).triangularView<Lower>() = qp->R[k];
-      H[k].block(n.nu, 0, n.nx, n.nu) = qp->S[k].transpose();
+      // H = [R S'; S Q]: whole blocks copied (their strict upper parts are never read).
+      double* hk = H[k].data();
+      nan0 += kk.copy(n.nu, n.nu, qp->R[k].data(), n.nu, hk, np);
+      nan0 += kk.transpose(n.nu, n.nx, qp->S[k].data(), n.nu, hk + n.nu, np);
+      nan0 += kk.copy(n.nx, n.nx, qp->Q[k].data(), n.nx, hk + n.nu + n.nu * np, np);
       s_zero[k] = s->exploit_structure && (qp->S[k].array() == 0.0).all() ? 1 : 0;
-      H[k].block(n.nu, n.nu, n.nx, n.nx).triangularView<Lower>() = qp->Q[k];
-      G[k].topRows(n.nu) = qp->D[k].transpose();
-      G[k].bottomRows(n.nx) = qp->C[k].transpose();
-      for (int i = 0; i < n.nbu; ++i) bidx[k](i) = qp->idxbu[k](i);
-      for (int i = 0; i < n.nbx; ++i) bidx[k](n.nbu + i) = n.nu + qp->idxbx[k](i);
-      auto lbk = lb.segment(n.oc, n.nc);
-      auto ubk = ub.segment(n.oc, n.nc);
-      lbk.head(n.nbu) = qp->lbu[k];
-      lbk.segment(n.nbu, n.nbx) = qp->lbx[k];
-      lbk.tail(n.ng) = qp->lg[k];
-      ubk.head(n.nbu) = qp->ubu[k];
-      ubk.segment(n.nbu, n.nbx) = qp->ubx[k];
-      ubk.tail(n.ng) = qp->ug[k];
-      soft[k].setConstant(-1);
+      double* gk = G[k].data();
+      nan0 += kk.transpose(n.ng, n.nu, qp->D[k].data(), n.ng, gk, n.nz);
+      nan0 += kk.transpose(n.ng, n.nx, qp->C[k].data(), n.ng, gk + n.nu, n.nz);
+      int* bi = bidx[k].data();
+      for (int i = 0; i < n.nbu; ++i) bi[i] = qp->idxbu[k](i);
+      for (int i = 0; i < n.nbx; ++i) bi[n.nbu + i] = n.nu + qp->idxbx[k](i);
+      double* lbk = lb.data() + n.oc;
+      double* ubk = ub.data() + n.oc;
+      std::copy_n(qp->lbu[k].data(), n.nbu, lbk);
+      std::copy_n(qp->lbx[k].data(), n.nbx, lbk + n.nbu);
+      std::copy_n(qp->lg[k].data(), n.ng, lbk + n.nb);
+      std::copy_n(qp->ubu[k].data(), n.nbu, ubk);
+      std::copy_n(qp->ubx[k].data(), n.nbx, ubk + n.nbu);
+      std::copy_n(qp->ug[k].data(), n.ng, ubk + n.nb);
+      int* sk = soft[k].data();
+      std::fill_n(sk, n.nc, -1);
       for (int j = 0; j < n.ns; ++j) {
         const int row = n.nb + qp->idxs[k](j);
-        if (soft[k](row) >= 0) return false;
-        soft[k](row) = j;
+        if (sk[row] >= 0) return false;
+        sk[row] = j;
         srow[k](j) = row;
       }
-      auto mk = mask.segment(n.ot, n.nt);
+      double* mk = mask.data() + n.ot;
       for (int i = 0; i < n.nc; ++i) {
-        const bool has_l = std::isfinite(lbk(i)), has_u = std::isfinite(ubk(i));
-        mk(n.lo(i)) = has_l ? 1.0 : 0.0;
-        mk(n.up(i)) = has_u ? 1.0 : 0.0;
-        if (has_l && has_u && soft[k](i) < 0 && lbk(i) > ubk(i)) trivially_infeasible = true;
-        if (!has_l) lbk(i) = 0.0;
-        if (!has_u) ubk(i) = 0.0;
+        const bool has_l = std::isfinite(lbk[i]), has_u = std::isfinite(ubk[i]);
+        mk[n.lo(i)] = has_l ? 1.0 : 0.0;
+        mk[n.up(i)] = has_u ? 1.0 : 0.0;
+        if (has_l && has_u && sk[i] < 0 && lbk[i] > ubk[i]) trivially_infeasible = true;
+        if (!has_l) lbk[i] = 0.0;
+        if (!has_u) ubk[i] = 0.0;
       }
       for (int j = 0; j < n.ns; ++j) {
-        mk(n.ls(j)) = mk(n.lo(srow[k](j)));
-        mk(n.us(j)) = mk(n.up(srow[k](j)));
+        mk[n.ls(j)] = mk[n.lo(srow[k](j))];
+        mk[n.us(j)] = mk[n.up(srow[k](j))];
       }
       find_structure(k);
-      Zl.segment(n.os, n.ns) = qp->Zl[k];
-      Zu.segment(n.os, n.ns) = qp->Zu[k];
-      zl.segment(n.os, n.ns) = qp->zl[k];
-      zu.segment(n.os, n.ns) = qp->zu[k];
+      nan0 += kk.copy(n.ns, 1, qp->Zl[k].data(), n.ns, Zl.data() + n.os, n.ns);
+      nan0 += kk.copy(n.ns, 1, qp->Zu[k].data(), n.ns, Zu.data() + n.os, n.ns);
+      nan0 += kk.copy(n.ns, 1, qp->zl[k].data(), n.ns, zl.data() + n.os, n.ns);
+      nan0 += kk.copy(n.ns, 1, qp->zu[k].data(), n.ns, zu.data() + n.os, n.ns);
     }
+    if (scan && !(nan0 == 0.0)) return false;
     m = static_cast<int>(mask.sum());
     return true;
   }
@@ -594,8 +602,13 @@ struct OcpQpSolver::Workspace {
 
   // ---- residuals ----------------------------------------------------------------------------
 
+  // Also sets quad_cost, the objective without the soft terms at this iterate, from the products
+  // the residuals compute anyway: with out_k = H z + g + BAt pi_k - [0; pi_{k-1}] and the dynamics
+  // residual e_k = BAt' z + b - x_{k+1}, z'Hz = z'out - z'g - pi'(e - b) - pi_k'x_{k+1} +
+  // x_k'pi_{k-1}, whose last two terms cancel in the sum over the nodes.
   Residuals residuals() {
     Residuals res;
+    double fz = 0.0;
     for (int k = 0; k <= N; ++k) {
       const Node& n = nd[k];
       const auto zk = z.segment(n.oz, n.nz);
@@ -620,6 +633,8 @@ struct OcpQpSolver::Workspace {
                   BAt[k].data(), pad4(n.nz), zk.data(), pi.data() + n.oy,
                   k > 0 ? pi.data() + nd[k - 1].oy : nullptr, grad.data() + n.oz, rsk.data(),
                   false);
+      const auto gk = grad.segment(n.oz, n.nz);
+      fz += zk.dot(rsk) + zk.dot(gk);
       forces(k, lam, rsk);
       const auto lk = lam.segment(n.ot, n.nt);
       const auto mk = mask.segment(n.ot, n.nt);
@@ -629,10 +644,14 @@ struct OcpQpSolver::Workspace {
         rsu(q) = mk(n.us(j)) * (Zu(q) * su(q) + zu(q) - lk(n.up(row)) - lk(n.us(j)));
       }
       // Dynamics.
-      if (k < N)
+      if (k < N) {
         kn[k]->dyn(n.nz, n.nx1, BAt[k].data(), pad4(n.nz), zk.data(), bvec.data() + n.oy,
                    z.data() + nd[k + 1].oz + nd[k + 1].nu, req.data() + n.oy, false);
+        const auto pk = pi.segment(n.oy, n.nx1);
+        fz -= pk.dot(req.segment(n.oy, n.nx1)) - pk.dot(bvec.segment(n.oy, n.nx1));
+      }
     }
+    quad_cost = 0.5 * fz;
     res.stat = std::max({inf_norm(rs), inf_norm(rsl), inf_norm(rsu)});
     res.eq = inf_norm(req);
     res.ineq = inf_norm(rin);
@@ -977,19 +996,10 @@ struct OcpQpSolver::Workspace {
 
   // ---- output -------------------------------------------------------------------------------
 
-  // Uses rs as scratch (call after the last residuals()).
-  double objective() {
-    double f = 0.0;
-    for (int k = 0; k <= N; ++k) {
-      const Node& n = nd[k];
-      const auto zk = z.segment(n.oz, n.nz);
-      auto hz = rs.segment(n.oz, n.nz);
-      kn[k]->stat(n.nu, n.nx, 0, qp->R[k].data(), s_zero[k] ? nullptr : qp->S[k].data(), qp->Q[k].data(), nullptr, 1,
-                  zk.data(), nullptr, nullptr, nullptr, hz.data(), false);
-      f += zk.dot(0.5 * hz + grad.segment(n.oz, n.nz));
-    }
-    f += (0.5 * Zl.cwiseProduct(sl) + zl).dot(sl) + (0.5 * Zu.cwiseProduct(su) + zu).dot(su);
-    return f;
+  // The objective at the iterate of the last residuals() call (quad_cost, no second H z).
+  double objective() const {
+    return quad_cost + (0.5 * Zl.cwiseProduct(sl) + zl).dot(sl) +
+           (0.5 * Zu.cwiseProduct(su) + zu).dot(su);
   }
 
   void write(OcpQpSolution& sol) const {
@@ -1044,7 +1054,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
   w.qp = &qp;
   w.s = &st;
   bool trivially_infeasible = false;
-  if (!w.setup(trivially_infeasible)) return finish(QpStatus::InvalidInput);
+  if (!w.setup(trivially_infeasible, st.check_input)) return finish(QpStatus::InvalidInput);
   for (int k = 0; k <= dims_.N; ++k) stats_.structured_nodes += w.sparse[k];
   const bool warm = st.warm_start && solution_finite(sol);
   w.initialize(warm ? &sol : nullptr);

@@ -648,6 +648,94 @@ PCNMPC_INLINE double step_impl(int n, const double* t, const double* dt, const d
   return out;
 }
 
+// ---- data copies of the solver's setup, with the NaN/inf scan folded in -----------------------
+
+// The 4 x 4 transpose in registers: r_c holds rows i..i+3 of column c, c_r row r of columns 0..3.
+typedef long long v4i __attribute__((vector_size(32)));
+typedef long long v2i __attribute__((vector_size(16)));
+PCNMPC_INLINE void transpose4(v4n r0, v4n r1, v4n r2, v4n r3, v4n& c0, v4n& c1, v4n& c2,
+                              v4n& c3) {
+  const v4n t0 = __builtin_shuffle(r0, r1, v4i{0, 4, 2, 6});
+  const v4n t1 = __builtin_shuffle(r0, r1, v4i{1, 5, 3, 7});
+  const v4n t2 = __builtin_shuffle(r2, r3, v4i{0, 4, 2, 6});
+  const v4n t3 = __builtin_shuffle(r2, r3, v4i{1, 5, 3, 7});
+  c0 = __builtin_shuffle(t0, t2, v4i{0, 1, 4, 5});
+  c1 = __builtin_shuffle(t1, t3, v4i{0, 1, 4, 5});
+  c2 = __builtin_shuffle(t0, t2, v4i{2, 3, 6, 7});
+  c3 = __builtin_shuffle(t1, t3, v4i{2, 3, 6, 7});
+}
+PCNMPC_INLINE void transpose4(v4p r0, v4p r1, v4p r2, v4p r3, v4p& c0, v4p& c1, v4p& c2,
+                              v4p& c3) {
+  const v2i e{0, 2}, o{1, 3};
+  c0 = {__builtin_shuffle(r0.lo, r1.lo, e), __builtin_shuffle(r2.lo, r3.lo, e)};
+  c1 = {__builtin_shuffle(r0.lo, r1.lo, o), __builtin_shuffle(r2.lo, r3.lo, o)};
+  c2 = {__builtin_shuffle(r0.hi, r1.hi, e), __builtin_shuffle(r2.hi, r3.hi, e)};
+  c3 = {__builtin_shuffle(r0.hi, r1.hi, o), __builtin_shuffle(r2.hi, r3.hi, o)};
+}
+
+// B = A' (A m x n, B n x m); returns the sum of A * 0: 0, or NaN when A holds a NaN or an inf
+// (the input scan rides on the copy's loads).
+template <class V>
+PCNMPC_INLINE double transpose_impl(int m, int n, const double* A, int lda, double* B, int ldb) {
+  V acc = {};
+  double sacc = 0.0;
+  int i = 0;
+  for (; i + 4 <= m; i += 4) {
+    int j = 0;
+    for (; j + 4 <= n; j += 4) {
+      const double* a = A + i + j * lda;
+      const V r0 = vload<V>(a), r1 = vload<V>(a + lda), r2 = vload<V>(a + 2 * lda),
+              r3 = vload<V>(a + 3 * lda);
+      acc += (r0 + r1 + r2 + r3) * 0.0;
+      V c0, c1, c2, c3;
+      transpose4(r0, r1, r2, r3, c0, c1, c2, c3);
+      double* b = B + j + i * ldb;
+      vstore(b, c0);
+      vstore(b + ldb, c1);
+      vstore(b + 2 * ldb, c2);
+      vstore(b + 3 * ldb, c3);
+    }
+    for (; j < n; ++j) {
+      const double* a = A + i + j * lda;
+      const V r = vload<V>(a);
+      acc += r * 0.0;
+      B[j + i * ldb] = a[0];
+      B[j + (i + 1) * ldb] = a[1];
+      B[j + (i + 2) * ldb] = a[2];
+      B[j + (i + 3) * ldb] = a[3];
+    }
+  }
+  for (; i < m; ++i)
+    for (int j = 0; j < n; ++j) {
+      const double a = A[i + j * lda];
+      sacc += a * 0.0;
+      B[j + i * ldb] = a;
+    }
+  return hsum(acc) + sacc;
+}
+
+// B = A (m x n); returns the sum of A * 0 (see transpose_impl).
+template <class V>
+PCNMPC_INLINE double copy_impl(int m, int n, const double* A, int lda, double* B, int ldb) {
+  V acc = {};
+  double sacc = 0.0;
+  for (int j = 0; j < n; ++j) {
+    const double* a = A + j * lda;
+    double* b = B + j * ldb;
+    int i = 0;
+    for (; i + 4 <= m; i += 4) {
+      const V r = vload<V>(a + i);
+      acc += r * 0.0;
+      vstore(b + i, r);
+    }
+    for (; i < m; ++i) {
+      sacc += a[i] * 0.0;
+      b[i] = a[i];
+    }
+  }
+  return hsum(acc) + sacc;
+}
+
 #define PCNMPC_QP_KERNELS(SUFFIX, ATTR, V)                                                        \
   ATTR void syrk_add_##SUFFIX(int mp, int n, int k, const double* U, int ldu, double* M, int ldm, \
                               const int* lo, const int* hi) {                                     \
@@ -684,6 +772,12 @@ PCNMPC_INLINE double step_impl(int n, const double* t, const double* dt, const d
   ATTR void dyn_##SUFFIX(int nz, int nx1, const double* BAt, int ldb, const double* z,            \
                          const double* b, const double* xn, double* out, bool acc) {              \
     dyn_impl<V>(nz, nx1, BAt, ldb, z, b, xn, out, acc);                                           \
+  }                                                                                               \
+  ATTR double transpose_##SUFFIX(int m, int n, const double* A, int lda, double* B, int ldb) {    \
+    return transpose_impl<V>(m, n, A, lda, B, ldb);                                               \
+  }                                                                                               \
+  ATTR double copy_##SUFFIX(int m, int n, const double* A, int lda, double* B, int ldb) {         \
+    return copy_impl<V>(m, n, A, lda, B, ldb);                                                    \
   }                                                                                               \
   ATTR void back_##SUFFIX(int nz, int nu, const double* L, int ldl, double* h, int nx1,           \
                           const double* Lp, int ldp, const double* req, const double* p1,         \
@@ -784,9 +878,16 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
                             const double* dl) {                                                   \
       return step_impl<V>(n, t, dt, l, dl);                                                       \
     }                                                                                             \
+    ATTR static double transpose(int m, int n, const double* A, int lda, double* B, int ldb) {  \
+      return transpose_impl<V>(m, n, A, lda, B, ldb);                                             \
+    }                                                                                             \
+    ATTR static double copy(int m, int n, const double* A, int lda, double* B, int ldb) {       \
+      return copy_impl<V>(m, n, A, lda, B, ldb);                                                  \
+    }                                                                                             \
     static const DenseKernels& set(const char* name) {                                            \
-      static const DenseKernels k{syrk_add, trmm, potrf, stat,       dyn,                         \
-                                  back,     fwd,  step,  syrk_potrf, name};                       \
+      static const DenseKernels k{syrk_add, trmm,       potrf,     stat, dyn,                     \
+                                  back,     fwd,        step,      syrk_potrf,                    \
+                                  transpose, copy,      name};                                    \
       return k;                                                                                   \
     }                                                                                             \
   };
@@ -818,7 +919,7 @@ const DenseKernels& generic_kernels() {
   static const DenseKernels generic{syrk_add_generic, trmm_generic, potrf_generic,
                                     stat_generic,     dyn_generic,  back_generic,
                                     fwd_generic,      step_generic, syrk_potrf_generic,
-                                    "generic"};
+                                    transpose_generic, copy_generic, "generic"};
   return generic;
 }
 
@@ -826,7 +927,7 @@ const DenseKernels& dense_kernels() {
 #ifdef PCNMPC_QP_SIMD
   static const DenseKernels avx2{syrk_add_avx2, trmm_avx2, potrf_avx2, stat_avx2,
                                  dyn_avx2,      back_avx2, fwd_avx2,   step_avx2,
-                                 syrk_potrf_avx2, "avx2-fma"};
+                                 syrk_potrf_avx2, transpose_avx2, copy_avx2, "avx2-fma"};
   if (use_avx2()) return avx2;
 #endif
   return generic_kernels();

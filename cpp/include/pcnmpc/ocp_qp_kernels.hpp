@@ -54,6 +54,12 @@ struct DenseKernels {
   // Cholesky factor of tril(M) + U U' in place; same arguments, same result up to rounding.
   bool (*syrk_potrf)(int mp, int n, int k, const double* U, int ldu, double* M, int ldm,
                      const int* lo, const int* hi);
+  // B = A' (A m x n, leading dims lda, ldb; no padding needed), 4 x 4 blocks in registers; returns
+  // the sum of A * 0: 0, or NaN when A holds a NaN or an inf (the solver's input scan rides on the
+  // copy of its data).
+  double (*transpose)(int m, int n, const double* A, int lda, double* B, int ldb);
+  // B = A (m x n); returns the sum of A * 0 as transpose does.
+  double (*copy)(int m, int n, const double* A, int lda, double* B, int ldb);
   const char* name;
 };
 
