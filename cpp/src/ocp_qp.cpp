@@ -388,7 +388,12 @@ struct OcpQpSolver::Workspace {
       nan0 += kk.copy(n.nu, n.nu, qp->R[k].data(), n.nu, hk, np);
       nan0 += kk.transpose(n.nu, n.nx, qp->S[k].data(), n.nu, hk + n.nu, np);
       nan0 += kk.copy(n.nx, n.nx, qp->Q[k].data(), n.nx, hk + n.nu + n.nu * np, np);
-      s_zero[k] = s->exploit_structure && (qp->S[k].array() == 0.0).all() ? 1 : 0;
+      bool sz = s->exploit_structure;
+      for (Index i = 0; i < qp->S[k].size() && sz; i += 4) {  // exact, 4 entries per test
+        const double* sk = qp->S[k].data() + i;
+        for (Index j = 0; j < std::min<Index>(4, qp->S[k].size() - i); ++j) sz = sz && sk[j] == 0.0;
+      }
+      s_zero[k] = sz ? 1 : 0;
       double* gk = G[k].data();
       nan0 += kk.transpose(n.ng, n.nu, qp->D[k].data(), n.ng, gk, n.nz);
       nan0 += kk.transpose(n.ng, n.nx, qp->C[k].data(), n.ng, gk + n.nu, n.nz);
@@ -754,7 +759,8 @@ struct OcpQpSolver::Workspace {
     if (n.nz == 0) return true;
     const int np = pad4(n.nz);
     MatrixXd& Lk = L[k];
-    Lk = H[k];  // one contiguous copy (same size: no allocation); its upper part is never read
+    // L = H on and below the diagonal 4 x 4 blocks (the strict upper part is never read).
+    kn[k]->copy_tril(np, n.nz, H[k].data(), Lk.data(), np);
     Lk.diagonal().head(n.nz).array() += reg;
     const auto wk = wrow.segment(n.oc, n.nc);
     for (int i = 0; i < n.nb; ++i) Lk(bidx[k](i), bidx[k](i)) += wk(i);

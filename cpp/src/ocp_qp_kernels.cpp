@@ -736,6 +736,15 @@ PCNMPC_INLINE double copy_impl(int m, int n, const double* A, int lda, double* B
   return hsum(acc) + sacc;
 }
 
+// B = A on and below the diagonal 4 x 4 blocks of the first n columns (mp rows, leading dim ld).
+template <class V>
+PCNMPC_INLINE void copy_tril_impl(int mp, int n, const double* A, double* B, int ld) {
+  for (int j = 0; j < n; ++j) {
+    const int i0 = j & ~3;
+    for (int i = i0; i < mp; i += 4) vstore(B + i + j * ld, vload<V>(A + i + j * ld));
+  }
+}
+
 #define PCNMPC_QP_KERNELS(SUFFIX, ATTR, V)                                                        \
   ATTR void syrk_add_##SUFFIX(int mp, int n, int k, const double* U, int ldu, double* M, int ldm, \
                               const int* lo, const int* hi) {                                     \
@@ -778,6 +787,9 @@ PCNMPC_INLINE double copy_impl(int m, int n, const double* A, int lda, double* B
   }                                                                                               \
   ATTR double copy_##SUFFIX(int m, int n, const double* A, int lda, double* B, int ldb) {         \
     return copy_impl<V>(m, n, A, lda, B, ldb);                                                    \
+  }                                                                                               \
+  ATTR void copy_tril_##SUFFIX(int mp, int n, const double* A, double* B, int ld) {              \
+    copy_tril_impl<V>(mp, n, A, B, ld);                                                           \
   }                                                                                               \
   ATTR void back_##SUFFIX(int nz, int nu, const double* L, int ldl, double* h, int nx1,           \
                           const double* Lp, int ldp, const double* req, const double* p1,         \
@@ -884,10 +896,16 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
     ATTR static double copy(int m, int n, const double* A, int lda, double* B, int ldb) {       \
       return copy_impl<V>(m, n, A, lda, B, ldb);                                                  \
     }                                                                                             \
+    ATTR static void copy_tril(int mp, int n, const double* A, double* B, int ld) {              \
+      if (mp == NP && n == NZ && ld == NP)                                                        \
+        copy_tril_impl<V>(NP, NZ, A, B, NP);                                                      \
+      else                                                                                        \
+        copy_tril_impl<V>(mp, n, A, B, ld);                                                       \
+    }                                                                                             \
     static const DenseKernels& set(const char* name) {                                            \
       static const DenseKernels k{syrk_add, trmm,       potrf,     stat, dyn,                     \
                                   back,     fwd,        step,      syrk_potrf,                    \
-                                  transpose, copy,      name};                                    \
+                                  transpose, copy,      copy_tril, name};                         \
       return k;                                                                                   \
     }                                                                                             \
   };
@@ -919,7 +937,7 @@ const DenseKernels& generic_kernels() {
   static const DenseKernels generic{syrk_add_generic, trmm_generic, potrf_generic,
                                     stat_generic,     dyn_generic,  back_generic,
                                     fwd_generic,      step_generic, syrk_potrf_generic,
-                                    transpose_generic, copy_generic, "generic"};
+                                    transpose_generic, copy_generic, copy_tril_generic, "generic"};
   return generic;
 }
 
@@ -927,7 +945,7 @@ const DenseKernels& dense_kernels() {
 #ifdef PCNMPC_QP_SIMD
   static const DenseKernels avx2{syrk_add_avx2, trmm_avx2, potrf_avx2, stat_avx2,
                                  dyn_avx2,      back_avx2, fwd_avx2,   step_avx2,
-                                 syrk_potrf_avx2, transpose_avx2, copy_avx2, "avx2-fma"};
+                                 syrk_potrf_avx2, transpose_avx2, copy_avx2, copy_tril_avx2, "avx2-fma"};
   if (use_avx2()) return avx2;
 #endif
   return generic_kernels();

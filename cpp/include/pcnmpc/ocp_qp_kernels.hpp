@@ -60,6 +60,9 @@ struct DenseKernels {
   double (*transpose)(int m, int n, const double* A, int lda, double* B, int ldb);
   // B = A (m x n); returns the sum of A * 0 as transpose does.
   double (*copy)(int m, int n, const double* A, int lda, double* B, int ldb);
+  // B = A on and below the diagonal 4 x 4 blocks of the first n columns (mp rows, a multiple of
+  // 4, leading dim ld for both): the factorisation's copy of the node Hessian.
+  void (*copy_tril)(int mp, int n, const double* A, double* B, int ld);
   const char* name;
 };
 
