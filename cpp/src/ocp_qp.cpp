@@ -476,22 +476,17 @@ struct OcpQpSolver::Workspace {
     const auto zk = zz.segment(n.oz, n.nz);
     auto o = out.segment(n.oc, n.nc);
     for (int i = 0; i < n.nb; ++i) o(i) = zk(bidx[k](i));
-    for (int j = 0; j < n.ng; ++j) {
-      const double* g = G[k].data() + j * n.nz;
-      double acc = 0.0;
-      for (int i = 0; i < n.nz; ++i) acc += g[i] * zk[i];
-      o(n.nb + j) = acc;
-    }
+    if (n.ng > 0) kn[k]->gemv_t(n.nz, n.ng, G[k].data(), n.nz, zk.data(), o.data() + n.nb);
   }
 
   // f -= J'(l_lower - l_upper): the forces of the multipliers ll of node k on z.
   template <class Out>
   void forces(int k, const VectorXd& ll, Out&& f) {
     const Node& n = nd[k];
-    auto d = dl.segment(n.oc, n.nc);
-    d = ll.segment(n.ot + n.lo(0), n.nc) - ll.segment(n.ot + n.up(0), n.nc);
-    for (int i = 0; i < n.nb; ++i) f(bidx[k](i)) -= d(i);
-    for (int j = 0; j < n.ng; ++j) f.noalias() -= d(n.nb + j) * G[k].col(j);
+    auto d = dl.segment(n.oc, n.nc);  // upper minus lower: the force on z
+    d = ll.segment(n.ot + n.up(0), n.nc) - ll.segment(n.ot + n.lo(0), n.nc);
+    for (int i = 0; i < n.nb; ++i) f(bidx[k](i)) += d(i);
+    if (n.ng > 0) kn[k]->gemv_n(n.nz, n.ng, G[k].data(), n.nz, d.data() + n.nb, f.data());
   }
 
   // ---- initial point ------------------------------------------------------------------------
@@ -851,7 +846,7 @@ struct OcpQpSolver::Workspace {
     auto hk = h.segment(n.oz, n.nz);
     hk = rs.segment(n.oz, n.nz);
     for (int i = 0; i < n.nb; ++i) hk(bidx[k](i)) += gk(i);
-    for (int j = 0; j < n.ng; ++j) hk.noalias() += gk(n.nb + j) * G[k].col(j);
+    if (n.ng > 0) kn[k]->gemv_n(n.nz, n.ng, G[k].data(), n.nz, gk.data() + n.nb, hk.data());
   }
 
   // Slack steps and dt of node k from dz (dlam follows globally).

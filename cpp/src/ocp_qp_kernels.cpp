@@ -791,6 +791,12 @@ PCNMPC_INLINE void copy_tril_impl(int mp, int n, const double* A, double* B, int
   ATTR void copy_tril_##SUFFIX(int mp, int n, const double* A, double* B, int ld) {              \
     copy_tril_impl<V>(mp, n, A, B, ld);                                                           \
   }                                                                                               \
+  ATTR void gemv_n_##SUFFIX(int m, int n, const double* A, int lda, const double* x, double* y) { \
+    gemv_n<V>(m, n, A, lda, x, y);                                                                \
+  }                                                                                               \
+  ATTR void gemv_t_##SUFFIX(int m, int n, const double* A, int lda, const double* x, double* y) { \
+    gemv_t<V>(m, n, A, lda, x, y, false);                                                         \
+  }                                                                                               \
   ATTR void back_##SUFFIX(int nz, int nu, const double* L, int ldl, double* h, int nx1,           \
                           const double* Lp, int ldp, const double* req, const double* p1,         \
                           const double* BAt, int ldb, double* t1, double* t2) {                   \
@@ -902,10 +908,25 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
       else                                                                                        \
         copy_tril_impl<V>(mp, n, A, B, ld);                                                       \
     }                                                                                             \
+    ATTR static void gemv_n_k(int m, int n, const double* A, int lda, const double* x,          \
+                              double* y) {                                                        \
+      if (m == NZ && lda == NZ)                                                                   \
+        gemv_n<V>(NZ, n, A, NZ, x, y);                                                            \
+      else                                                                                        \
+        gemv_n<V>(m, n, A, lda, x, y);                                                            \
+    }                                                                                             \
+    ATTR static void gemv_t_k(int m, int n, const double* A, int lda, const double* x,          \
+                              double* y) {                                                        \
+      if (m == NZ && lda == NZ)                                                                   \
+        gemv_t<V>(NZ, n, A, NZ, x, y, false);                                                     \
+      else                                                                                        \
+        gemv_t<V>(m, n, A, lda, x, y, false);                                                     \
+    }                                                                                             \
     static const DenseKernels& set(const char* name) {                                            \
       static const DenseKernels k{syrk_add, trmm,       potrf,     stat, dyn,                     \
                                   back,     fwd,        step,      syrk_potrf,                    \
-                                  transpose, copy,      copy_tril, name};                         \
+                                  transpose, copy,      copy_tril, gemv_n_k,                      \
+                                  gemv_t_k,  name};                                               \
       return k;                                                                                   \
     }                                                                                             \
   };
@@ -937,7 +958,8 @@ const DenseKernels& generic_kernels() {
   static const DenseKernels generic{syrk_add_generic, trmm_generic, potrf_generic,
                                     stat_generic,     dyn_generic,  back_generic,
                                     fwd_generic,      step_generic, syrk_potrf_generic,
-                                    transpose_generic, copy_generic, copy_tril_generic, "generic"};
+                                    transpose_generic, copy_generic, copy_tril_generic,
+                                    gemv_n_generic,   gemv_t_generic, "generic"};
   return generic;
 }
 
@@ -945,7 +967,8 @@ const DenseKernels& dense_kernels() {
 #ifdef PCNMPC_QP_SIMD
   static const DenseKernels avx2{syrk_add_avx2, trmm_avx2, potrf_avx2, stat_avx2,
                                  dyn_avx2,      back_avx2, fwd_avx2,   step_avx2,
-                                 syrk_potrf_avx2, transpose_avx2, copy_avx2, copy_tril_avx2, "avx2-fma"};
+                                 syrk_potrf_avx2, transpose_avx2, copy_avx2, copy_tril_avx2,
+                                 gemv_n_avx2,   gemv_t_avx2, "avx2-fma"};
   if (use_avx2()) return avx2;
 #endif
   return generic_kernels();

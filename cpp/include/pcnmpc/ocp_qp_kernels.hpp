@@ -63,6 +63,9 @@ struct DenseKernels {
   // B = A on and below the diagonal 4 x 4 blocks of the first n columns (mp rows, a multiple of
   // 4, leading dim ld for both): the factorisation's copy of the node Hessian.
   void (*copy_tril)(int mp, int n, const double* A, double* B, int ld);
+  // y += A x and y = A' x (A m x n, leading dim lda): the general rows' products (A = [D C]').
+  void (*gemv_n)(int m, int n, const double* A, int lda, const double* x, double* y);
+  void (*gemv_t)(int m, int n, const double* A, int lda, const double* x, double* y);
   const char* name;
 };
 
