@@ -850,6 +850,16 @@ def _base() -> Q.OcpQp:
         lambda p: p.idxbx[3].__setitem__(0, 99),
         lambda p: p.idxbu[3].__setitem__(0, -1),
         lambda p: p.idxs[3].__setitem__(0, 5),
+        # The scan rides on the setup's copies: every datum it copies, the upper triangle of Q
+        # (not read by the solver) included.
+        lambda p: p.B[1].__setitem__((0, 3), np.inf),
+        lambda p: p.b[4].__setitem__(15, np.nan),
+        lambda p: p.R[0].__setitem__((1, 1), -np.inf),
+        lambda p: p.S[3].__setitem__((3, 15), np.nan),
+        lambda p: p.Q[2].__setitem__((0, 15), np.nan),
+        lambda p: p.C[2].__setitem__((0, 14), np.inf),
+        lambda p: p.D[1].__setitem__((0, 2), np.nan),
+        lambda p: p.Zu[3].__setitem__(0, np.inf),
     ],
     ids=[
         "Q-nan",
@@ -863,6 +873,14 @@ def _base() -> Q.OcpQp:
         "idxbx",
         "idxbu",
         "idxs",
+        "B-inf",
+        "b-nan",
+        "R-inf",
+        "S-nan",
+        "Qupper-nan",
+        "C-inf",
+        "D-nan",
+        "Zu-inf",
     ],
 )
 def test_invalid_input_reported(corrupt) -> None:

@@ -263,3 +263,58 @@ def test_syrk_potrf_reports_an_indefinite_matrix(generic: bool) -> None:
     U[2, 0] = 1.0  # -3 + 1 < 0
     ok, _ = _core._qpk_syrk_potrf(M, U, generic)
     assert not ok
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize("copy", [False, True])
+@pytest.mark.parametrize(
+    "r,c", [(16, 16), (16, 4), (18, 6), (4, 16), (4, 18), (5, 3), (1, 7), (0, 4)]
+)
+def test_setup_copies_and_transposes_and_scans_the_data(
+    r: int, c: int, copy: bool, generic: bool
+) -> None:
+    rng = _rng(r, c, 3)
+    A = rng.standard_normal((r, c))
+    B, scan = _core._qpk_transpose(A, copy, generic)
+    want = A if copy else A.T
+    np.testing.assert_array_equal(B[: want.shape[0]], want)  # a copy: exact
+    np.testing.assert_array_equal(B[want.shape[0] :], 7.0)  # nothing written outside
+    assert scan == 0.0
+    for bad in (np.nan, np.inf, -np.inf):
+        if A.size == 0:
+            continue
+        Ab = A.copy()
+        Ab[rng.integers(r), rng.integers(c)] = bad
+        _, scan = _core._qpk_transpose(Ab, copy, generic)
+        assert np.isnan(scan)
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize("n,nu", [(20, 4), (24, 6), (28, 8), (20, -1), (7, -1), (1, -1)])
+def test_copy_tril_copies_the_lower_block_triangle(n: int, nu: int, generic: bool) -> None:
+    rng = _rng(n, 4)
+    M = rng.standard_normal((n, n))
+    got = _core._qpk_copy_tril(M, generic, nu)
+    np_ = (n + 3) // 4 * 4
+    Mp = np.zeros((np_, np_))
+    Mp[:n, :n] = M
+    for j in range(np_):
+        top = j // 4 * 4  # the diagonal 4 x 4 block starts here
+        if j < n:
+            np.testing.assert_array_equal(got[top:, j], Mp[top:, j])
+            np.testing.assert_array_equal(got[:top, j], 7.0)
+        else:
+            np.testing.assert_array_equal(got[:, j], 7.0)  # columns past n are not written
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize("trans", [False, True])
+@pytest.mark.parametrize("r,c,nu", [(20, 4, 4), (24, 4, 6), (28, 5, 8), (20, 4, -1), (7, 3, -1)])
+def test_general_row_products(r: int, c: int, nu: int, trans: bool, generic: bool) -> None:
+    rng = _rng(r, c, 5)
+    A = rng.standard_normal((r, c))
+    x = rng.standard_normal(r if trans else c)
+    y = rng.standard_normal(c if trans else r)
+    got = _core._qpk_gemv(A, x, y, trans, generic, nu)
+    want = A.T @ x if trans else y + A @ x
+    np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)

@@ -212,6 +212,57 @@ void bind_kernel_hooks(py::module_& m) {
       "Testing hook: X tril(L) through the trmm kernel (of a node with nu inputs); ext: the\n"
       "structure of X (row_block_extents).");
   m.def(
+      "_qpk_transpose",
+      [](const Eigen::Ref<const MatrixXd>& A, bool copy, bool generic, int nu) {
+        const int r = static_cast<int>(A.rows()), c = static_cast<int>(A.cols());
+        const MatrixXd Ac = A;  // leading dim r + 3 (not a multiple of 4) for the source
+        MatrixXd src = MatrixXd::Zero(r + 3, c);
+        src.topRows(r) = Ac;
+        // The destination has 2 spare rows (leading dim not a multiple of 4), filled with 7 to
+        // show that nothing outside the block is written.
+        const int orows = copy ? r : c, ocols = copy ? c : r;
+        MatrixXd dst = MatrixXd::Constant(orows + 2, ocols, 7.0);
+        const DenseKernels& kk = kernel_set(generic, nu, 0, 0);
+        const double scan = copy ? kk.copy(r, c, src.data(), r + 3, dst.data(), orows + 2)
+                                 : kk.transpose(r, c, src.data(), r + 3, dst.data(), orows + 2);
+        return py::make_tuple(dst, scan);
+      },
+      py::arg("A"), py::arg("copy") = false, py::arg("generic") = false, py::arg("nu") = -1,
+      "Testing hook: (B, scan) with B = A' (copy: A) through the setup kernels, written into a\n"
+      "buffer with 2 spare rows of 7; scan = sum(A * 0) (0, or NaN on a NaN/inf in A).");
+  m.def(
+      "_qpk_copy_tril",
+      [](const Eigen::Ref<const MatrixXd>& M, bool generic, int nu) {
+        need(M.rows() == M.cols(), "M n x n");
+        const int n = static_cast<int>(M.rows()), np = pad4(n);
+        RowsPadded Mp = padded(M, np);
+        RowsPadded out = RowsPadded::Constant(np, np, 7.0);
+        kernel_set(generic, nu, n - nu, n - nu).copy_tril(np, n, Mp.data(), out.data(), np);
+        return MatrixXd(out);
+      },
+      py::arg("M"), py::arg("generic") = false, py::arg("nu") = -1,
+      "Testing hook: the padded (4-row) copy of M on and below its diagonal 4 x 4 blocks, the\n"
+      "rest of the output left at 7.");
+  m.def(
+      "_qpk_gemv",
+      [](const Eigen::Ref<const MatrixXd>& A, const Eigen::Ref<const VectorXd>& x,
+         const Eigen::Ref<const VectorXd>& y, bool trans, bool generic, int nu) {
+        const int r = static_cast<int>(A.rows()), c = static_cast<int>(A.cols());
+        need(x.size() == (trans ? r : c) && y.size() == (trans ? c : r), "sizes of x, y");
+        const MatrixXd Ac = A;
+        const VectorXd xc = x;
+        VectorXd out = y;
+        const DenseKernels& kk = kernel_set(generic, nu, r - nu, r - nu);  // nu < 0: run-time sizes
+        if (trans)
+          kk.gemv_t(r, c, Ac.data(), r, xc.data(), out.data());
+        else
+          kk.gemv_n(r, c, Ac.data(), r, xc.data(), out.data());
+        return out;
+      },
+      py::arg("A"), py::arg("x"), py::arg("y"), py::arg("trans") = false,
+      py::arg("generic") = false, py::arg("nu") = -1,
+      "Testing hook: y + A x (trans: A' x, y ignored) through the general-row kernels.");
+  m.def(
       "_qpk_potrf",
       [](const Eigen::Ref<const MatrixXd>& M, bool generic, int nu) {
         need(M.rows() == M.cols(), "M n x n");

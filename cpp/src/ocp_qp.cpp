@@ -1058,8 +1058,9 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
   if (!w.setup(trivially_infeasible, st.check_input)) return finish(QpStatus::InvalidInput);
   for (int k = 0; k <= dims_.N; ++k) stats_.structured_nodes += w.sparse[k];
   const bool warm = st.warm_start && solution_finite(sol);
-  w.initialize(warm ? &sol : nullptr);
-  if (warm && st.warm_duals && st.warm_adapt > 0.0) {
+  const bool adapt = warm && st.warm_duals && st.warm_adapt > 0.0;
+  if (!adapt) w.initialize(warm ? &sol : nullptr);  // (adapt: initialised twice below)
+  if (adapt) {
     // The floor follows the distance of the guess from optimality for this problem: a guess that
     // (nearly) solves it keeps its complementarity, a poor one is pushed into the interior.
     w.initialize(&sol, 1e-12);
