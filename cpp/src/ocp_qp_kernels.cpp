@@ -219,7 +219,45 @@ template <class V>
 PCNMPC_INLINE bool panel_impl(int mp, int n, int jb, double* M, int ldm) {
   const int w = std::min(4, n - jb);
   double inv[4] = {0.0, 0.0, 0.0, 0.0};
-  for (int c = 0; c < w; ++c) {  // the diagonal block
+  if (w == 4) {  // the diagonal block unrolled (every panel but a narrower last one)
+    double* d0 = M + jb + jb * ldm;
+    double *d1 = d0 + ldm + 1, *d2 = d1 + ldm + 1, *d3 = d2 + ldm + 1;  // the diagonal entries
+    if (!(d0[0] > 0.0)) return false;
+    const double l00 = std::sqrt(d0[0]);
+    inv[0] = 1.0 / l00;
+    const double l10 = d0[1] * inv[0], l20 = d0[2] * inv[0], l30 = d0[3] * inv[0];
+    double a11 = d1[0];
+    a11 -= l10 * l10;
+    if (!(a11 > 0.0)) return false;
+    const double l11 = std::sqrt(a11);
+    inv[1] = 1.0 / l11;
+    double a21 = d1[1], a31 = d1[2];
+    a21 -= l20 * l10;
+    a31 -= l30 * l10;
+    const double l21 = a21 * inv[1], l31 = a31 * inv[1];
+    double a22 = d2[0];
+    a22 -= l20 * l20;
+    a22 -= l21 * l21;
+    if (!(a22 > 0.0)) return false;
+    const double l22 = std::sqrt(a22);
+    inv[2] = 1.0 / l22;
+    double a32 = d2[1];
+    a32 -= l30 * l20;
+    a32 -= l31 * l21;
+    const double l32 = a32 * inv[2];
+    double a33 = d3[0];
+    a33 -= l30 * l30;
+    a33 -= l31 * l31;
+    a33 -= l32 * l32;
+    if (!(a33 > 0.0)) return false;
+    const double l33 = std::sqrt(a33);
+    inv[3] = 1.0 / l33;
+    d0[0] = l00, d0[1] = l10, d0[2] = l20, d0[3] = l30;
+    d1[0] = l11, d1[1] = l21, d1[2] = l31;
+    d2[0] = l22, d2[1] = l32;
+    d3[0] = l33;
+  }
+  for (int c = 0; c < w && w < 4; ++c) {  // the diagonal block, narrower than 4
     const int j = jb + c;
     double* col = M + j * ldm;
     const double d2 = col[j];
