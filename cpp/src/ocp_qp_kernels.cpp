@@ -51,6 +51,19 @@ PCNMPC_INLINE void vstore(double* p, v4p v) {
 }
 PCNMPC_INLINE double hsum(v4n v) { return (v[0] + v[1]) + (v[2] + v[3]); }
 PCNMPC_INLINE double hsum(v4p v) { return (v.lo[0] + v.lo[1]) + (v.hi[0] + v.hi[1]); }
+// [hsum(a), hsum(b), hsum(c), hsum(d)] (the same sums, in one vector: 6 shuffles, 3 adds).
+typedef long long v4i __attribute__((vector_size(32)));
+PCNMPC_INLINE v4n hsum4(v4n a, v4n b, v4n c, v4n d) {
+  const v4n t0 = __builtin_shuffle(a, b, v4i{0, 4, 2, 6}) + __builtin_shuffle(a, b, v4i{1, 5, 3, 7});
+  const v4n t1 = __builtin_shuffle(c, d, v4i{0, 4, 2, 6}) + __builtin_shuffle(c, d, v4i{1, 5, 3, 7});
+  return __builtin_shuffle(t0, t1, v4i{0, 1, 4, 5}) + __builtin_shuffle(t0, t1, v4i{2, 3, 6, 7});
+}
+PCNMPC_INLINE v4p hsum4(v4p a, v4p b, v4p c, v4p d) {
+  v4p r;
+  r.lo = v2{hsum(a), hsum(b)};
+  r.hi = v2{hsum(c), hsum(d)};
+  return r;
+}
 #else
 #error "pcnmpc's OCP-QP kernels need GCC or Clang vector extensions"
 #endif
@@ -397,6 +410,10 @@ PCNMPC_INLINE bool syrk_potrf_impl(int mp, int n, int k, const double* U, int ld
 
 // ---- BLAS-2 pieces of the Riccati sweeps: 4-row vector blocks, scalar tails ------------------
 
+// Up to this many inputs the sweeps split the input columns of L into the triangle (scalar) and
+// the rest (one vectorised gemv), with a stack buffer of this size.
+constexpr int kSmallNu = 16;
+
 template <class V>
 PCNMPC_INLINE double dot(int n, const double* a, const double* b) {
   V acc = {};
@@ -413,16 +430,21 @@ PCNMPC_INLINE void axpy(int n, double a, const double* x, double* y) {
   for (; i < n; ++i) y[i] += a * x[i];
 }
 
-// y[0:m] += A x, A m x n.
-template <class V>
+// y[0:m] += A x (Sub: -= A x), A m x n.
+template <class V, bool Sub = false>
 PCNMPC_INLINE void gemv_n(int m, int n, const double* A, int lda, const double* x, double* y) {
   int i = 0;
   for (; i + 8 <= m; i += 8) {
     V y0 = vload<V>(y + i), y1 = vload<V>(y + i + 4);
     const double* a = A + i;
     for (int j = 0; j < n; ++j, a += lda) {
-      y0 += vload<V>(a) * x[j];
-      y1 += vload<V>(a + 4) * x[j];
+      if (Sub) {
+        y0 -= vload<V>(a) * x[j];
+        y1 -= vload<V>(a + 4) * x[j];
+      } else {
+        y0 += vload<V>(a) * x[j];
+        y1 += vload<V>(a + 4) * x[j];
+      }
     }
     vstore(y + i, y0);
     vstore(y + i + 4, y1);
@@ -430,12 +452,22 @@ PCNMPC_INLINE void gemv_n(int m, int n, const double* A, int lda, const double* 
   for (; i + 4 <= m; i += 4) {
     V y0 = vload<V>(y + i);
     const double* a = A + i;
-    for (int j = 0; j < n; ++j, a += lda) y0 += vload<V>(a) * x[j];
+    for (int j = 0; j < n; ++j, a += lda) {
+      if (Sub)
+        y0 -= vload<V>(a) * x[j];
+      else
+        y0 += vload<V>(a) * x[j];
+    }
     vstore(y + i, y0);
   }
   for (; i < m; ++i) {
     double yi = y[i];
-    for (int j = 0; j < n; ++j) yi += A[i + j * lda] * x[j];
+    for (int j = 0; j < n; ++j) {
+      if (Sub)
+        yi -= A[i + j * lda] * x[j];
+      else
+        yi += A[i + j * lda] * x[j];
+    }
     y[i] = yi;
   }
 }
@@ -456,6 +488,11 @@ PCNMPC_INLINE void gemv_t(int m, int n, const double* A, int lda, const double* 
       c1 += vload<V>(a1 + i) * xv;
       c2 += vload<V>(a2 + i) * xv;
       c3 += vload<V>(a3 + i) * xv;
+    }
+    if (i == m) {  // no tail: the four sums in one vector
+      const V sv = hsum4(c0, c1, c2, c3);
+      vstore(y + j, add ? vload<V>(y + j) + sv : sv);
+      continue;
     }
     double s0 = hsum(c0), s1 = hsum(c1), s2 = hsum(c2), s3 = hsum(c3);
     for (; i < m; ++i) {
@@ -496,6 +533,11 @@ PCNMPC_INLINE void trmv_lt(int n, const double* L, int ld, const double* x, doub
       c1 += vload<V>(a1 + i) * xv;
       c2 += vload<V>(a2 + i) * xv;
       c3 += vload<V>(a3 + i) * xv;
+    }
+    if (i == n) {  // no tail: the four sums in one vector
+      const double d[4] = {s0, s1, s2, s3};
+      vstore(y + j, hsum4(c0, c1, c2, c3) + vload<V>(d));
+      continue;
     }
     s0 += hsum(c0), s1 += hsum(c1), s2 += hsum(c2), s3 += hsum(c3);
     for (; i < n; ++i) {
@@ -626,11 +668,21 @@ PCNMPC_INLINE void back_impl(int nz, int nu, const double* L, int ldl, double* h
     trmv_ln_add<V>(nx1, Lp, ldp, t1, t2);
     gemv_n<V>(nz, nx1, BAt, ldb, t2, h);
   }
+  if (nu > kSmallNu) {
+    for (int j = 0; j < nu; ++j) {
+      const double* c = L + j * ldl;
+      h[j] /= c[j];
+      axpy<V>(nz - j - 1, -h[j], c + j + 1, h + j + 1);
+    }
+    return;
+  }
+  // h_u = Luu^-1 h_u in the (small) triangle, then h_x -= Lxu h_u in one vectorised pass.
   for (int j = 0; j < nu; ++j) {
     const double* c = L + j * ldl;
     h[j] /= c[j];
-    axpy<V>(nz - j - 1, -h[j], c + j + 1, h + j + 1);
+    for (int i = j + 1; i < nu; ++i) h[i] -= h[j] * c[i];
   }
+  gemv_n<V, true>(nz - nu, nu, L + nu, ldl, h, h + nu);
 }
 
 // Forward sweep of node k: du = -Luu^-T (lu + Lxu' dx) from dz = [., dx] and h = [lu; .], then
@@ -639,9 +691,21 @@ template <class V>
 PCNMPC_INLINE void fwd_impl(int nz, int nu, const double* L, int ldl, const double* h, double* dz,
                             int nx1, const double* Lp, int ldp, const double* req, const double* p1,
                             const double* BAt, int ldb, double* dxn, double* dpi, double* t1) {
-  for (int j = nu - 1; j >= 0; --j) {
-    const double* c = L + j * ldl;
-    dz[j] = -(h[j] + dot<V>(nz - j - 1, c + j + 1, dz + j + 1)) / c[j];
+  if (nu > kSmallNu) {
+    for (int j = nu - 1; j >= 0; --j) {
+      const double* c = L + j * ldl;
+      dz[j] = -(h[j] + dot<V>(nz - j - 1, c + j + 1, dz + j + 1)) / c[j];
+    }
+  } else {
+    // t = Lxu' dx in one vectorised pass, then the back substitution in the (small) triangle.
+    double t[kSmallNu];
+    gemv_t<V>(nz - nu, nu, L + nu, ldl, dz + nu, t, false);
+    for (int j = nu - 1; j >= 0; --j) {
+      const double* c = L + j * ldl;
+      double sj = h[j] + t[j];
+      for (int i = j + 1; i < nu; ++i) sj += c[i] * dz[i];
+      dz[j] = -sj / c[j];
+    }
   }
   if (nx1 > 0) {
     for (int j = 0; j < nx1; ++j) dxn[j] = req[j];
@@ -689,7 +753,6 @@ PCNMPC_INLINE double step_impl(int n, const double* t, const double* dt, const d
 // ---- data copies of the solver's setup, with the NaN/inf scan folded in -----------------------
 
 // The 4 x 4 transpose in registers: r_c holds rows i..i+3 of column c, c_r row r of columns 0..3.
-typedef long long v4i __attribute__((vector_size(32)));
 typedef long long v2i __attribute__((vector_size(16)));
 PCNMPC_INLINE void transpose4(v4n r0, v4n r1, v4n r2, v4n r3, v4n& c0, v4n& c1, v4n& c2,
                               v4n& c3) {
