@@ -568,6 +568,22 @@ PCNMPC_INLINE void trmv_ln_add(int n, const double* L, int ld, const double* x, 
     y[i + 3] +=
         d[3] * x[i] + d[3 + ld] * x[i + 1] + d[3 + 2 * ld] * x[i + 2] + d[3 + 3 * ld] * x[i + 3];
   }
+  if (i < n && n >= 4) {
+    // The r = n - i rows left: the 4-row block ending at row n (in bounds, it overlaps the last
+    // full one) summed over the columns left of row i as vectors, its last r lanes kept, then
+    // the triangle of those rows in scalars.
+    V acc = {};
+    const double* a = L + (n - 4);
+    for (int j = 0; j < i; ++j, a += ld) acc += vload<V>(a) * x[j];
+    double lanes[4];
+    vstore(lanes, acc);
+    for (int t = i; t < n; ++t) {
+      double s = lanes[t - (n - 4)];
+      for (int j = i; j <= t; ++j) s += L[t + j * ld] * x[j];
+      y[t] += s;
+    }
+    return;
+  }
   for (; i < n; ++i) {
     double s = 0.0;
     for (int j = 0; j <= i; ++j) s += L[i + j * ld] * x[j];
