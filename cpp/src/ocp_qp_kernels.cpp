@@ -51,12 +51,21 @@ PCNMPC_INLINE void vstore(double* p, v4p v) {
 }
 PCNMPC_INLINE double hsum(v4n v) { return (v[0] + v[1]) + (v[2] + v[3]); }
 PCNMPC_INLINE double hsum(v4p v) { return (v.lo[0] + v.lo[1]) + (v.hi[0] + v.hi[1]); }
-// [hsum(a), hsum(b), hsum(c), hsum(d)] (the same sums, in one vector: 6 shuffles, 3 adds).
+// Lanes of the concatenation [a, b] (GCC's and Clang's spellings of the same shuffle).
 typedef long long v4i __attribute__((vector_size(32)));
+typedef long long v2i __attribute__((vector_size(16)));
+#if defined(__clang__)
+#define PCNMPC_SHUF4(a, b, i0, i1, i2, i3) __builtin_shufflevector(a, b, i0, i1, i2, i3)
+#define PCNMPC_SHUF2(a, b, i0, i1) __builtin_shufflevector(a, b, i0, i1)
+#else
+#define PCNMPC_SHUF4(a, b, i0, i1, i2, i3) __builtin_shuffle(a, b, v4i{i0, i1, i2, i3})
+#define PCNMPC_SHUF2(a, b, i0, i1) __builtin_shuffle(a, b, v2i{i0, i1})
+#endif
+// [hsum(a), hsum(b), hsum(c), hsum(d)] (the same sums, in one vector: 6 shuffles, 3 adds).
 PCNMPC_INLINE v4n hsum4(v4n a, v4n b, v4n c, v4n d) {
-  const v4n t0 = __builtin_shuffle(a, b, v4i{0, 4, 2, 6}) + __builtin_shuffle(a, b, v4i{1, 5, 3, 7});
-  const v4n t1 = __builtin_shuffle(c, d, v4i{0, 4, 2, 6}) + __builtin_shuffle(c, d, v4i{1, 5, 3, 7});
-  return __builtin_shuffle(t0, t1, v4i{0, 1, 4, 5}) + __builtin_shuffle(t0, t1, v4i{2, 3, 6, 7});
+  const v4n t0 = PCNMPC_SHUF4(a, b, 0, 4, 2, 6) + PCNMPC_SHUF4(a, b, 1, 5, 3, 7);
+  const v4n t1 = PCNMPC_SHUF4(c, d, 0, 4, 2, 6) + PCNMPC_SHUF4(c, d, 1, 5, 3, 7);
+  return PCNMPC_SHUF4(t0, t1, 0, 1, 4, 5) + PCNMPC_SHUF4(t0, t1, 2, 3, 6, 7);
 }
 PCNMPC_INLINE v4p hsum4(v4p a, v4p b, v4p c, v4p d) {
   v4p r;
@@ -769,25 +778,23 @@ PCNMPC_INLINE double step_impl(int n, const double* t, const double* dt, const d
 // ---- data copies of the solver's setup, with the NaN/inf scan folded in -----------------------
 
 // The 4 x 4 transpose in registers: r_c holds rows i..i+3 of column c, c_r row r of columns 0..3.
-typedef long long v2i __attribute__((vector_size(16)));
 PCNMPC_INLINE void transpose4(v4n r0, v4n r1, v4n r2, v4n r3, v4n& c0, v4n& c1, v4n& c2,
                               v4n& c3) {
-  const v4n t0 = __builtin_shuffle(r0, r1, v4i{0, 4, 2, 6});
-  const v4n t1 = __builtin_shuffle(r0, r1, v4i{1, 5, 3, 7});
-  const v4n t2 = __builtin_shuffle(r2, r3, v4i{0, 4, 2, 6});
-  const v4n t3 = __builtin_shuffle(r2, r3, v4i{1, 5, 3, 7});
-  c0 = __builtin_shuffle(t0, t2, v4i{0, 1, 4, 5});
-  c1 = __builtin_shuffle(t1, t3, v4i{0, 1, 4, 5});
-  c2 = __builtin_shuffle(t0, t2, v4i{2, 3, 6, 7});
-  c3 = __builtin_shuffle(t1, t3, v4i{2, 3, 6, 7});
+  const v4n t0 = PCNMPC_SHUF4(r0, r1, 0, 4, 2, 6);
+  const v4n t1 = PCNMPC_SHUF4(r0, r1, 1, 5, 3, 7);
+  const v4n t2 = PCNMPC_SHUF4(r2, r3, 0, 4, 2, 6);
+  const v4n t3 = PCNMPC_SHUF4(r2, r3, 1, 5, 3, 7);
+  c0 = PCNMPC_SHUF4(t0, t2, 0, 1, 4, 5);
+  c1 = PCNMPC_SHUF4(t1, t3, 0, 1, 4, 5);
+  c2 = PCNMPC_SHUF4(t0, t2, 2, 3, 6, 7);
+  c3 = PCNMPC_SHUF4(t1, t3, 2, 3, 6, 7);
 }
 PCNMPC_INLINE void transpose4(v4p r0, v4p r1, v4p r2, v4p r3, v4p& c0, v4p& c1, v4p& c2,
                               v4p& c3) {
-  const v2i e{0, 2}, o{1, 3};
-  c0 = {__builtin_shuffle(r0.lo, r1.lo, e), __builtin_shuffle(r2.lo, r3.lo, e)};
-  c1 = {__builtin_shuffle(r0.lo, r1.lo, o), __builtin_shuffle(r2.lo, r3.lo, o)};
-  c2 = {__builtin_shuffle(r0.hi, r1.hi, e), __builtin_shuffle(r2.hi, r3.hi, e)};
-  c3 = {__builtin_shuffle(r0.hi, r1.hi, o), __builtin_shuffle(r2.hi, r3.hi, o)};
+  c0 = {PCNMPC_SHUF2(r0.lo, r1.lo, 0, 2), PCNMPC_SHUF2(r2.lo, r3.lo, 0, 2)};
+  c1 = {PCNMPC_SHUF2(r0.lo, r1.lo, 1, 3), PCNMPC_SHUF2(r2.lo, r3.lo, 1, 3)};
+  c2 = {PCNMPC_SHUF2(r0.hi, r1.hi, 0, 2), PCNMPC_SHUF2(r2.hi, r3.hi, 0, 2)};
+  c3 = {PCNMPC_SHUF2(r0.hi, r1.hi, 1, 3), PCNMPC_SHUF2(r2.hi, r3.hi, 1, 3)};
 }
 
 // B = A' (A m x n, B n x m); returns the sum of A * 0: 0, or NaN when A holds a NaN or an inf
