@@ -51,6 +51,28 @@ PCNMPC_INLINE void vstore(double* p, v4p v) {
 }
 PCNMPC_INLINE double hsum(v4n v) { return (v[0] + v[1]) + (v[2] + v[3]); }
 PCNMPC_INLINE double hsum(v4p v) { return (v.lo[0] + v.lo[1]) + (v.hi[0] + v.hi[1]); }
+// Lanes of the concatenation [a, b] (GCC's and Clang's spellings of the same shuffle).
+typedef long long v4i __attribute__((vector_size(32)));
+typedef long long v2i __attribute__((vector_size(16)));
+#if defined(__clang__)
+#define PCNMPC_SHUF4(a, b, i0, i1, i2, i3) __builtin_shufflevector(a, b, i0, i1, i2, i3)
+#define PCNMPC_SHUF2(a, b, i0, i1) __builtin_shufflevector(a, b, i0, i1)
+#else
+#define PCNMPC_SHUF4(a, b, i0, i1, i2, i3) __builtin_shuffle(a, b, v4i{i0, i1, i2, i3})
+#define PCNMPC_SHUF2(a, b, i0, i1) __builtin_shuffle(a, b, v2i{i0, i1})
+#endif
+// [hsum(a), hsum(b), hsum(c), hsum(d)] (the same sums, in one vector: 6 shuffles, 3 adds).
+PCNMPC_INLINE v4n hsum4(v4n a, v4n b, v4n c, v4n d) {
+  const v4n t0 = PCNMPC_SHUF4(a, b, 0, 4, 2, 6) + PCNMPC_SHUF4(a, b, 1, 5, 3, 7);
+  const v4n t1 = PCNMPC_SHUF4(c, d, 0, 4, 2, 6) + PCNMPC_SHUF4(c, d, 1, 5, 3, 7);
+  return PCNMPC_SHUF4(t0, t1, 0, 1, 4, 5) + PCNMPC_SHUF4(t0, t1, 2, 3, 6, 7);
+}
+PCNMPC_INLINE v4p hsum4(v4p a, v4p b, v4p c, v4p d) {
+  v4p r;
+  r.lo = v2{hsum(a), hsum(b)};
+  r.hi = v2{hsum(c), hsum(d)};
+  return r;
+}
 #else
 #error "pcnmpc's OCP-QP kernels need GCC or Clang vector extensions"
 #endif
@@ -219,7 +241,45 @@ template <class V>
 PCNMPC_INLINE bool panel_impl(int mp, int n, int jb, double* M, int ldm) {
   const int w = std::min(4, n - jb);
   double inv[4] = {0.0, 0.0, 0.0, 0.0};
-  for (int c = 0; c < w; ++c) {  // the diagonal block
+  if (w == 4) {  // the diagonal block unrolled (every panel but a narrower last one)
+    double* d0 = M + jb + jb * ldm;
+    double *d1 = d0 + ldm + 1, *d2 = d1 + ldm + 1, *d3 = d2 + ldm + 1;  // the diagonal entries
+    if (!(d0[0] > 0.0)) return false;
+    const double l00 = std::sqrt(d0[0]);
+    inv[0] = 1.0 / l00;
+    const double l10 = d0[1] * inv[0], l20 = d0[2] * inv[0], l30 = d0[3] * inv[0];
+    double a11 = d1[0];
+    a11 -= l10 * l10;
+    if (!(a11 > 0.0)) return false;
+    const double l11 = std::sqrt(a11);
+    inv[1] = 1.0 / l11;
+    double a21 = d1[1], a31 = d1[2];
+    a21 -= l20 * l10;
+    a31 -= l30 * l10;
+    const double l21 = a21 * inv[1], l31 = a31 * inv[1];
+    double a22 = d2[0];
+    a22 -= l20 * l20;
+    a22 -= l21 * l21;
+    if (!(a22 > 0.0)) return false;
+    const double l22 = std::sqrt(a22);
+    inv[2] = 1.0 / l22;
+    double a32 = d2[1];
+    a32 -= l30 * l20;
+    a32 -= l31 * l21;
+    const double l32 = a32 * inv[2];
+    double a33 = d3[0];
+    a33 -= l30 * l30;
+    a33 -= l31 * l31;
+    a33 -= l32 * l32;
+    if (!(a33 > 0.0)) return false;
+    const double l33 = std::sqrt(a33);
+    inv[3] = 1.0 / l33;
+    d0[0] = l00, d0[1] = l10, d0[2] = l20, d0[3] = l30;
+    d1[0] = l11, d1[1] = l21, d1[2] = l31;
+    d2[0] = l22, d2[1] = l32;
+    d3[0] = l33;
+  }
+  for (int c = 0; c < w && w < 4; ++c) {  // the diagonal block, narrower than 4
     const int j = jb + c;
     double* col = M + j * ldm;
     const double d2 = col[j];
@@ -359,6 +419,10 @@ PCNMPC_INLINE bool syrk_potrf_impl(int mp, int n, int k, const double* U, int ld
 
 // ---- BLAS-2 pieces of the Riccati sweeps: 4-row vector blocks, scalar tails ------------------
 
+// Up to this many inputs the sweeps split the input columns of L into the triangle (scalar) and
+// the rest (one vectorised gemv), with a stack buffer of this size.
+constexpr int kSmallNu = 16;
+
 template <class V>
 PCNMPC_INLINE double dot(int n, const double* a, const double* b) {
   V acc = {};
@@ -375,16 +439,21 @@ PCNMPC_INLINE void axpy(int n, double a, const double* x, double* y) {
   for (; i < n; ++i) y[i] += a * x[i];
 }
 
-// y[0:m] += A x, A m x n.
-template <class V>
+// y[0:m] += A x (Sub: -= A x), A m x n.
+template <class V, bool Sub = false>
 PCNMPC_INLINE void gemv_n(int m, int n, const double* A, int lda, const double* x, double* y) {
   int i = 0;
   for (; i + 8 <= m; i += 8) {
     V y0 = vload<V>(y + i), y1 = vload<V>(y + i + 4);
     const double* a = A + i;
     for (int j = 0; j < n; ++j, a += lda) {
-      y0 += vload<V>(a) * x[j];
-      y1 += vload<V>(a + 4) * x[j];
+      if (Sub) {
+        y0 -= vload<V>(a) * x[j];
+        y1 -= vload<V>(a + 4) * x[j];
+      } else {
+        y0 += vload<V>(a) * x[j];
+        y1 += vload<V>(a + 4) * x[j];
+      }
     }
     vstore(y + i, y0);
     vstore(y + i + 4, y1);
@@ -392,12 +461,22 @@ PCNMPC_INLINE void gemv_n(int m, int n, const double* A, int lda, const double* 
   for (; i + 4 <= m; i += 4) {
     V y0 = vload<V>(y + i);
     const double* a = A + i;
-    for (int j = 0; j < n; ++j, a += lda) y0 += vload<V>(a) * x[j];
+    for (int j = 0; j < n; ++j, a += lda) {
+      if (Sub)
+        y0 -= vload<V>(a) * x[j];
+      else
+        y0 += vload<V>(a) * x[j];
+    }
     vstore(y + i, y0);
   }
   for (; i < m; ++i) {
     double yi = y[i];
-    for (int j = 0; j < n; ++j) yi += A[i + j * lda] * x[j];
+    for (int j = 0; j < n; ++j) {
+      if (Sub)
+        yi -= A[i + j * lda] * x[j];
+      else
+        yi += A[i + j * lda] * x[j];
+    }
     y[i] = yi;
   }
 }
@@ -418,6 +497,11 @@ PCNMPC_INLINE void gemv_t(int m, int n, const double* A, int lda, const double* 
       c1 += vload<V>(a1 + i) * xv;
       c2 += vload<V>(a2 + i) * xv;
       c3 += vload<V>(a3 + i) * xv;
+    }
+    if (i == m) {  // no tail: the four sums in one vector
+      const V sv = hsum4(c0, c1, c2, c3);
+      vstore(y + j, add ? vload<V>(y + j) + sv : sv);
+      continue;
     }
     double s0 = hsum(c0), s1 = hsum(c1), s2 = hsum(c2), s3 = hsum(c3);
     for (; i < m; ++i) {
@@ -459,6 +543,11 @@ PCNMPC_INLINE void trmv_lt(int n, const double* L, int ld, const double* x, doub
       c2 += vload<V>(a2 + i) * xv;
       c3 += vload<V>(a3 + i) * xv;
     }
+    if (i == n) {  // no tail: the four sums in one vector
+      const double d[4] = {s0, s1, s2, s3};
+      vstore(y + j, hsum4(c0, c1, c2, c3) + vload<V>(d));
+      continue;
+    }
     s0 += hsum(c0), s1 += hsum(c1), s2 += hsum(c2), s3 += hsum(c3);
     for (; i < n; ++i) {
       s0 += a0[i] * x[i];
@@ -487,6 +576,22 @@ PCNMPC_INLINE void trmv_ln_add(int n, const double* L, int ld, const double* x, 
     y[i + 2] += d[2] * x[i] + d[2 + ld] * x[i + 1] + d[2 + 2 * ld] * x[i + 2];
     y[i + 3] +=
         d[3] * x[i] + d[3 + ld] * x[i + 1] + d[3 + 2 * ld] * x[i + 2] + d[3 + 3 * ld] * x[i + 3];
+  }
+  if (i < n && n >= 4) {
+    // The r = n - i rows left: the 4-row block ending at row n (in bounds, it overlaps the last
+    // full one) summed over the columns left of row i as vectors, its last r lanes kept, then
+    // the triangle of those rows in scalars.
+    V acc = {};
+    const double* a = L + (n - 4);
+    for (int j = 0; j < i; ++j, a += ld) acc += vload<V>(a) * x[j];
+    double lanes[4];
+    vstore(lanes, acc);
+    for (int t = i; t < n; ++t) {
+      double s = lanes[t - (n - 4)];
+      for (int j = i; j <= t; ++j) s += L[t + j * ld] * x[j];
+      y[t] += s;
+    }
+    return;
   }
   for (; i < n; ++i) {
     double s = 0.0;
@@ -588,11 +693,21 @@ PCNMPC_INLINE void back_impl(int nz, int nu, const double* L, int ldl, double* h
     trmv_ln_add<V>(nx1, Lp, ldp, t1, t2);
     gemv_n<V>(nz, nx1, BAt, ldb, t2, h);
   }
+  if (nu > kSmallNu) {
+    for (int j = 0; j < nu; ++j) {
+      const double* c = L + j * ldl;
+      h[j] /= c[j];
+      axpy<V>(nz - j - 1, -h[j], c + j + 1, h + j + 1);
+    }
+    return;
+  }
+  // h_u = Luu^-1 h_u in the (small) triangle, then h_x -= Lxu h_u in one vectorised pass.
   for (int j = 0; j < nu; ++j) {
     const double* c = L + j * ldl;
     h[j] /= c[j];
-    axpy<V>(nz - j - 1, -h[j], c + j + 1, h + j + 1);
+    for (int i = j + 1; i < nu; ++i) h[i] -= h[j] * c[i];
   }
+  gemv_n<V, true>(nz - nu, nu, L + nu, ldl, h, h + nu);
 }
 
 // Forward sweep of node k: du = -Luu^-T (lu + Lxu' dx) from dz = [., dx] and h = [lu; .], then
@@ -601,9 +716,21 @@ template <class V>
 PCNMPC_INLINE void fwd_impl(int nz, int nu, const double* L, int ldl, const double* h, double* dz,
                             int nx1, const double* Lp, int ldp, const double* req, const double* p1,
                             const double* BAt, int ldb, double* dxn, double* dpi, double* t1) {
-  for (int j = nu - 1; j >= 0; --j) {
-    const double* c = L + j * ldl;
-    dz[j] = -(h[j] + dot<V>(nz - j - 1, c + j + 1, dz + j + 1)) / c[j];
+  if (nu > kSmallNu) {
+    for (int j = nu - 1; j >= 0; --j) {
+      const double* c = L + j * ldl;
+      dz[j] = -(h[j] + dot<V>(nz - j - 1, c + j + 1, dz + j + 1)) / c[j];
+    }
+  } else {
+    // t = Lxu' dx in one vectorised pass, then the back substitution in the (small) triangle.
+    double t[kSmallNu];
+    gemv_t<V>(nz - nu, nu, L + nu, ldl, dz + nu, t, false);
+    for (int j = nu - 1; j >= 0; --j) {
+      const double* c = L + j * ldl;
+      double sj = h[j] + t[j];
+      for (int i = j + 1; i < nu; ++i) sj += c[i] * dz[i];
+      dz[j] = -sj / c[j];
+    }
   }
   if (nx1 > 0) {
     for (int j = 0; j < nx1; ++j) dxn[j] = req[j];
@@ -648,6 +775,100 @@ PCNMPC_INLINE double step_impl(int n, const double* t, const double* dt, const d
   return out;
 }
 
+// ---- data copies of the solver's setup, with the NaN/inf scan folded in -----------------------
+
+// The 4 x 4 transpose in registers: r_c holds rows i..i+3 of column c, c_r row r of columns 0..3.
+PCNMPC_INLINE void transpose4(v4n r0, v4n r1, v4n r2, v4n r3, v4n& c0, v4n& c1, v4n& c2,
+                              v4n& c3) {
+  const v4n t0 = PCNMPC_SHUF4(r0, r1, 0, 4, 2, 6);
+  const v4n t1 = PCNMPC_SHUF4(r0, r1, 1, 5, 3, 7);
+  const v4n t2 = PCNMPC_SHUF4(r2, r3, 0, 4, 2, 6);
+  const v4n t3 = PCNMPC_SHUF4(r2, r3, 1, 5, 3, 7);
+  c0 = PCNMPC_SHUF4(t0, t2, 0, 1, 4, 5);
+  c1 = PCNMPC_SHUF4(t1, t3, 0, 1, 4, 5);
+  c2 = PCNMPC_SHUF4(t0, t2, 2, 3, 6, 7);
+  c3 = PCNMPC_SHUF4(t1, t3, 2, 3, 6, 7);
+}
+PCNMPC_INLINE void transpose4(v4p r0, v4p r1, v4p r2, v4p r3, v4p& c0, v4p& c1, v4p& c2,
+                              v4p& c3) {
+  c0 = {PCNMPC_SHUF2(r0.lo, r1.lo, 0, 2), PCNMPC_SHUF2(r2.lo, r3.lo, 0, 2)};
+  c1 = {PCNMPC_SHUF2(r0.lo, r1.lo, 1, 3), PCNMPC_SHUF2(r2.lo, r3.lo, 1, 3)};
+  c2 = {PCNMPC_SHUF2(r0.hi, r1.hi, 0, 2), PCNMPC_SHUF2(r2.hi, r3.hi, 0, 2)};
+  c3 = {PCNMPC_SHUF2(r0.hi, r1.hi, 1, 3), PCNMPC_SHUF2(r2.hi, r3.hi, 1, 3)};
+}
+
+// B = A' (A m x n, B n x m); returns the sum of A * 0: 0, or NaN when A holds a NaN or an inf
+// (the input scan rides on the copy's loads).
+template <class V>
+PCNMPC_INLINE double transpose_impl(int m, int n, const double* A, int lda, double* B, int ldb) {
+  V acc = {};
+  double sacc = 0.0;
+  int i = 0;
+  for (; i + 4 <= m; i += 4) {
+    int j = 0;
+    for (; j + 4 <= n; j += 4) {
+      const double* a = A + i + j * lda;
+      const V r0 = vload<V>(a), r1 = vload<V>(a + lda), r2 = vload<V>(a + 2 * lda),
+              r3 = vload<V>(a + 3 * lda);
+      acc += (r0 + r1 + r2 + r3) * 0.0;
+      V c0, c1, c2, c3;
+      transpose4(r0, r1, r2, r3, c0, c1, c2, c3);
+      double* b = B + j + i * ldb;
+      vstore(b, c0);
+      vstore(b + ldb, c1);
+      vstore(b + 2 * ldb, c2);
+      vstore(b + 3 * ldb, c3);
+    }
+    for (; j < n; ++j) {
+      const double* a = A + i + j * lda;
+      const V r = vload<V>(a);
+      acc += r * 0.0;
+      B[j + i * ldb] = a[0];
+      B[j + (i + 1) * ldb] = a[1];
+      B[j + (i + 2) * ldb] = a[2];
+      B[j + (i + 3) * ldb] = a[3];
+    }
+  }
+  for (; i < m; ++i)
+    for (int j = 0; j < n; ++j) {
+      const double a = A[i + j * lda];
+      sacc += a * 0.0;
+      B[j + i * ldb] = a;
+    }
+  return hsum(acc) + sacc;
+}
+
+// B = A (m x n); returns the sum of A * 0 (see transpose_impl).
+template <class V>
+PCNMPC_INLINE double copy_impl(int m, int n, const double* A, int lda, double* B, int ldb) {
+  V acc = {};
+  double sacc = 0.0;
+  for (int j = 0; j < n; ++j) {
+    const double* a = A + j * lda;
+    double* b = B + j * ldb;
+    int i = 0;
+    for (; i + 4 <= m; i += 4) {
+      const V r = vload<V>(a + i);
+      acc += r * 0.0;
+      vstore(b + i, r);
+    }
+    for (; i < m; ++i) {
+      sacc += a[i] * 0.0;
+      b[i] = a[i];
+    }
+  }
+  return hsum(acc) + sacc;
+}
+
+// B = A on and below the diagonal 4 x 4 blocks of the first n columns (mp rows, leading dim ld).
+template <class V>
+PCNMPC_INLINE void copy_tril_impl(int mp, int n, const double* A, double* B, int ld) {
+  for (int j = 0; j < n; ++j) {
+    const int i0 = j & ~3;
+    for (int i = i0; i < mp; i += 4) vstore(B + i + j * ld, vload<V>(A + i + j * ld));
+  }
+}
+
 #define PCNMPC_QP_KERNELS(SUFFIX, ATTR, V)                                                        \
   ATTR void syrk_add_##SUFFIX(int mp, int n, int k, const double* U, int ldu, double* M, int ldm, \
                               const int* lo, const int* hi) {                                     \
@@ -684,6 +905,21 @@ PCNMPC_INLINE double step_impl(int n, const double* t, const double* dt, const d
   ATTR void dyn_##SUFFIX(int nz, int nx1, const double* BAt, int ldb, const double* z,            \
                          const double* b, const double* xn, double* out, bool acc) {              \
     dyn_impl<V>(nz, nx1, BAt, ldb, z, b, xn, out, acc);                                           \
+  }                                                                                               \
+  ATTR double transpose_##SUFFIX(int m, int n, const double* A, int lda, double* B, int ldb) {    \
+    return transpose_impl<V>(m, n, A, lda, B, ldb);                                               \
+  }                                                                                               \
+  ATTR double copy_##SUFFIX(int m, int n, const double* A, int lda, double* B, int ldb) {         \
+    return copy_impl<V>(m, n, A, lda, B, ldb);                                                    \
+  }                                                                                               \
+  ATTR void copy_tril_##SUFFIX(int mp, int n, const double* A, double* B, int ld) {              \
+    copy_tril_impl<V>(mp, n, A, B, ld);                                                           \
+  }                                                                                               \
+  ATTR void gemv_n_##SUFFIX(int m, int n, const double* A, int lda, const double* x, double* y) { \
+    gemv_n<V>(m, n, A, lda, x, y);                                                                \
+  }                                                                                               \
+  ATTR void gemv_t_##SUFFIX(int m, int n, const double* A, int lda, const double* x, double* y) { \
+    gemv_t<V>(m, n, A, lda, x, y, false);                                                         \
   }                                                                                               \
   ATTR void back_##SUFFIX(int nz, int nu, const double* L, int ldl, double* h, int nx1,           \
                           const double* Lp, int ldp, const double* req, const double* p1,         \
@@ -784,9 +1020,37 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
                             const double* dl) {                                                   \
       return step_impl<V>(n, t, dt, l, dl);                                                       \
     }                                                                                             \
+    ATTR static double transpose(int m, int n, const double* A, int lda, double* B, int ldb) {  \
+      return transpose_impl<V>(m, n, A, lda, B, ldb);                                             \
+    }                                                                                             \
+    ATTR static double copy(int m, int n, const double* A, int lda, double* B, int ldb) {       \
+      return copy_impl<V>(m, n, A, lda, B, ldb);                                                  \
+    }                                                                                             \
+    ATTR static void copy_tril(int mp, int n, const double* A, double* B, int ld) {              \
+      if (mp == NP && n == NZ && ld == NP)                                                        \
+        copy_tril_impl<V>(NP, NZ, A, B, NP);                                                      \
+      else                                                                                        \
+        copy_tril_impl<V>(mp, n, A, B, ld);                                                       \
+    }                                                                                             \
+    ATTR static void gemv_n_k(int m, int n, const double* A, int lda, const double* x,          \
+                              double* y) {                                                        \
+      if (m == NZ && lda == NZ)                                                                   \
+        gemv_n<V>(NZ, n, A, NZ, x, y);                                                            \
+      else                                                                                        \
+        gemv_n<V>(m, n, A, lda, x, y);                                                            \
+    }                                                                                             \
+    ATTR static void gemv_t_k(int m, int n, const double* A, int lda, const double* x,          \
+                              double* y) {                                                        \
+      if (m == NZ && lda == NZ)                                                                   \
+        gemv_t<V>(NZ, n, A, NZ, x, y, false);                                                     \
+      else                                                                                        \
+        gemv_t<V>(m, n, A, lda, x, y, false);                                                     \
+    }                                                                                             \
     static const DenseKernels& set(const char* name) {                                            \
-      static const DenseKernels k{syrk_add, trmm, potrf, stat,       dyn,                         \
-                                  back,     fwd,  step,  syrk_potrf, name};                       \
+      static const DenseKernels k{syrk_add, trmm,       potrf,     stat, dyn,                     \
+                                  back,     fwd,        step,      syrk_potrf,                    \
+                                  transpose, copy,      copy_tril, gemv_n_k,                      \
+                                  gemv_t_k,  name};                                               \
       return k;                                                                                   \
     }                                                                                             \
   };
@@ -818,7 +1082,8 @@ const DenseKernels& generic_kernels() {
   static const DenseKernels generic{syrk_add_generic, trmm_generic, potrf_generic,
                                     stat_generic,     dyn_generic,  back_generic,
                                     fwd_generic,      step_generic, syrk_potrf_generic,
-                                    "generic"};
+                                    transpose_generic, copy_generic, copy_tril_generic,
+                                    gemv_n_generic,   gemv_t_generic, "generic"};
   return generic;
 }
 
@@ -826,7 +1091,8 @@ const DenseKernels& dense_kernels() {
 #ifdef PCNMPC_QP_SIMD
   static const DenseKernels avx2{syrk_add_avx2, trmm_avx2, potrf_avx2, stat_avx2,
                                  dyn_avx2,      back_avx2, fwd_avx2,   step_avx2,
-                                 syrk_potrf_avx2, "avx2-fma"};
+                                 syrk_potrf_avx2, transpose_avx2, copy_avx2, copy_tril_avx2,
+                                 gemv_n_avx2,   gemv_t_avx2, "avx2-fma"};
   if (use_avx2()) return avx2;
 #endif
   return generic_kernels();
