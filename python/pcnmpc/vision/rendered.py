@@ -160,6 +160,7 @@ class RenderedCamera:
         self._rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
         self._clean = np.empty((self.height, self.width), dtype=np.uint8)  # MuJoCo's image
         self._gray = np.zeros((self.height, self.width), dtype=np.uint8)  # the camera's
+        self._scratch = np.empty(self.height * self.width, dtype=np.uint8)  # a window's grey
         self.sensor = sensor if sensor is not None and not sensor.ideal else None
         self._rng = rng if rng is not None else np.random.default_rng(0)
         self._K = self.estimator.intrinsics.matrix
@@ -247,9 +248,13 @@ class RenderedCamera:
             rect = mujoco.MjrRect(0, 0, x1 - x0, y1 - y0)
             r._gl_context.make_current()
             mujoco.mjr_render(rect, r.scene, r._mjr_context)
-            rgb = np.empty((y1 - y0, x1 - x0, 3), dtype=np.uint8)
+            # The window's pixels in the head of the whole frame's buffers (no new arrays).
+            n = (y1 - y0) * (x1 - x0)
+            rgb = self._rgb.reshape(-1)[: 3 * n].reshape(y1 - y0, x1 - x0, 3)
             mujoco.mjr_readPixels(rgb, None, rect, r._mjr_context)
-            self._clean[y0:y1, x0:x1] = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)[::-1]  # row 0 on top
+            gray = self._scratch[:n].reshape(y1 - y0, x1 - x0)
+            cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY, dst=gray)
+            self._clean[y0:y1, x0:x1] = gray[::-1]  # row 0 on top
         finally:
             for c, (cx, hw, b, t) in zip(cams, saved, strict=True):
                 c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top = cx, hw, b, t

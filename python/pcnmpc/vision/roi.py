@@ -25,7 +25,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..rotations import quat_to_matrix
+from ..rotations import quats_to_matrices
 from ..sim import tags
 from .observation import Prediction
 
@@ -70,20 +70,19 @@ def predicted_corners(
     """
     ids = [int(i) for i in predicted]
     n = len(ids)
-    p = np.array([np.asarray(predicted[i][0], float) for i in ids]).reshape(n, 3)
-    R = np.array([quat_to_matrix(np.asarray(predicted[i][1], float)) for i in ids]).reshape(n, 3, 3)
-    S = np.array(
-        [
-            np.asarray(predicted[i][2], float) if len(predicted[i]) > 2 else np.zeros((6, 6))
-            for i in ids
-        ]
-    ).reshape(n, 6, 6)
+    if not n:
+        return ids, np.zeros((0, 4, 2)), np.zeros(0)
+    values = [predicted[i] for i in ids]
+    p = np.array([v[0] for v in values], dtype=float).reshape(n, 3)
+    R = quats_to_matrices(np.array([v[1] for v in values], dtype=float).reshape(n, 4))
+    S = np.zeros((n, 6, 6))
+    for k, v in enumerate(values):
+        if len(v) > 2:
+            S[k] = v[2]
     c_M = tags.corners_marker_frame(size)  # (4, 3)
     R_CB = np.asarray(R_BC, float).T
-    # Corners in the camera frame, (n, 4, 3).
-    X = np.einsum(
-        "ij,nkj->nki", R_CB, p[:, None, :] + np.einsum("nij,kj->nki", R, c_M) - np.asarray(p_BC)
-    )
+    # Corners in the camera frame, (n, 4, 3): R_CB (p + R c - p_BC).
+    X = (p[:, None, :] + c_M @ np.swapaxes(R, 1, 2) - np.asarray(p_BC, float)) @ R_BC
     f, cx, cy = float(K[0, 0]), float(K[0, 2]), float(K[1, 2])
     z = X[..., 2]
     zs = np.where(z > _NEAR_M, z, 1.0)
@@ -95,16 +94,22 @@ def predicted_corners(
     Ju[..., 0, 0] = Ju[..., 1, 1] = f / zs
     Ju[..., 0, 2] = -f * X[..., 0] / zs**2
     Ju[..., 1, 2] = -f * X[..., 1] / zs**2
-    skew = np.zeros((4, 3, 3))
-    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -c_M[:, 2], c_M[:, 1], -c_M[:, 0]
-    skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = c_M[:, 2], -c_M[:, 1], c_M[:, 0]
+    skew = _skews(c_M)
     Jx = np.empty((n, 4, 3, 6))
     Jx[..., :3] = R_CB
-    Jx[..., 3:] = -np.einsum("ij,njl,klm->nkim", R_CB, R, skew)
+    Jx[..., 3:] = -((R_CB @ R)[:, None] @ skew)
     J = Ju @ Jx  # (n, 4, 2, 6)
     cov = J @ S[:, None] @ np.swapaxes(J, -1, -2)  # (n, 4, 2, 2)
     tr = np.maximum(cov[..., 0, 0] + cov[..., 1, 1], 0.0)
-    return ids, corners, np.sqrt(tr.max(axis=1)) if n else np.zeros(0)
+    return ids, corners, np.sqrt(tr.max(axis=1))
+
+
+def _skews(c: np.ndarray) -> np.ndarray:
+    """``[c_k]x`` of the rows of ``c`` (m, 3), (m, 3, 3)."""
+    skew = np.zeros((len(c), 3, 3))
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -c[:, 2], c[:, 1], -c[:, 0]
+    skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = c[:, 2], -c[:, 1], c[:, 0]
+    return skew
 
 
 def predicted_rects(
@@ -126,15 +131,37 @@ def predicted_rects(
     if not predicted:
         return [], []
     ids, corners, sigma_px = predicted_corners(predicted, K, p_BC, R_BC, size)
+    pads = margin_px + sigmas * sigma_px + 0.5 * blur_px
+    boxes = _corner_boxes(corners, pads, width, height)
     rects: list[Rect] = []
     seen: list[int] = []
     for k, i in enumerate(ids):
-        pad = margin_px + sigmas * float(sigma_px[k]) + 0.5 * blur_px
-        r = corner_rect(corners[k], pad, align, width, height)
-        if r is not None:
-            rects.append(r)
+        if boxes[k] is not None:
+            rects.append(_aligned(boxes[k], align, width, height))
             seen.append(i)
     return merge_rects(rects, align, width, height), seen
+
+
+def _corner_boxes(
+    corners: np.ndarray, pads: np.ndarray, width: int, height: int
+) -> list[list[float] | None]:
+    """:func:`corner_rect`'s padded boxes ``[x0, y0, x1, y1]`` (before alignment) of tags'
+    corners (n, 4, 2) with pads (n,), all tags at once; None for a tag that misses the image or
+    has a corner that is not finite."""
+    c = np.asarray(corners, dtype=float).reshape(-1, 4, 2)
+    side = np.max(np.sqrt(np.sum((c[:, [1, 2, 3, 0]] - c) ** 2, axis=2)), axis=1)
+    pad = side / tags.BLACK_CELLS + np.asarray(pads, dtype=float)
+    lo = c.min(axis=1) - pad[:, None]
+    hi = c.max(axis=1) + pad[:, None]
+    ok = (
+        np.all(np.isfinite(c), axis=(1, 2))
+        & (hi[:, 0] > 0.0)
+        & (hi[:, 1] > 0.0)
+        & (lo[:, 0] < width)
+        & (lo[:, 1] < height)
+    )
+    box = np.concatenate([lo, hi], axis=1).tolist()
+    return [b if good else None for b, good in zip(box, ok.tolist(), strict=True)]
 
 
 def corner_rect(
@@ -142,16 +169,8 @@ def corner_rect(
 ) -> Rect | None:
     """The aligned rectangle around a tag's corners (4, 2) padded by its white ring (side / 8)
     and ``pad`` px, clipped to the image; None when it misses the image or a corner is not finite."""
-    c = np.asarray(corners, dtype=float).reshape(4, 2)
-    if not np.all(np.isfinite(c)):
-        return None
-    side = float(np.max(np.linalg.norm(c[[1, 2, 3, 0]] - c, axis=1)))
-    pad = side / tags.BLACK_CELLS + pad
-    x0, y0 = c.min(axis=0) - pad
-    x1, y1 = c.max(axis=0) + pad
-    if x1 <= 0.0 or y1 <= 0.0 or x0 >= width or y0 >= height:
-        return None
-    return _aligned((x0, y0, x1, y1), align, width, height)
+    box = _corner_boxes(corners, np.array([pad]), width, height)[0]
+    return None if box is None else _aligned(box, align, width, height)
 
 
 def _aligned(r: Sequence[float], align: int, width: int, height: int) -> Rect:

@@ -72,32 +72,41 @@ def apply_sensor_rects(
     import cv2
 
     cv2.setRNGSeed(int(rng.integers(2**31)))
-    skip = _skip_blur(model, K, omega_C, img.shape)
-    for rect in rects:
-        x0, y0, x1, y1 = rect
+    Hs = (
+        None
+        if _skip_blur(model, K, omega_C, img.shape)
+        else _sub_frame_homographies(model, K, omega_C)
+    )
+    for x0, y0, x1, y1 in rects:
         sub = (
             img[y0:y1, x0:x1].astype(np.float32)
-            if skip
-            else _blur_warps(model, img, K, omega_C, rect, boxes=False)
+            if Hs is None
+            else _warp_mean(img, Hs, (x0, y0, x1, y1))
         )
-        out[y0:y1, x0:x1] = _noisy(model, sub)
+        _noisy(model, sub, out[y0:y1, x0:x1])
 
 
-def _noisy(model: SensorModel, img: np.ndarray) -> np.ndarray:
+def _noisy(model: SensorModel, img: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Shot and read noise, rounding and clipping (float32 mean image -> uint8), drawn from
-    OpenCV's generator as seeded."""
+    OpenCV's generator as seeded; into ``out`` (uint8, the image's shape) when given. ``img``
+    is overwritten (a temporary of the caller's)."""
     import cv2
 
     epl = np.float32(model.electrons_per_level)
-    e = img * epl  # electrons
-    sigma = np.sqrt(e + np.float32(model.read_noise**2))
+    e = np.multiply(img, epl, out=img)  # electrons
+    sigma = np.add(e, np.float32(model.read_noise**2))
+    np.sqrt(sigma, out=sigma)
     noise = np.empty_like(e)
     cv2.randn(noise, 0.0, 1.0)
-    e += sigma * noise
+    sigma *= noise
+    e += sigma
     e *= np.float32(1.0) / epl
     e += np.float32(0.5)  # round half up on the way to 8 bits
     np.clip(e, 0.0, 255.0, out=e)
-    return e.astype(np.uint8)
+    if out is None:
+        return e.astype(np.uint8)
+    out[...] = e  # the same truncation as astype
+    return out
 
 
 def blur(model: SensorModel, img: np.ndarray, K: np.ndarray, omega_C: np.ndarray) -> np.ndarray:
@@ -140,13 +149,10 @@ def _blur_warps(
     x0, y0, x1, y1 = rect
     h, w = img.shape
     out = img[y0:y1, x0:x1].astype(np.float32)
-    n = int(model.blur_samples)
     tau = 1e-3 * model.exposure_ms
     K = np.asarray(K, dtype=float)
-    Kinv = np.linalg.inv(K)
     w_C = np.asarray(omega_C, dtype=float)
-    # Sub-frame times centred on mid-exposure.
-    Hs = [K @ rotvec_to_matrix(w_C * (s * tau)).T @ Kinv for s in (np.arange(n) + 0.5) / n - 0.5]
+    Hs = _sub_frame_homographies(model, K, w_C)
     if not boxes:
         return _warp_mean(img, Hs, rect)
     reach = int(math.ceil(0.5 * blur_extent_px(K, w_C, tau, w, h))) + 2
@@ -159,6 +165,18 @@ def _blur_warps(
         box = (x0 + bx0, y0 + by0, x0 + bx1, y0 + by1)
         out[by0:by1, bx0:bx1] = _warp_mean(img, Hs, box)
     return out
+
+
+def _sub_frame_homographies(
+    model: SensorModel, K: np.ndarray, omega_C: np.ndarray
+) -> list[np.ndarray]:
+    """``K Exp(omega_C s)^T K^-1`` at the sub-frames' times ``s``, centred on mid-exposure."""
+    n = int(model.blur_samples)
+    tau = 1e-3 * model.exposure_ms
+    K = np.asarray(K, dtype=float)
+    Kinv = np.linalg.inv(K)
+    w_C = np.asarray(omega_C, dtype=float)
+    return [K @ rotvec_to_matrix(w_C * (s * tau)).T @ Kinv for s in (np.arange(n) + 0.5) / n - 0.5]
 
 
 _TILE_PX = 16
