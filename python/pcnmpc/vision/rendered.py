@@ -368,7 +368,7 @@ class RenderedCamera:
         else:
             raw, ids = [], set()
             for x0, y0, x1, y1 in rects:
-                crop = np.ascontiguousarray(image[y0:y1, x0:x1])
+                crop = image[y0:y1, x0:x1]  # a view: pupil-apriltags copies it into its own
                 for r in self._detector.detect(crop):
                     if int(r.tag_id) not in ids:
                         ids.add(int(r.tag_id))
