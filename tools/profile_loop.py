@@ -36,6 +36,15 @@ def main() -> None:
     def calls(path: str, name: str) -> int:
         return sum(v[1] for k, v in st.items() if k[0].endswith(path) and k[2] == name)
 
+    def cum_from(path: str, name: str, caller: str) -> float:  # the calls made by ``caller``
+        return sum(
+            ct
+            for k, v in st.items()
+            if k[0].endswith(path) and k[2] == name
+            for c, (_, _, _, ct) in v[4].items()
+            if c[2] == caller
+        )
+
     def own(name: str) -> float:  # built-ins (C++ and C calls): their own time
         return sum(v[2] for k, v in st.items() if k[0] == "~" and name in k[2])
 
@@ -85,7 +94,9 @@ def main() -> None:
             ),
             (
                 "    of which motion blur",
-                cum("vision/sensor.py", "_blur_warps") or cum("vision/sensor.py", "blur"),
+                cum("vision/sensor.py", "blur")
+                + cum_from("vision/sensor.py", "_blur_warps", "apply_sensor_rects")
+                + cum_from("vision/sensor.py", "_warp_mean", "apply_sensor_rects"),
             ),
             ("  AprilTag detection (pupil_apriltags)", detect),
             ("  corner refinement", cum("vision/detector.py", "refine_corners")),
