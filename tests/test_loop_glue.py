@@ -97,7 +97,7 @@ def test_per_marker_columns_in_scenario_order(loop: ClosedLoop) -> None:
     want[2], want[0] = 0.5, 0.25
     np.testing.assert_array_equal(out, want)
     np.testing.assert_array_equal(loop._per_marker(np.zeros(0), np.zeros(0, int)), 0.0)
-    row = loop._map_and_plan()
+    row = loop._map_and_plan(loop.estimator.snapshot())
     est = loop.estimator
     for k, i in enumerate(est.marker_ids()):
         r = int(np.flatnonzero(ids == i)[0])

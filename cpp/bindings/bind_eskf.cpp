@@ -37,6 +37,31 @@ EskfBodyState body_from(const Vector3d& p, const Vector4d& q, const Vector3d& v,
   return x;
 }
 
+// The map in slot order (the single accessors and snapshot).
+Eigen::VectorXi marker_ids(const Eskf& f) {
+  Eigen::VectorXi ids(f.num_markers());
+  for (int i = 0; i < f.num_markers(); ++i) ids[i] = f.marker_id(i);
+  return ids;
+}
+
+RowsX3 marker_positions(const Eskf& f) {
+  RowsX3 out(f.num_markers(), 3);
+  for (int i = 0; i < f.num_markers(); ++i) out.row(i) = f.marker_position(i);
+  return out;
+}
+
+RowsX4 marker_quaternions(const Eskf& f) {
+  RowsX4 out(f.num_markers(), 4);
+  for (int i = 0; i < f.num_markers(); ++i) out.row(i) = so3::wxyz(f.marker_attitude(i));
+  return out;
+}
+
+Eigen::VectorXd marker_traces(const Eskf& f) {
+  Eigen::VectorXd tr(f.num_markers());
+  for (int i = 0; i < f.num_markers(); ++i) tr[i] = f.marker_trace(i);
+  return tr;
+}
+
 }  // namespace
 
 void bind_eskf(py::module_& m) {
@@ -222,24 +247,9 @@ void bind_eskf(py::module_& m) {
       .def("covariance_body", &Eskf::covariance_body)
       .def("covariance", [](const Eskf& f) -> Eigen::MatrixXd { return f.covariance(); })
       .def("process_noise", &Eskf::process_noise, py::arg("dt"))
-      .def("marker_ids",
-           [](const Eskf& f) {
-             Eigen::VectorXi ids(f.num_markers());
-             for (int i = 0; i < f.num_markers(); ++i) ids[i] = f.marker_id(i);
-             return ids;
-           })
-      .def("marker_positions",
-           [](const Eskf& f) {
-             RowsX3 out(f.num_markers(), 3);
-             for (int i = 0; i < f.num_markers(); ++i) out.row(i) = f.marker_position(i);
-             return out;
-           })
-      .def("marker_quaternions",
-           [](const Eskf& f) {
-             RowsX4 out(f.num_markers(), 4);
-             for (int i = 0; i < f.num_markers(); ++i) out.row(i) = so3::wxyz(f.marker_attitude(i));
-             return out;
-           })
+      .def("marker_ids", &marker_ids)
+      .def("marker_positions", &marker_positions)
+      .def("marker_quaternions", &marker_quaternions)
       .def("marker_covariances",
            [](const Eskf& f) {
              const py::ssize_t n = f.num_markers();
@@ -252,12 +262,7 @@ void bind_eskf(py::module_& m) {
              }
              return out;
            })
-      .def("marker_traces",
-           [](const Eskf& f) {
-             Eigen::VectorXd tr(f.num_markers());
-             for (int i = 0; i < f.num_markers(); ++i) tr[i] = f.marker_trace(i);
-             return tr;
-           })
+      .def("marker_traces", &marker_traces)
       .def("marker_last_seen",
            [](const Eskf& f) {
              Eigen::VectorXd ts(f.num_markers());
@@ -268,20 +273,10 @@ void bind_eskf(py::module_& m) {
       .def(
           "snapshot",
           [](const Eskf& f) {
-            const int n = f.num_markers();
-            Eigen::VectorXi ids(n);
-            RowsX3 pos(n, 3);
-            RowsX4 quat(n, 4);
-            Eigen::VectorXd tr(n);
-            for (int i = 0; i < n; ++i) {
-              ids[i] = f.marker_id(i);
-              pos.row(i) = f.marker_position(i);
-              quat.row(i) = so3::wxyz(f.marker_attitude(i));
-              tr[i] = f.marker_trace(i);
-            }
             const Eigen::Matrix<double, 15, 1> sd =
                 f.covariance_body().diagonal().cwiseMax(0.0).cwiseSqrt();
-            return py::make_tuple(f.controller_state(), ids, pos, quat, tr, sd);
+            return py::make_tuple(f.controller_state(), marker_ids(f), marker_positions(f),
+                                  marker_quaternions(f), marker_traces(f), sd);
           },
           "(controller_state, marker_ids, marker_positions, marker_quaternions, marker_traces, "
           "standard deviations of the 15 body errors): what a control cycle reads, in one call.");

@@ -243,19 +243,16 @@ void RtiController::linearize_node(NodeWork& w, const Eigen::Ref<const VectorXd>
                                    const Eigen::Ref<const VectorXd>& x_next_bar,
                                    Eigen::Ref<VectorXd> b, Eigen::Ref<MatrixXd> A,
                                    Eigen::Ref<MatrixXd> B) {
-  const VectorXd& xnext_ = w.xnext;
-  const MatrixXd &Fx_ = w.Fx, &Fu_ = w.Fu;
-  MatrixXd& FxE_ = w.FxE;
   model_.rk4(w.data, x, u, dt_, w.xnext, &w.Fx, &w.Fu);
   // Defect in the tangent space of the next node; the integrated quaternion is renormalised.
-  const Eigen::Vector4d y = xnext_.segment<4>(I::q);
+  const Eigen::Vector4d y = w.xnext.segment<4>(I::q);
   const double ny = y.norm();
   const Eigen::Vector4d qn = y / ny;
   const Eigen::Quaterniond qbar = so3::quat(x_next_bar.segment<4>(I::q));
   const Vector3d theta_d = so3::log(qbar.conjugate() * so3::quat(qn));
-  b.segment<3>(0) = xnext_.segment<3>(I::p) - x_next_bar.segment<3>(I::p);
+  b.segment<3>(0) = w.xnext.segment<3>(I::p) - x_next_bar.segment<3>(I::p);
   b.segment<3>(3) = theta_d;
-  b.tail(ndx_ - 6) = xnext_.tail(nx_ - 7) - x_next_bar.tail(nx_ - 7);
+  b.tail(ndx_ - 6) = w.xnext.tail(nx_ - 7) - x_next_bar.tail(nx_ - 7);
 
   // E: d (x (+) dx) / d dx at 0; quaternion rows 0.5 L(q) [0; I3].
   const Eigen::Vector4d qx = x.segment<4>(I::q);
@@ -266,15 +263,15 @@ void RtiController::linearize_node(NodeWork& w, const Eigen::Ref<const VectorXd>
   const Eigen::Matrix<double, 3, 4> Mq =
       so3::right_jacobian_inverse(theta_d) * (2.0 / ny) * quat_left(qn_conj).bottomRows<3>();
 
-  FxE_.leftCols<3>() = Fx_.leftCols<3>();
-  FxE_.middleCols<3>(3).noalias() = Fx_.middleCols<4>(I::q) * Eq;
-  FxE_.rightCols(ndx_ - 6) = Fx_.rightCols(nx_ - 7);
-  A.topRows<3>() = FxE_.topRows<3>();
-  A.middleRows<3>(3).noalias() = Mq * FxE_.middleRows<4>(I::q);
-  A.bottomRows(ndx_ - 6) = FxE_.bottomRows(nx_ - 7);
-  B.topRows<3>() = Fu_.topRows<3>();
-  B.middleRows<3>(3).noalias() = Mq * Fu_.middleRows<4>(I::q);
-  B.bottomRows(ndx_ - 6) = Fu_.bottomRows(nx_ - 7);
+  w.FxE.leftCols<3>() = w.Fx.leftCols<3>();
+  w.FxE.middleCols<3>(3).noalias() = w.Fx.middleCols<4>(I::q) * Eq;
+  w.FxE.rightCols(ndx_ - 6) = w.Fx.rightCols(nx_ - 7);
+  A.topRows<3>() = w.FxE.topRows<3>();
+  A.middleRows<3>(3).noalias() = Mq * w.FxE.middleRows<4>(I::q);
+  A.bottomRows(ndx_ - 6) = w.FxE.bottomRows(nx_ - 7);
+  B.topRows<3>() = w.Fu.topRows<3>();
+  B.middleRows<3>(3).noalias() = Mq * w.Fu.middleRows<4>(I::q);
+  B.bottomRows(ndx_ - 6) = w.Fu.bottomRows(nx_ - 7);
 }
 
 bool RtiController::settings_valid(const char** why) const {
@@ -362,9 +359,6 @@ double RtiController::reach_fade(double g) const {
 }
 
 void RtiController::build_count_rows(NodeWork& w, int k, const Matrix3d& R, const Vector3d& p) {
-  VectorXd& margin_ = w.margin;
-  std::vector<RowVector6d>& Jg_ = w.Jg;
-  Eigen::VectorXi& order_ = w.order;
   OcpQp& qp = *qp_on_;
   const RtiSettings& st = settings_;
   // The rows use the shrunk FoV (margin, marker radius); the smooth count reported (nbar_, eq. 14a
@@ -404,13 +398,13 @@ void RtiController::build_count_rows(NodeWork& w, int k, const Matrix3d& R, cons
     const Vector3d c = camera_point(cam_, R, p, markers_.positions().col(i));
     if (markers_.has_normal(i)) {
       const Vector3d n_c = cam_.R_BC.transpose() * (R.transpose() * markers_.normals().col(i));
-      margin_[i] = visibility_margin(cam_, st.visibility, c, n_c, nullptr, nullptr);
+      w.margin[i] = visibility_margin(cam_, st.visibility, c, n_c, nullptr, nullptr);
       n += visibility(cam_, plain, c, n_c, nullptr, nullptr);
     } else {
-      margin_[i] = visibility_margin(cam_, st.visibility, c);
+      w.margin[i] = visibility_margin(cam_, st.visibility, c);
       n += visibility(cam_, plain, c);
     }
-    order_[i] = i;
+    w.order[i] = i;
   }
   nbar_[k] = n;
   Jn_[k].setZero();
@@ -422,8 +416,8 @@ void RtiController::build_count_rows(NodeWork& w, int k, const Matrix3d& R, cons
   for (int j = 0; j < need; ++j) {
     int best = j;
     for (int i = j + 1; i < m; ++i)
-      if (margin_[order_[i]] > margin_[order_[best]]) best = i;
-    std::swap(order_[j], order_[best]);
+      if (w.margin[w.order[i]] > w.margin[w.order[best]]) best = i;
+    std::swap(w.order[j], w.order[best]);
   }
   // Swing of the margins between nodes: the node's velocity (world) and angular velocity (body)
   // along the pose tangent [dp, dtheta] of the row Jacobians.
@@ -435,25 +429,25 @@ void RtiController::build_count_rows(NodeWork& w, int k, const Matrix3d& R, cons
   constexpr double kRateEps = 1e-2;  // tan units / s: smooth |g'| (no kink at g' = 0)
   int row = 0;
   for (int j = 0; j < n_low && row < rows_; ++j) {
-    const int i = order_[j];
-    const double g = margin_[i];
+    const int i = w.order[j];
+    const double g = w.margin[i];
     // A marker is within reach at node k when it is (nearly) in view now or at node k: its L1
     // weight fades from full at reach / 2 outside the FoV to 0 at reach (smoothstep). A marker in
     // view now keeps full weight over the whole horizon (it can always be kept by staying).
     const double fade = std::max(reach_fade(g), reach_fade(margin0_[i]));
     if (!(fade > 0.0)) continue;
-    marker_margin(cam_, st.visibility, markers_, i, R, p, &Jg_[i]);
-    qp.C[k].row(row).head<6>() = sigma * Jg_[i];
+    marker_margin(cam_, st.visibility, markers_, i, R, p, &w.Jg[i]);
+    qp.C[k].row(row).head<6>() = sigma * w.Jg[i];
     double g_row = g;
     if (h > 0.0) {
       // g - h |g'| >= 0 with g' = J_g [v; w]; its derivative w.r.t. dv, dw is h sgn(g') J_g (the
       // curvature of g w.r.t. the pose is left out, as in Gauss-Newton). Tangent: dv at 6, dw at 9.
-      const double gd = Jg_[i].dot(rate);
+      const double gd = w.Jg[i].dot(rate);
       const double a = std::sqrt(gd * gd + kRateEps * kRateEps);
       const double sgn = gd / a;
       g_row -= h * (a - kRateEps);
-      qp.C[k].row(row).segment<3>(6) = -sigma * h * sgn * Jg_[i].head<3>();
-      qp.C[k].row(row).segment<3>(9) = -sigma * h * sgn * Jg_[i].tail<3>();
+      qp.C[k].row(row).segment<3>(6) = -sigma * h * sgn * w.Jg[i].head<3>();
+      qp.C[k].row(row).segment<3>(9) = -sigma * h * sgn * w.Jg[i].tail<3>();
     }
     qp.lg[k][row] = sigma * (0.0 - g_row);
     qp.zl[k][row] = fade * st.slack_l1 / sigma;
@@ -462,10 +456,10 @@ void RtiController::build_count_rows(NodeWork& w, int k, const Matrix3d& R, cons
   }
   if (upper && row < rows_) {
     // At most n_max in view: the (n_max + 1)-th largest margin <= 0.
-    const int i = order_[n_up_idx];
-    marker_margin(cam_, st.visibility, markers_, i, R, p, &Jg_[i]);
-    qp.C[k].row(row).head<6>() = sigma * Jg_[i];
-    qp.ug[k][row] = sigma * (0.0 - margin_[i]);
+    const int i = w.order[n_up_idx];
+    marker_margin(cam_, st.visibility, markers_, i, R, p, &w.Jg[i]);
+    qp.C[k].row(row).head<6>() = sigma * w.Jg[i];
+    qp.ug[k][row] = sigma * (0.0 - w.margin[i]);
     ++row;
   }
 }

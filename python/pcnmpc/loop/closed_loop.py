@@ -290,25 +290,25 @@ class ClosedLoop:
         )
 
     # ---------------------------------------------------------------- controller cycle
-    def _estimate_std(self, snap: Any = None) -> tuple[np.ndarray, np.ndarray]:
+    def _estimate_std(self, snap: Any) -> tuple[np.ndarray, np.ndarray]:
         """The filter's standard deviations of position (m, world axes) and of the attitude error
         (deg, body axes: dtheta = Log(q_est^-1 q), the local perturbation); zeros with ground truth.
-        ``snap``: the cycle's :meth:`Estimator.snapshot` (taken here when not given)."""
-        if self.estimator is None:
+        ``snap``: the cycle's :meth:`Estimator.snapshot` (None with ground truth)."""
+        if snap is None:
             return np.zeros(3), np.zeros(3)
-        d = (snap or self.estimator.snapshot()).body_std
+        d = snap.body_std
         return d[:3], np.degrees(d[3:6])
 
     def _estimate(
-        self, snap: Any = None
+        self, snap: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """(state 13, marker ids, world positions, weights, covariance traces) for the controller,
-        from ``snap`` (the cycle's :meth:`Estimator.snapshot`, taken here when not given).
+        from ``snap`` (the cycle's :meth:`Estimator.snapshot`, None with ground truth).
 
         With the ESKF the controller gets the traces and computes lambda_i = exp(-mu tr P_i) (eq. 17)
         itself, so a live change of ``quality_decay`` acts at once.
         """
-        if self.estimator is None:
+        if snap is None:
             s = self.world.state()[:13]
             t = self.world.time
             ids = np.array(sorted(self._last_seen), dtype=int)
@@ -319,7 +319,6 @@ class ClosedLoop:
             age = np.array([t - self._last_seen[i] for i in ids])
             w = np.exp(-np.maximum(age - 0.1, 0.0) * 3.0)
             return s, ids, pos, w, None
-        snap = snap or self.estimator.snapshot()
         ids = snap.marker_ids
         if len(ids) > len(self._mapped_error_deg):
             for i, q in zip(ids, snap.marker_quaternions, strict=True):
@@ -409,13 +408,12 @@ class ClosedLoop:
         self._rows_cache = (key, src, dst)
         return src, dst
 
-    def _map_and_plan(self, snap: Any = None) -> dict[str, np.ndarray]:
+    def _map_and_plan(self, snap: Any) -> dict[str, np.ndarray]:
         """The filter's marker map (NaN where a marker is not mapped) and the planned positions;
-        ``snap``: the cycle's :meth:`Estimator.snapshot` (taken here when not given)."""
+        ``snap``: the cycle's :meth:`Estimator.snapshot` (None with ground truth: no map)."""
         m = len(self.marker_ids_true)
         p_map, q_map = np.full((m, 3), np.nan), np.full((m, 4), np.nan)
-        if self.estimator is not None:
-            snap = snap or self.estimator.snapshot()
+        if snap is not None:
             src, dst = self._rows_of(snap.marker_ids)
             if len(src):
                 p_map[dst] = snap.marker_positions[src]
