@@ -180,9 +180,20 @@ class World:
         imu_index = self._imu_index
         raw_t, raw = self._imu_t, self._imu_raw
         next_imu, period = self._next_imu, self._imu_period
-        for _ in range(n):
-            t_before = d.time
-            step(m, d)
+        # The steps up to and including the next one that samples the IMU run as one mj_step
+        # call: a step's sensors are those of the state it starts from, so they are read after
+        # the chunk. The chunk's start times repeat MuJoCo's own sum (time += timestep).
+        h = m.opt.timestep
+        t = d.time
+        left = n
+        while left:
+            k, t_before = 1, t
+            while k < left and not t_before + 1e-9 >= next_imu:
+                t_before += h
+                k += 1
+            step(m, d, k)
+            left -= k
+            t = d.time
             if t_before + 1e-9 >= next_imu:
                 raw_t.append(t_before)
                 raw.append(sens[imu_index])
