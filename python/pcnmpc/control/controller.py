@@ -39,6 +39,8 @@ ReferenceFunction = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndar
 
 _VECTOR_WEIGHTS = ("position", "velocity", "orientation", "angular_velocity")
 _SCALAR_WEIGHTS = ("thrust", "input", "vision")
+_NO_NORMALS = np.zeros((0, 3))  # set_markers without normals (never written)
+_NO_NORMALS.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -578,7 +580,12 @@ class Controller:
             P, V, yaw = f.controller_reference(times)
             self._ref_yaw = yaw
             W0, G0, U0 = self._ref_defaults
-            self._rti.set_reference(P, V, yaw_to_quaternion(yaw).T, W0, G0, U0)
+            # yaw_to_quaternion(yaw).T, written straight into the controller's layout.
+            Q = np.zeros((4, yaw.size))
+            half = 0.5 * yaw
+            np.cos(half, out=Q[0])
+            np.sin(half, out=Q[3])
+            self._rti.set_reference(P, V, Q, W0, G0, U0)
             return
         p, v, yaw = f(times)
         self._write_reference(p, v, yaw, None, None, None, None)
@@ -599,21 +606,22 @@ class Controller:
         m = P.shape[0]
         if traces is not None and lambdas is not None:
             raise ValueError("give traces or lambdas, not both")
-        if not np.all(np.isfinite(P)):
+        # Method forms of the reductions: np.all/np.any cost 2 us each on these small arrays.
+        if not np.isfinite(P).all():
             raise ValueError("marker positions must be finite")
-        N = np.zeros((0, 3)) if normals is None else np.asarray(normals, float).reshape(-1, 3)
+        N = _NO_NORMALS if normals is None else np.asarray(normals, float).reshape(-1, 3)
         if normals is not None and N.shape[0] != m:
             raise ValueError("normals must have one row per marker")
         self._traces = None
         if traces is not None:
             tr = np.asarray(traces, dtype=float).reshape(-1)
-            if tr.size != m or not np.all(np.isfinite(tr)) or np.any(tr < 0):
+            if tr.size != m or not np.isfinite(tr).all() or (tr < 0).any():
                 raise ValueError("traces must be finite, >= 0, one per marker")
             self._traces = tr
             lam = np.exp(-self.quality_decay * tr)
         elif lambdas is not None:
             lam = np.asarray(lambdas, dtype=float).reshape(-1)
-            if lam.size != m or not np.all(np.isfinite(lam)) or np.any(lam < 0):
+            if lam.size != m or not np.isfinite(lam).all() or (lam < 0).any():
                 raise ValueError("lambdas must be finite, >= 0, one per marker")
         else:
             lam = np.ones(m)
@@ -665,7 +673,7 @@ class Controller:
         """One control cycle at time t with the measured state x (13 + np, or 13: the thrusts are
         then the last command). Returns the thrust command (np,), always finite and in bounds."""
         xf = self._full_state(x)
-        if self._t_prev is None and np.all(np.isfinite(xf)):
+        if self._t_prev is None and np.isfinite(xf).all():
             self._rti.initialize(xf)
         self.prepare(t)
         cmd = np.array(self._rti.feedback(xf))

@@ -295,11 +295,33 @@ class PoseEstimator:
             return obs[0], reasons[0], bool(ambiguous[0])
         return self._estimate_python(t, tag_id, corners, predicted, ippe)
 
+    def estimate_rows(
+        self,
+        t: float,
+        ids: Sequence[int],
+        corners: Sequence[np.ndarray] | np.ndarray,
+        predicted: Prediction | None,
+        stats: CameraStats,
+    ) -> list[MarkerObservation]:
+        """:meth:`estimate_all` of the tags ``ids`` with their corners ((n, 4, 2) or n (4, 2)),
+        without :class:`Detection` objects (the C++ path: one call for the frame)."""
+        get = predicted.get if predicted is not None else None
+        obs, reasons, amb = self._estimate_core(
+            t, ids, corners, [get(i) for i in ids] if get is not None else [None] * len(ids)
+        )
+        stats.ambiguous += int(amb.sum())
+        out = [o for o in obs if o is not None]
+        for r in reasons:
+            if r is not None:
+                stats.rejected[r] += 1
+        stats.observations += len(out)
+        return out
+
     def _estimate_core(
         self,
         t: float,
         ids: Sequence[int],
-        corners: Sequence[np.ndarray],
+        corners: Sequence[np.ndarray] | np.ndarray,
         predicted: Sequence[Sequence[Any] | None],
     ) -> tuple[list[MarkerObservation | None], list[str | None], np.ndarray]:
         """All tags of a frame in one C++ call (``_core.PoseEstimator.estimate_frame``, the same
@@ -512,20 +534,9 @@ class PoseEstimator:
         """:meth:`estimate` for each detection, counting rejections in ``stats``."""
         dets = list(detections)
         if self.backend == "cpp":
-            get = predicted.get if predicted is not None else None
-            obs, reasons, amb = self._estimate_core(
-                t,
-                [d.id for d in dets],
-                [d.corners for d in dets],
-                [get(d.id) if get is not None else None for d in dets],
+            return self.estimate_rows(
+                t, [d.id for d in dets], [d.corners for d in dets], predicted, stats
             )
-            stats.ambiguous += int(amb.sum())
-            out = [o for o in obs if o is not None]
-            for r in reasons:
-                if r is not None:
-                    stats.rejected[r] += 1
-            stats.observations += len(out)
-            return out
         out = []
         # IPPE of all tags of the frame in one C++ call.
         corners = np.array([np.asarray(d.corners, dtype=float).reshape(8) for d in dets])
