@@ -205,38 +205,35 @@ class Estimator:
         n = len(obs)
         if n == 0:
             return []
-        # The frame in one call (Eskf.update_frame orders it: mapped markers first).
+        # The frame in one call (Eskf.update_frame orders it: mapped markers first). Rows without
+        # an alternative mode carry placeholders the filter does not read.
         alt = [
             o.alt_p_B is not None and o.alt_q_B is not None and o.alt_cov is not None for o in obs
         ]
-        z3, q0 = _ZERO3, _UNIT_Q
+        pairs = list(zip(obs, alt, strict=True))
+
+        def rows(values: list[Any], *shape: int) -> np.ndarray:
+            return np.array(values, dtype=float).reshape(n, *shape)
+
         try:
-            rows = (
-                np.array([o.p_B for o in obs], dtype=float).reshape(n, 3),
-                np.array([o.q_B for o in obs], dtype=float).reshape(n, 4),
-                np.array([o.cov for o in obs], dtype=float).reshape(n, 6, 6),
+            data = (
+                rows([o.p_B for o in obs], 3),
+                rows([o.q_B for o in obs], 4),
+                rows([o.cov for o in obs], 6, 6),
                 np.array(alt, dtype=bool),
-                np.array(
-                    [o.cov if o.mode_cov is None else o.mode_cov for o in obs], dtype=float
-                ).reshape(n, 6, 6),
-                np.array([o.alt_p_B if a else z3 for o, a in zip(obs, alt)], dtype=float).reshape(
-                    n, 3
-                ),
-                np.array([o.alt_q_B if a else q0 for o, a in zip(obs, alt)], dtype=float).reshape(
-                    n, 4
-                ),
-                np.array(
-                    [o.alt_cov if a else o.cov for o, a in zip(obs, alt)], dtype=float
-                ).reshape(n, 6, 6),
-                np.array([o.alt_weight for o in obs], dtype=float),
-                np.array([o.alt_corner_weight for o in obs], dtype=float),
+                rows([o.cov if o.mode_cov is None else o.mode_cov for o in obs], 6, 6),
+                rows([o.alt_p_B if a else _ZERO3 for o, a in pairs], 3),
+                rows([o.alt_q_B if a else _UNIT_Q for o, a in pairs], 4),
+                rows([o.alt_cov if a else o.cov for o, a in pairs], 6, 6),
+                rows([o.alt_weight for o in obs]),
+                rows([o.alt_corner_weight for o in obs]),
             )
         except ValueError as exc:
             raise ValueError(
                 "markers: each observation needs p_B (3,), q_B (4,) and 6x6 covariances"
             ) from exc
         ids = np.array([o.id for o in obs], dtype=np.int32)
-        return self._filter.update_frame(float(t), ids, *rows)
+        return self._filter.update_frame(float(t), ids, *data)
 
     def predicted_markers(self) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """The mapped markers' predicted poses in the body frame with ``S = H P H^T``:
