@@ -12,7 +12,6 @@ import numpy as np
 from .. import _core
 from ..rotations import quat_to_matrix
 from ..sim.markers import MarkerSpec, check_markers
-from .detector import Detection
 from .observation import CameraStats, MarkerObservation, Prediction
 from .pose import PoseEstimator, PoseSettings, side_px
 
@@ -105,20 +104,21 @@ class GeometricCamera:
         if table is None:
             # One draw for the frame: the same stream as one (4, 2) draw per visible tag in turn.
             noisy = corners + self.rng.normal(0.0, self._noise, size=(len(idx), 4, 2))
-            dets = [Detection(self._ids[i], noisy[k]) for k, i in enumerate(idx)]
+            ids = [self._ids[i] for i in idx.tolist()]
         else:
             # A calibrated camera: its noise and its misses at each tag's size.
-            dets = []
+            ids, noisy = [], []
             for k, i in enumerate(idx):
                 side = side_px(corners[k])
                 if table.detection_rate is not None and self.rng.random() >= table.detection(side):
                     self.stats.rejected["undetected"] += 1
                     continue
-                noise = self.rng.normal(0.0, table.sigma(side), size=(4, 2))
-                dets.append(Detection(self._ids[i], corners[k] + noise))
+                ids.append(self._ids[i])
+                noisy.append(corners[k] + self.rng.normal(0.0, table.sigma(side), size=(4, 2)))
         t1 = time.perf_counter()
-        out = self.estimator.estimate_all(t, dets, predicted, self.stats)
+        out = self.estimator.estimate_rows(t, ids, noisy, predicted, self.stats)
         t2 = time.perf_counter()
-        self.stats.render_ms, self.stats.detect_ms = 0.0, (t1 - t0) * 1e3
-        self.stats.pose_ms, self.stats.total_ms = (t2 - t1) * 1e3, (t2 - t0) * 1e3
+        st = self.stats
+        st.render_ms, st.detect_ms = 0.0, (t1 - t0) * 1e3
+        st.pose_ms, st.total_ms = (t2 - t1) * 1e3, (t2 - t0) * 1e3
         return out

@@ -305,6 +305,9 @@ class PoseEstimator:
     ) -> list[MarkerObservation]:
         """:meth:`estimate_all` of the tags ``ids`` with their corners ((n, 4, 2) or n (4, 2)),
         without :class:`Detection` objects (the C++ path: one call for the frame)."""
+        if self.backend != "cpp":
+            dets = [Detection(i, c) for i, c in zip(ids, corners, strict=True)]
+            return self.estimate_all(t, dets, predicted, stats)
         get = predicted.get if predicted is not None else None
         obs, reasons, amb = self._estimate_core(
             t, ids, corners, [get(i) for i in ids] if get is not None else [None] * len(ids)
