@@ -906,64 +906,6 @@ def test_new_ids_are_mapped_only_when_confirmed() -> None:
     assert est.stats.markers_initialized == 2
 
 
-def test_frame_update_equals_marker_updates_mapped_first() -> None:
-    """``markers`` fuses a frame in one C++ call (``Eskf.update_frame``): the same as
-    ``update_marker`` per pose with the markers mapped before the frame first, in their order,
-    then the new ones (so that they start from the corrected body), bit for bit; the statuses
-    come back in the order given, and an alternative IPPE mode travels with its pose."""
-    kw = dict(settings={"marker_confirmations": 1}, max_markers=6)
-    a = Estimator(IMU_RATE, GYRO_NOISE, ACCEL_NOISE, **kw)
-    b = Estimator(IMU_RATE, GYRO_NOISE, ACCEL_NOISE, **kw)
-    rng = np.random.default_rng(3)
-    for e in (a, b):
-        e.reset(0.0, [0, 0, 1], Q_ID)
-    cov = np.diag([1e-4, 1e-4, 2e-4, 1e-3, 1e-3, 2e-3])
-
-    def ob(i: int, t: float, alt: bool = False) -> MarkerObservation:
-        p = np.array([0.2 * i - 0.5, 0.1 * i, -1.5]) + rng.normal(0.0, 0.01, 3)
-        q = qexp(rng.normal(0.0, 0.02, 3))
-        extra = {}
-        if alt:
-            extra = dict(
-                mode_cov=cov * 0.9,
-                alt_p_B=p + 0.01,
-                alt_q_B=qexp(np.array([0.3, -0.2, 0.0])),
-                alt_cov=cov * 1.1,
-                alt_weight=0.2,
-                alt_corner_weight=0.4,
-            )
-        return MarkerObservation(i, t, p, q, cov, np.zeros((4, 2)), **extra)
-
-    frames = [
-        [ob(1, 0.0), ob(2, 0.0)],
-        [ob(3, 0.02), ob(1, 0.02, alt=True), ob(4, 0.02), ob(2, 0.02)],  # new ones first here
-        [ob(4, 0.04, alt=True), ob(5, 0.04), ob(3, 0.04)],
-    ]
-    for frame in frames:
-        t = frame[0].t
-        got = a.markers(t, frame)
-        f = b.core
-        order = sorted(range(len(frame)), key=lambda k: f.slot_of(frame[k].id) < 0)
-        want = [None] * len(frame)
-        for k in order:
-            o = frame[k]
-            alt = None
-            if o.alt_p_B is not None:
-                alt = _core.MarkerAlternative()
-                alt.p_B, alt.q_B_wxyz, alt.cov = o.alt_p_B, o.alt_q_B, o.alt_cov
-                alt.cov_chosen = o.mode_cov
-                alt.weight, alt.corner_weight = o.alt_weight, o.alt_corner_weight
-            want[k] = f.update_marker(t, o.id, o.p_B, o.q_B, o.cov, alt)
-        assert got == want
-        assert np.array_equal(a.covariance(), b.covariance())
-        assert np.array_equal(a.state(), b.state())
-    assert a.marker_ids().tolist() == [1, 2, 3, 4, 5]
-    assert a.markers(0.06, []) == []
-    bad = MarkerObservation(1, 0.06, np.zeros(2), Q_ID, cov, np.zeros((4, 2)))
-    with pytest.raises(ValueError, match="p_B"):
-        a.markers(0.06, [bad])
-
-
 # ------------------------------------------------------------------------------------ API
 
 

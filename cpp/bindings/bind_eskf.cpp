@@ -2,7 +2,6 @@
 #include <pybind11/numpy.h>
 #include <pybind11/stl.h>
 
-#include <string>
 #include <utility>
 #include <vector>
 
@@ -20,17 +19,6 @@ using Eigen::Vector3d;
 using Eigen::Vector4d;
 using RowsX3 = Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>;
 using RowsX4 = Eigen::Matrix<double, Eigen::Dynamic, 4, Eigen::RowMajor>;
-
-using VectorXb = Eigen::Matrix<bool, Eigen::Dynamic, 1>;
-using Stack6 = py::array_t<double, py::array::c_style | py::array::forcecast>;
-
-// The data of an (n, 6, 6) stack of row-major 6x6 blocks, checked.
-const double* stack6(const Stack6& a, py::ssize_t n, const char* name) {
-  if (a.ndim() != 3 || a.shape(0) != n || a.shape(1) != 6 || a.shape(2) != 6)
-    throw py::value_error(std::string("update_frame: ") + name + " must have shape (" +
-                          std::to_string(n) + ", 6, 6)");
-  return a.data();
-}
 
 Eigen::Quaterniond quat_checked(const Vector4d& q_wxyz, const char* what) {
   if (!q_wxyz.allFinite() || q_wxyz.norm() < 1e-6)
@@ -178,61 +166,6 @@ void bind_eskf(py::module_& m) {
           },
           py::arg("t"), py::arg("id"), py::arg("p_B"), py::arg("q_B_wxyz"), py::arg("cov"),
           py::arg("alt") = nullptr)
-      .def(
-          "update_frame",
-          [](Eskf& f, double t, const Eigen::Ref<const Eigen::VectorXi>& ids,
-             const Eigen::Ref<const RowsX3>& p_B, const Eigen::Ref<const RowsX4>& q_B,
-             const Stack6& cov, const Eigen::Ref<const VectorXb>& has_alt, const Stack6& mode_cov,
-             const Eigen::Ref<const RowsX3>& alt_p_B, const Eigen::Ref<const RowsX4>& alt_q_B,
-             const Stack6& alt_cov, const Eigen::Ref<const Eigen::VectorXd>& alt_weight,
-             const Eigen::Ref<const Eigen::VectorXd>& alt_corner_weight) {
-            const py::ssize_t n = ids.size();
-            auto need = [n](py::ssize_t rows, const char* name) {
-              if (rows != n)
-                throw py::value_error(std::string("update_frame: ") + name + " needs " +
-                                      std::to_string(n) + " rows (one per id), got " +
-                                      std::to_string(rows));
-            };
-            need(p_B.rows(), "p_B");
-            need(q_B.rows(), "q_B_wxyz");
-            need(has_alt.size(), "has_alt");
-            need(alt_p_B.rows(), "alt_p_B");
-            need(alt_q_B.rows(), "alt_q_B_wxyz");
-            need(alt_weight.size(), "alt_weight");
-            need(alt_corner_weight.size(), "alt_corner_weight");
-            const auto C = stack6(cov, n, "cov"), MC = stack6(mode_cov, n, "mode_cov"),
-                       AC = stack6(alt_cov, n, "alt_cov");
-            std::vector<MarkerAlternative> alts(static_cast<size_t>(n));
-            std::vector<FrameMarker> m(static_cast<size_t>(n));
-            for (py::ssize_t k = 0; k < n; ++k) {
-              FrameMarker& mk = m[static_cast<size_t>(k)];
-              mk.id = ids[k];
-              mk.p_B = p_B.row(k).transpose();
-              mk.q_B_wxyz = q_B.row(k).transpose();
-              mk.cov = Eigen::Map<const Matrix6d>(C + 36 * k).transpose();
-              if (has_alt[k]) {
-                MarkerAlternative& a = alts[static_cast<size_t>(k)];
-                a.p_B = alt_p_B.row(k).transpose();
-                a.q_B_wxyz = alt_q_B.row(k).transpose();
-                a.cov = Eigen::Map<const Matrix6d>(AC + 36 * k).transpose();
-                a.cov_chosen = Eigen::Map<const Matrix6d>(MC + 36 * k).transpose();
-                a.weight = alt_weight[k];
-                a.corner_weight = alt_corner_weight[k];
-                mk.alt = &a;
-              }
-            }
-            std::vector<EskfStatus> status(static_cast<size_t>(n), EskfStatus::Accepted);
-            {
-              py::gil_scoped_release release;
-              f.update_frame(t, m.data(), static_cast<int>(n), status.data());
-            }
-            return status;
-          },
-          py::arg("t"), py::arg("ids"), py::arg("p_B"), py::arg("q_B_wxyz"), py::arg("cov"),
-          py::arg("has_alt"), py::arg("mode_cov"), py::arg("alt_p_B"), py::arg("alt_q_B_wxyz"),
-          py::arg("alt_cov"), py::arg("alt_weight"), py::arg("alt_corner_weight"),
-          "update_marker for the n marker poses of one frame (rows; the 6x6 blocks (n, 6, 6)), "
-          "the markers mapped before the frame first; the statuses in the rows' order.")
       .def(
           "predict_marker",
           [](const Eskf& f, int id) -> py::object {

@@ -149,7 +149,6 @@ Eskf::Eskf(int capacity, const EskfSettings& settings) : settings_(settings), ca
   trackers_.assign(capacity, Tracker());
   tracking_.assign(capacity, 0);
   mirror_rejections_.assign(capacity, 0);
-  frame_later_.reserve(64);
   P_.setZero(nmax, nmax);
   cross_.setZero(kBody, 6 * capacity);
   PHt_.setZero(nmax, 6);
@@ -534,17 +533,6 @@ EskfStatus Eskf::update_accel(double t, const Vector3d& f_meas) {
   stats_.last_update_us = elapsed_us(t0);
   stats_.total_update_us += stats_.last_update_us;
   return st;
-}
-
-void Eskf::update_frame(double t, const FrameMarker* m, int n, EskfStatus* status_out) {
-  if (n <= 0) return;
-  // Which ones are new is decided before any update (grows only past the largest frame yet).
-  if (static_cast<int>(frame_later_.size()) < n) frame_later_.resize(static_cast<size_t>(n));
-  for (int k = 0; k < n; ++k) frame_later_[k] = slot_of(m[k].id) < 0;
-  for (int pass = 0; pass < 2; ++pass)
-    for (int k = 0; k < n; ++k)
-      if (frame_later_[k] == pass)
-        status_out[k] = update_marker(t, m[k].id, m[k].p_B, m[k].q_B_wxyz, m[k].cov, m[k].alt);
 }
 
 int Eskf::slot_of(int id) const {

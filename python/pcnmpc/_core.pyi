@@ -791,21 +791,6 @@ class Eskf:
         cov: Array,
         alt: MarkerAlternative | None = None,
     ) -> EskfStatus: ...
-    def update_frame(
-        self,
-        t: float,
-        ids: Array,
-        p_B: Array,
-        q_B_wxyz: Array,
-        cov: Array,
-        has_alt: Array,
-        mode_cov: Array,
-        alt_p_B: Array,
-        alt_q_B_wxyz: Array,
-        alt_cov: Array,
-        alt_weight: Array,
-        alt_corner_weight: Array,
-    ) -> list[EskfStatus]: ...
     def predict_marker(self, id: int) -> tuple[Array, Array, Array, bool] | None: ...
     def marker_ambiguous(self, slot: int) -> bool: ...
     def process_imu(self, t: float, gyro: Array, accel: Array) -> tuple[EskfStatus, EskfStatus]: ...

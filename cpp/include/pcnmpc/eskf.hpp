@@ -174,15 +174,6 @@ struct MarkerAlternative {
   double corner_weight = 0.0;  // its weight by the corner likelihood alone, [0, 1]
 };
 
-// One marker pose of a camera frame: update_marker's arguments (alt may be null).
-struct FrameMarker {
-  int id = -1;
-  Eigen::Vector3d p_B = Eigen::Vector3d::Zero();
-  Eigen::Vector4d q_B_wxyz = Eigen::Vector4d(1.0, 0.0, 0.0, 0.0);
-  Matrix6d cov = Matrix6d::Identity();
-  const MarkerAlternative* alt = nullptr;
-};
-
 // Predicted pose of a mapped marker in the body frame and its predictive covariance H P H^T
 // (6x6 of [position, rotation vector], without the measurement noise).
 struct MarkerPrediction {
@@ -226,10 +217,6 @@ class Eskf {
   EskfStatus update_marker(double t, int id, const Eigen::Vector3d& p_B,
                            const Eigen::Vector4d& q_B_wxyz, const Matrix6d& cov,
                            const MarkerAlternative* alt);
-  // The n marker poses of one camera frame taken at t, each fused as update_marker: the markers
-  // mapped before the frame first, in their order, then the others, so that new markers are
-  // initialised from the corrected body. status_out[k] answers m[k] (n entries).
-  void update_frame(double t, const FrameMarker* m, int n, EskfStatus* status_out);
   // Prediction of a mapped marker at the filter time (no prediction step); false if unknown.
   bool predict_marker(int id, MarkerPrediction& out) const;
   bool marker_ambiguous(int slot) const { return slot >= 0 && slot < n_ && tracking_[slot] != 0; }
@@ -349,7 +336,6 @@ class Eskf {
   };
   std::vector<Tracker> trackers_;  // per slot: hypotheses of an ambiguous marker
   std::vector<char> tracking_;     // per slot: orientation not resolved yet
-  std::vector<char> frame_later_;  // update_frame: measurement k waits for the second pass
   std::vector<int> mirror_rejections_;  // per slot: orientation-only rejections since accepted
   std::vector<Candidate> candidates_;                 // new ids awaiting confirmation, fixed size
   Eigen::MatrixXd P_;                                 // (15 + 6 cap)^2, active block top-left

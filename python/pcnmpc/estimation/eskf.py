@@ -56,8 +56,18 @@ class EstimatorSnapshot(NamedTuple):
     body_std: np.ndarray  # (15,) sqrt of the body covariance's diagonal (negative -> 0)
 
 
-_ZERO3 = np.zeros(3)
-_UNIT_Q = np.array([1.0, 0.0, 0.0, 0.0])
+def _alternative(o: MarkerObservation) -> Any:
+    """The other IPPE mode of an observation for the filter, or None."""
+    if o.alt_p_B is None or o.alt_q_B is None or o.alt_cov is None:
+        return None
+    a = _core.MarkerAlternative()
+    a.p_B = np.asarray(o.alt_p_B, dtype=float)
+    a.q_B_wxyz = np.asarray(o.alt_q_B, dtype=float)
+    a.cov = np.asarray(o.alt_cov, dtype=float)
+    a.cov_chosen = np.asarray(o.mode_cov if o.mode_cov is not None else o.cov, dtype=float)
+    a.weight = float(o.alt_weight)
+    a.corner_weight = float(o.alt_corner_weight)
+    return a
 
 
 def _vec(x: Any, n: int, name: str) -> np.ndarray:
@@ -202,38 +212,20 @@ class Estimator:
         for o in obs:
             if not abs(float(o.t) - float(t)) <= 1e-9:
                 raise ValueError(f"markers: observation of id {o.id} has t={o.t}, frame t={t}")
-        n = len(obs)
-        if n == 0:
-            return []
-        # The frame in one call (Eskf.update_frame orders it: mapped markers first). Rows without
-        # an alternative mode carry placeholders the filter does not read.
-        alt = [
-            o.alt_p_B is not None and o.alt_q_B is not None and o.alt_cov is not None for o in obs
-        ]
-        pairs = list(zip(obs, alt, strict=True))
-
-        def rows(values: list[Any], *shape: int) -> np.ndarray:
-            return np.array(values, dtype=float).reshape(n, *shape)
-
-        try:
-            data = (
-                rows([o.p_B for o in obs], 3),
-                rows([o.q_B for o in obs], 4),
-                rows([o.cov for o in obs], 6, 6),
-                np.array(alt, dtype=bool),
-                rows([o.cov if o.mode_cov is None else o.mode_cov for o in obs], 6, 6),
-                rows([o.alt_p_B if a else _ZERO3 for o, a in pairs], 3),
-                rows([o.alt_q_B if a else _UNIT_Q for o, a in pairs], 4),
-                rows([o.alt_cov if a else o.cov for o, a in pairs], 6, 6),
-                rows([o.alt_weight for o in obs]),
-                rows([o.alt_corner_weight for o in obs]),
+        f = self._filter
+        order = sorted(range(len(obs)), key=lambda k: f.slot_of(int(obs[k].id)) < 0)
+        statuses: list[EskfStatus] = [EskfStatus.Accepted] * len(obs)
+        for k in order:
+            o = obs[k]
+            statuses[k] = f.update_marker(
+                float(t),
+                int(o.id),
+                np.asarray(o.p_B, dtype=float),
+                np.asarray(o.q_B, dtype=float),
+                np.asarray(o.cov, dtype=float),
+                _alternative(o),
             )
-        except ValueError as exc:
-            raise ValueError(
-                "markers: each observation needs p_B (3,), q_B (4,) and 6x6 covariances"
-            ) from exc
-        ids = np.array([o.id for o in obs], dtype=np.int32)
-        return self._filter.update_frame(float(t), ids, *data)
+        return statuses
 
     def predicted_markers(self) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """The mapped markers' predicted poses in the body frame with ``S = H P H^T``:
