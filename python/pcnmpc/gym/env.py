@@ -235,8 +235,13 @@ class MarkerTrackingEnv(gym.Env):
             ids = np.array(sorted(loop._last_seen), dtype=int)
             idx = [int(np.flatnonzero(loop.marker_ids_true == i)[0]) for i in ids]
             return x, ids, loop.marker_positions_true[idx].reshape(-1, 3), np.ones(len(ids))
-        traces = est.marker_traces()
-        return est.state(), est.marker_ids(), est.marker_positions(), np.exp(-self.mu * traces)
+        snap = est.snapshot()  # one call for the filter's values
+        return (
+            snap.state,
+            snap.marker_ids,
+            snap.marker_positions,
+            np.exp(-self.mu * snap.marker_traces),
+        )
 
     def _observation(self) -> Any:
         loop = self.loop
