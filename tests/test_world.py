@@ -85,6 +85,32 @@ def test_imu_sample_belongs_to_the_state_before_the_step(quadrotor):
     np.testing.assert_allclose(sample.gyro, w0, atol=1e-12)
 
 
+@pytest.mark.parametrize("imu_rate", [500.0, 300.0, 1000.0, 70.0])
+def test_steps_in_one_call_match_single_steps(quadrotor, imu_rate):
+    """``step(cmd, n)`` runs the steps up to each IMU sample as one mj_step call: the state,
+    the samples and their times are those of n single steps, bit for bit (rates that divide
+    the physics rate and rates that do not)."""
+    import dataclasses
+
+    plat = dataclasses.replace(quadrotor, imu=dataclasses.replace(quadrotor.imu, rate=imu_rate))
+    a, b = World(plat, seed=2), World(plat, seed=2)
+    rng = np.random.default_rng(1)
+    h = plat.hover_thrusts()
+    for n in rng.integers(1, 12, size=40):
+        cmd = h + rng.normal(0.0, 0.2, h.size)
+        a.step(cmd, n=int(n))
+        for _ in range(n):
+            b.step(cmd)
+    assert np.array_equal(a.state(), b.state()) and a.time == b.time
+    ta, ga, aa = a.pop_imu_arrays()
+    tb, gb, ab = b.pop_imu_arrays()
+    assert len(ta) == len(tb) > 0
+    assert np.array_equal(ta, tb) and np.array_equal(ga, gb) and np.array_equal(aa, ab)
+    # On the physics grid: each gap within one step of the period, the mean rate the IMU's.
+    assert np.all(np.abs(np.diff(ta) - 1.0 / imu_rate) < a.timestep + 1e-9)
+    assert (ta[-1] - ta[0]) / (len(ta) - 1) == pytest.approx(1.0 / imu_rate, rel=0.02)
+
+
 @pytest.mark.parametrize("path", PLATFORM_FILES, ids=lambda p: p.stem)
 def test_scene_steps_under_random_thrusts_without_warnings(path):
     plat = load_platform(path)
