@@ -164,6 +164,28 @@ def _without_timings(d):
     }
 
 
+def test_workers_start_with_one_blas_thread(monkeypatch):
+    """The pool's workers get their thread settings before their first import (OpenBLAS reads
+    its thread count when numpy is imported); a value the user set is kept, and the parent's
+    environment is left as it was."""
+    import concurrent.futures
+    import multiprocessing as mp
+    import os
+
+    from pcnmpc.experiments.sweep import _worker_environment
+
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setenv("LP_NUM_THREADS", "3")
+    with (
+        concurrent.futures.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool,
+        _worker_environment(),
+    ):
+        child = pool.submit(os.getenv, "OMP_NUM_THREADS").result()
+        mesa = pool.submit(os.getenv, "LP_NUM_THREADS").result()
+    assert (child, mesa) == ("1", "3")
+    assert "OMP_NUM_THREADS" not in os.environ and os.environ["LP_NUM_THREADS"] == "3"
+
+
 def test_a_worker_that_flies_several_runs_gives_what_fresh_processes_give(tmp_path):
     p = write_sweep(tmp_path, seeds=[0, 1, 2])
     cfg = load_sweep(p)

@@ -24,7 +24,7 @@ from typing import Any
 
 from ..errors import PcnmpcError
 from ..io import atomic_write
-from .sweep import SweepTask, _write_record, run_task
+from .sweep import _WORKER_ENV, SweepTask, _write_record, run_task
 
 __all__ = ["RayExecutor", "run_task_returning_files"]
 
@@ -33,8 +33,8 @@ TaskRunner = Callable[[SweepTask], dict[str, Any]]
 
 def run_task_returning_files(task: SweepTask) -> dict[str, Any]:
     """Run one task in a scratch folder of this node; return its summary and its files' bytes."""
-    os.environ.setdefault("LP_NUM_THREADS", "1")  # one Mesa thread per renderer
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    for k, v in _WORKER_ENV.items():  # Ray sets OMP_NUM_THREADS for its workers already
+        os.environ.setdefault(k, v)
     scratch = Path(tempfile.mkdtemp(prefix=f"pcnmpc_{task.run_id}_"))
     try:
         summary = run_task(replace(task, out_dir=str(scratch)))

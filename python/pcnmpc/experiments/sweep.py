@@ -314,13 +314,32 @@ def _write_record(out: Path, summary: dict[str, Any]) -> None:
     atomic_write_json(out / "summary.json", jsonable(summary))
 
 
+# A worker's environment, unless the user's sets them: one Mesa thread per renderer process, one
+# OpenBLAS/OpenMP thread (the workers are the parallelism), off-screen GL.
+_WORKER_ENV = {"LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
+
+
 def _worker_setup() -> None:
     # Ctrl-C reaches the whole process group: the parent stops the workers (SIGTERM), so a worker
     # ignores SIGINT instead of printing its own KeyboardInterrupt traceback.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    os.environ.setdefault("LP_NUM_THREADS", "1")  # one Mesa thread per renderer process
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    for k, v in _WORKER_ENV.items():  # what _worker_environment did not set (a user's start)
+        os.environ.setdefault(k, v)
+
+
+@contextlib.contextmanager
+def _worker_environment() -> Any:
+    """The parent's environment with :data:`_WORKER_ENV`'s defaults while a worker is started: a
+    spawned child has them from its first instruction on. Set in the child itself they would come
+    too late for OpenBLAS, which reads its thread count when numpy is imported (the child imports
+    numpy before it runs any of our code)."""
+    added = {k: v for k, v in _WORKER_ENV.items() if k not in os.environ}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
 
 
 def _worker_loop(conn: Any) -> None:
@@ -391,7 +410,7 @@ class LocalProcessExecutor:
     def _start(self) -> _Worker:
         parent, child = self._ctx.Pipe()
         p = self._ctx.Process(target=_worker_loop, args=(child,), daemon=True)
-        with _sigint_ignored():  # the child starts with SIGINT ignored, imports too
+        with _sigint_ignored(), _worker_environment():  # both from the child's first instruction
             p.start()
         child.close()
         return _Worker(p, parent)
