@@ -1,17 +1,20 @@
-"""The RTI's QP tolerance in the closed loop: QP iterations and the run's metrics of one bundled
-case at each tolerance (all four of ``RtiSettings.qp.tol_*`` set to it).
+"""The RTI's QP tolerance in the closed loop: for each bundled case and tolerance (all four of
+``RtiSettings.qp.tol_*`` set to it), the QP iterations per cycle and the median and worst of the
+run metrics over the seeds 0 .. SEEDS-1.
 
-Usage: PYTHONPATH=python python tools/qp_tolerance.py CASE [TOL ...]   (default 1e-6 1e-4)
+Usage: PYTHONPATH=python python tools/qp_tolerance.py SEEDS [CASE ...]
+       (default: the five paper cases; tolerances 1e-6, the default, and 1e-4)
 """
 
 import sys
-import time
 
 import numpy as np
 
 from pcnmpc.config import load_scenario
 from pcnmpc.loop.closed_loop import ClosedLoop
 
+CASES = ("fig2_upper", "fig2_lower", "fig3_hexarotor", "fig4_quadrotor", "fig4_hexarotor")
+TOLERANCES = (1e-6, 1e-4)
 METRICS = (
     "visible_time_below_min_s",
     "tracking_rmse_m",
@@ -21,27 +24,34 @@ METRICS = (
 )
 
 
+def fly(case: str, seed: int, tol: float) -> list[float]:
+    """[mean QP iterations, crashed, metrics...] of one run."""
+    loop = ClosedLoop(load_scenario(f"examples/{case}.yaml").with_changes(seed=seed))
+    core = loop.controller.core
+    s = core.settings
+    q = s.qp
+    q.tol_stat = q.tol_eq = q.tol_ineq = q.tol_comp = tol
+    s.qp = q
+    core.settings = s
+    r = loop.run()
+    crashed = float(bool(r.summary.get("crashed", False)))
+    return [float(r.log["qp_iterations"].mean()), crashed] + [float(r.summary[k]) for k in METRICS]
+
+
 def main() -> None:
-    case = sys.argv[1]
-    tols = [float(a) for a in sys.argv[2:]] or [1e-6, 1e-4]
-    for tol in tols:
-        loop = ClosedLoop(load_scenario(f"examples/{case}.yaml"))
-        core = loop.controller.core
-        s = core.settings
-        q = s.qp
-        q.tol_stat = q.tol_eq = q.tol_ineq = q.tol_comp = tol
-        s.qp = q
-        core.settings = s
-        c0 = time.process_time()
-        r = loop.run()
-        cpu = time.process_time() - c0
-        it = r.log["qp_iterations"]
-        metrics = " ".join(f"{k}={r.summary[k]:.4g}" for k in METRICS)
-        print(
-            f"tol {tol:g}: QP iterations mean {it.mean():.2f}, histogram from 1 "
-            f"{np.bincount(it)[1:].tolist()}, all solved {bool(r.log['qp_ok'].all())}, "
-            f"CPU {cpu:.2f} s | {metrics}"
-        )
+    seeds = int(sys.argv[1])
+    for case in sys.argv[2:] or CASES:
+        for tol in TOLERANCES:
+            a = np.array([fly(case, seed, tol) for seed in range(seeds)])
+            cols = " ".join(
+                f"{k}: {np.median(a[:, 2 + i]):.4g} / {a[:, 2 + i].max():.4g}"
+                for i, k in enumerate(METRICS)
+            )
+            print(
+                f"{case} tol {tol:g}: QP iterations {a[:, 0].mean():.2f}, crashed "
+                f"{int(a[:, 1].sum())} | median / worst: {cols}",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":
