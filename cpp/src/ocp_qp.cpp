@@ -47,11 +47,6 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 
 VectorXi iota(int n) { return VectorXi::LinSpaced(n, 0, n - 1); }
 
-// x * 0 is NaN exactly for NaN and inf: one vectorised reduction, no overflow, no early exit.
-template <class M>
-bool finite(const M& m) {
-  return m.size() == 0 || std::isfinite((m.array() * 0.0).sum());
-}
 }  // namespace
 
 const char* to_string(QpStatus s) {
@@ -297,7 +292,7 @@ struct OcpQpSolver::Workspace {
   // Stacked over the nodes.
   VectorXd z, dz, dz0, rs, grad, h;                                                   // sum nz
   VectorXd pi, dpi, dpi0, req, bvec, tmp1, tmp2;                                      // sum nx1
-  VectorXd lam, t, dlam, dt, dlam0, dt0, mask, rin, rc, W, rho;                       // sum nt
+  VectorXd lam, t, dlam, dt, dlam0, dt0, mask, rin, rc, W, rho, tinv;                 // sum nt
   VectorXd v, dv, lb, ub, wrow, grow, dl;                                             // sum nc
   VectorXd sl, su, dsl, dsu, dsl0, dsu0, rsl, rsu, Dl, Du, gsl, gsu, Zl, Zu, zl, zu;  // sum ns
   int m = 0;  // number of present inequalities
@@ -305,6 +300,12 @@ struct OcpQpSolver::Workspace {
   const OcpQp* qp = nullptr;
   const QpSettings* s = nullptr;
   std::vector<const DenseKernels*> kn;  // per node, chosen per solve (see ocp_qp_kernels)
+  const qp_kernels::VectorKernels* vk = nullptr;  // the element-wise work, chosen per solve
+  // tinv = 1 / t, W = lam tinv and lt = [max, sum, max lam] of the products lam t belong to the
+  // current lam, t (update() computes them with the step; lam and t change nowhere else but in
+  // initialize() and mehrotra_shift()). rc_lt: rc holds the products lam t (the predictor's).
+  bool ineq_fresh = false, rc_lt = false;
+  double lt[3] = {0.0, 0.0, 0.0};
 
   explicit Workspace(const OcpQpDims& d) : N(d.N) {
     Index oz = 0, oy = 0, ox = 0, ou = 0, oc = 0, ot = 0, os = 0;
@@ -353,7 +354,7 @@ struct OcpQpSolver::Workspace {
     }
     for (VectorXd* w : {&z, &dz, &dz0, &rs, &grad, &h}) w->setZero(oz);
     for (VectorXd* w : {&pi, &dpi, &dpi0, &req, &bvec, &tmp1, &tmp2}) w->setZero(oy);
-    for (VectorXd* w : {&lam, &t, &dlam, &dt, &dlam0, &dt0, &mask, &rin, &rc, &W, &rho})
+    for (VectorXd* w : {&lam, &t, &dlam, &dt, &dlam0, &dt0, &mask, &rin, &rc, &W, &rho, &tinv})
       w->setZero(ot);
     for (VectorXd* w : {&v, &dv, &lb, &ub, &wrow, &grow, &dl}) w->setZero(oc);
     for (VectorXd* w :
@@ -497,6 +498,7 @@ struct OcpQpSolver::Workspace {
   void initialize(const OcpQpSolution* warm_sol, double floor_override = -1.0) {
     const bool warm = warm_sol != nullptr;
     const bool duals = warm && s->warm_duals;
+    ineq_fresh = rc_lt = false;
     double mu0 = std::max(warm ? s->warm_mu : s->mu0, 1e-16);
     const OcpQpSolution* ws = warm_sol;
     for (int k = 0; k <= N; ++k) {
@@ -652,15 +654,27 @@ struct OcpQpSolver::Workspace {
       }
     }
     quad_cost = 0.5 * fz;
-    res.stat = std::max({inf_norm(rs), inf_norm(rsl), inf_norm(rsu)});
-    res.eq = inf_norm(req);
-    res.ineq = inf_norm(rin);
-    if (lam.size()) {
-      res.comp = lam.cwiseProduct(t).maxCoeff();  // 0 on absent sides
-      res.mu = m > 0 ? lam.dot(t) / m : 0.0;
-    }
-    res.ynorm = std::max(inf_norm(lam), inf_norm(pi));
+    res.stat = std::max({vk->amax(static_cast<int>(rs.size()), rs.data()),
+                         vk->amax(static_cast<int>(rsl.size()), rsl.data()),
+                         vk->amax(static_cast<int>(rsu.size()), rsu.data())});
+    res.eq = vk->amax(static_cast<int>(req.size()), req.data());
+    res.ineq = vk->amax(static_cast<int>(rin.size()), rin.data());
+    ineq_stats(res);
     return res;
+  }
+
+  // tinv, W, rc = lam t and lt for the current lam, t (see ineq_fresh).
+  void refresh_ineq() {
+    vk->ineq_state(static_cast<int>(lam.size()), lam.data(), t.data(), tinv.data(), W.data(),
+                   rc.data(), lt);
+    ineq_fresh = rc_lt = true;
+  }
+  // The complementarity and the dual norm of the residuals.
+  void ineq_stats(Residuals& res) {
+    if (!ineq_fresh) refresh_ineq();
+    res.comp = lt[0];  // 0 on absent sides
+    res.mu = m > 0 ? lt[1] / m : 0.0;
+    res.ynorm = std::max(lt[2], vk->amax(static_cast<int>(pi.size()), pi.data()));
   }
 
   // The residuals after a step of length a along an exact Newton direction: the stationarity,
@@ -677,11 +691,7 @@ struct OcpQpSolver::Workspace {
     res.stat = f * prev.stat;
     res.eq = f * prev.eq;
     res.ineq = f * prev.ineq;
-    if (lam.size()) {
-      res.comp = lam.cwiseProduct(t).maxCoeff();
-      res.mu = m > 0 ? lam.dot(t) / m : 0.0;
-    }
-    res.ynorm = std::max(inf_norm(lam), inf_norm(pi));
+    ineq_stats(res);
     return res;
   }
 
@@ -712,7 +722,7 @@ struct OcpQpSolver::Workspace {
   // ---- factorisation ------------------------------------------------------------------------
 
   bool factorize() {
-    W = lam.cwiseQuotient(t);  // 0 on absent sides (lam = 0, t = 1)
+    if (!ineq_fresh) refresh_ineq();  // W = lam / t: 0 on absent sides (lam = 0, t = 1)
     for (int k = N; k >= 0; --k) {
       const Node& n = nd[k];
       const auto Wk = W.segment(n.ot, n.nt);
@@ -786,7 +796,8 @@ struct OcpQpSolver::Workspace {
   // Step for the right-hand sides in rs, rsl, rsu, req, rin and rc (complementarity); fills dz,
   // dpi, dsl, dsu, dt, dlam. Uses the factorisation of the current iteration.
   void newton() {
-    rho = (rc + lam.cwiseProduct(rin)).cwiseQuotient(t);  // 0 on absent sides
+    const int nt = static_cast<int>(lam.size());
+    vk->scaled_comp(nt, 1.0, rc.data(), lam.data(), rin.data(), tinv.data(), rho.data());  // 0 on absent sides
     for (int k = 0; k <= N; ++k) rhs_node(k);
     // Backward: h_k -> [lu_k; p_k] in place (p_k: gradient of the cost-to-go at node k).
     for (int k = N; k >= 0; --k) {
@@ -819,7 +830,8 @@ struct OcpQpSolver::Workspace {
                  tmp1.data() + n.oy);
       recover_node(k);
     }
-    dlam = -(rc + lam.cwiseProduct(dt)).cwiseQuotient(t);  // 0 on absent sides (rc = dt = 0)
+    // dlam = -(rc + lam dt) / t: 0 on absent sides (rc = dt = 0)
+    vk->scaled_comp(nt, -1.0, rc.data(), lam.data(), dt.data(), tinv.data(), dlam.data());
   }
 
   // h = rs + J'(g_row): the reduced gradient, soft slacks eliminated.
@@ -897,6 +909,7 @@ struct OcpQpSolver::Workspace {
     }
     rin.setZero();
     rc.setZero();
+    rc_lt = false;
     return std::max({inf_norm(rs), inf_norm(rsl), inf_norm(rsu), inf_norm(req)});
   }
 
@@ -918,6 +931,7 @@ struct OcpQpSolver::Workspace {
   }
   // rc += v - clamp(v, 0.1 target, 10 target) with v the products at the trial step length a.
   void add_centrality(double a, double target) {
+    rc_lt = false;
     const double lo = 0.1 * target, hi = 10.0 * target;
     for (Index i = 0; i < t.size(); ++i) {
       if (mask(i) == 0.0) continue;
@@ -944,6 +958,7 @@ struct OcpQpSolver::Workspace {
   // Mehrotra's starting point: the full affine step from the cold start, then t and lam shifted
   // to be positive (1.5 x the most negative entry) and centred (half the mean product).
   void mehrotra_shift() {
+    ineq_fresh = rc_lt = false;
     z += dz;
     pi += dpi;
     sl += dsl;
@@ -966,33 +981,47 @@ struct OcpQpSolver::Workspace {
   }
 
   double max_step() const {
-    return kn[0]->step(static_cast<int>(lam.size()), t.data(), dt.data(), lam.data(), dlam.data());
+    return vk->step(static_cast<int>(lam.size()), t.data(), dt.data(), lam.data(), dlam.data());
   }
 
   double mu_after(double a) const {
     if (m == 0) return 0.0;
-    return ((lam + a * dlam).array() * (t + a * dt).array()).sum() / m;
+    return vk->mu_after(static_cast<int>(lam.size()), a, lam.data(), t.data(), dlam.data(),
+                        dt.data()) /
+           m;
   }
 
-  void set_rc_affine() { rc = lam.cwiseProduct(t); }
+  void set_rc_affine() {
+    if (!ineq_fresh) refresh_ineq();
+    if (!rc_lt) rc = lam.cwiseProduct(t);
+    rc_lt = true;
+  }
+  // rc = lam t + dlam dt - target mask (rc held lam t).
   void set_rc_corrector(double target) {
-    rc = (lam.array() * t.array() + dlam.array() * dt.array() - target * mask.array()).matrix();
+    set_rc_affine();
+    vk->corrector(static_cast<int>(rc.size()), target, dlam.data(), dt.data(), mask.data(),
+                  rc.data());
+    rc_lt = false;
   }
 
   bool step_finite() const {
-    return finite(dz) && finite(dpi) && finite(dlam) && finite(dt) && finite(dsl) && finite(dsu);
+    auto scan = [&](const VectorXd& x) { return vk->scan(static_cast<int>(x.size()), x.data()); };
+    return scan(dz) + scan(dpi) + scan(dlam) + scan(dt) + scan(dsl) + scan(dsu) == 0.0;
   }
 
+  // The step, and with it tinv, W, rc = lam t and lt of the new lam, t (ineq_fresh).
   void update(double a) {
-    z += a * dz;
-    pi += a * dpi;
-    sl += a * dsl;
-    su += a * dsu;
-    lam += a * dlam;
-    t += a * dt;
+    auto axpy = [&](const VectorXd& d, VectorXd& x) {
+      vk->axpy_scan(static_cast<int>(x.size()), a, d.data(), x.data());
+    };
+    axpy(dz, z);
+    axpy(dpi, pi);
+    axpy(dsl, sl);
+    axpy(dsu, su);
     // Keep the present sides strictly interior against rounding (absent ones stay lam 0, t 1).
-    lam = lam.cwiseMax(1e-300 * mask);
-    t = t.cwiseMax(1e-300 * mask);
+    vk->update_ineq(static_cast<int>(lam.size()), a, dlam.data(), dt.data(), mask.data(),
+                    lam.data(), t.data(), tinv.data(), W.data(), rc.data(), lt);
+    ineq_fresh = rc_lt = true;
   }
 
   // ---- output -------------------------------------------------------------------------------
@@ -1052,6 +1081,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
     const Node& n = w.nd[k];
     w.kn[k] = &qp_kernels::kernels_for(n.nu, n.nx, n.nx1);
   }
+  w.vk = &qp_kernels::vector_kernels();
   w.qp = &qp;
   w.s = &st;
   bool trivially_infeasible = false;
@@ -1138,6 +1168,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
       }
     } else {
       w.rc.setZero();
+      w.rc_lt = false;
       w.newton();
     }
     // Iterative refinement once the Riccati recursion sees large W (t -> 0 on active sides).

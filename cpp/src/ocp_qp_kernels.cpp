@@ -32,6 +32,8 @@ PCNMPC_INLINE v4p operator+(v4p a, v4p b) { return {a.lo + b.lo, a.hi + b.hi}; }
 PCNMPC_INLINE v4p operator-(v4p a, v4p b) { return {a.lo - b.lo, a.hi - b.hi}; }
 PCNMPC_INLINE v4p operator*(v4p a, v4p b) { return {a.lo * b.lo, a.hi * b.hi}; }
 PCNMPC_INLINE v4p operator*(v4p a, double s) { return {a.lo * s, a.hi * s}; }
+PCNMPC_INLINE v4p operator/(v4p a, v4p b) { return {a.lo / b.lo, a.hi / b.hi}; }
+PCNMPC_INLINE v4p operator-(v4p a) { return {-a.lo, -a.hi}; }
 PCNMPC_INLINE v4p& operator+=(v4p& a, v4p b) { return a = a + b; }
 PCNMPC_INLINE v4p& operator-=(v4p& a, v4p b) { return a = a - b; }
 template <class V>
@@ -757,22 +759,219 @@ PCNMPC_INLINE v4p vsel_ratio(v4p x, v4p dx) {
 PCNMPC_INLINE v4p vmin(v4p a, v4p b) {
   return {a.lo < b.lo ? a.lo : b.lo, a.hi < b.hi ? a.hi : b.hi};
 }
+// Any lane negative (NaN lanes are not).
+PCNMPC_INLINE bool any_neg(v4n x) {
+  const v4i c = x < 0.0;
+  return ((c[0] | c[1]) | (c[2] | c[3])) != 0;
+}
+PCNMPC_INLINE bool any_neg(v4p x) {
+  const v2i c = (x.lo < 0.0) | (x.hi < 0.0);
+  return (c[0] | c[1]) != 0;
+}
+PCNMPC_INLINE double hmin(v4n v) { return std::min(std::min(v[0], v[1]), std::min(v[2], v[3])); }
+PCNMPC_INLINE double hmin(v4p v) {
+  return std::min(std::min(v.lo[0], v.lo[1]), std::min(v.hi[0], v.hi[1]));
+}
+template <class V>
+PCNMPC_INLINE V vbroadcast(double s) {
+  const double b[4] = {s, s, s, s};
+  return vload<V>(b);
+}
+
+// The ratios x / -dx are divided out only in the 4-blocks where a side would cross the boundary
+// at (a hair more than) the shortest step found so far: a ratio below the current step a makes
+// x + a (1 + 1e-12) dx negative whatever the rounding (its error is some 1e-16 a |dx|), so the
+// blocks skipped hold no ratio below a, and the result is the minimum over all ratios exactly
+// (the same value as dividing every entry, with one multiply-add per entry instead of a
+// division in all but a few blocks).
 template <class V>
 PCNMPC_INLINE double step_impl(int n, const double* t, const double* dt, const double* l,
                                const double* dl) {
-  V a = vload<V>(kOnes);
+  double a = 1.0;
+  V at = vbroadcast<V>(a * (1.0 + 1e-12));
   int i = 0;
   for (; i + 4 <= n; i += 4) {
-    a = vmin(a, vsel_ratio(vload<V>(t + i), vload<V>(dt + i)));
-    a = vmin(a, vsel_ratio(vload<V>(l + i), vload<V>(dl + i)));
+    const V tv = vload<V>(t + i), dtv = vload<V>(dt + i);
+    const V lv = vload<V>(l + i), dlv = vload<V>(dl + i);
+    if (!any_neg(tv + at * dtv) && !any_neg(lv + at * dlv)) continue;
+    a = std::min(a, hmin(vmin(vsel_ratio(tv, dtv), vsel_ratio(lv, dlv))));
+    at = vbroadcast<V>(a * (1.0 + 1e-12));
   }
-  double out = 1.0;
-  for (int c = 0; c < 4; ++c) out = std::min(out, reinterpret_cast<const double*>(&a)[c]);
   for (; i < n; ++i) {
-    if (dt[i] < 0.0) out = std::min(out, -t[i] / dt[i]);
-    if (dl[i] < 0.0) out = std::min(out, -l[i] / dl[i]);
+    if (dt[i] < 0.0) a = std::min(a, -t[i] / dt[i]);
+    if (dl[i] < 0.0) a = std::min(a, -l[i] / dl[i]);
   }
-  return out;
+  return a;
+}
+
+// ---- element-wise work of the iteration over the stacked vectors (ocp_qp_kernels.hpp) --------
+
+template <class V>
+PCNMPC_INLINE V vmax(V a, V b);
+template <>
+PCNMPC_INLINE v4n vmax<v4n>(v4n a, v4n b) {
+  return a > b ? a : b;
+}
+template <>
+PCNMPC_INLINE v4p vmax<v4p>(v4p a, v4p b) {
+  return {a.lo > b.lo ? a.lo : b.lo, a.hi > b.hi ? a.hi : b.hi};
+}
+PCNMPC_INLINE double hmax(v4n v) { return std::max(std::max(v[0], v[1]), std::max(v[2], v[3])); }
+PCNMPC_INLINE double hmax(v4p v) {
+  return std::max(std::max(v.lo[0], v.lo[1]), std::max(v.hi[0], v.hi[1]));
+}
+template <class V>
+PCNMPC_INLINE V vabs(V x) {
+  return vmax<V>(x, -x);
+}
+
+// x += a d; returns the sum of d * 0 (NaN iff d holds a NaN or an inf).
+template <class V>
+PCNMPC_INLINE double axpy_scan_impl(int n, double a, const double* d, double* x) {
+  V acc = {};
+  double sacc = 0.0;
+  int i = 0;
+  for (; i + 4 <= n; i += 4) {
+    const V dv = vload<V>(d + i);
+    acc += dv * 0.0;
+    vstore(x + i, vload<V>(x + i) + dv * a);
+  }
+  for (; i < n; ++i) {
+    sacc += d[i] * 0.0;
+    x[i] += a * d[i];
+  }
+  return hsum(acc) + sacc;
+}
+
+// The sum of x * 0.
+template <class V>
+PCNMPC_INLINE double scan_impl(int n, const double* x) {
+  V acc = {};
+  double sacc = 0.0;
+  int i = 0;
+  for (; i + 4 <= n; i += 4) acc += vload<V>(x + i) * 0.0;
+  for (; i < n; ++i) sacc += x[i] * 0.0;
+  return hsum(acc) + sacc;
+}
+
+// The step on the inequalities and the quantities of the next iteration that follow from the new
+// l, t alone: l = max(l + a dl, 1e-300 m), t likewise; tinv = 1 / t, W = l tinv, rc = l t;
+// out = [max l t, sum l t, max l].
+template <class V>
+PCNMPC_INLINE void update_ineq_impl(int n, double a, const double* dl, const double* dt,
+                                    const double* m, double* l, double* t, double* tinv,
+                                    double* W, double* rc, double* out) {
+  V vmx = {}, vsum = {}, vlm = {};
+  const V tiny = vbroadcast<V>(1e-300), one = vbroadcast<V>(1.0);
+  int i = 0;
+  for (; i + 4 <= n; i += 4) {
+    const V mv = vload<V>(m + i) * tiny;
+    const V lv = vmax<V>(vload<V>(l + i) + vload<V>(dl + i) * a, mv);
+    const V tv = vmax<V>(vload<V>(t + i) + vload<V>(dt + i) * a, mv);
+    const V ti = one / tv, p = lv * tv;
+    vstore(l + i, lv);
+    vstore(t + i, tv);
+    vstore(tinv + i, ti);
+    vstore(W + i, lv * ti);
+    vstore(rc + i, p);
+    vmx = vmax<V>(vmx, p);
+    vsum += p;
+    vlm = vmax<V>(vlm, lv);
+  }
+  double mx = hmax(vmx), sum = hsum(vsum), lm = hmax(vlm);
+  for (; i < n; ++i) {
+    const double mv = 1e-300 * m[i];
+    const double lv = std::max(l[i] + a * dl[i], mv), tv = std::max(t[i] + a * dt[i], mv);
+    l[i] = lv;
+    t[i] = tv;
+    tinv[i] = 1.0 / tv;
+    W[i] = lv * tinv[i];
+    rc[i] = lv * tv;
+    mx = std::max(mx, rc[i]);
+    sum += rc[i];
+    lm = std::max(lm, lv);
+  }
+  out[0] = mx;
+  out[1] = sum;
+  out[2] = lm;
+}
+
+// tinv = 1 / t, W = l tinv, rc = l t; out as update_ineq (the same without a step).
+template <class V>
+PCNMPC_INLINE void ineq_state_impl(int n, const double* l, const double* t, double* tinv,
+                                   double* W, double* rc, double* out) {
+  V vmx = {}, vsum = {}, vlm = {};
+  const V one = vbroadcast<V>(1.0);
+  int i = 0;
+  for (; i + 4 <= n; i += 4) {
+    const V lv = vload<V>(l + i), tv = vload<V>(t + i);
+    const V ti = one / tv, p = lv * tv;
+    vstore(tinv + i, ti);
+    vstore(W + i, lv * ti);
+    vstore(rc + i, p);
+    vmx = vmax<V>(vmx, p);
+    vsum += p;
+    vlm = vmax<V>(vlm, vabs<V>(lv));
+  }
+  double mx = hmax(vmx), sum = hsum(vsum), lm = hmax(vlm);
+  for (; i < n; ++i) {
+    tinv[i] = 1.0 / t[i];
+    W[i] = l[i] * tinv[i];
+    rc[i] = l[i] * t[i];
+    mx = std::max(mx, rc[i]);
+    sum += rc[i];
+    lm = std::max(lm, std::abs(l[i]));
+  }
+  out[0] = mx;
+  out[1] = sum;
+  out[2] = lm;
+}
+
+// out = s (rc + l r) tinv (s = +-1): the Newton step's rho (s = 1, r the primal residual) and
+// dlam (s = -1, r = dt).
+template <class V>
+PCNMPC_INLINE void scaled_comp_impl(int n, double s, const double* rc, const double* l,
+                                    const double* r, const double* tinv, double* out) {
+  int i = 0;
+  for (; i + 4 <= n; i += 4)
+    vstore(out + i, (vload<V>(rc + i) + vload<V>(l + i) * vload<V>(r + i)) *
+                        (vload<V>(tinv + i) * s));
+  for (; i < n; ++i) out[i] = (rc[i] + l[i] * r[i]) * (tinv[i] * s);
+}
+
+// sum (l + a dl)(t + a dt): the complementarity after a step of length a (times the count).
+template <class V>
+PCNMPC_INLINE double mu_after_impl(int n, double a, const double* l, const double* t,
+                                   const double* dl, const double* dt) {
+  V acc = {};
+  double sacc = 0.0;
+  int i = 0;
+  for (; i + 4 <= n; i += 4)
+    acc += (vload<V>(l + i) + vload<V>(dl + i) * a) * (vload<V>(t + i) + vload<V>(dt + i) * a);
+  for (; i < n; ++i) sacc += (l[i] + a * dl[i]) * (t[i] + a * dt[i]);
+  return hsum(acc) + sacc;
+}
+
+// rc += dl dt - target m: the corrector's complementarity from the predictor's (rc = l t).
+template <class V>
+PCNMPC_INLINE void corrector_impl(int n, double target, const double* dl, const double* dt,
+                                  const double* m, double* rc) {
+  int i = 0;
+  for (; i + 4 <= n; i += 4)
+    vstore(rc + i, vload<V>(rc + i) + vload<V>(dl + i) * vload<V>(dt + i) -
+                       vload<V>(m + i) * target);
+  for (; i < n; ++i) rc[i] = rc[i] + dl[i] * dt[i] - target * m[i];
+}
+
+// max |x| (0 for n = 0).
+template <class V>
+PCNMPC_INLINE double amax_impl(int n, const double* x) {
+  V acc = {};
+  double m = 0.0;
+  int i = 0;
+  for (; i + 4 <= n; i += 4) acc = vmax<V>(acc, vabs<V>(vload<V>(x + i)));
+  for (; i < n; ++i) m = std::max(m, std::abs(x[i]));
+  return std::max(m, hmax(acc));
 }
 
 // ---- data copies of the solver's setup, with the NaN/inf scan folded in -----------------------
@@ -1061,6 +1260,48 @@ PCNMPC_QP_FIXED(avx2, __attribute__((target("avx2,fma"))), v4n)
 #endif
 #undef PCNMPC_QP_FIXED
 
+#define PCNMPC_QP_VECTOR(SUFFIX, ATTR, V)                                                         \
+  ATTR double axpy_scan_##SUFFIX(int n, double a, const double* d, double* x) {                  \
+    return axpy_scan_impl<V>(n, a, d, x);                                                         \
+  }                                                                                               \
+  ATTR double scan_##SUFFIX(int n, const double* x) { return scan_impl<V>(n, x); }              \
+  ATTR void update_ineq_##SUFFIX(int n, double a, const double* dl, const double* dt,            \
+                                 const double* m, double* l, double* t, double* tinv, double* W,  \
+                                 double* rc, double* out) {                                       \
+    update_ineq_impl<V>(n, a, dl, dt, m, l, t, tinv, W, rc, out);                                 \
+  }                                                                                               \
+  ATTR void ineq_state_##SUFFIX(int n, const double* l, const double* t, double* tinv,           \
+                                double* W, double* rc, double* out) {                             \
+    ineq_state_impl<V>(n, l, t, tinv, W, rc, out);                                                \
+  }                                                                                               \
+  ATTR void scaled_comp_##SUFFIX(int n, double s, const double* rc, const double* l,             \
+                                 const double* r, const double* tinv, double* out) {              \
+    scaled_comp_impl<V>(n, s, rc, l, r, tinv, out);                                               \
+  }                                                                                               \
+  ATTR double mu_after_##SUFFIX(int n, double a, const double* l, const double* t,               \
+                                const double* dl, const double* dt) {                             \
+    return mu_after_impl<V>(n, a, l, t, dl, dt);                                                  \
+  }                                                                                               \
+  ATTR void corrector_##SUFFIX(int n, double target, const double* dl, const double* dt,         \
+                               const double* m, double* rc) {                                     \
+    corrector_impl<V>(n, target, dl, dt, m, rc);                                                  \
+  }                                                                                               \
+  ATTR double amax_##SUFFIX(int n, const double* x) { return amax_impl<V>(n, x); }              \
+  ATTR double step_v_##SUFFIX(int n, const double* t, const double* dt, const double* l,         \
+                              const double* dl) {                                                 \
+    return step_impl<V>(n, t, dt, l, dl);                                                         \
+  }                                                                                               \
+  const VectorKernels vector_##SUFFIX{axpy_scan_##SUFFIX,   scan_##SUFFIX,     update_ineq_##SUFFIX, \
+                                      ineq_state_##SUFFIX,  scaled_comp_##SUFFIX,                  \
+                                      mu_after_##SUFFIX,    corrector_##SUFFIX, amax_##SUFFIX,     \
+                                      step_v_##SUFFIX,      #SUFFIX};
+
+PCNMPC_QP_VECTOR(generic, , v4p)
+#ifdef PCNMPC_QP_SIMD
+PCNMPC_QP_VECTOR(avx2, __attribute__((target("avx2,fma"))), v4n)
+#endif
+#undef PCNMPC_QP_VECTOR
+
 bool g_force_generic = false;
 
 bool use_avx2() {
@@ -1096,6 +1337,13 @@ const DenseKernels& dense_kernels() {
   if (use_avx2()) return avx2;
 #endif
   return generic_kernels();
+}
+
+const VectorKernels& vector_kernels(bool generic) {
+#ifdef PCNMPC_QP_SIMD
+  if (!generic && use_avx2()) return vector_avx2;
+#endif
+  return vector_generic;
 }
 
 const DenseKernels& kernels_for(int nu, int nx, int nx1, bool generic) {

@@ -69,6 +69,39 @@ struct DenseKernels {
   const char* name;
 };
 
+// The element-wise work of the interior-point iteration on the stacked vectors of all nodes
+// (inequalities: l the multipliers, t the slacks, m the mask of the present sides), compiled
+// like the dense kernels. "Scan" sums x * 0: 0, or NaN when x holds a NaN or an inf.
+struct VectorKernels {
+  // x += a d (n entries); returns the scan of d.
+  double (*axpy_scan)(int n, double a, const double* d, double* x);
+  double (*scan)(int n, const double* x);
+  // The step on the inequalities, l = max(l + a dl, 1e-300 m), t likewise, and what the next
+  // iteration needs of the new l, t: tinv = 1 / t, W = l tinv, rc = l t, out = [max(l t),
+  // sum(l t), max(l)].
+  void (*update_ineq)(int n, double a, const double* dl, const double* dt, const double* m,
+                      double* l, double* t, double* tinv, double* W, double* rc, double* out);
+  // The same for the current l, t (no step; out[2] = max |l|).
+  void (*ineq_state)(int n, const double* l, const double* t, double* tinv, double* W,
+                     double* rc, double* out);
+  // out = s (rc + l r) tinv.
+  void (*scaled_comp)(int n, double s, const double* rc, const double* l, const double* r,
+                      const double* tinv, double* out);
+  // sum (l + a dl)(t + a dt).
+  double (*mu_after)(int n, double a, const double* l, const double* t, const double* dl,
+                     const double* dt);
+  // rc += dl dt - target m.
+  void (*corrector)(int n, double target, const double* dl, const double* dt, const double* m,
+                    double* rc);
+  // max |x| (0 for n = 0).
+  double (*amax)(int n, const double* x);
+  // DenseKernels::step.
+  double (*step)(int n, const double* t, const double* dt, const double* l, const double* dl);
+  const char* name;
+};
+// AVX2/FMA when the CPU has it (and ocp_qp_kernels(true) did not force generic), else generic.
+const VectorKernels& vector_kernels(bool generic = false);
+
 // ext[b] = 1 + the last column of X (mp x m, mp a multiple of 4) with a nonzero entry in rows
 // 4b..4b+3, 0 when there is none (NaN counts as nonzero): the trmm_rl structure of X, exact.
 void row_block_extents(int mp, int m, const double* X, int ldx, int* ext);
