@@ -484,10 +484,13 @@ struct OcpQpSolver::Workspace {
   template <class Out>
   void forces(int k, const VectorXd& ll, Out&& f) {
     const Node& n = nd[k];
-    auto d = dl.segment(n.oc, n.nc);  // upper minus lower: the force on z
-    d = ll.segment(n.ot + n.up(0), n.nc) - ll.segment(n.ot + n.lo(0), n.nc);
-    for (int i = 0; i < n.nb; ++i) f(bidx[k](i)) += d(i);
-    if (n.ng > 0) kn[k]->gemv_n(n.nz, n.ng, G[k].data(), n.nz, d.data() + n.nb, f.data());
+    double* d = dl.data() + n.oc;  // upper minus lower: the force on z
+    const double* lk = ll.data() + n.ot;
+    for (int i = 0; i < n.nc; ++i) d[i] = lk[n.up(i)] - lk[n.lo(i)];
+    double* fk = f.data();
+    const int* bi = bidx[k].data();
+    for (int i = 0; i < n.nb; ++i) fk[bi[i]] += d[i];
+    if (n.ng > 0) kn[k]->gemv_n(n.nz, n.ng, G[k].data(), n.nz, d + n.nb, fk);
   }
 
   // ---- initial point ------------------------------------------------------------------------
@@ -616,19 +619,27 @@ struct OcpQpSolver::Workspace {
       const auto zk = z.segment(n.oz, n.nz);
       rows(k, z, v);
       // Primal inequality residuals a'z + c - t.
-      auto rk = rin.segment(n.ot, n.nt);
-      const auto tk = t.segment(n.ot, n.nt);
-      const auto vk = v.segment(n.oc, n.nc);
-      rk.segment(n.lo(0), n.nc) = vk - lb.segment(n.oc, n.nc) - tk.segment(n.lo(0), n.nc);
-      rk.segment(n.up(0), n.nc) = ub.segment(n.oc, n.nc) - vk - tk.segment(n.up(0), n.nc);
+      // (Raw loops, as in recover_node; an absent side's slack is 0, so the soft terms may
+      // follow the mask.)
+      double* rk = rin.data() + n.ot;
+      const double* tk = t.data() + n.ot;
+      const double* vk = v.data() + n.oc;
+      const double* lbk = lb.data() + n.oc;
+      const double* ubk = ub.data() + n.oc;
+      const double* mk = mask.data() + n.ot;
+      const int nc = n.nc;
+      for (int i = 0; i < nc; ++i) {
+        rk[i] = (vk[i] - lbk[i] - tk[i]) * mk[i];
+        rk[nc + i] = (ubk[i] - vk[i] - tk[nc + i]) * mk[nc + i];
+      }
       for (int j = 0; j < n.ns; ++j) {
         const int row = srow[k](j);
-        rk(n.lo(row)) += sl(n.os + j);
-        rk(n.up(row)) += su(n.os + j);
+        const double slj = sl(n.os + j), suj = su(n.os + j);
+        rk[n.lo(row)] += slj * mk[n.lo(row)];
+        rk[n.up(row)] += suj * mk[n.up(row)];
+        rk[n.ls(j)] = (slj - tk[n.ls(j)]) * mk[n.ls(j)];
+        rk[n.us(j)] = (suj - tk[n.us(j)]) * mk[n.us(j)];
       }
-      rk.segment(n.ls(0), n.ns) = sl.segment(n.os, n.ns) - tk.segment(n.ls(0), n.ns);
-      rk.segment(n.us(0), n.ns) = su.segment(n.os, n.ns) - tk.segment(n.us(0), n.ns);
-      rk.array() *= mask.segment(n.ot, n.nt).array();
       // Stationarity.
       auto rsk = rs.segment(n.oz, n.nz);
       kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), s_zero[k] ? nullptr : qp->S[k].data(), qp->Q[k].data(),
@@ -638,12 +649,11 @@ struct OcpQpSolver::Workspace {
       const auto gk = grad.segment(n.oz, n.nz);
       fz += zk.dot(rsk) + zk.dot(gk);
       forces(k, lam, rsk);
-      const auto lk = lam.segment(n.ot, n.nt);
-      const auto mk = mask.segment(n.ot, n.nt);
+      const double* lk = lam.data() + n.ot;
       for (int j = 0; j < n.ns; ++j) {
         const int row = srow[k](j), q = n.os + j;
-        rsl(q) = mk(n.ls(j)) * (Zl(q) * sl(q) + zl(q) - lk(n.lo(row)) - lk(n.ls(j)));
-        rsu(q) = mk(n.us(j)) * (Zu(q) * su(q) + zu(q) - lk(n.up(row)) - lk(n.us(j)));
+        rsl(q) = mk[n.ls(j)] * (Zl(q) * sl(q) + zl(q) - lk[n.lo(row)] - lk[n.ls(j)]);
+        rsu(q) = mk[n.us(j)] * (Zu(q) * su(q) + zu(q) - lk[n.up(row)] - lk[n.us(j)]);
       }
       // Dynamics.
       if (k < N) {
@@ -725,26 +735,26 @@ struct OcpQpSolver::Workspace {
     if (!ineq_fresh) refresh_ineq();  // W = lam / t: 0 on absent sides (lam = 0, t = 1)
     for (int k = N; k >= 0; --k) {
       const Node& n = nd[k];
-      const auto Wk = W.segment(n.ot, n.nt);
-      const auto mk = mask.segment(n.ot, n.nt);
-      auto wk = wrow.segment(n.oc, n.nc);
-      wk = Wk.segment(n.lo(0), n.nc) + Wk.segment(n.up(0), n.nc);
+      const double* Wk = W.data() + n.ot;
+      const double* mk = mask.data() + n.ot;
+      double* wk = wrow.data() + n.oc;
+      for (int i = 0; i < n.nc; ++i) wk[i] = Wk[i] + Wk[n.nc + i];
       // Soft rows: eliminating the slack leaves the weight W_row (Z + W_sign) / (Z + W_row +
       // W_sign).
       for (int j = 0; j < n.ns; ++j) {
         const int row = srow[k](j), q = n.os + j;
         double w = 0.0;
-        if (mk(n.ls(j)) != 0.0) {
-          const double wl = Wk(n.lo(row)), ws = Wk(n.ls(j));
+        if (mk[n.ls(j)] != 0.0) {
+          const double wl = Wk[n.lo(row)], ws = Wk[n.ls(j)];
           Dl(q) = Zl(q) + wl + ws;
           w += wl * (Zl(q) + ws) / Dl(q);
         }
-        if (mk(n.us(j)) != 0.0) {
-          const double wu = Wk(n.up(row)), ws = Wk(n.us(j));
+        if (mk[n.us(j)] != 0.0) {
+          const double wu = Wk[n.up(row)], ws = Wk[n.us(j)];
           Du(q) = Zu(q) + wu + ws;
           w += wu * (Zu(q) + ws) / Du(q);
         }
-        wk(row) = w;
+        wk[row] = w;
       }
       double dmax = 0.0;
       if (!factor_node(k, s->reg, dmax, true) && !factor_node(k, s->reg, dmax, false)) {
@@ -766,9 +776,11 @@ struct OcpQpSolver::Workspace {
     MatrixXd& Lk = L[k];
     // L = H on and below the diagonal 4 x 4 blocks (the strict upper part is never read).
     kn[k]->copy_tril(np, n.nz, H[k].data(), Lk.data(), np);
-    Lk.diagonal().head(n.nz).array() += reg;
-    const auto wk = wrow.segment(n.oc, n.nc);
-    for (int i = 0; i < n.nb; ++i) Lk(bidx[k](i), bidx[k](i)) += wk(i);
+    double* lk = Lk.data();
+    for (int i = 0; i < n.nz; ++i) lk[i * (np + 1)] += reg;
+    const double* wk = wrow.data() + n.oc;
+    const int* bi = bidx[k].data();
+    for (int i = 0; i < n.nb; ++i) lk[bi[i] * (np + 1)] += wk[i];
     MatrixXd& Uk = U[k];  // [G w^1/2 | BAt Lp]
     const bool sp = sparse[k] != 0;
     if (k < N && n.nx1 > 0) {
@@ -780,7 +792,12 @@ struct OcpQpSolver::Workspace {
       kn[k]->trmm_rl(np, n.nx1, BAt[k].data(), np, L[k + 1].data() + nn.nu + nn.nu * np1, np1,
                      Uk.data() + static_cast<Index>(n.ng) * np, np, nullptr);
     }
-    for (int j = 0; j < n.ng; ++j) Uk.col(j).head(n.nz) = std::sqrt(wk(n.nb + j)) * G[k].col(j);
+    for (int j = 0; j < n.ng; ++j) {
+      const double sw = std::sqrt(wk[n.nb + j]);
+      const double* g = G[k].data() + static_cast<Index>(j) * n.nz;
+      double* u = Uk.data() + static_cast<Index>(j) * np;
+      for (int i = 0; i < n.nz; ++i) u[i] = sw * g[i];
+    }
     if (fused)
       return kn[k]->syrk_potrf(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(),
                                np, sp ? ulo[k].data() : nullptr, sp ? uhi[k].data() : nullptr);
@@ -835,53 +852,63 @@ struct OcpQpSolver::Workspace {
   }
 
   // h = rs + J'(g_row): the reduced gradient, soft slacks eliminated.
+  // (Plain loops on the node's raw entries: the nodes' vectors are a dozen entries long, too short
+  // for Eigen's per-expression set-up to pay.)
   void rhs_node(int k) {
     const Node& n = nd[k];
-    const auto rk = rho.segment(n.ot, n.nt);
-    const auto Wk = W.segment(n.ot, n.nt);
-    const auto mk = mask.segment(n.ot, n.nt);
-    auto gk = grow.segment(n.oc, n.nc);
-    gk = rk.segment(n.lo(0), n.nc) - rk.segment(n.up(0), n.nc);
+    const double* rk = rho.data() + n.ot;
+    const double* Wk = W.data() + n.ot;
+    const double* mk = mask.data() + n.ot;
+    double* gk = grow.data() + n.oc;
+    const int nc = n.nc;
+    for (int i = 0; i < nc; ++i) gk[i] = rk[i] - rk[nc + i];
     for (int j = 0; j < n.ns; ++j) {
       const int row = srow[k](j), q = n.os + j;
       double gr = 0.0;
-      if (mk(n.ls(j)) != 0.0) {
-        gsl(q) = rsl(q) + rk(n.lo(row)) + rk(n.ls(j));
-        gr += rk(n.lo(row)) - Wk(n.lo(row)) * gsl(q) / Dl(q);
+      if (mk[n.ls(j)] != 0.0) {
+        gsl(q) = rsl(q) + rk[n.lo(row)] + rk[n.ls(j)];
+        gr += rk[n.lo(row)] - Wk[n.lo(row)] * gsl(q) / Dl(q);
       }
-      if (mk(n.us(j)) != 0.0) {
-        gsu(q) = rsu(q) + rk(n.up(row)) + rk(n.us(j));
-        gr -= rk(n.up(row)) - Wk(n.up(row)) * gsu(q) / Du(q);
+      if (mk[n.us(j)] != 0.0) {
+        gsu(q) = rsu(q) + rk[n.up(row)] + rk[n.us(j)];
+        gr -= rk[n.up(row)] - Wk[n.up(row)] * gsu(q) / Du(q);
       }
-      gk(row) = gr;
+      gk[row] = gr;
     }
-    auto hk = h.segment(n.oz, n.nz);
-    hk = rs.segment(n.oz, n.nz);
-    for (int i = 0; i < n.nb; ++i) hk(bidx[k](i)) += gk(i);
-    if (n.ng > 0) kn[k]->gemv_n(n.nz, n.ng, G[k].data(), n.nz, gk.data() + n.nb, hk.data());
+    double* hk = h.data() + n.oz;
+    std::copy_n(rs.data() + n.oz, n.nz, hk);
+    const int* bi = bidx[k].data();
+    for (int i = 0; i < n.nb; ++i) hk[bi[i]] += gk[i];
+    if (n.ng > 0) kn[k]->gemv_n(n.nz, n.ng, G[k].data(), n.nz, gk + n.nb, hk);
   }
 
-  // Slack steps and dt of node k from dz (dlam follows globally).
+  // Slack steps and dt of node k from dz (dlam follows globally). An absent side has mask 0 and
+  // no slack step (dsl = 0 where the lower side is absent, dsu likewise), so masking before the
+  // soft rows' terms gives the same dt.
   void recover_node(int k) {
     const Node& n = nd[k];
     rows(k, dz, dv);
-    const auto dvk = dv.segment(n.oc, n.nc);
-    const auto Wk = W.segment(n.ot, n.nt);
-    const auto mk = mask.segment(n.ot, n.nt);
-    const auto rk = rin.segment(n.ot, n.nt);
-    auto dtk = dt.segment(n.ot, n.nt);
-    dtk.segment(n.lo(0), n.nc) = dvk + rk.segment(n.lo(0), n.nc);
-    dtk.segment(n.up(0), n.nc) = rk.segment(n.up(0), n.nc) - dvk;
+    const double* dvk = dv.data() + n.oc;
+    const double* Wk = W.data() + n.ot;
+    const double* mk = mask.data() + n.ot;
+    const double* rk = rin.data() + n.ot;
+    double* dtk = dt.data() + n.ot;
+    const int nc = n.nc;
+    for (int i = 0; i < nc; ++i) {
+      dtk[i] = (dvk[i] + rk[i]) * mk[i];
+      dtk[nc + i] = (rk[nc + i] - dvk[i]) * mk[nc + i];
+    }
     for (int j = 0; j < n.ns; ++j) {
       const int row = srow[k](j), q = n.os + j;
-      dsl(q) = mk(n.ls(j)) != 0.0 ? -(gsl(q) + Wk(n.lo(row)) * dvk(row)) / Dl(q) : 0.0;
-      dsu(q) = mk(n.us(j)) != 0.0 ? -(gsu(q) - Wk(n.up(row)) * dvk(row)) / Du(q) : 0.0;
-      dtk(n.lo(row)) += dsl(q);
-      dtk(n.up(row)) += dsu(q);
+      const double l = mk[n.ls(j)] != 0.0 ? -(gsl(q) + Wk[n.lo(row)] * dvk[row]) / Dl(q) : 0.0;
+      const double u = mk[n.us(j)] != 0.0 ? -(gsu(q) - Wk[n.up(row)] * dvk[row]) / Du(q) : 0.0;
+      dsl(q) = l;
+      dsu(q) = u;
+      dtk[n.lo(row)] += l;
+      dtk[n.up(row)] += u;
+      dtk[n.ls(j)] = (l + rk[n.ls(j)]) * mk[n.ls(j)];
+      dtk[n.us(j)] = (u + rk[n.us(j)]) * mk[n.us(j)];
     }
-    dtk.segment(n.ls(0), n.ns) = dsl.segment(n.os, n.ns) + rk.segment(n.ls(0), n.ns);
-    dtk.segment(n.us(0), n.ns) = dsu.segment(n.os, n.ns) + rk.segment(n.us(0), n.ns);
-    dtk.array() *= mk.array();
   }
 
   // Residual of the Newton equations (stationarity, dynamics) at the computed step, written into
