@@ -305,6 +305,9 @@ struct OcpQpSolver::Workspace {
   // current lam, t (update() computes them with the step; lam and t change nowhere else but in
   // initialize() and mehrotra_shift()). rc_lt: rc holds the products lam t (the predictor's).
   bool ineq_fresh = false, rc_lt = false;
+  // z = 0 and pi = 0 exactly (a cold start before its first step): the products with z and pi in
+  // the residuals are then zero and skipped.
+  bool primal_zero = false;
   double lt[3] = {0.0, 0.0, 0.0};
 
   explicit Workspace(const OcpQpDims& d) : N(d.N) {
@@ -502,6 +505,7 @@ struct OcpQpSolver::Workspace {
     const bool warm = warm_sol != nullptr;
     const bool duals = warm && s->warm_duals;
     ineq_fresh = rc_lt = false;
+    primal_zero = !warm;
     double mu0 = std::max(warm ? s->warm_mu : s->mu0, 1e-16);
     const OcpQpSolution* ws = warm_sol;
     for (int k = 0; k <= N; ++k) {
@@ -539,7 +543,10 @@ struct OcpQpSolver::Workspace {
     double violation = 0.0;
     for (int k = 0; k <= N; ++k) {
       const Node& n = nd[k];
-      rows(k, z, v);
+      if (warm)
+        rows(k, z, v);
+      else
+        v.segment(n.oc, n.nc).setZero();  // z = 0
       auto tk = t.segment(n.ot, n.nt);
       const auto vk = v.segment(n.oc, n.nc);
       for (int i = 0; i < n.nc; ++i) {
@@ -617,7 +624,10 @@ struct OcpQpSolver::Workspace {
     for (int k = 0; k <= N; ++k) {
       const Node& n = nd[k];
       const auto zk = z.segment(n.oz, n.nz);
-      rows(k, z, v);
+      if (primal_zero)
+        v.segment(n.oc, n.nc).setZero();
+      else
+        rows(k, z, v);
       // Primal inequality residuals a'z + c - t.
       // (Raw loops, as in recover_node; an absent side's slack is 0, so the soft terms may
       // follow the mask.)
@@ -642,12 +652,16 @@ struct OcpQpSolver::Workspace {
       }
       // Stationarity.
       auto rsk = rs.segment(n.oz, n.nz);
-      kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), s_zero[k] ? nullptr : qp->S[k].data(), qp->Q[k].data(),
-                  BAt[k].data(), pad4(n.nz), zk.data(), pi.data() + n.oy,
-                  k > 0 ? pi.data() + nd[k - 1].oy : nullptr, grad.data() + n.oz, rsk.data(),
-                  false);
       const auto gk = grad.segment(n.oz, n.nz);
-      fz += zk.dot(rsk) + zk.dot(gk);
+      if (primal_zero) {
+        rsk = gk;  // H 0 + g + BAt 0 - 0 (the data are finite)
+      } else {
+        kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), s_zero[k] ? nullptr : qp->S[k].data(),
+                    qp->Q[k].data(), BAt[k].data(), pad4(n.nz), zk.data(), pi.data() + n.oy,
+                    k > 0 ? pi.data() + nd[k - 1].oy : nullptr, grad.data() + n.oz, rsk.data(),
+                    false);
+        fz += zk.dot(rsk) + zk.dot(gk);
+      }
       forces(k, lam, rsk);
       const double* lk = lam.data() + n.ot;
       for (int j = 0; j < n.ns; ++j) {
@@ -656,7 +670,9 @@ struct OcpQpSolver::Workspace {
         rsu(q) = mk[n.us(j)] * (Zu(q) * su(q) + zu(q) - lk[n.up(row)] - lk[n.us(j)]);
       }
       // Dynamics.
-      if (k < N) {
+      if (k < N && primal_zero) {
+        req.segment(n.oy, n.nx1) = bvec.segment(n.oy, n.nx1);  // BAt' 0 + b - 0
+      } else if (k < N) {
         kn[k]->dyn(n.nz, n.nx1, BAt[k].data(), pad4(n.nz), zk.data(), bvec.data() + n.oy,
                    z.data() + nd[k + 1].oz + nd[k + 1].nu, req.data() + n.oy, false);
         const auto pk = pi.segment(n.oy, n.nx1);
@@ -985,7 +1001,7 @@ struct OcpQpSolver::Workspace {
   // Mehrotra's starting point: the full affine step from the cold start, then t and lam shifted
   // to be positive (1.5 x the most negative entry) and centred (half the mean product).
   void mehrotra_shift() {
-    ineq_fresh = rc_lt = false;
+    ineq_fresh = rc_lt = primal_zero = false;
     z += dz;
     pi += dpi;
     sl += dsl;
@@ -1049,6 +1065,7 @@ struct OcpQpSolver::Workspace {
     vk->update_ineq(static_cast<int>(lam.size()), a, dlam.data(), dt.data(), mask.data(),
                     lam.data(), t.data(), tinv.data(), W.data(), rc.data(), lt);
     ineq_fresh = rc_lt = true;
+    primal_zero = false;
   }
 
   // ---- output -------------------------------------------------------------------------------
