@@ -318,3 +318,121 @@ def test_general_row_products(r: int, c: int, nu: int, trans: bool, generic: boo
     got = _core._qpk_gemv(A, x, y, trans, generic, nu)
     want = A.T @ x if trans else y + A @ x
     np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)
+
+
+# ---- the element-wise kernels of the iteration (VectorKernels) -----------------------------------
+
+LENGTHS = [0, 1, 3, 4, 7, 16, 33, 832]
+
+
+def _ineq(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+    """Slacks t > 0, multipliers l >= 0 and steps; about a quarter of the sides absent (mask 0,
+    l = 0, t = 1, zero step) as in the solver."""
+    m = (rng.random(n) > 0.25).astype(float)
+    t = np.where(m > 0, rng.uniform(1e-3, 2.0, n), 1.0)
+    l = np.where(m > 0, rng.uniform(1e-3, 2.0, n), 0.0)
+    dt = rng.standard_normal(n) * m
+    dl = rng.standard_normal(n) * m
+    return {"m": m, "t": t, "l": l, "dt": dt, "dl": dl}
+
+
+def _step_reference(t: np.ndarray, dt: np.ndarray, l: np.ndarray, dl: np.ndarray) -> float:
+    ratios = [1.0]
+    for x, d in ((t, dt), (l, dl)):
+        neg = d < 0
+        ratios.extend(list(-x[neg] / d[neg]))
+    return float(min(ratios))
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize("n", LENGTHS)
+def test_step_is_the_exact_minimum_ratio(n: int, generic: bool) -> None:
+    rng = _rng(n, 30)
+    for scale in (0.1, 1.0, 30.0):  # full steps, some blocks crossing, most blocks crossing
+        v = _ineq(rng, n)
+        dt, dl = v["dt"] * scale, v["dl"] * scale
+        got = _core._qpk_step(v["t"], dt, v["l"], dl, generic)
+        # the same divisions as the reference: equal to the last bit, not only close
+        assert got == _step_reference(v["t"], dt, v["l"], dl)
+        assert np.all(v["t"] + got * dt >= -1e-15 * np.abs(v["t"]))
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+def test_step_finds_a_ratio_a_hair_below_the_current_one(generic: bool) -> None:
+    # ratios 0.5 then 0.5 (1 - 1e-15) in a later block: the second one must be found, though
+    # t + 0.5 dt rounds to (almost) zero there
+    n = 16
+    t, l = np.ones(n), np.ones(n)
+    dt, dl = np.zeros(n), np.zeros(n)
+    dt[1] = -2.0
+    t[9] = 0.5 * (1 - 1e-15)
+    dt[9] = -1.0
+    got = _core._qpk_step(t, dt, l, dl, generic)
+    assert got == _step_reference(t, dt, l, dl) == t[9]
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize("n", LENGTHS)
+def test_update_ineq_steps_and_derives_the_next_iteration(n: int, generic: bool) -> None:
+    rng = _rng(n, 31)
+    v = _ineq(rng, n)
+    a = 0.7
+    l, t, tinv, W, rc, (mx, sm, lm) = _core._qpk_update_ineq(
+        a, v["dl"], v["dt"], v["m"], v["l"], v["t"], generic
+    )
+    l_ref = np.maximum(v["l"] + a * v["dl"], 1e-300 * v["m"])
+    t_ref = np.maximum(v["t"] + a * v["dt"], 1e-300 * v["m"])
+    np.testing.assert_allclose(l, l_ref, rtol=1e-15, atol=1e-15)
+    np.testing.assert_allclose(t, t_ref, rtol=1e-15, atol=1e-15)
+    np.testing.assert_allclose(tinv, 1 / t, rtol=1e-15)
+    np.testing.assert_allclose(W, l / t, rtol=1e-15)
+    np.testing.assert_allclose(rc, l * t, rtol=1e-15)
+    assert mx == (np.max(l * t) if n else 0.0)
+    assert sm == pytest.approx(np.sum(l * t), rel=1e-14, abs=1e-300)
+    assert lm == (np.max(l) if n else 0.0)
+    assert np.all(l[v["m"] == 0] == 0) and np.all(t[v["m"] == 0] == 1)
+    assert np.all(l[v["m"] > 0] > 0) and np.all(t[v["m"] > 0] > 0)
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize("n", LENGTHS)
+def test_ineq_state_and_the_newton_products(n: int, generic: bool) -> None:
+    rng = _rng(n, 32)
+    v = _ineq(rng, n)
+    l, t = v["l"], v["t"]
+    tinv, W, rc, (mx, sm, lm) = _core._qpk_ineq_state(l, t, generic)
+    np.testing.assert_allclose(tinv, 1 / t, rtol=1e-15)
+    np.testing.assert_allclose(W, l / t, rtol=1e-15)
+    np.testing.assert_allclose(rc, l * t, rtol=1e-15)
+    assert mx == (np.max(l * t) if n else 0.0) and lm == (np.max(np.abs(l)) if n else 0.0)
+    assert sm == pytest.approx(np.sum(l * t), rel=1e-14, abs=1e-300)
+    r = rng.standard_normal(n)
+    for s in (1.0, -1.0):
+        got = _core._qpk_scaled_comp(s, rc, l, r, tinv, generic)
+        scale = (np.abs(rc) + np.abs(l * r)) / t  # cancellation: error ~ eps scale
+        assert np.all(np.abs(got - s * (rc + l * r) / t) <= 4e-16 * scale)
+    a = 0.3
+    got = _core._qpk_mu_after(a, l, t, v["dl"], v["dt"], generic)
+    ref = np.sum((l + a * v["dl"]) * (t + a * v["dt"]))
+    assert got == pytest.approx(ref, rel=1e-13, abs=1e-13)
+    got = _core._qpk_corrector(0.01, v["dl"], v["dt"], v["m"], rc.copy(), generic)
+    ref = l * t + v["dl"] * v["dt"] - 0.01 * v["m"]
+    scale = np.abs(l * t) + np.abs(v["dl"] * v["dt"]) + 0.01  # cancellation: error ~ eps scale
+    assert np.all(np.abs(got - ref) <= 4e-16 * scale)
+
+
+@pytest.mark.parametrize("generic", KERNELS)
+@pytest.mark.parametrize("n", LENGTHS)
+def test_axpy_scan_and_amax(n: int, generic: bool) -> None:
+    rng = _rng(n, 33)
+    d, x = rng.standard_normal(n), rng.standard_normal(n)
+    y, scan, scan2, amax = _core._qpk_axpy_scan(0.25, d, x, generic)
+    np.testing.assert_allclose(y, x + 0.25 * d, rtol=1e-15, atol=1e-15)
+    assert scan == 0.0 and scan2 == 0.0
+    assert amax == (np.max(np.abs(d)) if n else 0.0)
+    for bad in (np.nan, np.inf, -np.inf):
+        for i in {0, n // 2, n - 1} if n else set():
+            db = d.copy()
+            db[i] = bad
+            _, scan, scan2, _ = _core._qpk_axpy_scan(0.25, db, x, generic)
+            assert np.isnan(scan) and np.isnan(scan2)

@@ -5,6 +5,7 @@
 #include <pybind11/numpy.h>
 #include <pybind11/stl.h>
 
+#include <initializer_list>
 #include <limits>
 #include <optional>
 #include <sstream>
@@ -147,6 +148,90 @@ int check_syrk_args(const Eigen::Ref<const MatrixXd>& M, const Eigen::Ref<const 
   need(lo.has_value() == hi.has_value() && (!lo || (lo->size() == blocks && hi->size() == blocks)),
        "lo and hi: both or neither, one entry per 4-row block");
   return n;
+}
+
+// The element-wise kernels (qp_kernels::VectorKernels) on numpy vectors of one length.
+const qp_kernels::VectorKernels& vk(bool generic) { return qp_kernels::vector_kernels(generic); }
+int same_size(std::initializer_list<const VectorXd*> v) {
+  const Eigen::Index n = (*v.begin())->size();
+  for (const VectorXd* x : v) need(x->size() == n, "vectors of one length");
+  return static_cast<int>(n);
+}
+
+void bind_vector_hooks(py::module_& m) {
+  m.def(
+      "_qpk_step",
+      [](const VectorXd& t, const VectorXd& dt, const VectorXd& l, const VectorXd& dl,
+         bool generic) {
+        const int n = same_size({&t, &dt, &l, &dl});
+        return vk(generic).step(n, t.data(), dt.data(), l.data(), dl.data());
+      },
+      py::arg("t"), py::arg("dt"), py::arg("l"), py::arg("dl"), py::arg("generic") = false,
+      "Testing hook: the largest a <= 1 with t + a dt >= 0 and l + a dl >= 0.");
+  m.def(
+      "_qpk_update_ineq",
+      [](double a, const VectorXd& dl, const VectorXd& dt, const VectorXd& msk, VectorXd l,
+         VectorXd t, bool generic) {
+        const int n = same_size({&dl, &dt, &msk, &l, &t});
+        VectorXd tinv(n), W(n), rc(n);
+        double out[3];
+        vk(generic).update_ineq(n, a, dl.data(), dt.data(), msk.data(), l.data(), t.data(),
+                                tinv.data(), W.data(), rc.data(), out);
+        return py::make_tuple(l, t, tinv, W, rc, py::make_tuple(out[0], out[1], out[2]));
+      },
+      py::arg("a"), py::arg("dl"), py::arg("dt"), py::arg("mask"), py::arg("l"), py::arg("t"),
+      py::arg("generic") = false,
+      "Testing hook: (l, t, 1/t, l/t, l t, (max l t, sum l t, max l)) after the step a.");
+  m.def(
+      "_qpk_ineq_state",
+      [](const VectorXd& l, const VectorXd& t, bool generic) {
+        const int n = same_size({&l, &t});
+        VectorXd tinv(n), W(n), rc(n);
+        double out[3];
+        vk(generic).ineq_state(n, l.data(), t.data(), tinv.data(), W.data(), rc.data(), out);
+        return py::make_tuple(tinv, W, rc, py::make_tuple(out[0], out[1], out[2]));
+      },
+      py::arg("l"), py::arg("t"), py::arg("generic") = false,
+      "Testing hook: (1/t, l/t, l t, (max l t, sum l t, max |l|)).");
+  m.def(
+      "_qpk_scaled_comp",
+      [](double sgn, const VectorXd& rc, const VectorXd& l, const VectorXd& r,
+         const VectorXd& tinv, bool generic) {
+        const int n = same_size({&rc, &l, &r, &tinv});
+        VectorXd out(n);
+        vk(generic).scaled_comp(n, sgn, rc.data(), l.data(), r.data(), tinv.data(), out.data());
+        return out;
+      },
+      py::arg("s"), py::arg("rc"), py::arg("l"), py::arg("r"), py::arg("tinv"),
+      py::arg("generic") = false, "Testing hook: s (rc + l r) tinv.");
+  m.def(
+      "_qpk_mu_after",
+      [](double a, const VectorXd& l, const VectorXd& t, const VectorXd& dl, const VectorXd& dt,
+         bool generic) {
+        const int n = same_size({&l, &t, &dl, &dt});
+        return vk(generic).mu_after(n, a, l.data(), t.data(), dl.data(), dt.data());
+      },
+      py::arg("a"), py::arg("l"), py::arg("t"), py::arg("dl"), py::arg("dt"),
+      py::arg("generic") = false, "Testing hook: sum (l + a dl)(t + a dt).");
+  m.def(
+      "_qpk_corrector",
+      [](double target, const VectorXd& dl, const VectorXd& dt, const VectorXd& msk,
+         VectorXd rc, bool generic) {
+        const int n = same_size({&dl, &dt, &msk, &rc});
+        vk(generic).corrector(n, target, dl.data(), dt.data(), msk.data(), rc.data());
+        return rc;
+      },
+      py::arg("target"), py::arg("dl"), py::arg("dt"), py::arg("mask"), py::arg("rc"),
+      py::arg("generic") = false, "Testing hook: rc + dl dt - target mask.");
+  m.def(
+      "_qpk_axpy_scan",
+      [](double a, const VectorXd& d, VectorXd x, bool generic) {
+        const int n = same_size({&d, &x});
+        const double scan = vk(generic).axpy_scan(n, a, d.data(), x.data());
+        return py::make_tuple(x, scan, vk(generic).scan(n, d.data()), vk(generic).amax(n, d.data()));
+      },
+      py::arg("a"), py::arg("d"), py::arg("x"), py::arg("generic") = false,
+      "Testing hook: (x + a d, axpy's scan of d, scan of d, max |d|); a scan is 0 or NaN.");
 }
 
 void bind_kernel_hooks(py::module_& m) {
@@ -348,6 +433,7 @@ void bind_kernel_hooks(py::module_& m) {
       py::arg("L"), py::arg("h"), py::arg("dz"), py::arg("nu"), py::arg("Lp"), py::arg("req"),
       py::arg("p1"), py::arg("BAt"), py::arg("generic") = false,
       "Testing hook: the forward Riccati sweep of one node, returns (dz, dxn, dpi).");
+  bind_vector_hooks(m);
 }
 
 }  // namespace

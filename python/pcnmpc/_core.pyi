@@ -147,6 +147,27 @@ def _qpk_fwd(
     generic: bool = False,
 ) -> tuple[Array, Array, Array]: ...
 
+# The element-wise kernels of the iteration (ocp_qp_kernels.hpp, VectorKernels) on 1-D arrays.
+def _qpk_step(t: Array, dt: Array, l: Array, dl: Array, generic: bool = False) -> float: ...
+def _qpk_update_ineq(
+    a: float, dl: Array, dt: Array, mask: Array, l: Array, t: Array, generic: bool = False
+) -> tuple[Array, Array, Array, Array, Array, tuple[float, float, float]]: ...
+def _qpk_ineq_state(
+    l: Array, t: Array, generic: bool = False
+) -> tuple[Array, Array, Array, tuple[float, float, float]]: ...
+def _qpk_scaled_comp(
+    s: float, rc: Array, l: Array, r: Array, tinv: Array, generic: bool = False
+) -> Array: ...
+def _qpk_mu_after(
+    a: float, l: Array, t: Array, dl: Array, dt: Array, generic: bool = False
+) -> float: ...
+def _qpk_corrector(
+    target: float, dl: Array, dt: Array, mask: Array, rc: Array, generic: bool = False
+) -> Array: ...
+def _qpk_axpy_scan(
+    a: float, d: Array, x: Array, generic: bool = False
+) -> tuple[Array, float, float, float]: ...
+
 class OcpQpDims:
     N: int
     nx: list[int]
