@@ -789,14 +789,26 @@ PCNMPC_INLINE double step_impl(int n, const double* t, const double* dt, const d
                                const double* dl) {
   double a = 1.0;
   V at = vbroadcast<V>(a * (1.0 + 1e-12));
-  int i = 0;
-  for (; i + 4 <= n; i += 4) {
-    const V tv = vload<V>(t + i), dtv = vload<V>(dt + i);
-    const V lv = vload<V>(l + i), dlv = vload<V>(dl + i);
-    if (!any_neg(tv + at * dtv) && !any_neg(lv + at * dlv)) continue;
-    a = std::min(a, hmin(vmin(vsel_ratio(tv, dtv), vsel_ratio(lv, dlv))));
+  // The exact ratios of entries i0..i0+4b-1 (b 4-blocks) into a.
+  auto divide = [&](int i0, int b) {
+    for (int i = i0; i < i0 + 4 * b; i += 4)
+      a = std::min(a, hmin(vmin(vsel_ratio(vload<V>(t + i), vload<V>(dt + i)),
+                                vsel_ratio(vload<V>(l + i), vload<V>(dl + i)))));
     at = vbroadcast<V>(a * (1.0 + 1e-12));
+  };
+  int i = 0;
+  // 16 entries per test (one horizontal test per four blocks), then single blocks.
+  for (; i + 16 <= n; i += 16) {
+    V v = vmin(vload<V>(t + i) + at * vload<V>(dt + i), vload<V>(l + i) + at * vload<V>(dl + i));
+    for (int c = 4; c < 16; c += 4)
+      v = vmin(v, vmin(vload<V>(t + i + c) + at * vload<V>(dt + i + c),
+                       vload<V>(l + i + c) + at * vload<V>(dl + i + c)));
+    if (any_neg(v)) divide(i, 4);
   }
+  for (; i + 4 <= n; i += 4)
+    if (any_neg(vmin(vload<V>(t + i) + at * vload<V>(dt + i),
+                     vload<V>(l + i) + at * vload<V>(dl + i))))
+      divide(i, 1);
   for (; i < n; ++i) {
     if (dt[i] < 0.0) a = std::min(a, -t[i] / dt[i]);
     if (dl[i] < 0.0) a = std::min(a, -l[i] / dl[i]);
