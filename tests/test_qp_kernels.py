@@ -254,6 +254,12 @@ def test_syrk_potrf_is_the_cholesky_factor_of_m_plus_u_ut(
     ok, L = _core._qpk_syrk_potrf(M + junk, U, generic, nu, *args)
     assert ok
     np.testing.assert_allclose(L, np.linalg.cholesky(M + U @ U.T), rtol=1e-11, atol=1e-11)
+    # read from a separate H (the destination's entries never read) with a diagonal added
+    dg = rng.uniform(0.0, 3.0, n)
+    ok, L = _core._qpk_syrk_potrf(M + junk, U, generic, nu, *args, dg, True)
+    assert ok
+    ref = np.linalg.cholesky(M + np.diag(dg) + U @ U.T)
+    np.testing.assert_allclose(L, ref, rtol=1e-11, atol=1e-11)
 
 
 @pytest.mark.parametrize("generic", KERNELS)

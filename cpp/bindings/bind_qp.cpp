@@ -5,6 +5,7 @@
 #include <pybind11/numpy.h>
 #include <pybind11/stl.h>
 
+#include <cmath>
 #include <initializer_list>
 #include <limits>
 #include <optional>
@@ -254,19 +255,28 @@ void bind_kernel_hooks(py::module_& m) {
   m.def(
       "_qpk_syrk_potrf",
       [](const Eigen::Ref<const MatrixXd>& M, const Eigen::Ref<const MatrixXd>& U, bool generic,
-         int nu, std::optional<Eigen::VectorXi> lo, std::optional<Eigen::VectorXi> hi) {
+         int nu, std::optional<Eigen::VectorXi> lo, std::optional<Eigen::VectorXi> hi,
+         std::optional<VectorXd> dg, bool from_h) {
         const int n = check_syrk_args(M, U, lo, hi), np = pad4(n);
+        need(!dg || dg->size() == n, "dg: n entries");
         RowsPadded Mp = padded(M, np), Up = padded(U);
+        VectorXd dgp = VectorXd::Zero(np);
+        if (dg) dgp.head(n) = *dg;
+        // from_h: M is the source H, the factor goes to a matrix of NaN (nothing read from it)
+        RowsPadded out = from_h ? RowsPadded::Constant(np, np, std::nan("")) : Mp;
         const bool ok = kernel_set(generic, nu, n - nu, n - nu)
                             .syrk_potrf(np, n, static_cast<int>(U.cols()), Up.data(), np,
-                                        Mp.data(), np, lo ? lo->data() : nullptr,
-                                        hi ? hi->data() : nullptr);
+                                        out.data(), np, lo ? lo->data() : nullptr,
+                                        hi ? hi->data() : nullptr, from_h ? Mp.data() : nullptr,
+                                        dg ? dgp.data() : nullptr);
         return py::make_tuple(ok,
-                              MatrixXd(Mp.topLeftCorner(n, n).triangularView<Eigen::Lower>()));
+                              MatrixXd(out.topLeftCorner(n, n).triangularView<Eigen::Lower>()));
       },
       py::arg("M"), py::arg("U"), py::arg("generic") = false, py::arg("nu") = -1,
-      py::arg("lo") = py::none(), py::arg("hi") = py::none(),
-      "Testing hook: (ok, lower Cholesky factor of tril(M) + U U') through the fused kernel.");
+      py::arg("lo") = py::none(), py::arg("hi") = py::none(), py::arg("dg") = py::none(),
+      py::arg("from_h") = false,
+      "Testing hook: (ok, lower Cholesky factor of tril(M) + diag(dg) + U U') through the fused\n"
+      "kernel; from_h: M is read as the kernel's H and the factor written elsewhere.");
   m.def(
       "_qpk_row_block_extents",
       [](const Eigen::Ref<const MatrixXd>& X) {

@@ -282,6 +282,7 @@ struct OcpQpSolver::Workspace {
   // Cholesky factor L of M_k (its trailing nx x nx block is chol(P_k)), U = [G w^1/2 | BAt Lp].
   std::vector<MatrixXd> BAt, G, L, U;
   std::vector<MatrixXd> H;  // [R S; S' Q] (lower triangle), rows and columns padded like L
+  std::vector<VectorXd> dg;  // the diagonal added to H in M_k (reg + box weights; padded, 0)
   std::vector<VectorXi> bidx, soft, srow;  // z-index of box rows; row -> soft j or -1; j -> row
   // Zero-block structure per node (QpSettings::exploit_structure), per 4-row block of z: BAt's
   // extents (trmm_rl) and U's nonzero column ranges [ulo, uhi) (syrk_add); sparse: any of them
@@ -344,6 +345,7 @@ struct OcpQpSolver::Workspace {
       G.push_back(MatrixXd::Zero(n.nz, n.ng));
       L.push_back(MatrixXd::Zero(pad4(n.nz), pad4(n.nz)));
       H.push_back(MatrixXd::Zero(pad4(n.nz), pad4(n.nz)));
+      dg.push_back(VectorXd::Zero(pad4(n.nz)));
       kn.push_back(nullptr);
       U.push_back(MatrixXd::Zero(pad4(n.nz), n.nx1 + n.ng));
       bidx.push_back(VectorXi::Zero(n.nb));
@@ -790,13 +792,20 @@ struct OcpQpSolver::Workspace {
     if (n.nz == 0) return true;
     const int np = pad4(n.nz);
     MatrixXd& Lk = L[k];
-    // L = H on and below the diagonal 4 x 4 blocks (the strict upper part is never read).
-    kn[k]->copy_tril(np, n.nz, H[k].data(), Lk.data(), np);
     double* lk = Lk.data();
-    for (int i = 0; i < n.nz; ++i) lk[i * (np + 1)] += reg;
     const double* wk = wrow.data() + n.oc;
     const int* bi = bidx[k].data();
-    for (int i = 0; i < n.nb; ++i) lk[bi[i] * (np + 1)] += wk[i];
+    double* dgk = dg[k].data();
+    if (fused) {
+      // The fused kernel reads H itself and adds the diagonal reg + box weights.
+      for (int i = 0; i < n.nz; ++i) dgk[i] = reg;
+      for (int i = 0; i < n.nb; ++i) dgk[bi[i]] += wk[i];
+    } else {
+      // L = H on and below the diagonal 4 x 4 blocks (the strict upper part is never read).
+      kn[k]->copy_tril(np, n.nz, H[k].data(), lk, np);
+      for (int i = 0; i < n.nz; ++i) lk[i * (np + 1)] += reg;
+      for (int i = 0; i < n.nb; ++i) lk[bi[i] * (np + 1)] += wk[i];
+    }
     MatrixXd& Uk = U[k];  // [G w^1/2 | BAt Lp]
     const bool sp = sparse[k] != 0;
     if (k < N && n.nx1 > 0) {
@@ -815,8 +824,9 @@ struct OcpQpSolver::Workspace {
       for (int i = 0; i < n.nz; ++i) u[i] = sw * g[i];
     }
     if (fused)
-      return kn[k]->syrk_potrf(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(),
-                               np, sp ? ulo[k].data() : nullptr, sp ? uhi[k].data() : nullptr);
+      return kn[k]->syrk_potrf(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, lk, np,
+                               sp ? ulo[k].data() : nullptr, sp ? uhi[k].data() : nullptr,
+                               H[k].data(), dgk);
     if (Uk.cols() > 0)
       kn[k]->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np,
                       sp ? ulo[k].data() : nullptr, sp ? uhi[k].data() : nullptr);

@@ -333,19 +333,33 @@ PCNMPC_INLINE bool potrf_impl(int mp, int n, double* M, int ldm) {
 // chol(M + U U') in place (syrk_add then potrf in one pass, as HPIPM's dsyrk_dpotrf): left-looking,
 // so that each 4 x 4 block of a panel is loaded once, gets its U U' terms (over the ranges lo, hi
 // when Sp) and the factor's columns left of the panel in registers, and is stored once.
+// The diagonal block's c_j[j] += d[j] (e: the unit vectors).
+template <class V>
+PCNMPC_INLINE void add_diag(const double (&e)[4][4], const double* d, V& c0, V& c1, V& c2, V& c3) {
+  c0 += vload<V>(e[0]) * d[0];
+  c1 += vload<V>(e[1]) * d[1];
+  c2 += vload<V>(e[2]) * d[2];
+  c3 += vload<V>(e[3]) * d[3];
+}
+
 template <class V, bool Sp>
 PCNMPC_INLINE bool syrk_potrf_impl(int mp, int n, int k, const double* U, int ldu, double* M,
-                                   int ldm, const int* lo, const int* hi) {
+                                   int ldm, const int* lo, const int* hi, const double* H,
+                                   const double* dg) {
+  const double* src = H ? H : M;  // the blocks of tril(H) (or M) are read where M's are written
+  const double e[4][4] = {{1, 0, 0, 0}, {0, 1, 0, 0}, {0, 0, 1, 0}, {0, 0, 0, 1}};
   for (int jb = 0; jb < n; jb += 4) {
     int i = jb;
     // Two row blocks per pass share the broadcasts of the panel's rows (8 x 4 accumulators): the
     // union of their U ranges is summed (U is zero outside each, so the extra terms are 0).
     for (; i + 8 <= mp; i += 8) {
       double* m0 = M + i + jb * ldm;
-      V c0 = vload<V>(m0), c1 = vload<V>(m0 + ldm), c2 = vload<V>(m0 + 2 * ldm),
-        c3 = vload<V>(m0 + 3 * ldm);
-      V d0 = vload<V>(m0 + 4), d1 = vload<V>(m0 + 4 + ldm), d2 = vload<V>(m0 + 4 + 2 * ldm),
-        d3 = vload<V>(m0 + 4 + 3 * ldm);
+      const double* s0 = src + i + jb * ldm;
+      V c0 = vload<V>(s0), c1 = vload<V>(s0 + ldm), c2 = vload<V>(s0 + 2 * ldm),
+        c3 = vload<V>(s0 + 3 * ldm);
+      V d0 = vload<V>(s0 + 4), d1 = vload<V>(s0 + 4 + ldm), d2 = vload<V>(s0 + 4 + 2 * ldm),
+        d3 = vload<V>(s0 + 4 + 3 * ldm);
+      if (dg && i == jb) add_diag<V>(e, dg + jb, c0, c1, c2, c3);
       const int p0 = Sp ? std::max(std::min(lo[i >> 2], lo[(i >> 2) + 1]), lo[jb >> 2]) : 0;
       const int p1 = Sp ? std::min(std::max(hi[i >> 2], hi[(i >> 2) + 1]), hi[jb >> 2]) : k;
       const double* a = U + i + p0 * ldu;
@@ -387,8 +401,10 @@ PCNMPC_INLINE bool syrk_potrf_impl(int mp, int n, int k, const double* U, int ld
     }
     for (; i < mp; i += 4) {
       double* m0 = M + i + jb * ldm;
-      V c0 = vload<V>(m0), c1 = vload<V>(m0 + ldm), c2 = vload<V>(m0 + 2 * ldm),
-        c3 = vload<V>(m0 + 3 * ldm);
+      const double* s0 = src + i + jb * ldm;
+      V c0 = vload<V>(s0), c1 = vload<V>(s0 + ldm), c2 = vload<V>(s0 + 2 * ldm),
+        c3 = vload<V>(s0 + 3 * ldm);
+      if (dg && i == jb) add_diag<V>(e, dg + jb, c0, c1, c2, c3);
       const int p0 = Sp ? std::max(lo[i >> 2], lo[jb >> 2]) : 0;
       const int p1 = Sp ? std::min(hi[i >> 2], hi[jb >> 2]) : k;
       const double* a = U + i + p0 * ldu;
@@ -1099,9 +1115,10 @@ PCNMPC_INLINE void copy_tril_impl(int mp, int n, const double* A, double* B, int
     return potrf_impl<V>(mp, n, M, ldm);                                                          \
   }                                                                                               \
   ATTR bool syrk_potrf_##SUFFIX(int mp, int n, int k, const double* U, int ldu, double* M,        \
-                                int ldm, const int* lo, const int* hi) {                          \
-    if (lo) return syrk_potrf_impl<V, true>(mp, n, k, U, ldu, M, ldm, lo, hi);                    \
-    return syrk_potrf_impl<V, false>(mp, n, k, U, ldu, M, ldm, nullptr, nullptr);                 \
+                                int ldm, const int* lo, const int* hi, const double* H,           \
+                                const double* dg) {                                               \
+    if (lo) return syrk_potrf_impl<V, true>(mp, n, k, U, ldu, M, ldm, lo, hi, H, dg);             \
+    return syrk_potrf_impl<V, false>(mp, n, k, U, ldu, M, ldm, nullptr, nullptr, H, dg);          \
   }                                                                                               \
   ATTR double step_##SUFFIX(int n, const double* t, const double* dt, const double* l,            \
                             const double* dl) {                                                   \
@@ -1185,12 +1202,14 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
       return potrf_impl<V>(mp, n, M, ldm);                                                        \
     }                                                                                             \
     ATTR static bool syrk_potrf(int mp, int n, int k, const double* U, int ldu, double* M,        \
-                                int ldm, const int* lo, const int* hi) {                          \
+                                int ldm, const int* lo, const int* hi, const double* H,           \
+                                const double* dg) {                                               \
       const bool fixed = mp == NP && n == NZ && ldu == NP && ldm == NP;                           \
-      if (fixed && lo) return syrk_potrf_impl<V, true>(NP, NZ, k, U, NP, M, NP, lo, hi);          \
-      if (fixed) return syrk_potrf_impl<V, false>(NP, NZ, k, U, NP, M, NP, nullptr, nullptr);     \
-      if (lo) return syrk_potrf_impl<V, true>(mp, n, k, U, ldu, M, ldm, lo, hi);                  \
-      return syrk_potrf_impl<V, false>(mp, n, k, U, ldu, M, ldm, nullptr, nullptr);               \
+      if (fixed && lo) return syrk_potrf_impl<V, true>(NP, NZ, k, U, NP, M, NP, lo, hi, H, dg);   \
+      if (fixed)                                                                                  \
+        return syrk_potrf_impl<V, false>(NP, NZ, k, U, NP, M, NP, nullptr, nullptr, H, dg);       \
+      if (lo) return syrk_potrf_impl<V, true>(mp, n, k, U, ldu, M, ldm, lo, hi, H, dg);           \
+      return syrk_potrf_impl<V, false>(mp, n, k, U, ldu, M, ldm, nullptr, nullptr, H, dg);        \
     }                                                                                             \
     ATTR static void stat(int nu, int nx, int nx1, const double* R, const double* S,              \
                           const double* Q, const double* BAt, int ldb, const double* z,           \

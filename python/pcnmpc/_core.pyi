@@ -106,6 +106,8 @@ def _qpk_syrk_potrf(
     nu: int = -1,
     lo: npt.ArrayLike | None = None,
     hi: npt.ArrayLike | None = None,
+    dg: Array | None = None,
+    from_h: bool = False,
 ) -> tuple[bool, Array]: ...
 def _qpk_row_block_extents(X: Array) -> Array: ...
 def _qpk_trmm(

@@ -52,8 +52,11 @@ struct DenseKernels {
   double (*step)(int n, const double* t, const double* dt, const double* l, const double* dl);
   // syrk_add then potrf in one left-looking pass (each block loaded and stored once): the lower
   // Cholesky factor of tril(M) + U U' in place; same arguments, same result up to rounding.
+  // H (null: M): the blocks on and below the diagonal are read from H (same layout as M) and
+  // only written to M, and dg (null: none; mp entries) is added to the diagonal: the factor of
+  // tril(H) + diag(dg) + U U' without copying H into M first.
   bool (*syrk_potrf)(int mp, int n, int k, const double* U, int ldu, double* M, int ldm,
-                     const int* lo, const int* hi);
+                     const int* lo, const int* hi, const double* H, const double* dg);
   // B = A' (A m x n, leading dims lda, ldb; no padding needed), 4 x 4 blocks in registers; returns
   // the sum of A * 0: 0, or NaN when A holds a NaN or an inf (the solver's input scan rides on the
   // copy of its data).
