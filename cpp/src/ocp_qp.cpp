@@ -532,15 +532,16 @@ struct OcpQpSolver::Workspace {
         lk.segment(n.ls(0), n.ns) = warm->lam_ls[k];
         lk.segment(n.us(0), n.ns) = warm->lam_us[k];
       }
-      if (!warm) {
-        zk.setZero();
-        sl.segment(n.os, n.ns).setZero();
-        su.segment(n.os, n.ns).setZero();
-        pi.segment(n.oy, n.nx1).setZero();
-      }
     }
-    sl = sl.cwiseProduct(mask_ls());
-    su = su.cwiseProduct(mask_us());
+    if (warm) {
+      sl = sl.cwiseProduct(mask_ls());
+      su = su.cwiseProduct(mask_us());
+    } else {
+      z.setZero();
+      sl.setZero();
+      su.setZero();
+      pi.setZero();
+    }
     // Constraint values at the initial primal point.
     double violation = 0.0;
     for (int k = 0; k <= N; ++k) {
@@ -549,18 +550,25 @@ struct OcpQpSolver::Workspace {
         rows(k, z, v);
       else
         v.segment(n.oc, n.nc).setZero();  // z = 0
-      auto tk = t.segment(n.ot, n.nt);
-      const auto vk = v.segment(n.oc, n.nc);
+      double* tk = t.data() + n.ot;
+      const double* vk = v.data() + n.oc;
+      const double* lbk = lb.data() + n.oc;
+      const double* ubk = ub.data() + n.oc;
+      const int* sk = soft[k].data();
+      const double* slk = sl.data() + n.os;
+      const double* suk = su.data() + n.os;
       for (int i = 0; i < n.nc; ++i) {
-        const int j = soft[k](i);
-        tk(n.lo(i)) = vk(i) - lb(n.oc + i) + (j >= 0 ? sl(n.os + j) : 0.0);
-        tk(n.up(i)) = ub(n.oc + i) - vk(i) + (j >= 0 ? su(n.os + j) : 0.0);
+        const int j = sk[i];
+        tk[n.lo(i)] = vk[i] - lbk[i] + (j >= 0 ? slk[j] : 0.0);
+        tk[n.up(i)] = ubk[i] - vk[i] + (j >= 0 ? suk[j] : 0.0);
       }
-      tk.segment(n.ls(0), n.ns) = sl.segment(n.os, n.ns);
-      tk.segment(n.us(0), n.ns) = su.segment(n.os, n.ns);
-      const auto mk = mask.segment(n.ot, n.nt);
+      for (int j = 0; j < n.ns; ++j) {
+        tk[n.ls(j)] = slk[j];
+        tk[n.us(j)] = suk[j];
+      }
+      const double* mk = mask.data() + n.ot;
       for (int i = 0; i < n.nt; ++i)
-        if (mk(i) != 0.0) violation = std::max(violation, -tk(i));
+        if (mk[i] != 0.0) violation = std::max(violation, -tk[i]);
     }
     if (!warm) {
       // A cold start whose z = 0 is (nearly) primal feasible, e.g. the shifted plan of an RTI
@@ -571,19 +579,19 @@ struct OcpQpSolver::Workspace {
         duals ? (floor_override >= 0 ? floor_override : s->warm_floor) : std::sqrt(mu0);
     for (int k = 0; k <= N; ++k) {
       const Node& n = nd[k];
-      auto tk = t.segment(n.ot, n.nt);
-      auto lk = lam.segment(n.ot, n.nt);
-      const auto mk = mask.segment(n.ot, n.nt);
+      double* tk = t.data() + n.ot;
+      double* lk = lam.data() + n.ot;
+      const double* mk = mask.data() + n.ot;
       for (int i = 0; i < n.nt; ++i) {
-        if (mk(i) == 0.0) {
-          tk(i) = 1.0;
-          lk(i) = 0.0;
+        if (mk[i] == 0.0) {
+          tk[i] = 1.0;
+          lk[i] = 0.0;
         } else if (duals) {
-          tk(i) = std::max(tk(i), tmin);
-          lk(i) = std::max(lk(i), tmin);
+          tk[i] = std::max(tk[i], tmin);
+          lk[i] = std::max(lk[i], tmin);
         } else {
-          tk(i) = std::max(tk(i), tmin);
-          lk(i) = mu0 / tk(i);
+          tk[i] = std::max(tk[i], tmin);
+          lk[i] = mu0 / tk[i];
         }
       }
       if (!duals) {
@@ -591,8 +599,8 @@ struct OcpQpSolver::Workspace {
         // often orders of magnitude above mu0.
         for (int j = 0; j < n.ns; ++j) {
           const int row = srow[k](j);
-          if (mk(n.ls(j)) != 0.0) lk(n.ls(j)) = std::max(zl(n.os + j) - lk(n.lo(row)), lk(n.ls(j)));
-          if (mk(n.us(j)) != 0.0) lk(n.us(j)) = std::max(zu(n.os + j) - lk(n.up(row)), lk(n.us(j)));
+          if (mk[n.ls(j)] != 0.0) lk[n.ls(j)] = std::max(zl(n.os + j) - lk[n.lo(row)], lk[n.ls(j)]);
+          if (mk[n.us(j)] != 0.0) lk[n.us(j)] = std::max(zu(n.os + j) - lk[n.up(row)], lk[n.us(j)]);
         }
       }
     }
