@@ -332,19 +332,19 @@ LENGTHS = [0, 1, 3, 4, 7, 16, 33, 832]
 
 
 def _ineq(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
-    """Slacks t > 0, multipliers l >= 0 and steps; about a quarter of the sides absent (mask 0,
-    l = 0, t = 1, zero step) as in the solver."""
+    """Slacks t > 0, multipliers lam >= 0 and steps; about a quarter of the sides absent (mask 0,
+    lam = 0, t = 1, zero step) as in the solver."""
     m = (rng.random(n) > 0.25).astype(float)
     t = np.where(m > 0, rng.uniform(1e-3, 2.0, n), 1.0)
-    l = np.where(m > 0, rng.uniform(1e-3, 2.0, n), 0.0)
+    lam = np.where(m > 0, rng.uniform(1e-3, 2.0, n), 0.0)
     dt = rng.standard_normal(n) * m
     dl = rng.standard_normal(n) * m
-    return {"m": m, "t": t, "l": l, "dt": dt, "dl": dl}
+    return {"m": m, "t": t, "l": lam, "dt": dt, "dl": dl}
 
 
-def _step_reference(t: np.ndarray, dt: np.ndarray, l: np.ndarray, dl: np.ndarray) -> float:
+def _step_reference(t: np.ndarray, dt: np.ndarray, lam: np.ndarray, dl: np.ndarray) -> float:
     ratios = [1.0]
-    for x, d in ((t, dt), (l, dl)):
+    for x, d in ((t, dt), (lam, dl)):
         neg = d < 0
         ratios.extend(list(-x[neg] / d[neg]))
     return float(min(ratios))
@@ -368,13 +368,13 @@ def test_step_finds_a_ratio_a_hair_below_the_current_one(generic: bool) -> None:
     # ratios 0.5 then 0.5 (1 - 1e-15) in a later block: the second one must be found, though
     # t + 0.5 dt rounds to (almost) zero there
     n = 16
-    t, l = np.ones(n), np.ones(n)
+    t, lam = np.ones(n), np.ones(n)
     dt, dl = np.zeros(n), np.zeros(n)
     dt[1] = -2.0
     t[9] = 0.5 * (1 - 1e-15)
     dt[9] = -1.0
-    got = _core._qpk_step(t, dt, l, dl, generic)
-    assert got == _step_reference(t, dt, l, dl) == t[9]
+    got = _core._qpk_step(t, dt, lam, dl, generic)
+    assert got == _step_reference(t, dt, lam, dl) == t[9]
 
 
 @pytest.mark.parametrize("generic", KERNELS)
@@ -383,21 +383,21 @@ def test_update_ineq_steps_and_derives_the_next_iteration(n: int, generic: bool)
     rng = _rng(n, 31)
     v = _ineq(rng, n)
     a = 0.7
-    l, t, tinv, W, rc, (mx, sm, lm) = _core._qpk_update_ineq(
+    lam, t, tinv, W, rc, (mx, sm, lm) = _core._qpk_update_ineq(
         a, v["dl"], v["dt"], v["m"], v["l"], v["t"], generic
     )
     l_ref = np.maximum(v["l"] + a * v["dl"], 1e-300 * v["m"])
     t_ref = np.maximum(v["t"] + a * v["dt"], 1e-300 * v["m"])
-    np.testing.assert_allclose(l, l_ref, rtol=1e-15, atol=1e-15)
+    np.testing.assert_allclose(lam, l_ref, rtol=1e-15, atol=1e-15)
     np.testing.assert_allclose(t, t_ref, rtol=1e-15, atol=1e-15)
     np.testing.assert_allclose(tinv, 1 / t, rtol=1e-15)
-    np.testing.assert_allclose(W, l / t, rtol=1e-15)
-    np.testing.assert_allclose(rc, l * t, rtol=1e-15)
-    assert mx == (np.max(l * t) if n else 0.0)
-    assert sm == pytest.approx(np.sum(l * t), rel=1e-14, abs=1e-300)
-    assert lm == (np.max(l) if n else 0.0)
-    assert np.all(l[v["m"] == 0] == 0) and np.all(t[v["m"] == 0] == 1)
-    assert np.all(l[v["m"] > 0] > 0) and np.all(t[v["m"] > 0] > 0)
+    np.testing.assert_allclose(W, lam / t, rtol=1e-15)
+    np.testing.assert_allclose(rc, lam * t, rtol=1e-15)
+    assert mx == (np.max(lam * t) if n else 0.0)
+    assert sm == pytest.approx(np.sum(lam * t), rel=1e-14, abs=1e-300)
+    assert lm == (np.max(lam) if n else 0.0)
+    assert np.all(lam[v["m"] == 0] == 0) and np.all(t[v["m"] == 0] == 1)
+    assert np.all(lam[v["m"] > 0] > 0) and np.all(t[v["m"] > 0] > 0)
 
 
 @pytest.mark.parametrize("generic", KERNELS)
@@ -405,25 +405,25 @@ def test_update_ineq_steps_and_derives_the_next_iteration(n: int, generic: bool)
 def test_ineq_state_and_the_newton_products(n: int, generic: bool) -> None:
     rng = _rng(n, 32)
     v = _ineq(rng, n)
-    l, t = v["l"], v["t"]
-    tinv, W, rc, (mx, sm, lm) = _core._qpk_ineq_state(l, t, generic)
+    lam, t = v["l"], v["t"]
+    tinv, W, rc, (mx, sm, lm) = _core._qpk_ineq_state(lam, t, generic)
     np.testing.assert_allclose(tinv, 1 / t, rtol=1e-15)
-    np.testing.assert_allclose(W, l / t, rtol=1e-15)
-    np.testing.assert_allclose(rc, l * t, rtol=1e-15)
-    assert mx == (np.max(l * t) if n else 0.0) and lm == (np.max(np.abs(l)) if n else 0.0)
-    assert sm == pytest.approx(np.sum(l * t), rel=1e-14, abs=1e-300)
+    np.testing.assert_allclose(W, lam / t, rtol=1e-15)
+    np.testing.assert_allclose(rc, lam * t, rtol=1e-15)
+    assert mx == (np.max(lam * t) if n else 0.0) and lm == (np.max(np.abs(lam)) if n else 0.0)
+    assert sm == pytest.approx(np.sum(lam * t), rel=1e-14, abs=1e-300)
     r = rng.standard_normal(n)
     for s in (1.0, -1.0):
-        got = _core._qpk_scaled_comp(s, rc, l, r, tinv, generic)
-        scale = (np.abs(rc) + np.abs(l * r)) / t  # cancellation: error ~ eps scale
-        assert np.all(np.abs(got - s * (rc + l * r) / t) <= 4e-16 * scale)
+        got = _core._qpk_scaled_comp(s, rc, lam, r, tinv, generic)
+        scale = (np.abs(rc) + np.abs(lam * r)) / t  # cancellation: error ~ eps scale
+        assert np.all(np.abs(got - s * (rc + lam * r) / t) <= 4e-16 * scale)
     a = 0.3
-    got = _core._qpk_mu_after(a, l, t, v["dl"], v["dt"], generic)
-    ref = np.sum((l + a * v["dl"]) * (t + a * v["dt"]))
+    got = _core._qpk_mu_after(a, lam, t, v["dl"], v["dt"], generic)
+    ref = np.sum((lam + a * v["dl"]) * (t + a * v["dt"]))
     assert got == pytest.approx(ref, rel=1e-13, abs=1e-13)
     got = _core._qpk_corrector(0.01, v["dl"], v["dt"], v["m"], rc.copy(), generic)
-    ref = l * t + v["dl"] * v["dt"] - 0.01 * v["m"]
-    scale = np.abs(l * t) + np.abs(v["dl"] * v["dt"]) + 0.01  # cancellation: error ~ eps scale
+    ref = lam * t + v["dl"] * v["dt"] - 0.01 * v["m"]
+    scale = np.abs(lam * t) + np.abs(v["dl"] * v["dt"]) + 0.01  # cancellation: error ~ eps scale
     assert np.all(np.abs(got - ref) <= 4e-16 * scale)
 
 
