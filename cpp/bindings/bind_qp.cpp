@@ -229,7 +229,8 @@ void bind_vector_hooks(py::module_& m) {
       [](double a, const VectorXd& d, VectorXd x, bool generic) {
         const int n = same_size({&d, &x});
         const double scan = vk(generic).axpy_scan(n, a, d.data(), x.data());
-        return py::make_tuple(x, scan, vk(generic).scan(n, d.data()), vk(generic).amax(n, d.data()));
+        const double scan_d = vk(generic).scan(n, d.data()), amax = vk(generic).amax(n, d.data());
+        return py::make_tuple(x, scan, scan_d, amax);
       },
       py::arg("a"), py::arg("d"), py::arg("x"), py::arg("generic") = false,
       "Testing hook: (x + a d, axpy's scan of d, scan of d, max |d|); a scan is 0 or NaN.");

@@ -848,7 +848,8 @@ struct OcpQpSolver::Workspace {
   // dpi, dsl, dsu, dt, dlam. Uses the factorisation of the current iteration.
   void newton() {
     const int nt = static_cast<int>(lam.size());
-    vk->scaled_comp(nt, 1.0, rc.data(), lam.data(), rin.data(), tinv.data(), rho.data());  // 0 on absent sides
+    // rho = (rc + lam rin) / t: 0 on absent sides
+    vk->scaled_comp(nt, 1.0, rc.data(), lam.data(), rin.data(), tinv.data(), rho.data());
     for (int k = 0; k <= N; ++k) rhs_node(k);
     // Backward: h_k -> [lu_k; p_k] in place (p_k: gradient of the cost-to-go at node k).
     for (int k = N; k >= 0; --k) {

@@ -1322,9 +1322,10 @@ PCNMPC_QP_FIXED(avx2, __attribute__((target("avx2,fma"))), v4n)
                               const double* dl) {                                                 \
     return step_impl<V>(n, t, dt, l, dl);                                                         \
   }                                                                                               \
-  const VectorKernels vector_##SUFFIX{axpy_scan_##SUFFIX,   scan_##SUFFIX,     update_ineq_##SUFFIX, \
-                                      ineq_state_##SUFFIX,  scaled_comp_##SUFFIX,                  \
-                                      mu_after_##SUFFIX,    corrector_##SUFFIX, amax_##SUFFIX,     \
+  const VectorKernels vector_##SUFFIX{axpy_scan_##SUFFIX,  scan_##SUFFIX,                       \
+                                      update_ineq_##SUFFIX, ineq_state_##SUFFIX,                 \
+                                      scaled_comp_##SUFFIX, mu_after_##SUFFIX,                   \
+                                      corrector_##SUFFIX,   amax_##SUFFIX,                       \
                                       step_v_##SUFFIX,      #SUFFIX};
 
 PCNMPC_QP_VECTOR(generic, , v4p)
