@@ -47,11 +47,6 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 
 VectorXi iota(int n) { return VectorXi::LinSpaced(n, 0, n - 1); }
 
-// x * 0 is NaN exactly for NaN and inf: one vectorised reduction, no overflow, no early exit.
-template <class M>
-bool finite(const M& m) {
-  return m.size() == 0 || std::isfinite((m.array() * 0.0).sum());
-}
 }  // namespace
 
 const char* to_string(QpStatus s) {
@@ -287,6 +282,7 @@ struct OcpQpSolver::Workspace {
   // Cholesky factor L of M_k (its trailing nx x nx block is chol(P_k)), U = [G w^1/2 | BAt Lp].
   std::vector<MatrixXd> BAt, G, L, U;
   std::vector<MatrixXd> H;  // [R S; S' Q] (lower triangle), rows and columns padded like L
+  std::vector<VectorXd> dg;  // the diagonal added to H in M_k (reg + box weights; padded, 0)
   std::vector<VectorXi> bidx, soft, srow;  // z-index of box rows; row -> soft j or -1; j -> row
   // Zero-block structure per node (QpSettings::exploit_structure), per 4-row block of z: BAt's
   // extents (trmm_rl) and U's nonzero column ranges [ulo, uhi) (syrk_add); sparse: any of them
@@ -297,7 +293,7 @@ struct OcpQpSolver::Workspace {
   // Stacked over the nodes.
   VectorXd z, dz, dz0, rs, grad, h;                                                   // sum nz
   VectorXd pi, dpi, dpi0, req, bvec, tmp1, tmp2;                                      // sum nx1
-  VectorXd lam, t, dlam, dt, dlam0, dt0, mask, rin, rc, W, rho;                       // sum nt
+  VectorXd lam, t, dlam, dt, dlam0, dt0, mask, rin, rc, W, rho, tinv;                 // sum nt
   VectorXd v, dv, lb, ub, wrow, grow, dl;                                             // sum nc
   VectorXd sl, su, dsl, dsu, dsl0, dsu0, rsl, rsu, Dl, Du, gsl, gsu, Zl, Zu, zl, zu;  // sum ns
   int m = 0;  // number of present inequalities
@@ -305,6 +301,15 @@ struct OcpQpSolver::Workspace {
   const OcpQp* qp = nullptr;
   const QpSettings* s = nullptr;
   std::vector<const DenseKernels*> kn;  // per node, chosen per solve (see ocp_qp_kernels)
+  const qp_kernels::VectorKernels* vk = nullptr;  // the element-wise work, chosen per solve
+  // tinv = 1 / t, W = lam tinv and lt = [max, sum, max lam] of the products lam t belong to the
+  // current lam, t (update() computes them with the step; lam and t change nowhere else but in
+  // initialize() and mehrotra_shift()). rc_lt: rc holds the products lam t (the predictor's).
+  bool ineq_fresh = false, rc_lt = false;
+  // z = 0 and pi = 0 exactly (a cold start before its first step): the products with z and pi in
+  // the residuals are then zero and skipped.
+  bool primal_zero = false;
+  double lt[3] = {0.0, 0.0, 0.0};
 
   explicit Workspace(const OcpQpDims& d) : N(d.N) {
     Index oz = 0, oy = 0, ox = 0, ou = 0, oc = 0, ot = 0, os = 0;
@@ -340,6 +345,7 @@ struct OcpQpSolver::Workspace {
       G.push_back(MatrixXd::Zero(n.nz, n.ng));
       L.push_back(MatrixXd::Zero(pad4(n.nz), pad4(n.nz)));
       H.push_back(MatrixXd::Zero(pad4(n.nz), pad4(n.nz)));
+      dg.push_back(VectorXd::Zero(pad4(n.nz)));
       kn.push_back(nullptr);
       U.push_back(MatrixXd::Zero(pad4(n.nz), n.nx1 + n.ng));
       bidx.push_back(VectorXi::Zero(n.nb));
@@ -353,7 +359,7 @@ struct OcpQpSolver::Workspace {
     }
     for (VectorXd* w : {&z, &dz, &dz0, &rs, &grad, &h}) w->setZero(oz);
     for (VectorXd* w : {&pi, &dpi, &dpi0, &req, &bvec, &tmp1, &tmp2}) w->setZero(oy);
-    for (VectorXd* w : {&lam, &t, &dlam, &dt, &dlam0, &dt0, &mask, &rin, &rc, &W, &rho})
+    for (VectorXd* w : {&lam, &t, &dlam, &dt, &dlam0, &dt0, &mask, &rin, &rc, &W, &rho, &tinv})
       w->setZero(ot);
     for (VectorXd* w : {&v, &dv, &lb, &ub, &wrow, &grow, &dl}) w->setZero(oc);
     for (VectorXd* w :
@@ -483,10 +489,13 @@ struct OcpQpSolver::Workspace {
   template <class Out>
   void forces(int k, const VectorXd& ll, Out&& f) {
     const Node& n = nd[k];
-    auto d = dl.segment(n.oc, n.nc);  // upper minus lower: the force on z
-    d = ll.segment(n.ot + n.up(0), n.nc) - ll.segment(n.ot + n.lo(0), n.nc);
-    for (int i = 0; i < n.nb; ++i) f(bidx[k](i)) += d(i);
-    if (n.ng > 0) kn[k]->gemv_n(n.nz, n.ng, G[k].data(), n.nz, d.data() + n.nb, f.data());
+    double* d = dl.data() + n.oc;  // upper minus lower: the force on z
+    const double* lk = ll.data() + n.ot;
+    for (int i = 0; i < n.nc; ++i) d[i] = lk[n.up(i)] - lk[n.lo(i)];
+    double* fk = f.data();
+    const int* bi = bidx[k].data();
+    for (int i = 0; i < n.nb; ++i) fk[bi[i]] += d[i];
+    if (n.ng > 0) kn[k]->gemv_n(n.nz, n.ng, G[k].data(), n.nz, d + n.nb, fk);
   }
 
   // ---- initial point ------------------------------------------------------------------------
@@ -497,6 +506,8 @@ struct OcpQpSolver::Workspace {
   void initialize(const OcpQpSolution* warm_sol, double floor_override = -1.0) {
     const bool warm = warm_sol != nullptr;
     const bool duals = warm && s->warm_duals;
+    ineq_fresh = rc_lt = false;
+    primal_zero = !warm;
     double mu0 = std::max(warm ? s->warm_mu : s->mu0, 1e-16);
     const OcpQpSolution* ws = warm_sol;
     for (int k = 0; k <= N; ++k) {
@@ -521,32 +532,43 @@ struct OcpQpSolver::Workspace {
         lk.segment(n.ls(0), n.ns) = warm->lam_ls[k];
         lk.segment(n.us(0), n.ns) = warm->lam_us[k];
       }
-      if (!warm) {
-        zk.setZero();
-        sl.segment(n.os, n.ns).setZero();
-        su.segment(n.os, n.ns).setZero();
-        pi.segment(n.oy, n.nx1).setZero();
-      }
     }
-    sl = sl.cwiseProduct(mask_ls());
-    su = su.cwiseProduct(mask_us());
+    if (warm) {
+      sl = sl.cwiseProduct(mask_ls());
+      su = su.cwiseProduct(mask_us());
+    } else {
+      z.setZero();
+      sl.setZero();
+      su.setZero();
+      pi.setZero();
+    }
     // Constraint values at the initial primal point.
     double violation = 0.0;
     for (int k = 0; k <= N; ++k) {
       const Node& n = nd[k];
-      rows(k, z, v);
-      auto tk = t.segment(n.ot, n.nt);
-      const auto vk = v.segment(n.oc, n.nc);
+      if (warm)
+        rows(k, z, v);
+      else
+        v.segment(n.oc, n.nc).setZero();  // z = 0
+      double* tk = t.data() + n.ot;
+      const double* vk = v.data() + n.oc;
+      const double* lbk = lb.data() + n.oc;
+      const double* ubk = ub.data() + n.oc;
+      const int* sk = soft[k].data();
+      const double* slk = sl.data() + n.os;
+      const double* suk = su.data() + n.os;
       for (int i = 0; i < n.nc; ++i) {
-        const int j = soft[k](i);
-        tk(n.lo(i)) = vk(i) - lb(n.oc + i) + (j >= 0 ? sl(n.os + j) : 0.0);
-        tk(n.up(i)) = ub(n.oc + i) - vk(i) + (j >= 0 ? su(n.os + j) : 0.0);
+        const int j = sk[i];
+        tk[n.lo(i)] = vk[i] - lbk[i] + (j >= 0 ? slk[j] : 0.0);
+        tk[n.up(i)] = ubk[i] - vk[i] + (j >= 0 ? suk[j] : 0.0);
       }
-      tk.segment(n.ls(0), n.ns) = sl.segment(n.os, n.ns);
-      tk.segment(n.us(0), n.ns) = su.segment(n.os, n.ns);
-      const auto mk = mask.segment(n.ot, n.nt);
+      for (int j = 0; j < n.ns; ++j) {
+        tk[n.ls(j)] = slk[j];
+        tk[n.us(j)] = suk[j];
+      }
+      const double* mk = mask.data() + n.ot;
       for (int i = 0; i < n.nt; ++i)
-        if (mk(i) != 0.0) violation = std::max(violation, -tk(i));
+        if (mk[i] != 0.0) violation = std::max(violation, -tk[i]);
     }
     if (!warm) {
       // A cold start whose z = 0 is (nearly) primal feasible, e.g. the shifted plan of an RTI
@@ -557,19 +579,19 @@ struct OcpQpSolver::Workspace {
         duals ? (floor_override >= 0 ? floor_override : s->warm_floor) : std::sqrt(mu0);
     for (int k = 0; k <= N; ++k) {
       const Node& n = nd[k];
-      auto tk = t.segment(n.ot, n.nt);
-      auto lk = lam.segment(n.ot, n.nt);
-      const auto mk = mask.segment(n.ot, n.nt);
+      double* tk = t.data() + n.ot;
+      double* lk = lam.data() + n.ot;
+      const double* mk = mask.data() + n.ot;
       for (int i = 0; i < n.nt; ++i) {
-        if (mk(i) == 0.0) {
-          tk(i) = 1.0;
-          lk(i) = 0.0;
+        if (mk[i] == 0.0) {
+          tk[i] = 1.0;
+          lk[i] = 0.0;
         } else if (duals) {
-          tk(i) = std::max(tk(i), tmin);
-          lk(i) = std::max(lk(i), tmin);
+          tk[i] = std::max(tk[i], tmin);
+          lk[i] = std::max(lk[i], tmin);
         } else {
-          tk(i) = std::max(tk(i), tmin);
-          lk(i) = mu0 / tk(i);
+          tk[i] = std::max(tk[i], tmin);
+          lk[i] = mu0 / tk[i];
         }
       }
       if (!duals) {
@@ -577,8 +599,8 @@ struct OcpQpSolver::Workspace {
         // often orders of magnitude above mu0.
         for (int j = 0; j < n.ns; ++j) {
           const int row = srow[k](j);
-          if (mk(n.ls(j)) != 0.0) lk(n.ls(j)) = std::max(zl(n.os + j) - lk(n.lo(row)), lk(n.ls(j)));
-          if (mk(n.us(j)) != 0.0) lk(n.us(j)) = std::max(zu(n.os + j) - lk(n.up(row)), lk(n.us(j)));
+          if (mk[n.ls(j)] != 0.0) lk[n.ls(j)] = std::max(zl(n.os + j) - lk[n.lo(row)], lk[n.ls(j)]);
+          if (mk[n.us(j)] != 0.0) lk[n.us(j)] = std::max(zu(n.os + j) - lk[n.up(row)], lk[n.us(j)]);
         }
       }
     }
@@ -612,39 +634,55 @@ struct OcpQpSolver::Workspace {
     for (int k = 0; k <= N; ++k) {
       const Node& n = nd[k];
       const auto zk = z.segment(n.oz, n.nz);
-      rows(k, z, v);
+      if (primal_zero)
+        v.segment(n.oc, n.nc).setZero();
+      else
+        rows(k, z, v);
       // Primal inequality residuals a'z + c - t.
-      auto rk = rin.segment(n.ot, n.nt);
-      const auto tk = t.segment(n.ot, n.nt);
-      const auto vk = v.segment(n.oc, n.nc);
-      rk.segment(n.lo(0), n.nc) = vk - lb.segment(n.oc, n.nc) - tk.segment(n.lo(0), n.nc);
-      rk.segment(n.up(0), n.nc) = ub.segment(n.oc, n.nc) - vk - tk.segment(n.up(0), n.nc);
+      // (Raw loops, as in recover_node; an absent side's slack is 0, so the soft terms may
+      // follow the mask.)
+      double* rk = rin.data() + n.ot;
+      const double* tk = t.data() + n.ot;
+      const double* vk = v.data() + n.oc;
+      const double* lbk = lb.data() + n.oc;
+      const double* ubk = ub.data() + n.oc;
+      const double* mk = mask.data() + n.ot;
+      const int nc = n.nc;
+      for (int i = 0; i < nc; ++i) {
+        rk[i] = (vk[i] - lbk[i] - tk[i]) * mk[i];
+        rk[nc + i] = (ubk[i] - vk[i] - tk[nc + i]) * mk[nc + i];
+      }
       for (int j = 0; j < n.ns; ++j) {
         const int row = srow[k](j);
-        rk(n.lo(row)) += sl(n.os + j);
-        rk(n.up(row)) += su(n.os + j);
+        const double slj = sl(n.os + j), suj = su(n.os + j);
+        rk[n.lo(row)] += slj * mk[n.lo(row)];
+        rk[n.up(row)] += suj * mk[n.up(row)];
+        rk[n.ls(j)] = (slj - tk[n.ls(j)]) * mk[n.ls(j)];
+        rk[n.us(j)] = (suj - tk[n.us(j)]) * mk[n.us(j)];
       }
-      rk.segment(n.ls(0), n.ns) = sl.segment(n.os, n.ns) - tk.segment(n.ls(0), n.ns);
-      rk.segment(n.us(0), n.ns) = su.segment(n.os, n.ns) - tk.segment(n.us(0), n.ns);
-      rk.array() *= mask.segment(n.ot, n.nt).array();
       // Stationarity.
       auto rsk = rs.segment(n.oz, n.nz);
-      kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), s_zero[k] ? nullptr : qp->S[k].data(), qp->Q[k].data(),
-                  BAt[k].data(), pad4(n.nz), zk.data(), pi.data() + n.oy,
-                  k > 0 ? pi.data() + nd[k - 1].oy : nullptr, grad.data() + n.oz, rsk.data(),
-                  false);
       const auto gk = grad.segment(n.oz, n.nz);
-      fz += zk.dot(rsk) + zk.dot(gk);
+      if (primal_zero) {
+        rsk = gk;  // H 0 + g + BAt 0 - 0 (the data are finite)
+      } else {
+        kn[k]->stat(n.nu, n.nx, n.nx1, qp->R[k].data(), s_zero[k] ? nullptr : qp->S[k].data(),
+                    qp->Q[k].data(), BAt[k].data(), pad4(n.nz), zk.data(), pi.data() + n.oy,
+                    k > 0 ? pi.data() + nd[k - 1].oy : nullptr, grad.data() + n.oz, rsk.data(),
+                    false);
+        fz += zk.dot(rsk) + zk.dot(gk);
+      }
       forces(k, lam, rsk);
-      const auto lk = lam.segment(n.ot, n.nt);
-      const auto mk = mask.segment(n.ot, n.nt);
+      const double* lk = lam.data() + n.ot;
       for (int j = 0; j < n.ns; ++j) {
         const int row = srow[k](j), q = n.os + j;
-        rsl(q) = mk(n.ls(j)) * (Zl(q) * sl(q) + zl(q) - lk(n.lo(row)) - lk(n.ls(j)));
-        rsu(q) = mk(n.us(j)) * (Zu(q) * su(q) + zu(q) - lk(n.up(row)) - lk(n.us(j)));
+        rsl(q) = mk[n.ls(j)] * (Zl(q) * sl(q) + zl(q) - lk[n.lo(row)] - lk[n.ls(j)]);
+        rsu(q) = mk[n.us(j)] * (Zu(q) * su(q) + zu(q) - lk[n.up(row)] - lk[n.us(j)]);
       }
       // Dynamics.
-      if (k < N) {
+      if (k < N && primal_zero) {
+        req.segment(n.oy, n.nx1) = bvec.segment(n.oy, n.nx1);  // BAt' 0 + b - 0
+      } else if (k < N) {
         kn[k]->dyn(n.nz, n.nx1, BAt[k].data(), pad4(n.nz), zk.data(), bvec.data() + n.oy,
                    z.data() + nd[k + 1].oz + nd[k + 1].nu, req.data() + n.oy, false);
         const auto pk = pi.segment(n.oy, n.nx1);
@@ -652,15 +690,27 @@ struct OcpQpSolver::Workspace {
       }
     }
     quad_cost = 0.5 * fz;
-    res.stat = std::max({inf_norm(rs), inf_norm(rsl), inf_norm(rsu)});
-    res.eq = inf_norm(req);
-    res.ineq = inf_norm(rin);
-    if (lam.size()) {
-      res.comp = lam.cwiseProduct(t).maxCoeff();  // 0 on absent sides
-      res.mu = m > 0 ? lam.dot(t) / m : 0.0;
-    }
-    res.ynorm = std::max(inf_norm(lam), inf_norm(pi));
+    res.stat = std::max({vk->amax(static_cast<int>(rs.size()), rs.data()),
+                         vk->amax(static_cast<int>(rsl.size()), rsl.data()),
+                         vk->amax(static_cast<int>(rsu.size()), rsu.data())});
+    res.eq = vk->amax(static_cast<int>(req.size()), req.data());
+    res.ineq = vk->amax(static_cast<int>(rin.size()), rin.data());
+    ineq_stats(res);
     return res;
+  }
+
+  // tinv, W, rc = lam t and lt for the current lam, t (see ineq_fresh).
+  void refresh_ineq() {
+    vk->ineq_state(static_cast<int>(lam.size()), lam.data(), t.data(), tinv.data(), W.data(),
+                   rc.data(), lt);
+    ineq_fresh = rc_lt = true;
+  }
+  // The complementarity and the dual norm of the residuals.
+  void ineq_stats(Residuals& res) {
+    if (!ineq_fresh) refresh_ineq();
+    res.comp = lt[0];  // 0 on absent sides
+    res.mu = m > 0 ? lt[1] / m : 0.0;
+    res.ynorm = std::max(lt[2], vk->amax(static_cast<int>(pi.size()), pi.data()));
   }
 
   // The residuals after a step of length a along an exact Newton direction: the stationarity,
@@ -677,11 +727,7 @@ struct OcpQpSolver::Workspace {
     res.stat = f * prev.stat;
     res.eq = f * prev.eq;
     res.ineq = f * prev.ineq;
-    if (lam.size()) {
-      res.comp = lam.cwiseProduct(t).maxCoeff();
-      res.mu = m > 0 ? lam.dot(t) / m : 0.0;
-    }
-    res.ynorm = std::max(inf_norm(lam), inf_norm(pi));
+    ineq_stats(res);
     return res;
   }
 
@@ -712,29 +758,29 @@ struct OcpQpSolver::Workspace {
   // ---- factorisation ------------------------------------------------------------------------
 
   bool factorize() {
-    W = lam.cwiseQuotient(t);  // 0 on absent sides (lam = 0, t = 1)
+    if (!ineq_fresh) refresh_ineq();  // W = lam / t: 0 on absent sides (lam = 0, t = 1)
     for (int k = N; k >= 0; --k) {
       const Node& n = nd[k];
-      const auto Wk = W.segment(n.ot, n.nt);
-      const auto mk = mask.segment(n.ot, n.nt);
-      auto wk = wrow.segment(n.oc, n.nc);
-      wk = Wk.segment(n.lo(0), n.nc) + Wk.segment(n.up(0), n.nc);
+      const double* Wk = W.data() + n.ot;
+      const double* mk = mask.data() + n.ot;
+      double* wk = wrow.data() + n.oc;
+      for (int i = 0; i < n.nc; ++i) wk[i] = Wk[i] + Wk[n.nc + i];
       // Soft rows: eliminating the slack leaves the weight W_row (Z + W_sign) / (Z + W_row +
       // W_sign).
       for (int j = 0; j < n.ns; ++j) {
         const int row = srow[k](j), q = n.os + j;
         double w = 0.0;
-        if (mk(n.ls(j)) != 0.0) {
-          const double wl = Wk(n.lo(row)), ws = Wk(n.ls(j));
+        if (mk[n.ls(j)] != 0.0) {
+          const double wl = Wk[n.lo(row)], ws = Wk[n.ls(j)];
           Dl(q) = Zl(q) + wl + ws;
           w += wl * (Zl(q) + ws) / Dl(q);
         }
-        if (mk(n.us(j)) != 0.0) {
-          const double wu = Wk(n.up(row)), ws = Wk(n.us(j));
+        if (mk[n.us(j)] != 0.0) {
+          const double wu = Wk[n.up(row)], ws = Wk[n.us(j)];
           Du(q) = Zu(q) + wu + ws;
           w += wu * (Zu(q) + ws) / Du(q);
         }
-        wk(row) = w;
+        wk[row] = w;
       }
       double dmax = 0.0;
       if (!factor_node(k, s->reg, dmax, true) && !factor_node(k, s->reg, dmax, false)) {
@@ -754,11 +800,20 @@ struct OcpQpSolver::Workspace {
     if (n.nz == 0) return true;
     const int np = pad4(n.nz);
     MatrixXd& Lk = L[k];
-    // L = H on and below the diagonal 4 x 4 blocks (the strict upper part is never read).
-    kn[k]->copy_tril(np, n.nz, H[k].data(), Lk.data(), np);
-    Lk.diagonal().head(n.nz).array() += reg;
-    const auto wk = wrow.segment(n.oc, n.nc);
-    for (int i = 0; i < n.nb; ++i) Lk(bidx[k](i), bidx[k](i)) += wk(i);
+    double* lk = Lk.data();
+    const double* wk = wrow.data() + n.oc;
+    const int* bi = bidx[k].data();
+    double* dgk = dg[k].data();
+    if (fused) {
+      // The fused kernel reads H itself and adds the diagonal reg + box weights.
+      for (int i = 0; i < n.nz; ++i) dgk[i] = reg;
+      for (int i = 0; i < n.nb; ++i) dgk[bi[i]] += wk[i];
+    } else {
+      // L = H on and below the diagonal 4 x 4 blocks (the strict upper part is never read).
+      kn[k]->copy_tril(np, n.nz, H[k].data(), lk, np);
+      for (int i = 0; i < n.nz; ++i) lk[i * (np + 1)] += reg;
+      for (int i = 0; i < n.nb; ++i) lk[bi[i] * (np + 1)] += wk[i];
+    }
     MatrixXd& Uk = U[k];  // [G w^1/2 | BAt Lp]
     const bool sp = sparse[k] != 0;
     if (k < N && n.nx1 > 0) {
@@ -770,10 +825,16 @@ struct OcpQpSolver::Workspace {
       kn[k]->trmm_rl(np, n.nx1, BAt[k].data(), np, L[k + 1].data() + nn.nu + nn.nu * np1, np1,
                      Uk.data() + static_cast<Index>(n.ng) * np, np, nullptr);
     }
-    for (int j = 0; j < n.ng; ++j) Uk.col(j).head(n.nz) = std::sqrt(wk(n.nb + j)) * G[k].col(j);
+    for (int j = 0; j < n.ng; ++j) {
+      const double sw = std::sqrt(wk[n.nb + j]);
+      const double* g = G[k].data() + static_cast<Index>(j) * n.nz;
+      double* u = Uk.data() + static_cast<Index>(j) * np;
+      for (int i = 0; i < n.nz; ++i) u[i] = sw * g[i];
+    }
     if (fused)
-      return kn[k]->syrk_potrf(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(),
-                               np, sp ? ulo[k].data() : nullptr, sp ? uhi[k].data() : nullptr);
+      return kn[k]->syrk_potrf(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, lk, np,
+                               sp ? ulo[k].data() : nullptr, sp ? uhi[k].data() : nullptr,
+                               H[k].data(), dgk);
     if (Uk.cols() > 0)
       kn[k]->syrk_add(np, n.nz, static_cast<int>(Uk.cols()), Uk.data(), np, Lk.data(), np,
                       sp ? ulo[k].data() : nullptr, sp ? uhi[k].data() : nullptr);
@@ -786,7 +847,9 @@ struct OcpQpSolver::Workspace {
   // Step for the right-hand sides in rs, rsl, rsu, req, rin and rc (complementarity); fills dz,
   // dpi, dsl, dsu, dt, dlam. Uses the factorisation of the current iteration.
   void newton() {
-    rho = (rc + lam.cwiseProduct(rin)).cwiseQuotient(t);  // 0 on absent sides
+    const int nt = static_cast<int>(lam.size());
+    // rho = (rc + lam rin) / t: 0 on absent sides
+    vk->scaled_comp(nt, 1.0, rc.data(), lam.data(), rin.data(), tinv.data(), rho.data());
     for (int k = 0; k <= N; ++k) rhs_node(k);
     // Backward: h_k -> [lu_k; p_k] in place (p_k: gradient of the cost-to-go at node k).
     for (int k = N; k >= 0; --k) {
@@ -819,57 +882,68 @@ struct OcpQpSolver::Workspace {
                  tmp1.data() + n.oy);
       recover_node(k);
     }
-    dlam = -(rc + lam.cwiseProduct(dt)).cwiseQuotient(t);  // 0 on absent sides (rc = dt = 0)
+    // dlam = -(rc + lam dt) / t: 0 on absent sides (rc = dt = 0)
+    vk->scaled_comp(nt, -1.0, rc.data(), lam.data(), dt.data(), tinv.data(), dlam.data());
   }
 
   // h = rs + J'(g_row): the reduced gradient, soft slacks eliminated.
+  // (Plain loops on the node's raw entries: the nodes' vectors are a dozen entries long, too short
+  // for Eigen's per-expression set-up to pay.)
   void rhs_node(int k) {
     const Node& n = nd[k];
-    const auto rk = rho.segment(n.ot, n.nt);
-    const auto Wk = W.segment(n.ot, n.nt);
-    const auto mk = mask.segment(n.ot, n.nt);
-    auto gk = grow.segment(n.oc, n.nc);
-    gk = rk.segment(n.lo(0), n.nc) - rk.segment(n.up(0), n.nc);
+    const double* rk = rho.data() + n.ot;
+    const double* Wk = W.data() + n.ot;
+    const double* mk = mask.data() + n.ot;
+    double* gk = grow.data() + n.oc;
+    const int nc = n.nc;
+    for (int i = 0; i < nc; ++i) gk[i] = rk[i] - rk[nc + i];
     for (int j = 0; j < n.ns; ++j) {
       const int row = srow[k](j), q = n.os + j;
       double gr = 0.0;
-      if (mk(n.ls(j)) != 0.0) {
-        gsl(q) = rsl(q) + rk(n.lo(row)) + rk(n.ls(j));
-        gr += rk(n.lo(row)) - Wk(n.lo(row)) * gsl(q) / Dl(q);
+      if (mk[n.ls(j)] != 0.0) {
+        gsl(q) = rsl(q) + rk[n.lo(row)] + rk[n.ls(j)];
+        gr += rk[n.lo(row)] - Wk[n.lo(row)] * gsl(q) / Dl(q);
       }
-      if (mk(n.us(j)) != 0.0) {
-        gsu(q) = rsu(q) + rk(n.up(row)) + rk(n.us(j));
-        gr -= rk(n.up(row)) - Wk(n.up(row)) * gsu(q) / Du(q);
+      if (mk[n.us(j)] != 0.0) {
+        gsu(q) = rsu(q) + rk[n.up(row)] + rk[n.us(j)];
+        gr -= rk[n.up(row)] - Wk[n.up(row)] * gsu(q) / Du(q);
       }
-      gk(row) = gr;
+      gk[row] = gr;
     }
-    auto hk = h.segment(n.oz, n.nz);
-    hk = rs.segment(n.oz, n.nz);
-    for (int i = 0; i < n.nb; ++i) hk(bidx[k](i)) += gk(i);
-    if (n.ng > 0) kn[k]->gemv_n(n.nz, n.ng, G[k].data(), n.nz, gk.data() + n.nb, hk.data());
+    double* hk = h.data() + n.oz;
+    std::copy_n(rs.data() + n.oz, n.nz, hk);
+    const int* bi = bidx[k].data();
+    for (int i = 0; i < n.nb; ++i) hk[bi[i]] += gk[i];
+    if (n.ng > 0) kn[k]->gemv_n(n.nz, n.ng, G[k].data(), n.nz, gk + n.nb, hk);
   }
 
-  // Slack steps and dt of node k from dz (dlam follows globally).
+  // Slack steps and dt of node k from dz (dlam follows globally). An absent side has mask 0 and
+  // no slack step (dsl = 0 where the lower side is absent, dsu likewise), so masking before the
+  // soft rows' terms gives the same dt.
   void recover_node(int k) {
     const Node& n = nd[k];
     rows(k, dz, dv);
-    const auto dvk = dv.segment(n.oc, n.nc);
-    const auto Wk = W.segment(n.ot, n.nt);
-    const auto mk = mask.segment(n.ot, n.nt);
-    const auto rk = rin.segment(n.ot, n.nt);
-    auto dtk = dt.segment(n.ot, n.nt);
-    dtk.segment(n.lo(0), n.nc) = dvk + rk.segment(n.lo(0), n.nc);
-    dtk.segment(n.up(0), n.nc) = rk.segment(n.up(0), n.nc) - dvk;
+    const double* dvk = dv.data() + n.oc;
+    const double* Wk = W.data() + n.ot;
+    const double* mk = mask.data() + n.ot;
+    const double* rk = rin.data() + n.ot;
+    double* dtk = dt.data() + n.ot;
+    const int nc = n.nc;
+    for (int i = 0; i < nc; ++i) {
+      dtk[i] = (dvk[i] + rk[i]) * mk[i];
+      dtk[nc + i] = (rk[nc + i] - dvk[i]) * mk[nc + i];
+    }
     for (int j = 0; j < n.ns; ++j) {
       const int row = srow[k](j), q = n.os + j;
-      dsl(q) = mk(n.ls(j)) != 0.0 ? -(gsl(q) + Wk(n.lo(row)) * dvk(row)) / Dl(q) : 0.0;
-      dsu(q) = mk(n.us(j)) != 0.0 ? -(gsu(q) - Wk(n.up(row)) * dvk(row)) / Du(q) : 0.0;
-      dtk(n.lo(row)) += dsl(q);
-      dtk(n.up(row)) += dsu(q);
+      const double l = mk[n.ls(j)] != 0.0 ? -(gsl(q) + Wk[n.lo(row)] * dvk[row]) / Dl(q) : 0.0;
+      const double u = mk[n.us(j)] != 0.0 ? -(gsu(q) - Wk[n.up(row)] * dvk[row]) / Du(q) : 0.0;
+      dsl(q) = l;
+      dsu(q) = u;
+      dtk[n.lo(row)] += l;
+      dtk[n.up(row)] += u;
+      dtk[n.ls(j)] = (l + rk[n.ls(j)]) * mk[n.ls(j)];
+      dtk[n.us(j)] = (u + rk[n.us(j)]) * mk[n.us(j)];
     }
-    dtk.segment(n.ls(0), n.ns) = dsl.segment(n.os, n.ns) + rk.segment(n.ls(0), n.ns);
-    dtk.segment(n.us(0), n.ns) = dsu.segment(n.os, n.ns) + rk.segment(n.us(0), n.ns);
-    dtk.array() *= mk.array();
   }
 
   // Residual of the Newton equations (stationarity, dynamics) at the computed step, written into
@@ -897,6 +971,7 @@ struct OcpQpSolver::Workspace {
     }
     rin.setZero();
     rc.setZero();
+    rc_lt = false;
     return std::max({inf_norm(rs), inf_norm(rsl), inf_norm(rsu), inf_norm(req)});
   }
 
@@ -918,6 +993,7 @@ struct OcpQpSolver::Workspace {
   }
   // rc += v - clamp(v, 0.1 target, 10 target) with v the products at the trial step length a.
   void add_centrality(double a, double target) {
+    rc_lt = false;
     const double lo = 0.1 * target, hi = 10.0 * target;
     for (Index i = 0; i < t.size(); ++i) {
       if (mask(i) == 0.0) continue;
@@ -944,6 +1020,7 @@ struct OcpQpSolver::Workspace {
   // Mehrotra's starting point: the full affine step from the cold start, then t and lam shifted
   // to be positive (1.5 x the most negative entry) and centred (half the mean product).
   void mehrotra_shift() {
+    ineq_fresh = rc_lt = primal_zero = false;
     z += dz;
     pi += dpi;
     sl += dsl;
@@ -966,33 +1043,48 @@ struct OcpQpSolver::Workspace {
   }
 
   double max_step() const {
-    return kn[0]->step(static_cast<int>(lam.size()), t.data(), dt.data(), lam.data(), dlam.data());
+    return vk->step(static_cast<int>(lam.size()), t.data(), dt.data(), lam.data(), dlam.data());
   }
 
   double mu_after(double a) const {
     if (m == 0) return 0.0;
-    return ((lam + a * dlam).array() * (t + a * dt).array()).sum() / m;
+    return vk->mu_after(static_cast<int>(lam.size()), a, lam.data(), t.data(), dlam.data(),
+                        dt.data()) /
+           m;
   }
 
-  void set_rc_affine() { rc = lam.cwiseProduct(t); }
+  void set_rc_affine() {
+    if (!ineq_fresh) refresh_ineq();
+    if (!rc_lt) rc = lam.cwiseProduct(t);
+    rc_lt = true;
+  }
+  // rc = lam t + dlam dt - target mask (rc held lam t).
   void set_rc_corrector(double target) {
-    rc = (lam.array() * t.array() + dlam.array() * dt.array() - target * mask.array()).matrix();
+    set_rc_affine();
+    vk->corrector(static_cast<int>(rc.size()), target, dlam.data(), dt.data(), mask.data(),
+                  rc.data());
+    rc_lt = false;
   }
 
   bool step_finite() const {
-    return finite(dz) && finite(dpi) && finite(dlam) && finite(dt) && finite(dsl) && finite(dsu);
+    auto scan = [&](const VectorXd& x) { return vk->scan(static_cast<int>(x.size()), x.data()); };
+    return scan(dz) + scan(dpi) + scan(dlam) + scan(dt) + scan(dsl) + scan(dsu) == 0.0;
   }
 
+  // The step, and with it tinv, W, rc = lam t and lt of the new lam, t (ineq_fresh).
   void update(double a) {
-    z += a * dz;
-    pi += a * dpi;
-    sl += a * dsl;
-    su += a * dsu;
-    lam += a * dlam;
-    t += a * dt;
+    auto axpy = [&](const VectorXd& d, VectorXd& x) {
+      vk->axpy_scan(static_cast<int>(x.size()), a, d.data(), x.data());
+    };
+    axpy(dz, z);
+    axpy(dpi, pi);
+    axpy(dsl, sl);
+    axpy(dsu, su);
     // Keep the present sides strictly interior against rounding (absent ones stay lam 0, t 1).
-    lam = lam.cwiseMax(1e-300 * mask);
-    t = t.cwiseMax(1e-300 * mask);
+    vk->update_ineq(static_cast<int>(lam.size()), a, dlam.data(), dt.data(), mask.data(),
+                    lam.data(), t.data(), tinv.data(), W.data(), rc.data(), lt);
+    ineq_fresh = rc_lt = true;
+    primal_zero = false;
   }
 
   // ---- output -------------------------------------------------------------------------------
@@ -1052,6 +1144,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
     const Node& n = w.nd[k];
     w.kn[k] = &qp_kernels::kernels_for(n.nu, n.nx, n.nx1);
   }
+  w.vk = &qp_kernels::vector_kernels();
   w.qp = &qp;
   w.s = &st;
   bool trivially_infeasible = false;
@@ -1138,6 +1231,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
       }
     } else {
       w.rc.setZero();
+      w.rc_lt = false;
       w.newton();
     }
     // Iterative refinement once the Riccati recursion sees large W (t -> 0 on active sides).
