@@ -361,6 +361,9 @@ void bind_rti(py::module_& m) {
           },
           py::arg("x"), py::arg("u"), py::arg("x_next_bar"),
           "Tangent-space linearisation (b, A, B) of one shooting interval.")
+      .def_property("_reference_prepare", &RtiController::reference_prepare,
+                    &RtiController::set_reference_prepare,
+                    "Tests: prepare() by the plain (unstructured) evaluation of the same data.")
       .def(
           "qp_stage",
           [](const RtiController& c, int k) {

@@ -74,6 +74,16 @@ void bind_platform(py::module_& m) {
           py::arg("data"), py::arg("x"), py::arg("u"), py::arg("dt"),
           "Returns (x_next, J_next_x, J_next_u).")
       .def(
+          "rk4_tangent",
+          [](const Platform& p, PlatformData& d, const VectorXd& x, const VectorXd& u, double dt) {
+            VectorXd xn(p.nx());
+            MatrixXd Jdx(p.nx(), p.nx() - 1), Ju(p.nx(), p.nu());
+            p.rk4_tangent(d, x, u, dt, xn, Jdx, Ju);
+            return py::make_tuple(xn, Jdx, Ju);
+          },
+          py::arg("data"), py::arg("x"), py::arg("u"), py::arg("dt"),
+          "Returns (x_next, J_next_dx, J_next_u), dx the local tangent of x (12 + np).")
+      .def(
           "_rk4_generic",
           [](const Platform& p, PlatformData& d, const VectorXd& x, const VectorXd& u, double dt) {
             VectorXd xn(p.nx());

@@ -16,6 +16,8 @@ CameraGeometry::CameraGeometry(const CameraParams& cam)
     : H(cam.tan_half_h()), V(cam.tan_half_v()), R_BC(cam.R_BC), p_BC(cam.p_BC) {}
 
 double sigmoid(double x) {
+  // Above 37, exp(-x) < 2^-53: 1 + exp(-x) rounds to 1, the exact result needs no exp.
+  if (x > 37.0) return 1.0;
   if (x >= 0.0) return 1.0 / (1.0 + std::exp(-x));
   const double e = std::exp(x);
   return e / (1.0 + e);
@@ -127,8 +129,19 @@ double softmin(const double (&t)[n], double k, double (&w)[n]) {
   double m = t[0];
   for (int j = 1; j < n; ++j) m = std::min(m, t[j]);
   double sum = 0.0;
-  for (int j = 0; j < n; ++j) sum += (w[j] = std::exp(-k * (t[j] - m)));
+  // exp(-k 0) = 1 exactly: the smallest term needs no exp.
+  for (int j = 0; j < n; ++j) sum += (w[j] = t[j] == m ? 1.0 : std::exp(-k * (t[j] - m)));
   for (int j = 0; j < n; ++j) w[j] /= sum;
+  return m - std::log(sum) / k;
+}
+
+// The same value without the weights (no divisions): the margins of marker_margins_and_count.
+template <int n>
+double softmin_value(const double (&t)[n], double k) {
+  double m = t[0];
+  for (int j = 1; j < n; ++j) m = std::min(m, t[j]);
+  double sum = 0.0;
+  for (int j = 0; j < n; ++j) sum += t[j] == m ? 1.0 : std::exp(-k * (t[j] - m));
   return m - std::log(sum) / k;
 }
 
@@ -183,6 +196,44 @@ double marker_margin(const CameraGeometry& cam, const VisibilitySettings& s,
     J_g_pose->rightCols<3>().noalias() += Jgn * (cam.R_BC.transpose() * so3::skew(nb));
   }
   return g;
+}
+
+double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySettings& s,
+                                bool count_plain, const MarkerSet& markers, const Matrix3d& R_WB,
+                                const Vector3d& p_WB, double* margins) {
+  // c = R_BC^T (R^T (p_m - p) - p_BC) = W (p_m - p) - R_BC^T p_BC (camera_point).
+  const Matrix3d W = cam.R_BC.transpose() * R_WB.transpose();
+  const Vector3d cB = cam.R_BC.transpose() * cam.p_BC;
+  double n = 0.0;
+  for (int i = 0; i < markers.size(); ++i) {
+    const Vector3d c = W * (markers.positions().col(i) - p_WB) - cB;
+    // The margin's terms (visibility_margin) and the count's sigmoids (visibility_core) share the
+    // image point; the count's FoV shrink is 0 (count_plain) or the margin's.
+    const ImagePoint ip = image_point(s, c);
+    const double shrink_n = count_plain ? 0.0 : ip.shrink;
+    double xi = sigmoid(s.nu * (cam.H - shrink_n - ip.abs_a)) *
+                sigmoid(s.nu * (cam.V - shrink_n - ip.abs_b)) *
+                sigmoid(s.nu_z * (c.z() - s.z_min));
+    double g = 0.0;
+    if (margins) {
+      const double t[3] = {cam.H - ip.shrink - ip.abs_a, cam.V - ip.shrink - ip.abs_b,
+                           c.z() - s.z_min};
+      g = softmin_value(t, s.margin_sharpness);
+    }
+    if (markers.has_normal(i)) {
+      const Vector3d n_c = W * markers.normals().col(i);
+      const double rho = std::sqrt(c.squaredNorm() + kBearingFloor * kBearingFloor);
+      const double cos_phi = -n_c.dot(c / rho);
+      xi *= sigmoid(s.nu_facing * (cos_phi - s.cos_facing));
+      if (margins) {
+        const double t[2] = {g, cos_phi - s.cos_facing};
+        g = softmin_value(t, s.margin_sharpness);
+      }
+    }
+    if (margins) margins[i] = g;
+    n += xi;
+  }
+  return n;
 }
 
 Vector3d bearing_residual(const Vector3d& c, double weight, Matrix3d* J_r_c) {
@@ -272,6 +323,60 @@ void bearing_residuals(const CameraGeometry& cam, const MarkerSet& markers, doub
 double accumulate_bearing_cost(const CameraGeometry& cam, const MarkerSet& markers, double w,
                                const Matrix3d& R_WB, const Vector3d& p_WB, Matrix6d& H,
                                Vector6d& g) {
+  // J'J and J'r summed in the body frame, rotated once. With y = R^T (p_m - p), d = y - p_BC
+  // (c = R_BC^T d), b = d / rho and k^2 = weight / 2, J = (k / rho) R_BC^T (I - b b^T) [-R^T, [y]x]
+  // (eq. 18 through camera_point and bearing_residual), so with P = (k / rho)^2 (I - b b^T)^2
+  //   = s I - t b b^T (s = k^2 / rho^2, t = s (2 - |b|^2)):
+  //   J'J = [R P R^T, -R P [y]x; ., [y]x^T P [y]x],  P [y]x = s [y]x - t b e^T (e = b x y),
+  //   [y]x^T P [y]x = s (|y|^2 I - y y^T) - t e e^T,
+  //   J'r = [-R h; h x y],  h = (k^2 / rho) (I - b b^T)(b - a) (a = R_BC e_z, the optical axis).
+  const Vector3d a = cam.R_BC.col(2);
+  double cost = 0.0, s_sum = 0.0, s_yy = 0.0;
+  Matrix3d M1 = Matrix3d::Zero(), M2 = Matrix3d::Zero(), M3 = Matrix3d::Zero();
+  Vector3d sy = Vector3d::Zero(), h_sum = Vector3d::Zero(), hxy = Vector3d::Zero();
+  for (int i = 0; i < markers.size(); ++i) {
+    const double weight = w * markers.lambdas()[i];
+    if (!(weight > 0.0)) continue;
+    const double kk = 0.5 * weight;
+    const Vector3d y = R_WB.transpose() * (markers.positions().col(i) - p_WB);
+    const Vector3d d = y - cam.p_BC;
+    const double dd = d.squaredNorm();
+    const double rho2 = dd + kBearingFloor * kBearingFloor;
+    const double rho = std::sqrt(rho2);
+    const Vector3d b = d / rho;
+    const double bb = dd / rho2;
+    const double si = kk / rho2, ti = si * (2.0 - bb);
+    const Vector3d e = b.cross(y);
+    s_sum += si;
+    M1.noalias() -= (ti * b) * b.transpose();
+    sy += si * y;
+    M2.noalias() -= (ti * b) * e.transpose();
+    s_yy += si * y.squaredNorm();
+    M3.noalias() -= (si * y) * y.transpose() + (ti * e) * e.transpose();
+    const double ba = b.dot(a);
+    const Vector3d h = (kk / rho) * ((1.0 - bb + ba) * b - a);
+    h_sum += h;
+    hxy += h.cross(y);
+    cost += kk * (b - a).squaredNorm();
+  }
+  M1.diagonal().array() += s_sum;
+  M2 += so3::skew(sy);
+  M3.diagonal().array() += s_yy;
+  Matrix6d Hn;
+  Hn.topLeftCorner<3, 3>().noalias() = R_WB * M1 * R_WB.transpose();
+  Hn.bottomLeftCorner<3, 3>().noalias() = -(R_WB * M2).transpose();
+  Hn.bottomRightCorner<3, 3>() = M3;
+  // Exactly symmetric: the lower triangle mirrored.
+  Hn.triangularView<Eigen::StrictlyUpper>() = Hn.transpose();
+  H += Hn;
+  g.head<3>().noalias() -= R_WB * h_sum;
+  g.tail<3>() += hxy;
+  return cost;
+}
+
+double accumulate_bearing_cost_plain(const CameraGeometry& cam, const MarkerSet& markers,
+                                     double w, const Matrix3d& R_WB, const Vector3d& p_WB,
+                                     Matrix6d& H, Vector6d& g) {
   double cost = 0.0;
   Matrix36d Jc, J;
   Matrix3d Jrc;

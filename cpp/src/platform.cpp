@@ -7,6 +7,7 @@
 #include <stdexcept>
 
 #include "pcnmpc/so3.hpp"
+#include "rk4_fixed.hpp"
 
 namespace pcnmpc {
 
@@ -26,7 +27,7 @@ Matrix3d quat_to_matrix_homogeneous(const Eigen::Ref<const Eigen::Vector4d>& q) 
 PlatformData::PlatformData(const Platform& model) {
   const Index nx = model.nx(), nu = model.nu();
   for (VectorXd* k : {&k1, &k2, &k3, &k4, &xs}) k->setZero(nx);
-  for (MatrixXd* K : {&K1x, &K2x, &K3x, &K4x, &Jx}) K->setZero(nx, nx);
+  for (MatrixXd* K : {&K1x, &K2x, &K3x, &K4x, &Jx, &Phi}) K->setZero(nx, nx);
   for (MatrixXd* K : {&K1u, &K2u, &K3u, &K4u, &Ju}) K->setZero(nx, nu);
 }
 
@@ -159,152 +160,28 @@ void Platform::rk4_generic(PlatformData& d, const Eigen::Ref<const VectorXd>& x,
 
 namespace {
 
-// Fixed-size RK4 with sensitivities for np propellers (paper eq. 2): no heap, no dynamic sizes.
-// The Jacobian of eq. 2 has zero gamma rows and zero p columns, and d xdot / d u = [0; I]; so every
-// stage sensitivity K_i = d k_i / d (x, u) has zero gamma rows in x and the rows I in u: only the
-// first 13 rows are stored and multiplied (the gamma rows are added in closed form at the end).
-template <int NP>
-struct Rk4Fixed {
-  static constexpr int NX = 13 + NP;
-  using VecX = Eigen::Matrix<double, NX, 1>;
-  using Kx = Eigen::Matrix<double, 13, NX>;
-  using Ku = Eigen::Matrix<double, 13, NP>;
-  using I = StateIndex;
-  // The nonzero blocks of d xdot / d x (eq. 2), besides d pdot / d v = I.
-  struct Jac {
-    Eigen::Matrix4d qq;
-    Eigen::Matrix<double, 4, 3> qw;
-    Eigen::Matrix<double, 3, 4> vq;
-    Eigen::Matrix<double, 3, NP> vg, wg;
-    Matrix3d ww;
-  };
-
-  const PlatformParams& prm;
-  const Matrix3d& Jinv;
-  Eigen::Matrix<double, 3, NP> Gf, Gt;
-
-  // xdot at x (and the Jacobian blocks when jac): the formulas of Platform::dynamics.
-  void dynamics(const VecX& x, const Eigen::Matrix<double, NP, 1>& u, VecX& xdot, Jac* jac) const {
-    const Eigen::Vector4d q = x.template segment<4>(I::q);
-    const double qw = q[0];
-    const Vector3d qv = q.template tail<3>();
-    const Vector3d v = x.template segment<3>(I::v);
-    const Vector3d w = x.template segment<3>(I::w);
-    const Eigen::Matrix<double, NP, 1> gamma = x.template tail<NP>();
-    const Matrix3d& J = prm.inertia;
-    const double m = prm.mass;
-    const Vector3d f = Gf * gamma;
-    const Vector3d tau = Gt * gamma;
-    const Matrix3d R = quat_to_matrix_homogeneous(q);
-    const Vector3d Jw = J * w;
-    xdot.template segment<3>(I::p) = v;
-    xdot[I::q] = -0.5 * qv.dot(w);
-    xdot.template segment<3>(I::q + 1) = 0.5 * (qw * w + qv.cross(w));
-    xdot.template segment<3>(I::v) = R * f / m - Vector3d(0.0, 0.0, prm.gravity);
-    xdot.template segment<3>(I::w) = Jinv * (tau - w.cross(Jw));
-    xdot.template tail<NP>() = u;
-    if (!jac) return;
-    Jac& a = *jac;
-    a.qq(0, 0) = 0.0;
-    a.qq.template block<1, 3>(0, 1) = -0.5 * w.transpose();
-    a.qq.template block<3, 1>(1, 0) = 0.5 * w;
-    a.qq.template block<3, 3>(1, 1) = -0.5 * so3::skew(w);
-    a.qw.template topRows<1>() = -0.5 * qv.transpose();
-    a.qw.template bottomRows<3>() = 0.5 * (qw * Matrix3d::Identity() + so3::skew(qv));
-    const Vector3d dRf_dw = 2.0 * qw * f + 2.0 * qv.cross(f);
-    const Matrix3d dRf_dv = -2.0 * f * qv.transpose() + 2.0 * qv.dot(f) * Matrix3d::Identity() +
-                            2.0 * qv * f.transpose() - 2.0 * qw * so3::skew(f);
-    a.vq.col(0) = dRf_dw / m;
-    a.vq.template rightCols<3>() = dRf_dv / m;
-    a.vg.noalias() = (R / m) * Gf;
-    a.ww.noalias() = Jinv * (so3::skew(Jw) - so3::skew(w) * J);
-    a.wg.noalias() = Jinv * Gt;
-  }
-
-  // K_next = d xdot / d x (x: first stage, Kprev null) or J + c (J K) (x sensitivities)
-  static void stage_x(const Jac& a, const Kx* Kprev, double c, Kx& K) {
-    K.setZero();
-    K.template block<3, 3>(I::p, I::v).setIdentity();
-    K.template block<4, 4>(I::q, I::q) = a.qq;
-    K.template block<4, 3>(I::q, I::w) = a.qw;
-    K.template block<3, 4>(I::v, I::q) = a.vq;
-    K.template block<3, NP>(I::v, I::gamma) = a.vg;
-    K.template block<3, 3>(I::w, I::w) = a.ww;
-    K.template block<3, NP>(I::w, I::gamma) = a.wg;
-    if (!Kprev) return;
-    const Kx& P = *Kprev;  // its gamma rows are zero
-    K.template middleRows<3>(I::p) += c * P.template middleRows<3>(I::v);
-    K.template middleRows<4>(I::q).noalias() +=
-        (c * a.qq).lazyProduct(P.template middleRows<4>(I::q)) +
-        (c * a.qw).lazyProduct(P.template middleRows<3>(I::w));
-    K.template middleRows<3>(I::v).noalias() += (c * a.vq).lazyProduct(P.template middleRows<4>(I::q));
-    K.template middleRows<3>(I::w).noalias() += (c * a.ww).lazyProduct(P.template middleRows<3>(I::w));
-  }
-  // K_next = J (c K) + B in u; the gamma rows of K are I (those of the result too).
-  static void stage_u(const Jac& a, const Ku& P, double c, Ku& K) {
-    K.template middleRows<3>(I::p) = c * P.template middleRows<3>(I::v);
-    K.template middleRows<4>(I::q).noalias() =
-        (c * a.qq).lazyProduct(P.template middleRows<4>(I::q)) +
-        (c * a.qw).lazyProduct(P.template middleRows<3>(I::w));
-    K.template middleRows<3>(I::v).noalias() =
-        (c * a.vq).lazyProduct(P.template middleRows<4>(I::q)) + c * a.vg;
-    K.template middleRows<3>(I::w).noalias() =
-        (c * a.ww).lazyProduct(P.template middleRows<3>(I::w)) + c * a.wg;
-  }
-
-  void run(const Eigen::Ref<const VectorXd>& x_in, const Eigen::Ref<const VectorXd>& u_in,
-           double dt, Eigen::Ref<VectorXd> x_next, MatrixXd* J_next_x, MatrixXd* J_next_u) const {
-    const bool sens = J_next_x != nullptr || J_next_u != nullptr;
-    const VecX x = x_in;
-    const Eigen::Matrix<double, NP, 1> u = u_in;
-    const double h2 = 0.5 * dt;
-    VecX k, xs, acc;
-    Jac a;
-    Kx Kx_prev, Kx_cur, Sx;
-    Ku Ku_prev, Ku_cur, Su;
-    dynamics(x, u, k, sens ? &a : nullptr);
-    acc = k;
-    if (sens) {
-      stage_x(a, nullptr, 0.0, Kx_prev);
-      Ku_prev.setZero();
-      Sx = Kx_prev;
-      Su.setZero();
-    }
-    const double cs[3] = {h2, h2, dt}, ws[3] = {2.0, 2.0, 1.0};
-    for (int i = 0; i < 3; ++i) {
-      xs = x + cs[i] * k;
-      dynamics(xs, u, k, sens ? &a : nullptr);
-      acc += ws[i] * k;
-      if (sens) {
-        stage_x(a, &Kx_prev, cs[i], Kx_cur);
-        stage_u(a, Ku_prev, cs[i], Ku_cur);
-        Sx += ws[i] * Kx_cur;
-        Su += ws[i] * Ku_cur;
-        Kx_prev = Kx_cur;
-        Ku_prev = Ku_cur;
-      }
-    }
-    x_next = x + (dt / 6.0) * acc;
-    if (J_next_x) {
-      J_next_x->resize(NX, NX);
-      J_next_x->setIdentity();
-      J_next_x->template topRows<13>() += (dt / 6.0) * Sx;
-    }
-    if (J_next_u) {
-      J_next_u->resize(NX, NP);
-      J_next_u->template topRows<13>() = (dt / 6.0) * Su;
-      J_next_u->template bottomRows<NP>() = dt * Eigen::Matrix<double, NP, NP>::Identity();
-    }
-  }
-};
+using detail::Rk4Fixed;
 
 template <int NP>
 void rk4_fixed(const PlatformParams& prm, const Matrix3d& Jinv, const MatrixXd& Gf,
                const MatrixXd& Gt, const Eigen::Ref<const VectorXd>& x,
                const Eigen::Ref<const VectorXd>& u, double dt, Eigen::Ref<VectorXd> x_next,
                MatrixXd* J_next_x, MatrixXd* J_next_u) {
-  Rk4Fixed<NP> r{prm, Jinv, Gf, Gt};
+  const Rk4Fixed<NP> r(prm, Jinv, Gf, Gt);
   r.run(x, u, dt, x_next, J_next_x, J_next_u);
+}
+
+template <int NP>
+void rk4_tangent_fixed(const PlatformParams& prm, const Matrix3d& Jinv, const MatrixXd& Gf,
+                       const MatrixXd& Gt, const Eigen::Ref<const VectorXd>& x,
+                       const Eigen::Ref<const VectorXd>& u, double dt, Eigen::Ref<VectorXd> x_next,
+                       Eigen::Ref<MatrixXd> Jdx, Eigen::Ref<MatrixXd> Ju) {
+  const Rk4Fixed<NP> r(prm, Jinv, Gf, Gt);
+  typename Rk4Fixed<NP>::VecX xn;
+  typename Rk4Fixed<NP>::Sens S;
+  r.tangent(x, u, dt, xn, S);
+  x_next = xn;
+  Rk4Fixed<NP>::write_tangent(S, dt, Jdx, Ju);
 }
 
 }  // namespace
@@ -322,6 +199,35 @@ void Platform::rk4(PlatformData& d, const Eigen::Ref<const VectorXd>& x,
     default:
       return rk4_generic(d, x, u, dt, x_next, J_next_x, J_next_u);
   }
+}
+
+void Platform::rk4_tangent(PlatformData& d, const Eigen::Ref<const VectorXd>& x,
+                           const Eigen::Ref<const VectorXd>& u, double dt,
+                           Eigen::Ref<VectorXd> x_next, Eigen::Ref<MatrixXd> J_next_dx,
+                           Eigen::Ref<MatrixXd> J_next_u) const {
+  if (J_next_dx.rows() != nx() || J_next_dx.cols() != nx() - 1 || J_next_u.rows() != nx() ||
+      J_next_u.cols() != nu())
+    throw std::invalid_argument("Platform::rk4_tangent: output sizes do not match the model");
+  switch (np_) {
+    case 4:
+      return rk4_tangent_fixed<4>(params_, Jinv_, Gf_, Gt_, x, u, dt, x_next, J_next_dx, J_next_u);
+    case 6:
+      return rk4_tangent_fixed<6>(params_, Jinv_, Gf_, Gt_, x, u, dt, x_next, J_next_dx, J_next_u);
+    case 8:
+      return rk4_tangent_fixed<8>(params_, Jinv_, Gf_, Gt_, x, u, dt, x_next, J_next_dx, J_next_u);
+    default:
+      break;
+  }
+  using I = StateIndex;
+  rk4_generic(d, x, u, dt, x_next, &d.Phi, &d.Ju);
+  J_next_u = d.Ju;
+  const Eigen::Vector4d q = x.segment<4>(I::q);
+  Eigen::Matrix<double, 4, 3> E;
+  E << -q[1], -q[2], -q[3], q[0], -q[3], q[2], q[3], q[0], -q[1], -q[2], q[1], q[0];
+  E *= 0.5;
+  J_next_dx.leftCols<3>() = d.Phi.leftCols<3>();
+  J_next_dx.middleCols<3>(3).noalias() = d.Phi.middleCols<4>(I::q).lazyProduct(E);
+  J_next_dx.rightCols(nx() - 7) = d.Phi.rightCols(nx() - 7);
 }
 
 VectorXd Platform::hover_thrusts() const {

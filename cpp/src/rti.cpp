@@ -6,6 +6,7 @@
 #include <stdexcept>
 
 #include "pcnmpc/so3.hpp"
+#include "rk4_fixed.hpp"
 
 namespace pcnmpc {
 
@@ -33,6 +34,60 @@ Eigen::Vector4d normalized_quat(const Eigen::Ref<const VectorXd>& x) {
   const Eigen::Vector4d q = x.segment<4>(I::q);
   const double n = q.norm();
   return n > 0.0 ? Eigen::Vector4d(q / n) : Eigen::Vector4d(1.0, 0.0, 0.0, 0.0);
+}
+
+// The shooting defect b = x_next (-) x_next_bar (the integrated quaternion renormalised) and M_q,
+// the quaternion rows of d (y (-) x_next_bar) / d y at y = x_next: a change of the (non-unit)
+// quaternion mapped to a local rotation, 2 vec(conj(qn) (x) dq) / |y|, then Jr^-1.
+Eigen::Matrix<double, 3, 4> tangent_defect(const Eigen::Ref<const VectorXd>& xnext,
+                                           const Eigen::Ref<const VectorXd>& x_next_bar,
+                                           Eigen::Ref<VectorXd> b) {
+  const Index n = xnext.size();
+  const Eigen::Vector4d y = xnext.segment<4>(I::q);
+  const double ny = y.norm();
+  const Eigen::Vector4d qn = y / ny;
+  const Eigen::Quaterniond qbar = so3::quat(x_next_bar.segment<4>(I::q));
+  const Vector3d theta_d = so3::log(qbar.conjugate() * so3::quat(qn));
+  b.segment<3>(0) = xnext.segment<3>(I::p) - x_next_bar.segment<3>(I::p);
+  b.segment<3>(3) = theta_d;
+  b.tail(n - 7) = xnext.tail(n - 7) - x_next_bar.tail(n - 7);
+  Eigen::Vector4d qn_conj(qn[0], -qn[1], -qn[2], -qn[3]);
+  return so3::right_jacobian_inverse(theta_d) * (2.0 / ny) * quat_left(qn_conj).bottomRows<3>();
+}
+
+// The QP's dynamics (A, B) straight from the compact tangent sensitivities of the fixed-size RK4
+// (detail::Rk4Fixed::tangent): the p, v, w and gamma rows are those of J_next_dx, the theta rows
+// M_q times its q rows; the constant blocks (dp, dv and dgamma columns) written in closed form.
+template <int NP>
+void linearize_fixed(const Platform& model, double dt, const Eigen::Ref<const VectorXd>& x,
+                     const Eigen::Ref<const VectorXd>& u,
+                     const Eigen::Ref<const VectorXd>& x_next_bar, Eigen::Ref<VectorXd> b,
+                     Eigen::Ref<MatrixXd> A, Eigen::Ref<MatrixXd> B) {
+  using Rk = detail::Rk4Fixed<NP>;
+  constexpr int C = Rk::C;
+  const Rk rk(model.params(), model.inertia_inverse(), model.Gf(), model.Gt());
+  typename Rk::VecX xn;
+  typename Rk::Sens S;
+  rk.tangent(x, u, dt, xn, S);
+  const Eigen::Matrix<double, 3, 4> Mq = tangent_defect(xn, x_next_bar, b);
+  // [A_sel B]' on the propagated columns (rows of T: dtheta, dw, dgamma, u) and the rows p,
+  // theta, v, w (columns of T).
+  Eigen::Matrix<double, C, 12> T;
+  T.template leftCols<3>() = S.template leftCols<3>();
+  T.template middleCols<3>(3).noalias() = S.template middleCols<4>(I::q).lazyProduct(Mq.transpose());
+  T.template rightCols<6>() = S.template rightCols<6>();
+  A.template leftCols<3>().setZero();
+  A.template topLeftCorner<3, 3>().setIdentity();
+  A.template block<12, 3>(0, 3) = T.template topRows<3>().transpose();
+  A.template block<NP, 3>(12, 3).setZero();
+  A.template middleCols<3>(6).setZero();
+  A.template block<3, 3>(0, 6).diagonal().setConstant(dt / 6.0 * 6.0);  // p' = v
+  A.template block<3, 3>(6, 6).setIdentity();
+  A.template block<12, 3 + NP>(0, 9) = T.template middleRows<3 + NP>(3).transpose();
+  A.template block<NP, 3 + NP>(12, 9).setZero();
+  A.template block<NP, NP>(12, 12).setIdentity();
+  B.template topRows<12>() = T.template bottomRows<NP>().transpose();
+  B.template bottomRows<NP>() = dt * Eigen::Matrix<double, NP, NP>::Identity();
 }
 
 bool finite_nonneg(double v) { return std::isfinite(v) && v >= 0.0; }
@@ -243,26 +298,35 @@ void RtiController::linearize_node(NodeWork& w, const Eigen::Ref<const VectorXd>
                                    const Eigen::Ref<const VectorXd>& x_next_bar,
                                    Eigen::Ref<VectorXd> b, Eigen::Ref<MatrixXd> A,
                                    Eigen::Ref<MatrixXd> B) {
+  if (!reference_prepare_) {
+    switch (np_) {  // the vehicles we fly: fixed sizes throughout
+      case 4:
+        return linearize_fixed<4>(model_, dt_, x, u, x_next_bar, b, A, B);
+      case 6:
+        return linearize_fixed<6>(model_, dt_, x, u, x_next_bar, b, A, B);
+      case 8:
+        return linearize_fixed<8>(model_, dt_, x, u, x_next_bar, b, A, B);
+      default:
+        break;
+    }
+    // Other np: the tangent sensitivities on dynamic sizes (w.FxE = J_next_x E).
+    model_.rk4_tangent(w.data, x, u, dt_, w.xnext, w.FxE, w.Fu);
+    const Eigen::Matrix<double, 3, 4> Mq = tangent_defect(w.xnext, x_next_bar, b);
+    // Coefficient-based products: Eigen's run-time choice sends 3 x 4 x ndx to its GEMM kernel.
+    A.topRows<3>() = w.FxE.topRows<3>();
+    A.middleRows<3>(3).noalias() = Mq.lazyProduct(w.FxE.middleRows<4>(I::q));
+    A.bottomRows(ndx_ - 6) = w.FxE.bottomRows(nx_ - 7);
+    B.topRows<3>() = w.Fu.topRows<3>();
+    B.middleRows<3>(3).noalias() = Mq.lazyProduct(w.Fu.middleRows<4>(I::q));
+    B.bottomRows(ndx_ - 6) = w.Fu.bottomRows(nx_ - 7);
+    return;
+  }
+  // Reference: the full sensitivities times the tangent map E.
   model_.rk4(w.data, x, u, dt_, w.xnext, &w.Fx, &w.Fu);
-  // Defect in the tangent space of the next node; the integrated quaternion is renormalised.
-  const Eigen::Vector4d y = w.xnext.segment<4>(I::q);
-  const double ny = y.norm();
-  const Eigen::Vector4d qn = y / ny;
-  const Eigen::Quaterniond qbar = so3::quat(x_next_bar.segment<4>(I::q));
-  const Vector3d theta_d = so3::log(qbar.conjugate() * so3::quat(qn));
-  b.segment<3>(0) = w.xnext.segment<3>(I::p) - x_next_bar.segment<3>(I::p);
-  b.segment<3>(3) = theta_d;
-  b.tail(ndx_ - 6) = w.xnext.tail(nx_ - 7) - x_next_bar.tail(nx_ - 7);
-
+  const Eigen::Matrix<double, 3, 4> Mq = tangent_defect(w.xnext, x_next_bar, b);
   // E: d (x (+) dx) / d dx at 0; quaternion rows 0.5 L(q) [0; I3].
   const Eigen::Vector4d qx = x.segment<4>(I::q);
   const Eigen::Matrix<double, 4, 3> Eq = 0.5 * quat_left(qx).rightCols<3>();
-  // M: d (y (-) x_next_bar) / d y at the integrated state; the quaternion rows map a change of
-  // the (non-unit) quaternion to a local rotation, 2 vec(conj(qn) (x) dq) / |y|, then Jr^-1.
-  Eigen::Vector4d qn_conj(qn[0], -qn[1], -qn[2], -qn[3]);
-  const Eigen::Matrix<double, 3, 4> Mq =
-      so3::right_jacobian_inverse(theta_d) * (2.0 / ny) * quat_left(qn_conj).bottomRows<3>();
-
   w.FxE.leftCols<3>() = w.Fx.leftCols<3>();
   w.FxE.middleCols<3>(3).noalias() = w.Fx.middleCols<4>(I::q) * Eq;
   w.FxE.rightCols(ndx_ - 6) = w.Fx.rightCols(nx_ - 7);
@@ -394,18 +458,22 @@ void RtiController::build_count_rows(NodeWork& w, int k, const Matrix3d& R, cons
   // that get a row.
   const int m = markers_.size();
   double n = 0.0;
-  for (int i = 0; i < m; ++i) {
-    const Vector3d c = camera_point(cam_, R, p, markers_.positions().col(i));
-    if (markers_.has_normal(i)) {
-      const Vector3d n_c = cam_.R_BC.transpose() * (R.transpose() * markers_.normals().col(i));
-      w.margin[i] = visibility_margin(cam_, st.visibility, c, n_c, nullptr, nullptr);
-      n += visibility(cam_, plain, c, n_c, nullptr, nullptr);
-    } else {
-      w.margin[i] = visibility_margin(cam_, st.visibility, c);
-      n += visibility(cam_, plain, c);
+  if (reference_prepare_) {
+    for (int i = 0; i < m; ++i) {
+      const Vector3d c = camera_point(cam_, R, p, markers_.positions().col(i));
+      if (markers_.has_normal(i)) {
+        const Vector3d n_c = cam_.R_BC.transpose() * (R.transpose() * markers_.normals().col(i));
+        w.margin[i] = visibility_margin(cam_, st.visibility, c, n_c, nullptr, nullptr);
+        n += visibility(cam_, plain, c, n_c, nullptr, nullptr);
+      } else {
+        w.margin[i] = visibility_margin(cam_, st.visibility, c);
+        n += visibility(cam_, plain, c);
+      }
     }
-    w.order[i] = i;
+  } else {
+    n = marker_margins_and_count(cam_, st.visibility, true, markers_, R, p, w.margin.data());
   }
+  for (int i = 0; i < m; ++i) w.order[i] = i;
   nbar_[k] = n;
   Jn_[k].setZero();
   const int n_low = std::min(m, static_cast<int>(std::ceil(st.n_min - 1e-9)));
@@ -530,7 +598,10 @@ void RtiController::build_stage_cost(NodeWork& work, int k) {
       if (w.vision > 0.0) {
         Matrix6d H = Matrix6d::Zero();
         Vector6d g = Vector6d::Zero();
-        accumulate_bearing_cost(cam_, markers_, w.vision, R, p, H, g);
+        if (reference_prepare_)
+          accumulate_bearing_cost_plain(cam_, markers_, w.vision, R, p, H, g);
+        else
+          accumulate_bearing_cost(cam_, markers_, w.vision, R, p, H, g);
         Q.topLeftCorner<6, 6>() += 2.0 * H;
         q.head<6>() += 2.0 * g;
       }
@@ -548,8 +619,13 @@ void RtiController::build_stage_cost(NodeWork& work, int k) {
       if (k == N_ && settings_.terminal_accel_weight > 0.0) add_terminal_accel_cost(R, Q, q);
       build_count_rows(work, k, R, p);
     } else {
-      nbar_[k] =
-          markers_.size() > 0 ? visible_count(cam_, settings_.visibility, markers_, R, p) : 0.0;
+      if (markers_.size() == 0)
+        nbar_[k] = 0.0;
+      else if (reference_prepare_)
+        nbar_[k] = visible_count(cam_, settings_.visibility, markers_, R, p);
+      else
+        nbar_[k] =
+            marker_margins_and_count(cam_, settings_.visibility, false, markers_, R, p, nullptr);
       Jn_[k].setZero();
       if (use_on_) {  // perception on without markers: the rows are absent
         qp.C[k].setZero();
@@ -673,9 +749,14 @@ void RtiController::prepare(double dt_shift) {
   if (use_on_ && settings_.count_model == CountModel::Margin) {
     // Margins at node 0 (the state the plan starts from): what is within reach now.
     const Matrix3d R0 = quat_to_matrix_homogeneous(sol_.x.col(0).segment<4>(I::q));
-    for (int i = 0; i < markers_.size(); ++i)
-      margin0_[i] = marker_margin(cam_, settings_.visibility, markers_, i, R0,
-                                  sol_.x.col(0).segment<3>(I::p));
+    const Vector3d p0 = sol_.x.col(0).segment<3>(I::p);
+    if (reference_prepare_) {
+      for (int i = 0; i < markers_.size(); ++i)
+        margin0_[i] = marker_margin(cam_, settings_.visibility, markers_, i, R0, p0);
+    } else {
+      marker_margins_and_count(cam_, settings_.visibility, true, markers_, R0, p0,
+                               margin0_.data());
+    }
   }
   for_nodes(N_ + 1, [&](NodeWork& w, int k) { build_stage_cost(w, k); });
   stats_.defect_max = defect;

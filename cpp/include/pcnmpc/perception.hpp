@@ -119,6 +119,15 @@ double marker_margin(const CameraGeometry& cam, const VisibilitySettings& s,
                      const MarkerSet& markers, int i, const Matrix3d& R_WB, const Vector3d& p_WB,
                      RowVector6d* J_g_pose = nullptr);
 
+// The margins of all markers (marker_margin, FoV shrunk by s) and their smooth visible count
+// (visible_count) at one body pose, in one pass: the camera transform once per pose, the image
+// point and the bearing once per marker for both. The count is that of the FoV itself (s without
+// its margin and marker radius, the paper's eq. 15) when count_plain, else of s. margins
+// (markers.size() entries) may be null: the count only.
+double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySettings& s,
+                                bool count_plain, const MarkerSet& markers, const Matrix3d& R_WB,
+                                const Vector3d& p_WB, double* margins);
+
 // Stacked bearing residuals of all markers (3 m rows, weights w lambda_i) and their Jacobian
 // (3 m x 6). r and J must have 3 * markers.size() rows.
 void bearing_residuals(const CameraGeometry& cam, const MarkerSet& markers, double w,
@@ -128,8 +137,15 @@ void bearing_residuals(const CameraGeometry& cam, const MarkerSet& markers, doub
 // Gauss-Newton terms of the perception cost |r|^2 = w sum_i lambda_i (1 - cos beta_i) at a pose:
 // adds J^T J to H and J^T r to g (the caller scales by 2 for the Hessian and gradient of |r|^2),
 // returns |r|^2.
+// The products are summed in the body frame over the markers and rotated once (about 4x fewer
+// flops than J'J per marker); H's increment is exactly symmetric.
 double accumulate_bearing_cost(const CameraGeometry& cam, const MarkerSet& markers, double w,
                                const Matrix3d& R_WB, const Vector3d& p_WB, Matrix6d& H,
                                Vector6d& g);
+// The same by J_i'J_i and J_i'r_i per marker (J_i from camera_point and bearing_residual): the
+// reference of tests and of RtiController's reference_prepare.
+double accumulate_bearing_cost_plain(const CameraGeometry& cam, const MarkerSet& markers,
+                                     double w, const Matrix3d& R_WB, const Vector3d& p_WB,
+                                     Matrix6d& H, Vector6d& g);
 
 }  // namespace pcnmpc

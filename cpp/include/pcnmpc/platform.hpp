@@ -63,6 +63,7 @@ struct PlatformData {
   explicit PlatformData(const Platform& model);
   VectorXd k1, k2, k3, k4, xs;
   MatrixXd K1x, K2x, K3x, K4x, K1u, K2u, K3u, K4u, Jx, Ju;
+  MatrixXd Phi;  // rk4_tangent on the dynamic-size path: J_next_x before the tangent map
 };
 
 class Platform {
@@ -92,6 +93,16 @@ class Platform {
   void rk4_generic(PlatformData& data, const Eigen::Ref<const VectorXd>& x,
                    const Eigen::Ref<const VectorXd>& u, double dt, Eigen::Ref<VectorXd> x_next,
                    MatrixXd* J_next_x = nullptr, MatrixXd* J_next_u = nullptr) const;
+
+  // One RK4 step with its sensitivities w.r.t. the local tangent of x (the QP's state, rti.hpp):
+  // x = x_bar (+) dx, dx = [dp, dtheta, dv, dw, dgamma] with q = q_bar (x) Exp(dtheta), so
+  // J_next_dx = J_next_x E, E = d (x_bar (+) dx) / d dx at 0 (quaternion rows 0.5 L(q) [0; I3]),
+  // nx x (12 + np); J_next_u as in rk4. For np 4, 6, 8 only the columns that are not constant
+  // are propagated through the stages (dtheta, dw, dgamma, u: the p and v columns of every stage
+  // sensitivity are 0 and [I 0 ...]'); other np: rk4_generic, then E.
+  void rk4_tangent(PlatformData& data, const Eigen::Ref<const VectorXd>& x,
+                   const Eigen::Ref<const VectorXd>& u, double dt, Eigen::Ref<VectorXd> x_next,
+                   Eigen::Ref<MatrixXd> J_next_dx, Eigen::Ref<MatrixXd> J_next_u) const;
 
   // Thrusts that hold the level body still (q = identity): Gf g = m g e_z, Gt g = 0, within the
   // bounds, closest to the middle of the thrust range. Empty vector when no such thrusts exist.

@@ -246,6 +246,12 @@ class RtiController {
                           const Eigen::Ref<const VectorXd>& x_next_bar, Eigen::Ref<VectorXd> b,
                           Eigen::Ref<MatrixXd> A, Eigen::Ref<MatrixXd> B);
 
+  // Tests: prepare() (and linearize_dynamics) by the plain evaluation of the same QP data, as it
+  // was before the structured one (full RK4 sensitivities times the tangent map, the bearing
+  // cost's J'J per marker, every perception term on its own). Equal up to rounding.
+  void set_reference_prepare(bool on) { reference_prepare_ = on; }
+  bool reference_prepare() const { return reference_prepare_; }
+
  private:
   bool settings_valid(const char** why) const;  // why: a static string
   void shift(double dt_shift);
@@ -293,6 +299,7 @@ class RtiController {
   std::unique_ptr<OcpQpSolution> qsol_on_, qsol_off_;
   std::unique_ptr<OcpQpSolver> solver_on_, solver_off_;
   bool use_on_ = true;  // which QP the last prepare() built
+  bool reference_prepare_ = false;
 
   // The plan (linearisation point) lives in sol_.x / sol_.u.
   bool have_plan_ = false, prepared_ = false, prep_ok_ = false;
