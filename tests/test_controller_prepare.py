@@ -5,6 +5,11 @@ perception term on its own), up to rounding, along closed loops of both vehicles
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -109,3 +114,62 @@ def test_tangent_linearisation_by_structure_equals_the_plain_one(n) -> None:
         core._reference_prepare = False
         for a, b in zip(fast, ref, strict=True):
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * max(1.0, np.abs(b).max()))
+
+
+_COUNTER_PY = r"""
+import ctypes, sys
+import numpy as np
+from pcnmpc.config import load_platform
+from pcnmpc.control.controller import Controller
+lib = ctypes.CDLL(sys.argv[1])
+lib.count_stop.restype = ctypes.c_long
+counts = []
+for path, ref in ((sys.argv[2], False), (sys.argv[3], False), (sys.argv[2], True)):
+    plat = load_platform(path)
+    ctl = Controller(plat, {"perception": True, "min_visible": 2})
+    ctl.set_markers(np.array(sys.argv[4:], float).reshape(-1, 3), normals=None)
+    core = ctl.core
+    core._reference_prepare = ref
+    x = np.concatenate([[0, 0, 1.2, 1, 0, 0, 0], np.zeros(6), plat.hover_thrusts()])
+    ctl.step(0.0, x)
+    core.prepare(0.01)
+    for n in (1, 6):
+        lib.count_start()
+        for _ in range(n):
+            core.prepare(0.004)
+        counts.append(lib.count_stop())
+print(*counts)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc LD_PRELOAD")
+def test_prepare_does_not_allocate(tmp_path) -> None:
+    """No heap allocation inside prepare() (the structured and the plain path): 1 and 6 calls
+    allocate the same (whatever the Python call itself needs)."""
+    from test_qp import _COUNTER_C
+
+    from conftest import MODELS
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler for the counting allocator")
+    src = tmp_path / "count.c"
+    src.write_text(_COUNTER_C)
+    lib = tmp_path / "libcount.so"
+    subprocess.run([cc, "-O1", "-shared", "-fPIC", str(src), "-o", str(lib)], check=True)
+    script = tmp_path / "run.py"
+    script.write_text(_COUNTER_PY)
+    env = dict(os.environ, LD_PRELOAD=str(lib), PYTHONPATH=os.pathsep.join(sys.path))
+    env["OPENBLAS_NUM_THREADS"] = "1"
+    markers = [str(v) for v in MARKERS.ravel()]
+    paths = [str(MODELS / "quadrotor.yaml"), str(MODELS / "hexarotor_tilted.yaml")]
+    out = subprocess.run(
+        [sys.executable, str(script), str(lib), *paths, *markers],
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    c = list(map(int, out.stdout.split()))
+    assert len(c) == 6
+    assert c[1] == c[0] and c[3] == c[2] and c[5] == c[4], c

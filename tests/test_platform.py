@@ -51,6 +51,35 @@ def test_rk4_sensitivities_match_finite_differences(path):
         assert rel_err(Ju, Ju_fd) < 1e-6
 
 
+@pytest.mark.parametrize("n", [4, 5, 6, 8])
+def test_rk4_tangent_sensitivities_match_finite_differences(n):
+    """rk4_tangent: d rk4(x (+) dx, u) / d dx with q (+) dtheta = q Exp(dtheta) (fixed sizes for np
+    4, 6, 8, dynamic for 5), and the same step and J_next_u as rk4."""
+    from pcnmpc.rotations import quat_multiply
+
+    m = _ring_platform(n)
+    data = _core.PlatformData(m)
+    rng = np.random.default_rng(10 + n)
+
+    def plus(x, dx):
+        th = dx[3:6]
+        a = np.linalg.norm(th)
+        e = np.concatenate([[np.cos(a / 2)], np.sinc(a / (2 * np.pi)) * th / 2])
+        return np.concatenate([x[:3] + dx[:3], quat_multiply(x[3:7], e), x[7:] + dx[6:]])
+
+    for dt in (0.001, 0.08):
+        x = random_state(rng, n)
+        u = rng.normal(size=n) * 10
+        xn, Jdx, Ju = m.rk4_tangent(data, x, u, dt)
+        ref = m.rk4(data, x, u, dt)
+        np.testing.assert_array_equal(xn, ref[0])
+        np.testing.assert_allclose(Ju, ref[2], rtol=0, atol=1e-14 * np.abs(ref[2]).max())
+        Jfd = central_diff(lambda d, x=x, u=u, dt=dt: m.rk4(data, plus(x, d), u, dt)[0],
+                           np.zeros(m.nx - 1))
+        assert Jdx.shape == (m.nx, m.nx - 1)
+        assert rel_err(Jdx, Jfd) < 1e-6
+
+
 def test_rk4_is_fourth_order(quadrotor):
     m = quadrotor.model()
     data = _core.PlatformData(m)

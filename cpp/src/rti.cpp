@@ -540,23 +540,28 @@ void RtiController::add_terminal_accel_cost(const Matrix3d& R, Eigen::Ref<Matrix
   const auto x = sol_.x.col(N_);
   const auto gamma = x.tail(np_);
   const Vector3d w = x.segment<3>(I::w);
-  const Vector3d fB = model_.Gf() * gamma;
+  // Products with the run-time-size Gf, Gt: noalias into fixed sizes (no heap temporary).
+  Vector3d fB, tau;
+  fB.noalias() = model_.Gf() * gamma;
+  tau.noalias() = model_.Gt() * gamma;
   const Vector3d a_ref = (ref_.velocity.col(N_) - ref_.velocity.col(N_ - 1)) / dt_;
   const Vector3d Jw = pp.inertia * w;
   const Matrix3d& Ji = model_.inertia_inverse();
   const Vector3d r_v = R * fB / pp.mass - pp.gravity * Vector3d::UnitZ() - a_ref;
-  const Vector3d r_w = Ji * (model_.Gt() * gamma - w.cross(Jw));
+  const Vector3d r_w = Ji * (tau - w.cross(Jw));
   // Jacobians w.r.t. the tangent [dp, dtheta, dv, dw, dgamma].
   Jt_.setZero();
   Jt_.block<3, 3>(0, 3).noalias() = -R * so3::skew(fB) / pp.mass;
-  Jt_.block(0, 12, 3, np_).noalias() = R * model_.Gf() / pp.mass;
+  Jt_.block(0, 12, 3, np_).noalias() = R * model_.Gf();
+  Jt_.block(0, 12, 3, np_) /= pp.mass;
   Jt_.block<3, 3>(3, 9).noalias() = -Ji * (so3::skew(w) * pp.inertia - so3::skew(Jw));
   Jt_.block(3, 12, 3, np_).noalias() = Ji * model_.Gt();
   rt_.head<3>() = r_v;
   rt_.tail<3>() = r_w;
   const double wt = settings_.terminal_accel_weight;
-  Q.noalias() += 2.0 * wt * Jt_.transpose() * Jt_;
-  q.noalias() += 2.0 * wt * Jt_.transpose() * rt_;
+  // Coefficient-based: Eigen's GEMM/GEMV paths for these run-time sizes allocated temporaries.
+  Q.noalias() += (2.0 * wt) * Jt_.transpose().lazyProduct(Jt_);
+  q.noalias() += (2.0 * wt) * Jt_.transpose().lazyProduct(rt_);
 }
 
 void RtiController::build_stage_cost(NodeWork& work, int k) {
