@@ -74,8 +74,9 @@ def test_rk4_tangent_sensitivities_match_finite_differences(n):
         ref = m.rk4(data, x, u, dt)
         np.testing.assert_array_equal(xn, ref[0])
         np.testing.assert_allclose(Ju, ref[2], rtol=0, atol=1e-14 * np.abs(ref[2]).max())
-        Jfd = central_diff(lambda d, x=x, u=u, dt=dt: m.rk4(data, plus(x, d), u, dt)[0],
-                           np.zeros(m.nx - 1))
+        Jfd = central_diff(
+            lambda d, x=x, u=u, dt=dt: m.rk4(data, plus(x, d), u, dt)[0], np.zeros(m.nx - 1)
+        )
         assert Jdx.shape == (m.nx, m.nx - 1)
         assert rel_err(Jdx, Jfd) < 1e-6
 
