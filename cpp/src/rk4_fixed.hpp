@@ -103,8 +103,10 @@ struct Rk4Fixed {
     K.template middleRows<4>(I::q).noalias() +=
         (c * a.qq).lazyProduct(P.template middleRows<4>(I::q)) +
         (c * a.qw).lazyProduct(P.template middleRows<3>(I::w));
-    K.template middleRows<3>(I::v).noalias() += (c * a.vq).lazyProduct(P.template middleRows<4>(I::q));
-    K.template middleRows<3>(I::w).noalias() += (c * a.ww).lazyProduct(P.template middleRows<3>(I::w));
+    K.template middleRows<3>(I::v).noalias() +=
+        (c * a.vq).lazyProduct(P.template middleRows<4>(I::q));
+    K.template middleRows<3>(I::w).noalias() +=
+        (c * a.ww).lazyProduct(P.template middleRows<3>(I::w));
   }
   // K_next = J (c K) + B in u; the gamma rows of K are I (those of the result too).
   static void stage_u(const Jac& a, const Ku& P, double c, Ku& K) {
@@ -168,10 +170,10 @@ struct Rk4Fixed {
     G.template block<NP, 3>(6 + NP, I::w) += c * a.wg.transpose();
   }
 
-  // x_next and the tangent sensitivities in their compact form: Pt (C x 13) = (E + dt / 6
-  // sum_i w_i G_i)' on the columns dtheta, dw, dgamma, u (rows of Pt) and the first 13 state rows
-  // (columns of Pt). The rest of J_next_dx is constant: dp -> p is I, dv -> p is dt I, dv -> v is I,
-  // dgamma -> gamma is I; J_next_u's gamma rows are dt I (write_tangent).
+  // x_next and the tangent sensitivities in their compact form: S (C x 13) = (E + dt / 6
+  // sum_i w_i G_i)' on the columns dtheta, dw, dgamma, u (rows of S) and the first 13 state rows
+  // (columns of S). The rest of J_next_dx is constant: dp -> p is I, dv -> p is dt I, dv -> v is
+  // I, dgamma -> gamma is I; J_next_u's gamma rows are dt I (write_tangent).
   void tangent(const Eigen::Ref<const VectorXd>& x_in, const Eigen::Ref<const VectorXd>& u_in,
                double dt, VecX& x_next, Sens& S) const {
     const VecX x = x_in;

@@ -74,7 +74,8 @@ void linearize_fixed(const Platform& model, double dt, const Eigen::Ref<const Ve
   // theta, v, w (columns of T).
   Eigen::Matrix<double, C, 12> T;
   T.template leftCols<3>() = S.template leftCols<3>();
-  T.template middleCols<3>(3).noalias() = S.template middleCols<4>(I::q).lazyProduct(Mq.transpose());
+  T.template middleCols<3>(3).noalias() =
+      S.template middleCols<4>(I::q).lazyProduct(Mq.transpose());
   T.template rightCols<6>() = S.template rightCols<6>();
   A.template leftCols<3>().setZero();
   A.template topLeftCorner<3, 3>().setIdentity();
