@@ -5,8 +5,6 @@ perception term on its own), up to rounding, along closed loops of both vehicles
 
 from __future__ import annotations
 
-import os
-import shutil
 import subprocess
 import sys
 
@@ -77,7 +75,7 @@ def test_structured_prepare_builds_the_plain_qp(request, name, perception) -> No
 
 def _ring_platform(n: int) -> _core.Platform:
     """n propellers on a ring, alternating spins, tilted outwards a little for even n (so that it
-    can hover)."""
+    can hover: the controller needs a hover; test_platform's tangential ring has none)."""
     p = _core.PlatformParams()
     p.mass = 1.5
     p.inertia = np.diag([0.02, 0.025, 0.04])
@@ -146,21 +144,13 @@ print(*counts)
 def test_prepare_does_not_allocate(tmp_path) -> None:
     """No heap allocation inside prepare() (the structured and the plain path): 1 and 6 calls
     allocate the same (whatever the Python call itself needs)."""
-    from test_qp import _COUNTER_C
+    from test_qp import counting_allocator
 
     from conftest import MODELS
 
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        pytest.skip("no C compiler for the counting allocator")
-    src = tmp_path / "count.c"
-    src.write_text(_COUNTER_C)
-    lib = tmp_path / "libcount.so"
-    subprocess.run([cc, "-O1", "-shared", "-fPIC", str(src), "-o", str(lib)], check=True)
+    lib, env = counting_allocator(tmp_path)
     script = tmp_path / "run.py"
     script.write_text(_COUNTER_PY)
-    env = dict(os.environ, LD_PRELOAD=str(lib), PYTHONPATH=os.pathsep.join(sys.path))
-    env["OPENBLAS_NUM_THREADS"] = "1"
     markers = [str(v) for v in MARKERS.ravel()]
     paths = [str(MODELS / "quadrotor.yaml"), str(MODELS / "hexarotor_tilted.yaml")]
     out = subprocess.run(

@@ -986,8 +986,9 @@ print(counts[0], counts[1], counts[2], counts[3], solver.stats.iterations)
 """
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc LD_PRELOAD")
-def test_solve_does_not_allocate(tmp_path: Path) -> None:
+def counting_allocator(tmp_path: Path) -> tuple[Path, dict[str, str]]:
+    """The counting allocator built into ``tmp_path`` (skips without a C compiler), and the
+    environment that preloads it into a child Python."""
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         pytest.skip("no C compiler for the counting allocator")
@@ -995,10 +996,16 @@ def test_solve_does_not_allocate(tmp_path: Path) -> None:
     src.write_text(_COUNTER_C)
     lib = tmp_path / "libcount.so"
     subprocess.run([cc, "-O1", "-shared", "-fPIC", str(src), "-o", str(lib)], check=True)
-    script = tmp_path / "run.py"
-    script.write_text(textwrap.dedent(_COUNTER_PY))
     env = dict(os.environ, LD_PRELOAD=str(lib), PYTHONPATH=os.pathsep.join(sys.path))
     env["OPENBLAS_NUM_THREADS"] = "1"  # no allocating helper threads during the count
+    return lib, env
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc LD_PRELOAD")
+def test_solve_does_not_allocate(tmp_path: Path) -> None:
+    lib, env = counting_allocator(tmp_path)
+    script = tmp_path / "run.py"
+    script.write_text(textwrap.dedent(_COUNTER_PY))
     out = subprocess.run(
         [sys.executable, str(script), str(lib)], env=env, check=True, capture_output=True, text=True
     )
