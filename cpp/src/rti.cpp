@@ -82,7 +82,8 @@ void linearize_fixed(const Platform& model, double dt, const Eigen::Ref<const Ve
   A.template block<12, 3>(0, 3) = T.template topRows<3>().transpose();
   A.template block<NP, 3>(12, 3).setZero();
   A.template middleCols<3>(6).setZero();
-  A.template block<3, 3>(0, 6).diagonal().setConstant(dt / 6.0 * 6.0);  // p' = v
+  // p' = v: dt, as the RK4 weights' sum dt/6 (1 + 2 + 2 + 1) rounds.
+  A.template block<3, 3>(0, 6).diagonal().setConstant(dt / 6.0 * 6.0);
   A.template block<3, 3>(6, 6).setIdentity();
   A.template block<12, 3 + NP>(0, 9) = T.template middleRows<3 + NP>(3).transpose();
   A.template block<NP, 3 + NP>(12, 9).setZero();
