@@ -15,6 +15,7 @@ from pcnmpc import _core
 from pcnmpc.control.controller import Controller
 from pcnmpc.control.reference import WaypointTrajectory
 from test_controller import ModelPlant, hover_state
+from test_platform import _ring_platform
 
 # Two markers in view at the start, two ahead; the last two face the camera (facing factor).
 MARKERS = np.array(
@@ -73,29 +74,11 @@ def test_structured_prepare_builds_the_plain_qp(request, name, perception) -> No
     assert np.linalg.norm(plant.x[:3] - [1.2, 0, 1.5]) < 1.0  # it flew the reference
 
 
-def _ring_platform(n: int) -> _core.Platform:
-    """n propellers on a ring, alternating spins, tilted outwards a little for even n (so that it
-    can hover: the controller needs a hover; test_platform's tangential ring has none)."""
-    p = _core.PlatformParams()
-    p.mass = 1.5
-    p.inertia = np.diag([0.02, 0.025, 0.04])
-    p.drag_coefficient = 0.016
-    a = 2 * np.pi * np.arange(n) / n
-    p.positions = np.vstack([0.25 * np.cos(a), 0.25 * np.sin(a), np.zeros(n)])
-    tilt = 0.1 if n % 2 == 0 else 0.0
-    d = np.vstack([tilt * np.cos(a), tilt * np.sin(a), np.ones(n)])
-    p.directions = d / np.linalg.norm(d, axis=0)
-    p.spins = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
-    p.thrust_min, p.thrust_max = 0.0, 10.0
-    p.rate_min, p.rate_max = -50.0, 50.0
-    return _core.Platform(p)
-
-
 @pytest.mark.parametrize("n", [4, 5, 6, 8])
 def test_tangent_linearisation_by_structure_equals_the_plain_one(n) -> None:
     """linearize_dynamics on the fixed-size tangent path (np 4, 6, 8; np 5: dynamic sizes) and by
     the full sensitivities times the tangent map agree to rounding."""
-    m = _ring_platform(n)
+    m = _ring_platform(n, hover=True)
     core = _core.RtiController(m, _core.RtiSettings())
     data = _core.PlatformData(m)
     rng = np.random.default_rng(n)

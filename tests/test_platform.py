@@ -209,18 +209,26 @@ def test_quat_multiply_is_the_hamilton_product():
     np.testing.assert_allclose(quat_multiply([1, 0, 0, 0], b), b)
 
 
-def _ring_platform(n: int) -> _core.Platform:
-    """n propellers on a ring, alternating spins, tilted a little (a generic, not a bundled one)."""
+def _ring_platform(n: int, *, hover: bool = False) -> _core.Platform:
+    """n propellers on a ring, alternating spins, tilted a little (a generic, not a bundled one):
+    tangentially; with ``hover``, outwards for even n and not at all for odd n, so that it can
+    hover (a controller needs it), with thrust-rate limits."""
     p = _core.PlatformParams()
     p.mass = 1.5
     p.inertia = np.diag([0.02, 0.025, 0.04])
     p.drag_coefficient = 0.016
     a = 2 * np.pi * np.arange(n) / n
     p.positions = np.vstack([0.25 * np.cos(a), 0.25 * np.sin(a), np.zeros(n)])
-    d = np.vstack([0.1 * np.sin(a), -0.1 * np.cos(a), np.ones(n)])
+    if hover:
+        tilt = 0.1 if n % 2 == 0 else 0.0
+        d = np.vstack([tilt * np.cos(a), tilt * np.sin(a), np.ones(n)])
+    else:
+        d = np.vstack([0.1 * np.sin(a), -0.1 * np.cos(a), np.ones(n)])
     p.directions = d / np.linalg.norm(d, axis=0)
     p.spins = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
     p.thrust_min, p.thrust_max = 0.0, 10.0
+    if hover:
+        p.rate_min, p.rate_max = -50.0, 50.0
     return _core.Platform(p)
 
 
