@@ -580,12 +580,7 @@ class Controller:
             P, V, yaw = f.controller_reference(times)
             self._ref_yaw = yaw
             W0, G0, U0 = self._ref_defaults
-            # yaw_to_quaternion(yaw).T, written straight into the controller's layout.
-            Q = np.zeros((4, yaw.size))
-            half = 0.5 * yaw
-            np.cos(half, out=Q[0])
-            np.sin(half, out=Q[3])
-            self._rti.set_reference(P, V, Q, W0, G0, U0)
+            self._rti.set_reference(P, V, yaw_to_quaternion(yaw).T, W0, G0, U0)
             return
         p, v, yaw = f(times)
         self._write_reference(p, v, yaw, None, None, None, None)

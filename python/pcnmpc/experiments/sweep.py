@@ -323,8 +323,6 @@ def _worker_setup() -> None:
     # Ctrl-C reaches the whole process group: the parent stops the workers (SIGTERM), so a worker
     # ignores SIGINT instead of printing its own KeyboardInterrupt traceback.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    for k, v in _WORKER_ENV.items():  # what _worker_environment did not set (a user's start)
-        os.environ.setdefault(k, v)
 
 
 @contextlib.contextmanager
