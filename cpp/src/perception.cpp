@@ -123,25 +123,21 @@ Vector3d camera_point(const CameraGeometry& cam, const Matrix3d& R_WB, const Vec
 
 namespace {
 
-// Smooth minimum -log(sum_j exp(-k t_j)) / k of n terms, with its weights d min / d t_j.
+// Smooth minimum -log(sum_j exp(-k t_j)) / k of n terms, with its weights d min / d t_j into w
+// when given (marker_margins_and_count needs the value alone: no divisions).
 template <int n>
-double softmin(const double (&t)[n], double k, double (&w)[n]) {
+double softmin(const double (&t)[n], double k, double* w = nullptr) {
   double m = t[0];
   for (int j = 1; j < n; ++j) m = std::min(m, t[j]);
   double sum = 0.0;
-  // exp(-k 0) = 1 exactly: the smallest term needs no exp.
-  for (int j = 0; j < n; ++j) sum += (w[j] = t[j] == m ? 1.0 : std::exp(-k * (t[j] - m)));
-  for (int j = 0; j < n; ++j) w[j] /= sum;
-  return m - std::log(sum) / k;
-}
-
-// The same value without the weights (no divisions): the margins of marker_margins_and_count.
-template <int n>
-double softmin_value(const double (&t)[n], double k) {
-  double m = t[0];
-  for (int j = 1; j < n; ++j) m = std::min(m, t[j]);
-  double sum = 0.0;
-  for (int j = 0; j < n; ++j) sum += t[j] == m ? 1.0 : std::exp(-k * (t[j] - m));
+  for (int j = 0; j < n; ++j) {
+    // exp(-k 0) = 1 exactly: the smallest term needs no exp.
+    const double e = t[j] == m ? 1.0 : std::exp(-k * (t[j] - m));
+    sum += e;
+    if (w) w[j] = e;
+  }
+  if (w)
+    for (int j = 0; j < n; ++j) w[j] /= sum;
   return m - std::log(sum) / k;
 }
 
@@ -218,7 +214,7 @@ double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySetti
     if (margins) {
       const double t[3] = {cam.H - ip.shrink - ip.abs_a, cam.V - ip.shrink - ip.abs_b,
                            c.z() - s.z_min};
-      g = softmin_value(t, s.margin_sharpness);
+      g = softmin(t, s.margin_sharpness);
     }
     if (markers.has_normal(i)) {
       const Vector3d n_c = W * markers.normals().col(i);
@@ -227,7 +223,7 @@ double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySetti
       xi *= sigmoid(s.nu_facing * (cos_phi - s.cos_facing));
       if (margins) {
         const double t[2] = {g, cos_phi - s.cos_facing};
-        g = softmin_value(t, s.margin_sharpness);
+        g = softmin(t, s.margin_sharpness);
       }
     }
     if (margins) margins[i] = g;
