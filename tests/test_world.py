@@ -6,7 +6,7 @@ import pytest
 
 from pcnmpc import _core
 from pcnmpc.config import load_platform
-from pcnmpc.sim.world import World
+from pcnmpc.sim.world import World, WorldWarning
 
 from conftest import PLATFORM_FILES
 
@@ -129,6 +129,18 @@ def test_thrust_commands_are_clipped_and_nan_ignored(quadrotor):
     cmd = world.command()
     assert cmd[0] == quadrotor.thrust.max and cmd[1] == quadrotor.thrust.min
     assert np.isfinite(cmd).all()
+
+
+def test_mujoco_warning_raises_and_writes_no_log_file(quadrotor, tmp_path, monkeypatch, caplog):
+    """An unstable state is a WorldWarning, and MuJoCo's message goes to the log, not to a
+    MUJOCO_LOG.TXT in the working directory (a sweep of diverging runs would litter it)."""
+    monkeypatch.chdir(tmp_path)
+    world = World(quadrotor)
+    world.data.qvel[0] = np.nan
+    with caplog.at_level("WARNING", logger="pcnmpc.sim"), pytest.raises(WorldWarning, match="BAD"):
+        world.step(None, n=5)
+    assert "unstable" in caplog.text
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
 
 
 def test_hover_keyframe(quadrotor):

@@ -8,6 +8,7 @@ to the state before the step.
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -24,6 +25,21 @@ from ..rotations import yaw_quaternion  # noqa: E402
 from .mjcf import CAMERA_NAME, build_mjcf  # noqa: E402
 
 __all__ = ["ImuSample", "World", "WorldWarning"]
+
+_log = logging.getLogger("pcnmpc.sim")
+
+
+def _mujoco_warning(message: str) -> None:
+    _log.warning("MuJoCo: %s", message)
+
+
+def _route_mujoco_warnings() -> None:
+    """MuJoCo's default warning handler prints and appends to ``MUJOCO_LOG.TXT`` in the working
+    directory (a batch of diverging runs would litter the user's folder); ours logs instead. The
+    handler is process-wide: one the user installed is kept. ``World`` turns the warning itself
+    into :class:`WorldWarning` from ``data.warning``."""
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(_mujoco_warning)
 
 
 class WorldWarning(PcnmpcError):
@@ -51,6 +67,7 @@ class World:
         initial_position: Iterable[float] = (0.0, 0.0, 1.0),
         initial_yaw_deg: float = 0.0,
     ) -> None:
+        _route_mujoco_warnings()
         self.platform = platform
         self.markers = markers
         assets, bodies = "", ""
