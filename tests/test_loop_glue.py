@@ -16,12 +16,15 @@ from pcnmpc.loop.closed_loop import MAX_TILT_DEG, ClosedLoop
 from conftest import EXAMPLES
 
 
-@pytest.fixture()
-def loop() -> ClosedLoop:
+@pytest.fixture(params=["cycle", "python"])
+def loop(request: pytest.FixtureRequest) -> ClosedLoop:
+    """0.2 s flown by the C++ control cycle (the default) or by the Python path (which any
+    ``on_control`` callback selects)."""
     sc = load_scenario(EXAMPLES / "fig2_upper.yaml").with_changes(
         duration=1.0, camera_mode="geometric"
     )
-    lp = ClosedLoop(sc)
+    lp = ClosedLoop(sc, on_control=None if request.param == "cycle" else lambda lp, t: None)
+    assert (lp._cycle is not None) == (request.param == "cycle")
     lp.step(0.2)
     return lp
 
@@ -85,8 +88,13 @@ def test_logged_tunables_follow_every_write(loop: ClosedLoop) -> None:
     assert [float(v) for v in rows["weight_vision"][-3:]] == [1.0, 7.0, 7.0]
     assert rows["n_min"][-3:] == [2.0, 2.0, 1.0]
     assert ctl.weights.vision == 7.0 and ctl.min_visible == 1.0  # the cached reads follow too
-    with pytest.raises(ValueError):  # the rows share arrays until the next write: read-only
-        rows["weight_position"][-1][0] = 0.0
+    before = float(rows["weight_position"][-1][0])
+    if loop._cycle is None:
+        with pytest.raises(ValueError):  # the rows share arrays until the next write: read-only
+            rows["weight_position"][-1][0] = 0.0
+    else:  # the C++ log's rows are copies
+        rows["weight_position"][-1][0] = before + 1.0
+    assert float(loop.log.rows["weight_position"][-1][0]) == before
 
 
 def test_per_marker_columns_in_scenario_order(loop: ClosedLoop) -> None:

@@ -13,4 +13,5 @@ void bind_geometric_camera(pybind11::module_& m);
 void bind_eskf(pybind11::module_& m);
 void bind_controller(pybind11::module_& m);
 void bind_reference(pybind11::module_& m);
+void bind_control_cycle(pybind11::module_& m);
 }  // namespace pcnmpc::bindings

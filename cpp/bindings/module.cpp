@@ -11,4 +11,5 @@ PYBIND11_MODULE(_core, m) {
   pcnmpc::bindings::bind_eskf(m);
   pcnmpc::bindings::bind_controller(m);
   pcnmpc::bindings::bind_reference(m);
+  pcnmpc::bindings::bind_control_cycle(m);
 }

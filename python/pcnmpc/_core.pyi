@@ -867,3 +867,31 @@ def __getattr__(name: str) -> Any: ...
 def hermite_sample(
     knot_t: Array, knot_y: Array, knot_v: Array, t: Array
 ) -> tuple[Array, Array, Array]: ...
+
+class ControlCycle:
+    """One control cycle of the default closed loop in one call: the filter's estimate and map
+    (eq. 17 weights) to the controller, the waypoint reference at the nodes, prepare, feedback and
+    the cycle's log row into a buffer of ``capacity`` rows allocated once."""
+
+    def __init__(
+        self,
+        eskf: Eskf,
+        rti: RtiController,
+        knot_t: Array,
+        knot_y: Array,
+        knot_v: Array,
+        hover_thrust: Array,
+        marker_ids: Array,
+        margin_count: bool,
+        capacity: int,
+    ) -> None: ...
+    def run(self, t: float, x_true: Array, detected: Array) -> Array: ...
+    @property
+    def rows(self) -> int: ...
+    @property
+    def capacity(self) -> int: ...
+    @property
+    def last_time(self) -> float: ...
+    @property
+    def columns(self) -> list[tuple[str, int, int, tuple[int, ...], str]]: ...
+    def log(self) -> Array: ...

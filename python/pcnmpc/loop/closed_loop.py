@@ -68,6 +68,13 @@ class _Log:
                 col.extend([r[k] for r in pending] if same else [r[k] for r in pending if k in r])
         return self._cols
 
+    @property
+    def count(self) -> int:
+        """Rows added so far."""
+        return (
+            len(self._cols.get("t", ())) + len(self._pending) if self._cols else len(self._pending)
+        )
+
     def arrays(self) -> dict[str, np.ndarray]:
         out = {}
         for k, v in self.rows.items():
@@ -75,6 +82,61 @@ class _Log:
                 out[k] = np.asarray(v)
             except ValueError:  # ragged rows
                 out[k] = np.asarray(v, dtype=object)
+        return out
+
+
+class _CycleLog:
+    """The log of :class:`pcnmpc._core.ControlCycle` (the loop's default path): the rows are
+    written in C++ into a buffer allocated once; ``rows`` and ``arrays`` give what :class:`_Log`
+    gives for the same cycles, the tunables' columns included (``tunables``: revision -> the
+    values of :func:`_settings_in_force`, recorded whenever the loop resumes)."""
+
+    _STATUS = {0: "success", 1: "qp_failure", 2: "non_finite", 3: "invalid_input"}  # RtiStatus
+
+    def __init__(self, cycle: Any, tunables: dict[int, dict[str, Any]]) -> None:
+        self.cycle, self.tunables = cycle, tunables
+
+    @property
+    def count(self) -> int:
+        return int(self.cycle.rows)
+
+    @property
+    def rows(self) -> dict[str, list[Any]]:
+        return {k: list(v) for k, v in self.arrays().items()}
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        data = self.cycle.log()
+        n = len(data)
+        columns = self.cycle.columns
+        out: dict[str, np.ndarray] = {}
+        for name, off, width, shape, kind in columns:
+            if name == "settings_revision":
+                continue
+            col = data[:, off : off + width].reshape(n, *shape)
+            if kind == "int":
+                col = col.astype(int)
+            elif kind == "bool":
+                col = col.astype(bool)
+            elif kind == "status":
+                col = np.asarray([self._STATUS[int(v)] for v in col])
+            out[name] = np.ascontiguousarray(col)
+            if name == "detected_mask":  # the Python log's order: the tunables come next
+                rev = next(c[1] for c in columns if c[0] == "settings_revision")
+                out.update(self._tunable_columns(data[:, rev]))
+        return out
+
+    def _tunable_columns(self, revisions: np.ndarray) -> dict[str, np.ndarray]:
+        if not len(revisions):
+            return {}
+        latest = self.tunables[max(self.tunables)]
+        rows = [self.tunables.get(int(r), latest) for r in revisions]
+        out = {}
+        for k in rows[0]:
+            vals = [r[k] for r in rows]
+            try:
+                out[k] = np.asarray(vals)
+            except ValueError:  # ragged rows
+                out[k] = np.asarray(vals, dtype=object)
         return out
 
 
@@ -170,6 +232,11 @@ class ClosedLoop:
         self.stopped_early = False
         cam = plat.camera
         self._vis_args = (cam.position, cam.R_BC, cam.tan_half_h, cam.tan_half_v)
+        self._detected_mask = np.zeros(len(self.marker_ids_true), dtype=bool)
+        self._tunables: dict[int, dict[str, Any]] = {}
+        self._cycle = self._make_cycle()
+        if self._cycle is not None:
+            self.log = _CycleLog(self._cycle, self._tunables)  # type: ignore[assignment]
 
     # ---------------------------------------------------------------- construction
     def _make_camera(self) -> Any:
@@ -193,6 +260,44 @@ class ClosedLoop:
             sc.markers.size,
             np.random.default_rng(int(self.rng.integers(2**31))),
         )
+
+    def _make_cycle(self) -> Any:
+        """The default loop's control cycle in one C++ call (``_core.ControlCycle``): with the
+        filter, the N-MPC and the scenario's waypoints, when no callback or policy runs inside
+        the cycle. None: the Python path (:meth:`_control`)."""
+        if self.estimator is None or self.on_control is not None or self.policy is not None:
+            return None
+        from .. import _core
+
+        ctl, ref = self.controller, self.reference
+        return _core.ControlCycle(
+            self.estimator.core,
+            ctl.core,
+            ref.times,
+            ref._y,
+            ref._v,
+            ctl._hover,
+            self.marker_ids_true.astype(np.int32),
+            ctl.count_model == "margin",
+            self.n_steps // self.ctrl_every + 2,
+        )
+
+    def _leave_cycle(self) -> None:
+        """To the Python path from here on (a callback or policy was set on a running loop): the
+        rows logged so far move to the Python log, and the controller gets the cycle's state."""
+        cycle, self._cycle = self._cycle, None
+        arrays = self.log.arrays()
+        self.log = _Log()
+        for k, v in arrays.items():
+            self.log._cols[k] = list(v)
+        self._sync_controller(cycle)
+
+    def _sync_controller(self, cycle: Any) -> None:
+        """What ``Controller.step`` would have left in the Python controller."""
+        t = cycle.last_time
+        if math.isfinite(t):
+            self.controller._t_prev = self.controller._t_plan = t
+        self.controller._stats = None
 
     def _make_estimator(self) -> Any:
         if self.scenario.estimator == "ground_truth":
@@ -238,6 +343,7 @@ class ClosedLoop:
         if any(a <= t < b for a, b in sc.faults.camera_dropout):
             self.counters["camera_dropped_frames"] += 1
             self._detected = set()
+            self._detected_mask[:] = False
             return
         obs = self.camera.observe(t, s[0:3], s[3:7], self._predicted_markers())
         self.last_observations = obs
@@ -248,6 +354,11 @@ class ClosedLoop:
                 self.counters["false_detections_injected"] += 1
         self.counters["detections"] += len(obs)
         self._detected = {o.id for o in obs}
+        mask, index = self._detected_mask, self._marker_index
+        mask[:] = False
+        for i in self._detected:
+            if i in index:
+                mask[index[i]] = True
         for o in obs:
             self._last_seen[o.id] = t
             self.detections.add(det_t=t, det_id=o.id, det_corners=o.corners)
@@ -328,6 +439,19 @@ class ClosedLoop:
         traces = snap.marker_traces
         mu = self.controller.quality_decay
         return snap.state, ids, snap.marker_positions, np.exp(-mu * traces), traces
+
+    def _control_cycle(self, t: float) -> np.ndarray:
+        """:meth:`_control` in one C++ call (the same values; see ``_core.ControlCycle``)."""
+        cmd = self._cycle.run(t, self.world.state(), self._detected_mask)
+        est = self.estimator.core
+        if est.num_markers > len(self._mapped_error_deg):  # as _estimate does, at the same cycle
+            ids = est.marker_ids()
+            quats = est.marker_quaternions()
+            for i, q in zip(ids, quats, strict=True):
+                if int(i) not in self._mapped_error_deg and int(i) in self._true_quat:
+                    err = float(quat_angle_deg(q, self._true_quat[int(i)])[0])
+                    self._mapped_error_deg[int(i)] = err
+        return cmd
 
     def _control(self, t: float) -> np.ndarray:
         if self.on_control is not None:
@@ -495,7 +619,7 @@ class ClosedLoop:
     @property
     def cycles(self) -> int:
         """Control cycles run so far (rows of the log)."""
-        return len(self.log.rows.get("t", ()))
+        return self.log.count
 
     @property
     def done(self) -> bool:
@@ -566,6 +690,13 @@ class ClosedLoop:
         cmd = getattr(self, "_cmd", None)
         if cmd is None:
             cmd = self.world.command()
+        if self._cycle is not None and (self.on_control is not None or self.policy is not None):
+            self._leave_cycle()
+        cycle = self._cycle
+        if cycle is not None:  # settings are written only between two resumes here
+            ctl = self.controller
+            self._tunables.setdefault(ctl.core.settings_revision, _settings_in_force(ctl))
+        control = self._control if cycle is None else self._control_cycle
         try:
             while self._steps < target:
                 if self._steps % self.ctrl_every == 0:
@@ -573,7 +704,7 @@ class ClosedLoop:
                         self._check_crash()
                         if self.crashed:
                             break
-                    cmd = self._control(self.world.time)
+                    cmd = control(self.world.time)
                     if bar is not None and self._steps % (10 * self.ctrl_every) == 0:
                         bar.update(round(10 * self.ctrl_every * self.dt, 6))
                 # Step in one go up to the next event: a controller tick or a camera frame.
@@ -590,6 +721,8 @@ class ClosedLoop:
         except WorldWarning as exc:
             self.crashed, self.crash_reason = True, str(exc)
         finally:
+            if cycle is not None:
+                self._sync_controller(cycle)
             self._cmd = cmd
             self.wall_time_s = getattr(self, "wall_time_s", 0.0) + time.perf_counter() - wall0
             self._completed = self._steps >= self.n_steps and not self.crashed
