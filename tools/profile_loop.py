@@ -56,9 +56,12 @@ def main() -> None:
     )
     rows = [
         (
-            "controller (Controller.step, set_markers)",
-            cum("control/controller.py", "step") + cum("control/controller.py", "set_markers"),
-            f"C++ prepare+feedback {own('_core.prepare') + own('_core.feedback'):.3f}",
+            "controller (Controller.step or ControlCycle)",
+            cum("control/controller.py", "step")
+            + cum("control/controller.py", "set_markers")
+            + cum("loop/closed_loop.py", "_control_cycle"),
+            f"C++ prepare+feedback {own('_core.prepare') + own('_core.feedback'):.3f}, "
+            f"ControlCycle.run {own('ControlCycle'):.3f}",
         ),
         (
             "filter (IMU feed, marker updates, predictions)",

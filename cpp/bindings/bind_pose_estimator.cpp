@@ -22,6 +22,35 @@ void check_rows(const Array& a, py::ssize_t n, py::ssize_t width, const char* na
 
 }  // namespace
 
+py::tuple estimates_to_arrays(const PoseEstimate* res, py::ssize_t n) {
+  const py::ssize_t six = 6;
+  py::array_t<int> reject(n);
+  py::array_t<bool> ambiguous(n), has_alt(n);
+  py::array_t<double> err(n), alt_w(n), alt_cw(n);
+  py::array_t<double> p({n, py::ssize_t(3)}), q({n, py::ssize_t(4)});
+  py::array_t<double> ap({n, py::ssize_t(3)}), aq({n, py::ssize_t(4)});
+  py::array_t<double> cov({n, six, six}), mcov({n, six, six}), acov({n, six, six});
+  using Rm6 = Eigen::Matrix<double, 6, 6, Eigen::RowMajor>;
+  for (py::ssize_t i = 0; i < n; ++i) {
+    const PoseEstimate& r = res[i];
+    reject.mutable_at(i) = static_cast<int>(r.reject);
+    ambiguous.mutable_at(i) = r.ambiguous;
+    has_alt.mutable_at(i) = r.has_alt;
+    err.mutable_at(i) = r.reprojection_error;
+    alt_w.mutable_at(i) = r.alt_weight;
+    alt_cw.mutable_at(i) = r.alt_corner_weight;
+    Eigen::Map<Vector3d>(p.mutable_data() + 3 * i) = r.p_BM;
+    Eigen::Map<Eigen::Vector4d>(q.mutable_data() + 4 * i) = r.q_BM;
+    Eigen::Map<Vector3d>(ap.mutable_data() + 3 * i) = r.alt_p_BM;
+    Eigen::Map<Eigen::Vector4d>(aq.mutable_data() + 4 * i) = r.alt_q_BM;
+    Eigen::Map<Rm6>(cov.mutable_data() + 36 * i) = r.cov;
+    Eigen::Map<Rm6>(mcov.mutable_data() + 36 * i) = r.mode_cov;
+    Eigen::Map<Rm6>(acov.mutable_data() + 36 * i) = r.alt_cov;
+  }
+  return py::make_tuple(reject, ambiguous, err, p, q, cov, has_alt, mcov, ap, aq, acov, alt_w,
+                        alt_cw);
+}
+
 void bind_pose_estimator(py::module_& m) {
   py::enum_<PoseReject>(m, "PoseReject")
       .value("none", PoseReject::kNone)
@@ -82,32 +111,7 @@ void bind_pose_estimator(py::module_& m) {
               py::gil_scoped_release release;
               est.estimate_batch(C, sigma_c.data(), ptr.data(), res.data());
             }
-            const py::ssize_t six = 6;
-            py::array_t<int> reject(n);
-            py::array_t<bool> ambiguous(n), has_alt(n);
-            py::array_t<double> err(n), alt_w(n), alt_cw(n);
-            py::array_t<double> p({n, py::ssize_t(3)}), q({n, py::ssize_t(4)});
-            py::array_t<double> ap({n, py::ssize_t(3)}), aq({n, py::ssize_t(4)});
-            py::array_t<double> cov({n, six, six}), mcov({n, six, six}), acov({n, six, six});
-            using Rm6 = Eigen::Matrix<double, 6, 6, Eigen::RowMajor>;
-            for (py::ssize_t i = 0; i < n; ++i) {
-              const PoseEstimate& r = res[static_cast<size_t>(i)];
-              reject.mutable_at(i) = static_cast<int>(r.reject);
-              ambiguous.mutable_at(i) = r.ambiguous;
-              has_alt.mutable_at(i) = r.has_alt;
-              err.mutable_at(i) = r.reprojection_error;
-              alt_w.mutable_at(i) = r.alt_weight;
-              alt_cw.mutable_at(i) = r.alt_corner_weight;
-              Eigen::Map<Vector3d>(p.mutable_data() + 3 * i) = r.p_BM;
-              Eigen::Map<Eigen::Vector4d>(q.mutable_data() + 4 * i) = r.q_BM;
-              Eigen::Map<Vector3d>(ap.mutable_data() + 3 * i) = r.alt_p_BM;
-              Eigen::Map<Eigen::Vector4d>(aq.mutable_data() + 4 * i) = r.alt_q_BM;
-              Eigen::Map<Rm6>(cov.mutable_data() + 36 * i) = r.cov;
-              Eigen::Map<Rm6>(mcov.mutable_data() + 36 * i) = r.mode_cov;
-              Eigen::Map<Rm6>(acov.mutable_data() + 36 * i) = r.alt_cov;
-            }
-            return py::make_tuple(reject, ambiguous, err, p, q, cov, has_alt, mcov, ap, aq, acov,
-                                  alt_w, alt_cw);
+            return estimates_to_arrays(res.data(), n);
           },
           py::arg("corners"), py::arg("sigma_c"), py::arg("has_pred"), py::arg("p_pred"),
           py::arg("q_pred"), py::arg("S_pred"),

@@ -12,4 +12,5 @@ PYBIND11_MODULE(_core, m) {
   pcnmpc::bindings::bind_controller(m);
   pcnmpc::bindings::bind_reference(m);
   pcnmpc::bindings::bind_control_cycle(m);
+  pcnmpc::bindings::bind_frame_fusion(m);
 }

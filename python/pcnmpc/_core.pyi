@@ -895,3 +895,22 @@ class ControlCycle:
     @property
     def columns(self) -> list[tuple[str, int, int, tuple[int, ...], str]]: ...
     def log(self) -> Array: ...
+
+class FrameFusion:
+    """One camera frame into the filter in one call: the filter's predictions of the frame's tags,
+    the shared pose path and the marker updates (mapped markers first); per-tag workspaces for
+    ``capacity`` tags allocated once."""
+
+    def __init__(self, capacity: int) -> None: ...
+    @property
+    def capacity(self) -> int: ...
+    def run(
+        self,
+        t: float,
+        filter: Eskf,
+        estimator: PoseEstimator,
+        ids: npt.NDArray[np.int32],
+        corners: Array,
+        sigma_c: Array,
+    ) -> tuple[int, npt.NDArray[np.int32], npt.NDArray[np.bool_], npt.NDArray[np.int32]]: ...
+    def estimates(self, n: int) -> tuple[Array, ...]: ...

@@ -22,6 +22,7 @@ from ..config import ScenarioConfig
 from ..rotations import matrix_to_quat, quat_angle_deg, quat_multiply
 from ..sim.world import World, WorldWarning
 from ..vision.observation import MarkerObservation
+from ..vision.pose import observations_from
 from .metrics import summarize, true_visible_log
 
 __all__ = ["ClosedLoop", "RunResult"]
@@ -234,6 +235,9 @@ class ClosedLoop:
         self._vis_args = (cam.position, cam.R_BC, cam.tan_half_h, cam.tan_half_v)
         self._detected_mask = np.zeros(len(self.marker_ids_true), dtype=bool)
         self._tunables: dict[int, dict[str, Any]] = {}
+        self._last_obs: list[MarkerObservation] = []
+        self._fused_frame: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._fusion = self._make_fusion()
         self._cycle = self._make_cycle()
         if self._cycle is not None:
             self.log = _CycleLog(self._cycle, self._tunables)  # type: ignore[assignment]
@@ -260,6 +264,36 @@ class ClosedLoop:
             sc.markers.size,
             np.random.default_rng(int(self.rng.integers(2**31))),
         )
+
+    def _make_fusion(self) -> Any:
+        """The geometric camera's frames straight into the filter (``_core.FrameFusion``), when
+        the filter is the ESKF and the pose path the C++ one; None: the Python path."""
+        from ..vision import GeometricCamera
+
+        if (
+            self.estimator is None
+            or not isinstance(self.camera, GeometricCamera)
+            or self.camera.estimator.backend != "cpp"
+        ):
+            return None
+        from .. import _core
+
+        return _core.FrameFusion(max(1, len(self.marker_ids_true)))
+
+    @property
+    def last_observations(self) -> list[MarkerObservation]:
+        """The observations of the latest camera frame (built on first access after a frame
+        that went straight into the filter)."""
+        if self._fused_frame is not None:
+            t, ids, C = self._fused_frame
+            res = self._fusion.estimates(len(ids))
+            self._last_obs = [o for o in observations_from(t, ids, C, res)[0] if o is not None]
+            self._fused_frame = None
+        return self._last_obs
+
+    @last_observations.setter
+    def last_observations(self, obs: list[MarkerObservation]) -> None:
+        self._last_obs, self._fused_frame = obs, None
 
     def _make_cycle(self) -> Any:
         """The default loop's control cycle in one C++ call (``_core.ControlCycle``): with the
@@ -345,6 +379,13 @@ class ClosedLoop:
             self._detected = set()
             self._detected_mask[:] = False
             return
+        if (
+            self._fusion is not None
+            and self.on_camera is None
+            and sc.faults.false_detections <= 0.0
+        ):
+            self._fused_camera_frame(t, s)
+            return
         obs = self.camera.observe(t, s[0:3], s[3:7], self._predicted_markers())
         self.last_observations = obs
         if sc.faults.false_detections > 0.0 and self.rng.random() < sc.faults.false_detections:
@@ -366,6 +407,24 @@ class ClosedLoop:
             self.estimator.markers(t, obs)
         if self.on_camera is not None:
             self.on_camera(self, t, obs)
+
+    def _fused_camera_frame(self, t: float, s: np.ndarray) -> None:
+        """:meth:`_camera_frame`'s observation and filter steps in one C++ call (the same values,
+        the same log rows; see :meth:`GeometricCamera.fuse`)."""
+        ids, C, reject = self.camera.fuse(t, s[0:3], s[3:7], self.estimator.core, self._fusion)
+        self._fused_frame = (t, ids, C)
+        kept = np.flatnonzero(reject == 0)
+        self.counters["detections"] += len(kept)
+        seen = ids[kept].tolist()
+        self._detected = set(seen)
+        mask, index = self._detected_mask, self._marker_index
+        mask[:] = False
+        add = self.detections.add
+        for k, i in zip(kept.tolist(), seen, strict=True):
+            if i in index:
+                mask[index[i]] = True
+            self._last_seen[i] = t
+            add(det_t=t, det_id=i, det_corners=C[k])
 
     def _predicted_markers(self) -> dict[int, tuple[np.ndarray, ...]] | None:
         """Poses of the mapped markers in the body frame with their predictive covariance

@@ -13,7 +13,7 @@ from .. import _core
 from ..rotations import quat_to_matrix
 from ..sim.markers import MarkerSpec, check_markers
 from .observation import CameraStats, MarkerObservation, Prediction
-from .pose import PoseEstimator, PoseSettings, side_px
+from .pose import _CORE_REASONS, PoseEstimator, PoseSettings, side_px
 
 __all__ = ["GeometricCamera"]
 
@@ -97,6 +97,51 @@ class GeometricCamera:
         if p_WB is None or q_WB is None:
             raise ValueError("GeometricCamera.observe needs the true body pose p_WB, q_WB")
         t0 = time.perf_counter()
+        ids, noisy = self._noisy_corners(p_WB, q_WB)
+        t1 = time.perf_counter()
+        out = self.estimator.estimate_rows(t, ids, noisy, predicted, self.stats)
+        self._timings(t0, t1, time.perf_counter())
+        return out
+
+    def fuse(
+        self, t: float, p_WB: np.ndarray, q_WB: np.ndarray, filter: Any, fusion: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`observe` and the filter's marker updates in one C++ call (``_core.FrameFusion``:
+        the filter's predictions, the pose path, the updates with the mapped markers first, as
+        ``Estimator.markers``), without observation objects. The same noise draws and stats.
+
+        Args:
+            filter: the ``_core.Eskf`` (``Estimator.core``).
+            fusion: a ``_core.FrameFusion`` with room for the scene's markers.
+
+        Returns:
+            ids (n,), corners (n, 4, 2) and the reject codes (n,) (0: observed) of the tags that
+            reached the pose path; ``fusion.estimates(n)`` has their results until its next run.
+        """
+        t0 = time.perf_counter()
+        ids, noisy = self._noisy_corners(p_WB, q_WB)
+        t1 = time.perf_counter()
+        n = len(ids)
+        ids_a = np.array(ids, dtype=np.int32)
+        C = np.array(noisy, dtype=float).reshape(n, 4, 2)
+        reject = np.zeros(n, dtype=np.int32)
+        if n:
+            est = self.estimator
+            kept, reject, amb, _ = fusion.run(
+                t, filter, est._core, ids_a, C.reshape(n, 8), est.sigmas(C)
+            )
+            st = self.stats
+            st.ambiguous += int(amb.sum())
+            if kept < n:
+                for r in reject.tolist():
+                    if r:
+                        st.rejected[_CORE_REASONS[r]] += 1
+            st.observations += kept
+        self._timings(t0, t1, time.perf_counter())
+        return ids_a, C, reject
+
+    def _noisy_corners(self, p_WB: np.ndarray, q_WB: np.ndarray) -> tuple[list[int], Any]:
+        """Ids and noisy corners ((k, 4, 2) or k (4, 2)) of the tags that pass the gates."""
         self.stats.frames += 1
         table = self.estimator.noise_table
         idx, corners = self._visible(p_WB, q_WB)
@@ -104,21 +149,19 @@ class GeometricCamera:
         if table is None:
             # One draw for the frame: the same stream as one (4, 2) draw per visible tag in turn.
             noisy = corners + self.rng.normal(0.0, self._noise, size=(len(idx), 4, 2))
-            ids = [self._ids[i] for i in idx.tolist()]
-        else:
-            # A calibrated camera: its noise and its misses at each tag's size.
-            ids, noisy = [], []
-            for k, i in enumerate(idx):
-                side = side_px(corners[k])
-                if table.detection_rate is not None and self.rng.random() >= table.detection(side):
-                    self.stats.rejected["undetected"] += 1
-                    continue
-                ids.append(self._ids[i])
-                noisy.append(corners[k] + self.rng.normal(0.0, table.sigma(side), size=(4, 2)))
-        t1 = time.perf_counter()
-        out = self.estimator.estimate_rows(t, ids, noisy, predicted, self.stats)
-        t2 = time.perf_counter()
+            return [self._ids[i] for i in idx.tolist()], noisy
+        # A calibrated camera: its noise and its misses at each tag's size.
+        ids, rows = [], []
+        for k, i in enumerate(idx):
+            side = side_px(corners[k])
+            if table.detection_rate is not None and self.rng.random() >= table.detection(side):
+                self.stats.rejected["undetected"] += 1
+                continue
+            ids.append(self._ids[i])
+            rows.append(corners[k] + self.rng.normal(0.0, table.sigma(side), size=(4, 2)))
+        return ids, rows
+
+    def _timings(self, t0: float, t1: float, t2: float) -> None:
         st = self.stats
         st.render_ms, st.detect_ms = 0.0, (t1 - t0) * 1e3
         st.pose_ms, st.total_ms = (t2 - t1) * 1e3, (t2 - t0) * 1e3
-        return out

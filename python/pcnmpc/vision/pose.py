@@ -331,12 +331,6 @@ class PoseEstimator:
         steps as :meth:`_estimate_python`); per tag: observation or None, reason or None."""
         n = len(ids)
         C = np.array(corners, dtype=float).reshape(n, 4, 2)
-        table = self.noise_table
-        if table is None:
-            sigma = np.full(n, self._sigma)
-        else:
-            sides = np.linalg.norm(C[:, [1, 2, 3, 0]] - C, axis=2).mean(axis=1)
-            sigma = np.interp(sides, table.side_px, table.sigma_px)
         has = np.zeros(n, dtype=bool)
         P, Q, S = np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6, 6))
         for k, pr in enumerate(predicted):
@@ -345,41 +339,18 @@ class PoseEstimator:
                 P[k], Q[k] = pr[0], pr[1]
                 if len(pr) > 2:
                     S[k] = pr[2]
-        rej, amb, err, p, q, cov, has_alt, mcov, ap, aq, acov, aw, acw = self._core.estimate_frame(
-            C.reshape(n, 8), sigma, has, P, Q, S
-        )
-        obs: list[MarkerObservation | None] = []
-        reasons: list[str | None] = []
-        alt_flags, err_l, aw_l, acw_l = has_alt.tolist(), err.tolist(), aw.tolist(), acw.tolist()
-        for k, r in enumerate(rej.tolist()):
-            if r:
-                obs.append(None)
-                reasons.append(_CORE_REASONS[r])
-                continue
-            alt: dict[str, Any] = {}
-            if alt_flags[k]:
-                alt = {
-                    "mode_cov": mcov[k],
-                    "alt_p_B": ap[k],
-                    "alt_q_B": aq[k],
-                    "alt_cov": acov[k],
-                    "alt_weight": aw_l[k],
-                    "alt_corner_weight": acw_l[k],
-                }
-            obs.append(
-                MarkerObservation(
-                    id=int(ids[k]),
-                    t=float(t),
-                    p_B=p[k],
-                    q_B=q[k],
-                    cov=cov[k],
-                    corners=C[k],
-                    reprojection_error=err_l[k],
-                    **alt,
-                )
-            )
-            reasons.append(None)
-        return obs, reasons, amb
+        res = self._core.estimate_frame(C.reshape(n, 8), self.sigmas(C), has, P, Q, S)
+        obs, reasons = observations_from(t, ids, C, res)
+        return obs, reasons, res[1]
+
+    def sigmas(self, corners: np.ndarray) -> np.ndarray:
+        """Corner noise sigma_c (n,) of n tags' corners (n, 4, 2): the calibrated table at each
+        tag's mean side, or the one sigma_c."""
+        table = self.noise_table
+        if table is None:
+            return np.full(len(corners), self._sigma)
+        sides = np.linalg.norm(corners[:, [1, 2, 3, 0]] - corners, axis=2).mean(axis=1)
+        return np.interp(sides, table.side_px, table.sigma_px)
 
     def _estimate_python(
         self,
@@ -610,7 +581,50 @@ _UNDECIDED = 0.05  # posterior weight of the corners' favourite above which it i
 # Two refined IPPE modes closer than this are the same minimum (near frontal the refinement stops
 # in a flat valley, 1e-6-1e-5 rad apart; the former cv2.Rodrigues test had this threshold in effect).
 _SAME_MODE_RAD = 1e-5
+
+
 # _core.PoseReject's values in order (0 = none).
+def observations_from(
+    t: float, ids: Sequence[int], corners: np.ndarray, result: tuple[np.ndarray, ...]
+) -> tuple[list[MarkerObservation | None], list[str | None]]:
+    """Per tag, the observation (None if rejected) and the reject reason (None if kept), from the
+    C++ pose path's frame result (``estimate_frame``, ``FrameFusion.estimates``) of tags ``ids``
+    with ``corners`` (n, 4, 2)."""
+    rej, _, err, p, q, cov, has_alt, mcov, ap, aq, acov, aw, acw = result
+    obs: list[MarkerObservation | None] = []
+    reasons: list[str | None] = []
+    alt_flags, err_l, aw_l, acw_l = has_alt.tolist(), err.tolist(), aw.tolist(), acw.tolist()
+    for k, r in enumerate(rej.tolist()):
+        if r:
+            obs.append(None)
+            reasons.append(_CORE_REASONS[r])
+            continue
+        alt: dict[str, Any] = {}
+        if alt_flags[k]:
+            alt = {
+                "mode_cov": mcov[k],
+                "alt_p_B": ap[k],
+                "alt_q_B": aq[k],
+                "alt_cov": acov[k],
+                "alt_weight": aw_l[k],
+                "alt_corner_weight": acw_l[k],
+            }
+        obs.append(
+            MarkerObservation(
+                id=int(ids[k]),
+                t=float(t),
+                p_B=p[k],
+                q_B=q[k],
+                cov=cov[k],
+                corners=corners[k],
+                reprojection_error=err_l[k],
+                **alt,
+            )
+        )
+        reasons.append(None)
+    return obs, reasons
+
+
 _CORE_REASONS = (None, "border", "small", "behind", "oblique", "reprojection", "degenerate")
 
 
