@@ -33,6 +33,21 @@ target_compile_options(pcnmpc_core PRIVATE -Wall -Wextra)
 if(PCNMPC_NATIVE)
   target_compile_options(pcnmpc_core PUBLIC -march=native)
 endif()
+# MuJoCo's headers from its Python package (a build requirement): the physics stepper calls the
+# C API of the libmujoco that package loads (dlopen at run time, nothing linked). Without them
+# the stepper is left out and the world steps in Python.
+execute_process(
+  COMMAND "${Python_EXECUTABLE}" -c
+          "import mujoco, os; print(os.path.join(os.path.dirname(mujoco.__file__), 'include'))"
+  OUTPUT_VARIABLE PCNMPC_MUJOCO_INCLUDE OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET)
+if(PCNMPC_MUJOCO_INCLUDE AND EXISTS "${PCNMPC_MUJOCO_INCLUDE}/mujoco/mujoco.h")
+  message(STATUS "pcnmpc: MuJoCo headers in ${PCNMPC_MUJOCO_INCLUDE}")
+  set_source_files_properties("${CMAKE_CURRENT_SOURCE_DIR}/cpp/src/mujoco_stepper.cpp"
+    PROPERTIES INCLUDE_DIRECTORIES "${PCNMPC_MUJOCO_INCLUDE}" COMPILE_DEFINITIONS PCNMPC_WITH_MUJOCO)
+  target_link_libraries(pcnmpc_core PUBLIC ${CMAKE_DL_LIBS})
+else()
+  message(WARNING "pcnmpc: MuJoCo's Python package not found at build time: the world steps in Python")
+endif()
 
 # The bindings: the only place that knows pybind11.
 file(GLOB PCNMPC_BIND_SOURCES CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/cpp/bindings/*.cpp")

@@ -1,7 +1,9 @@
 """Time stamps in the closed loop: what reaches the estimator is what the world sampled, when.
 
 The filter is spied on (its imu() and markers() calls), and so are the world's IMU buffer and the
-camera; nothing else of the loop is replaced. Fig. 2 (upper) case, geometric camera, 0.6 s.
+camera; nothing else of the loop is replaced. Fig. 2 (upper) case, geometric camera, 0.6 s. The loop
+takes its Python paths, where these calls are made: the C++ ones (the world's stepper, the frame
+fusion) give the same filter bit for bit (tests/test_world.py, tests/test_frame_fusion.py).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ DURATION = 0.6
 def spied_run():
     sc = load_scenario(EXAMPLES / "fig2_upper.yaml").with_changes(duration=DURATION)
     loop = ClosedLoop(sc)
+    loop.world._stepper, loop._fusion = None, None  # the Python paths, which the spies see
     world, est, cam = loop.world, loop.estimator, loop.camera
     rec: dict[str, list] = {"popped": [], "imu": [], "imu_world": [], "frames": [], "markers": []}
 

@@ -150,3 +150,82 @@ def test_hover_keyframe(quadrotor):
     np.testing.assert_allclose(world.thrusts(), quadrotor.hover_thrusts())
     world.step(None, n=500)
     assert np.linalg.norm(world.state()[7:13]) < 1e-6
+
+
+def _python_world(platform, **kw) -> World:
+    """A world that steps in Python (the reference of the C++ stepper)."""
+    w = World(platform, **kw)
+    w._stepper = None
+    return w
+
+
+def test_cpp_stepper_is_the_python_path(quadrotor):
+    """The steps, the IMU samples with their noise, the clipping and the resets of the C++
+    stepper (``_core.MujocoStepper``) are the Python path's, bit for bit."""
+    fast, slow = World(quadrotor, seed=3), _python_world(quadrotor, seed=3)
+    assert fast._stepper is not None
+    rng = np.random.default_rng(0)
+    hover = quadrotor.hover_thrusts()
+    for i in range(300):
+        cmd = hover + rng.normal(0.0, 1.0, size=len(hover))
+        if i % 7 == 0:
+            cmd[rng.integers(len(cmd))] = np.nan  # keeps the previous command
+        if i % 11 == 0:
+            cmd[0] = 1e3  # clipped
+        n = int(rng.integers(1, 12)) if i != 150 else 3000  # 1500 samples: the buffer grows
+        for w in (fast, slow):
+            w.step(None if i % 5 == 0 else cmd, n)
+        np.testing.assert_array_equal(fast.state(), slow.state())
+        np.testing.assert_array_equal(fast.command(), slow.command())
+        if i % 3 == 0:
+            for a, b in zip(fast.pop_imu_arrays(), slow.pop_imu_arrays(), strict=True):
+                np.testing.assert_array_equal(a, b)
+        if i in (100, 200):
+            seed = None if i == 100 else 9  # the generator goes on, or a new one
+            for w in (fast, slow):
+                w.reset(position=(0.5, 0.0, 1.2), yaw_deg=30.0, seed=seed)
+    assert fast.time == slow.time
+
+
+def test_step_into_feeds_the_filter_what_pop_imu_arrays_gives(quadrotor):
+    from pcnmpc.estimation import Estimator
+
+    filters = []
+    for world in (World(quadrotor, seed=2), _python_world(quadrotor, seed=2)):
+        est = Estimator.from_platform(quadrotor)
+        s = world.state()
+        est.reset(0.0, s[0:3], s[3:7])
+        cmd = quadrotor.hover_thrusts() * 1.01
+        for n in (1, 2, 5, 10, 700, 3):
+            world.step_into(cmd, n, est.core)
+        filters.append(est.core)
+    assert filters[0].stats.gyro_accepted > 300
+    np.testing.assert_array_equal(filters[0].covariance(), filters[1].covariance())
+    np.testing.assert_array_equal(filters[0].controller_state(), filters[1].controller_state())
+
+
+def test_cpp_stepper_errors(quadrotor):
+    from pcnmpc.estimation import Estimator
+
+    world = World(quadrotor)
+    est = Estimator.from_platform(quadrotor)
+    est.reset(0.0, world.state()[0:3], world.state()[3:7])
+    with pytest.raises(ValueError, match="4 entries, got 3"):
+        world.step_into(np.ones(3), 1, est.core)
+    with pytest.raises(RuntimeError, match="cannot load"):
+        _core.MujocoStepper(
+            "/nonexistent/libmujoco.so",
+            world.model._address,
+            world.data._address,
+            0,
+            3,
+            0.002,
+            True,
+            0.01,
+            0.1,
+            0.0,
+            10.0,
+        )
+    world.data.qvel[0] = np.nan
+    with pytest.raises(WorldWarning, match="BAD"):
+        world.step_into(world.command(), 5, est.core)

@@ -13,4 +13,5 @@ PYBIND11_MODULE(_core, m) {
   pcnmpc::bindings::bind_reference(m);
   pcnmpc::bindings::bind_control_cycle(m);
   pcnmpc::bindings::bind_frame_fusion(m);
+  pcnmpc::bindings::bind_mujoco_stepper(m);
 }

@@ -756,6 +756,13 @@ class ClosedLoop:
             ctl = self.controller
             self._tunables.setdefault(ctl.core.settings_revision, _settings_in_force(ctl))
         control = self._control if cycle is None else self._control_cycle
+        into = None  # the filter the world's C++ stepper feeds, or None: _feed_imu does
+        if (
+            self.estimator is not None
+            and self.world.steps_in_cpp
+            and self.scenario.faults.imu_spikes <= 0.0
+        ):
+            into = self.estimator.core
         try:
             while self._steps < target:
                 if self._steps % self.ctrl_every == 0:
@@ -770,9 +777,12 @@ class ClosedLoop:
                 to_ctrl = self.ctrl_every - self._steps % self.ctrl_every
                 to_cam = max(1, math.ceil((self._next_cam - self.world.time) / self.dt - 1e-6))
                 n = min(to_ctrl, to_cam, target - self._steps)
-                self.world.step(cmd, n)
+                if into is not None:  # the steps and the IMU batch into the filter in one call
+                    self.world.step_into(cmd, n, into)
+                else:
+                    self.world.step(cmd, n)
+                    self._feed_imu()
                 self._steps += n
-                self._feed_imu()
                 t = self.world.time
                 if t + 1e-9 >= self._next_cam:
                     self._camera_frame(t)

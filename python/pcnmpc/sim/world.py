@@ -12,6 +12,8 @@ import logging
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -27,6 +29,7 @@ from .mjcf import CAMERA_NAME, build_mjcf  # noqa: E402
 __all__ = ["ImuSample", "World", "WorldWarning"]
 
 _log = logging.getLogger("pcnmpc.sim")
+_NOISE_ROWS = 512  # IMU noise drawn ahead, rows of 6 standard normals
 
 
 def _mujoco_warning(message: str) -> None:
@@ -116,7 +119,38 @@ class World:
         self._imu_t: list[float] = []
         self._imu_raw: list[np.ndarray] = []
         self._next_imu = 0.0
+        self._stepper = self._make_stepper()
         self.reset(position=initial_position, yaw_deg=initial_yaw_deg)
+
+    def _make_stepper(self) -> Any:
+        """The steps and the IMU in C++ (``_core.MujocoStepper``: MuJoCo's C API, the same
+        operations as the Python path below), or None when this build or this MuJoCo cannot
+        (the Python path then does the same)."""
+        if os.environ.get("PCNMPC_PYTHON_WORLD"):
+            return None
+        from .. import _core
+
+        lib = sorted(Path(mujoco.__file__).parent.glob("libmujoco.so*"))
+        if not lib:
+            return None
+        imu = self.platform.imu
+        try:
+            return _core.MujocoStepper(
+                str(lib[0]),
+                self.model._address,
+                self.data._address,
+                int(self._gyro_adr),
+                int(self._accel_adr),
+                self._imu_period,
+                bool(self._imu_noise),
+                float(imu.gyro_noise),
+                float(imu.accel_noise),
+                float(self._lo),
+                float(self._hi),
+            )
+        except RuntimeError as exc:  # another MuJoCo release than the headers', or none
+            _log.debug("World steps in Python: %s", exc)
+            return None
 
     # ------------------------------------------------------------------ state
     def reset(
@@ -151,6 +185,16 @@ class World:
         mujoco.mj_forward(m, d)
         self._imu_t, self._imu_raw = [], []
         self._next_imu = 0.0
+        if self._stepper is not None:
+            self._stepper.reset()
+            if seed is not None:
+                self._stepper.clear_noise()
+            self._stepper.set_command(g)
+
+    @property
+    def steps_in_cpp(self) -> bool:
+        """Whether :meth:`step` runs in C++ (``_core.MujocoStepper``; else in Python, the same)."""
+        return self._stepper is not None
 
     @property
     def time(self) -> float:
@@ -161,6 +205,8 @@ class World:
         return np.array(self.data.act if self.model.na else self.data.ctrl, dtype=float)
 
     def command(self) -> np.ndarray:
+        if self._stepper is not None:
+            return np.array(self._stepper.command)
         return self._cmd.copy()
 
     def state(self) -> np.ndarray:
@@ -184,10 +230,17 @@ class World:
     def step(self, thrust_cmd: Iterable[float] | None = None, n: int = 1) -> None:
         """Advance ``n`` physics steps with the given thrust commands (clipped to the bounds;
         non-finite commands keep the previous one)."""
+        cmd = None
         if thrust_cmd is not None:
             cmd = np.asarray(thrust_cmd, dtype=float).reshape(-1)
             if cmd.shape != (self.np,):
                 raise ValueError(f"thrust command must have shape ({self.np},), got {cmd.shape}")
+        if self._stepper is not None:
+            warning, _ = self._stepper.step(cmd, n)
+            if warning >= 0:
+                self._raise_warning(warning)
+            return
+        if cmd is not None:
             cmd = np.where(np.isfinite(cmd), cmd, self._cmd)
             self._cmd = np.clip(cmd, self._lo, self._hi)
         m, d = self.model, self.data
@@ -220,6 +273,24 @@ class World:
         self._next_imu = next_imu
         self._check_warnings()
 
+    def step_into(self, thrust_cmd: np.ndarray, n: int, filter: Any) -> None:
+        """:meth:`step`, then this batch's IMU samples into ``filter`` (a ``_core.Eskf``) in the
+        same C++ call: what ``step`` and ``filter.process_imu_batch(*pop_imu_arrays())`` do.
+        ``thrust_cmd``: a float array of shape (np,)."""
+        st = self._stepper
+        if st is None:
+            self.step(thrust_cmd, n)
+            t, gyro, accel = self.pop_imu_arrays()
+            if len(t):
+                filter.process_imu_batch(t, gyro, accel)
+            return
+        warning, need = st.step(thrust_cmd, n, filter)
+        if need:  # the noise drawn ahead ran out: draw more, in the same stream
+            st.add_noise(self._rng.normal(size=(max(need, _NOISE_ROWS), 6)))
+            st.feed(filter)
+        if warning >= 0:
+            self._raise_warning(warning)
+
     def pop_imu(self) -> list[ImuSample]:
         """IMU samples produced since the last call, oldest first, with the platform's noise."""
         t, gyro, accel = self.pop_imu_arrays()
@@ -228,6 +299,12 @@ class World:
     def pop_imu_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The samples of :meth:`pop_imu` as arrays: times (k,), gyro (k, 3), accel (k, 3) (the same
         noise draws; one batch for the filter's ``imu_batch``)."""
+        st = self._stepper
+        if st is not None:
+            need = st.noise_needed
+            if need:
+                st.add_noise(self._rng.normal(size=(max(need, _NOISE_ROWS), 6)))
+            return st.pop()
         if not self._imu_t:
             return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
         data = np.array(self._imu_raw)
@@ -247,8 +324,11 @@ class World:
         w = self.data.warning
         for i in range(len(w)):
             if w[i].number > 0:
-                name = mujoco.mjtWarning(i).name
-                raise WorldWarning(f"MuJoCo warning {name} at t = {self.time:.3f} s")
+                self._raise_warning(i)
+
+    def _raise_warning(self, i: int) -> None:
+        name = mujoco.mjtWarning(i).name
+        raise WorldWarning(f"MuJoCo warning {name} at t = {self.time:.3f} s")
 
     def touching_ground(self) -> bool:
         """Whether any vehicle geom is in contact with the ground plane."""
