@@ -2,9 +2,10 @@
 batches of 500), for before/after comparisons of the filter's C++ (or run it under callgrind with
 --toggle-collect='pcnmpc::Eskf::process_imu_batch*' for instruction counts).
 
-Usage: PYTHONPATH=python python tools/eskf_imu_bench.py
+Usage: PYTHONPATH=python python tools/eskf_imu_bench.py [MARKERS ...]  (default: 6 20)
 """
 
+import sys
 import time
 
 import numpy as np
@@ -14,7 +15,7 @@ from pcnmpc.vision.observation import MarkerObservation
 
 
 def main() -> None:
-    for n_markers in (6, 20):
+    for n_markers in [int(a) for a in sys.argv[1:]] or [6, 20]:
         est = Estimator(imu_rate=500.0, gyro_noise=0.01, accel_noise=0.1, max_markers=n_markers)
         est.reset(0.0, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
         rng = np.random.default_rng(1)

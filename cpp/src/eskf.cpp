@@ -153,6 +153,8 @@ Eskf::Eskf(int capacity, const EskfSettings& settings) : settings_(settings), ca
   cross_.setZero(kBody, 6 * capacity);
   PHt_.setZero(nmax, 6);
   K_.setZero(nmax, 6);
+  Z1_.setZero(nmax, 12);
+  Z2_.setZero(nmax, 12);
   rows3_.setZero(3, nmax);
   cols3_.setZero(nmax, 3);
   reset_C_.assign(capacity, Matrix3d::Zero());
@@ -344,17 +346,6 @@ EskfStatus Eskf::predict(double t) {
 // ---------------------------------------------------------------------------------------------
 // Updates
 
-void Eskf::symmetrize_and_floor(int N) {
-  for (int j = 0; j < N; ++j) {
-    for (int i = j + 1; i < N; ++i) {
-      const double s = 0.5 * (P_(i, j) + P_(j, i));
-      P_(i, j) = s;
-      P_(j, i) = s;
-    }
-    if (P_(j, j) < settings_.variance_floor) P_(j, j) = settings_.variance_floor;
-  }
-}
-
 // Injects dx_ into the nominal state, then resets the covariance to the new estimate:
 // P <- M P M^T with M = T(x_new)^-1 T(x_old), T the map from our error coordinates to
 // right-invariant ones (rotation error in the world, R = Exp(phi) R_ref, and every world vector
@@ -364,7 +355,18 @@ void Eskf::symmetrize_and_floor(int N) {
 // does not: it leaks information into global yaw and the filter becomes overconfident over time.
 // M = I except: rows of every world vector k (p, v, a, p_i) get -[d_k]x R_old times the body
 // rotation rows; each rotation block is Exp(-dtheta).
+//
+// The update and the reset in one: with A = P - G S^-1 G^T (G = P H^T) the posterior is M A M^T.
+// Write M = D + U e_theta^T, D block diagonal (Exp(-dtheta) on the rotation blocks, I elsewhere),
+// U (N x 3) the C_k = -[d_k]x R_old of the world vectors' rows (0 on the others). Then
+//   M A M^T = D P D^T - (D G) S^-1 (D G)^T + W U^T + U W^T + U A_tt U^T,  W = D A e_theta,
+// that is D P D^T (3x3 rotations on the rotation blocks only) plus one rank-(M + 6) product
+// Z1 Z2^T with Z1 = [D G, W, U], Z2 = [-D G S^-1, U, W + U A_tt], O(N) to form. Only the upper
+// triangle is computed, then mirrored: P is walked about twice per update instead of five times
+// (downdate, the reset's rows, its columns, symmetrize).
+template <int M>
 void Eskf::inject(int N) {
+  constexpr int Z = M + 6;
   const Matrix3d R_old = x_.q.toRotationMatrix();
   x_.p += dx_.segment<3>(kP);
   const Vector3d dth = dx_.segment<3>(kTheta);
@@ -377,49 +379,81 @@ void Eskf::inject(int N) {
     mp_[i] += dx_.segment<3>(o);
     mq_[i] = (mq_[i] * so3::exp(dx_.segment<3>(o + 3))).normalized();
   }
-  // The blocks of M, each computed once for the rows and the columns: C = -[d]x R_old for the
-  // world vectors (p, v, a, then the markers' positions), E = Exp(-dtheta) for the rotations.
+  // The blocks of M: C = -[d]x R_old for the world vectors (p, v, a, then the markers'
+  // positions), E = Exp(-dtheta) for the rotations.
   const auto couple = [&](int off) { return Matrix3d(-so3::skew(dx_.segment<3>(off)) * R_old); };
   const auto rotate = [&](int off) {
     return Matrix3d(so3::exp(-dx_.segment<3>(off)).toRotationMatrix());
   };
-  const Matrix3d Cp = couple(kP), Cv = couple(kV), Ca = couple(kA), Eb = rotate(kTheta);
+  const Matrix3d Eb = rotate(kTheta);
   for (int i = 0; i < n_; ++i) {
     const int o = kBody + 6 * i;
     reset_C_[i] = couple(o);
     reset_E_[i] = rotate(o + 3);
   }
-  // Left: M P, one column at a time (a column is contiguous; a 3-row block of the column-major
-  // P is not), each vector's rows from the body rotation rows before these are rotated.
-  for (int c = 0; c < N; ++c) {
-    double* col = P_.col(c).data();
-    const Vector3d th = Eigen::Map<const Vector3d>(col + kTheta);
-    Eigen::Map<Vector3d>(col + kP) += Cp * th;
-    Eigen::Map<Vector3d>(col + kV) += Cv * th;
-    Eigen::Map<Vector3d>(col + kA) += Ca * th;
-    Eigen::Map<Vector3d>(col + kTheta) = Eb * th;
+  auto G = PHt_.topLeftCorner(N, M);
+  auto K = K_.topLeftCorner(N, M);
+  auto Z1 = Z1_.topLeftCorner(N, Z);
+  auto Z2 = Z2_.topLeftCorner(N, Z);
+  // X <- D X on the rows of an N x k block (k <= 12).
+  const auto rotate_rows = [&](auto X) {
+    Eigen::Matrix<double, 3, Eigen::Dynamic, 0, 3, 12> t(3, X.cols());
+    t.noalias() = Eb * X.template middleRows<3>(kTheta);
+    X.template middleRows<3>(kTheta) = t;
     for (int i = 0; i < n_; ++i) {
-      const int o = kBody + 6 * i;
-      Eigen::Map<Vector3d>(col + o) += reset_C_[i] * th;
-      Eigen::Map<Vector3d> r(col + o + 3);
-      r = (reset_E_[i] * r).eval();
+      const int o = kBody + 6 * i + 3;
+      t.noalias() = reset_E_[i] * X.template middleRows<3>(o);
+      X.template middleRows<3>(o) = t;
     }
+  };
+  // Z1 = [D G, W, U]; A e_theta = P e_theta - K G_theta^T (before D: A_tt is its theta rows).
+  Z1.leftCols(M) = G;
+  auto W = Z1.template middleCols<3>(M);
+  W = P_.block(0, kTheta, N, 3);
+  W.noalias() -= K * G.template middleRows<3>(kTheta).transpose();
+  Matrix3d Att = W.template middleRows<3>(kTheta);
+  Att = 0.5 * (Att + Att.transpose()).eval();
+  rotate_rows(Z1.leftCols(M + 3));
+  auto U = Z1.template rightCols<3>();
+  U.setZero();
+  U.template middleRows<3>(kP) = couple(kP);
+  U.template middleRows<3>(kV) = couple(kV);
+  U.template middleRows<3>(kA) = couple(kA);
+  for (int i = 0; i < n_; ++i) U.template middleRows<3>(kBody + 6 * i) = reset_C_[i];
+  // Z2 = [-D G S^-1, U, W + U A_tt]; D G S^-1 = D K.
+  Z2.leftCols(M) = K;
+  rotate_rows(Z2.leftCols(M));
+  Z2.leftCols(M) *= -1.0;
+  Z2.template middleCols<3>(M) = U;
+  Z2.template rightCols<3>() = W;
+  Z2.template rightCols<3>().noalias() += U * Att;
+
+  // Upper triangle of D P D^T: the rotation blocks' columns (rows above them) and rows (columns
+  // to their right), through the workspaces.
+  const auto rotate_block = [&](int o, const Matrix3d& E) {
+    auto cols = P_.block(0, o, o + 3, 3);
+    auto tc = cols3_.topRows(o + 3);
+    tc.noalias() = cols * E.transpose();
+    cols = tc;
+    auto rows = P_.block(o, o, 3, N - o);
+    auto tr = rows3_.leftCols(N - o);
+    tr.noalias() = E * rows;
+    rows = tr;
+  };
+  rotate_block(kTheta, Eb);
+  for (int i = 0; i < n_; ++i) rotate_block(kBody + 6 * i + 3, reset_E_[i]);
+  auto P = P_.topLeftCorner(N, N);
+  P.template triangularView<Eigen::Upper>() += Z1 * Z2.transpose();
+  mirror_and_floor(N);
+}
+
+// Lower triangle from the upper one, and the variance floor on the diagonal.
+void Eskf::mirror_and_floor(int N) {
+  for (int j = 0; j < N; ++j) {
+    const double* col = P_.col(j).data();
+    for (int i = 0; i < j; ++i) P_(j, i) = col[i];
+    if (P_(j, j) < settings_.variance_floor) P_(j, j) = settings_.variance_floor;
   }
-  // Right: (M P) M^T, the same on the column blocks (N x 3, contiguous columns).
-  auto tmp = cols3_.topRows(N);
-  const auto couple_cols = [&](int off, const Matrix3d& C) {
-    P_.block(0, off, N, 3).noalias() += P_.block(0, kTheta, N, 3) * C.transpose();
-  };
-  const auto rotate_cols = [&](int off, const Matrix3d& E) {
-    tmp.noalias() = P_.block(0, off, N, 3) * E.transpose();
-    P_.block(0, off, N, 3) = tmp;
-  };
-  couple_cols(kP, Cp);
-  couple_cols(kV, Cv);
-  couple_cols(kA, Ca);
-  for (int i = 0; i < n_; ++i) couple_cols(kBody + 6 * i, reset_C_[i]);
-  rotate_cols(kTheta, Eb);
-  for (int i = 0; i < n_; ++i) rotate_cols(kBody + 6 * i + 3, reset_E_[i]);
 }
 
 template <int M>
@@ -449,10 +483,8 @@ EskfStatus Eskf::kalman_update(const Eigen::Matrix<double, M, 1>& r,
   const MatM Sinv = llt.solve(MatM::Identity());
   K.noalias() = PHt * Sinv;
   dx_.head(N).noalias() = K * r;
-  // P <- P - K S K^T = P - K (P H^T)^T, then exact symmetry and floors.
-  P_.topLeftCorner(N, N).noalias() -= K * PHt.transpose();
-  inject(N);
-  symmetrize_and_floor(N);
+  // P <- M (P - K S K^T) M^T, exactly symmetric, with the floors.
+  inject<M>(N);
   return EskfStatus::Accepted;
 }
 
