@@ -362,8 +362,8 @@ EskfStatus Eskf::predict(double t) {
 //   M A M^T = D P D^T - (D G) S^-1 (D G)^T + W U^T + U W^T + U A_tt U^T,  W = D A e_theta,
 // that is D P D^T (3x3 rotations on the rotation blocks only) plus one rank-(M + 6) product
 // Z1 Z2^T with Z1 = [D G, W, U], Z2 = [-D G S^-1, U, W + U A_tt], O(N) to form. Only the upper
-// triangle is computed, then mirrored: P is walked about twice per update instead of five times
-// (downdate, the reset's rows, its columns, symmetrize).
+// triangle is computed, then mirrored: P is walked about three times per update, each pass by
+// contiguous columns, instead of five (downdate, the reset's rows, its columns, symmetrize).
 template <int M>
 void Eskf::inject(int N) {
   constexpr int Z = M + 6;
@@ -428,31 +428,36 @@ void Eskf::inject(int N) {
   Z2.template rightCols<3>() = W;
   Z2.template rightCols<3>().noalias() += U * Att;
 
-  // Upper triangle of D P D^T: the rotation blocks' columns (rows above them) and rows (columns
-  // to their right), through the workspaces.
-  const auto rotate_block = [&](int o, const Matrix3d& E) {
-    auto cols = P_.block(0, o, o + 3, 3);
-    auto tc = cols3_.topRows(o + 3);
-    tc.noalias() = cols * E.transpose();
-    cols = tc;
-    auto rows = P_.block(o, o, 3, N - o);
-    auto tr = rows3_.leftCols(N - o);
-    tr.noalias() = E * rows;
-    rows = tr;
+  // Upper triangle of D P D^T, 3 columns at a time (N = 15 + 6 n: a group is a rotation block or
+  // one vector's, its columns contiguous): the group's own rotation, then those of the rotation
+  // rows above it. A group reads only its own columns, on or above its diagonal block.
+  const auto rotation = [&](int o) -> const Matrix3d* {
+    if (o == kTheta) return &Eb;
+    if (o >= kBody && (o - kBody) % 6 == 3) return &reset_E_[(o - kBody) / 6];
+    return nullptr;
   };
-  rotate_block(kTheta, Eb);
-  for (int i = 0; i < n_; ++i) rotate_block(kBody + 6 * i + 3, reset_E_[i]);
-  auto P = P_.topLeftCorner(N, N);
-  P.template triangularView<Eigen::Upper>() += Z1 * Z2.transpose();
-  mirror_and_floor(N);
-}
-
-// Lower triangle from the upper one, and the variance floor on the diagonal.
-void Eskf::mirror_and_floor(int N) {
-  for (int j = 0; j < N; ++j) {
-    const double* col = P_.col(j).data();
-    for (int i = 0; i < j; ++i) P_(j, i) = col[i];
-    if (P_(j, j) < settings_.variance_floor) P_(j, j) = settings_.variance_floor;
+  for (int c = 0; c < N; c += 3) {
+    auto X = P_.template middleCols<3>(c).topRows(c + 3);
+    if (const Matrix3d* E = rotation(c)) {
+      auto T = cols3_.topRows(c + 3);
+      T.noalias() = X * E->transpose();
+      X = T;
+    }
+    for (int r = kTheta; r <= c; r = r == kTheta ? kBody + 3 : r + 6) {
+      const Matrix3d B = *rotation(r) * X.template middleRows<3>(r);
+      X.template middleRows<3>(r) = B;
+    }
+  }
+  P_.topLeftCorner(N, N).template triangularView<Eigen::Upper>() += Z1 * Z2.transpose();
+  // Lower triangle from the upper one, 3 rows at a time (3 entries per column touched, not 1),
+  // and the variance floor.
+  const double vfloor = settings_.variance_floor;
+  for (int c = 0; c < N; c += 3) {
+    for (int j = 0; j < 3; ++j) {
+      for (int i = 0; i < j; ++i) P_(c + j, c + i) = P_(c + i, c + j);
+      if (P_(c + j, c + j) < vfloor) P_(c + j, c + j) = vfloor;
+    }
+    P_.block(c, 0, 3, c) = P_.template middleCols<3>(c).topRows(c).transpose();
   }
 }
 

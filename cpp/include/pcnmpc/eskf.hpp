@@ -275,7 +275,6 @@ class Eskf {
   void predict_step(double dt);
   template <int M>
   void inject(int N);
-  void mirror_and_floor(int N);
   // World-frame pose hypotheses of one tag (its two IPPE modes), scored over sightings.
   struct Hypothesis {
     Eigen::Vector3d p = Eigen::Vector3d::Zero();
@@ -343,8 +342,8 @@ class Eskf {
   Eigen::Matrix<double, 15, Eigen::Dynamic> cross_;   // workspace, 15 x 6 cap
   Eigen::Matrix<double, Eigen::Dynamic, 6> PHt_, K_;  // workspaces, N x M
   Eigen::Matrix<double, Eigen::Dynamic, 12> Z1_, Z2_;  // workspaces, N x (M + 6): the update
-  Eigen::Matrix<double, 3, Eigen::Dynamic> rows3_;    // workspace: prediction, reset
-  Eigen::Matrix<double, Eigen::Dynamic, 3> cols3_;    // workspace for the reset
+  Eigen::Matrix<double, 3, Eigen::Dynamic> rows3_;    // workspace for the prediction
+  Eigen::Matrix<double, Eigen::Dynamic, 3> cols3_;    // workspace for the reset's rotations
   std::vector<Eigen::Matrix3d> reset_C_, reset_E_;    // per marker blocks of the reset, cap
   Eigen::VectorXd dx_;
 };
