@@ -52,7 +52,7 @@ def main() -> None:
     camera = (
         cum("vision/rendered.py", "observe")
         if mode == "rendered"
-        else cum("vision/geometric.py", "observe")
+        else cum("vision/geometric.py", "observe") + cum("vision/geometric.py", "fuse")
     )
     rows = [
         (
@@ -60,8 +60,8 @@ def main() -> None:
             cum("control/controller.py", "step")
             + cum("control/controller.py", "set_markers")
             + cum("loop/closed_loop.py", "_control_cycle"),
-            f"C++ prepare+feedback {own('_core.prepare') + own('_core.feedback'):.3f}, "
-            f"ControlCycle.run {own('ControlCycle'):.3f}",
+            f"C++ prepare+feedback {own('_core.prepare') + own('_core.feedback'):.3f} "
+            "(ControlCycle.run is not seen by cProfile)",
         ),
         (
             "filter (IMU feed, marker updates, predictions)",
@@ -71,9 +71,11 @@ def main() -> None:
             f"C++ {own('process_imu') + own('update_marker'):.3f}",
         ),
         (
-            f"camera/pose path ({'Rendered' if mode == 'rendered' else 'Geometric'}Camera.observe)",
+            f"camera/pose path ({'Rendered' if mode == 'rendered' else 'Geometric'}Camera."
+            f"{'observe' if mode == 'rendered' else 'observe, fuse: with the marker updates'})",
             camera,
-            f"OpenCV IPPE {own('solvePnPGeneric'):.3f}, C++ IPPE {own('ippe_square'):.3f}",
+            f"OpenCV IPPE {own('solvePnPGeneric'):.3f}, C++ IPPE {own('ippe_square'):.3f}, "
+            f"FrameFusion.run {own('_core.run'):.3f}",
         ),
         ("physics (World.step)", cum("sim/world.py", "step"), f"mj_step {own('mj_step'):.3f}"),
     ]

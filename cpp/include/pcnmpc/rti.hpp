@@ -139,11 +139,14 @@ struct RtiSettings {
     return v;
   }
 
-  // RTI needs no more accuracy than the linearisation offers.
+  // RTI needs no more accuracy than the linearisation offers: at 3e-5 the loop's QPs take
+  // 22-24 % fewer iterations than at 1e-6 and the paper's cases fly the same (30 seeds each,
+  // paired: tracking within +-1.6 mm, no seed worse in visibility); 1e-4 saved 5-10 % more
+  // but sent one fig2_upper seed on a 0.8 m detour (docs/performance.md, session 6).
   static QpSettings default_qp_settings() {
     QpSettings q;
     q.max_iter = 50;
-    q.tol_stat = q.tol_eq = q.tol_ineq = q.tol_comp = 1e-6;
+    q.tol_stat = q.tol_eq = q.tol_ineq = q.tol_comp = 3e-5;
     return q;
   }
 };
