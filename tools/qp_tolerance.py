@@ -1,12 +1,14 @@
-"""The RTI's QP tolerance in the closed loop: for each bundled case and tolerance (all four of
-``RtiSettings.qp.tol_*`` set to it), the QP iterations per cycle and the median and worst of the
-run metrics over the seeds 0 .. SEEDS-1.
+"""The RTI's QP tolerance in the closed loop: for each bundled case, the same seeds flown at a
+reference tolerance and at a candidate one (all four of ``RtiSettings.qp.tol_*`` set to it), the QP
+iterations per cycle and, per run metric, the paired difference candidate - reference over the
+seeds (mean with its standard error, median, extremes, how many seeds came out worse).
 
-Usage: PYTHONPATH=python python tools/qp_tolerance.py SEEDS [CASE ...]
-       (default: the five paper cases; tolerances 1e-6, the default, and 1e-4)
+Usage: PYTHONPATH=python python tools/qp_tolerance.py SEEDS [CASE ...] [--tol T] [--ref T]
+       [--first S]  (default: the five paper cases, candidate 1e-4, reference 1e-6, seeds 0 ..
+       SEEDS-1; --first S flies the seeds S .. S+SEEDS-1)
 """
 
-import sys
+import argparse
 
 import numpy as np
 
@@ -14,7 +16,6 @@ from pcnmpc.config import load_scenario
 from pcnmpc.loop.closed_loop import ClosedLoop
 
 CASES = ("fig2_upper", "fig2_lower", "fig3_hexarotor", "fig4_quadrotor", "fig4_hexarotor")
-TOLERANCES = (1e-6, 1e-4)
 METRICS = (
     "visible_time_below_min_s",
     "tracking_rmse_m",
@@ -39,17 +40,30 @@ def fly(case: str, seed: int, tol: float) -> list[float]:
 
 
 def main() -> None:
-    seeds = int(sys.argv[1])
-    for case in sys.argv[2:] or CASES:
-        for tol in TOLERANCES:
-            a = np.array([fly(case, seed, tol) for seed in range(seeds)])
-            cols = " ".join(
-                f"{k}: {np.median(a[:, 2 + i]):.4g} / {a[:, 2 + i].max():.4g}"
-                for i, k in enumerate(METRICS)
-            )
+    ap = argparse.ArgumentParser()
+    ap.add_argument("seeds", type=int)
+    ap.add_argument("cases", nargs="*", default=list(CASES))
+    ap.add_argument("--tol", type=float, default=1e-4, help="candidate tolerance")
+    ap.add_argument("--ref", type=float, default=1e-6, help="reference tolerance")
+    ap.add_argument("--first", type=int, default=0, help="first seed")
+    a = ap.parse_args()
+    seeds = range(a.first, a.first + a.seeds)
+    for case in a.cases:
+        ref = np.array([fly(case, s, a.ref) for s in seeds])
+        new = np.array([fly(case, s, a.tol) for s in seeds])
+        print(
+            f"{case}, seeds {seeds.start}-{seeds.stop - 1}: QP iterations {ref[:, 0].mean():.2f}"
+            f" -> {new[:, 0].mean():.2f}, crashed {int(ref[:, 1].sum())} -> "
+            f"{int(new[:, 1].sum())} (tol {a.ref:g} -> {a.tol:g})",
+            flush=True,
+        )
+        for i, k in enumerate(METRICS):
+            d = new[:, 2 + i] - ref[:, 2 + i]
+            se = d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
             print(
-                f"{case} tol {tol:g}: QP iterations {a[:, 0].mean():.2f}, crashed "
-                f"{int(a[:, 1].sum())} | median / worst: {cols}",
+                f"  {k}: median {np.median(ref[:, 2 + i]):.4g} -> {np.median(new[:, 2 + i]):.4g};"
+                f" paired difference mean {d.mean():.3g} (se {se:.2g}), median {np.median(d):.3g},"
+                f" {d.min():.3g} .. {d.max():.3g}, worse in {int((d > 0).sum())}/{len(d)}",
                 flush=True,
             )
 

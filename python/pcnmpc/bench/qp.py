@@ -1,7 +1,8 @@
 """``qp_recorded`` (formats.md ``pcnmpc bench``): the OCP-QP solver alone on QPs recorded from the
 controller in the bench loop of ``rti_*`` (after 60, 100 and 150 cycles), cold start, with the
-controller's QP settings, so that the QP can be compared with another solver on the very QPs the
-controller solves. Also saves and loads recorded QPs (``.npz``) for profiling."""
+controller's QP settings but the tolerance ``TOL`` (issue 15's comparison with HPIPM was made at
+1e-6; the controller itself solves to 3e-5), so that the QP can be compared with another solver on
+the very QPs the controller solves. Also saves and loads recorded QPs (``.npz``) for profiling."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from .controller import rti_timings
 __all__ = ["BENCHMARKS", "load_qps", "record_qps", "save_qps", "solve_timings"]
 
 CYCLES = (60, 100, 150)
+TOL = 1e-6  # all four of the QP's tolerances in this bench
 # name -> (platform file, perception on)
 CASES = {
     "quadrotor_m10": ("quadrotor", True),
@@ -74,11 +76,16 @@ def load_qps(path: str | Path) -> list[Any]:
     return out
 
 
-def solve_timings(qps: list[Any], settings: Any, reps: int) -> dict[str, Any]:
-    """Cold-start solves of each QP, interleaved; the solver's own timing (us)."""
+def solve_timings(
+    qps: list[Any], settings: Any, reps: int, tol: float | None = None
+) -> dict[str, Any]:
+    """Cold-start solves of each QP, interleaved; the solver's own timing (us). ``tol``: all four
+    tolerances (None: those of ``settings``)."""
     from .. import _core
 
     settings.warm_start = False
+    if tol is not None:
+        settings.tol_stat = settings.tol_eq = settings.tol_ineq = settings.tol_comp = tol
     solvers = [_core.OcpQpSolver(qp.dims, settings) for qp in qps]
     sols = [_core.OcpQpSolution(qp.dims) for qp in qps]
     samples: list[list[float]] = [[] for _ in qps]
@@ -112,8 +119,9 @@ def _bench_qp_recorded(quick: bool) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for case, (plat, perception) in CASES.items():
         qps, settings = record_qps(plat, perception)
-        out[case] = solve_timings(qps, settings, reps)
+        out[case] = solve_timings(qps, settings, reps, TOL)
         out[case]["cycles"] = list(CYCLES)
+        out[case]["tol"] = TOL
     return {"qp_recorded": out}
 
 
