@@ -68,7 +68,8 @@ def main() -> None:
             cum("loop/closed_loop.py", "_feed_imu")
             + cum("estimation/eskf.py", "markers")
             + cum("loop/closed_loop.py", "_predicted_markers"),
-            f"C++ {own('process_imu') + own('update_marker'):.3f}",
+            f"C++ {own('process_imu') + own('update_marker'):.3f} (in C++ calls below when the "
+            "world steps in C++ and the frames are fused)",
         ),
         (
             f"camera/pose path ({'Rendered' if mode == 'rendered' else 'Geometric'}Camera."
@@ -77,7 +78,11 @@ def main() -> None:
             f"OpenCV IPPE {own('solvePnPGeneric'):.3f}, C++ IPPE {own('ippe_square'):.3f}, "
             f"FrameFusion.run {own('_core.run'):.3f}",
         ),
-        ("physics (World.step)", cum("sim/world.py", "step"), f"mj_step {own('mj_step'):.3f}"),
+        (
+            "physics (World.step; step_into: with the IMU into the filter)",
+            cum("sim/world.py", "step") + cum("sim/world.py", "step_into"),
+            f"mj_step {own('mj_step'):.3f}, MujocoStepper.step {own('_core.step'):.3f}",
+        ),
     ]
     rows.append(("Python glue (the rest)", total - sum(r[1] for r in rows), ""))
     print(f"run CPU {cpu:.3f} s (profiled), _advance {total:.3f} s")
