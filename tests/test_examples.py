@@ -26,7 +26,8 @@ def test_live_tuning_descends_when_n_min_is_relaxed(tmp_path):
     assert r["z_after_relax"] < r["z_before_relax"] - 0.15  # descends once n_min = 1
     assert (tmp_path / "trajectory.png").is_file()
     # The summary judges against the n_min in force at each step, consistently with the log.
-    log = np.load(tmp_path / "log.npz")
+    with np.load(tmp_path / "log.npz") as z:
+        log = dict(z)
     s = json.loads((tmp_path / "summary.json").read_text())
     t_relax = next(t for t, what in r["changes"] if what == "n_min")
     t_vision = next(t for t, what in r["changes"] if what == "vision")

@@ -52,7 +52,8 @@ def test_geometric_run_mcap_matches_the_log(tmp_path):
     path = tmp_path / "run" / "run.mcap"
     assert path.is_file() and not list((tmp_path / "run").glob(".*.tmp"))
     data = read(path)
-    log = dict(np.load(tmp_path / "run" / "log.npz"))
+    with np.load(tmp_path / "run" / "log.npz") as z:
+        log = dict(z)
     n = len(log["t"])
     assert n == len(res.log["t"]) > 50
     assert set(data) == set(CHANNELS) - {"/camera/image"}  # no images in geometric mode
@@ -103,7 +104,8 @@ def test_export_mcap_converts_an_existing_run(tmp_path, capsys):
     assert main(["export-mcap", str(tmp_path / "run")]) == 0
     assert capsys.readouterr().out.strip().endswith("run.mcap")
     data = read(tmp_path / "run" / "run.mcap")
-    assert len(data["/tf"][2]) == len(np.load(tmp_path / "run" / "log.npz")["t"])
+    with np.load(tmp_path / "run" / "log.npz") as z:
+        assert len(data["/tf"][2]) == len(z["t"])
     assert main(["export-mcap", str(tmp_path / "nothing")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not a run folder" in err[0]

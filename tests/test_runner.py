@@ -47,7 +47,8 @@ def test_outputs_and_summary_fields(tmp_path):
         assert k in s, k
     assert s["completed"] and s["duration_s"] == pytest.approx(1.5, abs=0.02)
     assert set(s["mpc_solve_ms"]) == {"median", "p99", "max"}
-    log = np.load(tmp_path / "log.npz")
+    with np.load(tmp_path / "log.npz") as z:
+        log = dict(z)
     for k in [
         "t",
         "p_true",
@@ -63,7 +64,7 @@ def test_outputs_and_summary_fields(tmp_path):
         "qp_ok",
         "solve_us",
     ]:
-        assert k in log.files, k
+        assert k in log, k
     assert len(log["t"]) == 150
     for fig in ["trajectory", "thrusts", "attitude", "visibility", "estimation", "solver"]:
         assert (tmp_path / f"{fig}.png").stat().st_size > 1000
@@ -81,7 +82,8 @@ def test_keyboard_interrupt_leaves_a_valid_partial_summary(tmp_path):
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["completed"] is False and s["interrupted"] is True
     assert 0.4 < s["duration_s"] < 0.7
-    assert len(np.load(tmp_path / "log.npz")["t"]) > 10
+    with np.load(tmp_path / "log.npz") as z:
+        assert len(z["t"]) > 10
 
 
 def start_run_in_background(out, settle_s):
@@ -119,7 +121,8 @@ def test_sigkill_leaves_no_corrupt_file(tmp_path):
             s = json.loads(p.read_text())  # parses: never half-written
             assert s["completed"] is False
         elif p.suffix == ".npz":
-            np.load(p)
+            with np.load(p) as z:
+                assert z.files  # parses: never half-written
         elif p.name == "scenario.yaml":
             assert load_scenario(p).name == "fig2_upper"  # complete: the record of what runs
         elif p.name in ("version", "revision"):

@@ -36,8 +36,9 @@ def dump(path: str) -> None:
 
 
 def compare(pa: str, pb: str) -> None:
-    a, b = np.load(pa), np.load(pb)
-    for key in sorted({k.rsplit("_", 1)[0] for k in a.files}):
+    with np.load(pa) as za, np.load(pb) as zb:
+        a, b = dict(za), dict(zb)
+    for key in sorted({k.rsplit("_", 1)[0] for k in a}):
         line = [key]
         for f in ("qp", "x", "u"):
             A, B = a[f"{key}_{f}"], b[f"{key}_{f}"]

@@ -64,15 +64,17 @@ def save_qps(path: str | Path, qps: list[Any]) -> None:
 def load_qps(path: str | Path) -> list[Any]:
     from .. import _core
 
-    z = np.load(path)
     out = []
-    for i in range(int(z["count"])):
-        dims = _core.OcpQpDims(int(z[f"{i}/N"]), *[list(map(int, z[f"{i}/{f}"])) for f in _DIMS])
-        qp = _core.OcpQp(dims)
-        for f in _LISTS:
-            for k in range(len(getattr(qp, f))):
-                getattr(qp, f"set_{f}")(k, z[f"{i}/{f}/{k}"])
-        out.append(qp)
+    with np.load(path) as z:
+        for i in range(int(z["count"])):
+            dims = _core.OcpQpDims(
+                int(z[f"{i}/N"]), *[list(map(int, z[f"{i}/{f}"])) for f in _DIMS]
+            )
+            qp = _core.OcpQp(dims)
+            for f in _LISTS:
+                for k in range(len(getattr(qp, f))):
+                    getattr(qp, f"set_{f}")(k, z[f"{i}/{f}/{k}"])
+            out.append(qp)
     return out
 
 
