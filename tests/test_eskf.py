@@ -1019,3 +1019,129 @@ def rotation_from_wxyz(q: np.ndarray) -> np.ndarray:
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+# ------------------------------------------------------------------ deferred marker blocks
+
+# 12 ground markers under the flight.
+DEFER_MARKERS = np.array(
+    [[x, y, 0.0] for x in (-0.7, -0.35, 0.0, 0.35, 0.7) for y in (-0.3, 0.3)]
+    + [[-0.2, 0.0, 0.0], [0.2, 0.0, 0.0]]
+)
+
+
+def deferred_twins(
+    settings: list[dict], seed: int = 3, duration: float = 1.2, getters=None
+) -> tuple[list[Estimator], float]:
+    """Filters with the given settings on the same flight, IMU spikes and a lock-out; after every
+    frame ``getters(filters)`` if given, else the largest difference of the last one's covariance
+    from the first's, relative to sqrt(P_ii P_jj) (returned with the filters)."""
+    rng = np.random.default_rng(seed)
+    fl = smooth_flight(seed, duration, EskfSettings())
+    frames = np.arange(CAM_EVERY - 1, len(fl.t), CAM_EVERY)
+    vis, pm, qm, cov = marker_measurements(rng, fl.p[frames], fl.q[frames], DEFER_MARKERS)
+    accel = fl.accel.copy()
+    accel[rng.choice(len(fl.t), 4, replace=False)] += rng.normal(0.0, 5.0, (4, 3))
+    k0 = len(fl.t) // 2
+    accel[k0 : k0 + 7] += [3.0, -2.0, 1.0]  # a lock-out and its recovery
+    ests = [
+        Estimator(IMU_RATE, GYRO_NOISE, ACCEL_NOISE, settings=s, max_markers=12) for s in settings
+    ]
+    for e in ests:
+        e.reset(0.0, *fl.x0)
+    frame_of = {int(k): j for j, k in enumerate(frames)}
+    worst = 0.0
+    for k, t in enumerate(fl.t):
+        st = [e.imu(t, fl.gyro[k], accel[k]) for e in ests]
+        assert all(s == st[0] for s in st)
+        if getters is not None and k % 3 == 1:
+            getters(ests)
+        j = frame_of.get(k)
+        if j is None:
+            continue
+        obs = [
+            MarkerObservation(int(i), t, pm[j, i], qm[j, i], cov[j, i], np.zeros((4, 2)))
+            for i in np.flatnonzero(vis[j])
+            if rng.random() > 0.1
+        ]
+        st = [e.markers(t, obs) for e in ests]
+        assert all(s == st[0] for s in st)
+        if getters is None:
+            P0, P1 = ests[0].covariance(), ests[-1].covariance()
+            sd = np.sqrt(np.diag(P0))
+            worst = max(worst, float(np.max(np.abs(P1 - P0) / np.outer(sd, sd))))
+    assert ests[-1].stats.accel_recoveries == ests[0].stats.accel_recoveries >= 1
+    return ests, worst
+
+
+def assert_same_filter(a: Estimator, b: Estimator, tol: float) -> None:
+    np.testing.assert_array_equal(a.marker_ids(), b.marker_ids())
+    np.testing.assert_allclose(b.state(), a.state(), rtol=0, atol=tol)
+    np.testing.assert_allclose(b.marker_positions(), a.marker_positions(), rtol=0, atol=tol)
+    np.testing.assert_allclose(b.marker_quaternions(), a.marker_quaternions(), rtol=0, atol=tol)
+
+
+def test_deferred_marker_blocks_equal_the_direct_filter() -> None:
+    """defer_marker_blocks against the direct path on a flight over 12 markers (the whole
+    covariance at every frame). The deferred path leaves out terms second order in the IMU
+    updates' marker corrections d (C A_tt C^T, ... in eskf.cpp, Eskf::flush); those of one
+    deferral are ~1e-12 of sqrt(P_ii P_jj) at |d| ~ 1e-6, but a marker update whose innovation
+    covariance is much smaller than the marker's block (a freshly mapped marker) amplifies them
+    about 100x. With the default defer_max_correction (1e-6) the largest measured difference is
+    4e-10 (1e-8 asserted); deferring every update (no direct fallback) 5e-8 (1e-6 asserted)."""
+    direct = {"defer_marker_blocks": False}
+    ests, worst = deferred_twins([direct, {"defer_marker_blocks": True}])
+    assert worst < 1e-8
+    assert_same_filter(ests[0], ests[1], 1e-10)
+    st = ests[1].stats
+    assert st.imu_updates_deferred > 10 * st.imu_updates_direct > 0
+    assert ests[0].stats.imu_updates_deferred == ests[0].stats.imu_updates_direct == 0
+    ests, worst = deferred_twins([direct, {"defer_max_correction": 1e300}])
+    assert worst < 1e-6
+    assert_same_filter(ests[0], ests[1], 1e-8)
+    assert ests[1].stats.imu_updates_direct == 0
+
+
+def test_deferred_marker_blocks_read_through_every_getter() -> None:
+    """Every reader of the marker blocks between IMU samples sees the deferred terms: the getters
+    that build a block on the fly (marker covariances and traces, predictions, snapshot) agree
+    with the full covariance (which applies the terms) and with the direct filter; reading does
+    not change what follows (a deferred twin that is never read ends the same)."""
+    direct = {"defer_marker_blocks": False}
+    deferred = {"defer_max_correction": 1e300}  # every IMU update deferred
+
+    def read(ests: list[Estimator]) -> None:
+        a, b = ests[0], ests[1]  # direct, deferred and read
+        Pb0, Pb = a.covariance_body(), b.covariance_body()
+        sd = np.sqrt(np.diag(Pb0))
+        assert np.max(np.abs(Pb - Pb0) / np.outer(sd, sd)) < 1e-6
+        C, tr, snap = b.marker_covariances(), b.marker_traces(), b.snapshot().marker_traces
+        pred = b.predicted_markers()
+        single = {i: b.core.predict_marker(i)[2] for i in pred}
+        P = b.covariance()  # applies the deferred terms
+        n = len(tr)
+        np.testing.assert_array_equal(snap, tr)
+        blocks = P[15:, 15:].reshape(n, 6, n, 6)[np.arange(n), :, np.arange(n), :]
+        np.testing.assert_allclose(C, blocks, rtol=0, atol=1e-12 * np.abs(P).max())
+        np.testing.assert_allclose(b.marker_covariances(), blocks, rtol=0, atol=0)
+        np.testing.assert_allclose(b.marker_traces(), tr, rtol=1e-12)
+        after = b.predicted_markers()
+        for i in pred:
+            np.testing.assert_array_equal(single[i], pred[i][2])
+            np.testing.assert_allclose(
+                after[i][2], pred[i][2], rtol=0, atol=1e-12 * np.abs(P).max()
+            )
+        # Against the direct filter (the tolerance of the test above, without the fallback).
+        P0 = a.covariance()
+        sd = np.sqrt(np.diag(P0))
+        assert np.max(np.abs(P - P0) / np.outer(sd, sd)) < 1e-6
+        np.testing.assert_allclose(tr, a.marker_traces(), rtol=1e-7)
+
+    ests, _ = deferred_twins([direct, deferred, deferred], getters=read)
+    a, b, c = ests
+    assert_same_filter(a, b, 1e-8)
+    # Reading moves only the flushes, hence the left-out second-order terms: as against direct.
+    assert_same_filter(b, c, 1e-8)
+    P, Pc = b.covariance(), c.covariance()
+    sd = np.sqrt(np.diag(P))
+    assert np.max(np.abs(Pc - P) / np.outer(sd, sd)) < 1e-6

@@ -2,7 +2,8 @@
 batches of 500), for before/after comparisons of the filter's C++ (or run it under callgrind with
 --toggle-collect='pcnmpc::Eskf::process_imu_batch*' for instruction counts).
 
-Usage: PYTHONPATH=python python tools/eskf_imu_bench.py [MARKERS ...]  (default: 6 20)
+Usage: PYTHONPATH=python python tools/eskf_imu_bench.py [--direct] [MARKERS ...]  (default: 6 20)
+--direct: defer_marker_blocks off (every IMU update on the whole covariance).
 """
 
 import sys
@@ -15,8 +16,16 @@ from pcnmpc.vision.observation import MarkerObservation
 
 
 def main() -> None:
-    for n_markers in [int(a) for a in sys.argv[1:]] or [6, 20]:
-        est = Estimator(imu_rate=500.0, gyro_noise=0.01, accel_noise=0.1, max_markers=n_markers)
+    args = [a for a in sys.argv[1:] if a != "--direct"]
+    settings = {"defer_marker_blocks": "--direct" not in sys.argv[1:]}
+    for n_markers in [int(a) for a in args] or [6, 20]:
+        est = Estimator(
+            imu_rate=500.0,
+            gyro_noise=0.01,
+            accel_noise=0.1,
+            max_markers=n_markers,
+            settings=settings,
+        )
         est.reset(0.0, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
         rng = np.random.default_rng(1)
         t = 0.002

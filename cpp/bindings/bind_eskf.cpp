@@ -105,6 +105,8 @@ void bind_eskf(py::module_& m) {
       .def_readwrite("initial_angular_velocity_sigma",
                      &EskfSettings::initial_angular_velocity_sigma)
       .def_readwrite("initial_acceleration_sigma", &EskfSettings::initial_acceleration_sigma)
+      .def_readwrite("defer_marker_blocks", &EskfSettings::defer_marker_blocks)
+      .def_readwrite("defer_max_correction", &EskfSettings::defer_max_correction)
       .def("validate", &EskfSettings::validate);
 
   py::class_<EskfStats>(m, "EskfStats")
@@ -126,6 +128,8 @@ void bind_eskf(py::module_& m) {
       .def_readonly("markers_reinitialized", &EskfStats::markers_reinitialized)
       .def_readonly("marker_position_only", &EskfStats::marker_position_only)
       .def_readonly("candidates_restarted", &EskfStats::candidates_restarted)
+      .def_readonly("imu_updates_deferred", &EskfStats::imu_updates_deferred)
+      .def_readonly("imu_updates_direct", &EskfStats::imu_updates_direct)
       .def_readonly("nonfinite", &EskfStats::nonfinite)
       .def_readonly("invalid", &EskfStats::invalid)
       .def_readonly("stale", &EskfStats::stale)

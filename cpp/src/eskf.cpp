@@ -7,6 +7,7 @@
 #include <limits>
 #include <stdexcept>
 #include <string>
+#include <type_traits>
 
 #include "pcnmpc/so3.hpp"
 
@@ -39,15 +40,17 @@ struct Transition {
   double dt;
 };
 
-// X <- F X for a 15 x k block, O(k); tmp is a 3 x k workspace.
-void apply_transition(const Transition& T, Eigen::Ref<Eigen::MatrixXd> X,
-                      Eigen::Ref<Eigen::Matrix<double, 3, Eigen::Dynamic>> tmp) {
+// X <- F X for a 15 x k block, O(k); tmp is a 3 x k workspace. Coefficient-based products:
+// GEMM's packing costs more than these 3 x 3 x k ones.
+template <typename XT, typename TT>
+void apply_transition(const Transition& T, XT&& X, TT&& tmp) {
   const double dt = T.dt, h = 0.5 * dt * dt;
-  X.middleRows<3>(Eskf::kP) += dt * X.middleRows<3>(Eskf::kV) + h * X.middleRows<3>(Eskf::kA);
-  X.middleRows<3>(Eskf::kV) += dt * X.middleRows<3>(Eskf::kA);
-  tmp.noalias() = T.Rt * X.middleRows<3>(Eskf::kTheta);
-  tmp.noalias() += T.JrDt * X.middleRows<3>(Eskf::kW);
-  X.middleRows<3>(Eskf::kTheta) = tmp;
+  X.template middleRows<3>(Eskf::kP) +=
+      dt * X.template middleRows<3>(Eskf::kV) + h * X.template middleRows<3>(Eskf::kA);
+  X.template middleRows<3>(Eskf::kV) += dt * X.template middleRows<3>(Eskf::kA);
+  tmp.noalias() = T.Rt.lazyProduct(X.template middleRows<3>(Eskf::kTheta));
+  tmp.noalias() += T.JrDt.lazyProduct(X.template middleRows<3>(Eskf::kW));
+  X.template middleRows<3>(Eskf::kTheta) = tmp;
 }
 
 Transition make_transition(const Vector3d& w, double dt) {
@@ -129,6 +132,8 @@ void EskfSettings::validate() const {
           "marker_hypothesis_resolved", "must be in (0, 0.5)");
   require(nonneg(variance_floor), "variance_floor", "must be >= 0");
   require(pos(max_dt), "max_dt", "must be > 0");
+  require(!std::isnan(defer_max_correction) && defer_max_correction >= 0.0, "defer_max_correction",
+          "must be >= 0");
   require(pos(initial_position_sigma), "initial_position_sigma", "must be > 0");
   require(pos(initial_attitude_sigma), "initial_attitude_sigma", "must be > 0");
   require(pos(initial_velocity_sigma), "initial_velocity_sigma", "must be > 0");
@@ -160,10 +165,18 @@ Eskf::Eskf(int capacity, const EskfSettings& settings) : settings_(settings), ca
   reset_C_.assign(capacity, Matrix3d::Zero());
   reset_E_.assign(capacity, Matrix3d::Zero());
   dx_.setZero(nmax);
+  Y_.setZero(kBody, 3 * capacity);
+  Psi_.setZero(kBody, 3 * capacity);
+  Delta_.assign(capacity, Matrix3d::Identity());
+  Zf1_.setZero(6 * capacity, 30);
+  Zf2_.setZero(6 * capacity, 30);
+  HY_.setZero(3, 3 * capacity);
+  clear_deferred();
 }
 
 void Eskf::set_settings(const EskfSettings& settings) {
   settings.validate();
+  flush();  // the deferred terms belong to the old settings' path
   settings_ = settings;
 }
 
@@ -186,6 +199,7 @@ void Eskf::reset(double t, const Vector3d& p, const Quaterniond& q, const Vector
   std::fill(tracking_.begin(), tracking_.end(), 0);
   std::fill(mirror_rejections_.begin(), mirror_rejections_.end(), 0);
   P_.setZero();
+  clear_deferred();
   const EskfSettings& s = settings_;
   auto set_block = [this](int off, double sigma) {
     P_.block<3, 3>(off, off) = sigma * sigma * Matrix3d::Identity();
@@ -306,22 +320,29 @@ void Eskf::predict_step(double dt) {
   P_.topLeftCorner<kBody, kBody>() = Pbb;
 
   // Cross terms body-markers: F Pbm, O(n). Markers themselves are static.
-  if (n_ > 0) {
+  if (n_ > 0 && settings_.defer_marker_blocks) {
+    // Deferred: Phi <- F Phi, Y <- F Y (O(1) and O(n)).
+    apply_transition(T, Phi_, tmp);
+    apply_transition(T, Y_.leftCols(3 * n_), rows3_.leftCols(3 * n_));
+    pending_ = true;
+  } else if (n_ > 0) {
     const int m = 6 * n_;
     auto X = cross_.leftCols(m);
     X = P_.block(0, kBody, kBody, m);
     apply_transition(T, X, rows3_.leftCols(m));
     P_.block(0, kBody, kBody, m) = X;
     P_.block(kBody, 0, m, kBody) = X.transpose();
-    const double qp = settings_.marker_process_noise_position,
-                 qr = settings_.marker_process_noise_rotation;
-    if (qp > 0.0 || qr > 0.0) {
-      for (int i = 0; i < n_; ++i) {
-        const int o = kBody + 6 * i;
-        for (int k = 0; k < 3; ++k) {
-          P_(o + k, o + k) += qp * qp * dt;
-          P_(o + 3 + k, o + 3 + k) += qr * qr * dt;
-        }
+  }
+  // Marker process noise, on P_mm0 when deferred: it commutes with the deferred operations (the
+  // rotation noise is isotropic, the body-only updates do not read P_mm).
+  const double qp = settings_.marker_process_noise_position,
+               qr = settings_.marker_process_noise_rotation;
+  if (n_ > 0 && (qp > 0.0 || qr > 0.0)) {
+    for (int i = 0; i < n_; ++i) {
+      const int o = kBody + 6 * i;
+      for (int k = 0; k < 3; ++k) {
+        P_(o + k, o + k) += qp * qp * dt;
+        P_(o + 3 + k, o + 3 + k) += qr * qr * dt;
       }
     }
   }
@@ -493,6 +514,240 @@ EskfStatus Eskf::kalman_update(const Eigen::Matrix<double, M, 1>& r,
   return EskfStatus::Accepted;
 }
 
+// ---------------------------------------------------------------------------------------------
+// Deferred marker blocks (defer_marker_blocks)
+//
+// With H on body columns only, the update and the reset act on the marker blocks through the
+// body block alone: P_bb stays exact and current, and everything the marker side needs is
+// carried in body-sized terms since the last flush (time 0), so that
+//   P_bm = Phi P_bm0 Delta^T + Y,
+//   P_mm = Delta (P_mm0 - P_bm0^T Gamma P_bm0 + P_mb0 Psi + Psi^T P_bm0) Delta^T.
+// Prediction (F on the body): Phi <- F Phi, Y <- F Y. Update (K_b = P_bb H^T S^-1):
+// Gamma += (H Phi)^T S^-1 H Phi and Psi -= (H Phi)^T S^-1 H Y (the downdate
+// P_mb H^T S^-1 H P_bm), then Phi, Y <- (I - K_b H) Phi, Y. The reset M = [M_bb 0; C E_theta D]
+// (see inject): Phi, Y <- M_bb Phi, M_bb Y; Delta <- D Delta (D: Exp(-dtheta_i), which commutes
+// with the downdates, each of the form Delta (...) Delta^T); and the marker positions' coupling
+// C_i = -[dp_i]x R_old to the body rotation: Y += M_bb A_bb E_theta^T C^T on P_bm and
+// Psi += (E_theta Phi)^T C^T on P_mm (its term against P_bm0). Y and Psi have the position
+// columns only (D is I there). The marker process noise goes on P_mm0 at once (it commutes).
+// Left out: the terms second order in the IMU updates' marker corrections d (C A_tt C^T,
+// C E_theta Y, Y^T H^T S^-1 H Y; O(n^2) each): ~1e-12 of sqrt(P_ii P_jj) per frame at |d| ~ 1e-6,
+// and an update with a larger |d| takes the direct path (defer_max_correction). The marker
+// means are corrected at each update, exactly: dx_m = P_mb H^T S^-1 r.
+
+void Eskf::clear_deferred() const {
+  pending_ = pending_updates_ = false;
+  Phi_.setIdentity();
+  Gamma_.setZero();
+  Y_.setZero();
+  Psi_.setZero();
+  std::fill(Delta_.begin(), Delta_.end(), Matrix3d::Identity());
+}
+
+template <int M>
+EskfStatus Eskf::body_update(const Eigen::Matrix<double, M, 1>& r,
+                             const Eigen::Matrix<double, M, M>& R, const int* offsets,
+                             const Eigen::Matrix<double, M, 3>* blocks, int nblocks, double gate,
+                             double* nis_out) {
+  // Fixed sizes and coefficient-based products throughout (GEMM's packing dominates at 15 x 3).
+  using MatM = Eigen::Matrix<double, M, M>;
+  using MatM15 = Eigen::Matrix<double, M, kBody>;
+  using Mat15M = Eigen::Matrix<double, kBody, M>;
+  using Vector15d = Eigen::Matrix<double, kBody, 1>;
+  using Mat15x3 = Eigen::Matrix<double, kBody, 3>;
+  // H X for a 15-row X, H's blocks only.
+  const auto H = [&](const auto& X) {
+    using XT = std::decay_t<decltype(X)>;
+    Eigen::Matrix<double, M, XT::ColsAtCompileTime> HX =
+        blocks[0].lazyProduct(X.template middleRows<3>(offsets[0]));
+    for (int k = 1; k < nblocks; ++k)
+      HX.noalias() += blocks[k].lazyProduct(X.template middleRows<3>(offsets[k]));
+    return HX;
+  };
+  const Matrix15d Pbb = P_.topLeftCorner<kBody, kBody>();
+  const Mat15M PHt = H(Pbb).transpose();  // P_bb symmetric
+  MatM S = R + H(PHt);
+  S = 0.5 * (S + S.transpose()).eval();
+  Eigen::LLT<MatM> llt(S);
+  if (llt.info() != Eigen::Success || !S.allFinite()) {
+    ++stats_.invalid;
+    return EskfStatus::RejectedInvalid;
+  }
+  const double nis = r.dot(llt.solve(r));
+  *nis_out = nis;
+  if (!(nis <= gate)) return EskfStatus::RejectedGate;
+  const MatM Sinv = llt.solve(MatM::Identity());
+  const Mat15M K = PHt.lazyProduct(Sinv);
+  const Vector15d dxb = K * r;
+  const int n = n_, m = 6 * n;
+  MatM15 HPhi;
+  if (n > 0) {
+    // Marker corrections P_mb H^T S^-1 r = Delta P_mb0 g + Y^T H^T S^-1 r, g = (H Phi)^T S^-1 r.
+    const Eigen::Matrix<double, M, 1> s = Sinv * r;
+    HPhi = H(Phi_);
+    const Vector15d g = HPhi.transpose() * s;
+    dx_.segment(kBody, m).noalias() = P_.block(0, kBody, kBody, m).transpose() * g;
+    for (int i = 0; i < n; ++i) {
+      const int o = kBody + 6 * i;
+      auto HYi = HY_.template middleCols<3>(3 * i);
+      HYi = H(Y_.template middleCols<3>(3 * i));
+      dx_.template segment<3>(o).noalias() += HYi.transpose() * s;
+      dx_.template segment<3>(o + 3) = Delta_[i] * dx_.template segment<3>(o + 3);
+    }
+    // The left-out terms are O(|d|^2): large corrections (the first samples after a camera
+    // frame, a lock-out recovery) take the direct path.
+    if (dx_.segment(kBody, m).cwiseAbs().maxCoeff() > settings_.defer_max_correction) {
+      flush();
+      ++stats_.imu_updates_direct;
+      return kalman_update<M>(r, R, offsets, blocks, nblocks, gate, nis_out);
+    }
+    ++stats_.imu_updates_deferred;
+    // The downdate of P_mm, then (I - K_b H) on P_bm's body factors.
+    const MatM15 SHPhi = Sinv.lazyProduct(HPhi);
+    Gamma_.noalias() += HPhi.transpose().lazyProduct(SHPhi);
+    for (int i = 0; i < n; ++i) {
+      const auto HYi = HY_.template middleCols<3>(3 * i);
+      Psi_.template middleCols<3>(3 * i).noalias() -= SHPhi.transpose().lazyProduct(HYi);
+      Y_.template middleCols<3>(3 * i).noalias() -= K.lazyProduct(HYi);
+    }
+    Phi_.noalias() -= K.lazyProduct(HPhi);
+  }
+  Matrix15d A = Pbb;
+  A.noalias() -= K.lazyProduct(PHt.transpose());
+  // Injection (as inject) and the reset's body block M_bb: theta rows Exp(-dtheta), the world
+  // vectors' rows p, v, a get -[d_k]x R_old times the theta rows.
+  const Matrix3d R_old = x_.q.toRotationMatrix();
+  const Vector3d dth = dxb.template segment<3>(kTheta);
+  x_.p += dxb.template segment<3>(kP);
+  x_.q = (x_.q * so3::exp(dth)).normalized();
+  x_.v += dxb.template segment<3>(kV);
+  x_.w += dxb.template segment<3>(kW);
+  x_.a += dxb.template segment<3>(kA);
+  const Matrix3d Eb = so3::exp(-dth).toRotationMatrix();
+  const Matrix3d Cp = -so3::skew(dxb.template segment<3>(kP)) * R_old;
+  const Matrix3d Cv = -so3::skew(dxb.template segment<3>(kV)) * R_old;
+  const Matrix3d Ca = -so3::skew(dxb.template segment<3>(kA)) * R_old;
+  const auto reset_rows = [&](auto&& X) {
+    using XT = std::decay_t<decltype(X)>;
+    const Eigen::Matrix<double, 3, XT::ColsAtCompileTime> t = X.template middleRows<3>(kTheta);
+    X.template middleRows<3>(kP).noalias() += Cp.lazyProduct(t);
+    X.template middleRows<3>(kV).noalias() += Cv.lazyProduct(t);
+    X.template middleRows<3>(kA).noalias() += Ca.lazyProduct(t);
+    X.template middleRows<3>(kTheta).noalias() = Eb.lazyProduct(t);
+  };
+  if (n > 0) {
+    // The markers' reset: means, Delta, and the position coupling C_i (before M_bb on Phi).
+    Mat15x3 MAEt = A.template middleCols<3>(kTheta);  // A_bb E_theta^T, then M_bb times it
+    reset_rows(MAEt);
+    const Eigen::Matrix<double, 3, kBody> PhiT = Phi_.template middleRows<3>(kTheta);
+    for (int i = 0; i < n; ++i) {
+      const int o = kBody + 6 * i;
+      const Matrix3d Ct = (-so3::skew(dx_.template segment<3>(o)) * R_old).transpose();
+      mp_[i] += dx_.template segment<3>(o);
+      const Quaterniond e = so3::exp(dx_.template segment<3>(o + 3));
+      mq_[i] = (mq_[i] * e).normalized();
+      Delta_[i] = e.toRotationMatrix().transpose() * Delta_[i];  // Exp(-dtheta_i) Delta_i
+      Psi_.template middleCols<3>(3 * i).noalias() += PhiT.transpose().lazyProduct(Ct);
+      auto Yi = Y_.template middleCols<3>(3 * i);
+      reset_rows(Yi);
+      Yi.noalias() += MAEt.lazyProduct(Ct);
+    }
+    reset_rows(Phi_);
+    pending_ = pending_updates_ = true;
+  }
+  // P_bb <- M_bb A M_bb^T = (M_bb (M_bb A)^T)^T, symmetric, with the floor.
+  reset_rows(A);
+  Matrix15d B = A.transpose();
+  reset_rows(B);
+  A = 0.5 * (B + B.transpose());
+  for (int j = 0; j < kBody; ++j) A(j, j) = std::max(A(j, j), settings_.variance_floor);
+  P_.topLeftCorner<kBody, kBody>() = A;
+  return EskfStatus::Accepted;
+}
+
+void Eskf::marker_blocks(int s, Eigen::Matrix<double, 15, 6>* Pbi, Matrix6d* Pii) const {
+  const int o = kBody + 6 * s;
+  if (!pending_) {
+    if (Pbi) *Pbi = P_.block<kBody, 6>(0, o);
+    if (Pii) *Pii = P_.block<6, 6>(o, o);
+    return;
+  }
+  const Eigen::Matrix<double, 15, 6> P0 = P_.block<kBody, 6>(0, o);
+  const Matrix3d& D = Delta_[s];
+  if (Pbi) {
+    Pbi->noalias() = Phi_ * P0;
+    Pbi->leftCols<3>() += Y_.middleCols<3>(3 * s);
+    Pbi->rightCols<3>() = Pbi->rightCols<3>() * D.transpose();
+  }
+  if (Pii) {
+    Matrix6d X = P_.block<6, 6>(o, o);
+    X.noalias() -= P0.transpose() * (Gamma_ * P0);
+    const Eigen::Matrix<double, 6, 3> T = P0.transpose() * Psi_.middleCols<3>(3 * s);
+    X.leftCols<3>() += T;
+    X.topRows<3>() += T.transpose();
+    X.bottomRows<3>() = D * X.bottomRows<3>();
+    X.rightCols<3>() = X.rightCols<3>() * D.transpose();
+    *Pii = 0.5 * (X + X.transpose());
+  }
+}
+
+// Applies the deferred terms (see above): O(15 (6 n)^2), once per camera frame.
+void Eskf::flush() const {
+  if (!pending_) return;
+  const int n = n_, m = 6 * n, N = dim();
+  if (n == 0) {
+    clear_deferred();
+    return;
+  }
+  auto Pbm0 = P_.block(0, kBody, kBody, m);
+  auto V = cross_.leftCols(m);
+  if (!pending_updates_) {  // predictions only: P_bm = Phi P_bm0
+    V.noalias() = Phi_ * Pbm0;
+    Pbm0 = V;
+    P_.block(kBody, 0, m, kBody) = V.transpose();
+    Phi_.setIdentity();
+    pending_ = false;
+    return;
+  }
+  // P_mm0 - P_bm0^T Gamma P_bm0 + P_mb0 Psi + Psi^T P_bm0 = P_mm0 + P_mb0 V + V^T P_bm0 with
+  // V = -Gamma P_bm0 / 2 + Psi: one rank-30 product, upper triangle.
+  V.noalias() = -0.5 * Gamma_ * Pbm0;
+  for (int i = 0; i < n; ++i) V.middleCols<3>(6 * i) += Psi_.middleCols<3>(3 * i);
+  auto Z1 = Zf1_.topRows(m);
+  auto Z2 = Zf2_.topRows(m);
+  Z1.leftCols<15>() = Pbm0.transpose();
+  Z1.rightCols<15>() = V.transpose();
+  Z2.leftCols<15>() = V.transpose();
+  Z2.rightCols<15>() = Pbm0.transpose();
+  P_.block(kBody, kBody, m, m).triangularView<Eigen::Upper>() += Z1 * Z2.transpose();
+  V.noalias() = Phi_ * Pbm0;
+  for (int i = 0; i < n; ++i) V.middleCols<3>(6 * i) += Y_.middleCols<3>(3 * i);
+  Pbm0 = V;
+  // Delta on the markers' rotation rows and columns, upper triangle (as in inject).
+  for (int c = kBody; c < N; c += 3) {
+    auto X = P_.middleCols<3>(c).topRows(c + 3);
+    if ((c - kBody) % 6 == 3) {
+      auto T = cols3_.topRows(c + 3);
+      T.noalias() = X * Delta_[(c - kBody) / 6].transpose();
+      X = T;
+    }
+    for (int r = kBody + 3; r <= c; r += 6) {
+      const Matrix3d B = Delta_[(r - kBody) / 6] * X.middleRows<3>(r);
+      X.middleRows<3>(r) = B;
+    }
+  }
+  // Lower triangle from the upper one, the variance floor on the markers.
+  const double vfloor = settings_.variance_floor;
+  for (int c = kBody; c < N; c += 3) {
+    for (int j = 0; j < 3; ++j) {
+      for (int i = 0; i < j; ++i) P_(c + j, c + i) = P_(c + i, c + j);
+      if (P_(c + j, c + j) < vfloor) P_(c + j, c + j) = vfloor;
+    }
+    P_.block(c, 0, 3, c) = P_.middleCols<3>(c).topRows(c).transpose();
+  }
+  clear_deferred();
+}
+
 EskfStatus Eskf::update_gyro(double t, const Vector3d& w_meas) {
   EskfStatus st = check_time(t);
   if (st != EskfStatus::Accepted) return st;
@@ -506,11 +761,15 @@ EskfStatus Eskf::update_gyro(double t, const Vector3d& w_meas) {
   const Matrix3d R = settings_.gyro_noise * settings_.gyro_noise * Matrix3d::Identity();
   const int off[1] = {kW};
   const Matrix3d blk[1] = {Matrix3d::Identity()};
-  st = kalman_update<3>(r, R, off, blk, 1, settings_.gate_gyro, &stats_.last_nis_gyro);
+  const auto fuse = [&](double gate) {
+    return settings_.defer_marker_blocks
+               ? body_update<3>(r, R, off, blk, 1, gate, &stats_.last_nis_gyro)
+               : kalman_update<3>(r, R, off, blk, 1, gate, &stats_.last_nis_gyro);
+  };
+  st = fuse(settings_.gate_gyro);
   if (st == EskfStatus::RejectedGate && ++gyro_lockout_ >= settings_.imu_lockout_samples) {
     P_.block<3, 3>(kW, kW) += r * r.transpose();
-    st = kalman_update<3>(r, R, off, blk, 1, std::numeric_limits<double>::infinity(),
-                          &stats_.last_nis_gyro);
+    st = fuse(std::numeric_limits<double>::infinity());
     ++stats_.gyro_recoveries;
   }
   if (st == EskfStatus::Accepted) {
@@ -554,12 +813,16 @@ EskfStatus Eskf::update_accel(double t, const Vector3d& f_meas) {
   const Matrix3d R = settings_.accel_noise * settings_.accel_noise * Matrix3d::Identity();
   const int off[2] = {kTheta, kA};
   const Matrix3d blk[2] = {H.block<3, 3>(0, kTheta), H.block<3, 3>(0, kA)};
-  st = kalman_update<3>(r, R, off, blk, 2, settings_.gate_accel, &stats_.last_nis_accel);
+  const auto fuse = [&](double gate) {
+    return settings_.defer_marker_blocks
+               ? body_update<3>(r, R, off, blk, 2, gate, &stats_.last_nis_accel)
+               : kalman_update<3>(r, R, off, blk, 2, gate, &stats_.last_nis_accel);
+  };
+  st = fuse(settings_.gate_accel);
   if (st == EskfStatus::RejectedGate && ++accel_lockout_ >= settings_.imu_lockout_samples) {
     const Vector3d da = blk[1].inverse() * r;  // the acceleration change that explains r
     P_.block<3, 3>(kA, kA) += da * da.transpose();
-    st = kalman_update<3>(r, R, off, blk, 2, std::numeric_limits<double>::infinity(),
-                          &stats_.last_nis_accel);
+    st = fuse(std::numeric_limits<double>::infinity());
     ++stats_.accel_recoveries;
   }
   if (st == EskfStatus::Accepted) {
@@ -821,7 +1084,20 @@ bool Eskf::predict_marker(int id, MarkerPrediction& out) const {
   if (slot < 0 || !initialized_) return false;
   Eigen::Matrix<double, 6, 12> H;
   marker_model(x_.p, x_.q, mp_[slot], mq_[slot], out.p_B, out.q_B, &H);
-  marker_innovation_cov(P_, kBody + 6 * slot, H, out.S);
+  if (pending_) {  // the blocks it needs, without flushing the whole map
+    Eigen::Matrix<double, 15, 6> Pbi;
+    Matrix6d Pii;
+    marker_blocks(slot, &Pbi, &Pii);
+    Eigen::Matrix<double, 12, 12> Ps;
+    Ps.topLeftCorner<6, 6>() = P_.topLeftCorner<6, 6>();
+    Ps.topRightCorner<6, 6>() = Pbi.topRows<6>();
+    Ps.bottomLeftCorner<6, 6>() = Pbi.topRows<6>().transpose();
+    Ps.bottomRightCorner<6, 6>() = Pii;
+    out.S.noalias() = H * Ps * H.transpose();
+    out.S = 0.5 * (out.S + out.S.transpose()).eval();
+  } else {
+    marker_innovation_cov(P_, kBody + 6 * slot, H, out.S);
+  }
   out.ambiguous = tracking_[slot] != 0;
   return true;
 }
@@ -912,6 +1188,7 @@ EskfStatus Eskf::update_marker(double t, int id, const Vector3d& p_B,
     }
   }
   predict(t);
+  flush();
   const auto t0 = Clock::now();
   const Quaterniond z_q = so3::quat(q_B_wxyz / qn);
   const int slot = slot_of(id);
@@ -1022,14 +1299,14 @@ Vector13d Eskf::controller_state() const {
 }
 
 Matrix6d Eskf::marker_covariance(int slot) const {
-  const int o = kBody + 6 * slot;
-  return P_.block<6, 6>(o, o);
+  Matrix6d C;
+  marker_blocks(slot, nullptr, &C);
+  return C;
 }
 
 double Eskf::marker_trace(int slot) const {
-  const int o = kBody + 6 * slot;
   const double age = std::max(0.0, t_ - t_seen_[slot] - settings_.marker_visibility_grace);
-  return P_.block<6, 6>(o, o).trace() + 6.0 * settings_.marker_aging_noise * age;
+  return marker_covariance(slot).trace() + 6.0 * settings_.marker_aging_noise * age;
 }
 
 EskfOutput Eskf::make_output() const {

@@ -759,6 +759,8 @@ class EskfSettings:
     initial_velocity_sigma: float
     initial_angular_velocity_sigma: float
     initial_acceleration_sigma: float
+    defer_marker_blocks: bool
+    defer_max_correction: float
     def __init__(self) -> None: ...
     def validate(self) -> None: ...
 
@@ -790,6 +792,8 @@ class EskfStats:
     markers_reinitialized: int
     marker_position_only: int
     candidates_restarted: int
+    imu_updates_deferred: int
+    imu_updates_direct: int
     nonfinite: int
     invalid: int
     stale: int

@@ -43,7 +43,8 @@
 //   position-inconsistent rejection (an outlier) neither counts nor breaks the count.
 //
 // Capacity n is fixed at construction; all storage is allocated there. Prediction touches the
-// body block and its cross terms only (O(n)); an update costs O((15 + 6 n)^2).
+// body block and its cross terms only (O(n)); an update costs O((15 + 6 n)^2), except the IMU
+// updates with defer_marker_blocks (O(n), the marker blocks brought up to date once per frame).
 #pragma once
 
 #include <Eigen/Core>
@@ -101,6 +102,13 @@ struct EskfSettings {
   double initial_velocity_sigma = 0.05;          // m/s
   double initial_angular_velocity_sigma = 0.05;  // rad/s
   double initial_acceleration_sigma = 0.5;       // m/s^2
+  // Body-only operations (prediction, gyro and accelerometer updates) keep the body block exact
+  // and defer their effect on the marker blocks to the next read of them (see Eskf::flush): O(n)
+  // instead of O((15 + 6 n)^2) per IMU update. Equal to the direct path up to rounding and terms
+  // second order in the IMU updates' marker corrections d: an update with some |d| above
+  // defer_max_correction (m, rad; the first samples after a frame) takes the direct path.
+  bool defer_marker_blocks = true;
+  double defer_max_correction = 1e-6;
 
   // Throws std::invalid_argument naming the first bad field.
   void validate() const;
@@ -134,6 +142,8 @@ struct EskfStats {
   std::int64_t markers_reinitialized = 0;      // marker recovery (orientation lock-out ended)
   std::int64_t marker_position_only = 0;       // position-only updates fused (ambiguous markers)
   std::int64_t candidates_restarted = 0;  // confirmation sightings that disagreed: restarted
+  std::int64_t imu_updates_deferred = 0;  // defer_marker_blocks: marker blocks deferred
+  std::int64_t imu_updates_direct = 0;    // ... applied directly (|d| > defer_max_correction)
   std::int64_t nonfinite = 0, invalid = 0, stale = 0, not_initialized = 0;
   double last_nis_gyro = 0.0, last_nis_accel = 0.0, last_nis_marker = 0.0;
   double last_predict_us = 0.0, total_predict_us = 0.0;  // predict(t) calls that moved time
@@ -235,8 +245,11 @@ class Eskf {
   const EskfBodyState& body() const { return x_; }
   Vector13d controller_state() const;  // p, q [w x y z], v world, w body
   Matrix15d covariance_body() const { return P_.topLeftCorner<kBody, kBody>(); }
-  // Active block of the error-state covariance, dim() x dim().
-  Eigen::Block<const Eigen::MatrixXd> covariance() const { return P_.topLeftCorner(dim(), dim()); }
+  // Active block of the error-state covariance, dim() x dim() (applies the deferred terms).
+  Eigen::Block<const Eigen::MatrixXd> covariance() const {
+    flush();
+    return static_cast<const Eigen::MatrixXd&>(P_).topLeftCorner(dim(), dim());
+  }
 
   int marker_id(int slot) const { return ids_[slot]; }
   int slot_of(int id) const;  // -1 when unknown
@@ -271,6 +284,16 @@ class Eskf {
                            const Eigen::Matrix<double, M, M>& R, const int* offsets,
                            const Eigen::Matrix<double, M, 3>* blocks, int nblocks, double gate,
                            double* nis_out);
+  // The gyro and accelerometer updates with defer_marker_blocks (H on body columns only).
+  template <int M>
+  EskfStatus body_update(const Eigen::Matrix<double, M, 1>& r, const Eigen::Matrix<double, M, M>& R,
+                         const int* offsets, const Eigen::Matrix<double, M, 3>* blocks, int nblocks,
+                         double gate, double* nis_out);
+  // Applies the deferred body-only operations to the marker blocks of P (logically const).
+  void flush() const;
+  // Marker slot s's cross block with the body and its own block, deferred terms included.
+  void marker_blocks(int s, Eigen::Matrix<double, 15, 6>* Pbi, Matrix6d* Pii) const;
+  void clear_deferred() const;
   EskfStatus check_time(double t);
   void predict_step(double dt);
   template <int M>
@@ -338,12 +361,24 @@ class Eskf {
   std::vector<char> tracking_;     // per slot: orientation not resolved yet
   std::vector<int> mirror_rejections_;  // per slot: orientation-only rejections since accepted
   std::vector<Candidate> candidates_;                 // new ids awaiting confirmation, fixed size
-  Eigen::MatrixXd P_;                                 // (15 + 6 cap)^2, active block top-left
-  Eigen::Matrix<double, 15, Eigen::Dynamic> cross_;   // workspace, 15 x 6 cap
+  // (15 + 6 cap)^2, active block top-left. Mutable: const readers flush the deferred terms.
+  mutable Eigen::MatrixXd P_;
+  mutable Eigen::Matrix<double, 15, Eigen::Dynamic> cross_;  // workspace, 15 x 6 cap
+  // Deferred marker blocks (defer_marker_blocks; P_'s marker rows hold their values at the last
+  // flush, time 0): P_bm = Phi P_bm0 Delta^T + [Y on the position columns],
+  // P_mm = Delta (P_mm0 - P_bm0^T Gamma P_bm0 + P_mb0 Psi + Psi^T P_bm0) Delta^T, Psi on the
+  // position columns. See Eskf::flush.
+  mutable bool pending_ = false;          // Phi != I
+  mutable bool pending_updates_ = false;  // Gamma, Psi, Y, Delta too
+  mutable Matrix15d Phi_, Gamma_;
+  mutable Eigen::Matrix<double, 15, Eigen::Dynamic> Y_, Psi_;    // 15 x 3 cap
+  mutable std::vector<Eigen::Matrix3d> Delta_;                   // per marker rotation, cap
+  mutable Eigen::Matrix<double, Eigen::Dynamic, 30> Zf1_, Zf2_;  // flush workspaces, 6 cap x 30
+  Eigen::Matrix<double, 3, Eigen::Dynamic> HY_;                  // workspace, 3 x 3 cap
   Eigen::Matrix<double, Eigen::Dynamic, 6> PHt_, K_;  // workspaces, N x M
   Eigen::Matrix<double, Eigen::Dynamic, 12> Z1_, Z2_;  // workspaces, N x (M + 6): the update
-  Eigen::Matrix<double, 3, Eigen::Dynamic> rows3_;    // workspace for the prediction
-  Eigen::Matrix<double, Eigen::Dynamic, 3> cols3_;    // workspace for the reset's rotations
+  mutable Eigen::Matrix<double, 3, Eigen::Dynamic> rows3_;  // workspace for the prediction
+  mutable Eigen::Matrix<double, Eigen::Dynamic, 3> cols3_;  // workspace for the rotations
   std::vector<Eigen::Matrix3d> reset_C_, reset_E_;    // per marker blocks of the reset, cap
   Eigen::VectorXd dx_;
 };

@@ -176,6 +176,8 @@ _ESKF_FIELDS = tuple(
 
 def _eskf_field(name: str) -> tuple[Any, Any]:
     default = getattr(_ESKF_DEFAULTS, name)
+    if isinstance(default, bool):
+        return (StrictBool, default)
     return (Int if isinstance(default, int) else Number, default)
 
 
