@@ -483,6 +483,24 @@ void Eskf::inject(int N) {
 }
 
 template <int M>
+EskfStatus Eskf::gate_innovation(Eigen::Matrix<double, M, M>& S,
+                                 const Eigen::Matrix<double, M, 1>& r, double gate, double* nis_out,
+                                 Eigen::Matrix<double, M, M>& Sinv) {
+  using MatM = Eigen::Matrix<double, M, M>;
+  S = 0.5 * (S + S.transpose()).eval();
+  Eigen::LLT<MatM> llt(S);
+  if (llt.info() != Eigen::Success || !S.allFinite()) {
+    ++stats_.invalid;
+    return EskfStatus::RejectedInvalid;
+  }
+  const double nis = r.dot(llt.solve(r));
+  *nis_out = nis;
+  if (!(nis <= gate)) return EskfStatus::RejectedGate;
+  Sinv = llt.solve(MatM::Identity());
+  return EskfStatus::Accepted;
+}
+
+template <int M>
 EskfStatus Eskf::kalman_update(const Eigen::Matrix<double, M, 1>& r,
                                const Eigen::Matrix<double, M, M>& R, const int* offsets,
                                const Eigen::Matrix<double, M, 3>* blocks, int nblocks, double gate,
@@ -497,16 +515,9 @@ EskfStatus Eskf::kalman_update(const Eigen::Matrix<double, M, 1>& r,
     PHt.noalias() += P_.block(0, offsets[k], N, 3) * blocks[k].transpose();
   MatM S = R;
   for (int k = 0; k < nblocks; ++k) S.noalias() += blocks[k] * PHt.middleRows(offsets[k], 3);
-  S = 0.5 * (S + S.transpose()).eval();
-  Eigen::LLT<MatM> llt(S);
-  if (llt.info() != Eigen::Success || !S.allFinite()) {
-    ++stats_.invalid;
-    return EskfStatus::RejectedInvalid;
-  }
-  const double nis = r.dot(llt.solve(r));
-  *nis_out = nis;
-  if (!(nis <= gate)) return EskfStatus::RejectedGate;
-  const MatM Sinv = llt.solve(MatM::Identity());
+  MatM Sinv;
+  const EskfStatus st = gate_innovation<M>(S, r, gate, nis_out, Sinv);
+  if (st != EskfStatus::Accepted) return st;
   K.noalias() = PHt * Sinv;
   dx_.head(N).noalias() = K * r;
   // P <- M (P - K S K^T) M^T, exactly symmetric, with the floors.
@@ -567,16 +578,9 @@ EskfStatus Eskf::body_update(const Eigen::Matrix<double, M, 1>& r,
   const Matrix15d Pbb = P_.topLeftCorner<kBody, kBody>();
   const Mat15M PHt = H(Pbb).transpose();  // P_bb symmetric
   MatM S = R + H(PHt);
-  S = 0.5 * (S + S.transpose()).eval();
-  Eigen::LLT<MatM> llt(S);
-  if (llt.info() != Eigen::Success || !S.allFinite()) {
-    ++stats_.invalid;
-    return EskfStatus::RejectedInvalid;
-  }
-  const double nis = r.dot(llt.solve(r));
-  *nis_out = nis;
-  if (!(nis <= gate)) return EskfStatus::RejectedGate;
-  const MatM Sinv = llt.solve(MatM::Identity());
+  MatM Sinv;
+  const EskfStatus st = gate_innovation<M>(S, r, gate, nis_out, Sinv);
+  if (st != EskfStatus::Accepted) return st;
   const Mat15M K = PHt.lazyProduct(Sinv);
   const Vector15d dxb = K * r;
   const int n = n_, m = 6 * n;

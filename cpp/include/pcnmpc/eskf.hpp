@@ -284,6 +284,11 @@ class Eskf {
                            const Eigen::Matrix<double, M, M>& R, const int* offsets,
                            const Eigen::Matrix<double, M, 3>* blocks, int nblocks, double gate,
                            double* nis_out);
+  // S symmetrised, its Cholesky factor, the NIS of r and the gate (the statuses of both
+  // updates); S^-1 in Sinv when accepted.
+  template <int M>
+  EskfStatus gate_innovation(Eigen::Matrix<double, M, M>& S, const Eigen::Matrix<double, M, 1>& r,
+                             double gate, double* nis_out, Eigen::Matrix<double, M, M>& Sinv);
   // The gyro and accelerometer updates with defer_marker_blocks (H on body columns only).
   template <int M>
   EskfStatus body_update(const Eigen::Matrix<double, M, 1>& r, const Eigen::Matrix<double, M, M>& R,
