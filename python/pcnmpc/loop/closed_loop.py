@@ -393,16 +393,7 @@ class ClosedLoop:
             if fake is not None:
                 obs = [*obs, fake]
                 self.counters["false_detections_injected"] += 1
-        self.counters["detections"] += len(obs)
-        self._detected = {o.id for o in obs}
-        mask, index = self._detected_mask, self._marker_index
-        mask[:] = False
-        for i in self._detected:
-            if i in index:
-                mask[index[i]] = True
-        for o in obs:
-            self._last_seen[o.id] = t
-            self.detections.add(det_t=t, det_id=o.id, det_corners=o.corners)
+        self._record_detections(t, [o.id for o in obs], [o.corners for o in obs])
         if self.estimator is not None and obs:
             self.estimator.markers(t, obs)
         if self.on_camera is not None:
@@ -413,18 +404,22 @@ class ClosedLoop:
         the same log rows; see :meth:`GeometricCamera.fuse`)."""
         ids, C, reject = self.camera.fuse(t, s[0:3], s[3:7], self.estimator.core, self._fusion)
         self._fused_frame = (t, ids, C)
-        kept = np.flatnonzero(reject == 0)
-        self.counters["detections"] += len(kept)
-        seen = ids[kept].tolist()
-        self._detected = set(seen)
+        kept = reject == 0
+        self._record_detections(t, ids[kept].tolist(), C[kept])
+
+    def _record_detections(self, t: float, ids: list[int], corners: Any) -> None:
+        """A frame's accepted detections (ids, corners (4, 2) each, in frame order): counters,
+        the detected set and mask the controller reads, the last sightings, the detection log."""
+        self.counters["detections"] += len(ids)
+        self._detected = set(ids)
         mask, index = self._detected_mask, self._marker_index
         mask[:] = False
         add = self.detections.add
-        for k, i in zip(kept.tolist(), seen, strict=True):
+        for i, c in zip(ids, corners, strict=True):
             if i in index:
                 mask[index[i]] = True
             self._last_seen[i] = t
-            add(det_t=t, det_id=i, det_corners=C[k])
+            add(det_t=t, det_id=i, det_corners=c)
 
     def _predicted_markers(self) -> dict[int, tuple[np.ndarray, ...]] | None:
         """Poses of the mapped markers in the body frame with their predictive covariance
@@ -491,10 +486,7 @@ class ClosedLoop:
             return s, ids, pos, w, None
         ids = snap.marker_ids
         if len(ids) > len(self._mapped_error_deg):
-            for i, q in zip(ids, snap.marker_quaternions, strict=True):
-                if int(i) not in self._mapped_error_deg and int(i) in self._true_quat:
-                    err = float(quat_angle_deg(q, self._true_quat[int(i)])[0])
-                    self._mapped_error_deg[int(i)] = err
+            self._note_mapped(ids, snap.marker_quaternions)
         traces = snap.marker_traces
         mu = self.controller.quality_decay
         return snap.state, ids, snap.marker_positions, np.exp(-mu * traces), traces
@@ -504,13 +496,15 @@ class ClosedLoop:
         cmd = self._cycle.run(t, self.world.state(), self._detected_mask)
         est = self.estimator.core
         if est.num_markers > len(self._mapped_error_deg):  # as _estimate does, at the same cycle
-            ids = est.marker_ids()
-            quats = est.marker_quaternions()
-            for i, q in zip(ids, quats, strict=True):
-                if int(i) not in self._mapped_error_deg and int(i) in self._true_quat:
-                    err = float(quat_angle_deg(q, self._true_quat[int(i)])[0])
-                    self._mapped_error_deg[int(i)] = err
+            self._note_mapped(est.marker_ids(), est.marker_quaternions())
         return cmd
+
+    def _note_mapped(self, ids: np.ndarray, quats: np.ndarray) -> None:
+        """The orientation error (deg) of each marker the filter maps, when it first appears."""
+        for i, q in zip(ids, quats, strict=True):
+            if int(i) not in self._mapped_error_deg and int(i) in self._true_quat:
+                err = float(quat_angle_deg(q, self._true_quat[int(i)])[0])
+                self._mapped_error_deg[int(i)] = err
 
     def _control(self, t: float) -> np.ndarray:
         if self.on_control is not None:

@@ -285,11 +285,16 @@ class World:
                 filter.process_imu_batch(t, gyro, accel)
             return
         warning, need = st.step(thrust_cmd, n, filter)
-        if need:  # the noise drawn ahead ran out: draw more, in the same stream
-            st.add_noise(self._rng.normal(size=(max(need, _NOISE_ROWS), 6)))
+        if need:
+            self._draw_noise(need)
             st.feed(filter)
         if warning >= 0:
             self._raise_warning(warning)
+
+    def _draw_noise(self, need: int) -> None:
+        """The stepper's IMU noise drawn ahead ran out: at least ``need`` more rows, from the same
+        generator stream the Python path draws at each pop."""
+        self._stepper.add_noise(self._rng.normal(size=(max(need, _NOISE_ROWS), 6)))
 
     def pop_imu(self) -> list[ImuSample]:
         """IMU samples produced since the last call, oldest first, with the platform's noise."""
@@ -301,9 +306,8 @@ class World:
         noise draws; one batch for the filter's ``imu_batch``)."""
         st = self._stepper
         if st is not None:
-            need = st.noise_needed
-            if need:
-                st.add_noise(self._rng.normal(size=(max(need, _NOISE_ROWS), 6)))
+            if st.noise_needed:
+                self._draw_noise(st.noise_needed)
             return st.pop()
         if not self._imu_t:
             return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))

@@ -13,7 +13,7 @@ from .. import _core
 from ..rotations import quat_to_matrix
 from ..sim.markers import MarkerSpec, check_markers
 from .observation import CameraStats, MarkerObservation, Prediction
-from .pose import _CORE_REASONS, PoseEstimator, PoseSettings, side_px
+from .pose import PoseEstimator, PoseSettings, count_frame, side_px
 
 __all__ = ["GeometricCamera"]
 
@@ -127,16 +127,10 @@ class GeometricCamera:
         reject = np.zeros(n, dtype=np.int32)
         if n:
             est = self.estimator
-            kept, reject, amb, _ = fusion.run(
+            _, reject, amb, _ = fusion.run(
                 t, filter, est._core, ids_a, C.reshape(n, 8), est.sigmas(C)
             )
-            st = self.stats
-            st.ambiguous += int(amb.sum())
-            if kept < n:
-                for r in reject.tolist():
-                    if r:
-                        st.rejected[_CORE_REASONS[r]] += 1
-            st.observations += kept
+            count_frame(self.stats, reject, amb)
         self._timings(t0, t1, time.perf_counter())
         return ids_a, C, reject
 

@@ -291,8 +291,8 @@ class PoseEstimator:
             ``(observation or None, reject reason or None, ambiguous)``.
         """
         if self.backend == "cpp" and ippe is None:
-            obs, reasons, ambiguous = self._estimate_core(t, [tag_id], [corners], [predicted])
-            return obs[0], reasons[0], bool(ambiguous[0])
+            obs, reasons, res = self._estimate_core(t, [tag_id], [corners], [predicted])
+            return obs[0], reasons[0], bool(res[1][0])
         return self._estimate_python(t, tag_id, corners, predicted, ippe)
 
     def estimate_rows(
@@ -309,16 +309,11 @@ class PoseEstimator:
             dets = [Detection(i, c) for i, c in zip(ids, corners, strict=True)]
             return self.estimate_all(t, dets, predicted, stats)
         get = predicted.get if predicted is not None else None
-        obs, reasons, amb = self._estimate_core(
+        obs, _, res = self._estimate_core(
             t, ids, corners, [get(i) for i in ids] if get is not None else [None] * len(ids)
         )
-        stats.ambiguous += int(amb.sum())
-        out = [o for o in obs if o is not None]
-        for r in reasons:
-            if r is not None:
-                stats.rejected[r] += 1
-        stats.observations += len(out)
-        return out
+        count_frame(stats, res[0], res[1])
+        return [o for o in obs if o is not None]
 
     def _estimate_core(
         self,
@@ -326,9 +321,10 @@ class PoseEstimator:
         ids: Sequence[int],
         corners: Sequence[np.ndarray] | np.ndarray,
         predicted: Sequence[Sequence[Any] | None],
-    ) -> tuple[list[MarkerObservation | None], list[str | None], np.ndarray]:
+    ) -> tuple[list[MarkerObservation | None], list[str | None], tuple[np.ndarray, ...]]:
         """All tags of a frame in one C++ call (``_core.PoseEstimator.estimate_frame``, the same
-        steps as :meth:`_estimate_python`); per tag: observation or None, reason or None."""
+        steps as :meth:`_estimate_python`); per tag: observation or None, reason or None; and the
+        call's arrays."""
         n = len(ids)
         C = np.array(corners, dtype=float).reshape(n, 4, 2)
         has = np.zeros(n, dtype=bool)
@@ -341,7 +337,7 @@ class PoseEstimator:
                     S[k] = pr[2]
         res = self._core.estimate_frame(C.reshape(n, 8), self.sigmas(C), has, P, Q, S)
         obs, reasons = observations_from(t, ids, C, res)
-        return obs, reasons, res[1]
+        return obs, reasons, res
 
     def sigmas(self, corners: np.ndarray) -> np.ndarray:
         """Corner noise sigma_c (n,) of n tags' corners (n, 4, 2): the calibrated table at each
@@ -626,6 +622,20 @@ def observations_from(
 
 
 _CORE_REASONS = (None, "border", "small", "behind", "oblique", "reprojection", "degenerate")
+
+
+def count_frame(stats: CameraStats, reject: np.ndarray, ambiguous: np.ndarray) -> int:
+    """A frame's C++ pose results (the reject codes and ambiguous flags of ``estimate_frame`` or
+    ``FrameFusion.run``) into the camera's counters; returns the observations."""
+    stats.ambiguous += int(ambiguous.sum())
+    kept = 0
+    for r in reject.tolist():
+        if r:
+            stats.rejected[_CORE_REASONS[r]] += 1
+        else:
+            kept += 1
+    stats.observations += kept
+    return kept
 
 
 def is_mirror_pose(obs: MarkerObservation, R_BM: np.ndarray) -> bool:
