@@ -34,7 +34,6 @@ ControlCycle::ControlCycle(Eskf& eskf, RtiController& rti, const ControlCycleSet
   lambdas_.resize(eskf.capacity());
   x_full_.resize(rti.nx());
   cmd_.resize(np);
-  slot_of_marker_.setConstant(M, -1);
   using K_ = CycleLogColumn;
   // The Python loop's column names and order (closed_loop._control).
   c_t_ = add_column("t", K_::Float);
@@ -152,7 +151,6 @@ const Eigen::VectorXd& ControlCycle::run(
     int s = -1;
     for (int i = 0; i < n; ++i)
       if (est_.ids[i] == settings_.marker_ids[j]) s = i;
-    slot_of_marker_[j] = s;
     row[c_weights_ + j] = s >= 0 ? lambdas_[s] : 0.0;
     row[c_detected_ + j] = detected[j] ? 1.0 : 0.0;
     const double nan = std::numeric_limits<double>::quiet_NaN();

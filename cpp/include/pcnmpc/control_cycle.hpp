@@ -69,7 +69,6 @@ class ControlCycle {
   Eigen::VectorXd node_t_, lambdas_, x_full_, cmd_;
   RowMatrixXd Y_, V_, A_;
   Eigen::Matrix3Xd no_normals_;
-  Eigen::VectorXi slot_of_marker_;  // per scenario marker: the filter's slot, -1 if not mapped
   double t_prev_;
   std::vector<CycleLogColumn> columns_;
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> log_;
