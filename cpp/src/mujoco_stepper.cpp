@@ -109,6 +109,34 @@ int MujocoStepper::step(int n) {
   return -1;
 }
 
+double MujocoStepper::time() const { return D(data_)->time; }
+
+int MujocoStepper::state_size() const {
+  const mjModel* m = M(model_);
+  return 13 + (m->na ? m->na : m->nu);
+}
+
+void MujocoStepper::state(double* out) const {
+  const mjModel* m = M(model_);
+  const mjData* d = D(data_);
+  std::copy(d->qpos, d->qpos + 7, out);
+  std::copy(d->qvel, d->qvel + 6, out + 7);
+  const double* g = m->na ? d->act : d->ctrl;  // World.state
+  std::copy(g, g + (m->na ? m->na : m->nu), out + 13);
+}
+
+bool MujocoStepper::touching(int ground, int body) const {
+  const mjModel* m = M(model_);
+  const mjData* d = D(data_);
+  for (int i = 0; i < d->ncon; ++i) {
+    const int g1 = d->contact[i].geom[0], g2 = d->contact[i].geom[1];
+    if (g1 != ground && g2 != ground) continue;
+    const int other = g1 == ground ? g2 : g1;
+    if (other >= 0 && other < m->ngeom && m->geom_bodyid[other] == body) return true;
+  }
+  return false;
+}
+
 #else  // built without MuJoCo's headers: World steps in Python
 
 struct MujocoStepper::Api {};
@@ -121,6 +149,10 @@ MujocoStepper::MujocoStepper(const std::string&, std::uintptr_t, std::uintptr_t,
 MujocoStepper::~MujocoStepper() = default;
 bool MujocoStepper::set_command(const double*, int) { return false; }
 int MujocoStepper::step(int) { return -1; }
+double MujocoStepper::time() const { return 0.0; }
+int MujocoStepper::state_size() const { return 13; }
+void MujocoStepper::state(double*) const {}
+bool MujocoStepper::touching(int, int) const { return false; }
 
 #endif
 

@@ -953,3 +953,86 @@ class MujocoStepper:
     def add_noise(self, z: Array) -> None: ...
     def feed(self, filter: Eskf) -> bool: ...
     def pop(self) -> tuple[Array, Array, Array]: ...
+
+# --- the default closed loop (bind_loop_runner.cpp) --------------------------------------------
+
+class LoopEvent:
+    done: LoopEvent
+    crashed: LoopEvent
+    warning: LoopEvent
+    imu_noise: LoopEvent
+    camera_noise: LoopEvent
+    mapped: LoopEvent
+    @property
+    def name(self) -> str: ...
+    def __int__(self) -> int: ...
+
+class CrashReason:
+    none: CrashReason
+    ground: CrashReason
+    envelope: CrashReason
+    flipped: CrashReason
+    diverged: CrashReason
+    @property
+    def name(self) -> str: ...
+    def __int__(self) -> int: ...
+
+class LoopRunner:
+    """The default closed loop's events in C++: the crash check and the control cycle every
+    ``ctrl_every`` steps, the physics batches, the geometric camera's frames into the filter;
+    back to Python for noise to draw, first mappings, warnings, crashes and the end."""
+
+    def __init__(
+        self,
+        stepper: MujocoStepper,
+        filter: Eskf,
+        cycle: ControlCycle,
+        fusion: FrameFusion,
+        pose: PoseEstimator,
+        camera: CameraModel,
+        *,
+        ctrl_every: int,
+        timestep: float,
+        cam_period: float,
+        max_distance: float,
+        max_tilt_deg: float,
+        max_estimate_error: float,
+        ground_geom: int,
+        vehicle_body: int,
+        pixel_noise: float,
+        sigma_c: float,
+        marker_size: float,
+        gates: VisibilityGates,
+        p_WM: Array,
+        R_WM: Array,
+        ids: npt.NDArray[np.int32],
+        mask_slot: npt.NDArray[np.int32],
+        dropouts: list[tuple[float, float]],
+        frames_hint: int,
+    ) -> None: ...
+    def start(self, steps: int, next_cam: float, mapped: int) -> None: ...
+    def advance(self, target: int) -> LoopEvent: ...
+    @property
+    def steps(self) -> int: ...
+    @property
+    def next_cam(self) -> float: ...
+    def set_mapped(self, mapped: int) -> None: ...
+    @property
+    def crash_reason(self) -> CrashReason: ...
+    @property
+    def warning(self) -> int: ...
+    @property
+    def camera_noise_needed(self) -> int: ...
+    def add_camera_noise(self, z: Array) -> None: ...
+    def take_camera_noise(self) -> Array: ...
+    def take_logs(self) -> tuple[Array, Array]: ...
+    def take_counters(self) -> dict[str, Any]: ...
+    def last_frame(
+        self,
+    ) -> (
+        tuple[float, bool, npt.NDArray[np.int32], Array, npt.NDArray[np.int32], float, float] | None
+    ): ...
+    @property
+    def detected(self) -> npt.NDArray[np.bool_]: ...
+    @detected.setter
+    def detected(self, mask: npt.NDArray[np.bool_]) -> None: ...

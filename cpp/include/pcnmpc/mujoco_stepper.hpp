@@ -69,6 +69,15 @@ class MujocoStepper {
   // The same into the filter (process_imu_batch). False when noise_needed() > 0.
   bool feed(Eskf& filter);
 
+  // What the closed loop reads between batches (python/pcnmpc/sim/world.py is the reference):
+  // the simulated time, the ground truth in the controller's layout [p, q (wxyz), v (world),
+  // w (body), thrusts] (13 + np: the actuator states with motor lag, else the controls), and
+  // whether a geom of `body` touches the geom `ground`.
+  double time() const;
+  int state_size() const;
+  void state(double* out) const;
+  bool touching(int ground, int body) const;
+
  private:
   void noisy(int k);  // noise onto the first k held samples, consuming k rows
 

@@ -22,7 +22,7 @@ from ..config import ScenarioConfig
 from ..rotations import matrix_to_quat, quat_angle_deg, quat_multiply
 from ..sim.world import World, WorldWarning
 from ..vision.observation import MarkerObservation
-from ..vision.pose import observations_from
+from ..vision.pose import add_frame_counts, observations_from
 from .metrics import summarize, true_visible_log
 
 __all__ = ["ClosedLoop", "RunResult"]
@@ -32,6 +32,13 @@ MAX_DISTANCE_M = 100.0
 MAX_ESTIMATE_ERROR_M = 2.0
 MAX_TILT_DEG = 89.0
 WRONG_POSE_DEG = 30.0  # a mapped marker this far off in orientation sits on the wrong IPPE mode
+# _check_crash's reasons by _core.CrashReason (the C++ loop's check).
+_CRASH_REASONS = {
+    1: "touched the ground",
+    2: "left the envelope",
+    3: "flipped over",
+    4: "estimate diverged",
+}
 
 
 @dataclass
@@ -68,6 +75,12 @@ class _Log:
                 col = self._cols.setdefault(k, [])
                 col.extend([r[k] for r in pending] if same else [r[k] for r in pending if k in r])
         return self._cols
+
+    def extend(self, **columns: list[Any]) -> None:
+        """Rows given by column (lists of equal length), after those added so far."""
+        cols = self.rows
+        for k, v in columns.items():
+            cols.setdefault(k, []).extend(v)
 
     @property
     def count(self) -> int:
@@ -241,6 +254,7 @@ class ClosedLoop:
         self._cycle = self._make_cycle()
         if self._cycle is not None:
             self.log = _CycleLog(self._cycle, self._tunables)  # type: ignore[assignment]
+        self._runner = self._make_runner()
 
     # ---------------------------------------------------------------- construction
     def _make_camera(self) -> Any:
@@ -314,6 +328,52 @@ class ClosedLoop:
             self.marker_ids_true.astype(np.int32),
             ctl.count_model == "margin",
             self.n_steps // self.ctrl_every + 2,
+        )
+
+    def _make_runner(self) -> Any:
+        """The default loop's events in C++ (``_core.LoopRunner``: the crash check, the control
+        cycle, the physics batches and the geometric camera's frames, the same values as
+        :meth:`_advance`'s Python path), when the world steps in C++, the frames go straight into
+        the filter, the camera's noise is the one sigma_c and no fault draws from the loop's
+        generator. None: the Python path. Callbacks set later send the loop to the Python path."""
+        sc, cam, w = self.scenario, self.camera, self.world
+        if (
+            self._cycle is None
+            or self._fusion is None
+            or not w.steps_in_cpp
+            or cam.estimator.noise_table is not None
+            or sc.faults.false_detections > 0.0
+            or sc.faults.imu_spikes > 0.0
+        ):
+            return None
+        from .. import _core
+
+        est = cam.estimator
+        return _core.LoopRunner(
+            w._stepper,
+            self.estimator.core,
+            self._cycle,
+            self._fusion,
+            est._core,
+            cam._geom,
+            ctrl_every=self.ctrl_every,
+            timestep=self.dt,
+            cam_period=self.cam_period,
+            max_distance=MAX_DISTANCE_M,
+            max_tilt_deg=MAX_TILT_DEG,
+            max_estimate_error=MAX_ESTIMATE_ERROR_M,
+            ground_geom=int(w._ground_id),
+            vehicle_body=int(w._vehicle_id),
+            pixel_noise=cam._noise,
+            sigma_c=est._sigma,
+            marker_size=est.size,
+            gates=cam._gates,
+            p_WM=cam._P,
+            R_WM=cam._R9,
+            ids=np.asarray(cam._ids, dtype=np.int32),
+            mask_slot=np.array([self._marker_index.get(i, -1) for i in cam._ids], np.int32),
+            dropouts=[tuple(map(float, d)) for d in sc.faults.camera_dropout],
+            frames_hint=int(sc.duration / self.cam_period) + 2,
         )
 
     def _leave_cycle(self) -> None:
@@ -749,6 +809,17 @@ class ClosedLoop:
         if cycle is not None:  # settings are written only between two resumes here
             ctl = self.controller
             self._tunables.setdefault(ctl.core.settings_revision, _settings_in_force(ctl))
+        if self._runner is not None:
+            if (
+                cycle is not None
+                and self.on_camera is None
+                and self._fusion is not None
+                and self.world.steps_in_cpp
+            ):
+                self._advance_in_cpp(target, bar, wall0)
+                return
+            # The Python path from here: the normals the C++ loop drew ahead come first.
+            self.camera.hand_back_normals(self._runner.take_camera_noise())
         control = self._control if cycle is None else self._control_cycle
         into = None  # the filter the world's C++ stepper feeds, or None: _feed_imu does
         if (
@@ -789,6 +860,91 @@ class ClosedLoop:
             self._cmd = cmd
             self.wall_time_s = getattr(self, "wall_time_s", 0.0) + time.perf_counter() - wall0
             self._completed = self._steps >= self.n_steps and not self.crashed
+
+    def _advance_in_cpp(self, target: int, bar: Any, wall0: float) -> None:
+        """:meth:`_advance` in ``_core.LoopRunner`` (the same events, values and logs): Python
+        only draws the noise, notes the markers' first mappings and takes the logs."""
+        from .. import _core
+
+        E = _core.LoopEvent
+        r, cam, world = self._runner, self.camera, self.world
+        ahead = cam.take_normals_ahead()
+        if ahead is not None:
+            r.add_camera_noise(ahead)
+        r.detected = self._detected_mask
+        r.start(self._steps, self._next_cam, len(self._mapped_error_deg))
+        # Progress: 10 control cycles per call (the Python path's bar steps).
+        chunk = 10 * self.ctrl_every if bar is not None else target
+        try:
+            while r.steps < target:
+                stop = min(target, (r.steps // chunk + 1) * chunk)
+                before = r.steps
+                ev = r.advance(stop)
+                while ev != E.done:
+                    if ev == E.imu_noise:
+                        world._draw_noise(world._stepper.noise_needed)
+                    elif ev == E.camera_noise:
+                        r.add_camera_noise(
+                            cam.rng.standard_normal(max(r.camera_noise_needed, 4096))
+                        )
+                    elif ev == E.mapped:
+                        est = self.estimator.core
+                        self._note_mapped(est.marker_ids(), est.marker_quaternions())
+                        r.set_mapped(len(self._mapped_error_deg))
+                    elif ev == E.crashed:
+                        self.crashed, self.crash_reason = True, _CRASH_REASONS[int(r.crash_reason)]
+                        return
+                    else:  # E.warning: the steps of that batch do not count, as in Python
+                        world._raise_warning(r.warning)
+                    ev = r.advance(stop)
+                if bar is not None:
+                    bar.update(round((r.steps - before) * self.dt, 6))
+        except WorldWarning as exc:
+            self.crashed, self.crash_reason = True, str(exc)
+        finally:
+            self._steps, self._next_cam = r.steps, r.next_cam
+            self._take_runner_logs(r)
+            self._sync_controller(self._cycle)
+            self._cmd = world.command()
+            self.wall_time_s = getattr(self, "wall_time_s", 0.0) + time.perf_counter() - wall0
+            self._completed = self._steps >= self.n_steps and not self.crashed
+
+    def _take_runner_logs(self, r: Any) -> None:
+        """The C++ loop's frames, detections and counters into the loop's and the camera's."""
+        last = r.last_frame()
+        frames, dets = r.take_logs()
+        c = r.take_counters()
+        self.counters["camera_frames"] += c["frames"]
+        self.counters["camera_dropped_frames"] += c["dropped"]
+        self.counters["detections"] += len(dets)
+        if len(frames):
+            self._frames.extend(
+                frame_t=frames[:, 0].tolist(),
+                frame_p_true=list(frames[:, 1:4]),
+                frame_q_true=list(frames[:, 4:8]),
+            )
+        if len(dets):
+            ts, ids = dets[:, 0].tolist(), dets[:, 1].astype(int).tolist()
+            self.detections.extend(
+                det_t=ts, det_id=ids, det_corners=list(dets[:, 2:].reshape(-1, 4, 2))
+            )
+            seen = self._last_seen
+            for t, i in zip(ts, ids, strict=True):
+                seen[i] = t
+        st = self.camera.stats
+        st.frames += c["camera_frames"]
+        add_frame_counts(st, c["rejected"], c["ambiguous"], c["observations"])
+        self._detected_mask[:] = r.detected
+        if last is not None:
+            t, dropped, ids, C, reject, detect_ms, pose_ms = last
+            self.last_frame_time, self.last_observations = t, []
+            if dropped:
+                self._detected = set()
+            else:
+                self._fused_frame = (t, ids, C)
+                self._detected = set(ids[reject == 0].tolist())
+                st.render_ms, st.detect_ms = 0.0, detect_ms
+                st.pose_ms, st.total_ms = pose_ms, detect_ms + pose_ms
 
     # ---------------------------------------------------------------- the loop
     def run(self, progress: bool = False) -> RunResult:

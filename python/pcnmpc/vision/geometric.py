@@ -54,6 +54,7 @@ class GeometricCamera:
         self._ids = [m.id for m in self.markers]
         s = self.estimator.settings
         self._gates = _core.VisibilityGates(s.border_px, s.min_side_px, self.estimator._cos_max)
+        self._normals_ahead: np.ndarray | None = None  # see hand_back_normals
 
     def marker_poses_camera(
         self, p_WB: np.ndarray, q_WB: np.ndarray
@@ -142,7 +143,11 @@ class GeometricCamera:
         corners = corners.reshape(-1, 4, 2)
         if table is None:
             # One draw for the frame: the same stream as one (4, 2) draw per visible tag in turn.
-            noisy = corners + self.rng.normal(0.0, self._noise, size=(len(idx), 4, 2))
+            shape = (len(idx), 4, 2)
+            if self._normals_ahead is None:
+                noisy = corners + self.rng.normal(0.0, self._noise, size=shape)
+            else:  # the C++ loop's normals left over first (normal(0, s) is 0 + s z, same bits)
+                noisy = corners + self._noise * self._standard_normals(8 * len(idx)).reshape(shape)
             return [self._ids[i] for i in idx.tolist()], noisy
         # A calibrated camera: its noise and its misses at each tag's size.
         ids, rows = [], []
@@ -154,6 +159,29 @@ class GeometricCamera:
             ids.append(self._ids[i])
             rows.append(corners[k] + self.rng.normal(0.0, table.sigma(side), size=(4, 2)))
         return ids, rows
+
+    def _standard_normals(self, n: int) -> np.ndarray:
+        """The next n standard normals of the pixel noise's stream: those drawn ahead first."""
+        ahead = self._normals_ahead
+        if ahead is None or not len(ahead):
+            self._normals_ahead = None
+            return self.rng.standard_normal(n)
+        z, rest = ahead[:n], ahead[n:]
+        self._normals_ahead = rest if len(rest) else None
+        return z if len(z) == n else np.concatenate((z, self.rng.standard_normal(n - len(z))))
+
+    def hand_back_normals(self, z: np.ndarray) -> None:
+        """Standard normals of the pixel noise drawn ahead and not used (by ``_core.LoopRunner``):
+        the next frames take them before drawing more, so the stream stays the generator's."""
+        z = np.asarray(z, dtype=float).reshape(-1)
+        if len(z):
+            ahead = self._normals_ahead
+            self._normals_ahead = z if ahead is None else np.concatenate((ahead, z))
+
+    def take_normals_ahead(self) -> np.ndarray | None:
+        """The normals handed back and not used yet (then none is held), or None."""
+        z, self._normals_ahead = self._normals_ahead, None
+        return z
 
     def _timings(self, t0: float, t1: float, t2: float) -> None:
         st = self.stats

@@ -638,6 +638,18 @@ def count_frame(stats: CameraStats, reject: np.ndarray, ambiguous: np.ndarray) -
     return kept
 
 
+def add_frame_counts(
+    stats: CameraStats, rejected: Sequence[int], ambiguous: int, observations: int
+) -> None:
+    """Counters of C++ frames (``_core.LoopRunner``) into the camera's: ``rejected`` by reject
+    code (PoseReject, index 0 unused), the ambiguous tags and the observations."""
+    for code, k in enumerate(rejected):
+        if code and k:
+            stats.rejected[_CORE_REASONS[code]] += int(k)
+    stats.ambiguous += int(ambiguous)
+    stats.observations += int(observations)
+
+
 def is_mirror_pose(obs: MarkerObservation, R_BM: np.ndarray) -> bool:
     """True when the observation's chosen pose is the mirror one: the other IPPE mode is at most
     half as far from the true orientation ``R_BM`` and the truth lies outside the chosen mode's own
