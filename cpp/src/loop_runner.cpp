@@ -39,8 +39,10 @@ LoopRunner::LoopRunner(MujocoStepper& stepper, Eskf& filter, ControlCycle& cycle
   last_reject_.resize(static_cast<size_t>(M));
   last_C_.resize(static_cast<size_t>(8 * M));
   normals_.reserve(static_cast<size_t>(16 * M + 4096));
-  frames_.reserve(8 * static_cast<size_t>(std::max(0, s.frames_hint) + 1));
-  dets_.reserve(10 * static_cast<size_t>(std::max(0, s.frames_hint) + 1) * 4);
+  // Room for the whole run's frames and, at up to 8 tags a frame, its detections.
+  const size_t frames = static_cast<size_t>(std::max(0, s.frames_hint) + 1);
+  frames_.reserve(8 * frames);
+  dets_.reserve(10 * frames * static_cast<size_t>(std::min<Eigen::Index>(M, 8)));
 }
 
 void LoopRunner::start(int steps, double next_cam, int mapped) {
