@@ -5,6 +5,7 @@ the same crashes; and the pixel noise's stream kept when a run moves between the
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import mujoco
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 from pcnmpc import _core
-from pcnmpc.config import FaultsConfig, load_scenario
+from pcnmpc.config import FaultsConfig, PixelNoiseTable, load_scenario
 from pcnmpc.loop.closed_loop import ClosedLoop
 
 from conftest import EXAMPLES
@@ -63,7 +64,7 @@ def _assert_same_loop(fast: ClosedLoop, slow: ClosedLoop) -> None:
     _assert_same_arrays(fast._frames.arrays(), slow._frames.arrays())
     assert fast.counters == slow.counters
     sf, ss = fast.camera.stats, slow.camera.stats
-    for k in ("frames", "observations", "ambiguous", "rejected", "render_ms"):
+    for k in ("frames", "full_frames", "roi_pixels", "observations", "ambiguous", "rejected"):
         assert getattr(sf, k) == getattr(ss, k), k
     # The last sightings in the same order (first sighting first), the first-mapping errors.
     assert list(fast._last_seen.items()) == list(slow._last_seen.items())
@@ -108,19 +109,59 @@ def test_runner_flies_what_the_python_loop_flies(case: str, faults) -> None:
     _assert_same_loop(fast, slow)
 
 
-def test_the_noise_stream_survives_moving_between_the_paths() -> None:
-    """C++, then a camera callback (the Python path, which takes the normals the C++ loop drew
-    ahead), then C++ again, with last_observations read in between: the pure Python run's values."""
+def _table_camera(sc):
+    """The scenario's platform with a calibrated pixel-noise table (sigma and misses by size)."""
+    table = PixelNoiseTable((10.0, 40.0, 120.0), (1.6, 0.9, 0.5), (0.5, 0.9, 1.0))
+    plat = sc.platform
+    cam = dataclasses.replace(plat.camera, pixel_noise_table=table)
+    return sc.with_changes(platform=dataclasses.replace(plat, camera=cam))
+
+
+@pytest.mark.parametrize("kind", ["on_camera", "false_detections", "noise_table", "rendered"])
+def test_runner_with_frames_in_python_flies_the_same(kind: str) -> None:
+    """Cameras whose frames stay in Python (a callback, the false-detection fault, a calibrated
+    noise table, rendered images): the runner stops at each frame and the loop takes it."""
     seen: list[int] = []
+    kwargs, sc = {}, _scenario(duration=2.0)
+    if kind == "on_camera":
+        kwargs["on_camera"] = lambda loop, t, obs: seen.append(len(obs))
+    elif kind == "false_detections":
+        sc = sc.with_changes(faults=FaultsConfig(false_detections=0.2))
+    elif kind == "noise_table":
+        sc = _table_camera(sc)
+    else:
+        sc = sc.with_changes(duration=1.0, camera_mode="rendered")
+    fast, slow = _pair(sc, **kwargs)
+    assert fast._runner_frames == (kind == "on_camera")  # the callback: frames in Python too
+    fast.run()
+    slow.run()
+    assert fast.counters["detections"] > 30
+    if kind == "on_camera":
+        assert len(seen) == 2 * fast.counters["camera_frames"]
+    if kind == "false_detections":
+        assert fast.counters["false_detections_injected"] > 5
+    _assert_same_loop(fast, slow)
+
+
+@pytest.mark.parametrize("callback", ["on_camera", "on_control"])
+def test_the_noise_stream_survives_moving_between_the_paths(callback: str) -> None:
+    """C++, then a callback (the Python path's frames, which take the normals the C++ loop drew
+    ahead; on_control leaves the C++ cycle for good), then C++ again where it can, with
+    last_observations read in between: the pure Python run's values."""
+    seen: list[float] = []
     fast, slow = _pair(_scenario(duration=2.5))
     for lp in (fast, slow):
         lp.step(0.6)
-        lp.on_camera = lambda loop, t, obs: seen.append(len(obs))
+        if callback == "on_camera":
+            lp.on_camera = lambda loop, t, obs: seen.append(t)
+        else:
+            lp.on_control = lambda loop, t: seen.append(t)
         lp.step(0.7)
         _ = lp.last_observations
         lp.on_camera = None
         lp.run()
-    assert seen and fast._runner.camera_noise_needed >= 0
+    assert seen
+    assert (fast._cycle is None) == (callback == "on_control")
     _assert_same_loop(fast, slow)
 
 
@@ -194,12 +235,21 @@ def test_runner_checks_its_settings() -> None:
         mask_slot=np.arange(len(cam._ids), dtype=np.int32),
         dropouts=[],
         frames_hint=10,
+        slots=len(cam._ids),
     )
     _core.LoopRunner(*args, **kwargs)  # consistent: builds
     with pytest.raises(ValueError, match="mask_slot"):
         _core.LoopRunner(*args, **{**kwargs, "mask_slot": np.zeros(1, np.int32)})
     with pytest.raises(ValueError, match="cam_period"):
         _core.LoopRunner(*args, **{**kwargs, "cam_period": 0.0})
+    with pytest.raises(ValueError, match="slots"):
+        _core.LoopRunner(*args, **{**kwargs, "slots": 1})
+    with pytest.raises(ValueError, match="go together"):
+        _core.LoopRunner(*args[:4], None, args[5], **kwargs)
+    no_camera = _core.LoopRunner(*args[:3], None, None, None, **kwargs)
+    assert not no_camera.frames_in_cpp
+    with pytest.raises(ValueError, match="no camera objects"):
+        no_camera.start(0, 0.0, 0, True)
     r = _core.LoopRunner(*args, **kwargs)
     with pytest.raises(ValueError, match="one entry per scenario marker"):
         r.detected = np.zeros(len(cam._ids) + 1, dtype=bool)

@@ -32,7 +32,8 @@ void bind_loop_runner(py::module_& m) {
       .value("warning", LoopEvent::kWarning)
       .value("imu_noise", LoopEvent::kImuNoise)
       .value("camera_noise", LoopEvent::kCameraNoise)
-      .value("mapped", LoopEvent::kMapped);
+      .value("mapped", LoopEvent::kMapped)
+      .value("frame", LoopEvent::kFrame);
   py::enum_<CrashReason>(m, "CrashReason")
       .value("none", CrashReason::kNone)
       .value("ground", CrashReason::kGround)
@@ -41,13 +42,14 @@ void bind_loop_runner(py::module_& m) {
       .value("diverged", CrashReason::kDiverged);
   py::class_<LoopRunner>(m, "LoopRunner")
       .def(py::init([](MujocoStepper& stepper, Eskf& filter, ControlCycle& cycle,
-                       FrameFusion& fusion, const PoseEstimator& pose, const CameraModel& camera,
+                       FrameFusion* fusion, const PoseEstimator* pose, const CameraModel* camera,
                        int ctrl_every, double timestep, double cam_period, double max_distance,
                        double max_tilt_deg, double max_estimate_error, int ground_geom,
                        int vehicle_body, double pixel_noise, double sigma_c, double marker_size,
                        const VisibilityGates& gates, const RowsX3d& p_WM, const RowsX9d& R_WM,
                        const Eigen::VectorXi& ids, const Eigen::VectorXi& mask_slot,
-                       const std::vector<std::array<double, 2>>& dropouts, int frames_hint) {
+                       const std::vector<std::array<double, 2>>& dropouts, int frames_hint,
+                       int slots) {
              LoopRunnerSettings s;
              s.ctrl_every = ctrl_every;
              s.timestep = timestep;
@@ -67,6 +69,7 @@ void bind_loop_runner(py::module_& m) {
              s.mask_slot = mask_slot;
              s.dropouts = dropouts;
              s.frames_hint = frames_hint;
+             s.slots = slots;
              try {
                return new LoopRunner(stepper, filter, cycle, fusion, pose, camera, s);
              } catch (const std::invalid_argument& e) {
@@ -80,10 +83,21 @@ void bind_loop_runner(py::module_& m) {
            py::arg("vehicle_body"), py::arg("pixel_noise"), py::arg("sigma_c"),
            py::arg("marker_size"), py::arg("gates"), py::arg("p_WM"), py::arg("R_WM"),
            py::arg("ids"), py::arg("mask_slot"), py::arg("dropouts"), py::arg("frames_hint"),
-           py::keep_alive<1, 2>(), py::keep_alive<1, 3>(), py::keep_alive<1, 4>(),
+           py::arg("slots"), py::keep_alive<1, 2>(), py::keep_alive<1, 3>(), py::keep_alive<1, 4>(),
            py::keep_alive<1, 5>(), py::keep_alive<1, 6>(), py::keep_alive<1, 7>())
-      .def("start", &LoopRunner::start, py::arg("steps"), py::arg("next_cam"), py::arg("mapped"),
-           "Where the Python loop is: steps done, next camera time, first mappings noted.")
+      .def(
+          "start",
+          [](LoopRunner& r, int steps, double next_cam, int mapped, bool cpp_frames) {
+            try {
+              r.start(steps, next_cam, mapped, cpp_frames);
+            } catch (const std::invalid_argument& e) {
+              throw py::value_error(e.what());
+            }
+          },
+          py::arg("steps"), py::arg("next_cam"), py::arg("mapped"), py::arg("cpp_frames"),
+          "Where the Python loop is: steps done, next camera time, first mappings noted, and "
+          "whether the geometric frames are taken in C++ (else the frame event).")
+      .def_property_readonly("frames_in_cpp", &LoopRunner::frames_in_cpp)
       .def(
           "advance",
           [](LoopRunner& r, int target) {

@@ -9,7 +9,7 @@
 namespace pcnmpc {
 
 LoopRunner::LoopRunner(MujocoStepper& stepper, Eskf& filter, ControlCycle& cycle,
-                       FrameFusion& fusion, const PoseEstimator& pose, const CameraModel& camera,
+                       FrameFusion* fusion, const PoseEstimator* pose, const CameraModel* camera,
                        const LoopRunnerSettings& settings)
     : stepper_(stepper),
       filter_(filter),
@@ -25,12 +25,15 @@ LoopRunner::LoopRunner(MujocoStepper& stepper, Eskf& filter, ControlCycle& cycle
   if (s.R_WM.rows() != M || s.ids.size() != M || s.mask_slot.size() != M)
     throw std::invalid_argument(
         "LoopRunner: p_WM, R_WM, ids and mask_slot need one row per marker");
-  if (M > fusion.capacity())
+  if ((fusion == nullptr) != (pose == nullptr) || (fusion == nullptr) != (camera == nullptr))
+    throw std::invalid_argument("LoopRunner: fusion, pose and camera go together (or none)");
+  if (fusion != nullptr && M > fusion->capacity())
     throw std::invalid_argument("LoopRunner: the frame fusion holds fewer tags than the scene");
-  int slots = 0;
-  for (Eigen::Index i = 0; i < M; ++i) slots = std::max(slots, s.mask_slot[i] + 1);
+  for (Eigen::Index i = 0; i < M; ++i)
+    if (s.mask_slot[i] >= s.slots)
+      throw std::invalid_argument("LoopRunner: mask_slot beyond the detected mask's slots");
   x_true_.setZero(stepper.state_size());
-  detected_.setConstant(slots, false);
+  detected_.setConstant(std::max(0, s.slots), false);
   index_.resize(static_cast<size_t>(M));
   ids_.resize(static_cast<size_t>(M));
   corners_.setZero(M, 8);
@@ -45,7 +48,10 @@ LoopRunner::LoopRunner(MujocoStepper& stepper, Eskf& filter, ControlCycle& cycle
   dets_.reserve(10 * frames * static_cast<size_t>(std::min<Eigen::Index>(M, 8)));
 }
 
-void LoopRunner::start(int steps, double next_cam, int mapped) {
+void LoopRunner::start(int steps, double next_cam, int mapped, bool cpp_frames) {
+  if (cpp_frames && fusion_ == nullptr)
+    throw std::invalid_argument("LoopRunner.start: no camera objects for frames in C++");
+  cpp_frames_ = cpp_frames;
   steps_ = steps;
   next_cam_ = next_cam;
   mapped_ = mapped;
@@ -137,7 +143,7 @@ void LoopRunner::frame(double t) {
       2 * (qx * y + w * z), 1 - 2 * (qx * qx + z * z), 2 * (y * z - w * qx),  //
       2 * (qx * z - w * y), 2 * (y * z + w * qx), 1 - 2 * (qx * qx + y * y);
   const Vector3d p(x[0], x[1], x[2]);
-  const int k = visible_marker_corners(camera_, s.marker_size, s.gates, p, R, s.p_WM, s.R_WM,
+  const int k = visible_marker_corners(*camera_, s.marker_size, s.gates, p, R, s.p_WM, s.R_WM,
                                        index_.data(), corners_);
   // corners + normal(0, sigma): NumPy draws loc + scale z, the same bits as sigma z here.
   const double* zs = normals_.data() + head_;
@@ -152,12 +158,12 @@ void LoopRunner::frame(double t) {
   detect_ms_ = 1e-3 * clock.elapsed_us();
   clock.restart();
   if (k > 0) {
-    fusion_.run(t, filter_, pose_, ids_.data(), corners_.topRows(k), sigma_.data(), k);
+    fusion_->run(t, filter_, *pose_, ids_.data(), corners_.topRows(k), sigma_.data(), k);
   }
   detected_.setConstant(false);
   last_n_ = k;
   for (int i = 0; i < k; ++i) {
-    const PoseEstimate& e = fusion_.estimate(i);
+    const PoseEstimate& e = fusion_->estimate(i);
     const int code = static_cast<int>(e.reject);
     counters_.ambiguous += e.ambiguous ? 1 : 0;
     last_ids_[static_cast<size_t>(i)] = ids_[static_cast<size_t>(i)];
@@ -220,6 +226,10 @@ LoopEvent LoopRunner::advance(int target) {
       }
         [[fallthrough]];
       case Phase::kCamera: {
+        if (!cpp_frames_) {
+          phase_ = Phase::kFrameTaken;
+          return LoopEvent::kFrame;
+        }
         if (camera_noise_needed() > 0) return LoopEvent::kCameraNoise;
         stepper_.state(x_true_.data());
         frame(stepper_.time());
@@ -227,6 +237,10 @@ LoopEvent LoopRunner::advance(int target) {
         phase_ = Phase::kTop;
         break;
       }
+      case Phase::kFrameTaken:  // Python took the frame (and set the detected mask)
+        next_cam_ += s.cam_period;
+        phase_ = Phase::kTop;
+        break;
     }
   }
 }

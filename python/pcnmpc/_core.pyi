@@ -963,6 +963,7 @@ class LoopEvent:
     imu_noise: LoopEvent
     camera_noise: LoopEvent
     mapped: LoopEvent
+    frame: LoopEvent
     @property
     def name(self) -> str: ...
     def __int__(self) -> int: ...
@@ -987,9 +988,9 @@ class LoopRunner:
         stepper: MujocoStepper,
         filter: Eskf,
         cycle: ControlCycle,
-        fusion: FrameFusion,
-        pose: PoseEstimator,
-        camera: CameraModel,
+        fusion: FrameFusion | None,
+        pose: PoseEstimator | None,
+        camera: CameraModel | None,
         *,
         ctrl_every: int,
         timestep: float,
@@ -1009,8 +1010,11 @@ class LoopRunner:
         mask_slot: npt.NDArray[np.int32],
         dropouts: list[tuple[float, float]],
         frames_hint: int,
+        slots: int,
     ) -> None: ...
-    def start(self, steps: int, next_cam: float, mapped: int) -> None: ...
+    def start(self, steps: int, next_cam: float, mapped: int, cpp_frames: bool) -> None: ...
+    @property
+    def frames_in_cpp(self) -> bool: ...
     def advance(self, target: int) -> LoopEvent: ...
     @property
     def steps(self) -> int: ...

@@ -1,11 +1,11 @@
 // The default closed loop's events in C++ (python/pcnmpc/loop/closed_loop.py, ClosedLoop._advance,
 // is the reference and the general path): the crash check and the control cycle every ctrl_every
 // physics steps, the physics and IMU batches between two events, and the geometric camera's
-// frames at its rate (projection and gates, pixel noise, the pose path and the marker updates).
-// It hands back to Python whatever Python must do itself: noise to draw from its generators (the
-// streams stay NumPy's, so runs repeat seed for seed), a marker newly mapped, a MuJoCo warning,
-// a crash, the end. The logs of frames and detections and the camera's counters are kept here
-// until Python takes them.
+// frames at its rate (projection and gates, pixel noise, the pose path and the marker updates),
+// or, for any other camera, the frame's time handed to Python (kFrame). It hands back to Python
+// whatever Python must do itself: noise to draw from its generators (the streams stay NumPy's, so
+// runs repeat seed for seed), a marker newly mapped, a MuJoCo warning, a crash, the end. The logs
+// of frames and detections and the camera's counters are kept here until Python takes them.
 //
 // Model and data apart: the buffers are sized at construction for the scene; advance()
 // allocates only when its logs outgrow what was reserved for the whole run.
@@ -41,6 +41,7 @@ struct LoopRunnerSettings {
   RowsX3d p_WM;
   RowsX9d R_WM;
   Eigen::VectorXi ids, mask_slot;
+  int slots = 0;  // entries of the detected mask (the scenario's markers)
   std::vector<std::array<double, 2>> dropouts;  // [start, end) with no image, s
   int frames_hint = 0;                          // frames of the whole run (log room)
 };
@@ -52,23 +53,27 @@ enum class LoopEvent : int {
   kImuNoise,     // the stepper needs noise rows (MujocoStepper::noise_needed) before going on
   kCameraNoise,  // camera_noise_needed() more standard normals before the next frame
   kMapped,       // the filter mapped a marker: call set_mapped() and go on
+  kFrame,        // a camera frame is due (frames not in C++): take it, set_detected(), go on
 };
 
 enum class CrashReason : int { kNone = 0, kGround, kEnvelope, kFlipped, kDiverged };
 
 class LoopRunner {
  public:
-  // The objects must outlive this one (the binding keeps them alive). Throws
+  // The objects must outlive this one (the binding keeps them alive). fusion, pose and camera:
+  // the geometric camera's frames in C++, or all null (kFrame at every frame). Throws
   // std::invalid_argument on inconsistent settings.
-  LoopRunner(MujocoStepper& stepper, Eskf& filter, ControlCycle& cycle, FrameFusion& fusion,
-             const PoseEstimator& pose, const CameraModel& camera,
+  LoopRunner(MujocoStepper& stepper, Eskf& filter, ControlCycle& cycle, FrameFusion* fusion,
+             const PoseEstimator* pose, const CameraModel* camera,
              const LoopRunnerSettings& settings);
 
   // Where the Python loop is: physics steps done, the next camera time, the markers whose first
-  // mapping it has noted. A new start (no event pending).
-  void start(int steps, double next_cam, int mapped);
+  // mapping it has noted, and whether the frames are taken here (else kFrame; needs the camera
+  // objects). A new start (no event pending).
+  void start(int steps, double next_cam, int mapped, bool cpp_frames);
+  bool frames_in_cpp() const { return fusion_ != nullptr; }
   // Runs up to `target` steps (a control tick ends a run only at the target) or the next event.
-  // Call it again after kImuNoise, kCameraNoise and kMapped (having done what they ask).
+  // Call it again after kImuNoise, kCameraNoise, kMapped and kFrame (having done what they ask).
   LoopEvent advance(int target);
 
   int steps() const { return steps_; }
@@ -125,12 +130,13 @@ class LoopRunner {
   MujocoStepper& stepper_;
   Eskf& filter_;
   ControlCycle& cycle_;
-  FrameFusion& fusion_;
-  const PoseEstimator& pose_;
-  const CameraModel& camera_;
+  FrameFusion* fusion_;
+  const PoseEstimator* pose_;
+  const CameraModel* camera_;
   LoopRunnerSettings settings_;
 
-  enum class Phase { kTop, kFeed, kCamera } phase_ = Phase::kTop;
+  enum class Phase { kTop, kFeed, kCamera, kFrameTaken } phase_ = Phase::kTop;
+  bool cpp_frames_ = false;
   int steps_ = 0, cycle_step_ = -1, mapped_ = 0, pending_n_ = 0, pending_warning_ = -1;
   double next_cam_ = 0.0;
   CrashReason crash_ = CrashReason::kNone;

@@ -332,30 +332,29 @@ class ClosedLoop:
 
     def _make_runner(self) -> Any:
         """The default loop's events in C++ (``_core.LoopRunner``: the crash check, the control
-        cycle, the physics batches and the geometric camera's frames, the same values as
-        :meth:`_advance`'s Python path), when the world steps in C++, the frames go straight into
-        the filter, the camera's noise is the one sigma_c and no fault draws from the loop's
-        generator. None: the Python path. Callbacks set later send the loop to the Python path."""
+        cycle and the physics batches, the same values as :meth:`_advance`'s Python path), when
+        the control cycle is in C++, the world steps in C++ and no fault draws at every IMU
+        sample. The geometric camera's frames run in it too when they can go straight into the
+        filter with the one sigma_c (:attr:`_runner_frames`; callbacks and the false-detection
+        fault keep them in Python); any other frame is taken by :meth:`_camera_frame` when the
+        runner stops for it. None: the Python path."""
         sc, cam, w = self.scenario, self.camera, self.world
-        if (
-            self._cycle is None
-            or self._fusion is None
-            or not w.steps_in_cpp
-            or cam.estimator.noise_table is not None
-            or sc.faults.false_detections > 0.0
-            or sc.faults.imu_spikes > 0.0
-        ):
+        if self._cycle is None or not w.steps_in_cpp or sc.faults.imu_spikes > 0.0:
             return None
         from .. import _core
 
-        est = cam.estimator
+        geometric = self._fusion is not None and cam.estimator.noise_table is None
+        self._runner_frames = geometric and sc.faults.false_detections <= 0.0
+        est = cam.estimator if geometric else None
+        none3, none9 = np.zeros((0, 3)), np.zeros((0, 9))
+        ids = np.asarray(cam._ids if geometric else [], dtype=np.int32)
         return _core.LoopRunner(
             w._stepper,
             self.estimator.core,
             self._cycle,
-            self._fusion,
-            est._core,
-            cam._geom,
+            self._fusion if geometric else None,
+            est._core if geometric else None,
+            cam._geom if geometric else None,
             ctrl_every=self.ctrl_every,
             timestep=self.dt,
             cam_period=self.cam_period,
@@ -364,16 +363,17 @@ class ClosedLoop:
             max_estimate_error=MAX_ESTIMATE_ERROR_M,
             ground_geom=int(w._ground_id),
             vehicle_body=int(w._vehicle_id),
-            pixel_noise=cam._noise,
-            sigma_c=est._sigma,
-            marker_size=est.size,
-            gates=cam._gates,
-            p_WM=cam._P,
-            R_WM=cam._R9,
-            ids=np.asarray(cam._ids, dtype=np.int32),
-            mask_slot=np.array([self._marker_index.get(i, -1) for i in cam._ids], np.int32),
+            pixel_noise=cam._noise if geometric else 0.0,
+            sigma_c=est._sigma if geometric else 0.0,
+            marker_size=est.size if geometric else sc.markers.size,
+            gates=cam._gates if geometric else _core.VisibilityGates(),
+            p_WM=cam._P if geometric else none3,
+            R_WM=cam._R9 if geometric else none9,
+            ids=ids,
+            mask_slot=np.array([self._marker_index.get(i, -1) for i in ids.tolist()], np.int32),
             dropouts=[tuple(map(float, d)) for d in sc.faults.camera_dropout],
             frames_hint=int(sc.duration / self.cam_period) + 2,
+            slots=len(self.marker_ids_true),
         )
 
     def _leave_cycle(self) -> None:
@@ -810,16 +810,16 @@ class ClosedLoop:
             ctl = self.controller
             self._tunables.setdefault(ctl.core.settings_revision, _settings_in_force(ctl))
         if self._runner is not None:
-            if (
-                cycle is not None
-                and self.on_camera is None
-                and self._fusion is not None
-                and self.world.steps_in_cpp
-            ):
-                self._advance_in_cpp(target, bar, wall0)
+            use = cycle is not None and self.world.steps_in_cpp
+            cpp_frames = (
+                use and self._runner_frames and self.on_camera is None and self._fusion is not None
+            )
+            if not cpp_frames and self._runner.frames_in_cpp:
+                # Frames in Python from here: the normals the C++ loop drew ahead come first.
+                self.camera.hand_back_normals(self._runner.take_camera_noise())
+            if use:
+                self._advance_in_cpp(target, bar, wall0, cpp_frames)
                 return
-            # The Python path from here: the normals the C++ loop drew ahead come first.
-            self.camera.hand_back_normals(self._runner.take_camera_noise())
         control = self._control if cycle is None else self._control_cycle
         into = None  # the filter the world's C++ stepper feeds, or None: _feed_imu does
         if (
@@ -861,18 +861,20 @@ class ClosedLoop:
             self.wall_time_s = getattr(self, "wall_time_s", 0.0) + time.perf_counter() - wall0
             self._completed = self._steps >= self.n_steps and not self.crashed
 
-    def _advance_in_cpp(self, target: int, bar: Any, wall0: float) -> None:
+    def _advance_in_cpp(self, target: int, bar: Any, wall0: float, cpp_frames: bool) -> None:
         """:meth:`_advance` in ``_core.LoopRunner`` (the same events, values and logs): Python
-        only draws the noise, notes the markers' first mappings and takes the logs."""
+        draws the noise, notes the markers' first mappings, takes the camera frames that are not
+        in C++ (``cpp_frames`` False) and the logs."""
         from .. import _core
 
         E = _core.LoopEvent
         r, cam, world = self._runner, self.camera, self.world
-        ahead = cam.take_normals_ahead()
-        if ahead is not None:
-            r.add_camera_noise(ahead)
+        if cpp_frames:
+            ahead = cam.take_normals_ahead()
+            if ahead is not None:
+                r.add_camera_noise(ahead)
         r.detected = self._detected_mask
-        r.start(self._steps, self._next_cam, len(self._mapped_error_deg))
+        r.start(self._steps, self._next_cam, len(self._mapped_error_deg), cpp_frames)
         # Progress: 10 control cycles per call (the Python path's bar steps).
         chunk = 10 * self.ctrl_every if bar is not None else target
         try:
@@ -881,7 +883,11 @@ class ClosedLoop:
                 before = r.steps
                 ev = r.advance(stop)
                 while ev != E.done:
-                    if ev == E.imu_noise:
+                    if ev == E.frame:
+                        self._steps = r.steps
+                        self._camera_frame(world.time)
+                        r.detected = self._detected_mask
+                    elif ev == E.imu_noise:
                         world._draw_noise(world._stepper.noise_needed)
                     elif ev == E.camera_noise:
                         r.add_camera_noise(
