@@ -33,6 +33,10 @@ target_compile_options(pcnmpc_core PRIVATE -Wall -Wextra)
 if(PCNMPC_NATIVE)
   target_compile_options(pcnmpc_core PUBLIC -march=native)
 endif()
+# The rendered camera's per-pixel float32 arithmetic must round as NumPy's does: no contraction
+# into fused multiply-adds (possible with -march=native); sqrt without errno, to vectorise.
+set_source_files_properties("${CMAKE_CURRENT_SOURCE_DIR}/cpp/src/rendered_frame.cpp"
+  PROPERTIES COMPILE_OPTIONS "-ffp-contract=off;-fno-math-errno")
 # MuJoCo's headers from its Python package (a build requirement): the physics stepper calls the
 # C API of the libmujoco that package loads (dlopen at run time, nothing linked). Without them
 # the stepper is left out and the world steps in Python.

@@ -20,6 +20,7 @@ void bind_reference(pybind11::module_& m);
 void bind_control_cycle(pybind11::module_& m);
 void bind_frame_fusion(pybind11::module_& m);
 void bind_mujoco_stepper(pybind11::module_& m);
+void bind_rendered_frame(pybind11::module_& m);
 
 // PoseEstimate rows as arrays (reject, ambiguous, reprojection_error, p_B, q_B, cov, has_alt,
 // mode_cov, alt_p_B, alt_q_B, alt_cov, alt_weight, alt_corner_weight): the pose path's frame

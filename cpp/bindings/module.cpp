@@ -14,4 +14,5 @@ PYBIND11_MODULE(_core, m) {
   pcnmpc::bindings::bind_control_cycle(m);
   pcnmpc::bindings::bind_frame_fusion(m);
   pcnmpc::bindings::bind_mujoco_stepper(m);
+  pcnmpc::bindings::bind_rendered_frame(m);
 }
