@@ -90,7 +90,8 @@ def main() -> None:
         print(f"{name:48s} {v:7.3f} s {100 * v / total:5.1f} %   {inner}")
     if mode == "rendered":
         frames = calls("vision/rendered.py", "observe")
-        detect = cum("vision/detector.py", "detect")
+        # pupil-apriltags' binding, or the C++ TagDetector (the corner refinement inside it)
+        detect = cum("vision/detector.py", "detect") + own("TagDetector")
         parts = [
             (
                 "  rendering (update_scene, render, to gray)",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -175,6 +176,38 @@ class AprilTagDetector:
 
     def detect(self, image: np.ndarray) -> list[Any]:
         return self._det.detect(image)
+
+    def core(self, settings: DetectorSettings, known_ids: Iterable[int] | None) -> Any:
+        """The same detector driven from C++ (``_core.TagDetector``: AprilTag's C entry points
+        called as pupil-apriltags calls them, each image copied into one of the library's, then
+        the Hamming, decision-margin and id gates and the corner refinement of
+        :meth:`pcnmpc.vision.rendered.RenderedCamera.detect`), or None when pupil-apriltags does
+        not expose them. It holds raw pointers: this object must outlive it."""
+        det = self._det
+        try:
+            lib = det.libc
+            address = [
+                ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
+                for name in (
+                    "image_u8_create",
+                    "image_u8_destroy",
+                    "apriltag_detector_detect",
+                    "apriltag_detections_destroy",
+                )
+            ]
+            ptr = ctypes.cast(det.tag_detector_ptr, ctypes.c_void_p).value
+        except (AttributeError, ctypes.ArgumentError, TypeError):
+            return None
+        if not all(address) or not ptr:
+            return None
+        return _core.TagDetector(
+            *address,
+            ptr,
+            max_hamming=int(settings.max_hamming),
+            min_decision_margin=float(settings.min_decision_margin),
+            known_ids=None if known_ids is None else sorted(int(i) for i in known_ids),
+            refine=bool(settings.refine_corners),
+        )
 
     def __del__(self) -> None:
         det = getattr(self, "_det", None)

@@ -56,6 +56,9 @@ def select_gl_backend() -> str:
 
 NEAR_CLIP_M = 0.02  # near clipping distance the rendered camera enforces, m
 
+# _core.TagDetector's rejection codes.
+_TAG_REJECTS = ("hamming", "decision_margin", "unknown_id")
+
 
 class RenderedCamera:
     """Off-screen grayscale render of a MuJoCo camera, AprilTag detection, then the shared path.
@@ -166,6 +169,8 @@ class RenderedCamera:
         self._K = self.estimator.intrinsics.matrix
         self._mj_velocity = np.zeros(6)
         self._detector = AprilTagDetector(self.detector_settings)
+        # The detection, its gates and the corner refinement in one C++ call (None: in Python).
+        self._tags = self._detector.core(self.detector_settings, self.known_ids)
         self._align = tile_alignment(self.detector_settings.decimation)
         self._since_full = 0  # frames since the last whole-image search
         # The rest of a region frame: (seed, omega_C, rects, only windows rendered).
@@ -363,6 +368,14 @@ class RenderedCamera:
         full image; a tag found in two rectangles is kept once)."""
         d = self.detector_settings
         image = np.ascontiguousarray(image, dtype=np.uint8)
+        if self._tags is not None:
+            ids, hamming, margins, corners, rejects = self._tags.detect(image, rects)
+            for code in rejects:
+                self.stats.rejected[_TAG_REJECTS[code]] += 1
+            return [
+                Detection(i, c, h, m)
+                for i, c, h, m in zip(ids, list(corners), hamming, margins, strict=True)
+            ]
         if rects is None:
             raw = [(r, None) for r in self._detector.detect(image)]
         else:
