@@ -20,10 +20,12 @@ translation's flow is neglected. A blur below ``0.25`` px at the image border is
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 
 import numpy as np
 
+from .. import _core
 from ..config import SensorModel
 from ..rotations import rotvec_to_matrix
 
@@ -38,17 +40,22 @@ def apply_sensor(
     K: np.ndarray,
     omega_C: np.ndarray,
     rng: np.random.Generator,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """The camera's output for the mid-exposure grayscale ``image`` (uint8 (H, W)), a camera of
-    intrinsics ``K`` turning at ``omega_C`` (rad/s, OpenCV camera frame). A new array."""
+    intrinsics ``K`` turning at ``omega_C`` (rad/s, OpenCV camera frame). A new array, or
+    ``out`` (uint8, the image's shape) written and returned."""
     if model.ideal:
-        return np.array(image, dtype=np.uint8, copy=True)
+        if out is None:
+            return np.array(image, dtype=np.uint8, copy=True)
+        out[...] = image
+        return out
     import cv2
 
     img = blur(model, np.asarray(image, dtype=np.uint8), K, omega_C)
     # OpenCV's generator (5x faster than NumPy's here), seeded from ours: reproducible per seed.
     cv2.setRNGSeed(int(rng.integers(2**31)))
-    return _noisy(model, img)
+    return _noisy(model, img, out)
 
 
 def apply_sensor_rects(
@@ -77,19 +84,44 @@ def apply_sensor_rects(
         if _skip_blur(model, K, omega_C, img.shape)
         else _sub_frame_homographies(model, K, omega_C)
     )
+    epl, read_var = _noise_constants(model)
     for x0, y0, x1, y1 in rects:
-        sub = (
-            img[y0:y1, x0:x1].astype(np.float32)
-            if Hs is None
-            else _warp_mean(img, Hs, (x0, y0, x1, y1))
-        )
-        _noisy(model, sub, out[y0:y1, x0:x1])
+        if Hs is None:
+            planes = _scratch("planes", (1, y1 - y0, x1 - x0), np.uint8)
+            planes[0] = img[y0:y1, x0:x1]
+        else:
+            planes = _warps(img, Hs, (x0, y0, x1, y1))
+        noise = _scratch("noise", planes.shape[1:], np.float32)
+        cv2.randn(noise, 0.0, 1.0)
+        # The sub-frames' mean (cv2.accumulate, scaled), then _noisy's arithmetic, in one pass.
+        _core.sensor_noise_planes(planes, noise, epl, read_var, out[y0:y1, x0:x1])
+
+
+def _noise_constants(model: SensorModel) -> tuple[float, float]:
+    """``(electrons per grey level, read noise variance)`` as the float32 values the noise's
+    arithmetic uses (Python floats holding them exactly)."""
+    return float(np.float32(model.electrons_per_level)), float(np.float32(model.read_noise**2))
 
 
 def _noisy(model: SensorModel, img: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Shot and read noise, rounding and clipping (float32 mean image -> uint8), drawn from
-    OpenCV's generator as seeded; into ``out`` (uint8, the image's shape) when given. ``img``
-    is overwritten (a temporary of the caller's)."""
+    OpenCV's generator as seeded; into ``out`` (uint8, the image's shape) when given.
+
+    One C++ pass (``_core.sensor_noise``) of the float32 arithmetic of :func:`_noisy_numpy`, the
+    same operations in the same order: the same pixels."""
+    import cv2
+
+    noise = _scratch("noise", img.shape, np.float32)
+    cv2.randn(noise, 0.0, 1.0)
+    if out is None:
+        out = np.empty(img.shape, dtype=np.uint8)
+    epl, read_var = _noise_constants(model)
+    _core.sensor_noise(img, noise, epl, read_var, out)
+    return out
+
+
+def _noisy_numpy(model: SensorModel, img: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """:func:`_noisy` in NumPy (the reference of the tests). ``img`` is overwritten."""
     import cv2
 
     epl = np.float32(model.electrons_per_level)
@@ -154,7 +186,8 @@ def _blur_warps(
     w_C = np.asarray(omega_C, dtype=float)
     Hs = _sub_frame_homographies(model, K, w_C)
     if not boxes:
-        return _warp_mean(img, Hs, rect)
+        _core.planes_mean(_warps(img, Hs, rect), out)
+        return out
     reach = int(math.ceil(0.5 * blur_extent_px(K, w_C, tau, w, h))) + 2
     # Pixels of the rectangle whose (2 reach + 1)^2 neighbourhood is not constant.
     xa, ya, xb, yb = max(0, x0 - reach), max(0, y0 - reach), min(w, x1 + reach), min(h, y1 + reach)
@@ -163,7 +196,7 @@ def _blur_warps(
     varies = cv2.dilate(sub, kernel) != cv2.erode(sub, kernel)
     for bx0, by0, bx1, by1 in _boxes(varies[y0 - ya : y1 - ya, x0 - xa : x1 - xa]):
         box = (x0 + bx0, y0 + by0, x0 + bx1, y0 + by1)
-        out[by0:by1, bx0:bx1] = _warp_mean(img, Hs, box)
+        _core.planes_mean(_warps(img, Hs, box), out[by0:by1, bx0:bx1])
     return out
 
 
@@ -174,9 +207,24 @@ def _sub_frame_homographies(
     n = int(model.blur_samples)
     tau = 1e-3 * model.exposure_ms
     K = np.asarray(K, dtype=float)
-    Kinv = np.linalg.inv(K)
+    Kinv = _inverse(K)
     w_C = np.asarray(omega_C, dtype=float)
     return [K @ rotvec_to_matrix(w_C * (s * tau)).T @ Kinv for s in (np.arange(n) + 0.5) / n - 0.5]
+
+
+def _inverse(K: np.ndarray) -> np.ndarray:
+    """``np.linalg.inv(K)``, kept for the last ``K`` (the camera's, at every frame): the same
+    values, computed once."""
+    key = K.tobytes()
+    if _inverse_cache and _inverse_cache[0] == key:
+        return _inverse_cache[1]
+    inv = np.linalg.inv(K)
+    inv.setflags(write=False)
+    _inverse_cache[:] = [key, inv]
+    return inv
+
+
+_inverse_cache: list = []
 
 
 _TILE_PX = 16
@@ -213,10 +261,54 @@ def _boxes(mask: np.ndarray) -> list[tuple[int, int, int, int]]:
     ]
 
 
+def _warps(
+    img: np.ndarray, Hs: Sequence[np.ndarray], rect: tuple[int, int, int, int]
+) -> np.ndarray:
+    """The sub-frames warped by the homographies ``Hs`` inside ``rect``: uint8 (n, h, w), a
+    buffer the next call reuses (those of :func:`_warp_mean`, before their mean)."""
+    import cv2
+
+    x0, y0, x1, y1 = rect
+    T = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+    planes = _scratch("planes", (len(Hs), y1 - y0, x1 - x0), np.uint8)
+    for k, H in enumerate(Hs):
+        dst = planes[k]
+        sub = cv2.warpPerspective(
+            img,
+            T @ H,
+            (x1 - x0, y1 - y0),
+            dst=dst,
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        if sub is not dst:  # OpenCV wrote a new array (it did not here): copy it in
+            dst[...] = sub
+    return planes
+
+
+_local = threading.local()
+
+
+def _scratch(name: str, shape: tuple[int, ...], dtype: type) -> np.ndarray:
+    """A C-contiguous array of ``shape`` at the head of a buffer of this thread's kept under
+    ``name`` (grown as needed, reused by the next call: no new pages for each frame's
+    temporaries)."""
+    n = math.prod(shape)
+    key = (name, np.dtype(dtype).str)
+    buf = getattr(_local, "buffers", None)
+    if buf is None:
+        buf = _local.buffers = {}
+    b = buf.get(key)
+    if b is None or b.size < n:
+        b = buf[key] = np.empty(max(n, 1), dtype=dtype)
+    return b[:n].reshape(shape)
+
+
 def _warp_mean(
     img: np.ndarray, Hs: Sequence[np.ndarray], rect: tuple[int, int, int, int]
 ) -> np.ndarray:
-    """The mean of the sub-frames warped by the homographies ``Hs`` inside ``rect``, float32."""
+    """The mean of the sub-frames warped by the homographies ``Hs`` inside ``rect``, float32
+    (NumPy and OpenCV: the reference of the tests)."""
     import cv2
 
     x0, y0, x1, y1 = rect
@@ -242,7 +334,7 @@ def blur_extent_px(
     key = (w.tobytes(), float(tau), int(width), int(height), K.tobytes())
     if _extent_cache and _extent_cache[0] == key:
         return _extent_cache[1]
-    H = K @ rotvec_to_matrix(w * tau).T @ np.linalg.inv(K)
+    H = K @ rotvec_to_matrix(w * tau).T @ _inverse(K)
     pts = np.array(
         [[0, 0, 1], [width, 0, 1], [0, height, 1], [width, height, 1], [width / 2, height / 2, 1]],
         float,
