@@ -25,6 +25,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .. import _core
 from ..rotations import quats_to_matrices
 from ..sim import tags
 from .observation import Prediction
@@ -130,6 +131,46 @@ def predicted_rects(
     the ids of those tags."""
     if not predicted:
         return [], []
+    ids = [int(i) for i in predicted]
+    # predicted_corners, _corner_boxes, _aligned and merge_rects in one C++ call: the same
+    # rectangles (the corners' floats may differ from NumPy's in the last bits).
+    rects, kept = _core.predicted_tag_rects(
+        [predicted[i] for i in ids],
+        float(K[0, 0]),
+        float(K[0, 2]),
+        float(K[1, 2]),
+        np.asarray(p_BC, dtype=float),
+        np.asarray(R_BC, dtype=float),
+        float(size),
+        _NEAR_M,
+        float(margin_px),
+        float(sigmas),
+        float(blur_px),
+        float(tags.BLACK_CELLS),
+        int(align),
+        int(width),
+        int(height),
+    )
+    return rects, [ids[k] for k in kept]
+
+
+def predicted_rects_numpy(
+    predicted: Prediction,
+    K: np.ndarray,
+    p_BC: np.ndarray,
+    R_BC: np.ndarray,
+    size: float,
+    width: int,
+    height: int,
+    *,
+    margin_px: float,
+    sigmas: float,
+    blur_px: float = 0.0,
+    align: int = 1,
+) -> tuple[list[Rect], list[int]]:
+    """:func:`predicted_rects` in NumPy and Python (the reference of the tests)."""
+    if not predicted:
+        return [], []
     ids, corners, sigma_px = predicted_corners(predicted, K, p_BC, R_BC, size)
     pads = margin_px + sigmas * sigma_px + 0.5 * blur_px
     boxes = _corner_boxes(corners, pads, width, height)
@@ -139,7 +180,7 @@ def predicted_rects(
         if boxes[k] is not None:
             rects.append(_aligned(boxes[k], align, width, height))
             seen.append(i)
-    return merge_rects(rects, align, width, height), seen
+    return merge_rects_python(rects, align, width, height), seen
 
 
 def _corner_boxes(
@@ -169,6 +210,16 @@ def corner_rect(
 ) -> Rect | None:
     """The aligned rectangle around a tag's corners (4, 2) padded by its white ring (side / 8)
     and ``pad`` px, clipped to the image; None when it misses the image or a corner is not finite."""
+    c = np.asarray(corners, dtype=float).reshape(1, 8)
+    return _core.corner_rects(
+        c, np.array([float(pad)]), float(tags.BLACK_CELLS), int(align), int(width), int(height)
+    )[0]
+
+
+def corner_rect_numpy(
+    corners: np.ndarray, pad: float, align: int, width: int, height: int
+) -> Rect | None:
+    """:func:`corner_rect` in NumPy (the reference of the tests)."""
     box = _corner_boxes(corners, np.array([pad]), width, height)[0]
     return None if box is None else _aligned(box, align, width, height)
 
@@ -182,7 +233,13 @@ def _aligned(r: Sequence[float], align: int, width: int, height: int) -> Rect:
 
 
 def merge_rects(rects: Sequence[Rect], align: int, width: int, height: int) -> list[Rect]:
-    """Rectangles that overlap (or touch) replaced by their bounding box until none do; sorted."""
+    """Rectangles that overlap (or touch) replaced by their bounding box until none do; sorted
+    (C++: :func:`merge_rects_python`'s integer steps)."""
+    return _core.merge_rects([tuple(int(v) for v in r) for r in rects], align, width, height)
+
+
+def merge_rects_python(rects: Sequence[Rect], align: int, width: int, height: int) -> list[Rect]:
+    """:func:`merge_rects` in Python (the reference of the tests)."""
     out = [tuple(int(v) for v in r) for r in rects]
     merged = True
     while merged:
