@@ -240,6 +240,37 @@ def test_the_regions_are_the_numpy_ones() -> None:
         )
 
 
+def test_the_frustum_cull_is_the_numpy_one() -> None:
+    import mujoco
+
+    from pcnmpc.sim.markers import MarkerSpec
+
+    xml = vision.mocap_scene_xml(CAM, [MarkerSpec(3, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))], 0.2)
+    xml = xml.replace(
+        "</worldbody>",
+        '<body name="box" pos="0 0 0.5"><freejoint/>'
+        '<geom type="box" size="0.05 0.08 0.03"/><geom type="capsule" size="0.03 0.1" '
+        'pos="0.1 0 0"/></body></worldbody>',
+    )
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    p, q = vision.look_at(CAM, (0.0, 0.0, 0.0), (0.0, 0.0, 1.5))
+    data.mocap_pos[0], data.mocap_quat[0] = p, q
+    cam = vision.RenderedCamera(model, data, CAM, 0.2, sensor=None, check_mount=False)
+    rng = np.random.default_rng(3)
+    seen = set()
+    for _ in range(3000):
+        data.qpos[:3] = rng.uniform([-3.0, -3.0, -0.5], [3.0, 3.0, 3.0])
+        quat = rng.normal(size=4)
+        data.qpos[3:7] = quat / np.linalg.norm(quat)
+        mujoco.mj_forward(model, data)
+        got = cam._cull.outside(data)
+        assert got == cam._cull.outside_numpy(data)
+        seen.add(got)
+    assert seen == {True, False}
+    cam.close()
+
+
 # --- A closed loop -------------------------------------------------------------------------------
 
 

@@ -308,6 +308,30 @@ void bind_rendered_frame(py::module_& m) {
       },
       py::arg("rects"), py::arg("align"), py::arg("width"), py::arg("height"),
       "roi.merge_rects: overlapping or touching rectangles merged, aligned, sorted.");
+  m.def(
+      "boxes_outside_frustum",
+      [](const Vector3d& cam_pos, const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>& cam_mat,
+         const Eigen::Ref<const Eigen::Matrix<double, -1, 3, Eigen::RowMajor>>& geom_xpos,
+         const Eigen::Ref<const Eigen::Matrix<double, -1, 9, Eigen::RowMajor>>& geom_xmat,
+         const std::vector<int>& ids,
+         const Eigen::Ref<const Eigen::Matrix<double, -1, 24, Eigen::RowMajor>>& corners,
+         const Eigen::Ref<const Eigen::Matrix<double, -1, 3, Eigen::RowMajor>>& normals,
+         const Eigen::Ref<const Eigen::VectorXd>& offsets) {
+        if (corners.rows() != static_cast<Eigen::Index>(ids.size()) ||
+            offsets.size() != normals.rows()) {
+          throw std::invalid_argument("boxes_outside_frustum: one box a geom, one offset a plane");
+        }
+        for (int g : ids) {
+          if (g < 0 || g >= geom_xpos.rows() || g >= geom_xmat.rows()) {
+            throw std::invalid_argument("boxes_outside_frustum: geom id out of range");
+          }
+        }
+        return boxes_outside_frustum(cam_pos, cam_mat, geom_xpos, geom_xmat, ids, corners, normals,
+                                     offsets);
+      },
+      py::arg("cam_pos"), py::arg("cam_mat"), py::arg("geom_xpos"), py::arg("geom_xmat"),
+      py::arg("ids"), py::arg("corners"), py::arg("normals"), py::arg("offsets"),
+      "rendered._FrustumCull.outside: every geom box beyond a plane of the camera's frustum.");
 }
 
 }  // namespace pcnmpc::bindings

@@ -315,4 +315,37 @@ std::vector<Rect> merge_rects(std::vector<Rect> out, int align, int width, int h
   return out;
 }
 
+bool boxes_outside_frustum(
+    const Vector3d& cam_pos, const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>& cam_mat,
+    const Eigen::Ref<const Eigen::Matrix<double, -1, 3, Eigen::RowMajor>>& geom_xpos,
+    const Eigen::Ref<const Eigen::Matrix<double, -1, 9, Eigen::RowMajor>>& geom_xmat,
+    const std::vector<int>& ids,
+    const Eigen::Ref<const Eigen::Matrix<double, -1, 24, Eigen::RowMajor>>& corners,
+    const Eigen::Ref<const Eigen::Matrix<double, -1, 3, Eigen::RowMajor>>& normals,
+    const Eigen::Ref<const Eigen::VectorXd>& offsets) {
+  const Eigen::Index planes = normals.rows();
+  for (std::size_t n = 0; n < ids.size(); ++n) {
+    const int g = ids[n];
+    const Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> Rg(
+        geom_xmat.row(g).data());
+    const Vector3d pg = geom_xpos.row(g).transpose();
+    bool beyond_one = false;
+    for (Eigen::Index j = 0; j < planes && !beyond_one; ++j) {
+      bool all = true;
+      for (int k = 0; k < 8 && all; ++k) {
+        const Vector3d c(corners(static_cast<Eigen::Index>(n), 3 * k),
+                         corners(static_cast<Eigen::Index>(n), 3 * k + 1),
+                         corners(static_cast<Eigen::Index>(n), 3 * k + 2));
+        Vector3d X = cam_mat.transpose() * (pg + Rg * c - cam_pos);
+        X[1] = -X[1];  // MuJoCo's camera -> OpenCV's
+        X[2] = -X[2];
+        all = normals.row(j).dot(X) > offsets[j];
+      }
+      beyond_one = all;
+    }
+    if (!beyond_one) return false;
+  }
+  return true;
+}
+
 }  // namespace pcnmpc

@@ -102,4 +102,19 @@ void corner_rects(const Eigen::Ref<const Eigen::Matrix<double, -1, 8, Eigen::Row
 // do, aligned, sorted.
 std::vector<Rect> merge_rects(std::vector<Rect> rects, int align, int width, int height);
 
+// --- Rendering -------------------------------------------------------------------------------
+
+// rendered.py's _FrustumCull.outside: whether every listed geom's box (corners (n x 24: 8 points
+// of 3, in the geom's frame)) lies beyond one plane of the camera's frustum (all 8 corners
+// n_j . X > d_j, X in OpenCV's camera frame), geoms placed by (geom_xpos, geom_xmat) rows `ids`
+// and the camera by (cam_xpos, cam_xmat, MuJoCo's: x right, y up, looking along -z).
+bool boxes_outside_frustum(
+    const Vector3d& cam_pos, const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>& cam_mat,
+    const Eigen::Ref<const Eigen::Matrix<double, -1, 3, Eigen::RowMajor>>& geom_xpos,
+    const Eigen::Ref<const Eigen::Matrix<double, -1, 9, Eigen::RowMajor>>& geom_xmat,
+    const std::vector<int>& ids,
+    const Eigen::Ref<const Eigen::Matrix<double, -1, 24, Eigen::RowMajor>>& corners,
+    const Eigen::Ref<const Eigen::Matrix<double, -1, 3, Eigen::RowMajor>>& normals,
+    const Eigen::Ref<const Eigen::VectorXd>& offsets);
+
 }  // namespace pcnmpc

@@ -14,6 +14,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from .. import _core
 from ..rotations import matrix_to_quat
 from ..sim.markers import MarkerSpec, apply_textures, mjcf_fragments, visual_xml
 from .detector import AprilTagDetector, Detection, DetectorSettings, refine_corners
@@ -591,8 +592,27 @@ class _FrustumCull:
             ]
         )
         self.offsets = np.array([-near, 0.0, 0.0, 0.0, 0.0])
+        self._id_list = [int(g) for g in ids]
+        self._corners24 = np.ascontiguousarray(self.corners.reshape(len(ids), 24))
 
     def outside(self, data: Any) -> bool:
+        """:meth:`outside_numpy` in one C++ call."""
+        if not self.enabled:
+            return False
+        c = self.camera_id
+        return _core.boxes_outside_frustum(
+            data.cam_xpos[c],
+            data.cam_xmat[c].reshape(3, 3),
+            data.geom_xpos,
+            data.geom_xmat,
+            self._id_list,
+            self._corners24,
+            self.normals,
+            self.offsets,
+        )
+
+    def outside_numpy(self, data: Any) -> bool:
+        """Whether every box is beyond one plane of the frustum, in NumPy (the reference)."""
         if not self.enabled:
             return False
         R = np.asarray(data.cam_xmat[self.camera_id]).reshape(3, 3)
