@@ -271,6 +271,44 @@ def test_the_frustum_cull_is_the_numpy_one() -> None:
     cam.close()
 
 
+def test_the_rgba_readback_is_mujocos_rgb_one() -> None:
+    import mujoco
+
+    from pcnmpc.sim.markers import MarkerSpec
+
+    markers = [MarkerSpec(i, (0.3 * i - 0.4, 0.1 * i, 0.0), (0.0, 0.0, 30.0 * i)) for i in range(4)]
+    xml = vision.mocap_scene_xml(CAM, markers, 0.2)
+    xml = xml.replace(
+        "</worldbody>",
+        '<geom type="box" size="0.05 0.08 0.03" pos="0.2 -0.3 0.1" rgba="0.8 0.3 0.1 1"/>'
+        "</worldbody>",
+    )
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    cam = vision.RenderedCamera(model, data, CAM, 0.2, sensor=None, check_mount=False)
+    assert cam._read_rgba is not None
+    rng = np.random.default_rng(4)
+    for k in range(6):
+        p, q = vision.look_at(CAM, (0.0, 0.0, 0.0), (rng.uniform(-0.5, 0.5), 0.2, 0.8 + 0.2 * k))
+        data.mocap_pos[0], data.mocap_quat[0] = p, q
+        mujoco.mj_forward(model, data)
+        W, H = cam.width, cam.height
+        c = (W // 2 - 90, H // 2 - 77, W // 2 + 67, H // 2 + 101)
+        for window in [None, (13, 7, 170, 201), c, (W - 179, H - 25, W, H), (1, 1, 2, 3)]:
+            got = np.full((H, W), 9, np.uint8)
+            ref = np.full((H, W), 9, np.uint8)
+            reader = cam._read_rgba
+            for out, fn in ((got, reader), (ref, None)):
+                cam._read_rgba = fn
+                cam._clean[...] = 9
+                cam._render_gl(None if window is None else [window])
+                out[...] = cam._clean
+            cam._read_rgba = reader
+            np.testing.assert_array_equal(got, ref)
+            assert len(np.unique(got)) > 2 or window is not None
+    cam.close()
+
+
 # --- A closed loop -------------------------------------------------------------------------------
 
 

@@ -180,6 +180,10 @@ class RenderedCamera:
         self._window_rendering = all(
             hasattr(self._renderer, a) for a in ("_mjr_context", "_gl_context")
         )
+        # glReadPixels of RGBA, MuJoCo's off-screen buffer's own format (None: mjr_readPixels).
+        self._read_rgba = _rgba_reader(self._renderer) if self._window_rendering else None
+        self._rgba = np.empty(4 * self.height * self.width, dtype=np.uint8)
+        self._rgba_address = self._rgba.ctypes.data
         self.last_rects: list[Rect] | None = None  # the last frame's regions (None: whole image)
         self.last_windows: list[Rect] | None = None  # the windows rendered (None: whole image)
         self._tracked: dict[int, tuple[np.ndarray, float]] = {}  # unmapped: corners, motion px
@@ -227,8 +231,41 @@ class RenderedCamera:
             for window in windows:
                 self._render_window(window)
             return
-        r.render(out=self._rgb)
-        cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._clean)
+        self._render_whole()
+
+    def _render_whole(self) -> None:
+        """The scene as built, rendered whole into ``self._clean``: ``mujoco.Renderer.render``
+        and the conversion to grey, or (:func:`_rgba_reader`) the same render read back as RGBA
+        (no conversion to RGB in Mesa), to grey, rows flipped: the same pixels."""
+        r = self._renderer
+        if self._read_rgba is None:
+            r.render(out=self._rgb)
+            cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._clean)
+            return
+        import mujoco
+
+        r._gl_context.make_current()
+        mujoco.mjr_render(mujoco.MjrRect(0, 0, self.width, self.height), r.scene, r._mjr_context)
+        self._read_gray(0, 0, self.width, self.height)
+
+    def _read_gray(self, x0: int, y0: int, x1: int, y1: int) -> None:
+        """The rendered pixels of the viewport ``(0, 0, x1 - x0, y1 - y0)`` (OpenGL's rows, bottom
+        first) into ``self._clean[y0:y1, x0:x1]`` as grey, row 0 on top."""
+        w, h = x1 - x0, y1 - y0
+        n = w * h
+        gray = self._scratch[:n].reshape(h, w)
+        if self._read_rgba is not None:
+            self._read_rgba(0, 0, w, h, _GL_RGBA, _GL_UNSIGNED_BYTE, self._rgba_address)
+            cv2.cvtColor(self._rgba[: 4 * n].reshape(h, w, 4), cv2.COLOR_RGBA2GRAY, dst=gray)
+        else:
+            import mujoco
+
+            # The window's pixels in the head of the whole frame's buffers (no new arrays).
+            rgb = self._rgb.reshape(-1)[: 3 * n].reshape(h, w, 3)
+            rect = mujoco.MjrRect(0, 0, w, h)
+            mujoco.mjr_readPixels(rgb, None, rect, self._renderer._mjr_context)
+            cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY, dst=gray)
+        self._clean[y0:y1, x0:x1] = gray[::-1]  # row 0 on top
 
     def _render_window(self, region: Rect) -> None:
         """Render the window ``region`` of the scene just built: its frustum is the full one's
@@ -254,13 +291,7 @@ class RenderedCamera:
             rect = mujoco.MjrRect(0, 0, x1 - x0, y1 - y0)
             r._gl_context.make_current()
             mujoco.mjr_render(rect, r.scene, r._mjr_context)
-            # The window's pixels in the head of the whole frame's buffers (no new arrays).
-            n = (y1 - y0) * (x1 - x0)
-            rgb = self._rgb.reshape(-1)[: 3 * n].reshape(y1 - y0, x1 - x0, 3)
-            mujoco.mjr_readPixels(rgb, None, rect, r._mjr_context)
-            gray = self._scratch[:n].reshape(y1 - y0, x1 - x0)
-            cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY, dst=gray)
-            self._clean[y0:y1, x0:x1] = gray[::-1]  # row 0 on top
+            self._read_gray(x0, y0, x1, y1)
         finally:
             for c, (cx, hw, b, t) in zip(cams, saved, strict=True):
                 c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top = cx, hw, b, t
@@ -293,8 +324,7 @@ class RenderedCamera:
         seed, omega_C, rects, windowed = self._pending
         self._pending = None
         if windowed:  # the scene still holds the frame's instant (see _render_window)
-            self._renderer.render(out=self._rgb)
-            cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._clean)
+            self._render_whole()
         if self.sensor is None:
             full = self._clean.copy()
         else:
@@ -508,6 +538,42 @@ class RenderedCamera:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+_GL_RGBA, _GL_UNSIGNED_BYTE = 0x1908, 0x1401
+
+
+def _rgba_reader(renderer: Any) -> Any:
+    """``glReadPixels(x, y, w, h, format, type, address)`` of the OpenGL library PyOpenGL loaded
+    for MuJoCo's context (a ctypes function of its own), or None.
+
+    ``mjr_readPixels`` of an off-screen buffer without multisampling is ``glReadPixels`` of
+    ``GL_RGB`` from the framebuffer the context keeps bound; Mesa converts its RGBA pixels to
+    RGB on the way (0.35 ms of a 480 x 480 frame). Read as RGBA and converted with OpenCV's
+    ``COLOR_RGBA2GRAY`` (the weights of ``COLOR_RGB2GRAY``) the grey image is the same, bit for
+    bit (tests/test_camera_core_paths.py)."""
+    import ctypes
+
+    import mujoco
+
+    con = getattr(renderer, "_mjr_context", None)
+    if (
+        con is None
+        or int(con.offSamples) != 0
+        or int(con.currentBuffer) != int(mujoco.mjtFramebuffer.mjFB_OFFSCREEN)
+    ):
+        return None
+    try:
+        from OpenGL import platform
+
+        address = ctypes.cast(platform.PLATFORM.GL.glReadPixels, ctypes.c_void_p).value
+    except Exception:  # no PyOpenGL, or a platform without the entry point
+        return None
+    if not address:
+        return None
+    c = ctypes
+    proto = c.CFUNCTYPE(None, c.c_int, c.c_int, c.c_int, c.c_int, c.c_uint, c.c_uint, c.c_void_p)
+    return proto(address)
 
 
 def _coarse_planes(model: Any) -> list[tuple[int, float]]:
