@@ -187,6 +187,17 @@ class RenderedCamera:
         self.last_rects: list[Rect] | None = None  # the last frame's regions (None: whole image)
         self.last_windows: list[Rect] | None = None  # the windows rendered (None: whole image)
         self._tracked: dict[int, tuple[np.ndarray, float]] = {}  # unmapped: corners, motion px
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Render the scene once whole and once in a window, discarded: llvmpipe compiles its
+        shaders (LLVM, 15-20 ms) at the first draws of a context, the first frame of a closed
+        loop would wait for them. Every frame renders what it reads (a whole frame clears the
+        buffer, a window reads only its own viewport): no image changes."""
+        self._render_gl()
+        if self._window_rendering:
+            self._render_gl([(0, 0, min(self.width, 64), min(self.height, 64))])
+        self._clean[...] = 0
 
     def render(self, omega_C: np.ndarray | None = None) -> np.ndarray:
         """Render the current MjData from the camera: grayscale uint8 (height, width), row 0 on top,
