@@ -62,14 +62,18 @@ def _blur_ref(model, img, K, omega_C):
     return out
 
 
-def _apply_sensor_ref(model, image, K, omega_C, rng):
+def _apply_sensor_ref(model, image, K, omega_C, rng, out=None):
     import cv2
 
     if model.ideal:
-        return np.array(image, dtype=np.uint8, copy=True)
-    img = _blur_ref(model, np.asarray(image, dtype=np.uint8), K, omega_C)
-    cv2.setRNGSeed(int(rng.integers(2**31)))
-    return sensor._noisy_numpy(model, img)
+        res = np.array(image, dtype=np.uint8, copy=True)
+    else:
+        img = _blur_ref(model, np.asarray(image, dtype=np.uint8), K, omega_C)
+        cv2.setRNGSeed(int(rng.integers(2**31)))
+        res = sensor._noisy_numpy(model, img)
+    if out is not None:
+        out[...] = res
+    return res
 
 
 def _apply_sensor_rects_ref(model, image, K, omega_C, rng, rects, out):

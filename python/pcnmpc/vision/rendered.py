@@ -219,7 +219,7 @@ class RenderedCamera:
             return
         if omega_C is None:
             omega_C = self.angular_velocity()
-        self._gray[...] = apply_sensor(self.sensor, self._clean, self._K, omega_C, self._rng)
+        apply_sensor(self.sensor, self._clean, self._K, omega_C, self._rng, out=self._gray)
 
     def _render_gl(self, windows: list[Rect] | None = None) -> None:
         """MuJoCo's image of the current MjData into ``self._clean`` (no sensor model); with
