@@ -90,8 +90,8 @@ def main() -> None:
         print(f"{name:48s} {v:7.3f} s {100 * v / total:5.1f} %   {inner}")
     if mode == "rendered":
         frames = calls("vision/rendered.py", "observe")
-        # pupil-apriltags' binding, or the C++ TagDetector (the corner refinement inside it)
-        detect = cum("vision/detector.py", "detect") + own("TagDetector")
+        # pupil-apriltags' binding, or the C++ TagDetector.detect (the refinement inside it)
+        detect = cum("vision/detector.py", "detect") + own("pcnmpc._core.detect>")
         parts = [
             (
                 "  rendering (update_scene, render, to gray)",
@@ -109,8 +109,8 @@ def main() -> None:
                 + cum_from("vision/sensor.py", "_blur_warps", "apply_sensor_rects")
                 + cum_from("vision/sensor.py", "_warp_mean", "apply_sensor_rects"),
             ),
-            ("  AprilTag detection (pupil_apriltags)", detect),
-            ("  corner refinement", cum("vision/detector.py", "refine_corners")),
+            ("  AprilTag detection (pupil_apriltags; C++: with the refinement)", detect),
+            ("  corner refinement (Python path)", cum("vision/detector.py", "refine_corners")),
             ("  pose path (estimate_all)", cum("vision/pose.py", "estimate_all")),
         ]
         cs = loop.camera.stats
