@@ -275,6 +275,24 @@ def test_the_frustum_cull_is_the_numpy_one() -> None:
     cam.close()
 
 
+def test_the_grey_conversion_is_opencvs_on_every_colour() -> None:
+    import cv2
+
+    v = np.arange(2**24, dtype=np.uint32)
+    rgba = np.stack([v >> 16, (v >> 8) & 255, v & 255, v % 7], -1).astype(np.uint8)
+    rgba = rgba.reshape(4096, 4096, 4)
+    ref = cv2.cvtColor(np.ascontiguousarray(rgba[..., :3]), cv2.COLOR_RGB2GRAY)
+    out = np.empty((4096, 4096), np.uint8)
+    _core.rgba_to_gray_flipped(rgba, out)
+    np.testing.assert_array_equal(out[::-1], ref)
+    np.testing.assert_array_equal(cv2.cvtColor(rgba, cv2.COLOR_RGBA2GRAY), ref)
+    small = np.ascontiguousarray(rgba[:37, :53])  # a view of a larger image as the output
+    big = np.full((40, 60), 5, np.uint8)
+    _core.rgba_to_gray_flipped(small, big[2:39, 4:57])
+    np.testing.assert_array_equal(big[2:39, 4:57], ref[:37, :53][::-1])
+    assert (big[:2] == 5).all() and (big[:, :4] == 5).all() and (big[39:] == 5).all()
+
+
 def test_the_rgba_readback_is_mujocos_rgb_one() -> None:
     import mujoco
 

@@ -309,6 +309,23 @@ void bind_rendered_frame(py::module_& m) {
       py::arg("rects"), py::arg("align"), py::arg("width"), py::arg("height"),
       "roi.merge_rects: overlapping or touching rectangles merged, aligned, sorted.");
   m.def(
+      "rgba_to_gray_flipped",
+      [](const py::array& rgba, py::array& out) {
+        if (rgba.ndim() != 3 || rgba.shape(2) != 4 ||
+            !rgba.dtype().is(py::dtype::of<std::uint8_t>()) ||
+            !(rgba.flags() & py::array::c_style)) {
+          throw std::invalid_argument("rgba: a C-contiguous (h, w, 4) uint8 array expected");
+        }
+        const auto o_ = view2<std::uint8_t>(out, "out", true);
+        if (o_.rows != rgba.shape(0) || o_.cols != rgba.shape(1)) {
+          throw std::invalid_argument("rgba_to_gray_flipped: shapes differ");
+        }
+        rgba_to_gray_flipped(static_cast<const std::uint8_t*>(rgba.data()), o_.cols, o_.rows,
+                             o_.data, o_.stride);
+      },
+      py::arg("rgba"), py::arg("out"),
+      "OpenCV's COLOR_RGBA2GRAY of (h, w, 4) uint8 pixels into out (h, w), rows reversed.");
+  m.def(
       "boxes_outside_frustum",
       [](const Vector3d& cam_pos, const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>& cam_mat,
          const Eigen::Ref<const Eigen::Matrix<double, -1, 3, Eigen::RowMajor>>& geom_xpos,

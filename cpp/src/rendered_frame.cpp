@@ -315,6 +315,18 @@ std::vector<Rect> merge_rects(std::vector<Rect> out, int align, int width, int h
   return out;
 }
 
+void rgba_to_gray_flipped(const std::uint8_t* rgba, int width, int height, std::uint8_t* out,
+                          int out_stride) {
+  for (int y = 0; y < height; ++y) {
+    const std::uint8_t* p = rgba + static_cast<std::ptrdiff_t>(y) * width * 4;
+    std::uint8_t* o = out + static_cast<std::ptrdiff_t>(height - 1 - y) * out_stride;
+    for (int x = 0; x < width; ++x) {
+      const std::uint32_t v = 9798u * p[4 * x] + 19235u * p[4 * x + 1] + 3735u * p[4 * x + 2];
+      o[x] = static_cast<std::uint8_t>((v + (1u << 14)) >> 15);
+    }
+  }
+}
+
 bool boxes_outside_frustum(
     const Vector3d& cam_pos, const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>& cam_mat,
     const Eigen::Ref<const Eigen::Matrix<double, -1, 3, Eigen::RowMajor>>& geom_xpos,

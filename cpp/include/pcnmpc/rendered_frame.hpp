@@ -104,6 +104,13 @@ std::vector<Rect> merge_rects(std::vector<Rect> rects, int align, int width, int
 
 // --- Rendering -------------------------------------------------------------------------------
 
+// OpenCV's COLOR_RGBA2GRAY (and COLOR_RGB2GRAY) of 8-bit pixels, (9798 R + 19235 G + 3735 B +
+// 2^14) >> 15 (OpenCV 4's 15-bit weights; the same grey levels as cv2.cvtColor on all 2^24 colours,
+// tests/test_camera_core_paths.py), of `height` rows of `width` RGBA pixels, written with the rows
+// in reverse order (OpenGL's bottom row first -> the image's top row first) into `out`.
+void rgba_to_gray_flipped(const std::uint8_t* rgba, int width, int height, std::uint8_t* out,
+                          int out_stride);
+
 // rendered.py's _FrustumCull.outside: whether every listed geom's box (corners (n x 24: 8 points
 // of 3, in the geom's frame)) lies beyond one plane of the camera's frustum (all 8 corners
 // n_j . X > d_j, X in OpenCV's camera frame), geoms placed by (geom_xpos, geom_xmat) rows `ids`

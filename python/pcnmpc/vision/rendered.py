@@ -264,18 +264,21 @@ class RenderedCamera:
         first) into ``self._clean[y0:y1, x0:x1]`` as grey, row 0 on top."""
         w, h = x1 - x0, y1 - y0
         n = w * h
-        gray = self._scratch[:n].reshape(h, w)
         if self._read_rgba is not None:
             self._read_rgba(0, 0, w, h, _GL_RGBA, _GL_UNSIGNED_BYTE, self._rgba_address)
-            cv2.cvtColor(self._rgba[: 4 * n].reshape(h, w, 4), cv2.COLOR_RGBA2GRAY, dst=gray)
-        else:
-            import mujoco
+            # COLOR_RGBA2GRAY's grey levels, rows flipped, in one pass (no OpenCV worker woken)
+            _core.rgba_to_gray_flipped(
+                self._rgba[: 4 * n].reshape(h, w, 4), self._clean[y0:y1, x0:x1]
+            )
+            return
+        import mujoco
 
-            # The window's pixels in the head of the whole frame's buffers (no new arrays).
-            rgb = self._rgb.reshape(-1)[: 3 * n].reshape(h, w, 3)
-            rect = mujoco.MjrRect(0, 0, w, h)
-            mujoco.mjr_readPixels(rgb, None, rect, self._renderer._mjr_context)
-            cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY, dst=gray)
+        # The window's pixels in the head of the whole frame's buffers (no new arrays).
+        rgb = self._rgb.reshape(-1)[: 3 * n].reshape(h, w, 3)
+        rect = mujoco.MjrRect(0, 0, w, h)
+        mujoco.mjr_readPixels(rgb, None, rect, self._renderer._mjr_context)
+        gray = self._scratch[:n].reshape(h, w)
+        cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY, dst=gray)
         self._clean[y0:y1, x0:x1] = gray[::-1]  # row 0 on top
 
     def _render_window(self, region: Rect) -> None:
@@ -561,8 +564,8 @@ def _rgba_reader(renderer: Any) -> Any:
     ``mjr_readPixels`` of an off-screen buffer without multisampling is ``glReadPixels`` of
     ``GL_RGB`` from the framebuffer the context keeps bound; Mesa converts its RGBA pixels to
     RGB on the way (0.35 ms of a 480 x 480 frame). Read as RGBA and converted with OpenCV's
-    ``COLOR_RGBA2GRAY`` (the weights of ``COLOR_RGB2GRAY``) the grey image is the same, bit for
-    bit (tests/test_camera_core_paths.py)."""
+    ``COLOR_RGB2GRAY`` weights (``_core.rgba_to_gray_flipped``) the grey image is the same, bit
+    for bit (tests/test_camera_core_paths.py)."""
     import ctypes
 
     import mujoco
