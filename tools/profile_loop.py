@@ -107,7 +107,8 @@ def main() -> None:
                 "    of which motion blur",
                 cum("vision/sensor.py", "blur")
                 + cum_from("vision/sensor.py", "_blur_warps", "apply_sensor_rects")
-                + cum_from("vision/sensor.py", "_warp_mean", "apply_sensor_rects"),
+                + cum_from("vision/sensor.py", "_warp_mean", "apply_sensor_rects")
+                + cum_from("vision/sensor.py", "_warps", "apply_sensor_rects"),
             ),
             ("  AprilTag detection (pupil_apriltags; C++: with the refinement)", detect),
             ("  corner refinement (Python path)", cum("vision/detector.py", "refine_corners")),
