@@ -14,6 +14,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from .. import _core
 from ..rotations import matrix_to_quat
 from ..sim.markers import MarkerSpec, apply_textures, mjcf_fragments, visual_xml
 from .detector import AprilTagDetector, Detection, DetectorSettings, refine_corners
@@ -55,6 +56,9 @@ def select_gl_backend() -> str:
 
 
 NEAR_CLIP_M = 0.02  # near clipping distance the rendered camera enforces, m
+
+# _core.TagDetector's rejection codes.
+_TAG_REJECTS = ("hamming", "decision_margin", "unknown_id")
 
 
 class RenderedCamera:
@@ -166,6 +170,8 @@ class RenderedCamera:
         self._K = self.estimator.intrinsics.matrix
         self._mj_velocity = np.zeros(6)
         self._detector = AprilTagDetector(self.detector_settings)
+        # The detection, its gates and the corner refinement in one C++ call (None: in Python).
+        self._tags = self._detector.core(self.detector_settings, self.known_ids)
         self._align = tile_alignment(self.detector_settings.decimation)
         self._since_full = 0  # frames since the last whole-image search
         # The rest of a region frame: (seed, omega_C, rects, only windows rendered).
@@ -174,9 +180,24 @@ class RenderedCamera:
         self._window_rendering = all(
             hasattr(self._renderer, a) for a in ("_mjr_context", "_gl_context")
         )
+        # glReadPixels of RGBA, MuJoCo's off-screen buffer's own format (None: mjr_readPixels).
+        self._read_rgba = _rgba_reader(self._renderer) if self._window_rendering else None
+        self._rgba = np.empty(4 * self.height * self.width, dtype=np.uint8)
+        self._rgba_address = self._rgba.ctypes.data
         self.last_rects: list[Rect] | None = None  # the last frame's regions (None: whole image)
         self.last_windows: list[Rect] | None = None  # the windows rendered (None: whole image)
         self._tracked: dict[int, tuple[np.ndarray, float]] = {}  # unmapped: corners, motion px
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Render the scene once whole and once in a window, discarded: llvmpipe compiles its
+        shaders (LLVM, 15-20 ms) at the first draws of a context, the first frame of a closed
+        loop would wait for them. Every frame renders what it reads (a whole frame clears the
+        buffer, a window reads only its own viewport): no image changes."""
+        self._render_gl()
+        if self._window_rendering:
+            self._render_gl([(0, 0, min(self.width, 64), min(self.height, 64))])
+        self._clean[...] = 0
 
     def render(self, omega_C: np.ndarray | None = None) -> np.ndarray:
         """Render the current MjData from the camera: grayscale uint8 (height, width), row 0 on top,
@@ -198,7 +219,7 @@ class RenderedCamera:
             return
         if omega_C is None:
             omega_C = self.angular_velocity()
-        self._gray[...] = apply_sensor(self.sensor, self._clean, self._K, omega_C, self._rng)
+        apply_sensor(self.sensor, self._clean, self._K, omega_C, self._rng, out=self._gray)
 
     def _render_gl(self, windows: list[Rect] | None = None) -> None:
         """MuJoCo's image of the current MjData into ``self._clean`` (no sensor model); with
@@ -221,8 +242,44 @@ class RenderedCamera:
             for window in windows:
                 self._render_window(window)
             return
-        r.render(out=self._rgb)
-        cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._clean)
+        self._render_whole()
+
+    def _render_whole(self) -> None:
+        """The scene as built, rendered whole into ``self._clean``: ``mujoco.Renderer.render``
+        and the conversion to grey, or (:func:`_rgba_reader`) the same render read back as RGBA
+        (no conversion to RGB in Mesa), to grey, rows flipped: the same pixels."""
+        r = self._renderer
+        if self._read_rgba is None:
+            r.render(out=self._rgb)
+            cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._clean)
+            return
+        import mujoco
+
+        r._gl_context.make_current()
+        mujoco.mjr_render(mujoco.MjrRect(0, 0, self.width, self.height), r.scene, r._mjr_context)
+        self._read_gray(0, 0, self.width, self.height)
+
+    def _read_gray(self, x0: int, y0: int, x1: int, y1: int) -> None:
+        """The rendered pixels of the viewport ``(0, 0, x1 - x0, y1 - y0)`` (OpenGL's rows, bottom
+        first) into ``self._clean[y0:y1, x0:x1]`` as grey, row 0 on top."""
+        w, h = x1 - x0, y1 - y0
+        n = w * h
+        if self._read_rgba is not None:
+            self._read_rgba(0, 0, w, h, _GL_RGBA, _GL_UNSIGNED_BYTE, self._rgba_address)
+            # COLOR_RGBA2GRAY's grey levels, rows flipped, in one pass (no OpenCV worker woken)
+            _core.rgba_to_gray_flipped(
+                self._rgba[: 4 * n].reshape(h, w, 4), self._clean[y0:y1, x0:x1]
+            )
+            return
+        import mujoco
+
+        # The window's pixels in the head of the whole frame's buffers (no new arrays).
+        rgb = self._rgb.reshape(-1)[: 3 * n].reshape(h, w, 3)
+        rect = mujoco.MjrRect(0, 0, w, h)
+        mujoco.mjr_readPixels(rgb, None, rect, self._renderer._mjr_context)
+        gray = self._scratch[:n].reshape(h, w)
+        cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY, dst=gray)
+        self._clean[y0:y1, x0:x1] = gray[::-1]  # row 0 on top
 
     def _render_window(self, region: Rect) -> None:
         """Render the window ``region`` of the scene just built: its frustum is the full one's
@@ -248,13 +305,7 @@ class RenderedCamera:
             rect = mujoco.MjrRect(0, 0, x1 - x0, y1 - y0)
             r._gl_context.make_current()
             mujoco.mjr_render(rect, r.scene, r._mjr_context)
-            # The window's pixels in the head of the whole frame's buffers (no new arrays).
-            n = (y1 - y0) * (x1 - x0)
-            rgb = self._rgb.reshape(-1)[: 3 * n].reshape(y1 - y0, x1 - x0, 3)
-            mujoco.mjr_readPixels(rgb, None, rect, r._mjr_context)
-            gray = self._scratch[:n].reshape(y1 - y0, x1 - x0)
-            cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY, dst=gray)
-            self._clean[y0:y1, x0:x1] = gray[::-1]  # row 0 on top
+            self._read_gray(x0, y0, x1, y1)
         finally:
             for c, (cx, hw, b, t) in zip(cams, saved, strict=True):
                 c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top = cx, hw, b, t
@@ -287,8 +338,7 @@ class RenderedCamera:
         seed, omega_C, rects, windowed = self._pending
         self._pending = None
         if windowed:  # the scene still holds the frame's instant (see _render_window)
-            self._renderer.render(out=self._rgb)
-            cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._clean)
+            self._render_whole()
         if self.sensor is None:
             full = self._clean.copy()
         else:
@@ -363,6 +413,14 @@ class RenderedCamera:
         full image; a tag found in two rectangles is kept once)."""
         d = self.detector_settings
         image = np.ascontiguousarray(image, dtype=np.uint8)
+        if self._tags is not None:
+            ids, hamming, margins, corners, rejects = self._tags.detect(image, rects)
+            for code in rejects:
+                self.stats.rejected[_TAG_REJECTS[code]] += 1
+            return [
+                Detection(i, c, h, m)
+                for i, c, h, m in zip(ids, list(corners), hamming, margins, strict=True)
+            ]
         if rects is None:
             raw = [(r, None) for r in self._detector.detect(image)]
         else:
@@ -496,6 +554,42 @@ class RenderedCamera:
         self.close()
 
 
+_GL_RGBA, _GL_UNSIGNED_BYTE = 0x1908, 0x1401
+
+
+def _rgba_reader(renderer: Any) -> Any:
+    """``glReadPixels(x, y, w, h, format, type, address)`` of the OpenGL library PyOpenGL loaded
+    for MuJoCo's context (a ctypes function of its own), or None.
+
+    ``mjr_readPixels`` of an off-screen buffer without multisampling is ``glReadPixels`` of
+    ``GL_RGB`` from the framebuffer the context keeps bound; Mesa converts its RGBA pixels to
+    RGB on the way (0.35 ms of a 480 x 480 frame). Read as RGBA and converted with OpenCV's
+    ``COLOR_RGB2GRAY`` weights (``_core.rgba_to_gray_flipped``) the grey image is the same, bit
+    for bit (tests/test_camera_core_paths.py)."""
+    import ctypes
+
+    import mujoco
+
+    con = getattr(renderer, "_mjr_context", None)
+    if (
+        con is None
+        or int(con.offSamples) != 0
+        or int(con.currentBuffer) != int(mujoco.mjtFramebuffer.mjFB_OFFSCREEN)
+    ):
+        return None
+    try:
+        from OpenGL import platform
+
+        address = ctypes.cast(platform.PLATFORM.GL.glReadPixels, ctypes.c_void_p).value
+    except Exception:  # no PyOpenGL, or a platform without the entry point
+        return None
+    if not address:
+        return None
+    c = ctypes
+    proto = c.CFUNCTYPE(None, c.c_int, c.c_int, c.c_int, c.c_int, c.c_uint, c.c_uint, c.c_void_p)
+    return proto(address)
+
+
 def _coarse_planes(model: Any) -> list[tuple[int, float]]:
     """Give the planes that are lit the same everywhere one rendering quad; returns the planes
     changed and their former grid spacings (to restore once the renderer is made).
@@ -578,8 +672,27 @@ class _FrustumCull:
             ]
         )
         self.offsets = np.array([-near, 0.0, 0.0, 0.0, 0.0])
+        self._id_list = [int(g) for g in ids]
+        self._corners24 = np.ascontiguousarray(self.corners.reshape(len(ids), 24))
 
     def outside(self, data: Any) -> bool:
+        """:meth:`outside_numpy` in one C++ call."""
+        if not self.enabled:
+            return False
+        c = self.camera_id
+        return _core.boxes_outside_frustum(
+            data.cam_xpos[c],
+            data.cam_xmat[c].reshape(3, 3),
+            data.geom_xpos,
+            data.geom_xmat,
+            self._id_list,
+            self._corners24,
+            self.normals,
+            self.offsets,
+        )
+
+    def outside_numpy(self, data: Any) -> bool:
+        """Whether every box is beyond one plane of the frustum, in NumPy (the reference)."""
         if not self.enabled:
             return False
         R = np.asarray(data.cam_xmat[self.camera_id]).reshape(3, 3)
