@@ -169,6 +169,10 @@ def test_riccati_sweeps_solve_the_node_system(nu: int, nx: int, nx1: int, generi
     np.testing.assert_allclose(dz, np.concatenate([du, dx]), rtol=1e-11, atol=1e-11)
     np.testing.assert_allclose(dxn, BAt.T @ dz + req, rtol=1e-11, atol=1e-11)
     np.testing.assert_allclose(dpi, P @ dxn + p1, rtol=1e-11, atol=1e-11)
+    # the predictor's sweep (duals=False): the same primal step to the bit, dpi not written
+    dz2, dxn2, dpi2 = _core._qpk_fwd(L, h, dz0, nu, Lp, req, p1, BAt, generic, duals=False)
+    assert np.array_equal(dz2, dz) and np.array_equal(dxn2, dxn)
+    assert np.all(dpi2 == 7.0)
 
 
 # ---- the zero-block structure (QpSettings.exploit_structure) -----------------------------------

@@ -428,22 +428,24 @@ void bind_kernel_hooks(py::module_& m) {
   m.def(
       "_qpk_fwd",
       [](const MatrixXd& L, const VectorXd& h, VectorXd dz, int nu, const MatrixXd& Lp,
-         const VectorXd& req, const VectorXd& p1, const MatrixXd& BAt, bool generic) {
+         const VectorXd& req, const VectorXd& p1, const MatrixXd& BAt, bool generic, bool duals) {
         const int nz = static_cast<int>(L.rows()), nx1 = static_cast<int>(Lp.rows());
         need(L.cols() == nz && h.size() == nz && dz.size() == nz && nu >= 0 && nu <= nz &&
                  Lp.cols() == nx1 && req.size() == nx1 && p1.size() == nx1 &&
                  BAt.rows() == nz && BAt.cols() == nx1,
              "sizes of L, h, dz, nu, Lp, req, p1, BAt");
         RowsPadded Lpad = padded(L, pad4(nz)), Bp = padded(BAt);
-        VectorXd dxn(nx1), dpi(nx1), t1(nx1);
-        kernel_set(generic, nu, nz - nu, nx1).fwd(nz, nu, Lpad.data(), pad4(nz), h.data(), dz.data(), nx1,
-                                Lp.data(), nx1, req.data(), p1.data(), Bp.data(), pad4(nz),
-                                dxn.data(), dpi.data(), t1.data());
+        VectorXd dxn(nx1), dpi = VectorXd::Constant(nx1, 7.0), t1(nx1);  // 7: left as it was
+        kernel_set(generic, nu, nz - nu, nx1)
+            .fwd(nz, nu, Lpad.data(), pad4(nz), h.data(), dz.data(), nx1, Lp.data(), nx1,
+                 req.data(), p1.data(), Bp.data(), pad4(nz), dxn.data(),
+                 duals ? dpi.data() : nullptr, t1.data());
         return py::make_tuple(dz, dxn, dpi);
       },
       py::arg("L"), py::arg("h"), py::arg("dz"), py::arg("nu"), py::arg("Lp"), py::arg("req"),
-      py::arg("p1"), py::arg("BAt"), py::arg("generic") = false,
-      "Testing hook: the forward Riccati sweep of one node, returns (dz, dxn, dpi).");
+      py::arg("p1"), py::arg("BAt"), py::arg("generic") = false, py::arg("duals") = true,
+      "Testing hook: the forward Riccati sweep of one node, returns (dz, dxn, dpi); duals false:\n"
+      "dpi not computed (returned as 7s).");
   bind_vector_hooks(m);
 }
 

@@ -845,8 +845,9 @@ struct OcpQpSolver::Workspace {
   // ---- Newton step --------------------------------------------------------------------------
 
   // Step for the right-hand sides in rs, rsl, rsu, req, rin and rc (complementarity); fills dz,
-  // dpi, dsl, dsu, dt, dlam. Uses the factorisation of the current iteration.
-  void newton() {
+  // dpi, dsl, dsu, dt, dlam. Uses the factorisation of the current iteration. duals false: dpi
+  // is left as it was (the predictor: its step length and complementarity need dz, dt, dlam).
+  void newton(bool duals = true) {
     const int nt = static_cast<int>(lam.size());
     // rho = (rc + lam rin) / t: 0 on absent sides
     vk->scaled_comp(nt, 1.0, rc.data(), lam.data(), rin.data(), tinv.data(), rho.data());
@@ -878,8 +879,8 @@ struct OcpQpSolver::Workspace {
       kn[k]->fwd(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, dz.data() + n.oz,
                  next ? n.nx1 : 0, next ? L[k + 1].data() + nn.nu * (ld1 + 1) : nullptr, ld1,
                  req.data() + n.oy, next ? h.data() + nn.oz + nn.nu : nullptr, BAt[k].data(),
-                 pad4(n.nz), next ? dz.data() + nn.oz + nn.nu : nullptr, dpi.data() + n.oy,
-                 tmp1.data() + n.oy);
+                 pad4(n.nz), next ? dz.data() + nn.oz + nn.nu : nullptr,
+                 duals ? dpi.data() + n.oy : nullptr, tmp1.data() + n.oy);
       recover_node(k);
     }
     // dlam = -(rc + lam dt) / t: 0 on absent sides (rc = dt = 0)
@@ -1203,8 +1204,8 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
     }
     double alpha = 1.0;
     if (w.m > 0) {
-      w.set_rc_affine();  // predictor: affine-scaling direction
-      w.newton();
+      w.set_rc_affine();  // predictor: affine-scaling direction (its dpi is not needed)
+      w.newton(false);
       const double a_aff = w.max_step();
       const double mu_aff = w.mu_after(a_aff);
       const double sigma = std::clamp(std::pow(mu_aff / std::max(res.mu, 1e-300), 3), 0.0, 1.0);

@@ -753,6 +753,7 @@ PCNMPC_INLINE void fwd_impl(int nz, int nu, const double* L, int ldl, const doub
   if (nx1 > 0) {
     for (int j = 0; j < nx1; ++j) dxn[j] = req[j];
     gemv_t<V>(nz, nx1, BAt, ldb, dz, dxn, true);
+    if (!dpi) return;  // the predictor: only the primal step
     trmv_lt<V>(nx1, Lp, ldp, dxn, t1);
     for (int i = 0; i < nx1; ++i) dpi[i] = p1[i];
     trmv_ln_add<V>(nx1, Lp, ldp, t1, dpi);

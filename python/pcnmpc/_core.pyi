@@ -150,6 +150,7 @@ def _qpk_fwd(
     p1: Array,
     BAt: Array,
     generic: bool = False,
+    duals: bool = True,
 ) -> tuple[Array, Array, Array]: ...
 
 # The element-wise kernels of the iteration (ocp_qp_kernels.hpp, VectorKernels) on 1-D arrays.

@@ -44,6 +44,7 @@ struct DenseKernels {
                double* t1, double* t2);
   // Forward sweep of a node: du = -Luu^-T (lu + Lxu' dx) from dz = [., dx] and h = [lu; .]
   // (written into dz[0:nu]), then dxn = BAt' dz + req and dpi = Lp Lp' dxn + p1; t1 nx1 scratch.
+  // dpi null: dpi not computed (the predictor's step length needs only the primal step).
   void (*fwd)(int nz, int nu, const double* L, int ldl, const double* h, double* dz, int nx1,
               const double* Lp, int ldp, const double* req, const double* p1, const double* BAt,
               int ldb, double* dxn, double* dpi, double* t1);
