@@ -222,6 +222,32 @@ PCNMPC_INLINE void trmm_impl(int mp, int m, const double* X, int ldx, const doub
   }
 }
 
+// The dense Y = X L with NB = mp / 4 row blocks known at compile time, one column of Y at a time:
+// each L[p, j] is broadcast once for all the row blocks (trmm_impl broadcasts it per block), and
+// every entry sums X[i, p] L[p, j] over p = j..m-1 in the same order as trmm_impl.
+template <class V, int NB>
+PCNMPC_INLINE void trmm_cols_impl(int m, const double* X, int ldx, const double* L, int ldl,
+                                  double* Y, int ldy) {
+  for (int j = 0; j < m; ++j) {
+    const double* lj = L + j * ldl;
+    const double* x = X + j * ldx;
+    V c[NB];
+    const double s0 = lj[j];
+    for (int b = 0; b < NB; ++b) c[b] = vload<V>(x + 4 * b) * s0;
+    int p = j + 1;
+    for (; p + 2 <= m; p += 2, x += 2 * ldx) {  // two per pass: half the loop's overhead
+      const double s = lj[p], t = lj[p + 1];
+      for (int b = 0; b < NB; ++b) c[b] += vload<V>(x + ldx + 4 * b) * s;
+      for (int b = 0; b < NB; ++b) c[b] += vload<V>(x + 2 * ldx + 4 * b) * t;
+    }
+    if (p < m) {
+      const double s = lj[p];
+      for (int b = 0; b < NB; ++b) c[b] += vload<V>(x + ldx + 4 * b) * s;
+    }
+    for (int b = 0; b < NB; ++b) vstore(Y + j * ldy + 4 * b, c[b]);
+  }
+}
+
 // ext[b] = 1 + the last column of X (mp x m) with a nonzero entry in rows 4b..4b+3 (0: none).
 // NaN counts as nonzero, so a non-finite X keeps the dense extents.
 inline void row_block_extents_impl(int mp, int m, const double* X, int ldx, int* ext) {
@@ -1192,7 +1218,7 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
       if (fixed && ext)                                                                           \
         trmm_impl<V, true>(NP, NX1, X, NP, L, ldl, Y, NP, ext);                                   \
       else if (fixed)                                                                             \
-        trmm_impl<V, false>(NP, NX1, X, NP, L, ldl, Y, NP, nullptr);                              \
+        trmm_cols_impl<V, NP / 4>(NX1, X, NP, L, ldl, Y, NP);                                     \
       else if (ext)                                                                               \
         trmm_impl<V, true>(mp, m, X, ldx, L, ldl, Y, ldy, ext);                                   \
       else                                                                                        \
