@@ -161,6 +161,9 @@ def test_riccati_sweeps_solve_the_node_system(nu: int, nx: int, nx1: int, generi
     lu = np.linalg.solve(Luu, hh[:nu]) if nu else np.zeros(0)
     want = np.concatenate([lu, hh[nu:] - Lxu @ lu])
     np.testing.assert_allclose(h, want, rtol=1e-11, atol=1e-11)
+    # the solver's way: with the factorisation's BAt Lp, h += (BAt Lp)(Lp' req) + BAt p1
+    hp = _core._qpk_back(L, h0, nu, Lp, req, p1, BAt, generic, product=True)
+    np.testing.assert_allclose(hp, want, rtol=1e-11, atol=1e-11)
 
     dx = rng.standard_normal(nx)
     dz0 = np.concatenate([np.full(nu, np.nan), dx])  # du is written, never read

@@ -409,22 +409,26 @@ void bind_kernel_hooks(py::module_& m) {
   m.def(
       "_qpk_back",
       [](const MatrixXd& L, VectorXd h, int nu, const MatrixXd& Lp, const VectorXd& req,
-         const VectorXd& p1, const MatrixXd& BAt, bool generic) {
+         const VectorXd& p1, const MatrixXd& BAt, bool generic, bool product) {
         const int nz = static_cast<int>(L.rows()), nx1 = static_cast<int>(Lp.rows());
         need(L.cols() == nz && h.size() == nz && nu >= 0 && nu <= nz && Lp.cols() == nx1 &&
                  req.size() == nx1 && p1.size() == nx1 && BAt.rows() == nz &&
                  BAt.cols() == nx1,
              "sizes of L, h, nu, Lp, req, p1, BAt");
         RowsPadded Lpad = padded(L, pad4(nz)), Bp = padded(BAt);
+        const MatrixXd BLp = BAt * Lp.triangularView<Eigen::Lower>();
+        RowsPadded BLpp = padded(BLp);
         VectorXd t1(nx1), t2(nx1);
-        kernel_set(generic, nu, nz - nu, nx1).back(nz, nu, Lpad.data(), pad4(nz), h.data(), nx1, Lp.data(), nx1,
-                                 req.data(), p1.data(), Bp.data(), pad4(nz), t1.data(),
-                                 t2.data());
+        kernel_set(generic, nu, nz - nu, nx1)
+            .back(nz, nu, Lpad.data(), pad4(nz), h.data(), nx1, Lp.data(), nx1, req.data(),
+                  p1.data(), Bp.data(), pad4(nz), t1.data(), t2.data(),
+                  product ? BLpp.data() : nullptr);
         return h;
       },
       py::arg("L"), py::arg("h"), py::arg("nu"), py::arg("Lp"), py::arg("req"), py::arg("p1"),
-      py::arg("BAt"), py::arg("generic") = false,
-      "Testing hook: the backward Riccati sweep of one node (ocp_qp_kernels.hpp), returns h.");
+      py::arg("BAt"), py::arg("generic") = false, py::arg("product") = false,
+      "Testing hook: the backward Riccati sweep of one node (ocp_qp_kernels.hpp), returns h;\n"
+      "product: with BAt Lp given (the solver's way).");
   m.def(
       "_qpk_fwd",
       [](const MatrixXd& L, const VectorXd& h, VectorXd dz, int nu, const MatrixXd& Lp,

@@ -852,7 +852,8 @@ struct OcpQpSolver::Workspace {
     // rho = (rc + lam rin) / t: 0 on absent sides
     vk->scaled_comp(nt, 1.0, rc.data(), lam.data(), rin.data(), tinv.data(), rho.data());
     for (int k = 0; k <= N; ++k) rhs_node(k);
-    // Backward: h_k -> [lu_k; p_k] in place (p_k: gradient of the cost-to-go at node k).
+    // Backward: h_k -> [lu_k; p_k] in place (p_k: gradient of the cost-to-go at node k), with the
+    // factorisation's BAt Lp (in U after the general rows' columns).
     for (int k = N; k >= 0; --k) {
       const Node& n = nd[k];
       const bool next = k < N && n.nx1 > 0;
@@ -861,7 +862,8 @@ struct OcpQpSolver::Workspace {
       kn[k]->back(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, next ? n.nx1 : 0,
                   next ? L[k + 1].data() + nn.nu * (ld1 + 1) : nullptr, ld1, req.data() + n.oy,
                   next ? h.data() + nn.oz + nn.nu : nullptr, BAt[k].data(), pad4(n.nz),
-                  tmp1.data() + n.oy, tmp2.data() + n.oy);
+                  tmp1.data() + n.oy, tmp2.data() + n.oy,
+                  next ? U[k].data() + static_cast<Index>(n.ng) * pad4(n.nz) : nullptr);
     }
     {  // x0 when it is a variable: P0 dx0 = -p0.
       const Node& n = nd[0];

@@ -566,6 +566,39 @@ PCNMPC_INLINE void gemv_t(int m, int n, const double* A, int lda, const double* 
   }
 }
 
+// y[0:m] += A x + B w (A, B m x n with the same leading dimension): two gemv_n in one pass.
+template <class V>
+PCNMPC_INLINE void gemv_n2(int m, int n, const double* A, const double* B, int lda, const double* x,
+                           const double* w, double* y) {
+  int i = 0;
+  for (; i + 8 <= m; i += 8) {
+    V y0 = vload<V>(y + i), y1 = vload<V>(y + i + 4);
+    const double *a = A + i, *b = B + i;
+    for (int j = 0; j < n; ++j, a += lda, b += lda) {
+      y0 += vload<V>(a) * x[j];
+      y1 += vload<V>(a + 4) * x[j];
+      y0 += vload<V>(b) * w[j];
+      y1 += vload<V>(b + 4) * w[j];
+    }
+    vstore(y + i, y0);
+    vstore(y + i + 4, y1);
+  }
+  for (; i + 4 <= m; i += 4) {
+    V y0 = vload<V>(y + i);
+    const double *a = A + i, *b = B + i;
+    for (int j = 0; j < n; ++j, a += lda, b += lda) {
+      y0 += vload<V>(a) * x[j];
+      y0 += vload<V>(b) * w[j];
+    }
+    vstore(y + i, y0);
+  }
+  for (; i < m; ++i) {
+    double yi = y[i];
+    for (int j = 0; j < n; ++j) yi += A[i + j * lda] * x[j] + B[i + j * lda] * w[j];
+    y[i] = yi;
+  }
+}
+
 // y = L' x, L lower triangular n x n (strict upper part not read).
 template <class V>
 PCNMPC_INLINE void trmv_lt(int n, const double* L, int ld, const double* x, double* y) {
@@ -727,15 +760,22 @@ PCNMPC_INLINE void dyn_impl(int nz, int nx1, const double* BAt, int ldb, const d
 
 // Backward Riccati sweep of node k on h (nz): h += BAt (Lp Lp' req + p1), then the first nu
 // columns of the forward substitution with L, leaving [lu; p] = [Luu^-1 h_u; h_x - Lxu lu] in h.
+// BLp (null: not used) = BAt Lp (the factorisation's product, leading dim ldb): then h += BLp
+// (Lp' req) + BAt p1 in one pass, without the product with the triangle Lp.
 template <class V>
 PCNMPC_INLINE void back_impl(int nz, int nu, const double* L, int ldl, double* h, int nx1,
                              const double* Lp, int ldp, const double* req, const double* p1,
-                             const double* BAt, int ldb, double* t1, double* t2) {
+                             const double* BAt, int ldb, double* t1, double* t2,
+                             const double* BLp) {
   if (nx1 > 0) {
     trmv_lt<V>(nx1, Lp, ldp, req, t1);
-    for (int i = 0; i < nx1; ++i) t2[i] = p1[i];
-    trmv_ln_add<V>(nx1, Lp, ldp, t1, t2);
-    gemv_n<V>(nz, nx1, BAt, ldb, t2, h);
+    if (BLp) {
+      gemv_n2<V>(nz, nx1, BLp, BAt, ldb, t1, p1, h);
+    } else {
+      for (int i = 0; i < nx1; ++i) t2[i] = p1[i];
+      trmv_ln_add<V>(nx1, Lp, ldp, t1, t2);
+      gemv_n<V>(nz, nx1, BAt, ldb, t2, h);
+    }
   }
   if (nu > kSmallNu) {
     for (int j = 0; j < nu; ++j) {
@@ -1178,8 +1218,9 @@ PCNMPC_INLINE void copy_tril_impl(int mp, int n, const double* A, double* B, int
   }                                                                                               \
   ATTR void back_##SUFFIX(int nz, int nu, const double* L, int ldl, double* h, int nx1,           \
                           const double* Lp, int ldp, const double* req, const double* p1,         \
-                          const double* BAt, int ldb, double* t1, double* t2) {                   \
-    back_impl<V>(nz, nu, L, ldl, h, nx1, Lp, ldp, req, p1, BAt, ldb, t1, t2);                     \
+                          const double* BAt, int ldb, double* t1, double* t2,                     \
+                          const double* BLp) {                                                    \
+    back_impl<V>(nz, nu, L, ldl, h, nx1, Lp, ldp, req, p1, BAt, ldb, t1, t2, BLp);                \
   }                                                                                               \
   ATTR void fwd_##SUFFIX(int nz, int nu, const double* L, int ldl, const double* h, double* dz,   \
                          int nx1, const double* Lp, int ldp, const double* req, const double* p1, \
@@ -1258,11 +1299,12 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
     }                                                                                             \
     ATTR static void back(int nz, int nu, const double* L, int ldl, double* h, int nx1,           \
                           const double* Lp, int ldp, const double* req, const double* p1,         \
-                          const double* BAt, int ldb, double* t1, double* t2) {                   \
+                          const double* BAt, int ldb, double* t1, double* t2,                     \
+                          const double* BLp) {                                                    \
       if (nz == NZ && nu == NU && ldl == NP && nx1 == NX1 && ldb == NP)                           \
-        back_impl<V>(NZ, NU, L, NP, h, NX1, Lp, ldp, req, p1, BAt, NP, t1, t2);                   \
+        back_impl<V>(NZ, NU, L, NP, h, NX1, Lp, ldp, req, p1, BAt, NP, t1, t2, BLp);              \
       else                                                                                        \
-        back_impl<V>(nz, nu, L, ldl, h, nx1, Lp, ldp, req, p1, BAt, ldb, t1, t2);                 \
+        back_impl<V>(nz, nu, L, ldl, h, nx1, Lp, ldp, req, p1, BAt, ldb, t1, t2, BLp);            \
     }                                                                                             \
     ATTR static void fwd(int nz, int nu, const double* L, int ldl, const double* h, double* dz,   \
                          int nx1, const double* Lp, int ldp, const double* req,                   \

@@ -138,7 +138,15 @@ def _qpk_stat(
 ) -> Array: ...
 def _qpk_dyn(BAt: Array, z: Array, b: Array, xn: Array, generic: bool = False) -> Array: ...
 def _qpk_back(
-    L: Array, h: Array, nu: int, Lp: Array, req: Array, p1: Array, BAt: Array, generic: bool = False
+    L: Array,
+    h: Array,
+    nu: int,
+    Lp: Array,
+    req: Array,
+    p1: Array,
+    BAt: Array,
+    generic: bool = False,
+    product: bool = False,
 ) -> Array: ...
 def _qpk_fwd(
     L: Array,

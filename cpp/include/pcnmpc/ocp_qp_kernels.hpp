@@ -39,9 +39,11 @@ struct DenseKernels {
   // Backward Riccati sweep of a node on h (nz): h += BAt (Lp Lp' req + p1), then the first nu
   // columns of the forward substitution with L, leaving [Luu^-1 h_u; h_x - Lxu Luu^-1 h_u] in h.
   // Lp: nx1 x nx1 lower triangular (ldp); t1, t2: nx1 scratch. nx1 = 0: no coupling term.
+  // BLp (null: not used; leading dim ldb): the product BAt Lp, so that the coupling term is
+  // BLp (Lp' req) + BAt p1, one pass over the two (no product with the triangle Lp).
   void (*back)(int nz, int nu, const double* L, int ldl, double* h, int nx1, const double* Lp,
-               int ldp, const double* req, const double* p1, const double* BAt, int ldb,
-               double* t1, double* t2);
+               int ldp, const double* req, const double* p1, const double* BAt, int ldb, double* t1,
+               double* t2, const double* BLp);
   // Forward sweep of a node: du = -Luu^-T (lu + Lxu' dx) from dz = [., dx] and h = [lu; .]
   // (written into dz[0:nu]), then dxn = BAt' dz + req and dpi = Lp Lp' dxn + p1; t1 nx1 scratch.
   // dpi null: dpi not computed (the predictor's step length needs only the primal step).
