@@ -376,6 +376,71 @@ PCNMPC_INLINE bool syrk_potrf_impl(int mp, int n, int k, const double* U, int ld
   const double e[4][4] = {{1, 0, 0, 0}, {0, 1, 0, 0}, {0, 0, 1, 0}, {0, 0, 0, 1}};
   for (int jb = 0; jb < n; jb += 4) {
     int i = jb;
+    if (((mp - i) >> 2) % 2 == 1 && mp - i >= 12) {
+      // An odd number of row blocks (the quadrotor's 5 and 3): the first three in one pass (12 x 4
+      // accumulators), so that the rest pair up below instead of leaving a 4-row pass.
+      double* m0 = M + i + jb * ldm;
+      const double* s0 = src + i + jb * ldm;
+      V c0 = vload<V>(s0), c1 = vload<V>(s0 + ldm), c2 = vload<V>(s0 + 2 * ldm),
+        c3 = vload<V>(s0 + 3 * ldm);
+      V d0 = vload<V>(s0 + 4), d1 = vload<V>(s0 + 4 + ldm), d2 = vload<V>(s0 + 4 + 2 * ldm),
+        d3 = vload<V>(s0 + 4 + 3 * ldm);
+      V e0 = vload<V>(s0 + 8), e1 = vload<V>(s0 + 8 + ldm), e2 = vload<V>(s0 + 8 + 2 * ldm),
+        e3 = vload<V>(s0 + 8 + 3 * ldm);
+      if (dg) add_diag<V>(e, dg + jb, c0, c1, c2, c3);  // (i == jb)
+      const int b = i >> 2;
+      const int p0 = Sp ? std::max(std::min({lo[b], lo[b + 1], lo[b + 2]}), lo[jb >> 2]) : 0;
+      const int p1 = Sp ? std::min(std::max({hi[b], hi[b + 1], hi[b + 2]}), hi[jb >> 2]) : k;
+      const double* a = U + i + p0 * ldu;
+      const double* bb = U + jb + p0 * ldu;
+      for (int p = p0; p < p1; ++p, a += ldu, bb += ldu) {
+        const V av = vload<V>(a), aw = vload<V>(a + 4), ax = vload<V>(a + 8);
+        const double b0 = bb[0], b1 = bb[1], b2 = bb[2], b3 = bb[3];
+        c0 += av * b0;
+        d0 += aw * b0;
+        e0 += ax * b0;
+        c1 += av * b1;
+        d1 += aw * b1;
+        e1 += ax * b1;
+        c2 += av * b2;
+        d2 += aw * b2;
+        e2 += ax * b2;
+        c3 += av * b3;
+        d3 += aw * b3;
+        e3 += ax * b3;
+      }
+      a = M + i;
+      bb = M + jb;
+      for (int p = 0; p < jb; ++p, a += ldm, bb += ldm) {
+        const V av = vload<V>(a), aw = vload<V>(a + 4), ax = vload<V>(a + 8);
+        const double b0 = bb[0], b1 = bb[1], b2 = bb[2], b3 = bb[3];
+        c0 -= av * b0;
+        d0 -= aw * b0;
+        e0 -= ax * b0;
+        c1 -= av * b1;
+        d1 -= aw * b1;
+        e1 -= ax * b1;
+        c2 -= av * b2;
+        d2 -= aw * b2;
+        e2 -= ax * b2;
+        c3 -= av * b3;
+        d3 -= aw * b3;
+        e3 -= ax * b3;
+      }
+      vstore(m0, c0);
+      vstore(m0 + ldm, c1);
+      vstore(m0 + 2 * ldm, c2);
+      vstore(m0 + 3 * ldm, c3);
+      vstore(m0 + 4, d0);
+      vstore(m0 + 4 + ldm, d1);
+      vstore(m0 + 4 + 2 * ldm, d2);
+      vstore(m0 + 4 + 3 * ldm, d3);
+      vstore(m0 + 8, e0);
+      vstore(m0 + 8 + ldm, e1);
+      vstore(m0 + 8 + 2 * ldm, e2);
+      vstore(m0 + 8 + 3 * ldm, e3);
+      i += 12;
+    }
     // Two row blocks per pass share the broadcasts of the panel's rows (8 x 4 accumulators): the
     // union of their U ranges is summed (U is zero outside each, so the extra terms are 0).
     for (; i + 8 <= mp; i += 8) {
