@@ -152,6 +152,8 @@ def test_riccati_sweeps_solve_the_node_system(nu: int, nx: int, nx1: int, generi
     Lt = np.tril(L)
     Lp = _lower(rng, nx1)
     P = Lp @ Lp.T
+    Lp = Lp + np.triu(rng.standard_normal((nx1, nx1)), 1)  # junk above the diagonal, never read
+    Lp[np.triu_indices(nx1, 1)[0][::3], np.triu_indices(nx1, 1)[1][::3]] = np.nan
     BAt = rng.standard_normal((nz, nx1))
     h0 = rng.standard_normal(nz)
     req, p1 = rng.standard_normal(nx1), rng.standard_normal(nx1)

@@ -664,6 +664,18 @@ PCNMPC_INLINE void gemv_n2(int m, int n, const double* A, const double* B, int l
   }
 }
 
+// The lanes r >= c of x, the others zero whatever they hold (a bit mask: NaN too): a column of a
+// 4 x 4 lower triangle without the strict upper part.
+alignas(32) constexpr long long kLanesFrom[4][4] = {
+    {-1, -1, -1, -1}, {0, -1, -1, -1}, {0, 0, -1, -1}, {0, 0, 0, -1}};
+PCNMPC_INLINE v4n lanes_from(v4n x, int c) {
+  return (v4n)((v4i)x & *reinterpret_cast<const v4i*>(kLanesFrom[c]));
+}
+PCNMPC_INLINE v4p lanes_from(v4p x, int c) {
+  const v2i* m = reinterpret_cast<const v2i*>(kLanesFrom[c]);
+  return {(v2)((v2i)x.lo & m[0]), (v2)((v2i)x.hi & m[1])};
+}
+
 // y = L' x, L lower triangular n x n (strict upper part not read).
 template <class V>
 PCNMPC_INLINE void trmv_lt(int n, const double* L, int ld, const double* x, double* y) {
@@ -671,12 +683,11 @@ PCNMPC_INLINE void trmv_lt(int n, const double* L, int ld, const double* x, doub
   for (; j + 4 <= n; j += 4) {
     const double* a0 = L + j * ld;
     const double *a1 = a0 + ld, *a2 = a1 + ld, *a3 = a2 + ld;
-    // the 4 x 4 triangle on the diagonal
-    double s0 = a0[j] * x[j] + a0[j + 1] * x[j + 1] + a0[j + 2] * x[j + 2] + a0[j + 3] * x[j + 3];
-    double s1 = a1[j + 1] * x[j + 1] + a1[j + 2] * x[j + 2] + a1[j + 3] * x[j + 3];
-    double s2 = a2[j + 2] * x[j + 2] + a2[j + 3] * x[j + 3];
-    double s3 = a3[j + 3] * x[j + 3];
-    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
+    // the 4 x 4 triangle on the diagonal as vectors, its strict upper part masked out
+    const V xj = vload<V>(x + j);
+    V c0 = vload<V>(a0 + j) * xj, c1 = lanes_from(vload<V>(a1 + j), 1) * xj;
+    V c2 = lanes_from(vload<V>(a2 + j), 2) * xj, c3 = lanes_from(vload<V>(a3 + j), 3) * xj;
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
     int i = j + 4;
     for (; i + 4 <= n; i += 4) {
       const V xv = vload<V>(x + i);
@@ -686,8 +697,7 @@ PCNMPC_INLINE void trmv_lt(int n, const double* L, int ld, const double* x, doub
       c3 += vload<V>(a3 + i) * xv;
     }
     if (i == n) {  // no tail: the four sums in one vector
-      const double d[4] = {s0, s1, s2, s3};
-      vstore(y + j, hsum4(c0, c1, c2, c3) + vload<V>(d));
+      vstore(y + j, hsum4(c0, c1, c2, c3));
       continue;
     }
     s0 += hsum(c0), s1 += hsum(c1), s2 += hsum(c2), s3 += hsum(c3);
@@ -710,14 +720,13 @@ PCNMPC_INLINE void trmv_ln_add(int n, const double* L, int ld, const double* x, 
     V acc = vload<V>(y + i);
     const double* a = L + i;
     for (int j = 0; j < i; ++j, a += ld) acc += vload<V>(a) * x[j];
-    vstore(y + i, acc);
-    // the 4 x 4 triangle on the diagonal
+    // the 4 x 4 triangle on the diagonal as vectors, its strict upper part masked out
     const double* d = L + i + i * ld;
-    y[i] += d[0] * x[i];
-    y[i + 1] += d[1] * x[i] + d[1 + ld] * x[i + 1];
-    y[i + 2] += d[2] * x[i] + d[2 + ld] * x[i + 1] + d[2 + 2 * ld] * x[i + 2];
-    y[i + 3] +=
-        d[3] * x[i] + d[3 + ld] * x[i + 1] + d[3 + 2 * ld] * x[i + 2] + d[3 + 3 * ld] * x[i + 3];
+    acc += vload<V>(d) * x[i];
+    acc += lanes_from(vload<V>(d + ld), 1) * x[i + 1];
+    acc += lanes_from(vload<V>(d + 2 * ld), 2) * x[i + 2];
+    acc += lanes_from(vload<V>(d + 3 * ld), 3) * x[i + 3];
+    vstore(y + i, acc);
   }
   if (i < n && n >= 4) {
     // The r = n - i rows left: the 4-row block ending at row n (in bounds, it overlaps the last
