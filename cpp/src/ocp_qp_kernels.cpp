@@ -636,26 +636,28 @@ template <class V>
 PCNMPC_INLINE void gemv_n2(int m, int n, const double* A, const double* B, int lda, const double* x,
                            const double* w, double* y) {
   int i = 0;
+  // The two products in their own accumulators (two chains of n FMAs, not one of 2n; in the
+  // backward sweep only B w waits for the previous node), added at the end.
   for (; i + 8 <= m; i += 8) {
-    V y0 = vload<V>(y + i), y1 = vload<V>(y + i + 4);
+    V y0 = vload<V>(y + i), y1 = vload<V>(y + i + 4), z0 = {}, z1 = {};
     const double *a = A + i, *b = B + i;
     for (int j = 0; j < n; ++j, a += lda, b += lda) {
       y0 += vload<V>(a) * x[j];
       y1 += vload<V>(a + 4) * x[j];
-      y0 += vload<V>(b) * w[j];
-      y1 += vload<V>(b + 4) * w[j];
+      z0 += vload<V>(b) * w[j];
+      z1 += vload<V>(b + 4) * w[j];
     }
-    vstore(y + i, y0);
-    vstore(y + i + 4, y1);
+    vstore(y + i, y0 + z0);
+    vstore(y + i + 4, y1 + z1);
   }
   for (; i + 4 <= m; i += 4) {
-    V y0 = vload<V>(y + i);
+    V y0 = vload<V>(y + i), z0 = {};
     const double *a = A + i, *b = B + i;
     for (int j = 0; j < n; ++j, a += lda, b += lda) {
       y0 += vload<V>(a) * x[j];
-      y0 += vload<V>(b) * w[j];
+      z0 += vload<V>(b) * w[j];
     }
-    vstore(y + i, y0);
+    vstore(y + i, y0 + z0);
   }
   for (; i < m; ++i) {
     double yi = y[i];
@@ -859,10 +861,11 @@ PCNMPC_INLINE void back_impl(int nz, int nu, const double* L, int ldl, double* h
     }
     return;
   }
-  // h_u = Luu^-1 h_u in the (small) triangle, then h_x -= Lxu h_u in one vectorised pass.
+  // h_u = Luu^-1 h_u in the (small) triangle, then h_x -= Lxu h_u in one vectorised pass. The
+  // reciprocals of the pivots do not depend on h: their divisions stay off the sweep's chain.
   for (int j = 0; j < nu; ++j) {
     const double* c = L + j * ldl;
-    h[j] /= c[j];
+    h[j] *= 1.0 / c[j];
     for (int i = j + 1; i < nu; ++i) h[i] -= h[j] * c[i];
   }
   gemv_n<V, true>(nz - nu, nu, L + nu, ldl, h, h + nu);
@@ -887,7 +890,7 @@ PCNMPC_INLINE void fwd_impl(int nz, int nu, const double* L, int ldl, const doub
       const double* c = L + j * ldl;
       double sj = h[j] + t[j];
       for (int i = j + 1; i < nu; ++i) sj += c[i] * dz[i];
-      dz[j] = -sj / c[j];
+      dz[j] = -sj * (1.0 / c[j]);  // (the division off the chain, as in back_impl)
     }
   }
   if (nx1 > 0) {
