@@ -860,6 +860,12 @@ def _base() -> Q.OcpQp:
         lambda p: p.C[2].__setitem__((0, 14), np.inf),
         lambda p: p.D[1].__setitem__((0, 2), np.nan),
         lambda p: p.Zu[3].__setitem__(0, np.inf),
+        # the inner nodes' fixed-size copies (nu, nx = 4, 16), their last entries
+        lambda p: p.q[2].__setitem__(15, np.nan),
+        lambda p: p.r[2].__setitem__(3, np.inf),
+        lambda p: p.R[2].__setitem__((3, 3), np.nan),
+        lambda p: p.A[3].__setitem__((15, 15), -np.inf),
+        lambda p: p.B[3].__setitem__((15, 3), np.nan),
     ],
     ids=[
         "Q-nan",
@@ -881,6 +887,11 @@ def _base() -> Q.OcpQp:
         "C-inf",
         "D-nan",
         "Zu-inf",
+        "q-inner-nan",
+        "r-inner-inf",
+        "R-inner-nan",
+        "A-last-inf",
+        "B-last-nan",
     ],
 )
 def test_invalid_input_reported(corrupt) -> None:

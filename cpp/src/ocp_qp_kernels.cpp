@@ -1396,10 +1396,21 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
                             const double* dl) {                                                   \
       return step_impl<V>(n, t, dt, l, dl);                                                       \
     }                                                                                             \
+    /* The setup's copies of A, B (into BAt), Q, R, q and b on their fixed sizes. */              \
     ATTR static double transpose(int m, int n, const double* A, int lda, double* B, int ldb) {  \
+      if (m == NX1 && n == NX && lda == NX1 && ldb == NP)                                         \
+        return transpose_impl<V>(NX1, NX, A, NX1, B, NP);                                         \
+      if (m == NX1 && n == NU && lda == NX1 && ldb == NP)                                         \
+        return transpose_impl<V>(NX1, NU, A, NX1, B, NP);                                         \
       return transpose_impl<V>(m, n, A, lda, B, ldb);                                             \
     }                                                                                             \
     ATTR static double copy(int m, int n, const double* A, int lda, double* B, int ldb) {       \
+      if (m == NX && n == NX && lda == NX && ldb == NP)                                           \
+        return copy_impl<V>(NX, NX, A, NX, B, NP);                                                \
+      if (m == NU && n == NU && lda == NU && ldb == NP)                                           \
+        return copy_impl<V>(NU, NU, A, NU, B, NP);                                                \
+      if (n == 1 && m == NX) return copy_impl<V>(NX, 1, A, NX, B, NX);                            \
+      if (n == 1 && m == NU) return copy_impl<V>(NU, 1, A, NU, B, NU);                            \
       return copy_impl<V>(m, n, A, lda, B, ldb);                                                  \
     }                                                                                             \
     ATTR static void copy_tril(int mp, int n, const double* A, double* B, int ld) {              \
