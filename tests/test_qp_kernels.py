@@ -152,6 +152,8 @@ def test_riccati_sweeps_solve_the_node_system(nu: int, nx: int, nx1: int, generi
     Lt = np.tril(L)
     Lp = _lower(rng, nx1)
     P = Lp @ Lp.T
+    Lp = Lp + np.triu(rng.standard_normal((nx1, nx1)), 1)  # junk above the diagonal, never read
+    Lp[np.triu_indices(nx1, 1)[0][::3], np.triu_indices(nx1, 1)[1][::3]] = np.nan
     BAt = rng.standard_normal((nz, nx1))
     h0 = rng.standard_normal(nz)
     req, p1 = rng.standard_normal(nx1), rng.standard_normal(nx1)
@@ -161,6 +163,9 @@ def test_riccati_sweeps_solve_the_node_system(nu: int, nx: int, nx1: int, generi
     lu = np.linalg.solve(Luu, hh[:nu]) if nu else np.zeros(0)
     want = np.concatenate([lu, hh[nu:] - Lxu @ lu])
     np.testing.assert_allclose(h, want, rtol=1e-11, atol=1e-11)
+    # the solver's way: with the factorisation's BAt Lp, h += (BAt Lp)(Lp' req) + BAt p1
+    hp = _core._qpk_back(L, h0, nu, Lp, req, p1, BAt, generic, product=True)
+    np.testing.assert_allclose(hp, want, rtol=1e-11, atol=1e-11)
 
     dx = rng.standard_normal(nx)
     dz0 = np.concatenate([np.full(nu, np.nan), dx])  # du is written, never read
@@ -169,6 +174,10 @@ def test_riccati_sweeps_solve_the_node_system(nu: int, nx: int, nx1: int, generi
     np.testing.assert_allclose(dz, np.concatenate([du, dx]), rtol=1e-11, atol=1e-11)
     np.testing.assert_allclose(dxn, BAt.T @ dz + req, rtol=1e-11, atol=1e-11)
     np.testing.assert_allclose(dpi, P @ dxn + p1, rtol=1e-11, atol=1e-11)
+    # the predictor's sweep (duals=False): the same primal step to the bit, dpi not written
+    dz2, dxn2, dpi2 = _core._qpk_fwd(L, h, dz0, nu, Lp, req, p1, BAt, generic, duals=False)
+    assert np.array_equal(dz2, dz) and np.array_equal(dxn2, dxn)
+    assert np.all(dpi2 == 7.0)
 
 
 # ---- the zero-block structure (QpSettings.exploit_structure) -----------------------------------

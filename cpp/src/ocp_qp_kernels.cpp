@@ -222,6 +222,32 @@ PCNMPC_INLINE void trmm_impl(int mp, int m, const double* X, int ldx, const doub
   }
 }
 
+// The dense Y = X L with NB = mp / 4 row blocks known at compile time, one column of Y at a time:
+// each L[p, j] is broadcast once for all the row blocks (trmm_impl broadcasts it per block), and
+// every entry sums X[i, p] L[p, j] over p = j..m-1 in the same order as trmm_impl.
+template <class V, int NB>
+PCNMPC_INLINE void trmm_cols_impl(int m, const double* X, int ldx, const double* L, int ldl,
+                                  double* Y, int ldy) {
+  for (int j = 0; j < m; ++j) {
+    const double* lj = L + j * ldl;
+    const double* x = X + j * ldx;
+    V c[NB];
+    const double s0 = lj[j];
+    for (int b = 0; b < NB; ++b) c[b] = vload<V>(x + 4 * b) * s0;
+    int p = j + 1;
+    for (; p + 2 <= m; p += 2, x += 2 * ldx) {  // two per pass: half the loop's overhead
+      const double s = lj[p], t = lj[p + 1];
+      for (int b = 0; b < NB; ++b) c[b] += vload<V>(x + ldx + 4 * b) * s;
+      for (int b = 0; b < NB; ++b) c[b] += vload<V>(x + 2 * ldx + 4 * b) * t;
+    }
+    if (p < m) {
+      const double s = lj[p];
+      for (int b = 0; b < NB; ++b) c[b] += vload<V>(x + ldx + 4 * b) * s;
+    }
+    for (int b = 0; b < NB; ++b) vstore(Y + j * ldy + 4 * b, c[b]);
+  }
+}
+
 // ext[b] = 1 + the last column of X (mp x m) with a nonzero entry in rows 4b..4b+3 (0: none).
 // NaN counts as nonzero, so a non-finite X keeps the dense extents.
 inline void row_block_extents_impl(int mp, int m, const double* X, int ldx, int* ext) {
@@ -350,6 +376,71 @@ PCNMPC_INLINE bool syrk_potrf_impl(int mp, int n, int k, const double* U, int ld
   const double e[4][4] = {{1, 0, 0, 0}, {0, 1, 0, 0}, {0, 0, 1, 0}, {0, 0, 0, 1}};
   for (int jb = 0; jb < n; jb += 4) {
     int i = jb;
+    if (((mp - i) >> 2) % 2 == 1 && mp - i >= 12) {
+      // An odd number of row blocks (the quadrotor's 5 and 3): the first three in one pass (12 x 4
+      // accumulators), so that the rest pair up below instead of leaving a 4-row pass.
+      double* m0 = M + i + jb * ldm;
+      const double* s0 = src + i + jb * ldm;
+      V c0 = vload<V>(s0), c1 = vload<V>(s0 + ldm), c2 = vload<V>(s0 + 2 * ldm),
+        c3 = vload<V>(s0 + 3 * ldm);
+      V d0 = vload<V>(s0 + 4), d1 = vload<V>(s0 + 4 + ldm), d2 = vload<V>(s0 + 4 + 2 * ldm),
+        d3 = vload<V>(s0 + 4 + 3 * ldm);
+      V e0 = vload<V>(s0 + 8), e1 = vload<V>(s0 + 8 + ldm), e2 = vload<V>(s0 + 8 + 2 * ldm),
+        e3 = vload<V>(s0 + 8 + 3 * ldm);
+      if (dg) add_diag<V>(e, dg + jb, c0, c1, c2, c3);  // (i == jb)
+      const int b = i >> 2;
+      const int p0 = Sp ? std::max(std::min({lo[b], lo[b + 1], lo[b + 2]}), lo[jb >> 2]) : 0;
+      const int p1 = Sp ? std::min(std::max({hi[b], hi[b + 1], hi[b + 2]}), hi[jb >> 2]) : k;
+      const double* a = U + i + p0 * ldu;
+      const double* bb = U + jb + p0 * ldu;
+      for (int p = p0; p < p1; ++p, a += ldu, bb += ldu) {
+        const V av = vload<V>(a), aw = vload<V>(a + 4), ax = vload<V>(a + 8);
+        const double b0 = bb[0], b1 = bb[1], b2 = bb[2], b3 = bb[3];
+        c0 += av * b0;
+        d0 += aw * b0;
+        e0 += ax * b0;
+        c1 += av * b1;
+        d1 += aw * b1;
+        e1 += ax * b1;
+        c2 += av * b2;
+        d2 += aw * b2;
+        e2 += ax * b2;
+        c3 += av * b3;
+        d3 += aw * b3;
+        e3 += ax * b3;
+      }
+      a = M + i;
+      bb = M + jb;
+      for (int p = 0; p < jb; ++p, a += ldm, bb += ldm) {
+        const V av = vload<V>(a), aw = vload<V>(a + 4), ax = vload<V>(a + 8);
+        const double b0 = bb[0], b1 = bb[1], b2 = bb[2], b3 = bb[3];
+        c0 -= av * b0;
+        d0 -= aw * b0;
+        e0 -= ax * b0;
+        c1 -= av * b1;
+        d1 -= aw * b1;
+        e1 -= ax * b1;
+        c2 -= av * b2;
+        d2 -= aw * b2;
+        e2 -= ax * b2;
+        c3 -= av * b3;
+        d3 -= aw * b3;
+        e3 -= ax * b3;
+      }
+      vstore(m0, c0);
+      vstore(m0 + ldm, c1);
+      vstore(m0 + 2 * ldm, c2);
+      vstore(m0 + 3 * ldm, c3);
+      vstore(m0 + 4, d0);
+      vstore(m0 + 4 + ldm, d1);
+      vstore(m0 + 4 + 2 * ldm, d2);
+      vstore(m0 + 4 + 3 * ldm, d3);
+      vstore(m0 + 8, e0);
+      vstore(m0 + 8 + ldm, e1);
+      vstore(m0 + 8 + 2 * ldm, e2);
+      vstore(m0 + 8 + 3 * ldm, e3);
+      i += 12;
+    }
     // Two row blocks per pass share the broadcasts of the panel's rows (8 x 4 accumulators): the
     // union of their U ranges is summed (U is zero outside each, so the extra terms are 0).
     for (; i + 8 <= mp; i += 8) {
@@ -540,6 +631,53 @@ PCNMPC_INLINE void gemv_t(int m, int n, const double* A, int lda, const double* 
   }
 }
 
+// y[0:m] += A x + B w (A, B m x n with the same leading dimension): two gemv_n in one pass.
+template <class V>
+PCNMPC_INLINE void gemv_n2(int m, int n, const double* A, const double* B, int lda, const double* x,
+                           const double* w, double* y) {
+  int i = 0;
+  // The two products in their own accumulators (two chains of n FMAs, not one of 2n; in the
+  // backward sweep only B w waits for the previous node), added at the end.
+  for (; i + 8 <= m; i += 8) {
+    V y0 = vload<V>(y + i), y1 = vload<V>(y + i + 4), z0 = {}, z1 = {};
+    const double *a = A + i, *b = B + i;
+    for (int j = 0; j < n; ++j, a += lda, b += lda) {
+      y0 += vload<V>(a) * x[j];
+      y1 += vload<V>(a + 4) * x[j];
+      z0 += vload<V>(b) * w[j];
+      z1 += vload<V>(b + 4) * w[j];
+    }
+    vstore(y + i, y0 + z0);
+    vstore(y + i + 4, y1 + z1);
+  }
+  for (; i + 4 <= m; i += 4) {
+    V y0 = vload<V>(y + i), z0 = {};
+    const double *a = A + i, *b = B + i;
+    for (int j = 0; j < n; ++j, a += lda, b += lda) {
+      y0 += vload<V>(a) * x[j];
+      z0 += vload<V>(b) * w[j];
+    }
+    vstore(y + i, y0 + z0);
+  }
+  for (; i < m; ++i) {
+    double yi = y[i];
+    for (int j = 0; j < n; ++j) yi += A[i + j * lda] * x[j] + B[i + j * lda] * w[j];
+    y[i] = yi;
+  }
+}
+
+// The lanes r >= c of x, the others zero whatever they hold (a bit mask: NaN too): a column of a
+// 4 x 4 lower triangle without the strict upper part.
+alignas(32) constexpr long long kLanesFrom[4][4] = {
+    {-1, -1, -1, -1}, {0, -1, -1, -1}, {0, 0, -1, -1}, {0, 0, 0, -1}};
+PCNMPC_INLINE v4n lanes_from(v4n x, int c) {
+  return (v4n)((v4i)x & *reinterpret_cast<const v4i*>(kLanesFrom[c]));
+}
+PCNMPC_INLINE v4p lanes_from(v4p x, int c) {
+  const v2i* m = reinterpret_cast<const v2i*>(kLanesFrom[c]);
+  return {(v2)((v2i)x.lo & m[0]), (v2)((v2i)x.hi & m[1])};
+}
+
 // y = L' x, L lower triangular n x n (strict upper part not read).
 template <class V>
 PCNMPC_INLINE void trmv_lt(int n, const double* L, int ld, const double* x, double* y) {
@@ -547,12 +685,11 @@ PCNMPC_INLINE void trmv_lt(int n, const double* L, int ld, const double* x, doub
   for (; j + 4 <= n; j += 4) {
     const double* a0 = L + j * ld;
     const double *a1 = a0 + ld, *a2 = a1 + ld, *a3 = a2 + ld;
-    // the 4 x 4 triangle on the diagonal
-    double s0 = a0[j] * x[j] + a0[j + 1] * x[j + 1] + a0[j + 2] * x[j + 2] + a0[j + 3] * x[j + 3];
-    double s1 = a1[j + 1] * x[j + 1] + a1[j + 2] * x[j + 2] + a1[j + 3] * x[j + 3];
-    double s2 = a2[j + 2] * x[j + 2] + a2[j + 3] * x[j + 3];
-    double s3 = a3[j + 3] * x[j + 3];
-    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
+    // the 4 x 4 triangle on the diagonal as vectors, its strict upper part masked out
+    const V xj = vload<V>(x + j);
+    V c0 = vload<V>(a0 + j) * xj, c1 = lanes_from(vload<V>(a1 + j), 1) * xj;
+    V c2 = lanes_from(vload<V>(a2 + j), 2) * xj, c3 = lanes_from(vload<V>(a3 + j), 3) * xj;
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
     int i = j + 4;
     for (; i + 4 <= n; i += 4) {
       const V xv = vload<V>(x + i);
@@ -562,8 +699,7 @@ PCNMPC_INLINE void trmv_lt(int n, const double* L, int ld, const double* x, doub
       c3 += vload<V>(a3 + i) * xv;
     }
     if (i == n) {  // no tail: the four sums in one vector
-      const double d[4] = {s0, s1, s2, s3};
-      vstore(y + j, hsum4(c0, c1, c2, c3) + vload<V>(d));
+      vstore(y + j, hsum4(c0, c1, c2, c3));
       continue;
     }
     s0 += hsum(c0), s1 += hsum(c1), s2 += hsum(c2), s3 += hsum(c3);
@@ -586,14 +722,13 @@ PCNMPC_INLINE void trmv_ln_add(int n, const double* L, int ld, const double* x, 
     V acc = vload<V>(y + i);
     const double* a = L + i;
     for (int j = 0; j < i; ++j, a += ld) acc += vload<V>(a) * x[j];
-    vstore(y + i, acc);
-    // the 4 x 4 triangle on the diagonal
+    // the 4 x 4 triangle on the diagonal as vectors, its strict upper part masked out
     const double* d = L + i + i * ld;
-    y[i] += d[0] * x[i];
-    y[i + 1] += d[1] * x[i] + d[1 + ld] * x[i + 1];
-    y[i + 2] += d[2] * x[i] + d[2 + ld] * x[i + 1] + d[2 + 2 * ld] * x[i + 2];
-    y[i + 3] +=
-        d[3] * x[i] + d[3 + ld] * x[i + 1] + d[3 + 2 * ld] * x[i + 2] + d[3 + 3 * ld] * x[i + 3];
+    acc += vload<V>(d) * x[i];
+    acc += lanes_from(vload<V>(d + ld), 1) * x[i + 1];
+    acc += lanes_from(vload<V>(d + 2 * ld), 2) * x[i + 2];
+    acc += lanes_from(vload<V>(d + 3 * ld), 3) * x[i + 3];
+    vstore(y + i, acc);
   }
   if (i < n && n >= 4) {
     // The r = n - i rows left: the 4-row block ending at row n (in bounds, it overlaps the last
@@ -701,15 +836,22 @@ PCNMPC_INLINE void dyn_impl(int nz, int nx1, const double* BAt, int ldb, const d
 
 // Backward Riccati sweep of node k on h (nz): h += BAt (Lp Lp' req + p1), then the first nu
 // columns of the forward substitution with L, leaving [lu; p] = [Luu^-1 h_u; h_x - Lxu lu] in h.
+// BLp (null: not used) = BAt Lp (the factorisation's product, leading dim ldb): then h += BLp
+// (Lp' req) + BAt p1 in one pass, without the product with the triangle Lp.
 template <class V>
 PCNMPC_INLINE void back_impl(int nz, int nu, const double* L, int ldl, double* h, int nx1,
                              const double* Lp, int ldp, const double* req, const double* p1,
-                             const double* BAt, int ldb, double* t1, double* t2) {
+                             const double* BAt, int ldb, double* t1, double* t2,
+                             const double* BLp) {
   if (nx1 > 0) {
     trmv_lt<V>(nx1, Lp, ldp, req, t1);
-    for (int i = 0; i < nx1; ++i) t2[i] = p1[i];
-    trmv_ln_add<V>(nx1, Lp, ldp, t1, t2);
-    gemv_n<V>(nz, nx1, BAt, ldb, t2, h);
+    if (BLp) {
+      gemv_n2<V>(nz, nx1, BLp, BAt, ldb, t1, p1, h);
+    } else {
+      for (int i = 0; i < nx1; ++i) t2[i] = p1[i];
+      trmv_ln_add<V>(nx1, Lp, ldp, t1, t2);
+      gemv_n<V>(nz, nx1, BAt, ldb, t2, h);
+    }
   }
   if (nu > kSmallNu) {
     for (int j = 0; j < nu; ++j) {
@@ -719,10 +861,11 @@ PCNMPC_INLINE void back_impl(int nz, int nu, const double* L, int ldl, double* h
     }
     return;
   }
-  // h_u = Luu^-1 h_u in the (small) triangle, then h_x -= Lxu h_u in one vectorised pass.
+  // h_u = Luu^-1 h_u in the (small) triangle, then h_x -= Lxu h_u in one vectorised pass. The
+  // reciprocals of the pivots do not depend on h: their divisions stay off the sweep's chain.
   for (int j = 0; j < nu; ++j) {
     const double* c = L + j * ldl;
-    h[j] /= c[j];
+    h[j] *= 1.0 / c[j];
     for (int i = j + 1; i < nu; ++i) h[i] -= h[j] * c[i];
   }
   gemv_n<V, true>(nz - nu, nu, L + nu, ldl, h, h + nu);
@@ -747,12 +890,13 @@ PCNMPC_INLINE void fwd_impl(int nz, int nu, const double* L, int ldl, const doub
       const double* c = L + j * ldl;
       double sj = h[j] + t[j];
       for (int i = j + 1; i < nu; ++i) sj += c[i] * dz[i];
-      dz[j] = -sj / c[j];
+      dz[j] = -sj * (1.0 / c[j]);  // (the division off the chain, as in back_impl)
     }
   }
   if (nx1 > 0) {
     for (int j = 0; j < nx1; ++j) dxn[j] = req[j];
     gemv_t<V>(nz, nx1, BAt, ldb, dz, dxn, true);
+    if (!dpi) return;  // the predictor: only the primal step
     trmv_lt<V>(nx1, Lp, ldp, dxn, t1);
     for (int i = 0; i < nx1; ++i) dpi[i] = p1[i];
     trmv_ln_add<V>(nx1, Lp, ldp, t1, dpi);
@@ -1151,8 +1295,9 @@ PCNMPC_INLINE void copy_tril_impl(int mp, int n, const double* A, double* B, int
   }                                                                                               \
   ATTR void back_##SUFFIX(int nz, int nu, const double* L, int ldl, double* h, int nx1,           \
                           const double* Lp, int ldp, const double* req, const double* p1,         \
-                          const double* BAt, int ldb, double* t1, double* t2) {                   \
-    back_impl<V>(nz, nu, L, ldl, h, nx1, Lp, ldp, req, p1, BAt, ldb, t1, t2);                     \
+                          const double* BAt, int ldb, double* t1, double* t2,                     \
+                          const double* BLp) {                                                    \
+    back_impl<V>(nz, nu, L, ldl, h, nx1, Lp, ldp, req, p1, BAt, ldb, t1, t2, BLp);                \
   }                                                                                               \
   ATTR void fwd_##SUFFIX(int nz, int nu, const double* L, int ldl, const double* h, double* dz,   \
                          int nx1, const double* Lp, int ldp, const double* req, const double* p1, \
@@ -1191,7 +1336,7 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
       if (fixed && ext)                                                                           \
         trmm_impl<V, true>(NP, NX1, X, NP, L, ldl, Y, NP, ext);                                   \
       else if (fixed)                                                                             \
-        trmm_impl<V, false>(NP, NX1, X, NP, L, ldl, Y, NP, nullptr);                              \
+        trmm_cols_impl<V, NP / 4>(NX1, X, NP, L, ldl, Y, NP);                                     \
       else if (ext)                                                                               \
         trmm_impl<V, true>(mp, m, X, ldx, L, ldl, Y, ldy, ext);                                   \
       else                                                                                        \
@@ -1231,11 +1376,12 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
     }                                                                                             \
     ATTR static void back(int nz, int nu, const double* L, int ldl, double* h, int nx1,           \
                           const double* Lp, int ldp, const double* req, const double* p1,         \
-                          const double* BAt, int ldb, double* t1, double* t2) {                   \
+                          const double* BAt, int ldb, double* t1, double* t2,                     \
+                          const double* BLp) {                                                    \
       if (nz == NZ && nu == NU && ldl == NP && nx1 == NX1 && ldb == NP)                           \
-        back_impl<V>(NZ, NU, L, NP, h, NX1, Lp, ldp, req, p1, BAt, NP, t1, t2);                   \
+        back_impl<V>(NZ, NU, L, NP, h, NX1, Lp, ldp, req, p1, BAt, NP, t1, t2, BLp);              \
       else                                                                                        \
-        back_impl<V>(nz, nu, L, ldl, h, nx1, Lp, ldp, req, p1, BAt, ldb, t1, t2);                 \
+        back_impl<V>(nz, nu, L, ldl, h, nx1, Lp, ldp, req, p1, BAt, ldb, t1, t2, BLp);            \
     }                                                                                             \
     ATTR static void fwd(int nz, int nu, const double* L, int ldl, const double* h, double* dz,   \
                          int nx1, const double* Lp, int ldp, const double* req,                   \
@@ -1250,10 +1396,21 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
                             const double* dl) {                                                   \
       return step_impl<V>(n, t, dt, l, dl);                                                       \
     }                                                                                             \
+    /* The setup's copies of A, B (into BAt), Q, R, q and b on their fixed sizes. */              \
     ATTR static double transpose(int m, int n, const double* A, int lda, double* B, int ldb) {  \
+      if (m == NX1 && n == NX && lda == NX1 && ldb == NP)                                         \
+        return transpose_impl<V>(NX1, NX, A, NX1, B, NP);                                         \
+      if (m == NX1 && n == NU && lda == NX1 && ldb == NP)                                         \
+        return transpose_impl<V>(NX1, NU, A, NX1, B, NP);                                         \
       return transpose_impl<V>(m, n, A, lda, B, ldb);                                             \
     }                                                                                             \
     ATTR static double copy(int m, int n, const double* A, int lda, double* B, int ldb) {       \
+      if (m == NX && n == NX && lda == NX && ldb == NP)                                           \
+        return copy_impl<V>(NX, NX, A, NX, B, NP);                                                \
+      if (m == NU && n == NU && lda == NU && ldb == NP)                                           \
+        return copy_impl<V>(NU, NU, A, NU, B, NP);                                                \
+      if (n == 1 && m == NX) return copy_impl<V>(NX, 1, A, NX, B, NX);                            \
+      if (n == 1 && m == NU) return copy_impl<V>(NU, 1, A, NU, B, NU);                            \
       return copy_impl<V>(m, n, A, lda, B, ldb);                                                  \
     }                                                                                             \
     ATTR static void copy_tril(int mp, int n, const double* A, double* B, int ld) {              \
