@@ -157,10 +157,11 @@ class _CycleLog:
 class ClosedLoop:
     """One scenario's world, camera, estimator and controller, stepped together.
 
-    Where it runs: with the ESKF and no ``on_control`` or ``policy``, the control cycles, crash
-    checks and physics batches run in C++ (``_core.LoopRunner``), and so do the geometric
-    camera's frames unless an ``on_camera`` callback, the false-detection fault or a calibrated
-    pixel-noise table needs them in Python (the rendered camera's frames always are). Callbacks
+    Where it runs: with the ESKF, no ``on_control`` or ``policy`` and no IMU-spike fault, the
+    control cycles, crash checks and physics batches run in C++ (``_core.LoopRunner``), and so do
+    the geometric camera's frames unless an ``on_camera`` callback, the false-detection fault or a
+    calibrated pixel-noise table needs them in Python (the rendered camera's frames always are;
+    its pieces are C++ calls too). Callbacks
     may be set or cleared between two ``step`` calls; every path flies the same run bit for bit
     for the same seed (the noise is drawn from the same generators in the same order).
 
