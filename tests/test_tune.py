@@ -113,6 +113,8 @@ def test_slider_reaches_the_controller_at_the_next_cycle(app):
     # The cycle that used them logged the new n_min: applied before its solve.
     assert app.loop.log.rows["n_min"][-1] == 1 and app.loop.log.rows["n_min"][-2] == 2
     assert len(app.apply_latency_s) == 1 and 0.0 <= app.apply_latency_s[0] < 10.0
+    # No callback inside the loop: it kept its C++ cycles (and geometric frames) throughout.
+    assert app.loop._cycle is not None and app.loop._runner is not None
 
 
 def test_pause_stops_time_and_step_advances_one_cycle(app):

@@ -9,7 +9,8 @@ control cycle, reset (to the start, same seed) and save (the scenario with the t
 
 Threads: the closed loop, the pacing and the drawing run in one thread (:meth:`TuneApp.tick`);
 the GUI callbacks (viser's threads) only record what changed, under a lock. The changes reach the
-controller in the loop's ``on_control`` callback, between two control cycles. With the rendered
+controller in that thread before each ``loop.step`` call, between two control cycles (so the loop
+keeps its C++ path: no callback runs inside it). With the rendered
 camera, build, tick and close the app in one thread: its OpenGL context belongs to that thread.
 
 From Python (no browser needed)::
@@ -123,7 +124,7 @@ class TuneApp:
         self.apply_latency_s: list[float] = []
         self.applied_at: list[float] = []  # perf_counter when each change reached the controller
         self.message = ""
-        self.loop = ClosedLoop(scenario, on_control=self._on_control)
+        self.loop = ClosedLoop(scenario)
         if port:
             _check_port(host, port)
         # viser prints a banner and "server stopped" on standard output: the CLI prints its own line.
@@ -352,8 +353,9 @@ class TuneApp:
         return out
 
     # ------------------------------------------------------------------ the loop
-    def _on_control(self, loop: ClosedLoop, t: float) -> None:
-        """Between two control cycles: hand the page's changes to the controller."""
+    def _apply_pending(self, loop: ClosedLoop) -> None:
+        """Between two control cycles (before a ``loop.step``): hand the page's changes to the
+        controller."""
         with self._lock:
             pending, since = self._pending, self._pending_since
             self._pending = None
@@ -390,14 +392,17 @@ class TuneApp:
             force = True
         before = loop.cycles
         for _ in range(steps):
+            self._apply_pending(loop)
             loop.step()
             force = True
         if not loop.paused and not loop.done:
             if self.speed > 0.0:
+                self._apply_pending(loop)
                 loop.step(min(wall_dt * self.speed, MAX_SIM_PER_TICK_S))
             else:  # as fast as it goes, drawing in between
                 t_end = time.perf_counter() + TICK_S
                 while not loop.done and time.perf_counter() < t_end:
+                    self._apply_pending(loop)
                     loop.step()
         self._rate.append((time.perf_counter(), loop.cycles))
         self.publish(force=force)
