@@ -394,12 +394,12 @@ struct OcpQpSolver::Workspace {
       nan0 += kk.copy(n.nu, n.nu, qp->R[k].data(), n.nu, hk, np);
       nan0 += kk.transpose(n.nu, n.nx, qp->S[k].data(), n.nu, hk + n.nu, np);
       nan0 += kk.copy(n.nx, n.nx, qp->Q[k].data(), n.nx, hk + n.nu + n.nu * np, np);
-      bool sz = s->exploit_structure;
-      for (Index i = 0; i < qp->S[k].size() && sz; i += 4) {  // exact, 4 entries per test
-        const double* sk = qp->S[k].data() + i;
-        for (Index j = 0; j < std::min<Index>(4, qp->S[k].size() - i); ++j) sz = sz && sk[j] == 0.0;
+      int s_nonzero = 0;  // exact (NaN counts as nonzero), branch-free
+      if (s->exploit_structure) {
+        const double* sk = qp->S[k].data();
+        for (Index i = 0; i < qp->S[k].size(); ++i) s_nonzero |= sk[i] != 0.0;
       }
-      s_zero[k] = sz ? 1 : 0;
+      s_zero[k] = s->exploit_structure && s_nonzero == 0 ? 1 : 0;
       double* gk = G[k].data();
       nan0 += kk.transpose(n.ng, n.nu, qp->D[k].data(), n.ng, gk, n.nz);
       nan0 += kk.transpose(n.ng, n.nx, qp->C[k].data(), n.ng, gk + n.nu, n.nz);

@@ -753,23 +753,22 @@ PCNMPC_INLINE void trmv_ln_add(int n, const double* L, int ld, const double* x, 
   }
 }
 
-// y += H x, H symmetric n x n given by its lower triangle.
+// y += H x, H symmetric n x n given by its lower triangle (its strict upper part is not read).
 template <class V>
 PCNMPC_INLINE void symv_l(int n, const double* H, int ld, const double* x, double* y) {
   int j = 0;
   for (; j + 4 <= n; j += 4) {
     const double* a0 = H + j * ld;
     const double *a1 = a0 + ld, *a2 = a1 + ld, *a3 = a2 + ld;
-    for (int c = 0; c < 4; ++c) {  // the diagonal 4 x 4 block
-      const double* a = H + (j + c) * ld;
-      y[j + c] += a[j + c] * x[j + c];
-      for (int r = c + 1; r < 4; ++r) {
-        y[j + r] += a[j + r] * x[j + c];
-        y[j + c] += a[j + r] * x[j + r];
-      }
-    }
     const double x0 = x[j], x1 = x[j + 1], x2 = x[j + 2], x3 = x[j + 3];
-    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
+    // The diagonal 4 x 4 block as vectors (its strict upper part masked out, whatever it holds):
+    // its columns times x into y[j:j+4], its strict lower part transposed into the sums c.
+    const V xj = vload<V>(x + j);
+    const V d0 = vload<V>(a0 + j), d1 = lanes_from(vload<V>(a1 + j), 1);
+    const V d2 = lanes_from(vload<V>(a2 + j), 2), d3 = lanes_from(vload<V>(a3 + j), 3);
+    const V yj = vload<V>(y + j) + d0 * x0 + d1 * x1 + d2 * x2 + d3 * x3;
+    V c0 = lanes_from(d0, 1) * xj, c1 = lanes_from(d1, 2) * xj, c2 = lanes_from(d2, 3) * xj;
+    V c3 = {};
     int i = j + 4;
     for (; i + 4 <= n; i += 4) {
       const V b0 = vload<V>(a0 + i), b1 = vload<V>(a1 + i), b2 = vload<V>(a2 + i);
@@ -781,6 +780,10 @@ PCNMPC_INLINE void symv_l(int n, const double* H, int ld, const double* x, doubl
       c2 += b2 * xi;
       c3 += b3 * xi;
     }
+    if (i == n) {  // no tail: the four sums in one vector
+      vstore(y + j, yj + hsum4(c0, c1, c2, c3));
+      continue;
+    }
     double s0 = hsum(c0), s1 = hsum(c1), s2 = hsum(c2), s3 = hsum(c3);
     for (; i < n; ++i) {
       y[i] += a0[i] * x0 + a1[i] * x1 + a2[i] * x2 + a3[i] * x3;
@@ -789,6 +792,7 @@ PCNMPC_INLINE void symv_l(int n, const double* H, int ld, const double* x, doubl
       s2 += a2[i] * x[i];
       s3 += a3[i] * x[i];
     }
+    vstore(y + j, yj);
     y[j] += s0, y[j + 1] += s1, y[j + 2] += s2, y[j + 3] += s3;
   }
   for (; j < n; ++j) {
