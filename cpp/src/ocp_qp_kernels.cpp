@@ -269,42 +269,45 @@ template <class V>
 PCNMPC_INLINE bool panel_impl(int mp, int n, int jb, double* M, int ldm) {
   const int w = std::min(4, n - jb);
   double inv[4] = {0.0, 0.0, 0.0, 0.0};
-  if (w == 4) {  // the diagonal block unrolled (every panel but a narrower last one)
+  double t10 = 0.0, t20 = 0.0, t30 = 0.0, t21 = 0.0, t31 = 0.0, t32 = 0.0;  // a_ij / a_jj
+  if (w == 4) {
+    // The diagonal block unrolled (every panel but a narrower last one), as L D L': the pivots'
+    // Schur complements need only the reciprocals r of the pivots, so that the chain from one
+    // pivot to the next is a division and two multiply-adds; the square roots and the factor's
+    // entries (a / sqrt(pivot)) hang off that chain.
     double* d0 = M + jb + jb * ldm;
     double *d1 = d0 + ldm + 1, *d2 = d1 + ldm + 1, *d3 = d2 + ldm + 1;  // the diagonal entries
-    if (!(d0[0] > 0.0)) return false;
-    const double l00 = std::sqrt(d0[0]);
-    inv[0] = 1.0 / l00;
-    const double l10 = d0[1] * inv[0], l20 = d0[2] * inv[0], l30 = d0[3] * inv[0];
-    double a11 = d1[0];
-    a11 -= l10 * l10;
+    const double a00 = d0[0], a10 = d0[1], a20 = d0[2], a30 = d0[3];
+    if (!(a00 > 0.0)) return false;
+    const double r0 = 1.0 / a00;
+    t10 = a10 * r0, t20 = a20 * r0, t30 = a30 * r0;
+    const double a11 = d1[0] - a10 * t10;
+    double a21 = d1[1], a31 = d1[2], a22 = d2[0], a32 = d2[1], a33 = d3[0];
+    a21 -= a20 * t10;
+    a31 -= a30 * t10;
+    a22 -= a20 * t20;
+    a32 -= a30 * t20;
+    a33 -= a30 * t30;
     if (!(a11 > 0.0)) return false;
-    const double l11 = std::sqrt(a11);
-    inv[1] = 1.0 / l11;
-    double a21 = d1[1], a31 = d1[2];
-    a21 -= l20 * l10;
-    a31 -= l30 * l10;
-    const double l21 = a21 * inv[1], l31 = a31 * inv[1];
-    double a22 = d2[0];
-    a22 -= l20 * l20;
-    a22 -= l21 * l21;
+    const double r1 = 1.0 / a11;
+    t21 = a21 * r1, t31 = a31 * r1;
+    a22 -= a21 * t21;
+    a32 -= a31 * t21;
+    a33 -= a31 * t31;
     if (!(a22 > 0.0)) return false;
-    const double l22 = std::sqrt(a22);
-    inv[2] = 1.0 / l22;
-    double a32 = d2[1];
-    a32 -= l30 * l20;
-    a32 -= l31 * l21;
-    const double l32 = a32 * inv[2];
-    double a33 = d3[0];
-    a33 -= l30 * l30;
-    a33 -= l31 * l31;
-    a33 -= l32 * l32;
+    const double r2 = 1.0 / a22;
+    t32 = a32 * r2;
+    a33 -= a32 * t32;
     if (!(a33 > 0.0)) return false;
-    const double l33 = std::sqrt(a33);
+    const double l00 = std::sqrt(a00), l11 = std::sqrt(a11), l22 = std::sqrt(a22),
+                 l33 = std::sqrt(a33);
+    inv[0] = 1.0 / l00;
+    inv[1] = 1.0 / l11;
+    inv[2] = 1.0 / l22;
     inv[3] = 1.0 / l33;
-    d0[0] = l00, d0[1] = l10, d0[2] = l20, d0[3] = l30;
-    d1[0] = l11, d1[1] = l21, d1[2] = l31;
-    d2[0] = l22, d2[1] = l32;
+    d0[0] = l00, d0[1] = a10 * inv[0], d0[2] = a20 * inv[0], d0[3] = a30 * inv[0];
+    d1[0] = l11, d1[1] = a21 * inv[1], d1[2] = a31 * inv[1];
+    d2[0] = l22, d2[1] = a32 * inv[2];
     d3[0] = l33;
   }
   for (int c = 0; c < w && w < 4; ++c) {  // the diagonal block, narrower than 4
@@ -324,19 +327,25 @@ PCNMPC_INLINE bool panel_impl(int mp, int n, int jb, double* M, int ldm) {
   }
   const int r = jb + 4;
   if (r >= mp) return true;  // w < 4 only on the last panel, which has no rows below
+  if (w < 4) {  // (unless mp > pad4(n)) the multipliers from the factor: t_ij = l_ij / l_jj
+    const double *f0 = M + jb + jb * ldm, *f1 = f0 + ldm, *f2 = f1 + ldm;
+    t10 = f0[1] * inv[0], t20 = f0[2] * inv[0], t30 = f0[3] * inv[0];
+    t21 = f1[2] * inv[1], t31 = f1[3] * inv[1], t32 = f2[3] * inv[2];
+  }
+  // The rows below, likewise: their Schur complements y from the multipliers t (the chain), each
+  // scaled by its column's 1 / sqrt(pivot) at the end (x1 = (c1 - x0 l10) / l11 = (c1 - c0 t10) /
+  // l11, and so on).
   double* c0 = M + jb * ldm;
   double *c1 = c0 + ldm, *c2 = c1 + ldm, *c3 = c2 + ldm;
-  const double l10 = c0[jb + 1], l20 = c0[jb + 2], l30 = c0[jb + 3];
-  const double l21 = c1[jb + 2], l31 = c1[jb + 3], l32 = c2[jb + 3];
   for (int i = r; i < mp; i += 4) {
-    const V x0 = vload<V>(c0 + i) * inv[0];
-    const V x1 = (vload<V>(c1 + i) - x0 * l10) * inv[1];
-    const V x2 = (vload<V>(c2 + i) - x0 * l20 - x1 * l21) * inv[2];
-    const V x3 = (vload<V>(c3 + i) - x0 * l30 - x1 * l31 - x2 * l32) * inv[3];
-    vstore(c0 + i, x0);
-    vstore(c1 + i, x1);
-    vstore(c2 + i, x2);
-    vstore(c3 + i, x3);
+    const V y0 = vload<V>(c0 + i);
+    const V y1 = vload<V>(c1 + i) - y0 * t10;
+    const V y2 = vload<V>(c2 + i) - y0 * t20 - y1 * t21;
+    const V y3 = vload<V>(c3 + i) - y0 * t30 - y1 * t31 - y2 * t32;
+    vstore(c0 + i, y0 * inv[0]);
+    vstore(c1 + i, y1 * inv[1]);
+    vstore(c2 + i, y2 * inv[2]);
+    vstore(c3 + i, y3 * inv[3]);
   }
   return true;
 }
