@@ -255,7 +255,7 @@ inline void row_block_extents_impl(int mp, int m, const double* X, int ldx, int*
     int e = m;
     for (; e > 0; --e) {
       const double* c = X + i + (e - 1) * ldx;
-      if ((c[0] != 0.0) | (c[1] != 0.0) | (c[2] != 0.0) | (c[3] != 0.0)) break;  // one branch
+      if (c[0] != 0.0 || c[1] != 0.0 || c[2] != 0.0 || c[3] != 0.0) break;
     }
     ext[i >> 2] = e;
   }
