@@ -265,11 +265,20 @@ inline void row_block_extents_impl(int mp, int m, const double* X, int ldx, int*
 // are done and whose panel holds its Schur complement: the 4 x 4 diagonal block in scalars, the
 // rows below it as 4-row vector blocks (a triangular solve with the diagonal block). False on a
 // non-positive (or NaN) pivot.
-template <class V>
-PCNMPC_INLINE bool panel_impl(int mp, int n, int jb, double* M, int ldm) {
-  const int w = std::min(4, n - jb);
+// What the rows below the diagonal block need of it: the reciprocals of the factor's pivots and
+// the multipliers t_ij = a_ij / a_jj of its L D L' form.
+struct Pivots {
   double inv[4] = {0.0, 0.0, 0.0, 0.0};
-  double t10 = 0.0, t20 = 0.0, t30 = 0.0, t21 = 0.0, t31 = 0.0, t32 = 0.0;  // a_ij / a_jj
+  double t10 = 0.0, t20 = 0.0, t30 = 0.0, t21 = 0.0, t31 = 0.0, t32 = 0.0;
+};
+
+// The diagonal block of the panel (split from the rows below so that syrk_potrf can factorise it
+// as soon as its block is summed, the pivots' chain overlapping the sums of the rows below).
+template <class V>
+PCNMPC_INLINE bool panel_diag(int mp, int n, int jb, double* M, int ldm, Pivots& pv) {
+  const int w = std::min(4, n - jb);
+  double (&inv)[4] = pv.inv;
+  double &t10 = pv.t10, &t20 = pv.t20, &t30 = pv.t30, &t21 = pv.t21, &t31 = pv.t31, &t32 = pv.t32;
   if (w == 4) {
     // The diagonal block unrolled (every panel but a narrower last one), as L D L': the pivots'
     // Schur complements need only the reciprocals r of the pivots, so that the chain from one
@@ -325,19 +334,25 @@ PCNMPC_INLINE bool panel_impl(int mp, int n, int jb, double* M, int ldm) {
       for (int i = jb + c2; i < jb + w; ++i) o[i] -= col[i] * l;
     }
   }
-  const int r = jb + 4;
-  if (r >= mp) return true;  // w < 4 only on the last panel, which has no rows below
+  if (jb + 4 >= mp) return true;  // w < 4 only on the last panel, which has no rows below
   if (w < 4) {  // (unless mp > pad4(n)) the multipliers from the factor: t_ij = l_ij / l_jj
     const double *f0 = M + jb + jb * ldm, *f1 = f0 + ldm, *f2 = f1 + ldm;
     t10 = f0[1] * inv[0], t20 = f0[2] * inv[0], t30 = f0[3] * inv[0];
     t21 = f1[2] * inv[1], t31 = f1[3] * inv[1], t32 = f2[3] * inv[2];
   }
-  // The rows below, likewise: their Schur complements y from the multipliers t (the chain), each
-  // scaled by its column's 1 / sqrt(pivot) at the end (x1 = (c1 - x0 l10) / l11 = (c1 - c0 t10) /
-  // l11, and so on).
+  return true;
+}
+
+// The rows below the panel's diagonal block (panel_diag's pivots), likewise: their Schur
+// complements y from the multipliers t (the chain), each scaled by its column's 1 / sqrt(pivot) at
+// the end (x1 = (c1 - x0 l10) / l11 = (c1 - c0 t10) / l11, and so on).
+template <class V>
+PCNMPC_INLINE void panel_below(int mp, int jb, double* M, int ldm, const Pivots& pv) {
+  const double (&inv)[4] = pv.inv;
+  const double t10 = pv.t10, t20 = pv.t20, t30 = pv.t30, t21 = pv.t21, t31 = pv.t31, t32 = pv.t32;
   double* c0 = M + jb * ldm;
   double *c1 = c0 + ldm, *c2 = c1 + ldm, *c3 = c2 + ldm;
-  for (int i = r; i < mp; i += 4) {
+  for (int i = jb + 4; i < mp; i += 4) {
     const V y0 = vload<V>(c0 + i);
     const V y1 = vload<V>(c1 + i) - y0 * t10;
     const V y2 = vload<V>(c2 + i) - y0 * t20 - y1 * t21;
@@ -347,6 +362,13 @@ PCNMPC_INLINE bool panel_impl(int mp, int n, int jb, double* M, int ldm) {
     vstore(c2 + i, y2 * inv[2]);
     vstore(c3 + i, y3 * inv[3]);
   }
+}
+
+template <class V>
+PCNMPC_INLINE bool panel_impl(int mp, int n, int jb, double* M, int ldm) {
+  Pivots pv;
+  if (!panel_diag<V>(mp, n, jb, M, ldm, pv)) return false;
+  panel_below<V>(mp, jb, M, ldm, pv);
   return true;
 }
 
@@ -385,6 +407,9 @@ PCNMPC_INLINE bool syrk_potrf_impl(int mp, int n, int k, const double* U, int ld
   const double e[4][4] = {{1, 0, 0, 0}, {0, 1, 0, 0}, {0, 0, 1, 0}, {0, 0, 0, 1}};
   for (int jb = 0; jb < n; jb += 4) {
     int i = jb;
+    // The diagonal block is factorised right after the first pass (which holds it), before the
+    // passes of the rows below: its pivots' chain of divisions no longer waits for their sums.
+    Pivots pv;
     if (((mp - i) >> 2) % 2 == 1 && mp - i >= 12) {
       // An odd number of row blocks (the quadrotor's 5 and 3): the first three in one pass (12 x 4
       // accumulators), so that the rest pair up below instead of leaving a 4-row pass.
@@ -448,6 +473,7 @@ PCNMPC_INLINE bool syrk_potrf_impl(int mp, int n, int k, const double* U, int ld
       vstore(m0 + 8 + ldm, e1);
       vstore(m0 + 8 + 2 * ldm, e2);
       vstore(m0 + 8 + 3 * ldm, e3);
+      if (!panel_diag<V>(mp, n, jb, M, ldm, pv)) return false;
       i += 12;
     }
     // Two row blocks per pass share the broadcasts of the panel's rows (8 x 4 accumulators): the
@@ -498,6 +524,7 @@ PCNMPC_INLINE bool syrk_potrf_impl(int mp, int n, int k, const double* U, int ld
       vstore(m0 + 4 + ldm, d1);
       vstore(m0 + 4 + 2 * ldm, d2);
       vstore(m0 + 4 + 3 * ldm, d3);
+      if (i == jb && !panel_diag<V>(mp, n, jb, M, ldm, pv)) return false;
     }
     for (; i < mp; i += 4) {
       double* m0 = M + i + jb * ldm;
@@ -529,8 +556,9 @@ PCNMPC_INLINE bool syrk_potrf_impl(int mp, int n, int k, const double* U, int ld
       vstore(m0 + ldm, c1);
       vstore(m0 + 2 * ldm, c2);
       vstore(m0 + 3 * ldm, c3);
+      if (i == jb && !panel_diag<V>(mp, n, jb, M, ldm, pv)) return false;
     }
-    if (!panel_impl<V>(mp, n, jb, M, ldm)) return false;
+    panel_below<V>(mp, jb, M, ldm, pv);
   }
   return true;
 }
