@@ -265,46 +265,58 @@ inline void row_block_extents_impl(int mp, int m, const double* X, int ldx, int*
 // are done and whose panel holds its Schur complement: the 4 x 4 diagonal block in scalars, the
 // rows below it as 4-row vector blocks (a triangular solve with the diagonal block). False on a
 // non-positive (or NaN) pivot.
-template <class V>
-PCNMPC_INLINE bool panel_impl(int mp, int n, int jb, double* M, int ldm) {
-  const int w = std::min(4, n - jb);
+// What the rows below the diagonal block need of it: the reciprocals of the factor's pivots and
+// the multipliers t_ij = a_ij / a_jj of its L D L' form.
+struct Pivots {
   double inv[4] = {0.0, 0.0, 0.0, 0.0};
-  if (w == 4) {  // the diagonal block unrolled (every panel but a narrower last one)
+  double t10 = 0.0, t20 = 0.0, t30 = 0.0, t21 = 0.0, t31 = 0.0, t32 = 0.0;
+};
+
+// The diagonal block of the panel (split from the rows below so that syrk_potrf can factorise it
+// as soon as its block is summed, the pivots' chain overlapping the sums of the rows below).
+template <class V>
+PCNMPC_INLINE bool panel_diag(int mp, int n, int jb, double* M, int ldm, Pivots& pv) {
+  const int w = std::min(4, n - jb);
+  double (&inv)[4] = pv.inv;
+  double &t10 = pv.t10, &t20 = pv.t20, &t30 = pv.t30, &t21 = pv.t21, &t31 = pv.t31, &t32 = pv.t32;
+  if (w == 4) {
+    // The diagonal block unrolled (every panel but a narrower last one), as L D L': the pivots'
+    // Schur complements need only the reciprocals r of the pivots, so that the chain from one
+    // pivot to the next is a division and two multiply-adds; the square roots and the factor's
+    // entries (a / sqrt(pivot)) hang off that chain.
     double* d0 = M + jb + jb * ldm;
     double *d1 = d0 + ldm + 1, *d2 = d1 + ldm + 1, *d3 = d2 + ldm + 1;  // the diagonal entries
-    if (!(d0[0] > 0.0)) return false;
-    const double l00 = std::sqrt(d0[0]);
-    inv[0] = 1.0 / l00;
-    const double l10 = d0[1] * inv[0], l20 = d0[2] * inv[0], l30 = d0[3] * inv[0];
-    double a11 = d1[0];
-    a11 -= l10 * l10;
+    const double a00 = d0[0], a10 = d0[1], a20 = d0[2], a30 = d0[3];
+    if (!(a00 > 0.0)) return false;
+    const double r0 = 1.0 / a00;
+    t10 = a10 * r0, t20 = a20 * r0, t30 = a30 * r0;
+    const double a11 = d1[0] - a10 * t10;
+    double a21 = d1[1], a31 = d1[2], a22 = d2[0], a32 = d2[1], a33 = d3[0];
+    a21 -= a20 * t10;
+    a31 -= a30 * t10;
+    a22 -= a20 * t20;
+    a32 -= a30 * t20;
+    a33 -= a30 * t30;
     if (!(a11 > 0.0)) return false;
-    const double l11 = std::sqrt(a11);
-    inv[1] = 1.0 / l11;
-    double a21 = d1[1], a31 = d1[2];
-    a21 -= l20 * l10;
-    a31 -= l30 * l10;
-    const double l21 = a21 * inv[1], l31 = a31 * inv[1];
-    double a22 = d2[0];
-    a22 -= l20 * l20;
-    a22 -= l21 * l21;
+    const double r1 = 1.0 / a11;
+    t21 = a21 * r1, t31 = a31 * r1;
+    a22 -= a21 * t21;
+    a32 -= a31 * t21;
+    a33 -= a31 * t31;
     if (!(a22 > 0.0)) return false;
-    const double l22 = std::sqrt(a22);
-    inv[2] = 1.0 / l22;
-    double a32 = d2[1];
-    a32 -= l30 * l20;
-    a32 -= l31 * l21;
-    const double l32 = a32 * inv[2];
-    double a33 = d3[0];
-    a33 -= l30 * l30;
-    a33 -= l31 * l31;
-    a33 -= l32 * l32;
+    const double r2 = 1.0 / a22;
+    t32 = a32 * r2;
+    a33 -= a32 * t32;
     if (!(a33 > 0.0)) return false;
-    const double l33 = std::sqrt(a33);
+    const double l00 = std::sqrt(a00), l11 = std::sqrt(a11), l22 = std::sqrt(a22),
+                 l33 = std::sqrt(a33);
+    inv[0] = 1.0 / l00;
+    inv[1] = 1.0 / l11;
+    inv[2] = 1.0 / l22;
     inv[3] = 1.0 / l33;
-    d0[0] = l00, d0[1] = l10, d0[2] = l20, d0[3] = l30;
-    d1[0] = l11, d1[1] = l21, d1[2] = l31;
-    d2[0] = l22, d2[1] = l32;
+    d0[0] = l00, d0[1] = a10 * inv[0], d0[2] = a20 * inv[0], d0[3] = a30 * inv[0];
+    d1[0] = l11, d1[1] = a21 * inv[1], d1[2] = a31 * inv[1];
+    d2[0] = l22, d2[1] = a32 * inv[2];
     d3[0] = l33;
   }
   for (int c = 0; c < w && w < 4; ++c) {  // the diagonal block, narrower than 4
@@ -322,22 +334,41 @@ PCNMPC_INLINE bool panel_impl(int mp, int n, int jb, double* M, int ldm) {
       for (int i = jb + c2; i < jb + w; ++i) o[i] -= col[i] * l;
     }
   }
-  const int r = jb + 4;
-  if (r >= mp) return true;  // w < 4 only on the last panel, which has no rows below
+  if (jb + 4 >= mp) return true;  // w < 4 only on the last panel, which has no rows below
+  if (w < 4) {  // (unless mp > pad4(n)) the multipliers from the factor: t_ij = l_ij / l_jj
+    const double *f0 = M + jb + jb * ldm, *f1 = f0 + ldm, *f2 = f1 + ldm;
+    t10 = f0[1] * inv[0], t20 = f0[2] * inv[0], t30 = f0[3] * inv[0];
+    t21 = f1[2] * inv[1], t31 = f1[3] * inv[1], t32 = f2[3] * inv[2];
+  }
+  return true;
+}
+
+// The rows below the panel's diagonal block (panel_diag's pivots), likewise: their Schur
+// complements y from the multipliers t (the chain), each scaled by its column's 1 / sqrt(pivot) at
+// the end (x1 = (c1 - x0 l10) / l11 = (c1 - c0 t10) / l11, and so on).
+template <class V>
+PCNMPC_INLINE void panel_below(int mp, int jb, double* M, int ldm, const Pivots& pv) {
+  const double (&inv)[4] = pv.inv;
+  const double t10 = pv.t10, t20 = pv.t20, t30 = pv.t30, t21 = pv.t21, t31 = pv.t31, t32 = pv.t32;
   double* c0 = M + jb * ldm;
   double *c1 = c0 + ldm, *c2 = c1 + ldm, *c3 = c2 + ldm;
-  const double l10 = c0[jb + 1], l20 = c0[jb + 2], l30 = c0[jb + 3];
-  const double l21 = c1[jb + 2], l31 = c1[jb + 3], l32 = c2[jb + 3];
-  for (int i = r; i < mp; i += 4) {
-    const V x0 = vload<V>(c0 + i) * inv[0];
-    const V x1 = (vload<V>(c1 + i) - x0 * l10) * inv[1];
-    const V x2 = (vload<V>(c2 + i) - x0 * l20 - x1 * l21) * inv[2];
-    const V x3 = (vload<V>(c3 + i) - x0 * l30 - x1 * l31 - x2 * l32) * inv[3];
-    vstore(c0 + i, x0);
-    vstore(c1 + i, x1);
-    vstore(c2 + i, x2);
-    vstore(c3 + i, x3);
+  for (int i = jb + 4; i < mp; i += 4) {
+    const V y0 = vload<V>(c0 + i);
+    const V y1 = vload<V>(c1 + i) - y0 * t10;
+    const V y2 = vload<V>(c2 + i) - y0 * t20 - y1 * t21;
+    const V y3 = vload<V>(c3 + i) - y0 * t30 - y1 * t31 - y2 * t32;
+    vstore(c0 + i, y0 * inv[0]);
+    vstore(c1 + i, y1 * inv[1]);
+    vstore(c2 + i, y2 * inv[2]);
+    vstore(c3 + i, y3 * inv[3]);
   }
+}
+
+template <class V>
+PCNMPC_INLINE bool panel_impl(int mp, int n, int jb, double* M, int ldm) {
+  Pivots pv;
+  if (!panel_diag<V>(mp, n, jb, M, ldm, pv)) return false;
+  panel_below<V>(mp, jb, M, ldm, pv);
   return true;
 }
 
@@ -376,6 +407,9 @@ PCNMPC_INLINE bool syrk_potrf_impl(int mp, int n, int k, const double* U, int ld
   const double e[4][4] = {{1, 0, 0, 0}, {0, 1, 0, 0}, {0, 0, 1, 0}, {0, 0, 0, 1}};
   for (int jb = 0; jb < n; jb += 4) {
     int i = jb;
+    // The diagonal block is factorised right after the first pass (which holds it), before the
+    // passes of the rows below: its pivots' chain of divisions no longer waits for their sums.
+    Pivots pv;
     if (((mp - i) >> 2) % 2 == 1 && mp - i >= 12) {
       // An odd number of row blocks (the quadrotor's 5 and 3): the first three in one pass (12 x 4
       // accumulators), so that the rest pair up below instead of leaving a 4-row pass.
@@ -439,6 +473,7 @@ PCNMPC_INLINE bool syrk_potrf_impl(int mp, int n, int k, const double* U, int ld
       vstore(m0 + 8 + ldm, e1);
       vstore(m0 + 8 + 2 * ldm, e2);
       vstore(m0 + 8 + 3 * ldm, e3);
+      if (!panel_diag<V>(mp, n, jb, M, ldm, pv)) return false;
       i += 12;
     }
     // Two row blocks per pass share the broadcasts of the panel's rows (8 x 4 accumulators): the
@@ -489,6 +524,7 @@ PCNMPC_INLINE bool syrk_potrf_impl(int mp, int n, int k, const double* U, int ld
       vstore(m0 + 4 + ldm, d1);
       vstore(m0 + 4 + 2 * ldm, d2);
       vstore(m0 + 4 + 3 * ldm, d3);
+      if (i == jb && !panel_diag<V>(mp, n, jb, M, ldm, pv)) return false;
     }
     for (; i < mp; i += 4) {
       double* m0 = M + i + jb * ldm;
@@ -520,8 +556,9 @@ PCNMPC_INLINE bool syrk_potrf_impl(int mp, int n, int k, const double* U, int ld
       vstore(m0 + ldm, c1);
       vstore(m0 + 2 * ldm, c2);
       vstore(m0 + 3 * ldm, c3);
+      if (i == jb && !panel_diag<V>(mp, n, jb, M, ldm, pv)) return false;
     }
-    if (!panel_impl<V>(mp, n, jb, M, ldm)) return false;
+    panel_below<V>(mp, jb, M, ldm, pv);
   }
   return true;
 }
@@ -753,23 +790,22 @@ PCNMPC_INLINE void trmv_ln_add(int n, const double* L, int ld, const double* x, 
   }
 }
 
-// y += H x, H symmetric n x n given by its lower triangle.
+// y += H x, H symmetric n x n given by its lower triangle (its strict upper part is not read).
 template <class V>
 PCNMPC_INLINE void symv_l(int n, const double* H, int ld, const double* x, double* y) {
   int j = 0;
   for (; j + 4 <= n; j += 4) {
     const double* a0 = H + j * ld;
     const double *a1 = a0 + ld, *a2 = a1 + ld, *a3 = a2 + ld;
-    for (int c = 0; c < 4; ++c) {  // the diagonal 4 x 4 block
-      const double* a = H + (j + c) * ld;
-      y[j + c] += a[j + c] * x[j + c];
-      for (int r = c + 1; r < 4; ++r) {
-        y[j + r] += a[j + r] * x[j + c];
-        y[j + c] += a[j + r] * x[j + r];
-      }
-    }
     const double x0 = x[j], x1 = x[j + 1], x2 = x[j + 2], x3 = x[j + 3];
-    V c0 = {}, c1 = {}, c2 = {}, c3 = {};
+    // The diagonal 4 x 4 block as vectors (its strict upper part masked out, whatever it holds):
+    // its columns times x into y[j:j+4], its strict lower part transposed into the sums c.
+    const V xj = vload<V>(x + j);
+    const V d0 = vload<V>(a0 + j), d1 = lanes_from(vload<V>(a1 + j), 1);
+    const V d2 = lanes_from(vload<V>(a2 + j), 2), d3 = lanes_from(vload<V>(a3 + j), 3);
+    const V yj = vload<V>(y + j) + d0 * x0 + d1 * x1 + d2 * x2 + d3 * x3;
+    V c0 = lanes_from(d0, 1) * xj, c1 = lanes_from(d1, 2) * xj, c2 = lanes_from(d2, 3) * xj;
+    V c3 = {};
     int i = j + 4;
     for (; i + 4 <= n; i += 4) {
       const V b0 = vload<V>(a0 + i), b1 = vload<V>(a1 + i), b2 = vload<V>(a2 + i);
@@ -781,6 +817,10 @@ PCNMPC_INLINE void symv_l(int n, const double* H, int ld, const double* x, doubl
       c2 += b2 * xi;
       c3 += b3 * xi;
     }
+    if (i == n) {  // no tail: the four sums in one vector
+      vstore(y + j, yj + hsum4(c0, c1, c2, c3));
+      continue;
+    }
     double s0 = hsum(c0), s1 = hsum(c1), s2 = hsum(c2), s3 = hsum(c3);
     for (; i < n; ++i) {
       y[i] += a0[i] * x0 + a1[i] * x1 + a2[i] * x2 + a3[i] * x3;
@@ -789,6 +829,7 @@ PCNMPC_INLINE void symv_l(int n, const double* H, int ld, const double* x, doubl
       s2 += a2[i] * x[i];
       s3 += a3[i] * x[i];
     }
+    vstore(y + j, yj);
     y[j] += s0, y[j + 1] += s1, y[j + 2] += s2, y[j + 3] += s3;
   }
   for (; j < n; ++j) {
