@@ -32,12 +32,12 @@ MAX_DISTANCE_M = 100.0
 MAX_ESTIMATE_ERROR_M = 2.0
 MAX_TILT_DEG = 89.0
 WRONG_POSE_DEG = 30.0  # a mapped marker this far off in orientation sits on the wrong IPPE mode
-# _check_crash's reasons by _core.CrashReason (the C++ loop's check).
+# The crash checks' verdicts, by the name of _core.CrashReason (the C++ loop's check).
 _CRASH_REASONS = {
-    1: "touched the ground",
-    2: "left the envelope",
-    3: "flipped over",
-    4: "estimate diverged",
+    "ground": "touched the ground",
+    "envelope": "left the envelope",
+    "flipped": "flipped over",
+    "diverged": "estimate diverged",
 }
 
 
@@ -161,9 +161,9 @@ class ClosedLoop:
     control cycles, crash checks and physics batches run in C++ (``_core.LoopRunner``), and so do
     the geometric camera's frames unless an ``on_camera`` callback, the false-detection fault or a
     calibrated pixel-noise table needs them in Python (the rendered camera's frames always are;
-    its pieces are C++ calls too). Callbacks
-    may be set or cleared between two ``step`` calls; every path flies the same run bit for bit
-    for the same seed (the noise is drawn from the same generators in the same order).
+    its pieces are C++ calls too). Callbacks may be set or cleared between two ``step`` calls;
+    every path flies the same run bit for bit for the same seed (the noise is drawn from the same
+    generators in the same order).
 
     Args:
         scenario: a validated scenario (see :func:`pcnmpc.config.load_scenario`).
@@ -695,17 +695,17 @@ class ClosedLoop:
         finite = all(map(math.isfinite, pose + d.qvel[:6].tolist() + thrusts.tolist()))
         reason = ""
         if self.world.touching_ground():
-            reason = "touched the ground"
+            reason = _CRASH_REASONS["ground"]
         elif not finite or math.sqrt(x * x + y * y + z * z) > MAX_DISTANCE_M:
-            reason = "left the envelope"
+            reason = _CRASH_REASONS["envelope"]
         elif _tilt_deg_wxyz(qw, qx, qy, qz) > MAX_TILT_DEG:
-            reason = "flipped over"
+            reason = _CRASH_REASONS["flipped"]
         elif self.estimator is not None:
             ex, ey, ez = self.estimator.state()[:3].tolist()
             ex, ey, ez = ex - x, ey - y, ez - z
             err = math.sqrt(ex * ex + ey * ey + ez * ez)
             if not math.isfinite(err) or err > MAX_ESTIMATE_ERROR_M:
-                reason = "estimate diverged"
+                reason = _CRASH_REASONS["diverged"]
         if reason:
             self.crashed = True
             self.crash_reason = reason
@@ -906,7 +906,7 @@ class ClosedLoop:
                         self._note_mapped(est.marker_ids(), est.marker_quaternions())
                         r.set_mapped(len(self._mapped_error_deg))
                     elif ev == E.crashed:
-                        self.crashed, self.crash_reason = True, _CRASH_REASONS[int(r.crash_reason)]
+                        self.crashed, self.crash_reason = True, _CRASH_REASONS[r.crash_reason.name]
                         return
                     else:  # E.warning: the steps of that batch do not count, as in Python
                         world._raise_warning(r.warning)

@@ -143,11 +143,10 @@ class GeometricCamera:
         corners = corners.reshape(-1, 4, 2)
         if table is None:
             # One draw for the frame: the same stream as one (4, 2) draw per visible tag in turn.
-            shape = (len(idx), 4, 2)
-            if self._normals_ahead is None:
-                noisy = corners + self.rng.normal(0.0, self._noise, size=shape)
-            else:  # the C++ loop's normals left over first (normal(0, s) is 0 + s z, same bits)
-                noisy = corners + self._noise * self._standard_normals(8 * len(idx)).reshape(shape)
+            # s z with the stream's standard normals, the C++ loop's left over first: the bits
+            # of normal(0, s), which NumPy draws as 0 + s z.
+            z = self._standard_normals(8 * len(idx)).reshape(len(idx), 4, 2)
+            noisy = corners + self._noise * z
             return [self._ids[i] for i in idx.tolist()], noisy
         # A calibrated camera: its noise and its misses at each tag's size.
         ids, rows = [], []

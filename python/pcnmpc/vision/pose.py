@@ -627,14 +627,9 @@ _CORE_REASONS = (None, "border", "small", "behind", "oblique", "reprojection", "
 def count_frame(stats: CameraStats, reject: np.ndarray, ambiguous: np.ndarray) -> int:
     """A frame's C++ pose results (the reject codes and ambiguous flags of ``estimate_frame`` or
     ``FrameFusion.run``) into the camera's counters; returns the observations."""
-    stats.ambiguous += int(ambiguous.sum())
-    kept = 0
-    for r in reject.tolist():
-        if r:
-            stats.rejected[_CORE_REASONS[r]] += 1
-        else:
-            kept += 1
-    stats.observations += kept
+    codes = np.bincount(np.asarray(reject, dtype=np.int64), minlength=len(_CORE_REASONS))
+    kept = int(codes[0])
+    add_frame_counts(stats, codes.tolist(), int(np.asarray(ambiguous).sum()), kept)
     return kept
 
 
