@@ -16,7 +16,6 @@ from pcnmpc import _core, rotations, vision  # noqa: E402
 from pcnmpc.config import load_scenario  # noqa: E402
 from pcnmpc.loop.closed_loop import ClosedLoop  # noqa: E402
 from pcnmpc.vision import rendered, roi, sensor  # noqa: E402
-from pcnmpc.vision.detector import Detection, refine_corners  # noqa: E402
 from pcnmpc.vision.sensor import SensorModel  # noqa: E402
 
 from conftest import EXAMPLES  # noqa: E402
@@ -98,33 +97,7 @@ def _apply_sensor_rects_ref(model, image, K, omega_C, rng, rects, out):
 
 def _detect_ref(cam, image, rects=None):
     """RenderedCamera.detect through pupil-apriltags' Python binding, gates in Python."""
-    d = cam.detector_settings
-    image = np.ascontiguousarray(image, dtype=np.uint8)
-    if rects is None:
-        raw = [(r, None) for r in cam._detector.detect(image)]
-    else:
-        raw, ids = [], set()
-        for x0, y0, x1, y1 in rects:
-            for r in cam._detector.detect(image[y0:y1, x0:x1]):
-                if int(r.tag_id) not in ids:
-                    ids.add(int(r.tag_id))
-                    raw.append((r, (x0, y0)))
-    out = []
-    for r, offset in raw:
-        if r.hamming > d.max_hamming:
-            cam.stats.rejected["hamming"] += 1
-        elif r.decision_margin < d.min_decision_margin:
-            cam.stats.rejected["decision_margin"] += 1
-        elif cam.known_ids is not None and int(r.tag_id) not in cam.known_ids:
-            cam.stats.rejected["unknown_id"] += 1
-        else:
-            corners = np.asarray(r.corners, dtype=float).reshape(4, 2)
-            if offset is not None:
-                corners = corners + np.asarray(offset, dtype=float)
-            if d.refine_corners:
-                corners = refine_corners(image, corners)
-            out.append(Detection(int(r.tag_id), corners, int(r.hamming), float(r.decision_margin)))
-    return out
+    return cam._detect_python(np.ascontiguousarray(image, dtype=np.uint8), rects)
 
 
 # --- Pieces --------------------------------------------------------------------------------------

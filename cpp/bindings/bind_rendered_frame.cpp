@@ -94,6 +94,17 @@ void prediction_arrays(const py::sequence& values, RowsX3& P, RowsX4& Q, RowsX36
   }
 }
 
+// predicted_tag_corners of a prediction's values: corners (n x 8) and sigma_px (n).
+void corners_of(const py::sequence& values, double f, double cx, double cy, const Vector3d& p_BC,
+                const Matrix3d& R_BC, double size, double near_m, RowsX8& corners,
+                Eigen::VectorXd& sigma) {
+  RowsX3 P;
+  RowsX4 Q;
+  RowsX36 S;
+  prediction_arrays(values, P, Q, S);
+  predicted_tag_corners(P, Q, S, f, cx, cy, p_BC, R_BC, size, near_m, corners, sigma);
+}
+
 // pupil-apriltags' detector with the gates of rendered.py's detect.
 class TagDetector {
  public:
@@ -231,13 +242,9 @@ void bind_rendered_frame(py::module_& m) {
       "predicted_tag_corners",
       [](const py::sequence& values, double f, double cx, double cy, const Vector3d& p_BC,
          const Matrix3d& R_BC, double size, double near_m) {
-        RowsX3 P;
-        RowsX4 Q;
-        RowsX36 S;
-        prediction_arrays(values, P, Q, S);
         RowsX8 corners;
         Eigen::VectorXd sigma;
-        predicted_tag_corners(P, Q, S, f, cx, cy, p_BC, R_BC, size, near_m, corners, sigma);
+        corners_of(values, f, cx, cy, p_BC, R_BC, size, near_m, corners, sigma);
         return py::make_tuple(corners, sigma);
       },
       py::arg("values"), py::arg("f"), py::arg("cx"), py::arg("cy"), py::arg("p_BC"),
@@ -248,13 +255,9 @@ void bind_rendered_frame(py::module_& m) {
       [](const py::sequence& values, double f, double cx, double cy, const Vector3d& p_BC,
          const Matrix3d& R_BC, double size, double near_m, double margin_px, double sigmas,
          double blur_px, double black_cells, int align, int width, int height) {
-        RowsX3 P;
-        RowsX4 Q;
-        RowsX36 S;
-        prediction_arrays(values, P, Q, S);
         RowsX8 corners;
         Eigen::VectorXd sigma;
-        predicted_tag_corners(P, Q, S, f, cx, cy, p_BC, R_BC, size, near_m, corners, sigma);
+        corners_of(values, f, cx, cy, p_BC, R_BC, size, near_m, corners, sigma);
         Eigen::VectorXd pads(sigma.size());
         for (Eigen::Index k = 0; k < sigma.size(); ++k) {
           pads[k] = margin_px + sigmas * sigma[k] + 0.5 * blur_px;

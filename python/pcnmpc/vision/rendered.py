@@ -411,7 +411,6 @@ class RenderedCamera:
         """AprilTag detections of a grayscale image that pass the Hamming and margin gates; with
         ``rects``, of those rectangles only (corners in the full image's pixels, refined on the
         full image; a tag found in two rectangles is kept once)."""
-        d = self.detector_settings
         image = np.ascontiguousarray(image, dtype=np.uint8)
         if self._tags is not None:
             ids, hamming, margins, corners, rejects = self._tags.detect(image, rects)
@@ -421,6 +420,13 @@ class RenderedCamera:
                 Detection(i, c, h, m)
                 for i, c, h, m in zip(ids, list(corners), hamming, margins, strict=True)
             ]
+        return self._detect_python(image, rects)
+
+    def _detect_python(self, image: np.ndarray, rects: list[Rect] | None) -> list[Detection]:
+        """:meth:`detect` through pupil-apriltags' Python binding and the gates in Python: the
+        path without ``_core.TagDetector`` (and the tests' reference of it). ``image``: uint8,
+        contiguous."""
+        d = self.detector_settings
         if rects is None:
             raw = [(r, None) for r in self._detector.detect(image)]
         else:
