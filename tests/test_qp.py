@@ -355,6 +355,51 @@ def test_structured_path_matches_the_dense_path(nx: int, nu: int, ng: int) -> No
     assert abs(sol_s.objective - oobj) <= 1e-6 * max(1.0, abs(oobj))
 
 
+def test_trial_step_is_kept_only_when_certified_and_undone_exactly() -> None:
+    """QpSettings.trial_step: in an iteration that would refine, the unrefined step is tried when
+    the residual estimate says it converges. Kept only if the true residuals pass (a Solved
+    status still means the evaluated residuals); undone, the solve is the one without trials to
+    the bit."""
+    kept = undone = 0
+    for seed in range(36):
+        rng = np.random.default_rng(1000 + seed)
+        N, nx, nu = (5, 10, 25)[seed % 3], 16 + seed % 3, 4 + (seed // 3) % 3
+        prob, _ = Q.random_qp(rng, N, nx, nu, ng=1 + seed % 2, soft=seed % 5 != 4)
+        out = []
+        for trial in (True, False):
+            s = Q.QpSettings()
+            s.trial_step = trial
+            solver = Q.OcpQpSolver(prob.dims, s)
+            sol = Q.OcpQpSolution(prob.dims)
+            assert solver.solve(prob, sol) == Q.QpStatus.Solved, solver.stats
+            out.append((solver.stats, sol))
+        (st, sol), (st0, sol0) = out
+        assert st0.trials == 0 and st.trials_kept <= st.trials
+        assert st.refinements <= st0.refinements
+        kept += st.trials_kept
+        undone += st.trials - st.trials_kept
+        r = kkt(prob, sol)
+        assert max(r["stat"], r["eq"], r["viol"], r["comp"]) <= 10 * 1e-8, r
+        if st.trials_kept == 0:  # every trial undone: the same iterates
+            assert st.iterations == st0.iterations and sol.objective == sol0.objective
+            for k in range(N + 1):
+                np.testing.assert_array_equal(sol.x[k], sol0.x[k])
+                np.testing.assert_array_equal(sol.lam_lbx[k], sol0.lam_lbx[k])
+                np.testing.assert_array_equal(sol.lam_ubu[k], sol0.lam_ubu[k])
+            for k in range(N):
+                np.testing.assert_array_equal(sol.u[k], sol0.u[k])
+                np.testing.assert_array_equal(sol.pi[k], sol0.pi[k])
+        else:
+            assert st.iterations <= st0.iterations
+            assert abs(sol.objective - sol0.objective) <= 1e-7 * max(1.0, abs(sol0.objective))
+    assert kept > 0 and undone > 0, (kept, undone)  # both paths exercised
+    s = Q.QpSettings()
+    s.estimate_residuals = False  # the trial's test is the estimate
+    solver = Q.OcpQpSolver(prob.dims, s)
+    assert solver.solve(prob, Q.OcpQpSolution(prob.dims)) == Q.QpStatus.Solved
+    assert solver.stats.trials == 0
+
+
 def test_random_set_has_active_constraints(osqp_results: dict) -> None:
     """The random set exercises every kind of constraint (runs after the parametrized tests)."""
     if len(osqp_results) < len(CASES):

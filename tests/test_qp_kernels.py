@@ -295,13 +295,12 @@ def test_setup_copies_and_transposes_and_scans_the_data(
     np.testing.assert_array_equal(B[: want.shape[0]], want)  # a copy: exact
     np.testing.assert_array_equal(B[want.shape[0] :], 7.0)  # nothing written outside
     assert scan == 0.0
-    for bad in (np.nan, np.inf, -np.inf):
-        if A.size == 0:
-            continue
+    # Every position (the scan's partial sums run in several accumulators).
+    for i, j in np.ndindex(r, c):
         Ab = A.copy()
-        Ab[rng.integers(r), rng.integers(c)] = bad
+        Ab[i, j] = (np.nan, np.inf, -np.inf)[(i + j) % 3]
         _, scan = _core._qpk_transpose(Ab, copy, generic)
-        assert np.isnan(scan)
+        assert np.isnan(scan), (i, j)
 
 
 @pytest.mark.parametrize("generic", KERNELS)
@@ -405,6 +404,8 @@ def test_update_ineq_steps_and_derives_the_next_iteration(n: int, generic: bool)
     assert mx == (np.max(lam * t) if n else 0.0)
     assert sm == pytest.approx(np.sum(lam * t), rel=1e-14, abs=1e-300)
     assert lm == (np.max(lam) if n else 0.0)
+    # the trial step's test predicts update_ineq's largest product to the bit
+    assert _core._qpk_comp_after(a, v["dl"], v["dt"], v["m"], v["l"], v["t"], generic) == mx
     assert np.all(lam[v["m"] == 0] == 0) and np.all(t[v["m"] == 0] == 1)
     assert np.all(lam[v["m"] > 0] > 0) and np.all(t[v["m"] > 0] > 0)
 
@@ -446,7 +447,7 @@ def test_axpy_scan_and_amax(n: int, generic: bool) -> None:
     assert scan == 0.0 and scan2 == 0.0
     assert amax == (np.max(np.abs(d)) if n else 0.0)
     for bad in (np.nan, np.inf, -np.inf):
-        for i in {0, n // 2, n - 1} if n else set():
+        for i in range(n):  # every position: the scans run in several accumulators
             db = d.copy()
             db[i] = bad
             _, scan, scan2, _ = _core._qpk_axpy_scan(0.25, db, x, generic)

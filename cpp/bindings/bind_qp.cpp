@@ -184,6 +184,15 @@ void bind_vector_hooks(py::module_& m) {
       py::arg("generic") = false,
       "Testing hook: (l, t, 1/t, l/t, l t, (max l t, sum l t, max l)) after the step a.");
   m.def(
+      "_qpk_comp_after",
+      [](double a, const VectorXd& dl, const VectorXd& dt, const VectorXd& msk, const VectorXd& l,
+         const VectorXd& t, bool generic) {
+        const int n = same_size({&dl, &dt, &msk, &l, &t});
+        return vk(generic).comp_after(n, a, dl.data(), dt.data(), msk.data(), l.data(), t.data());
+      },
+      py::arg("a"), py::arg("dl"), py::arg("dt"), py::arg("mask"), py::arg("l"), py::arg("t"),
+      py::arg("generic") = false, "Testing hook: update_ineq's max l t after the step a, alone.");
+  m.def(
       "_qpk_ineq_state",
       [](const VectorXd& l, const VectorXd& t, bool generic) {
         const int n = same_size({&l, &t});
@@ -564,6 +573,7 @@ void bind_qp(py::module_& m) {
       .def_readwrite("itref_mu", &QpSettings::itref_mu)
       .def_readwrite("check_input", &QpSettings::check_input)
       .def_readwrite("estimate_residuals", &QpSettings::estimate_residuals)
+      .def_readwrite("trial_step", &QpSettings::trial_step)
       .def_readwrite("exploit_structure", &QpSettings::exploit_structure);
 
   py::class_<QpStats>(m, "QpStats")
@@ -581,6 +591,8 @@ void bind_qp(py::module_& m) {
       .def_readonly("correctors", &QpStats::correctors)
       .def_readonly("restarts", &QpStats::restarts)
       .def_readonly("structured_nodes", &QpStats::structured_nodes)
+      .def_readonly("trials", &QpStats::trials)
+      .def_readonly("trials_kept", &QpStats::trials_kept)
       .def("__repr__", [](const QpStats& s) {
         std::ostringstream o;
         o << "QpStats(status=" << to_string(s.status) << ", iterations=" << s.iterations

@@ -295,6 +295,9 @@ struct OcpQpSolver::Workspace {
   VectorXd pi, dpi, dpi0, req, bvec, tmp1, tmp2;                                      // sum nx1
   VectorXd lam, t, dlam, dt, dlam0, dt0, mask, rin, rc, W, rho, tinv;                 // sum nt
   VectorXd v, dv, lb, ub, wrow, grow, dl;                                             // sum nc
+  // The iterate and the linear residuals before a trial step (save_iterate, save_residuals).
+  VectorXd z_s, rs_s, pi_s, req_s, lam_s, t_s, sl_s, su_s, rsl_s, rsu_s;
+  bool primal_zero_s = false;
   VectorXd sl, su, dsl, dsu, dsl0, dsu0, rsl, rsu, Dl, Du, gsl, gsu, Zl, Zu, zl, zu;  // sum ns
   int m = 0;  // number of present inequalities
   double quad_cost = 0.0;  // 0.5 z'Hz + g'z at the iterate of the last residuals()
@@ -357,13 +360,14 @@ struct OcpQpSolver::Workspace {
       sparse.push_back(0);
       s_zero.push_back(0);
     }
-    for (VectorXd* w : {&z, &dz, &dz0, &rs, &grad, &h}) w->setZero(oz);
-    for (VectorXd* w : {&pi, &dpi, &dpi0, &req, &bvec, &tmp1, &tmp2}) w->setZero(oy);
-    for (VectorXd* w : {&lam, &t, &dlam, &dt, &dlam0, &dt0, &mask, &rin, &rc, &W, &rho, &tinv})
+    for (VectorXd* w : {&z, &dz, &dz0, &rs, &grad, &h, &z_s, &rs_s}) w->setZero(oz);
+    for (VectorXd* w : {&pi, &dpi, &dpi0, &req, &bvec, &tmp1, &tmp2, &pi_s, &req_s}) w->setZero(oy);
+    for (VectorXd* w :
+         {&lam, &t, &dlam, &dt, &dlam0, &dt0, &mask, &rin, &rc, &W, &rho, &tinv, &lam_s, &t_s})
       w->setZero(ot);
     for (VectorXd* w : {&v, &dv, &lb, &ub, &wrow, &grow, &dl}) w->setZero(oc);
-    for (VectorXd* w :
-         {&sl, &su, &dsl, &dsu, &dsl0, &dsu0, &rsl, &rsu, &Dl, &Du, &gsl, &gsu, &Zl, &Zu, &zl, &zu})
+    for (VectorXd* w : {&sl,  &su,  &dsl, &dsu, &dsl0, &dsu0, &rsl,  &rsu,  &Dl,    &Du,
+                        &gsl, &gsu, &Zl,  &Zu,  &zl,   &zu,   &sl_s, &su_s, &rsl_s, &rsu_s})
       w->setZero(os);
   }
 
@@ -1009,6 +1013,37 @@ struct OcpQpSolver::Workspace {
       rc(i) += c;
     }
   }
+  // A trial step (see solve()) is undone from these copies: the iterate, and the linear
+  // residuals that linear_residual() then adds the Newton system's residual to (rin and rc it
+  // zeroes). tinv, W, rc = lam t and lt are recomputed from lam, t by the formulas update() used
+  // for them: the same bits.
+  void save_iterate() {
+    z_s = z;
+    pi_s = pi;
+    sl_s = sl;
+    su_s = su;
+    lam_s = lam;
+    t_s = t;
+    primal_zero_s = primal_zero;
+    rs_s = rs;
+    rsl_s = rsl;
+    rsu_s = rsu;
+    req_s = req;
+  }
+  void restore_iterate() {
+    z = z_s;
+    pi = pi_s;
+    sl = sl_s;
+    su = su_s;
+    lam = lam_s;
+    t = t_s;
+    primal_zero = primal_zero_s;
+    refresh_ineq();
+    rs = rs_s;
+    rsl = rsl_s;
+    rsu = rsu_s;
+    req = req_s;
+  }
   void add_saved_step() {
     dz += dz0;
     dpi += dpi0;
@@ -1047,6 +1082,12 @@ struct OcpQpSolver::Workspace {
 
   double max_step() const {
     return vk->step(static_cast<int>(lam.size()), t.data(), dt.data(), lam.data(), dlam.data());
+  }
+
+  // The largest product lam t after a step of length a (what update(a) and residuals() report).
+  double comp_after(double a) const {
+    return vk->comp_after(static_cast<int>(lam.size()), a, dlam.data(), dt.data(), mask.data(),
+                          lam.data(), t.data());
   }
 
   double mu_after(double a) const {
@@ -1237,40 +1278,71 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
       w.rc_lt = false;
       w.newton();
     }
+    auto converged = [&](const Residuals& r) {
+      return r.stat <= st.tol_stat && r.eq <= st.tol_eq && r.ineq <= st.tol_ineq &&
+             r.comp <= st.tol_comp;
+    };
+    auto step_length = [&]() {
+      if (w.m == 0) return 1.0;
+      const double tau = std::min(std::max(st.tau, 1.0 - res.mu), 1.0 - 1e-10);
+      return std::min(1.0, tau * w.max_step());
+    };
     // Iterative refinement once the Riccati recursion sees large W (t -> 0 on active sides).
     const bool refine = st.itref_max > 0 && res.mu < st.itref_mu;  // overwrites the residuals
-    if (refine) {
-      const double thr = 0.1 * std::min(st.tol_stat, st.tol_eq);
-      double e = w.linear_residual();
-      for (int r = 0; r < st.itref_max && e > thr; ++r) {
-        w.save_step();
-        w.newton();               // correction for the residual e
-        e = w.linear_residual();  // e + K correction
-        w.add_saved_step();
-        ++stats_.refinements;
+    bool taken = false;
+    if (refine && st.estimate_residuals && st.trial_step) {
+      // A step that meets every tolerance needs no refinement (the last one, usually): when the
+      // (1 - alpha) estimate says it will, the step is tried first and kept if the true residuals
+      // at the new iterate pass; otherwise it is undone and refined as below.
+      alpha = step_length();
+      const double f = 1.0 - alpha;
+      if (f * res.stat <= st.tol_stat && f * res.eq <= st.tol_eq && f * res.ineq <= st.tol_ineq &&
+          w.step_finite() && w.comp_after(alpha) <= st.tol_comp) {
+        ++stats_.trials;
+        w.save_iterate();
+        w.update(alpha);
+        const Residuals r1 = w.residuals();
+        if (converged(r1)) {
+          ++stats_.trials_kept;
+          res = r1;
+          taken = true;
+          exact = true;
+          stats_.alpha = alpha;
+        } else {
+          w.restore_iterate();
+        }
       }
     }
-    if (w.m > 0) {
-      const double tau = std::min(std::max(st.tau, 1.0 - res.mu), 1.0 - 1e-10);
-      alpha = std::min(1.0, tau * w.max_step());
-    }
-    if (!w.step_finite()) {
-      status = QpStatus::NumericalError;
-      break;
-    }
-    w.update(alpha);
-    stats_.alpha = alpha;
-    // Residuals computed only when a termination test could pass (always on the true residuals):
-    // otherwise the linear ones follow from the step (1 - alpha), which is exact for the Newton
-    // system; near the end (refinement) they are always computed.
-    exact = refine || !st.estimate_residuals;
-    if (exact) {
-      res = w.residuals();
-    } else {
-      res = w.scaled_residuals(alpha, res);
-      exact = res.stat <= st.tol_stat && res.eq <= st.tol_eq && res.ineq <= st.tol_ineq &&
-              res.comp <= st.tol_comp;
-      if (exact) res = w.residuals();
+    if (!taken) {
+      if (refine) {
+        const double thr = 0.1 * std::min(st.tol_stat, st.tol_eq);
+        double e = w.linear_residual();
+        for (int r = 0; r < st.itref_max && e > thr; ++r) {
+          w.save_step();
+          w.newton();               // correction for the residual e
+          e = w.linear_residual();  // e + K correction
+          w.add_saved_step();
+          ++stats_.refinements;
+        }
+      }
+      alpha = step_length();
+      if (!w.step_finite()) {
+        status = QpStatus::NumericalError;
+        break;
+      }
+      w.update(alpha);
+      stats_.alpha = alpha;
+      // Residuals computed only when a termination test could pass (always on the true
+      // residuals): otherwise the linear ones follow from the step (1 - alpha), which is exact for
+      // the Newton system; near the end (refinement) they are always computed.
+      exact = refine || !st.estimate_residuals;
+      if (exact) {
+        res = w.residuals();
+      } else {
+        res = w.scaled_residuals(alpha, res);
+        exact = converged(res);
+        if (exact) res = w.residuals();
+      }
     }
     if (alpha < 1e-12) {
       status = w.infeasible(res.ynorm) ? QpStatus::Infeasible : QpStatus::NumericalError;

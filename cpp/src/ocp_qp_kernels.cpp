@@ -1038,33 +1038,47 @@ PCNMPC_INLINE V vabs(V x) {
   return vmax<V>(x, -x);
 }
 
-// x += a d; returns the sum of d * 0 (NaN iff d holds a NaN or an inf).
+// x += a d; returns the sum of d * 0 (NaN iff d holds a NaN or an inf). The scan's sums are
+// 0 or NaN in any order: two accumulators halve its chain of adds.
 template <class V>
 PCNMPC_INLINE double axpy_scan_impl(int n, double a, const double* d, double* x) {
-  V acc = {};
+  V acc0 = {}, acc1 = {};
   double sacc = 0.0;
   int i = 0;
+  for (; i + 8 <= n; i += 8) {
+    const V d0 = vload<V>(d + i), d1 = vload<V>(d + i + 4);
+    acc0 += d0 * 0.0;
+    acc1 += d1 * 0.0;
+    vstore(x + i, vload<V>(x + i) + d0 * a);
+    vstore(x + i + 4, vload<V>(x + i + 4) + d1 * a);
+  }
   for (; i + 4 <= n; i += 4) {
     const V dv = vload<V>(d + i);
-    acc += dv * 0.0;
+    acc0 += dv * 0.0;
     vstore(x + i, vload<V>(x + i) + dv * a);
   }
   for (; i < n; ++i) {
     sacc += d[i] * 0.0;
     x[i] += a * d[i];
   }
-  return hsum(acc) + sacc;
+  return hsum(acc0 + acc1) + sacc;
 }
 
-// The sum of x * 0.
+// The sum of x * 0 (four accumulators: see axpy_scan_impl).
 template <class V>
 PCNMPC_INLINE double scan_impl(int n, const double* x) {
-  V acc = {};
+  V a0 = {}, a1 = {}, a2 = {}, a3 = {};
   double sacc = 0.0;
   int i = 0;
-  for (; i + 4 <= n; i += 4) acc += vload<V>(x + i) * 0.0;
+  for (; i + 16 <= n; i += 16) {
+    a0 += vload<V>(x + i) * 0.0;
+    a1 += vload<V>(x + i + 4) * 0.0;
+    a2 += vload<V>(x + i + 8) * 0.0;
+    a3 += vload<V>(x + i + 12) * 0.0;
+  }
+  for (; i + 4 <= n; i += 4) a0 += vload<V>(x + i) * 0.0;
   for (; i < n; ++i) sacc += x[i] * 0.0;
-  return hsum(acc) + sacc;
+  return hsum((a0 + a1) + (a2 + a3)) + sacc;
 }
 
 // The step on the inequalities and the quantities of the next iteration that follow from the new
@@ -1107,6 +1121,34 @@ PCNMPC_INLINE void update_ineq_impl(int n, double a, const double* dl, const dou
   out[0] = mx;
   out[1] = sum;
   out[2] = lm;
+}
+
+// update_ineq's max(l t) alone (the same arithmetic, two accumulators: a max is exact in any
+// order).
+template <class V>
+PCNMPC_INLINE double comp_after_impl(int n, double a, const double* dl, const double* dt,
+                                     const double* m, const double* l, const double* t) {
+  V mx0 = {}, mx1 = {};
+  const V tiny = vbroadcast<V>(1e-300);
+  int i = 0;
+  auto prod = [&](int j) {
+    const V mv = vload<V>(m + j) * tiny;
+    const V lv = vmax<V>(vload<V>(l + j) + vload<V>(dl + j) * a, mv);
+    const V tv = vmax<V>(vload<V>(t + j) + vload<V>(dt + j) * a, mv);
+    return lv * tv;
+  };
+  for (; i + 8 <= n; i += 8) {
+    mx0 = vmax<V>(mx0, prod(i));
+    mx1 = vmax<V>(mx1, prod(i + 4));
+  }
+  for (; i + 4 <= n; i += 4) mx0 = vmax<V>(mx0, prod(i));
+  double mx = hmax(vmax<V>(mx0, mx1));
+  for (; i < n; ++i) {
+    const double mv = 1e-300 * m[i];
+    const double lv = std::max(l[i] + a * dl[i], mv), tv = std::max(t[i] + a * dt[i], mv);
+    mx = std::max(mx, lv * tv);
+  }
+  return mx;
 }
 
 // tinv = 1 / t, W = l tinv, rc = l t; out as update_ineq (the same without a step).
@@ -1250,18 +1292,58 @@ PCNMPC_INLINE double transpose_impl(int m, int n, const double* A, int lda, doub
   return hsum(acc) + sacc;
 }
 
-// B = A (m x n); returns the sum of A * 0 (see transpose_impl).
+// B = A (m x n); returns the sum of A * 0 (see transpose_impl). Two columns at a time, each
+// with two accumulators: the scan's chain of adds would otherwise set the copy's pace.
 template <class V>
 PCNMPC_INLINE double copy_impl(int m, int n, const double* A, int lda, double* B, int ldb) {
-  V acc = {};
+  V a0 = {}, a1 = {}, a2 = {}, a3 = {};
   double sacc = 0.0;
-  for (int j = 0; j < n; ++j) {
+  int j = 0;
+  for (; j + 2 <= n; j += 2) {
+    const double* a = A + j * lda;
+    const double* c = a + lda;
+    double* b = B + j * ldb;
+    double* d = b + ldb;
+    int i = 0;
+    for (; i + 8 <= m; i += 8) {
+      const V r0 = vload<V>(a + i), r1 = vload<V>(a + i + 4);
+      const V r2 = vload<V>(c + i), r3 = vload<V>(c + i + 4);
+      a0 += r0 * 0.0;
+      a1 += r1 * 0.0;
+      a2 += r2 * 0.0;
+      a3 += r3 * 0.0;
+      vstore(b + i, r0);
+      vstore(b + i + 4, r1);
+      vstore(d + i, r2);
+      vstore(d + i + 4, r3);
+    }
+    for (; i + 4 <= m; i += 4) {
+      const V r0 = vload<V>(a + i), r2 = vload<V>(c + i);
+      a0 += r0 * 0.0;
+      a2 += r2 * 0.0;
+      vstore(b + i, r0);
+      vstore(d + i, r2);
+    }
+    for (; i < m; ++i) {
+      sacc += a[i] * 0.0 + c[i] * 0.0;
+      b[i] = a[i];
+      d[i] = c[i];
+    }
+  }
+  for (; j < n; ++j) {
     const double* a = A + j * lda;
     double* b = B + j * ldb;
     int i = 0;
+    for (; i + 8 <= m; i += 8) {
+      const V r0 = vload<V>(a + i), r1 = vload<V>(a + i + 4);
+      a0 += r0 * 0.0;
+      a1 += r1 * 0.0;
+      vstore(b + i, r0);
+      vstore(b + i + 4, r1);
+    }
     for (; i + 4 <= m; i += 4) {
       const V r = vload<V>(a + i);
-      acc += r * 0.0;
+      a0 += r * 0.0;
       vstore(b + i, r);
     }
     for (; i < m; ++i) {
@@ -1269,7 +1351,7 @@ PCNMPC_INLINE double copy_impl(int m, int n, const double* A, int lda, double* B
       b[i] = a[i];
     }
   }
-  return hsum(acc) + sacc;
+  return hsum((a0 + a1) + (a2 + a3)) + sacc;
 }
 
 // B = A on and below the diagonal 4 x 4 blocks of the first n columns (mp rows, leading dim ld).
@@ -1493,6 +1575,10 @@ PCNMPC_QP_FIXED(avx2, __attribute__((target("avx2,fma"))), v4n)
   ATTR double axpy_scan_##SUFFIX(int n, double a, const double* d, double* x) {                  \
     return axpy_scan_impl<V>(n, a, d, x);                                                         \
   }                                                                                               \
+  ATTR double comp_after_##SUFFIX(int n, double a, const double* dl, const double* dt,            \
+                                  const double* m, const double* l, const double* t) {            \
+    return comp_after_impl<V>(n, a, dl, dt, m, l, t);                                             \
+  }                                                                                               \
   ATTR double scan_##SUFFIX(int n, const double* x) { return scan_impl<V>(n, x); }              \
   ATTR void update_ineq_##SUFFIX(int n, double a, const double* dl, const double* dt,            \
                                  const double* m, double* l, double* t, double* tinv, double* W,  \
@@ -1521,10 +1607,11 @@ PCNMPC_QP_FIXED(avx2, __attribute__((target("avx2,fma"))), v4n)
     return step_impl<V>(n, t, dt, l, dl);                                                         \
   }                                                                                               \
   const VectorKernels vector_##SUFFIX{axpy_scan_##SUFFIX,  scan_##SUFFIX,                       \
-                                      update_ineq_##SUFFIX, ineq_state_##SUFFIX,                 \
-                                      scaled_comp_##SUFFIX, mu_after_##SUFFIX,                   \
-                                      corrector_##SUFFIX,   amax_##SUFFIX,                       \
-                                      step_v_##SUFFIX,      #SUFFIX};
+                                      update_ineq_##SUFFIX, comp_after_##SUFFIX,                 \
+                                      ineq_state_##SUFFIX,  scaled_comp_##SUFFIX,                \
+                                      mu_after_##SUFFIX,    corrector_##SUFFIX,                  \
+                                      amax_##SUFFIX,        step_v_##SUFFIX,                     \
+                                      #SUFFIX};
 
 PCNMPC_QP_VECTOR(generic, , v4p)
 #ifdef PCNMPC_QP_SIMD

@@ -87,6 +87,9 @@ struct VectorKernels {
   // sum(l t), max(l)].
   void (*update_ineq)(int n, double a, const double* dl, const double* dt, const double* m,
                       double* l, double* t, double* tinv, double* W, double* rc, double* out);
+  // max(l t) after the step a: update_ineq's out[0] (the same bits), nothing written.
+  double (*comp_after)(int n, double a, const double* dl, const double* dt, const double* m,
+                       const double* l, const double* t);
   // The same for the current l, t (no step; out[2] = max |l|).
   void (*ineq_state)(int n, const double* l, const double* t, double* tinv, double* W,
                      double* rc, double* out);
