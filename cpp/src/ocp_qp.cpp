@@ -761,8 +761,12 @@ struct OcpQpSolver::Workspace {
 
   // ---- factorisation ------------------------------------------------------------------------
 
-  bool factorize() {
+  // back: also the backward sweep of newton() for the right-hand sides as they are (the
+  // predictor's), each node right after its factorisation, so that the sweep's node-to-node
+  // chain runs alongside the factorisation's work; newton_fwd() then completes the step.
+  bool factorize(bool back = false) {
     if (!ineq_fresh) refresh_ineq();  // W = lam / t: 0 on absent sides (lam = 0, t = 1)
+    if (back) newton_rho();
     for (int k = N; k >= 0; --k) {
       const Node& n = nd[k];
       const double* Wk = W.data() + n.ot;
@@ -790,6 +794,10 @@ struct OcpQpSolver::Workspace {
       if (!factor_node(k, s->reg, dmax, true) && !factor_node(k, s->reg, dmax, false)) {
         // Rounding can make a nearly singular M indefinite: retry once with a larger shift.
         if (!factor_node(k, std::max(s->reg, 1e-8 * (1.0 + dmax)), dmax, false)) return false;
+      }
+      if (back) {
+        rhs_node(k);
+        back_node(k);
       }
     }
     return true;
@@ -852,23 +860,31 @@ struct OcpQpSolver::Workspace {
   // dpi, dsl, dsu, dt, dlam. Uses the factorisation of the current iteration. duals false: dpi
   // is left as it was (the predictor: its step length and complementarity need dz, dt, dlam).
   void newton(bool duals = true) {
-    const int nt = static_cast<int>(lam.size());
-    // rho = (rc + lam rin) / t: 0 on absent sides
-    vk->scaled_comp(nt, 1.0, rc.data(), lam.data(), rin.data(), tinv.data(), rho.data());
+    newton_rho();
     for (int k = 0; k <= N; ++k) rhs_node(k);
-    // Backward: h_k -> [lu_k; p_k] in place (p_k: gradient of the cost-to-go at node k), with the
-    // factorisation's BAt Lp (in U after the general rows' columns).
-    for (int k = N; k >= 0; --k) {
-      const Node& n = nd[k];
-      const bool next = k < N && n.nx1 > 0;
-      const Node& nn = nd[next ? k + 1 : k];
-      const int ld1 = pad4(nn.nz);
-      kn[k]->back(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, next ? n.nx1 : 0,
-                  next ? L[k + 1].data() + nn.nu * (ld1 + 1) : nullptr, ld1, req.data() + n.oy,
-                  next ? h.data() + nn.oz + nn.nu : nullptr, BAt[k].data(), pad4(n.nz),
-                  tmp1.data() + n.oy, tmp2.data() + n.oy,
-                  next ? U[k].data() + static_cast<Index>(n.ng) * pad4(n.nz) : nullptr);
-    }
+    for (int k = N; k >= 0; --k) back_node(k);
+    newton_fwd(duals);
+  }
+  // rho = (rc + lam rin) / t: 0 on absent sides
+  void newton_rho() {
+    vk->scaled_comp(static_cast<int>(lam.size()), 1.0, rc.data(), lam.data(), rin.data(),
+                    tinv.data(), rho.data());
+  }
+  // Backward: h_k -> [lu_k; p_k] in place (p_k: gradient of the cost-to-go at node k), with the
+  // factorisation's BAt Lp (in U after the general rows' columns).
+  void back_node(int k) {
+    const Node& n = nd[k];
+    const bool next = k < N && n.nx1 > 0;
+    const Node& nn = nd[next ? k + 1 : k];
+    const int ld1 = pad4(nn.nz);
+    kn[k]->back(n.nz, n.nu, L[k].data(), pad4(n.nz), h.data() + n.oz, next ? n.nx1 : 0,
+                next ? L[k + 1].data() + nn.nu * (ld1 + 1) : nullptr, ld1, req.data() + n.oy,
+                next ? h.data() + nn.oz + nn.nu : nullptr, BAt[k].data(), pad4(n.nz),
+                tmp1.data() + n.oy, tmp2.data() + n.oy,
+                next ? U[k].data() + static_cast<Index>(n.ng) * pad4(n.nz) : nullptr);
+  }
+  // The step from the backward sweep's h: dx0, the forward sweep, dlam.
+  void newton_fwd(bool duals) {
     {  // x0 when it is a variable: P0 dx0 = -p0.
       const Node& n = nd[0];
       auto dx0 = dz.segment(n.oz + n.nu, n.nx);
@@ -890,7 +906,8 @@ struct OcpQpSolver::Workspace {
       recover_node(k);
     }
     // dlam = -(rc + lam dt) / t: 0 on absent sides (rc = dt = 0)
-    vk->scaled_comp(nt, -1.0, rc.data(), lam.data(), dt.data(), tinv.data(), dlam.data());
+    vk->scaled_comp(static_cast<int>(lam.size()), -1.0, rc.data(), lam.data(), dt.data(),
+                    tinv.data(), dlam.data());
   }
 
   // h = rs + J'(g_row): the reduced gradient, soft slacks eliminated.
@@ -1241,14 +1258,16 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
       status = QpStatus::Infeasible;
       break;
     }
-    if (!w.factorize()) {
+    // Predictor: the affine-scaling direction (its dpi is not needed), its backward sweep within
+    // the factorisation.
+    if (w.m > 0) w.set_rc_affine();
+    if (!w.factorize(w.m > 0)) {
       status = QpStatus::NumericalError;
       break;
     }
     double alpha = 1.0;
     if (w.m > 0) {
-      w.set_rc_affine();  // predictor: affine-scaling direction (its dpi is not needed)
-      w.newton(false);
+      w.newton_fwd(false);
       const double a_aff = w.max_step();
       const double mu_aff = w.mu_after(a_aff);
       const double sigma = std::clamp(std::pow(mu_aff / std::max(res.mu, 1e-300), 3), 0.0, 1.0);
