@@ -861,8 +861,10 @@ struct OcpQpSolver::Workspace {
   // is left as it was (the predictor: its step length and complementarity need dz, dt, dlam).
   void newton(bool duals = true) {
     newton_rho();
-    for (int k = 0; k <= N; ++k) rhs_node(k);
-    for (int k = N; k >= 0; --k) back_node(k);
+    for (int k = N; k >= 0; --k) {  // each node's right-hand side beside the sweep's chain
+      rhs_node(k);
+      back_node(k);
+    }
     newton_fwd(duals);
   }
   // rho = (rc + lam rin) / t: 0 on absent sides
