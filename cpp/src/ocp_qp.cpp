@@ -296,7 +296,7 @@ struct OcpQpSolver::Workspace {
   VectorXd lam, t, dlam, dt, dlam0, dt0, mask, rin, rc, W, rho, tinv;                 // sum nt
   VectorXd v, dv, lb, ub, wrow, grow, dl;                                             // sum nc
   // The iterate and the linear residuals before a trial step (save_iterate, save_residuals).
-  VectorXd z_s, rs_s, pi_s, req_s, lam_s, t_s, sl_s, su_s, rsl_s, rsu_s;
+  VectorXd z_s, rs_s, pi_s, req_s, lam_s, t_s, rin_s, sl_s, su_s, rsl_s, rsu_s;
   bool primal_zero_s = false;
   VectorXd sl, su, dsl, dsu, dsl0, dsu0, rsl, rsu, Dl, Du, gsl, gsu, Zl, Zu, zl, zu;  // sum ns
   int m = 0;  // number of present inequalities
@@ -885,6 +885,17 @@ struct OcpQpSolver::Workspace {
                 tmp1.data() + n.oy, tmp2.data() + n.oy,
                 next ? U[k].data() + static_cast<Index>(n.ng) * pad4(n.nz) : nullptr);
   }
+  // dpi of a step whose forward sweep left it out (newton_fwd(false)).
+  void predictor_duals() {
+    for (int k = 0; k < N; ++k) {
+      const Node& n = nd[k];
+      if (n.nx1 == 0) continue;
+      const Node& nn = nd[k + 1];
+      const int ld1 = pad4(nn.nz);
+      kn[k]->duals(n.nx1, L[k + 1].data() + nn.nu * (ld1 + 1), ld1, dz.data() + nn.oz + nn.nu,
+                   h.data() + nn.oz + nn.nu, dpi.data() + n.oy, tmp1.data() + n.oy);
+    }
+  }
   // The step from the backward sweep's h: dx0, the forward sweep, dlam.
   void newton_fwd(bool duals) {
     {  // x0 when it is a variable: P0 dx0 = -p0.
@@ -1032,10 +1043,9 @@ struct OcpQpSolver::Workspace {
       rc(i) += c;
     }
   }
-  // A trial step (see solve()) is undone from these copies: the iterate, and the linear
-  // residuals that linear_residual() then adds the Newton system's residual to (rin and rc it
-  // zeroes). tinv, W, rc = lam t and lt are recomputed from lam, t by the formulas update() used
-  // for them: the same bits.
+  // A trial step (see solve()) is undone from these copies: the iterate and the residuals (the
+  // right-hand sides of the corrector, or of linear_residual()). tinv, W, rc = lam t and lt are
+  // recomputed from lam, t by the formulas update() used for them: the same bits.
   void save_iterate() {
     z_s = z;
     pi_s = pi;
@@ -1045,6 +1055,7 @@ struct OcpQpSolver::Workspace {
     t_s = t;
     primal_zero_s = primal_zero;
     rs_s = rs;
+    rin_s = rin;
     rsl_s = rsl;
     rsu_s = rsu;
     req_s = req;
@@ -1059,6 +1070,7 @@ struct OcpQpSolver::Workspace {
     primal_zero = primal_zero_s;
     refresh_ineq();
     rs = rs_s;
+    rin = rin_s;
     rsl = rsl_s;
     rsu = rsu_s;
     req = req_s;
@@ -1267,72 +1279,88 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
       status = QpStatus::NumericalError;
       break;
     }
+    auto converged = [&](const Residuals& r) {
+      return r.stat <= st.tol_stat && r.eq <= st.tol_eq && r.ineq <= st.tol_ineq &&
+             r.comp <= st.tol_comp;
+    };
+    const double tau = std::min(std::max(st.tau, 1.0 - res.mu), 1.0 - 1e-10);
+    auto step_length = [&](double a_max) { return w.m == 0 ? 1.0 : std::min(1.0, tau * a_max); };
+    const bool trials = st.trial_step && st.estimate_residuals;
+    bool taken = false;
     double alpha = 1.0;
+    // A step that the (1 - alpha) estimate and the exact complementarity after it say converges is
+    // tried: kept if the true residuals at the new iterate pass (they then end the solve), else
+    // undone to the bit.
+    auto try_step = [&](double a, bool predictor) {
+      const double f = 1.0 - a;
+      if (!(f * res.stat <= st.tol_stat && f * res.eq <= st.tol_eq && f * res.ineq <= st.tol_ineq &&
+            w.comp_after(a) <= st.tol_comp))
+        return false;
+      if (predictor) w.predictor_duals();  // (its sweep left dpi out)
+      if (!w.step_finite()) return false;
+      ++stats_.trials;
+      w.save_iterate();
+      w.update(a);
+      const Residuals r1 = w.residuals();
+      if (!converged(r1)) {
+        w.restore_iterate();
+        return false;
+      }
+      ++stats_.trials_kept;
+      res = r1;
+      exact = true;
+      stats_.alpha = a;
+      return true;
+    };
     if (w.m > 0) {
+      // When even the longest step (tau) could meet the linear tolerances, the affine step is
+      // tried as it is: it may end the solve without a corrector.
+      const double f = 1.0 - tau;
+      const bool affine_trial = trials && f * res.stat <= st.tol_stat && f * res.eq <= st.tol_eq &&
+                                f * res.ineq <= st.tol_ineq;
       w.newton_fwd(false);
       const double a_aff = w.max_step();
-      const double mu_aff = w.mu_after(a_aff);
-      const double sigma = std::clamp(std::pow(mu_aff / std::max(res.mu, 1e-300), 3), 0.0, 1.0);
-      // Corrector with centring. The target never goes far below the tolerance: products much
-      // smaller than tol_comp only make W = lam / t badly scaled.
-      const double target = std::max(sigma * res.mu, 0.1 * st.tol_comp);
-      w.set_rc_corrector(target);
-      w.newton();
-      // Gondzio's centrality correctors: push the products at a longer trial step into
-      // [0.1, 10] x target; kept only if they lengthen the step.
-      double a = w.max_step();
-      for (int c = 0; c < st.gondzio_max && a < 0.9; ++c) {
-        const double a_trial = std::min(1.0, 1.5 * a + 0.1);
-        w.save_step();
-        w.add_centrality(a_trial, target);
+      if (affine_trial) {
+        alpha = step_length(a_aff);
+        taken = try_step(alpha, true);
+      }
+      if (!taken) {
+        const double mu_aff = w.mu_after(a_aff);
+        const double sigma =
+            std::clamp(std::pow(mu_aff / std::max(res.mu, 1e-300), 3), 0.0, 1.0);
+        // Corrector with centring. The target never goes far below the tolerance: products much
+        // smaller than tol_comp only make W = lam / t badly scaled.
+        const double target = std::max(sigma * res.mu, 0.1 * st.tol_comp);
+        w.set_rc_corrector(target);
         w.newton();
-        const double a_new = w.max_step();
-        if (a_new < a + 0.1 * (a_trial - a)) {
-          w.restore_step();
-          break;
+        // Gondzio's centrality correctors: push the products at a longer trial step into
+        // [0.1, 10] x target; kept only if they lengthen the step.
+        double a = w.max_step();
+        for (int c = 0; c < st.gondzio_max && a < 0.9; ++c) {
+          const double a_trial = std::min(1.0, 1.5 * a + 0.1);
+          w.save_step();
+          w.add_centrality(a_trial, target);
+          w.newton();
+          const double a_new = w.max_step();
+          if (a_new < a + 0.1 * (a_trial - a)) {
+            w.restore_step();
+            break;
+          }
+          a = a_new;
+          ++stats_.correctors;
         }
-        a = a_new;
-        ++stats_.correctors;
       }
     } else {
       w.rc.setZero();
       w.rc_lt = false;
       w.newton();
     }
-    auto converged = [&](const Residuals& r) {
-      return r.stat <= st.tol_stat && r.eq <= st.tol_eq && r.ineq <= st.tol_ineq &&
-             r.comp <= st.tol_comp;
-    };
-    auto step_length = [&]() {
-      if (w.m == 0) return 1.0;
-      const double tau = std::min(std::max(st.tau, 1.0 - res.mu), 1.0 - 1e-10);
-      return std::min(1.0, tau * w.max_step());
-    };
     // Iterative refinement once the Riccati recursion sees large W (t -> 0 on active sides).
-    const bool refine = st.itref_max > 0 && res.mu < st.itref_mu;  // overwrites the residuals
-    bool taken = false;
-    if (refine && st.estimate_residuals && st.trial_step) {
-      // A step that meets every tolerance needs no refinement (the last one, usually): when the
-      // (1 - alpha) estimate says it will, the step is tried first and kept if the true residuals
-      // at the new iterate pass; otherwise it is undone and refined as below.
-      alpha = step_length();
-      const double f = 1.0 - alpha;
-      if (f * res.stat <= st.tol_stat && f * res.eq <= st.tol_eq && f * res.ineq <= st.tol_ineq &&
-          w.step_finite() && w.comp_after(alpha) <= st.tol_comp) {
-        ++stats_.trials;
-        w.save_iterate();
-        w.update(alpha);
-        const Residuals r1 = w.residuals();
-        if (converged(r1)) {
-          ++stats_.trials_kept;
-          res = r1;
-          taken = true;
-          exact = true;
-          stats_.alpha = alpha;
-        } else {
-          w.restore_iterate();
-        }
-      }
+    const bool refine = !taken && st.itref_max > 0 && res.mu < st.itref_mu;
+    // A step that meets every tolerance needs no refinement (the last one, usually): tried first.
+    if (refine && trials) {
+      alpha = step_length(w.max_step());
+      taken = try_step(alpha, false);
     }
     if (!taken) {
       if (refine) {
@@ -1346,7 +1374,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
           ++stats_.refinements;
         }
       }
-      alpha = step_length();
+      alpha = step_length(w.max_step());
       if (!w.step_finite()) {
         status = QpStatus::NumericalError;
         break;

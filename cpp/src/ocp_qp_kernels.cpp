@@ -912,6 +912,15 @@ PCNMPC_INLINE void back_impl(int nz, int nu, const double* L, int ldl, double* h
   gemv_n<V, true>(nz - nu, nu, L + nu, ldl, h, h + nu);
 }
 
+// dpi = Lp Lp' dxn + p1 (the forward sweep's multipliers).
+template <class V>
+PCNMPC_INLINE void duals_impl(int nx1, const double* Lp, int ldp, const double* dxn,
+                              const double* p1, double* dpi, double* t1) {
+  trmv_lt<V>(nx1, Lp, ldp, dxn, t1);
+  for (int i = 0; i < nx1; ++i) dpi[i] = p1[i];
+  trmv_ln_add<V>(nx1, Lp, ldp, t1, dpi);
+}
+
 // Forward sweep of node k: du = -Luu^-T (lu + Lxu' dx) from dz = [., dx] and h = [lu; .], then
 // dx_{k+1} = BAt' dz + req and dpi = Lp Lp' dx_{k+1} + p1.
 template <class V>
@@ -938,9 +947,7 @@ PCNMPC_INLINE void fwd_impl(int nz, int nu, const double* L, int ldl, const doub
     for (int j = 0; j < nx1; ++j) dxn[j] = req[j];
     gemv_t<V>(nz, nx1, BAt, ldb, dz, dxn, true);
     if (!dpi) return;  // the predictor: only the primal step
-    trmv_lt<V>(nx1, Lp, ldp, dxn, t1);
-    for (int i = 0; i < nx1; ++i) dpi[i] = p1[i];
-    trmv_ln_add<V>(nx1, Lp, ldp, t1, dpi);
+    duals_impl<V>(nx1, Lp, ldp, dxn, p1, dpi, t1);
   }
 }
 
@@ -1426,6 +1433,10 @@ PCNMPC_INLINE void copy_tril_impl(int mp, int n, const double* A, double* B, int
                          int nx1, const double* Lp, int ldp, const double* req, const double* p1, \
                          const double* BAt, int ldb, double* dxn, double* dpi, double* t1) {      \
     fwd_impl<V>(nz, nu, L, ldl, h, dz, nx1, Lp, ldp, req, p1, BAt, ldb, dxn, dpi, t1);            \
+  }                                                                                               \
+  ATTR void duals_##SUFFIX(int nx1, const double* Lp, int ldp, const double* dxn,                 \
+                           const double* p1, double* dpi, double* t1) {                           \
+    duals_impl<V>(nx1, Lp, ldp, dxn, p1, dpi, t1);                                                \
   }
 
 PCNMPC_QP_KERNELS(generic, , v4p)
@@ -1515,6 +1526,13 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
       else                                                                                        \
         fwd_impl<V>(nz, nu, L, ldl, h, dz, nx1, Lp, ldp, req, p1, BAt, ldb, dxn, dpi, t1);        \
     }                                                                                             \
+    ATTR static void duals(int nx1, const double* Lp, int ldp, const double* dxn,                 \
+                           const double* p1, double* dpi, double* t1) {                           \
+      if (nx1 == NX1)                                                                             \
+        duals_impl<V>(NX1, Lp, ldp, dxn, p1, dpi, t1);                                            \
+      else                                                                                        \
+        duals_impl<V>(nx1, Lp, ldp, dxn, p1, dpi, t1);                                            \
+    }                                                                                             \
     ATTR static double step(int n, const double* t, const double* dt, const double* l,            \
                             const double* dl) {                                                   \
       return step_impl<V>(n, t, dt, l, dl);                                                       \
@@ -1558,7 +1576,8 @@ PCNMPC_QP_KERNELS(avx2, __attribute__((target("avx2,fma"))), v4n)
     }                                                                                             \
     static const DenseKernels& set(const char* name) {                                            \
       static const DenseKernels k{syrk_add, trmm,       potrf,     stat, dyn,                     \
-                                  back,     fwd,        step,      syrk_potrf,                    \
+                                  back,     fwd,        duals,     step,                          \
+                                  syrk_potrf,                                                     \
                                   transpose, copy,      copy_tril, gemv_n_k,                      \
                                   gemv_t_k,  name};                                               \
       return k;                                                                                   \
@@ -1639,7 +1658,7 @@ void row_block_extents(int mp, int m, const double* X, int ldx, int* ext) {
 const DenseKernels& generic_kernels() {
   static const DenseKernels generic{syrk_add_generic, trmm_generic, potrf_generic,
                                     stat_generic,     dyn_generic,  back_generic,
-                                    fwd_generic,      step_generic, syrk_potrf_generic,
+                                    fwd_generic,      duals_generic, step_generic, syrk_potrf_generic,
                                     transpose_generic, copy_generic, copy_tril_generic,
                                     gemv_n_generic,   gemv_t_generic, "generic"};
   return generic;
@@ -1648,7 +1667,7 @@ const DenseKernels& generic_kernels() {
 const DenseKernels& dense_kernels() {
 #ifdef PCNMPC_QP_SIMD
   static const DenseKernels avx2{syrk_add_avx2, trmm_avx2, potrf_avx2, stat_avx2,
-                                 dyn_avx2,      back_avx2, fwd_avx2,   step_avx2,
+                                 dyn_avx2,      back_avx2, fwd_avx2,   duals_avx2, step_avx2,
                                  syrk_potrf_avx2, transpose_avx2, copy_avx2, copy_tril_avx2,
                                  gemv_n_avx2,   gemv_t_avx2, "avx2-fma"};
   if (use_avx2()) return avx2;

@@ -50,6 +50,10 @@ struct DenseKernels {
   void (*fwd)(int nz, int nu, const double* L, int ldl, const double* h, double* dz, int nx1,
               const double* Lp, int ldp, const double* req, const double* p1, const double* BAt,
               int ldb, double* dxn, double* dpi, double* t1);
+  // fwd's dpi alone, dpi = Lp Lp' dxn + p1, for a dxn it computed (the predictor's duals when its
+  // step is tried, see OcpQpSolver): no chain from node to node.
+  void (*duals)(int nx1, const double* Lp, int ldp, const double* dxn, const double* p1,
+                double* dpi, double* t1);
   // The largest a <= 1 with t + a dt >= 0 and l + a dl >= 0 (n entries; t > 0 and l >= 0, entries
   // with l = dl = 0 never bind): the step to the boundary.
   double (*step)(int n, const double* t, const double* dt, const double* l, const double* dl);
