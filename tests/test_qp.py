@@ -400,6 +400,28 @@ def test_trial_step_is_kept_only_when_certified_and_undone_exactly() -> None:
     assert solver.stats.trials == 0
 
 
+@pytest.mark.parametrize(("nx", "nu", "ng"), [(16, 4, 4), (18, 6, 4), (9, 3, 2)])
+def test_affine_step_ends_the_vehicle_like_solves(nx: int, nu: int, ng: int) -> None:
+    """At the controller's tolerance the last step of these QPs is the predictor's (no corrector):
+    kept because its true residuals pass, and the solution agrees with the one without trials."""
+    for seed in range(3):
+        prob = _vehicle_like_qp(7 + seed + nx + ng, nx, nu, ng)
+        out = []
+        for trial in (True, False):
+            s = Q.QpSettings()
+            s.tol_stat = s.tol_eq = s.tol_ineq = s.tol_comp = 3e-5
+            s.trial_step = trial
+            solver = Q.OcpQpSolver(prob.dims, s)
+            sol = Q.OcpQpSolution(prob.dims)
+            assert solver.solve(prob, sol) == Q.QpStatus.Solved, solver.stats
+            out.append((solver.stats, sol))
+        (st, sol), (st0, sol0) = out
+        assert st.affine_steps == 1 and st0.affine_steps == 0, (st.affine_steps, st0.affine_steps)
+        assert st.iterations <= st0.iterations
+        assert max(kkt(prob, sol)[k] for k in ("stat", "eq", "viol", "comp")) <= 3e-4
+        assert abs(sol.objective - sol0.objective) <= 1e-4 * max(1.0, abs(sol0.objective))
+
+
 def test_random_set_has_active_constraints(osqp_results: dict) -> None:
     """The random set exercises every kind of constraint (runs after the parametrized tests)."""
     if len(osqp_results) < len(CASES):

@@ -593,6 +593,7 @@ void bind_qp(py::module_& m) {
       .def_readonly("structured_nodes", &QpStats::structured_nodes)
       .def_readonly("trials", &QpStats::trials)
       .def_readonly("trials_kept", &QpStats::trials_kept)
+      .def_readonly("affine_steps", &QpStats::affine_steps)
       .def("__repr__", [](const QpStats& s) {
         std::ostringstream o;
         o << "QpStats(status=" << to_string(s.status) << ", iterations=" << s.iterations

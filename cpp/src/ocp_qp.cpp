@@ -1323,6 +1323,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
       if (affine_trial) {
         alpha = step_length(a_aff);
         taken = try_step(alpha, true);
+        stats_.affine_steps += taken;
       }
       if (!taken) {
         const double mu_aff = w.mu_after(a_aff);

@@ -90,9 +90,10 @@ struct QpSettings {
   // the last ones instead of recomputing them (exact for the Newton step up to rounding; the
   // tests themselves, and every iteration with refinement, use the true residuals).
   bool estimate_residuals = true;
-  // In an iteration that would refine (mu < itref_mu), first try the unrefined step when the
-  // estimate above says it meets every tolerance: kept if the true residuals at the new iterate
-  // pass (no refinement check needed), else undone exactly and refined. Needs estimate_residuals.
+  // Try a step that the estimate above and the exact complementarity after it say meets every
+  // tolerance: the predictor's (then no corrector), and in an iteration that would refine (mu <
+  // itref_mu) the unrefined one (then no refinement check). Kept if the true residuals at the new
+  // iterate pass (the solve ends there), else undone to the bit. Needs estimate_residuals.
   bool trial_step = true;
   // Skip the zero blocks of the stage matrices in the factorisation: found exactly (every entry
   // compared with 0) when the QP is set up, per 4-row block of [B'; A'] and of [D C]', so that a
@@ -112,8 +113,9 @@ struct QpStats {
   int correctors = 0;   // accepted Gondzio correctors in total
   int restarts = 0;     // cold restarts of a warm start (see warm_restart_alpha)
   int structured_nodes = 0;  // nodes factorised along their zero blocks (exploit_structure)
-  int trials = 0;            // steps tried before refinement (trial_step), of which
+  int trials = 0;            // steps tried before correction or refinement (trial_step), of which
   int trials_kept = 0;       // ... kept (the others undone and refined)
+  int affine_steps = 0;      // kept trials that were the predictor's step (no corrector)
 };
 
 // Termination (checked at every iterate, residuals as inf-norms):
