@@ -178,6 +178,8 @@ def test_riccati_sweeps_solve_the_node_system(nu: int, nx: int, nx1: int, generi
     dz2, dxn2, dpi2 = _core._qpk_fwd(L, h, dz0, nu, Lp, req, p1, BAt, generic, duals=False)
     assert np.array_equal(dz2, dz) and np.array_equal(dxn2, dxn)
     assert np.all(dpi2 == 7.0)
+    # ... whose multipliers, when its step is tried, come from duals alone: fwd's to the bit
+    assert np.array_equal(_core._qpk_duals(Lp, dxn, p1, nu, nx, generic), dpi)
 
 
 # ---- the zero-block structure (QpSettings.exploit_structure) -----------------------------------

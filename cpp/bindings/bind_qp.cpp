@@ -459,6 +459,21 @@ void bind_kernel_hooks(py::module_& m) {
       py::arg("p1"), py::arg("BAt"), py::arg("generic") = false, py::arg("duals") = true,
       "Testing hook: the forward Riccati sweep of one node, returns (dz, dxn, dpi); duals false:\n"
       "dpi not computed (returned as 7s).");
+  m.def(
+      "_qpk_duals",
+      [](const MatrixXd& Lp, const VectorXd& dxn, const VectorXd& p1, int nu, int nx,
+         bool generic) {
+        const int nx1 = static_cast<int>(Lp.rows());
+        need(Lp.cols() == nx1 && dxn.size() == nx1 && p1.size() == nx1 && nu >= 0 && nx >= 0,
+             "sizes of Lp, dxn, p1, nu, nx");
+        VectorXd dpi(nx1), t1(nx1);
+        kernel_set(generic, nu, nx, nx1)
+            .duals(nx1, Lp.data(), nx1, dxn.data(), p1.data(), dpi.data(), t1.data());
+        return dpi;
+      },
+      py::arg("Lp"), py::arg("dxn"), py::arg("p1"), py::arg("nu"), py::arg("nx"),
+      py::arg("generic") = false,
+      "Testing hook: fwd's multipliers alone, Lp Lp' dxn + p1 (the kernels of shape nu, nx).");
   bind_vector_hooks(m);
 }
 

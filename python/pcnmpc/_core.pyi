@@ -166,6 +166,9 @@ def _qpk_step(t: Array, dt: Array, l: Array, dl: Array, generic: bool = False) -
 def _qpk_update_ineq(
     a: float, dl: Array, dt: Array, mask: Array, l: Array, t: Array, generic: bool = False
 ) -> tuple[Array, Array, Array, Array, Array, tuple[float, float, float]]: ...
+def _qpk_duals(
+    Lp: Array, dxn: Array, p1: Array, nu: int, nx: int, generic: bool = False
+) -> Array: ...
 def _qpk_comp_after(
     a: float, dl: Array, dt: Array, mask: Array, l: Array, t: Array, generic: bool = False
 ) -> float: ...
