@@ -158,6 +158,23 @@ void bind_perception(py::module_& m) {
       },
       py::arg("camera"), py::arg("markers"), py::arg("w"), py::arg("R_WB"), py::arg("p_WB"),
       "Stacked bearing residuals (3m) and their Jacobian (3m x 6) w.r.t. [dp, dtheta].");
+  m.def(
+      "_bearing_cost",
+      [](const CameraGeometry& cam, const MarkerSet& mk, double w, const Matrix3d& R,
+         const Vector3d& p, bool plain) {
+        Matrix6d H = Matrix6d::Zero();
+        Vector6d g = Vector6d::Zero();
+        const double cost = plain ? accumulate_bearing_cost_plain(cam, mk, w, R, p, H, g)
+                                  : accumulate_bearing_cost(cam, mk, w, R, p, H, g);
+        return py::make_tuple(cost, MatrixXd(H), VectorXd(g));
+      },
+      py::arg("camera"), py::arg("markers"), py::arg("w"), py::arg("R_WB"), py::arg("p_WB"),
+      py::arg("plain") = false,
+      "Testing hook: the bearing cost's Gauss-Newton terms (cost, J'J, J'r), summed in the body\n"
+      "frame by the kernels in use (_perception_kernels) or per marker (plain).");
+  m.def("_perception_kernels", &perception_kernels, py::arg("force_generic") = false,
+        "Testing hook: the perception kernels in use ('avx2-fma' or 'generic'); True forces "
+        "generic.");
 }
 
 void bind_rti(py::module_& m) {

@@ -4,6 +4,7 @@
 #include <stdexcept>
 
 #include "pcnmpc/so3.hpp"
+#include "perception_kernels.hpp"
 
 namespace pcnmpc {
 
@@ -208,8 +209,7 @@ double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySetti
     const ImagePoint ip = image_point(s, c);
     const double shrink_n = count_plain ? 0.0 : ip.shrink;
     double xi = sigmoid(s.nu * (cam.H - shrink_n - ip.abs_a)) *
-                sigmoid(s.nu * (cam.V - shrink_n - ip.abs_b)) *
-                sigmoid(s.nu_z * (c.z() - s.z_min));
+                sigmoid(s.nu * (cam.V - shrink_n - ip.abs_b)) * sigmoid(s.nu_z * (c.z() - s.z_min));
     double g = 0.0;
     if (margins) {
       const double t[3] = {cam.H - ip.shrink - ip.abs_a, cam.V - ip.shrink - ip.abs_b,
@@ -246,6 +246,17 @@ MarkerSet::MarkerSet(int capacity) {
   normals_.setZero(3, capacity);
   lambdas_.setOnes(capacity);
   has_normal_.setZero(capacity);
+  lanes_.setZero(4 * ((capacity + 3) / 4 * 4));
+}
+
+void MarkerSet::set_lanes() {
+  const int n = lane_stride();
+  double* l = lanes_.data();
+  for (int i = 0; i < n; ++i) {
+    const bool in = i < size_;
+    for (int r = 0; r < 3; ++r) l[r * n + i] = in ? positions_(r, i) : 0.0;
+    l[3 * n + i] = in ? lambdas_[i] : 0.0;
+  }
 }
 
 void MarkerSet::set(const Eigen::Ref<const Eigen::Matrix3Xd>& positions,
@@ -267,12 +278,14 @@ void MarkerSet::set(const Eigen::Ref<const Eigen::Matrix3Xd>& positions,
     normals_.col(i) = nn > 0.0 ? Vector3d(normals.col(i) / nn) : Vector3d::Zero();
   }
   size_ = static_cast<int>(m);
+  set_lanes();
 }
 
 void MarkerSet::set_lambdas_from_traces(const Eigen::Ref<const VectorXd>& traces, double mu) {
   if (traces.size() != size_)
     throw std::invalid_argument("MarkerSet: traces and markers differ in length");
   for (int i = 0; i < size_; ++i) lambdas_[i] = std::exp(-mu * std::max(traces[i], 0.0));
+  set_lanes();
 }
 
 double visible_count(const CameraGeometry& cam, const VisibilitySettings& s,
@@ -326,38 +339,27 @@ double accumulate_bearing_cost(const CameraGeometry& cam, const MarkerSet& marke
   //   J'J = [R P R^T, -R P [y]x; ., [y]x^T P [y]x],  P [y]x = s [y]x - t b e^T (e = b x y),
   //   [y]x^T P [y]x = s (|y|^2 I - y y^T) - t e e^T,
   //   J'r = [-R h; h x y],  h = (k^2 / rho) (I - b b^T)(b - a) (a = R_BC e_z, the optical axis).
+  //   The sums over the markers, 4 at a time: marker_kernels::bearing_sums.
   const Vector3d a = cam.R_BC.col(2);
-  double cost = 0.0, s_sum = 0.0, s_yy = 0.0;
-  Matrix3d M1 = Matrix3d::Zero(), M2 = Matrix3d::Zero(), M3 = Matrix3d::Zero();
-  Vector3d sy = Vector3d::Zero(), h_sum = Vector3d::Zero(), hxy = Vector3d::Zero();
-  for (int i = 0; i < markers.size(); ++i) {
-    const double weight = w * markers.lambdas()[i];
-    if (!(weight > 0.0)) continue;
-    const double kk = 0.5 * weight;
-    const Vector3d y = R_WB.transpose() * (markers.positions().col(i) - p_WB);
-    const Vector3d d = y - cam.p_BC;
-    const double dd = d.squaredNorm();
-    const double rho2 = dd + kBearingFloor * kBearingFloor;
-    const double rho = std::sqrt(rho2);
-    const Vector3d b = d / rho;
-    const double bb = dd / rho2;
-    const double si = kk / rho2, ti = si * (2.0 - bb);
-    const Vector3d e = b.cross(y);
-    s_sum += si;
-    M1.noalias() -= (ti * b) * b.transpose();
-    sy += si * y;
-    M2.noalias() -= (ti * b) * e.transpose();
-    s_yy += si * y.squaredNorm();
-    M3.noalias() -= (si * y) * y.transpose() + (ti * e) * e.transpose();
-    const double ba = b.dot(a);
-    const Vector3d h = (kk / rho) * ((1.0 - bb + ba) * b - a);
-    h_sum += h;
-    hxy += h.cross(y);
-    cost += kk * (b - a).squaredNorm();
-  }
-  M1.diagonal().array() += s_sum;
-  M2 += so3::skew(sy);
-  M3.diagonal().array() += s_yy;
+  marker_kernels::BearingSums S;
+  marker_kernels::kernels().bearing_sums(R_WB.data(), p_WB.data(), cam.p_BC.data(), a.data(), w,
+                                         (markers.size() + 3) / 4 * 4, markers.lanes(),
+                                         markers.lane_stride(), S);
+  // The symmetric sums from their lower triangles (00, 10, 20, 11, 21, 22).
+  auto sym = [](const double* t) {
+    Matrix3d M;
+    M << t[0], t[1], t[2], t[1], t[3], t[4], t[2], t[4], t[5];
+    return M;
+  };
+  Matrix3d M1 = -sym(S.bb);
+  Matrix3d M2 = -Eigen::Map<const Matrix3d>(S.be);
+  Matrix3d M3 = -sym(S.yy_ee);
+  M1.diagonal().array() += S.s;
+  M2 += so3::skew(Eigen::Map<const Vector3d>(S.sy));
+  M3.diagonal().array() += S.s_yy;
+  const Vector3d h_sum = Eigen::Map<const Vector3d>(S.h);
+  const Vector3d hxy = Eigen::Map<const Vector3d>(S.hxy);
+  const double cost = S.cost;
   Matrix6d Hn;
   Hn.topLeftCorner<3, 3>().noalias() = R_WB * M1 * R_WB.transpose();
   Hn.bottomLeftCorner<3, 3>().noalias() = -(R_WB * M2).transpose();
@@ -370,9 +372,14 @@ double accumulate_bearing_cost(const CameraGeometry& cam, const MarkerSet& marke
   return cost;
 }
 
-double accumulate_bearing_cost_plain(const CameraGeometry& cam, const MarkerSet& markers,
-                                     double w, const Matrix3d& R_WB, const Vector3d& p_WB,
-                                     Matrix6d& H, Vector6d& g) {
+const char* perception_kernels(bool force_generic) {
+  marker_kernels::force_generic(force_generic);
+  return marker_kernels::kernels().name;
+}
+
+double accumulate_bearing_cost_plain(const CameraGeometry& cam, const MarkerSet& markers, double w,
+                                     const Matrix3d& R_WB, const Vector3d& p_WB, Matrix6d& H,
+                                     Vector6d& g) {
   double cost = 0.0;
   Matrix36d Jc, J;
   Matrix3d Jrc;

@@ -101,10 +101,15 @@ class MarkerSet {
   const Eigen::Matrix3Xd& positions() const { return positions_; }
   const Eigen::Matrix3Xd& normals() const { return normals_; }
   const VectorXd& lambdas() const { return lambdas_; }
+  // The same structure-of-arrays for the 4-marker kernels: x, y, z, lambda, each lane_stride()
+  // long (the capacity rounded up to 4), zero past size() (a zero lambda masks a lane).
+  const double* lanes() const { return lanes_.data(); }
+  int lane_stride() const { return static_cast<int>(lanes_.size() / 4); }
 
  private:
+  void set_lanes();
   Eigen::Matrix3Xd positions_, normals_;
-  VectorXd lambdas_;
+  VectorXd lambdas_, lanes_;
   Eigen::VectorXi has_normal_;
   int size_ = 0;
 };
@@ -128,6 +133,10 @@ double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySetti
                                 bool count_plain, const MarkerSet& markers, const Matrix3d& R_WB,
                                 const Vector3d& p_WB, double* margins);
 
+// Testing hook: the perception kernels in use ("avx2-fma" or "generic"); force_generic = true
+// selects the generic ones everywhere (false: the CPU's best again).
+const char* perception_kernels(bool force_generic = false);
+
 // Stacked bearing residuals of all markers (3 m rows, weights w lambda_i) and their Jacobian
 // (3 m x 6). r and J must have 3 * markers.size() rows.
 void bearing_residuals(const CameraGeometry& cam, const MarkerSet& markers, double w,
@@ -138,14 +147,15 @@ void bearing_residuals(const CameraGeometry& cam, const MarkerSet& markers, doub
 // adds J^T J to H and J^T r to g (the caller scales by 2 for the Hessian and gradient of |r|^2),
 // returns |r|^2.
 // The products are summed in the body frame over the markers and rotated once (about 4x fewer
-// flops than J'J per marker); H's increment is exactly symmetric.
+// flops than J'J per marker), 4 markers at a time (perception_kernels.cpp); H's increment is
+// exactly symmetric.
 double accumulate_bearing_cost(const CameraGeometry& cam, const MarkerSet& markers, double w,
                                const Matrix3d& R_WB, const Vector3d& p_WB, Matrix6d& H,
                                Vector6d& g);
 // The same by J_i'J_i and J_i'r_i per marker (J_i from camera_point and bearing_residual): the
 // reference of tests and of RtiController's reference_prepare.
-double accumulate_bearing_cost_plain(const CameraGeometry& cam, const MarkerSet& markers,
-                                     double w, const Matrix3d& R_WB, const Vector3d& p_WB,
-                                     Matrix6d& H, Vector6d& g);
+double accumulate_bearing_cost_plain(const CameraGeometry& cam, const MarkerSet& markers, double w,
+                                     const Matrix3d& R_WB, const Vector3d& p_WB, Matrix6d& H,
+                                     Vector6d& g);
 
 }  // namespace pcnmpc

@@ -1,0 +1,195 @@
+// Marker loops of the perception terms, 4 markers per vector (declarations in
+// perception_kernels.hpp).
+#include "perception_kernels.hpp"
+
+namespace pcnmpc::marker_kernels {
+namespace {
+
+#if defined(__GNUC__) && !defined(__clang__) && (defined(__x86_64__) || defined(__i386__))
+#define PCNMPC_PERC_SIMD 1
+#endif
+#if defined(__GNUC__) || defined(__clang__)
+#pragma GCC diagnostic ignored "-Wpsabi"  // 32-byte vectors only cross always-inline calls
+#define PCNMPC_INLINE inline __attribute__((always_inline))
+// Four doubles: one AVX register (v4n), or two SSE2/NEON registers (v4p) for the generic build
+// (the QP kernels' types, ocp_qp_kernels.cpp).
+typedef double v4n __attribute__((vector_size(32), aligned(8)));  // aligned(8): unaligned access
+typedef double v2 __attribute__((vector_size(16), aligned(8)));
+typedef long long v4i __attribute__((vector_size(32)));
+typedef long long v2i __attribute__((vector_size(16)));
+struct v4p {
+  v2 lo, hi;
+};
+PCNMPC_INLINE v4p operator+(v4p a, v4p b) { return {a.lo + b.lo, a.hi + b.hi}; }
+PCNMPC_INLINE v4p operator-(v4p a, v4p b) { return {a.lo - b.lo, a.hi - b.hi}; }
+PCNMPC_INLINE v4p operator*(v4p a, v4p b) { return {a.lo * b.lo, a.hi * b.hi}; }
+PCNMPC_INLINE v4p operator/(v4p a, v4p b) { return {a.lo / b.lo, a.hi / b.hi}; }
+PCNMPC_INLINE v4p& operator+=(v4p& a, v4p b) { return a = a + b; }
+PCNMPC_INLINE v4p& operator-=(v4p& a, v4p b) { return a = a - b; }
+
+template <class V>
+PCNMPC_INLINE V vload(const double* p);
+template <>
+PCNMPC_INLINE v4n vload<v4n>(const double* p) {
+  return *reinterpret_cast<const v4n*>(p);
+}
+template <>
+PCNMPC_INLINE v4p vload<v4p>(const double* p) {
+  return {*reinterpret_cast<const v2*>(p), *reinterpret_cast<const v2*>(p + 2)};
+}
+template <class V>
+PCNMPC_INLINE V vset(double s);
+template <>
+PCNMPC_INLINE v4n vset<v4n>(double s) {
+  return v4n{s, s, s, s};
+}
+template <>
+PCNMPC_INLINE v4p vset<v4p>(double s) {
+  return {v2{s, s}, v2{s, s}};
+}
+// Lanes with w > 0 (false for NaN) keep x, the others are 0.
+PCNMPC_INLINE v4n where_pos(v4n w, v4n x) {
+  return reinterpret_cast<v4n>(reinterpret_cast<v4i>(x) & (w > 0.0));
+}
+PCNMPC_INLINE v4p where_pos(v4p w, v4p x) {
+  return {reinterpret_cast<v2>(reinterpret_cast<v2i>(x.lo) & (w.lo > 0.0)),
+          reinterpret_cast<v2>(reinterpret_cast<v2i>(x.hi) & (w.hi > 0.0))};
+}
+PCNMPC_INLINE double hsum(v4n v) { return (v[0] + v[1]) + (v[2] + v[3]); }
+PCNMPC_INLINE double hsum(v4p v) { return (v.lo[0] + v.lo[1]) + (v.hi[0] + v.hi[1]); }
+#else
+#error "pcnmpc's perception kernels need GCC or Clang vector extensions"
+#endif
+
+// Correctly rounded square root per lane (as std::sqrt), by two 2-lane halves (SSE2's sqrtpd, in
+// the baseline ISA: the same inline function serves both paths).
+PCNMPC_INLINE v2 vsqrt(v2 v) {
+#if defined(__SSE2__)
+  return __builtin_ia32_sqrtpd(v);
+#else
+  return v2{__builtin_sqrt(v[0]), __builtin_sqrt(v[1])};
+#endif
+}
+PCNMPC_INLINE v4p vsqrt(v4p v) { return {vsqrt(v.lo), vsqrt(v.hi)}; }
+PCNMPC_INLINE v4n vsqrt(v4n v) {
+  v4p h;
+  __builtin_memcpy(&h, &v, sizeof v);
+  h = vsqrt(h);
+  __builtin_memcpy(&v, &h, sizeof v);
+  return v;
+}
+
+// accumulate_bearing_cost's per-marker terms on 4 markers at a time (perception.cpp gives the
+// derivation, eq. 18): per-lane sums, added lane by lane at the end.
+template <class V>
+PCNMPC_INLINE void bearing_sums_impl(const double* R, const double* p, const double* p_BC,
+                                     const double* a, double w, int m4, const double* lanes,
+                                     int stride, BearingSums& out) {
+  const V zero = vset<V>(0.0);
+  V s = zero, s_yy = zero, cost = zero;
+  V bb[6], be[9], yy_ee[6], sy[3], hs[3], hxy[3];
+  for (V& v : bb) v = zero;
+  for (V& v : be) v = zero;
+  for (V& v : yy_ee) v = zero;
+  for (int j = 0; j < 3; ++j) sy[j] = hs[j] = hxy[j] = zero;
+  const V floor2 = vset<V>(1e-3 * 1e-3);  // kBearingFloor^2 (perception.cpp)
+  for (int i = 0; i < m4; i += 4) {
+    const V weight = vset<V>(w) * vload<V>(lanes + 3 * stride + i);
+    // Masked lanes (weight <= 0 or NaN, the padding) see their marker at p: finite zero terms.
+    const V kk = where_pos(weight, vset<V>(0.5) * weight);
+    const V dw[3] = {where_pos(weight, vload<V>(lanes + i) - vset<V>(p[0])),
+                     where_pos(weight, vload<V>(lanes + stride + i) - vset<V>(p[1])),
+                     where_pos(weight, vload<V>(lanes + 2 * stride + i) - vset<V>(p[2]))};
+    V y[3], d[3];
+    for (int j = 0; j < 3; ++j) {  // y = R^T (p_m - p), d = y - p_BC
+      y[j] =
+          vset<V>(R[3 * j]) * dw[0] + vset<V>(R[3 * j + 1]) * dw[1] + vset<V>(R[3 * j + 2]) * dw[2];
+      d[j] = y[j] - vset<V>(p_BC[j]);
+    }
+    const V dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+    const V rho2 = dd + floor2;
+    const V rho = vsqrt(rho2);
+    const V inv_rho = vset<V>(1.0) / rho;
+    const V b[3] = {d[0] * inv_rho, d[1] * inv_rho, d[2] * inv_rho};
+    const V bsq = dd / rho2;
+    const V si = kk / rho2, ti = si * (vset<V>(2.0) - bsq);
+    const V e[3] = {b[1] * y[2] - b[2] * y[1], b[2] * y[0] - b[0] * y[2],
+                    b[0] * y[1] - b[1] * y[0]};
+    const V tb[3] = {ti * b[0], ti * b[1], ti * b[2]};
+    const V te[3] = {ti * e[0], ti * e[1], ti * e[2]};
+    const V ys[3] = {si * y[0], si * y[1], si * y[2]};
+    s += si;
+    s_yy += ys[0] * y[0] + ys[1] * y[1] + ys[2] * y[2];
+    int t = 0;
+    for (int c = 0; c < 3; ++c)
+      for (int r = c; r < 3; ++r, ++t) {
+        bb[t] += tb[r] * b[c];
+        yy_ee[t] += ys[r] * y[c] + te[r] * e[c];
+      }
+    for (int c = 0; c < 3; ++c)
+      for (int r = 0; r < 3; ++r) be[3 * c + r] += tb[r] * e[c];
+    const V ba = b[0] * vset<V>(a[0]) + b[1] * vset<V>(a[1]) + b[2] * vset<V>(a[2]);
+    const V kr = kk * inv_rho, f = vset<V>(1.0) - bsq + ba;
+    V h[3], bma2 = zero;
+    for (int j = 0; j < 3; ++j) {
+      h[j] = kr * (f * b[j] - vset<V>(a[j]));
+      const V bma = b[j] - vset<V>(a[j]);
+      bma2 += bma * bma;
+      sy[j] += ys[j];
+      hs[j] += h[j];
+    }
+    hxy[0] += h[1] * y[2] - h[2] * y[1];
+    hxy[1] += h[2] * y[0] - h[0] * y[2];
+    hxy[2] += h[0] * y[1] - h[1] * y[0];
+    cost += kk * bma2;
+  }
+  out.s = hsum(s);
+  out.s_yy = hsum(s_yy);
+  out.cost = hsum(cost);
+  for (int t = 0; t < 6; ++t) out.bb[t] = hsum(bb[t]), out.yy_ee[t] = hsum(yy_ee[t]);
+  for (int t = 0; t < 9; ++t) out.be[t] = hsum(be[t]);
+  for (int j = 0; j < 3; ++j)
+    out.sy[j] = hsum(sy[j]), out.h[j] = hsum(hs[j]), out.hxy[j] = hsum(hxy[j]);
+}
+
+void bearing_sums_generic(const double* R, const double* p, const double* p_BC, const double* a,
+                          double w, int m4, const double* lanes, int stride, BearingSums& out) {
+  bearing_sums_impl<v4p>(R, p, p_BC, a, w, m4, lanes, stride, out);
+}
+
+#ifdef PCNMPC_PERC_SIMD
+__attribute__((target("avx2,fma"))) void bearing_sums_avx2(const double* R, const double* p,
+                                                           const double* p_BC, const double* a,
+                                                           double w, int m4, const double* lanes,
+                                                           int stride, BearingSums& out) {
+  bearing_sums_impl<v4n>(R, p, p_BC, a, w, m4, lanes, stride, out);
+}
+#endif
+
+bool g_force_generic = false;
+
+bool use_avx2() {
+#ifdef PCNMPC_PERC_SIMD
+  static const bool has_avx2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  return has_avx2 && !g_force_generic;
+#else
+  return false;
+#endif
+}
+
+}  // namespace
+
+const Kernels& kernels(bool generic) {
+  static const Kernels generic_k{bearing_sums_generic, "generic"};
+#ifdef PCNMPC_PERC_SIMD
+  static const Kernels avx2_k{bearing_sums_avx2, "avx2-fma"};
+  if (!generic && use_avx2()) return avx2_k;
+#endif
+  return generic_k;
+}
+
+const Kernels& kernels() { return kernels(false); }
+
+void force_generic(bool on) { g_force_generic = on; }
+
+}  // namespace pcnmpc::marker_kernels

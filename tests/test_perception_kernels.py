@@ -1,0 +1,87 @@
+"""The 4-marker kernels of the perception terms (cpp/src/perception_kernels.cpp) against the plain
+per-marker evaluation and numpy, through both the dispatched (AVX2/FMA when present) and the
+generic kernels: marker counts around multiples of 4, masked markers (lambda 0 or NaN)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from pcnmpc import _core
+
+KERNELS = [False, True]  # generic?
+
+
+@pytest.fixture
+def generic(request):
+    name = _core._perception_kernels(request.param)
+    assert name == "generic" or not request.param
+    yield request.param
+    _core._perception_kernels(False)
+
+
+def _camera() -> _core.CameraGeometry:
+    cam = _core.CameraGeometry()
+    cam.R_BC = Rotation.from_rotvec([np.pi - 0.2, 0.1, 0.05]).as_matrix()
+    cam.p_BC = np.array([0.05, 0.01, -0.03])
+    return cam
+
+
+def _markers(rng: np.random.Generator, m: int) -> tuple[_core.MarkerSet, np.ndarray, np.ndarray]:
+    P = np.vstack([rng.uniform(-2.0, 2.0, (2, m)), rng.uniform(-0.2, 0.2, (1, m))])
+    lam = rng.uniform(0.1, 1.0, m)
+    if m >= 3:
+        lam[1] = 0.0  # masked: no term
+    if m >= 6:
+        lam[5] = np.nan  # masked as well (not > 0), its position not read
+        P[:, 5] = np.nan
+    mk = _core.MarkerSet(16)
+    mk.set(P, lam, np.zeros((3, 0)))
+    return mk, P, lam
+
+
+@pytest.mark.parametrize("generic", KERNELS, indirect=True)
+@pytest.mark.parametrize("m", [0, 1, 3, 4, 5, 8, 10, 13, 16])
+def test_bearing_sums_equal_the_per_marker_terms(generic, m) -> None:
+    rng = np.random.default_rng(100 + m)
+    cam = _camera()
+    mk, P, lam = _markers(rng, m)
+    w = 3.0
+    for _ in range(10):
+        R = Rotation.random(random_state=int(rng.integers(2**31))).as_matrix()
+        p = rng.uniform(-1.0, 1.0, 3) + [0.0, 0.0, 1.5]
+        cost, H, g = _core._bearing_cost(cam, mk, w, R, p)
+        cost0, H0, g0 = _core._bearing_cost(cam, mk, w, R, p, plain=True)
+        assert np.array_equal(H, H.T)  # exactly symmetric
+        scale = max(1.0, np.abs(H0).max())
+        assert np.abs(H - H0).max() <= 1e-13 * scale
+        assert np.abs(g - g0).max() <= 1e-13 * max(1.0, np.abs(g0).max())
+        assert abs(cost - cost0) <= 1e-13 * max(1.0, abs(cost0))
+        # numpy from the stacked residuals (their Jacobians are checked by finite differences in
+        # test_perception.py): J'J and J'r over the markers with a weight.
+        keep = lam > 0
+        if keep.any():
+            sub = _core.MarkerSet(16)
+            sub.set(P[:, keep], lam[keep], np.zeros((3, 0)))
+            r, J = _core.bearing_residuals(cam, sub, w, R, p)
+            assert np.abs(H - J.T @ J).max() <= 1e-12 * scale
+            assert np.abs(g - J.T @ r).max() <= 1e-12 * max(1.0, np.abs(g).max())
+            assert cost == pytest.approx(r @ r, rel=1e-12, abs=1e-15)
+        else:
+            assert cost == 0.0 and not H.any() and not g.any()
+
+
+def test_generic_and_dispatched_kernels_agree_to_rounding() -> None:
+    rng = np.random.default_rng(7)
+    cam = _camera()
+    mk, _, _ = _markers(rng, 10)
+    R = Rotation.from_rotvec([0.2, -0.1, 0.4]).as_matrix()
+    p = np.array([0.3, -0.2, 1.4])
+    out = []
+    for generic in KERNELS:
+        _core._perception_kernels(generic)
+        out.append(_core._bearing_cost(cam, mk, 2.0, R, p))
+    _core._perception_kernels(False)
+    for a, b in zip(out[0], out[1], strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-15)
