@@ -85,3 +85,46 @@ def test_generic_and_dispatched_kernels_agree_to_rounding() -> None:
     _core._perception_kernels(False)
     for a, b in zip(out[0], out[1], strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-15)
+
+
+def _faced_markers(rng: np.random.Generator, m: int, spread: float) -> _core.MarkerSet:
+    P = np.vstack([rng.uniform(-spread, spread, (2, m)), rng.uniform(-0.3, 0.3, (1, m))])
+    N = np.zeros((3, m))
+    N[:, ::3] = rng.normal(size=(3, len(range(0, m, 3)))) + [[0], [0], [2.0]]
+    mk = _core.MarkerSet(64)
+    mk.set(P, np.ones(m), N)
+    return mk
+
+
+@pytest.mark.parametrize("generic", KERNELS, indirect=True)
+@pytest.mark.parametrize("m", [1, 4, 7, 16, 17, 40, 64])
+def test_margins_and_count_are_the_plain_ones_bit_for_bit(generic, m) -> None:
+    """The 4-marker algebra and the plain pass agree exactly, near and far markers (the sigmoids'
+    shortcuts), with and without the FoV shrink."""
+    rng = np.random.default_rng(300 + m)
+    cam = _camera()
+    vis = _core.VisibilitySettings()
+    for spread, shrink in [(1.0, False), (6.0, True), (20.0, False)]:
+        mk = _faced_markers(rng, m, spread)
+        if shrink:
+            vis.margin, vis.marker_radius = 0.05, 0.08
+        for _ in range(8):
+            R = (
+                Rotation.from_rotvec([np.pi, 0, 0]).as_matrix()
+                @ Rotation.from_rotvec(rng.normal(scale=0.4, size=3)).as_matrix()
+            )
+            p = np.array([*rng.uniform(-1.0, 1.0, 2), rng.uniform(0.2, 3.0)])
+            for count_plain in (True, False):
+                n, g = _core._margins_and_count(cam, vis, count_plain, mk, R, p)
+                n0, g0 = _core._margins_and_count(cam, vis, count_plain, mk, R, p, plain=True)
+                assert n == n0 and np.array_equal(g, g0)
+
+
+def test_sigmoid_shortcuts_give_the_full_expression() -> None:
+    import math
+
+    for x in np.concatenate([np.linspace(-800, 800, 4001), [-37.0, -36.999, 37.0, 37.001]]):
+        x = float(x)
+        e = math.exp(-x) if x >= 0 else math.exp(x)
+        full = 1.0 / (1.0 + e) if x >= 0 else e / (1.0 + e)
+        assert _core.sigmoid(x) == full, x

@@ -1,5 +1,6 @@
 #include "pcnmpc/perception.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <stdexcept>
 
@@ -21,6 +22,7 @@ double sigmoid(double x) {
   if (x > 37.0) return 1.0;
   if (x >= 0.0) return 1.0 / (1.0 + std::exp(-x));
   const double e = std::exp(x);
+  if (x < -37.0) return e;  // 1 + e rounds to 1: e / (1 + e) = e
   return e / (1.0 + e);
 }
 
@@ -201,30 +203,71 @@ double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySetti
   // c = R_BC^T (R^T (p_m - p) - p_BC) = W (p_m - p) - R_BC^T p_BC (camera_point).
   const Matrix3d W = cam.R_BC.transpose() * R_WB.transpose();
   const Vector3d cB = cam.R_BC.transpose() * cam.p_BC;
+  // The margin's terms (visibility_margin) and the count's sigmoids (visibility_core) share the
+  // image point; the count's FoV shrink is 0 (count_plain) or the margin's. The algebra runs 4
+  // markers at a time (marker_kernels::margin_terms, the same bits), the exp and log here.
+  const marker_kernels::MarginParams P{W.data(),
+                                       p_WB.data(),
+                                       cB.data(),
+                                       s.depth_floor,
+                                       s.abs_eps * s.abs_eps,
+                                       s.margin,
+                                       s.marker_radius,
+                                       cam.H,
+                                       cam.V,
+                                       s.z_min,
+                                       s.cos_facing,
+                                       kBearingFloor * kBearingFloor,
+                                       count_plain};
+  const marker_kernels::Kernels& K = marker_kernels::kernels();
+  marker_kernels::MarginTerms T;
+  double n = 0.0;
+  for (int i0 = 0; i0 < markers.size(); i0 += marker_kernels::kMarginBlock) {
+    const int nb = std::min(marker_kernels::kMarginBlock, markers.size() - i0);
+    K.margin_terms(P, i0, (nb + 3) / 4 * 4, markers.lanes(), markers.lane_stride(), T);
+    for (int j = 0; j < nb; ++j) {
+      const int i = i0 + j;
+      const bool facing = markers.has_normal(i);
+      const double x1 = s.nu * T.u[0][j], x2 = s.nu * T.u[1][j], x3 = s.nu_z * T.t[2][j];
+      const double x4 = facing ? s.nu_facing * T.facing[j] : 0.0;
+      double xi = sigmoid(x1) * sigmoid(x2) * sigmoid(x3);
+      if (facing) xi *= sigmoid(x4);
+      n += xi;
+      if (!margins) continue;
+      const double t[3] = {T.t[0][j], T.t[1][j], T.t[2][j]};
+      double g = softmin(t, s.margin_sharpness);
+      if (facing) {
+        const double t2[2] = {g, T.facing[j]};
+        g = softmin(t2, s.margin_sharpness);
+      }
+      margins[i] = g;
+    }
+  }
+  return n;
+}
+
+double marker_margins_and_count_plain(const CameraGeometry& cam, const VisibilitySettings& s,
+                                      bool count_plain, const MarkerSet& markers,
+                                      const Matrix3d& R_WB, const Vector3d& p_WB, double* margins) {
+  const Matrix3d W = cam.R_BC.transpose() * R_WB.transpose();
+  const Vector3d cB = cam.R_BC.transpose() * cam.p_BC;
   double n = 0.0;
   for (int i = 0; i < markers.size(); ++i) {
     const Vector3d c = W * (markers.positions().col(i) - p_WB) - cB;
-    // The margin's terms (visibility_margin) and the count's sigmoids (visibility_core) share the
-    // image point; the count's FoV shrink is 0 (count_plain) or the margin's.
     const ImagePoint ip = image_point(s, c);
     const double shrink_n = count_plain ? 0.0 : ip.shrink;
     double xi = sigmoid(s.nu * (cam.H - shrink_n - ip.abs_a)) *
                 sigmoid(s.nu * (cam.V - shrink_n - ip.abs_b)) * sigmoid(s.nu_z * (c.z() - s.z_min));
-    double g = 0.0;
-    if (margins) {
-      const double t[3] = {cam.H - ip.shrink - ip.abs_a, cam.V - ip.shrink - ip.abs_b,
-                           c.z() - s.z_min};
-      g = softmin(t, s.margin_sharpness);
-    }
+    const double t[3] = {cam.H - ip.shrink - ip.abs_a, cam.V - ip.shrink - ip.abs_b,
+                         c.z() - s.z_min};
+    double g = softmin(t, s.margin_sharpness);
     if (markers.has_normal(i)) {
       const Vector3d n_c = W * markers.normals().col(i);
       const double rho = std::sqrt(c.squaredNorm() + kBearingFloor * kBearingFloor);
       const double cos_phi = -n_c.dot(c / rho);
       xi *= sigmoid(s.nu_facing * (cos_phi - s.cos_facing));
-      if (margins) {
-        const double t[2] = {g, cos_phi - s.cos_facing};
-        g = softmin(t, s.margin_sharpness);
-      }
+      const double t2[2] = {g, cos_phi - s.cos_facing};
+      g = softmin(t2, s.margin_sharpness);
     }
     if (margins) margins[i] = g;
     n += xi;
@@ -246,7 +289,7 @@ MarkerSet::MarkerSet(int capacity) {
   normals_.setZero(3, capacity);
   lambdas_.setOnes(capacity);
   has_normal_.setZero(capacity);
-  lanes_.setZero(4 * ((capacity + 3) / 4 * 4));
+  lanes_.setZero(8 * ((capacity + 3) / 4 * 4));
 }
 
 void MarkerSet::set_lanes() {
@@ -254,8 +297,12 @@ void MarkerSet::set_lanes() {
   double* l = lanes_.data();
   for (int i = 0; i < n; ++i) {
     const bool in = i < size_;
-    for (int r = 0; r < 3; ++r) l[r * n + i] = in ? positions_(r, i) : 0.0;
+    for (int r = 0; r < 3; ++r) {
+      l[r * n + i] = in ? positions_(r, i) : 0.0;
+      l[(4 + r) * n + i] = in ? normals_(r, i) : 0.0;
+    }
     l[3 * n + i] = in ? lambdas_[i] : 0.0;
+    l[7 * n + i] = in ? has_normal_[i] : 0.0;
   }
 }
 

@@ -24,6 +24,7 @@ PCNMPC_INLINE v4p operator+(v4p a, v4p b) { return {a.lo + b.lo, a.hi + b.hi}; }
 PCNMPC_INLINE v4p operator-(v4p a, v4p b) { return {a.lo - b.lo, a.hi - b.hi}; }
 PCNMPC_INLINE v4p operator*(v4p a, v4p b) { return {a.lo * b.lo, a.hi * b.hi}; }
 PCNMPC_INLINE v4p operator/(v4p a, v4p b) { return {a.lo / b.lo, a.hi / b.hi}; }
+PCNMPC_INLINE v4p operator-(v4p a) { return {-a.lo, -a.hi}; }
 PCNMPC_INLINE v4p& operator+=(v4p& a, v4p b) { return a = a + b; }
 PCNMPC_INLINE v4p& operator-=(v4p& a, v4p b) { return a = a - b; }
 
@@ -36,6 +37,11 @@ PCNMPC_INLINE v4n vload<v4n>(const double* p) {
 template <>
 PCNMPC_INLINE v4p vload<v4p>(const double* p) {
   return {*reinterpret_cast<const v2*>(p), *reinterpret_cast<const v2*>(p + 2)};
+}
+PCNMPC_INLINE void vstore(double* p, v4n v) { *reinterpret_cast<v4n*>(p) = v; }
+PCNMPC_INLINE void vstore(double* p, v4p v) {
+  *reinterpret_cast<v2*>(p) = v.lo;
+  *reinterpret_cast<v2*>(p + 2) = v.hi;
 }
 template <class V>
 PCNMPC_INLINE V vset(double s);
@@ -152,12 +158,72 @@ PCNMPC_INLINE void bearing_sums_impl(const double* R, const double* p, const dou
     out.sy[j] = hsum(sy[j]), out.h[j] = hsum(hs[j]), out.hxy[j] = hsum(hxy[j]);
 }
 
+// Row r of W x (W 3 x 3 column-major) in the order of Eigen's fixed-size product on SSE2: rows 0
+// and 1 as one packet accumulated over k, row 2 as a reduction split in halves.
+template <class V>
+PCNMPC_INLINE V mat3_row(const double* W, int r, const V* x) {
+  const V p0 = vset<V>(W[r]) * x[0], p1 = vset<V>(W[r + 3]) * x[1], p2 = vset<V>(W[r + 6]) * x[2];
+  return r < 2 ? p0 + p1 + p2 : p0 + (p1 + p2);
+}
+
+// marker_margins_and_count's per-marker algebra on 4 markers at a time: each lane computes what
+// the scalar code computes, operation by operation (Eigen's 3 x 3 products sum over k in order).
+template <class V>
+PCNMPC_INLINE void margin_terms_impl(const MarginParams& P, int i0, int n4, const double* lanes,
+                                     int stride, MarginTerms& out) {
+  const double* W = P.W;
+  for (int j = 0; j < n4; j += 4) {
+    const int i = i0 + j;
+    const V d[3] = {vload<V>(lanes + i) - vset<V>(P.p[0]),
+                    vload<V>(lanes + stride + i) - vset<V>(P.p[1]),
+                    vload<V>(lanes + 2 * stride + i) - vset<V>(P.p[2])};
+    V c[3];
+    for (int r = 0; r < 3; ++r) c[r] = mat3_row(W, r, d) - vset<V>(P.cB[r]);
+    // image_point (perception.cpp)
+    const V f = vset<V>(P.f);
+    const V dz = c[2] - f;
+    const V root = vsqrt(dz * dz + vset<V>(P.f * P.f));
+    const V czf = vset<V>(0.5) * (c[2] + f + root);
+    const V a = c[0] / czf, b = c[1] / czf;
+    const V abs_a = vsqrt(a * a + vset<V>(P.eps2)), abs_b = vsqrt(b * b + vset<V>(P.eps2));
+    const V shrink = vset<V>(P.margin) + vset<V>(P.radius) / czf;
+    const V H = vset<V>(P.H), Vv = vset<V>(P.V);
+    vstore(out.t[0] + j, H - shrink - abs_a);
+    vstore(out.t[1] + j, Vv - shrink - abs_b);
+    vstore(out.t[2] + j, c[2] - vset<V>(P.z_min));
+    const V shrink_n = P.count_plain ? vset<V>(0.0) : shrink;
+    vstore(out.u[0] + j, H - shrink_n - abs_a);
+    vstore(out.u[1] + j, Vv - shrink_n - abs_b);
+    const double* has = lanes + 7 * stride + i;
+    if (has[0] + has[1] + has[2] + has[3] == 0.0) continue;
+    const V nw[3] = {vload<V>(lanes + 4 * stride + i), vload<V>(lanes + 5 * stride + i),
+                     vload<V>(lanes + 6 * stride + i)};
+    V nc[3];
+    for (int r = 0; r < 3; ++r) nc[r] = mat3_row(W, r, nw);
+    const V rho = vsqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + vset<V>(P.floor2));
+    const V dot = nc[0] * (c[0] / rho) + nc[1] * (c[1] / rho) + nc[2] * (c[2] / rho);
+    vstore(out.facing + j, -dot - vset<V>(P.cos_facing));
+  }
+}
+
 void bearing_sums_generic(const double* R, const double* p, const double* p_BC, const double* a,
                           double w, int m4, const double* lanes, int stride, BearingSums& out) {
   bearing_sums_impl<v4p>(R, p, p_BC, a, w, m4, lanes, stride, out);
 }
 
+void margin_terms_generic(const MarginParams& P, int i0, int n4, const double* lanes, int stride,
+                          MarginTerms& out) {
+  margin_terms_impl<v4p>(P, i0, n4, lanes, stride, out);
+}
+
 #ifdef PCNMPC_PERC_SIMD
+// AVX2 without FMA: the same roundings as the scalar code.
+__attribute__((target("avx2"))) void margin_terms_avx2(const MarginParams& P, int i0, int n4,
+                                                       const double* lanes, int stride,
+                                                       MarginTerms& out) {
+  margin_terms_impl<v4n>(P, i0, n4, lanes, stride, out);
+}
+
 __attribute__((target("avx2,fma"))) void bearing_sums_avx2(const double* R, const double* p,
                                                            const double* p_BC, const double* a,
                                                            double w, int m4, const double* lanes,
@@ -180,9 +246,9 @@ bool use_avx2() {
 }  // namespace
 
 const Kernels& kernels(bool generic) {
-  static const Kernels generic_k{bearing_sums_generic, "generic"};
+  static const Kernels generic_k{bearing_sums_generic, margin_terms_generic, "generic"};
 #ifdef PCNMPC_PERC_SIMD
-  static const Kernels avx2_k{bearing_sums_avx2, "avx2-fma"};
+  static const Kernels avx2_k{bearing_sums_avx2, margin_terms_avx2, "avx2-fma"};
   if (!generic && use_avx2()) return avx2_k;
 #endif
   return generic_k;

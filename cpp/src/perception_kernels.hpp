@@ -16,11 +16,35 @@ struct BearingSums {
   double sy[3] = {}, h[3] = {}, hxy[3] = {};     // sum s y, h, h x y
 };
 
+// Inputs of marker_margins_and_count's per-marker terms (see there).
+struct MarginParams {
+  const double* W;   // R_BC^T R_WB^T, column-major: c = W (p_m - p) - cB
+  const double* p;   // p_WB
+  const double* cB;  // R_BC^T p_BC
+  double f, eps2;    // VisibilitySettings: depth_floor, abs_eps^2
+  double margin, radius, H, V, z_min, cos_facing;
+  double floor2;     // kBearingFloor^2 (perception.cpp)
+  bool count_plain;  // the count's FoV shrink is 0 (else the margin's)
+};
+
+constexpr int kMarginBlock = 16;  // markers per call of margin_terms
+
+// Per marker j of a block: the margin's softmin terms t (visibility_margin), the count's FoV terms
+// u (the sigmoids' arguments over nu), and cos_phi - cos_facing (markers with a normal).
+struct MarginTerms {
+  double t[3][kMarginBlock], u[2][kMarginBlock], facing[kMarginBlock];
+};
+
 struct Kernels {
   // R: R_WB column-major, p: p_WB, p_BC, a: the optical axis R_BC e_z (body); m4: markers rounded
   // up to a multiple of 4; lanes: MarkerSet::lanes(). Per-lane sums added in lane order at the end.
   void (*bearing_sums)(const double* R, const double* p, const double* p_BC, const double* a,
                        double w, int m4, const double* lanes, int stride, BearingSums& out);
+  // The terms of markers i0 .. i0 + n4 - 1 (n4 a multiple of 4, at most kMarginBlock), with the
+  // same operations in the same order as the scalar expressions (no contraction into FMAs: the
+  // AVX2 path is compiled without it), so the same bits.
+  void (*margin_terms)(const MarginParams& P, int i0, int n4, const double* lanes, int stride,
+                       MarginTerms& out);
   const char* name;
 };
 

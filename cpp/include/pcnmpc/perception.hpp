@@ -101,10 +101,11 @@ class MarkerSet {
   const Eigen::Matrix3Xd& positions() const { return positions_; }
   const Eigen::Matrix3Xd& normals() const { return normals_; }
   const VectorXd& lambdas() const { return lambdas_; }
-  // The same structure-of-arrays for the 4-marker kernels: x, y, z, lambda, each lane_stride()
-  // long (the capacity rounded up to 4), zero past size() (a zero lambda masks a lane).
+  // The same structure-of-arrays for the 4-marker kernels: x, y, z, lambda, the normal's x, y, z
+  // and 1 for a normal (else 0), each lane_stride() long (the capacity rounded up to 4), zero past
+  // size() (a zero lambda masks a lane).
   const double* lanes() const { return lanes_.data(); }
-  int lane_stride() const { return static_cast<int>(lanes_.size() / 4); }
+  int lane_stride() const { return static_cast<int>(lanes_.size() / 8); }
 
  private:
   void set_lanes();
@@ -132,6 +133,11 @@ double marker_margin(const CameraGeometry& cam, const VisibilitySettings& s,
 double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySettings& s,
                                 bool count_plain, const MarkerSet& markers, const Matrix3d& R_WB,
                                 const Vector3d& p_WB, double* margins);
+// The same one marker after the other (the scalar code the kernels replaced): the reference of
+// tests, the same bits.
+double marker_margins_and_count_plain(const CameraGeometry& cam, const VisibilitySettings& s,
+                                      bool count_plain, const MarkerSet& markers,
+                                      const Matrix3d& R_WB, const Vector3d& p_WB, double* margins);
 
 // Testing hook: the perception kernels in use ("avx2-fma" or "generic"); force_generic = true
 // selects the generic ones everywhere (false: the CPU's best again).
