@@ -128,3 +128,45 @@ def test_sigmoid_shortcuts_give_the_full_expression() -> None:
         e = math.exp(-x) if x >= 0 else math.exp(x)
         full = 1.0 / (1.0 + e) if x >= 0 else e / (1.0 + e)
         assert _core.sigmoid(x) == full, x
+
+
+def _select(g: np.ndarray, need: int) -> list[int]:
+    """RtiController::build_count_rows' partial selection sort (the first need places)."""
+    order = list(range(len(g)))
+    for j in range(need):
+        best = j
+        for i in range(j + 1, len(g)):
+            if g[order[i]] > g[order[best]]:
+                best = i
+        order[j], order[best] = order[best], order[j]
+    return order
+
+
+@pytest.mark.parametrize("generic", KERNELS, indirect=True)
+@pytest.mark.parametrize("m", [3, 10, 17, 64])
+def test_ranked_margins_select_the_same_markers(generic, m) -> None:
+    """need >= 0: the margins that cannot be among the need largest hold upper bounds below those
+    (no exp): the selection sort of the rows picks the same markers in the same order, with the
+    same values, and the count is the same."""
+    rng = np.random.default_rng(500 + m)
+    cam = _camera()
+    vis = _core.VisibilitySettings()
+    skipped = 0
+    for spread in (0.5, 2.0, 6.0):
+        mk = _faced_markers(rng, m, spread)
+        for _ in range(10):
+            R = (
+                Rotation.from_rotvec([np.pi, 0, 0]).as_matrix()
+                @ Rotation.from_rotvec(rng.normal(scale=0.4, size=3)).as_matrix()
+            )
+            p = np.array([*rng.uniform(-1.0, 1.0, 2), rng.uniform(0.2, 3.0)])
+            n0, g0 = _core._margins_and_count(cam, vis, True, mk, R, p, plain=True)
+            for need in range(0, min(m, 8) + 1):
+                n, g = _core._margins_and_count(cam, vis, True, mk, R, p, need=need)
+                assert n == n0
+                assert np.all(g >= g0)  # exact or an upper bound
+                o, o0 = _select(g, need), _select(g0, need)
+                assert o == o0
+                assert np.array_equal(g[o[:need]], g0[o0[:need]])
+                skipped += int(np.sum(g != g0))
+    assert skipped > 0  # some margins were bounds

@@ -175,17 +175,17 @@ void bind_perception(py::module_& m) {
   m.def(
       "_margins_and_count",
       [](const CameraGeometry& cam, const VisibilitySettings& s, bool count_plain,
-         const MarkerSet& mk, const Matrix3d& R, const Vector3d& p, bool plain) {
+         const MarkerSet& mk, const Matrix3d& R, const Vector3d& p, bool plain, int need) {
         VectorXd g(mk.size());
         const double n =
             plain ? marker_margins_and_count_plain(cam, s, count_plain, mk, R, p, g.data())
-                  : marker_margins_and_count(cam, s, count_plain, mk, R, p, g.data());
+                  : marker_margins_and_count(cam, s, count_plain, mk, R, p, g.data(), need);
         return py::make_tuple(n, g);
       },
       py::arg("camera"), py::arg("settings"), py::arg("count_plain"), py::arg("markers"),
-      py::arg("R_WB"), py::arg("p_WB"), py::arg("plain") = false,
+      py::arg("R_WB"), py::arg("p_WB"), py::arg("plain") = false, py::arg("need") = -1,
       "Testing hook: the margins of all markers and their smooth count in one pass (the kernels\n"
-      "in use, or one marker after the other: plain).");
+      "in use, or one marker after the other: plain); need >= 0: only the need largest exact.");
   m.def("_perception_kernels", &perception_kernels, py::arg("force_generic") = false,
         "Testing hook: the perception kernels in use ('avx2-fma' or 'generic'); True forces "
         "generic.");

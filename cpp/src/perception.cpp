@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <stdexcept>
 
 #include "pcnmpc/so3.hpp"
@@ -12,6 +13,7 @@ namespace pcnmpc {
 namespace {
 // |c| is floored at this length (m) in the bearing: a marker at the optical centre has no bearing.
 constexpr double kBearingFloor = 1e-3;
+constexpr double kInfinity = std::numeric_limits<double>::infinity();
 }  // namespace
 
 CameraGeometry::CameraGeometry(const CameraParams& cam)
@@ -199,7 +201,7 @@ double marker_margin(const CameraGeometry& cam, const VisibilitySettings& s,
 
 double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySettings& s,
                                 bool count_plain, const MarkerSet& markers, const Matrix3d& R_WB,
-                                const Vector3d& p_WB, double* margins) {
+                                const Vector3d& p_WB, double* margins, int need) {
   // c = R_BC^T (R^T (p_m - p) - p_BC) = W (p_m - p) - R_BC^T p_BC (camera_point).
   const Matrix3d W = cam.R_BC.transpose() * R_WB.transpose();
   const Vector3d cB = cam.R_BC.transpose() * cam.p_BC;
@@ -221,9 +223,29 @@ double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySetti
                                        count_plain};
   const marker_kernels::Kernels& K = marker_kernels::kernels();
   marker_kernels::MarginTerms T;
+  const int m = markers.size();
+  const double k = s.margin_sharpness;
+  // Ranked margins (0 <= need <= kMaxNeed): softmin(t) lies in [min t - log(3) / k, min t] (the
+  // facing term's in [min - log(2) / k, min]): a marker whose upper bound is below the need-th
+  // largest lower bound is not among the need largest; it keeps its upper bound (no exp, no log).
+  constexpr int kMaxNeed = 8;
+  const bool ranked = margins && need >= 0 && need <= kMaxNeed;
+  double top[kMaxNeed + 1];  // the need largest lower bounds, descending
+  int ntop = 0;
+  // 10 % and 1e-12 |min t| over the bounds' widths: the roundings of the softmins.
+  const double w3 = 1.1 * std::log(3.0) / k, w2 = 1.1 * std::log(2.0) / k;
+  auto margin = [&](int j, bool facing) {  // marker j of the block in T
+    const double t[3] = {T.t[0][j], T.t[1][j], T.t[2][j]};
+    double g = softmin(t, k);
+    if (facing) {
+      const double t2[2] = {g, T.facing[j]};
+      g = softmin(t2, k);
+    }
+    return g;
+  };
   double n = 0.0;
-  for (int i0 = 0; i0 < markers.size(); i0 += marker_kernels::kMarginBlock) {
-    const int nb = std::min(marker_kernels::kMarginBlock, markers.size() - i0);
+  for (int i0 = 0; i0 < m; i0 += marker_kernels::kMarginBlock) {
+    const int nb = std::min(marker_kernels::kMarginBlock, m - i0);
     K.margin_terms(P, i0, (nb + 3) / 4 * 4, markers.lanes(), markers.lane_stride(), T);
     for (int j = 0; j < nb; ++j) {
       const int i = i0 + j;
@@ -234,14 +256,47 @@ double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySetti
       if (facing) xi *= sigmoid(x4);
       n += xi;
       if (!margins) continue;
-      const double t[3] = {T.t[0][j], T.t[1][j], T.t[2][j]};
-      double g = softmin(t, s.margin_sharpness);
-      if (facing) {
-        const double t2[2] = {g, T.facing[j]};
-        g = softmin(t2, s.margin_sharpness);
+      if (!ranked) {
+        margins[i] = margin(j, facing);
+        continue;
       }
-      margins[i] = g;
+      // softmin's minimum, the same std::min sequence
+      const double m3 = std::min(std::min(T.t[0][j], T.t[1][j]), T.t[2][j]);
+      double up = m3, lo = m3 - (w3 + 1e-12 * std::abs(m3));
+      if (facing) {
+        up = std::min(m3, T.facing[j]);
+        const double l2 = std::min(lo, T.facing[j]);
+        lo = l2 - (w2 + 1e-12 * std::abs(l2));
+      }
+      if (std::isnan(up) || std::isnan(lo)) {
+        margins[i] = margin(j, facing);  // exact (and again below: the same value)
+        continue;
+      }
+      margins[i] = up;
+      // Insert lo into the need largest (descending).
+      int q = ntop < need ? ntop++ : need;
+      while (q > 0 && top[q - 1] < lo) {
+        if (q < need) top[q] = top[q - 1];
+        --q;
+      }
+      if (q < need) top[q] = lo;
     }
+  }
+  if (!ranked) return n;
+  // Exact where the upper bound reaches the need-th largest lower bound (all when fewer bounds).
+  const double cut = need == 0 ? kInfinity : ntop < need ? -kInfinity : top[need - 1];
+  int held = (m - 1) / marker_kernels::kMarginBlock * marker_kernels::kMarginBlock;
+  for (int i0 = 0; i0 < m; i0 += marker_kernels::kMarginBlock) {
+    const int nb = std::min(marker_kernels::kMarginBlock, m - i0);
+    bool any = false;
+    for (int j = 0; j < nb && !any; ++j) any = !(margins[i0 + j] < cut);
+    if (!any) continue;
+    if (i0 != held) {  // else T still holds this block (the last of the first pass)
+      K.margin_terms(P, i0, (nb + 3) / 4 * 4, markers.lanes(), markers.lane_stride(), T);
+      held = i0;
+    }
+    for (int j = 0; j < nb; ++j)
+      if (!(margins[i0 + j] < cut)) margins[i0 + j] = margin(j, markers.has_normal(i0 + j));
   }
   return n;
 }

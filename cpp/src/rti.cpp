@@ -459,6 +459,10 @@ void RtiController::build_count_rows(NodeWork& w, int k, const Matrix3d& R, cons
   // count (its value at the linearisation point, no prediction); Jacobians only for the markers
   // that get a row.
   const int m = markers_.size();
+  const int n_low = std::min(m, static_cast<int>(std::ceil(st.n_min - 1e-9)));
+  const bool upper = std::isfinite(st.n_max) && st.n_max < m;
+  const int n_up_idx = upper ? static_cast<int>(std::floor(st.n_max + 1e-9)) : -1;  // 0-based
+  const int need = std::max(n_low, n_up_idx + 1);
   double n = 0.0;
   if (reference_prepare_) {
     for (int i = 0; i < m; ++i) {
@@ -473,15 +477,13 @@ void RtiController::build_count_rows(NodeWork& w, int k, const Matrix3d& R, cons
       }
     }
   } else {
-    n = marker_margins_and_count(cam_, st.visibility, true, markers_, R, p, w.margin.data());
+    // Only the need largest margins are read (the ranking below): the others may be bounds.
+    n = marker_margins_and_count(cam_, st.visibility, true, markers_, R, p, w.margin.data(),
+                                 need);
   }
   for (int i = 0; i < m; ++i) w.order[i] = i;
   nbar_[k] = n;
   Jn_[k].setZero();
-  const int n_low = std::min(m, static_cast<int>(std::ceil(st.n_min - 1e-9)));
-  const bool upper = std::isfinite(st.n_max) && st.n_max < m;
-  const int n_up_idx = upper ? static_cast<int>(std::floor(st.n_max + 1e-9)) : -1;  // 0-based
-  const int need = std::max(n_low, n_up_idx + 1);
   // Partial selection sort: only the first `need` places matter (need is small).
   for (int j = 0; j < need; ++j) {
     int best = j;

@@ -129,10 +129,12 @@ double marker_margin(const CameraGeometry& cam, const VisibilitySettings& s,
 // (visible_count) at one body pose, in one pass: the camera transform once per pose, the image
 // point and the bearing once per marker for both. The count is that of the FoV itself (s without
 // its margin and marker radius, the paper's eq. 15) when count_plain, else of s. margins
-// (markers.size() entries) may be null: the count only.
+// (markers.size() entries) may be null: the count only. need (0..8; -1: all) asks only for the
+// need largest margins: the others may hold an upper bound of theirs that is below all of those
+// (their ranking, a selection of the need largest, and their values are the same).
 double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySettings& s,
                                 bool count_plain, const MarkerSet& markers, const Matrix3d& R_WB,
-                                const Vector3d& p_WB, double* margins);
+                                const Vector3d& p_WB, double* margins, int need = -1);
 // The same one marker after the other (the scalar code the kernels replaced): the reference of
 // tests, the same bits.
 double marker_margins_and_count_plain(const CameraGeometry& cam, const VisibilitySettings& s,
