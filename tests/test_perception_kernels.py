@@ -170,3 +170,31 @@ def test_ranked_margins_select_the_same_markers(generic, m) -> None:
                 assert np.array_equal(g[o[:need]], g0[o0[:need]])
                 skipped += int(np.sum(g != g0))
     assert skipped > 0  # some margins were bounds
+
+
+@pytest.mark.parametrize("generic", KERNELS, indirect=True)
+@pytest.mark.parametrize("m", [5, 17])
+def test_margin_jacobians_from_the_pass_points(generic, m) -> None:
+    """margin_jacobian (the count rows' Jacobians from the pass's camera points and softmin
+    weights) equals marker_margin's to rounding, and central differences of the margins."""
+    from test_perception import pose_fd
+
+    rng = np.random.default_rng(700 + m)
+    cam = _camera()
+    vis = _core.VisibilitySettings()
+    vis.margin, vis.marker_radius = 0.03, 0.05
+    mk = _faced_markers(rng, m, 1.5)
+    for _ in range(6):
+        R = (
+            Rotation.from_rotvec([np.pi, 0, 0]).as_matrix()
+            @ Rotation.from_rotvec(rng.normal(scale=0.3, size=3)).as_matrix()
+        )
+        p = np.array([*rng.uniform(-0.5, 0.5, 2), rng.uniform(0.8, 2.0)])
+        g, J = _core._margin_jacobians(cam, vis, mk, R, p)
+        Jfd = pose_fd(lambda RR, pp: _core._margin_jacobians(cam, vis, mk, RR, pp)[0], R, p)
+        for i in range(m):
+            gi, Ji = _core.marker_margin(cam, vis, mk, i, R, p)
+            assert g[i] == pytest.approx(gi, rel=1e-13, abs=1e-14)
+            scale = max(1.0, np.abs(Ji).max())
+            assert np.abs(J[i] - Ji).max() <= 1e-12 * scale
+            assert np.abs(J[i] - Jfd[i]).max() <= 1e-6 * scale

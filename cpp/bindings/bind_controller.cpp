@@ -186,6 +186,24 @@ void bind_perception(py::module_& m) {
       py::arg("R_WB"), py::arg("p_WB"), py::arg("plain") = false, py::arg("need") = -1,
       "Testing hook: the margins of all markers and their smooth count in one pass (the kernels\n"
       "in use, or one marker after the other: plain); need >= 0: only the need largest exact.");
+  m.def(
+      "_margin_jacobians",
+      [](const CameraGeometry& cam, const VisibilitySettings& s, const MarkerSet& mk,
+         const Matrix3d& R, const Vector3d& p) {
+        VectorXd g(mk.size());
+        std::vector<MarginPoint> pts(mk.size());
+        marker_margins_and_count(cam, s, true, mk, R, p, g.data(), -1, pts.data());
+        MatrixXd J(mk.size(), 6);
+        for (int i = 0; i < mk.size(); ++i) {
+          RowVector6d Ji;
+          margin_jacobian(cam, s, mk, i, R, p, pts[i], Ji);
+          J.row(i) = Ji;
+        }
+        return py::make_tuple(g, J);
+      },
+      py::arg("camera"), py::arg("settings"), py::arg("markers"), py::arg("R_WB"), py::arg("p_WB"),
+      "Testing hook: all margins from the one pass and their Jacobians w.r.t. [dp, dtheta] from\n"
+      "its points (margin_jacobian), as the count rows use them.");
   m.def("_perception_kernels", &perception_kernels, py::arg("force_generic") = false,
         "Testing hook: the perception kernels in use ('avx2-fma' or 'generic'); True forces "
         "generic.");

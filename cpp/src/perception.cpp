@@ -201,7 +201,8 @@ double marker_margin(const CameraGeometry& cam, const VisibilitySettings& s,
 
 double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySettings& s,
                                 bool count_plain, const MarkerSet& markers, const Matrix3d& R_WB,
-                                const Vector3d& p_WB, double* margins, int need) {
+                                const Vector3d& p_WB, double* margins, int need,
+                                MarginPoint* points) {
   // c = R_BC^T (R^T (p_m - p) - p_BC) = W (p_m - p) - R_BC^T p_BC (camera_point).
   const Matrix3d W = cam.R_BC.transpose() * R_WB.transpose();
   const Vector3d cB = cam.R_BC.transpose() * cam.p_BC;
@@ -234,13 +235,17 @@ double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySetti
   int ntop = 0;
   // 10 % and 1e-12 |min t| over the bounds' widths: the roundings of the softmins.
   const double w3 = 1.1 * std::log(3.0) / k, w2 = 1.1 * std::log(2.0) / k;
-  auto margin = [&](int j, bool facing) {  // marker j of the block in T
+  // Marker j of the block in T (marker i): its margin, and its point for margin_jacobian (the
+  // softmin's value is the same with its weights).
+  auto margin = [&](int j, int i, bool facing) {
+    MarginPoint* pt = points ? points + i : nullptr;
     const double t[3] = {T.t[0][j], T.t[1][j], T.t[2][j]};
-    double g = softmin(t, k);
+    double g = softmin(t, k, pt ? pt->w : nullptr);
     if (facing) {
       const double t2[2] = {g, T.facing[j]};
-      g = softmin(t2, k);
+      g = softmin(t2, k, pt ? pt->wf : nullptr);
     }
+    if (pt) pt->c = Vector3d(T.c[0][j], T.c[1][j], T.c[2][j]);
     return g;
   };
   double n = 0.0;
@@ -257,7 +262,7 @@ double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySetti
       n += xi;
       if (!margins) continue;
       if (!ranked) {
-        margins[i] = margin(j, facing);
+        margins[i] = margin(j, i, facing);
         continue;
       }
       // softmin's minimum, the same std::min sequence
@@ -269,7 +274,7 @@ double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySetti
         lo = l2 - (w2 + 1e-12 * std::abs(l2));
       }
       if (std::isnan(up) || std::isnan(lo)) {
-        margins[i] = margin(j, facing);  // exact (and again below: the same value)
+        margins[i] = margin(j, i, facing);  // exact (and again below: the same value)
         continue;
       }
       margins[i] = up;
@@ -296,9 +301,40 @@ double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySetti
       held = i0;
     }
     for (int j = 0; j < nb; ++j)
-      if (!(margins[i0 + j] < cut)) margins[i0 + j] = margin(j, markers.has_normal(i0 + j));
+      if (!(margins[i0 + j] < cut)) margins[i0 + j] = margin(j, i0 + j, markers.has_normal(i0 + j));
   }
   return n;
+}
+
+void margin_jacobian(const CameraGeometry& cam, const VisibilitySettings& s,
+                     const MarkerSet& markers, int i, const Matrix3d& R_WB, const Vector3d& p_WB,
+                     const MarginPoint& pt, RowVector6d& J_g_pose) {
+  // visibility_margin's chain rule with the pass's weights.
+  const Vector3d& c = pt.c;
+  const ImagePoint ip = image_point(s, c);
+  const double g_a = -pt.w[0] * ip.a / ip.abs_a, g_b = -pt.w[1] * ip.b / ip.abs_b;
+  RowVector3d Jgc = chain_to_c(s, ip, g_a, g_b, pt.w[2], -(pt.w[0] + pt.w[1]));
+  // J_c_pose = [-R_BC^T R^T, R_BC^T [y]x] (camera_point): with u = R_BC Jgc^T,
+  // Jgc J_c_pose = [-(R u)^T, (u x y)^T].
+  const Vector3d y = R_WB.transpose() * (markers.positions().col(i) - p_WB);
+  Vector3d u;
+  if (markers.has_normal(i)) {
+    // The facing term (visibility_margin with n_c): d g / d c and d g / d n_c, with
+    // n_c = R_BC^T nb, d nb / d dtheta = [nb]x.
+    const Vector3d nb = R_WB.transpose() * markers.normals().col(i);
+    const Vector3d n_c = cam.R_BC.transpose() * nb;
+    const double rho = std::sqrt(c.squaredNorm() + kBearingFloor * kBearingFloor);
+    const Vector3d bvec = c / rho;
+    Jgc = pt.wf[0] * Jgc - pt.wf[1] * (n_c.transpose() - n_c.dot(bvec) * bvec.transpose()) / rho;
+    u.noalias() = cam.R_BC * Jgc.transpose();
+    const Vector3d un = cam.R_BC * (-pt.wf[1] * bvec);  // R_BC (d g / d n_c)^T
+    J_g_pose.head<3>() = -(R_WB * u).transpose();
+    J_g_pose.tail<3>() = (u.cross(y) + un.cross(nb)).transpose();
+    return;
+  }
+  u.noalias() = cam.R_BC * Jgc.transpose();
+  J_g_pose.head<3>() = -(R_WB * u).transpose();
+  J_g_pose.tail<3>() = u.cross(y).transpose();
 }
 
 double marker_margins_and_count_plain(const CameraGeometry& cam, const VisibilitySettings& s,

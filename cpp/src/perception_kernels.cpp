@@ -188,6 +188,7 @@ PCNMPC_INLINE void margin_terms_impl(const MarginParams& P, int i0, int n4, cons
     const V abs_a = vsqrt(a * a + vset<V>(P.eps2)), abs_b = vsqrt(b * b + vset<V>(P.eps2));
     const V shrink = vset<V>(P.margin) + vset<V>(P.radius) / czf;
     const V H = vset<V>(P.H), Vv = vset<V>(P.V);
+    for (int r = 0; r < 3; ++r) vstore(out.c[r] + j, c[r]);
     vstore(out.t[0] + j, H - shrink - abs_a);
     vstore(out.t[1] + j, Vv - shrink - abs_b);
     vstore(out.t[2] + j, c[2] - vset<V>(P.z_min));

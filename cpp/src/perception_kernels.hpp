@@ -30,9 +30,10 @@ struct MarginParams {
 constexpr int kMarginBlock = 16;  // markers per call of margin_terms
 
 // Per marker j of a block: the margin's softmin terms t (visibility_margin), the count's FoV terms
-// u (the sigmoids' arguments over nu), and cos_phi - cos_facing (markers with a normal).
+// u (the sigmoids' arguments over nu), cos_phi - cos_facing (markers with a normal) and the
+// camera point c.
 struct MarginTerms {
-  double t[3][kMarginBlock], u[2][kMarginBlock], facing[kMarginBlock];
+  double t[3][kMarginBlock], u[2][kMarginBlock], facing[kMarginBlock], c[3][kMarginBlock];
 };
 
 struct Kernels {

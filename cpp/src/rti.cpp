@@ -233,6 +233,7 @@ RtiController::RtiController(const Platform& model, const RtiSettings& settings)
     w.FxE.setZero(nx_, ndx_);
     w.margin.setZero(markers_.capacity());
     w.Jg.assign(markers_.capacity(), RowVector6d::Zero());
+    w.points.assign(markers_.capacity(), MarginPoint());
     w.order.setZero(markers_.capacity());
     work_.push_back(std::move(w));
   }
@@ -479,8 +480,15 @@ void RtiController::build_count_rows(NodeWork& w, int k, const Matrix3d& R, cons
   } else {
     // Only the need largest margins are read (the ranking below): the others may be bounds.
     n = marker_margins_and_count(cam_, st.visibility, true, markers_, R, p, w.margin.data(),
-                                 need);
+                                 need, w.points.data());
   }
+  // The selected markers' margin Jacobians: from the pass's points (no camera transform, no exp).
+  auto jacobian = [&](int i) {
+    if (reference_prepare_)
+      marker_margin(cam_, st.visibility, markers_, i, R, p, &w.Jg[i]);
+    else
+      margin_jacobian(cam_, st.visibility, markers_, i, R, p, w.points[i], w.Jg[i]);
+  };
   for (int i = 0; i < m; ++i) w.order[i] = i;
   nbar_[k] = n;
   Jn_[k].setZero();
@@ -508,7 +516,7 @@ void RtiController::build_count_rows(NodeWork& w, int k, const Matrix3d& R, cons
     // view now keeps full weight over the whole horizon (it can always be kept by staying).
     const double fade = std::max(reach_fade(g), reach_fade(margin0_[i]));
     if (!(fade > 0.0)) continue;
-    marker_margin(cam_, st.visibility, markers_, i, R, p, &w.Jg[i]);
+    jacobian(i);
     qp.C[k].row(row).head<6>() = sigma * w.Jg[i];
     double g_row = g;
     if (h > 0.0) {
@@ -529,7 +537,7 @@ void RtiController::build_count_rows(NodeWork& w, int k, const Matrix3d& R, cons
   if (upper && row < rows_) {
     // At most n_max in view: the (n_max + 1)-th largest margin <= 0.
     const int i = w.order[n_up_idx];
-    marker_margin(cam_, st.visibility, markers_, i, R, p, &w.Jg[i]);
+    jacobian(i);
     qp.C[k].row(row).head<6>() = sigma * w.Jg[i];
     qp.ug[k][row] = sigma * (0.0 - w.margin[i]);
     ++row;

@@ -132,9 +132,27 @@ double marker_margin(const CameraGeometry& cam, const VisibilitySettings& s,
 // (markers.size() entries) may be null: the count only. need (0..8; -1: all) asks only for the
 // need largest margins: the others may hold an upper bound of theirs that is below all of those
 // (their ranking, a selection of the need largest, and their values are the same).
+// points (markers.size() entries, may be null) receive, for every marker whose margin is exact,
+// what margin_jacobian needs.
+struct MarginPoint;
 double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySettings& s,
                                 bool count_plain, const MarkerSet& markers, const Matrix3d& R_WB,
-                                const Vector3d& p_WB, double* margins, int need = -1);
+                                const Vector3d& p_WB, double* margins, int need = -1,
+                                MarginPoint* points = nullptr);
+
+// What the margins pass keeps of a marker for margin_jacobian: its camera point (the pass's
+// c = W (p_m - p) - R_BC^T p_BC) and the weights of the margin's softmin terms (and of the
+// facing term's softmin).
+struct MarginPoint {
+  Vector3d c = Vector3d::Zero();
+  double w[3] = {0.0, 0.0, 0.0}, wf[2] = {0.0, 0.0};
+};
+
+// marker_margin's Jacobian w.r.t. [dp, dtheta] of marker i from the pass's point (the same up to
+// rounding: no camera transform, no exp).
+void margin_jacobian(const CameraGeometry& cam, const VisibilitySettings& s,
+                     const MarkerSet& markers, int i, const Matrix3d& R_WB, const Vector3d& p_WB,
+                     const MarginPoint& point, RowVector6d& J_g_pose);
 // The same one marker after the other (the scalar code the kernels replaced): the reference of
 // tests, the same bits.
 double marker_margins_and_count_plain(const CameraGeometry& cam, const VisibilitySettings& s,

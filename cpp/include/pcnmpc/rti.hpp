@@ -264,9 +264,10 @@ class RtiController {
     PlatformData data;
     VectorXd xnext;
     MatrixXd Fx, Fu, FxE;
-    VectorXd margin;               // margins of the markers at one node
-    std::vector<RowVector6d> Jg;   // their pose Jacobians
-    Eigen::VectorXi order;         // marker indices by decreasing margin
+    VectorXd margin;                  // margins of the markers at one node
+    std::vector<RowVector6d> Jg;      // their pose Jacobians
+    std::vector<MarginPoint> points;  // what the Jacobians need (marker_margins_and_count)
+    Eigen::VectorXi order;            // marker indices by decreasing margin
   };
   void linearize_node(NodeWork& w, const Eigen::Ref<const VectorXd>& x,
                       const Eigen::Ref<const VectorXd>& u, const Eigen::Ref<const VectorXd>& xnb,
