@@ -19,7 +19,9 @@ constexpr double kInfinity = std::numeric_limits<double>::infinity();
 CameraGeometry::CameraGeometry(const CameraParams& cam)
     : H(cam.tan_half_h()), V(cam.tan_half_v()), R_BC(cam.R_BC), p_BC(cam.p_BC) {}
 
-double sigmoid(double x) {
+namespace {
+// sigmoid, inline for the marker loops (most of their sigmoids are saturated: no call).
+inline double sigmoid_inline(double x) {
   // Above 37, exp(-x) < 2^-53: 1 + exp(-x) rounds to 1, the exact result needs no exp.
   if (x > 37.0) return 1.0;
   if (x >= 0.0) return 1.0 / (1.0 + std::exp(-x));
@@ -27,6 +29,9 @@ double sigmoid(double x) {
   if (x < -37.0) return e;  // 1 + e rounds to 1: e / (1 + e) = e
   return e / (1.0 + e);
 }
+}  // namespace
+
+double sigmoid(double x) { return sigmoid_inline(x); }
 
 namespace {
 
@@ -257,8 +262,8 @@ double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySetti
       const bool facing = markers.has_normal(i);
       const double x1 = s.nu * T.u[0][j], x2 = s.nu * T.u[1][j], x3 = s.nu_z * T.t[2][j];
       const double x4 = facing ? s.nu_facing * T.facing[j] : 0.0;
-      double xi = sigmoid(x1) * sigmoid(x2) * sigmoid(x3);
-      if (facing) xi *= sigmoid(x4);
+      double xi = sigmoid_inline(x1) * sigmoid_inline(x2) * sigmoid_inline(x3);
+      if (facing) xi *= sigmoid_inline(x4);
       n += xi;
       if (!margins) continue;
       if (!ranked) {

@@ -115,10 +115,11 @@ PCNMPC_INLINE void bearing_sums_impl(const double* R, const double* p, const dou
     const V dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
     const V rho2 = dd + floor2;
     const V rho = vsqrt(rho2);
-    const V inv_rho = vset<V>(1.0) / rho;
+    const V inv_rho = vset<V>(1.0) / rho;  // the one division
+    const V inv_rho2 = inv_rho * inv_rho;
     const V b[3] = {d[0] * inv_rho, d[1] * inv_rho, d[2] * inv_rho};
-    const V bsq = dd / rho2;
-    const V si = kk / rho2, ti = si * (vset<V>(2.0) - bsq);
+    const V bsq = dd * inv_rho2;
+    const V si = kk * inv_rho2, ti = si * (vset<V>(2.0) - bsq);
     const V e[3] = {b[1] * y[2] - b[2] * y[1], b[2] * y[0] - b[0] * y[2],
                     b[0] * y[1] - b[1] * y[0]};
     const V tb[3] = {ti * b[0], ti * b[1], ti * b[2]};
