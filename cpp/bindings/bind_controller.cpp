@@ -158,6 +158,55 @@ void bind_perception(py::module_& m) {
       },
       py::arg("camera"), py::arg("markers"), py::arg("w"), py::arg("R_WB"), py::arg("p_WB"),
       "Stacked bearing residuals (3m) and their Jacobian (3m x 6) w.r.t. [dp, dtheta].");
+  m.def(
+      "_bearing_cost",
+      [](const CameraGeometry& cam, const MarkerSet& mk, double w, const Matrix3d& R,
+         const Vector3d& p, bool plain) {
+        Matrix6d H = Matrix6d::Zero();
+        Vector6d g = Vector6d::Zero();
+        const double cost = plain ? accumulate_bearing_cost_plain(cam, mk, w, R, p, H, g)
+                                  : accumulate_bearing_cost(cam, mk, w, R, p, H, g);
+        return py::make_tuple(cost, MatrixXd(H), VectorXd(g));
+      },
+      py::arg("camera"), py::arg("markers"), py::arg("w"), py::arg("R_WB"), py::arg("p_WB"),
+      py::arg("plain") = false,
+      "Testing hook: the bearing cost's Gauss-Newton terms (cost, J'J, J'r), summed in the body\n"
+      "frame by the kernels in use (_perception_kernels) or per marker (plain).");
+  m.def(
+      "_margins_and_count",
+      [](const CameraGeometry& cam, const VisibilitySettings& s, bool count_plain,
+         const MarkerSet& mk, const Matrix3d& R, const Vector3d& p, bool plain, int need) {
+        VectorXd g(mk.size());
+        const double n =
+            plain ? marker_margins_and_count_plain(cam, s, count_plain, mk, R, p, g.data())
+                  : marker_margins_and_count(cam, s, count_plain, mk, R, p, g.data(), need);
+        return py::make_tuple(n, g);
+      },
+      py::arg("camera"), py::arg("settings"), py::arg("count_plain"), py::arg("markers"),
+      py::arg("R_WB"), py::arg("p_WB"), py::arg("plain") = false, py::arg("need") = -1,
+      "Testing hook: the margins of all markers and their smooth count in one pass (the kernels\n"
+      "in use, or one marker after the other: plain); need >= 0: only the need largest exact.");
+  m.def(
+      "_margin_jacobians",
+      [](const CameraGeometry& cam, const VisibilitySettings& s, const MarkerSet& mk,
+         const Matrix3d& R, const Vector3d& p) {
+        VectorXd g(mk.size());
+        std::vector<MarginPoint> pts(mk.size());
+        marker_margins_and_count(cam, s, true, mk, R, p, g.data(), -1, pts.data());
+        MatrixXd J(mk.size(), 6);
+        for (int i = 0; i < mk.size(); ++i) {
+          RowVector6d Ji;
+          margin_jacobian(cam, s, mk, i, R, p, pts[i], Ji);
+          J.row(i) = Ji;
+        }
+        return py::make_tuple(g, J);
+      },
+      py::arg("camera"), py::arg("settings"), py::arg("markers"), py::arg("R_WB"), py::arg("p_WB"),
+      "Testing hook: all margins from the one pass and their Jacobians w.r.t. [dp, dtheta] from\n"
+      "its points (margin_jacobian), as the count rows use them.");
+  m.def("_perception_kernels", &perception_kernels, py::arg("force_generic") = false,
+        "Testing hook: the perception kernels in use ('avx2-fma' or 'generic'); True forces "
+        "generic.");
 }
 
 void bind_rti(py::module_& m) {

@@ -1,27 +1,37 @@
 #include "pcnmpc/perception.hpp"
 
+#include <algorithm>
 #include <cmath>
+#include <limits>
 #include <stdexcept>
 
 #include "pcnmpc/so3.hpp"
+#include "perception_kernels.hpp"
 
 namespace pcnmpc {
 
 namespace {
 // |c| is floored at this length (m) in the bearing: a marker at the optical centre has no bearing.
 constexpr double kBearingFloor = 1e-3;
+constexpr double kInfinity = std::numeric_limits<double>::infinity();
 }  // namespace
 
 CameraGeometry::CameraGeometry(const CameraParams& cam)
     : H(cam.tan_half_h()), V(cam.tan_half_v()), R_BC(cam.R_BC), p_BC(cam.p_BC) {}
 
-double sigmoid(double x) {
+namespace {
+// sigmoid, inline for the marker loops (most of their sigmoids are saturated: no call).
+inline double sigmoid_inline(double x) {
   // Above 37, exp(-x) < 2^-53: 1 + exp(-x) rounds to 1, the exact result needs no exp.
   if (x > 37.0) return 1.0;
   if (x >= 0.0) return 1.0 / (1.0 + std::exp(-x));
   const double e = std::exp(x);
+  if (x < -37.0) return e;  // 1 + e rounds to 1: e / (1 + e) = e
   return e / (1.0 + e);
 }
+}  // namespace
+
+double sigmoid(double x) { return sigmoid_inline(x); }
 
 namespace {
 
@@ -196,35 +206,164 @@ double marker_margin(const CameraGeometry& cam, const VisibilitySettings& s,
 
 double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySettings& s,
                                 bool count_plain, const MarkerSet& markers, const Matrix3d& R_WB,
-                                const Vector3d& p_WB, double* margins) {
+                                const Vector3d& p_WB, double* margins, int need,
+                                MarginPoint* points) {
   // c = R_BC^T (R^T (p_m - p) - p_BC) = W (p_m - p) - R_BC^T p_BC (camera_point).
+  const Matrix3d W = cam.R_BC.transpose() * R_WB.transpose();
+  const Vector3d cB = cam.R_BC.transpose() * cam.p_BC;
+  // The margin's terms (visibility_margin) and the count's sigmoids (visibility_core) share the
+  // image point; the count's FoV shrink is 0 (count_plain) or the margin's. The algebra runs 4
+  // markers at a time (marker_kernels::margin_terms, the same bits), the exp and log here.
+  const marker_kernels::MarginParams P{W.data(),
+                                       p_WB.data(),
+                                       cB.data(),
+                                       s.depth_floor,
+                                       s.abs_eps * s.abs_eps,
+                                       s.margin,
+                                       s.marker_radius,
+                                       cam.H,
+                                       cam.V,
+                                       s.z_min,
+                                       s.cos_facing,
+                                       kBearingFloor * kBearingFloor,
+                                       count_plain};
+  const marker_kernels::Kernels& K = marker_kernels::kernels();
+  marker_kernels::MarginTerms T;
+  const int m = markers.size();
+  const double k = s.margin_sharpness;
+  // Ranked margins (0 <= need <= kMaxNeed): softmin(t) lies in [min t - log(3) / k, min t] (the
+  // facing term's in [min - log(2) / k, min]): a marker whose upper bound is below the need-th
+  // largest lower bound is not among the need largest; it keeps its upper bound (no exp, no log).
+  constexpr int kMaxNeed = 8;
+  const bool ranked = margins && need >= 0 && need <= kMaxNeed;
+  double top[kMaxNeed + 1];  // the need largest lower bounds, descending
+  int ntop = 0;
+  // 10 % and 1e-12 |min t| over the bounds' widths: the roundings of the softmins.
+  const double w3 = 1.1 * std::log(3.0) / k, w2 = 1.1 * std::log(2.0) / k;
+  // Marker j of the block in T (marker i): its margin, and its point for margin_jacobian (the
+  // softmin's value is the same with its weights).
+  auto margin = [&](int j, int i, bool facing) {
+    MarginPoint* pt = points ? points + i : nullptr;
+    const double t[3] = {T.t[0][j], T.t[1][j], T.t[2][j]};
+    double g = softmin(t, k, pt ? pt->w : nullptr);
+    if (facing) {
+      const double t2[2] = {g, T.facing[j]};
+      g = softmin(t2, k, pt ? pt->wf : nullptr);
+    }
+    if (pt) pt->c = Vector3d(T.c[0][j], T.c[1][j], T.c[2][j]);
+    return g;
+  };
+  double n = 0.0;
+  for (int i0 = 0; i0 < m; i0 += marker_kernels::kMarginBlock) {
+    const int nb = std::min(marker_kernels::kMarginBlock, m - i0);
+    K.margin_terms(P, i0, (nb + 3) / 4 * 4, markers.lanes(), markers.lane_stride(), T);
+    for (int j = 0; j < nb; ++j) {
+      const int i = i0 + j;
+      const bool facing = markers.has_normal(i);
+      const double x1 = s.nu * T.u[0][j], x2 = s.nu * T.u[1][j], x3 = s.nu_z * T.t[2][j];
+      const double x4 = facing ? s.nu_facing * T.facing[j] : 0.0;
+      double xi = sigmoid_inline(x1) * sigmoid_inline(x2) * sigmoid_inline(x3);
+      if (facing) xi *= sigmoid_inline(x4);
+      n += xi;
+      if (!margins) continue;
+      if (!ranked) {
+        margins[i] = margin(j, i, facing);
+        continue;
+      }
+      // softmin's minimum, the same std::min sequence
+      const double m3 = std::min(std::min(T.t[0][j], T.t[1][j]), T.t[2][j]);
+      double up = m3, lo = m3 - (w3 + 1e-12 * std::abs(m3));
+      if (facing) {
+        up = std::min(m3, T.facing[j]);
+        const double l2 = std::min(lo, T.facing[j]);
+        lo = l2 - (w2 + 1e-12 * std::abs(l2));
+      }
+      if (std::isnan(up) || std::isnan(lo)) {
+        margins[i] = margin(j, i, facing);  // exact (and again below: the same value)
+        continue;
+      }
+      margins[i] = up;
+      // Insert lo into the need largest (descending).
+      int q = ntop < need ? ntop++ : need;
+      while (q > 0 && top[q - 1] < lo) {
+        if (q < need) top[q] = top[q - 1];
+        --q;
+      }
+      if (q < need) top[q] = lo;
+    }
+  }
+  if (!ranked) return n;
+  // Exact where the upper bound reaches the need-th largest lower bound (all when fewer bounds).
+  const double cut = need == 0 ? kInfinity : ntop < need ? -kInfinity : top[need - 1];
+  int held = (m - 1) / marker_kernels::kMarginBlock * marker_kernels::kMarginBlock;
+  for (int i0 = 0; i0 < m; i0 += marker_kernels::kMarginBlock) {
+    const int nb = std::min(marker_kernels::kMarginBlock, m - i0);
+    bool any = false;
+    for (int j = 0; j < nb && !any; ++j) any = !(margins[i0 + j] < cut);
+    if (!any) continue;
+    if (i0 != held) {  // else T still holds this block (the last of the first pass)
+      K.margin_terms(P, i0, (nb + 3) / 4 * 4, markers.lanes(), markers.lane_stride(), T);
+      held = i0;
+    }
+    for (int j = 0; j < nb; ++j)
+      if (!(margins[i0 + j] < cut)) margins[i0 + j] = margin(j, i0 + j, markers.has_normal(i0 + j));
+  }
+  return n;
+}
+
+void margin_jacobian(const CameraGeometry& cam, const VisibilitySettings& s,
+                     const MarkerSet& markers, int i, const Matrix3d& R_WB, const Vector3d& p_WB,
+                     const MarginPoint& pt, RowVector6d& J_g_pose) {
+  // visibility_margin's chain rule with the pass's weights.
+  const Vector3d& c = pt.c;
+  const ImagePoint ip = image_point(s, c);
+  const double g_a = -pt.w[0] * ip.a / ip.abs_a, g_b = -pt.w[1] * ip.b / ip.abs_b;
+  RowVector3d Jgc = chain_to_c(s, ip, g_a, g_b, pt.w[2], -(pt.w[0] + pt.w[1]));
+  // J_c_pose = [-R_BC^T R^T, R_BC^T [y]x] (camera_point): with u = R_BC Jgc^T,
+  // Jgc J_c_pose = [-(R u)^T, (u x y)^T].
+  const Vector3d y = R_WB.transpose() * (markers.positions().col(i) - p_WB);
+  Vector3d u;
+  if (markers.has_normal(i)) {
+    // The facing term (visibility_margin with n_c): d g / d c and d g / d n_c, with
+    // n_c = R_BC^T nb, d nb / d dtheta = [nb]x.
+    const Vector3d nb = R_WB.transpose() * markers.normals().col(i);
+    const Vector3d n_c = cam.R_BC.transpose() * nb;
+    const double rho = std::sqrt(c.squaredNorm() + kBearingFloor * kBearingFloor);
+    const Vector3d bvec = c / rho;
+    Jgc = pt.wf[0] * Jgc - pt.wf[1] * (n_c.transpose() - n_c.dot(bvec) * bvec.transpose()) / rho;
+    u.noalias() = cam.R_BC * Jgc.transpose();
+    const Vector3d un = cam.R_BC * (-pt.wf[1] * bvec);  // R_BC (d g / d n_c)^T
+    J_g_pose.head<3>() = -(R_WB * u).transpose();
+    J_g_pose.tail<3>() = (u.cross(y) + un.cross(nb)).transpose();
+    return;
+  }
+  u.noalias() = cam.R_BC * Jgc.transpose();
+  J_g_pose.head<3>() = -(R_WB * u).transpose();
+  J_g_pose.tail<3>() = u.cross(y).transpose();
+}
+
+double marker_margins_and_count_plain(const CameraGeometry& cam, const VisibilitySettings& s,
+                                      bool count_plain, const MarkerSet& markers,
+                                      const Matrix3d& R_WB, const Vector3d& p_WB, double* margins) {
   const Matrix3d W = cam.R_BC.transpose() * R_WB.transpose();
   const Vector3d cB = cam.R_BC.transpose() * cam.p_BC;
   double n = 0.0;
   for (int i = 0; i < markers.size(); ++i) {
     const Vector3d c = W * (markers.positions().col(i) - p_WB) - cB;
-    // The margin's terms (visibility_margin) and the count's sigmoids (visibility_core) share the
-    // image point; the count's FoV shrink is 0 (count_plain) or the margin's.
     const ImagePoint ip = image_point(s, c);
     const double shrink_n = count_plain ? 0.0 : ip.shrink;
     double xi = sigmoid(s.nu * (cam.H - shrink_n - ip.abs_a)) *
-                sigmoid(s.nu * (cam.V - shrink_n - ip.abs_b)) *
-                sigmoid(s.nu_z * (c.z() - s.z_min));
-    double g = 0.0;
-    if (margins) {
-      const double t[3] = {cam.H - ip.shrink - ip.abs_a, cam.V - ip.shrink - ip.abs_b,
-                           c.z() - s.z_min};
-      g = softmin(t, s.margin_sharpness);
-    }
+                sigmoid(s.nu * (cam.V - shrink_n - ip.abs_b)) * sigmoid(s.nu_z * (c.z() - s.z_min));
+    const double t[3] = {cam.H - ip.shrink - ip.abs_a, cam.V - ip.shrink - ip.abs_b,
+                         c.z() - s.z_min};
+    double g = softmin(t, s.margin_sharpness);
     if (markers.has_normal(i)) {
       const Vector3d n_c = W * markers.normals().col(i);
       const double rho = std::sqrt(c.squaredNorm() + kBearingFloor * kBearingFloor);
       const double cos_phi = -n_c.dot(c / rho);
       xi *= sigmoid(s.nu_facing * (cos_phi - s.cos_facing));
-      if (margins) {
-        const double t[2] = {g, cos_phi - s.cos_facing};
-        g = softmin(t, s.margin_sharpness);
-      }
+      const double t2[2] = {g, cos_phi - s.cos_facing};
+      g = softmin(t2, s.margin_sharpness);
     }
     if (margins) margins[i] = g;
     n += xi;
@@ -246,6 +385,21 @@ MarkerSet::MarkerSet(int capacity) {
   normals_.setZero(3, capacity);
   lambdas_.setOnes(capacity);
   has_normal_.setZero(capacity);
+  lanes_.setZero(8 * ((capacity + 3) / 4 * 4));
+}
+
+void MarkerSet::set_lanes() {
+  const int n = lane_stride();
+  double* l = lanes_.data();
+  for (int i = 0; i < n; ++i) {
+    const bool in = i < size_;
+    for (int r = 0; r < 3; ++r) {
+      l[r * n + i] = in ? positions_(r, i) : 0.0;
+      l[(4 + r) * n + i] = in ? normals_(r, i) : 0.0;
+    }
+    l[3 * n + i] = in ? lambdas_[i] : 0.0;
+    l[7 * n + i] = in ? has_normal_[i] : 0.0;
+  }
 }
 
 void MarkerSet::set(const Eigen::Ref<const Eigen::Matrix3Xd>& positions,
@@ -267,12 +421,14 @@ void MarkerSet::set(const Eigen::Ref<const Eigen::Matrix3Xd>& positions,
     normals_.col(i) = nn > 0.0 ? Vector3d(normals.col(i) / nn) : Vector3d::Zero();
   }
   size_ = static_cast<int>(m);
+  set_lanes();
 }
 
 void MarkerSet::set_lambdas_from_traces(const Eigen::Ref<const VectorXd>& traces, double mu) {
   if (traces.size() != size_)
     throw std::invalid_argument("MarkerSet: traces and markers differ in length");
   for (int i = 0; i < size_; ++i) lambdas_[i] = std::exp(-mu * std::max(traces[i], 0.0));
+  set_lanes();
 }
 
 double visible_count(const CameraGeometry& cam, const VisibilitySettings& s,
@@ -326,38 +482,27 @@ double accumulate_bearing_cost(const CameraGeometry& cam, const MarkerSet& marke
   //   J'J = [R P R^T, -R P [y]x; ., [y]x^T P [y]x],  P [y]x = s [y]x - t b e^T (e = b x y),
   //   [y]x^T P [y]x = s (|y|^2 I - y y^T) - t e e^T,
   //   J'r = [-R h; h x y],  h = (k^2 / rho) (I - b b^T)(b - a) (a = R_BC e_z, the optical axis).
+  //   The sums over the markers, 4 at a time: marker_kernels::bearing_sums.
   const Vector3d a = cam.R_BC.col(2);
-  double cost = 0.0, s_sum = 0.0, s_yy = 0.0;
-  Matrix3d M1 = Matrix3d::Zero(), M2 = Matrix3d::Zero(), M3 = Matrix3d::Zero();
-  Vector3d sy = Vector3d::Zero(), h_sum = Vector3d::Zero(), hxy = Vector3d::Zero();
-  for (int i = 0; i < markers.size(); ++i) {
-    const double weight = w * markers.lambdas()[i];
-    if (!(weight > 0.0)) continue;
-    const double kk = 0.5 * weight;
-    const Vector3d y = R_WB.transpose() * (markers.positions().col(i) - p_WB);
-    const Vector3d d = y - cam.p_BC;
-    const double dd = d.squaredNorm();
-    const double rho2 = dd + kBearingFloor * kBearingFloor;
-    const double rho = std::sqrt(rho2);
-    const Vector3d b = d / rho;
-    const double bb = dd / rho2;
-    const double si = kk / rho2, ti = si * (2.0 - bb);
-    const Vector3d e = b.cross(y);
-    s_sum += si;
-    M1.noalias() -= (ti * b) * b.transpose();
-    sy += si * y;
-    M2.noalias() -= (ti * b) * e.transpose();
-    s_yy += si * y.squaredNorm();
-    M3.noalias() -= (si * y) * y.transpose() + (ti * e) * e.transpose();
-    const double ba = b.dot(a);
-    const Vector3d h = (kk / rho) * ((1.0 - bb + ba) * b - a);
-    h_sum += h;
-    hxy += h.cross(y);
-    cost += kk * (b - a).squaredNorm();
-  }
-  M1.diagonal().array() += s_sum;
-  M2 += so3::skew(sy);
-  M3.diagonal().array() += s_yy;
+  marker_kernels::BearingSums S;
+  marker_kernels::kernels().bearing_sums(R_WB.data(), p_WB.data(), cam.p_BC.data(), a.data(), w,
+                                         (markers.size() + 3) / 4 * 4, markers.lanes(),
+                                         markers.lane_stride(), S);
+  // The symmetric sums from their lower triangles (00, 10, 20, 11, 21, 22).
+  auto sym = [](const double* t) {
+    Matrix3d M;
+    M << t[0], t[1], t[2], t[1], t[3], t[4], t[2], t[4], t[5];
+    return M;
+  };
+  Matrix3d M1 = -sym(S.bb);
+  Matrix3d M2 = -Eigen::Map<const Matrix3d>(S.be);
+  Matrix3d M3 = -sym(S.yy_ee);
+  M1.diagonal().array() += S.s;
+  M2 += so3::skew(Eigen::Map<const Vector3d>(S.sy));
+  M3.diagonal().array() += S.s_yy;
+  const Vector3d h_sum = Eigen::Map<const Vector3d>(S.h);
+  const Vector3d hxy = Eigen::Map<const Vector3d>(S.hxy);
+  const double cost = S.cost;
   Matrix6d Hn;
   Hn.topLeftCorner<3, 3>().noalias() = R_WB * M1 * R_WB.transpose();
   Hn.bottomLeftCorner<3, 3>().noalias() = -(R_WB * M2).transpose();
@@ -370,9 +515,14 @@ double accumulate_bearing_cost(const CameraGeometry& cam, const MarkerSet& marke
   return cost;
 }
 
-double accumulate_bearing_cost_plain(const CameraGeometry& cam, const MarkerSet& markers,
-                                     double w, const Matrix3d& R_WB, const Vector3d& p_WB,
-                                     Matrix6d& H, Vector6d& g) {
+const char* perception_kernels(bool force_generic) {
+  marker_kernels::force_generic(force_generic);
+  return marker_kernels::kernels().name;
+}
+
+double accumulate_bearing_cost_plain(const CameraGeometry& cam, const MarkerSet& markers, double w,
+                                     const Matrix3d& R_WB, const Vector3d& p_WB, Matrix6d& H,
+                                     Vector6d& g) {
   double cost = 0.0;
   Matrix36d Jc, J;
   Matrix3d Jrc;

@@ -101,10 +101,16 @@ class MarkerSet {
   const Eigen::Matrix3Xd& positions() const { return positions_; }
   const Eigen::Matrix3Xd& normals() const { return normals_; }
   const VectorXd& lambdas() const { return lambdas_; }
+  // The same structure-of-arrays for the 4-marker kernels: x, y, z, lambda, the normal's x, y, z
+  // and 1 for a normal (else 0), each lane_stride() long (the capacity rounded up to 4), zero past
+  // size() (a zero lambda masks a lane).
+  const double* lanes() const { return lanes_.data(); }
+  int lane_stride() const { return static_cast<int>(lanes_.size() / 8); }
 
  private:
+  void set_lanes();
   Eigen::Matrix3Xd positions_, normals_;
-  VectorXd lambdas_;
+  VectorXd lambdas_, lanes_;
   Eigen::VectorXi has_normal_;
   int size_ = 0;
 };
@@ -123,10 +129,39 @@ double marker_margin(const CameraGeometry& cam, const VisibilitySettings& s,
 // (visible_count) at one body pose, in one pass: the camera transform once per pose, the image
 // point and the bearing once per marker for both. The count is that of the FoV itself (s without
 // its margin and marker radius, the paper's eq. 15) when count_plain, else of s. margins
-// (markers.size() entries) may be null: the count only.
+// (markers.size() entries) may be null: the count only. need (0..8; -1: all) asks only for the
+// need largest margins: the others may hold an upper bound of theirs that is below all of those
+// (their ranking, a selection of the need largest, and their values are the same).
+// points (markers.size() entries, may be null) receive, for every marker whose margin is exact,
+// what margin_jacobian needs.
+struct MarginPoint;
 double marker_margins_and_count(const CameraGeometry& cam, const VisibilitySettings& s,
                                 bool count_plain, const MarkerSet& markers, const Matrix3d& R_WB,
-                                const Vector3d& p_WB, double* margins);
+                                const Vector3d& p_WB, double* margins, int need = -1,
+                                MarginPoint* points = nullptr);
+
+// What the margins pass keeps of a marker for margin_jacobian: its camera point (the pass's
+// c = W (p_m - p) - R_BC^T p_BC) and the weights of the margin's softmin terms (and of the
+// facing term's softmin).
+struct MarginPoint {
+  Vector3d c = Vector3d::Zero();
+  double w[3] = {0.0, 0.0, 0.0}, wf[2] = {0.0, 0.0};
+};
+
+// marker_margin's Jacobian w.r.t. [dp, dtheta] of marker i from the pass's point (the same up to
+// rounding: no camera transform, no exp).
+void margin_jacobian(const CameraGeometry& cam, const VisibilitySettings& s,
+                     const MarkerSet& markers, int i, const Matrix3d& R_WB, const Vector3d& p_WB,
+                     const MarginPoint& point, RowVector6d& J_g_pose);
+// The same one marker after the other (the scalar code the kernels replaced): the reference of
+// tests, the same bits.
+double marker_margins_and_count_plain(const CameraGeometry& cam, const VisibilitySettings& s,
+                                      bool count_plain, const MarkerSet& markers,
+                                      const Matrix3d& R_WB, const Vector3d& p_WB, double* margins);
+
+// Testing hook: the perception kernels in use ("avx2-fma" or "generic"); force_generic = true
+// selects the generic ones everywhere (false: the CPU's best again).
+const char* perception_kernels(bool force_generic = false);
 
 // Stacked bearing residuals of all markers (3 m rows, weights w lambda_i) and their Jacobian
 // (3 m x 6). r and J must have 3 * markers.size() rows.
@@ -138,14 +173,15 @@ void bearing_residuals(const CameraGeometry& cam, const MarkerSet& markers, doub
 // adds J^T J to H and J^T r to g (the caller scales by 2 for the Hessian and gradient of |r|^2),
 // returns |r|^2.
 // The products are summed in the body frame over the markers and rotated once (about 4x fewer
-// flops than J'J per marker); H's increment is exactly symmetric.
+// flops than J'J per marker), 4 markers at a time (perception_kernels.cpp); H's increment is
+// exactly symmetric.
 double accumulate_bearing_cost(const CameraGeometry& cam, const MarkerSet& markers, double w,
                                const Matrix3d& R_WB, const Vector3d& p_WB, Matrix6d& H,
                                Vector6d& g);
 // The same by J_i'J_i and J_i'r_i per marker (J_i from camera_point and bearing_residual): the
 // reference of tests and of RtiController's reference_prepare.
-double accumulate_bearing_cost_plain(const CameraGeometry& cam, const MarkerSet& markers,
-                                     double w, const Matrix3d& R_WB, const Vector3d& p_WB,
-                                     Matrix6d& H, Vector6d& g);
+double accumulate_bearing_cost_plain(const CameraGeometry& cam, const MarkerSet& markers, double w,
+                                     const Matrix3d& R_WB, const Vector3d& p_WB, Matrix6d& H,
+                                     Vector6d& g);
 
 }  // namespace pcnmpc
