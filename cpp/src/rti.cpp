@@ -667,26 +667,46 @@ void RtiController::build_stage_cost(NodeWork& work, int k) {
 }
 
 namespace {
-// x * 0 is NaN exactly for NaN and inf: one vectorised sum instead of a test per entry.
+// The sum of x * 0 over n entries: 0, or NaN exactly when one is NaN or inf. Four 2-wide
+// accumulators (SSE2, the wheel's baseline): their adds run side by side, in any order the same.
+double nan_sum(const double* p, Eigen::Index n) {
+  typedef double v2 __attribute__((vector_size(16), aligned(8)));
+  v2 a0 = {0.0, 0.0}, a1 = a0, a2 = a0, a3 = a0;
+  Eigen::Index i = 0;
+  for (; i + 8 <= n; i += 8) {
+    a0 += *reinterpret_cast<const v2*>(p + i) * 0.0;
+    a1 += *reinterpret_cast<const v2*>(p + i + 2) * 0.0;
+    a2 += *reinterpret_cast<const v2*>(p + i + 4) * 0.0;
+    a3 += *reinterpret_cast<const v2*>(p + i + 6) * 0.0;
+  }
+  double s = 0.0;
+  for (; i < n; ++i) s += p[i] * 0.0;
+  const v2 t = (a0 + a1) + (a2 + a3);
+  return (t[0] + t[1]) + s;
+}
+template <class M>
+double nan_sum(const M& m) {
+  return nan_sum(m.data(), m.size());
+}
 template <class M>
 bool all_finite(const M& m) {
-  return m.size() == 0 || std::isfinite((m.array() * 0.0).sum());
+  return std::isfinite(nan_sum(m));
 }
 }  // namespace
 
+// One sum over every datum (no early exit: the data are finite but in a failure).
 bool RtiController::qp_data_finite() const {
   const OcpQp& qp = use_on_ ? *qp_on_ : *qp_off_;
-  if (!all_finite(A0_full_) || !all_finite(b0_prep_)) return false;
+  double s = nan_sum(A0_full_) + nan_sum(b0_prep_);
+  bool nan_bound = false;
   for (int k = 0; k <= N_; ++k) {
-    if (!all_finite(qp.Q[k]) || !all_finite(qp.q[k]) || !all_finite(qp.R[k]) ||
-        !all_finite(qp.r[k]) || !all_finite(qp.C[k]) || !all_finite(qp.lbx[k]) ||
-        !all_finite(qp.ubx[k]) || !all_finite(qp.lbu[k]) || !all_finite(qp.ubu[k]))
-      return false;
-    if (qp.lg[k].hasNaN() || qp.ug[k].hasNaN()) return false;
-    if (k < N_ && (!all_finite(qp.A[k]) || !all_finite(qp.B[k]) || !all_finite(qp.b[k])))
-      return false;
+    s += nan_sum(qp.Q[k]) + nan_sum(qp.q[k]) + nan_sum(qp.R[k]) + nan_sum(qp.r[k]) +
+         nan_sum(qp.C[k]) + nan_sum(qp.lbx[k]) + nan_sum(qp.ubx[k]) + nan_sum(qp.lbu[k]) +
+         nan_sum(qp.ubu[k]);
+    nan_bound = nan_bound || qp.lg[k].hasNaN() || qp.ug[k].hasNaN();
+    if (k < N_) s += nan_sum(qp.A[k]) + nan_sum(qp.B[k]) + nan_sum(qp.b[k]);
   }
-  return true;
+  return std::isfinite(s) && !nan_bound;
 }
 
 template <class F>
