@@ -328,6 +328,17 @@ def _vehicle_like_qp(seed: int, nx: int, nu: int, ng: int) -> Q.OcpQp:
     return prob
 
 
+def _solved(prob: Q.OcpQp, **settings) -> tuple:
+    """(stats, solution) of a solve with these QpSettings fields, which must reach Solved."""
+    s = Q.QpSettings()
+    for name, value in settings.items():
+        setattr(s, name, value)
+    solver = Q.OcpQpSolver(prob.dims, s)
+    sol = Q.OcpQpSolution(prob.dims)
+    assert solver.solve(prob, sol) == Q.QpStatus.Solved, solver.stats
+    return solver.stats, sol
+
+
 @pytest.mark.parametrize(("nx", "nu", "ng"), [(16, 4, 4), (18, 6, 4), (16, 4, 0), (9, 3, 2)])
 def test_structured_path_matches_the_dense_path(nx: int, nu: int, ng: int) -> None:
     """exploit_structure skips exact zero blocks only: the iterates, hence the iteration counts
@@ -335,16 +346,12 @@ def test_structured_path_matches_the_dense_path(nx: int, nu: int, ng: int) -> No
     prob = _vehicle_like_qp(7 + nx + ng, nx, nu, ng)
     out = []
     for structure in (True, False):
-        s = Q.QpSettings()
-        s.exploit_structure = structure
-        solver = Q.OcpQpSolver(prob.dims, s)
-        sol = Q.OcpQpSolution(prob.dims)
-        assert solver.solve(prob, sol) == Q.QpStatus.Solved, solver.stats
+        stats, sol = _solved(prob, exploit_structure=structure)
         # with rows every node has zero blocks (the rows miss inputs and thrusts); without, node 0
         # (inputs only: B' is dense) and node N (no dynamics) have none
         want = (prob.dims.N + 1 if ng else prob.dims.N - 1) if structure else 0
-        assert solver.stats.structured_nodes == want
-        out.append((solver.stats.iterations, sol))
+        assert stats.structured_nodes == want
+        out.append((stats.iterations, sol))
     (it_s, sol_s), (it_d, sol_d) = out
     assert it_s == it_d
     for k in range(prob.dims.N + 1):
@@ -365,15 +372,7 @@ def test_trial_step_is_kept_only_when_certified_and_undone_exactly() -> None:
         rng = np.random.default_rng(1000 + seed)
         N, nx, nu = (5, 10, 25)[seed % 3], 16 + seed % 3, 4 + (seed // 3) % 3
         prob, _ = Q.random_qp(rng, N, nx, nu, ng=1 + seed % 2, soft=seed % 5 != 4)
-        out = []
-        for trial in (True, False):
-            s = Q.QpSettings()
-            s.trial_step = trial
-            solver = Q.OcpQpSolver(prob.dims, s)
-            sol = Q.OcpQpSolution(prob.dims)
-            assert solver.solve(prob, sol) == Q.QpStatus.Solved, solver.stats
-            out.append((solver.stats, sol))
-        (st, sol), (st0, sol0) = out
+        (st, sol), (st0, sol0) = (_solved(prob, trial_step=trial) for trial in (True, False))
         assert st0.trials == 0 and st.trials_kept <= st.trials
         assert st.refinements <= st0.refinements
         kept += st.trials_kept
@@ -406,16 +405,8 @@ def test_affine_step_ends_the_vehicle_like_solves(nx: int, nu: int, ng: int) -> 
     kept because its true residuals pass, and the solution agrees with the one without trials."""
     for seed in range(3):
         prob = _vehicle_like_qp(7 + seed + nx + ng, nx, nu, ng)
-        out = []
-        for trial in (True, False):
-            s = Q.QpSettings()
-            s.tol_stat = s.tol_eq = s.tol_ineq = s.tol_comp = 3e-5
-            s.trial_step = trial
-            solver = Q.OcpQpSolver(prob.dims, s)
-            sol = Q.OcpQpSolution(prob.dims)
-            assert solver.solve(prob, sol) == Q.QpStatus.Solved, solver.stats
-            out.append((solver.stats, sol))
-        (st, sol), (st0, sol0) = out
+        tol = {f"tol_{r}": 3e-5 for r in ("stat", "eq", "ineq", "comp")}
+        (st, sol), (st0, sol0) = (_solved(prob, trial_step=t, **tol) for t in (True, False))
         assert st.affine_steps == 1 and st0.affine_steps == 0, (st.affine_steps, st0.affine_steps)
         assert st.iterations <= st0.iterations
         assert max(kkt(prob, sol)[k] for k in ("stat", "eq", "viol", "comp")) <= 3e-4

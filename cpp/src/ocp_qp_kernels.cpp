@@ -6,6 +6,7 @@
 #include <cmath>
 
 #include "pcnmpc/ocp_qp.hpp"
+#include "simd4.hpp"
 
 namespace pcnmpc {
 namespace qp_kernels {
@@ -20,42 +21,8 @@ namespace {
 // With constant sizes GCC reasons about the (dead) remainder loops and warns falsely.
 #pragma GCC diagnostic ignored "-Waggressive-loop-optimizations"
 constexpr double kOnes[4] = {1.0, 1.0, 1.0, 1.0};
-#define PCNMPC_INLINE inline __attribute__((always_inline))
-// Four doubles: one AVX register (v4n), or two SSE2/NEON registers (v4p) for the generic build,
-// where GCC would otherwise spill emulated 256-bit vectors to the stack.
-typedef double v4n __attribute__((vector_size(32), aligned(8)));  // aligned(8): unaligned access
-typedef double v2 __attribute__((vector_size(16), aligned(8)));
-struct v4p {
-  v2 lo, hi;
-};
-PCNMPC_INLINE v4p operator+(v4p a, v4p b) { return {a.lo + b.lo, a.hi + b.hi}; }
-PCNMPC_INLINE v4p operator-(v4p a, v4p b) { return {a.lo - b.lo, a.hi - b.hi}; }
-PCNMPC_INLINE v4p operator*(v4p a, v4p b) { return {a.lo * b.lo, a.hi * b.hi}; }
-PCNMPC_INLINE v4p operator*(v4p a, double s) { return {a.lo * s, a.hi * s}; }
-PCNMPC_INLINE v4p operator/(v4p a, v4p b) { return {a.lo / b.lo, a.hi / b.hi}; }
-PCNMPC_INLINE v4p operator-(v4p a) { return {-a.lo, -a.hi}; }
-PCNMPC_INLINE v4p& operator+=(v4p& a, v4p b) { return a = a + b; }
-PCNMPC_INLINE v4p& operator-=(v4p& a, v4p b) { return a = a - b; }
-template <class V>
-PCNMPC_INLINE V vload(const double* p);
-template <>
-PCNMPC_INLINE v4n vload<v4n>(const double* p) {
-  return *reinterpret_cast<const v4n*>(p);
-}
-template <>
-PCNMPC_INLINE v4p vload<v4p>(const double* p) {
-  return {*reinterpret_cast<const v2*>(p), *reinterpret_cast<const v2*>(p + 2)};
-}
-PCNMPC_INLINE void vstore(double* p, v4n v) { *reinterpret_cast<v4n*>(p) = v; }
-PCNMPC_INLINE void vstore(double* p, v4p v) {
-  *reinterpret_cast<v2*>(p) = v.lo;
-  *reinterpret_cast<v2*>(p + 2) = v.hi;
-}
-PCNMPC_INLINE double hsum(v4n v) { return (v[0] + v[1]) + (v[2] + v[3]); }
-PCNMPC_INLINE double hsum(v4p v) { return (v.lo[0] + v.lo[1]) + (v.hi[0] + v.hi[1]); }
+using namespace simd4;  // v4n, v4p, vload, vstore, hsum (simd4.hpp)
 // Lanes of the concatenation [a, b] (GCC's and Clang's spellings of the same shuffle).
-typedef long long v4i __attribute__((vector_size(32)));
-typedef long long v2i __attribute__((vector_size(16)));
 #if defined(__clang__)
 #define PCNMPC_SHUF4(a, b, i0, i1, i2, i3) __builtin_shufflevector(a, b, i0, i1, i2, i3)
 #define PCNMPC_SHUF2(a, b, i0, i1) __builtin_shufflevector(a, b, i0, i1)
@@ -1640,14 +1607,7 @@ PCNMPC_QP_VECTOR(avx2, __attribute__((target("avx2,fma"))), v4n)
 
 bool g_force_generic = false;
 
-bool use_avx2() {
-#ifdef PCNMPC_QP_SIMD
-  static const bool has_avx2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-  return has_avx2 && !g_force_generic;
-#else
-  return false;
-#endif
-}
+bool use_avx2() { return cpu_has_avx2_fma() && !g_force_generic; }
 
 }  // namespace
 

@@ -2,6 +2,8 @@
 // perception_kernels.hpp).
 #include "perception_kernels.hpp"
 
+#include "simd4.hpp"
+
 namespace pcnmpc::marker_kernels {
 namespace {
 
@@ -10,39 +12,7 @@ namespace {
 #endif
 #if defined(__GNUC__) || defined(__clang__)
 #pragma GCC diagnostic ignored "-Wpsabi"  // 32-byte vectors only cross always-inline calls
-#define PCNMPC_INLINE inline __attribute__((always_inline))
-// Four doubles: one AVX register (v4n), or two SSE2/NEON registers (v4p) for the generic build
-// (the QP kernels' types, ocp_qp_kernels.cpp).
-typedef double v4n __attribute__((vector_size(32), aligned(8)));  // aligned(8): unaligned access
-typedef double v2 __attribute__((vector_size(16), aligned(8)));
-typedef long long v4i __attribute__((vector_size(32)));
-typedef long long v2i __attribute__((vector_size(16)));
-struct v4p {
-  v2 lo, hi;
-};
-PCNMPC_INLINE v4p operator+(v4p a, v4p b) { return {a.lo + b.lo, a.hi + b.hi}; }
-PCNMPC_INLINE v4p operator-(v4p a, v4p b) { return {a.lo - b.lo, a.hi - b.hi}; }
-PCNMPC_INLINE v4p operator*(v4p a, v4p b) { return {a.lo * b.lo, a.hi * b.hi}; }
-PCNMPC_INLINE v4p operator/(v4p a, v4p b) { return {a.lo / b.lo, a.hi / b.hi}; }
-PCNMPC_INLINE v4p operator-(v4p a) { return {-a.lo, -a.hi}; }
-PCNMPC_INLINE v4p& operator+=(v4p& a, v4p b) { return a = a + b; }
-PCNMPC_INLINE v4p& operator-=(v4p& a, v4p b) { return a = a - b; }
-
-template <class V>
-PCNMPC_INLINE V vload(const double* p);
-template <>
-PCNMPC_INLINE v4n vload<v4n>(const double* p) {
-  return *reinterpret_cast<const v4n*>(p);
-}
-template <>
-PCNMPC_INLINE v4p vload<v4p>(const double* p) {
-  return {*reinterpret_cast<const v2*>(p), *reinterpret_cast<const v2*>(p + 2)};
-}
-PCNMPC_INLINE void vstore(double* p, v4n v) { *reinterpret_cast<v4n*>(p) = v; }
-PCNMPC_INLINE void vstore(double* p, v4p v) {
-  *reinterpret_cast<v2*>(p) = v.lo;
-  *reinterpret_cast<v2*>(p + 2) = v.hi;
-}
+using namespace simd4;  // v4n, v4p, vload, vstore, hsum (simd4.hpp)
 template <class V>
 PCNMPC_INLINE V vset(double s);
 template <>
@@ -61,8 +31,6 @@ PCNMPC_INLINE v4p where_pos(v4p w, v4p x) {
   return {reinterpret_cast<v2>(reinterpret_cast<v2i>(x.lo) & (w.lo > 0.0)),
           reinterpret_cast<v2>(reinterpret_cast<v2i>(x.hi) & (w.hi > 0.0))};
 }
-PCNMPC_INLINE double hsum(v4n v) { return (v[0] + v[1]) + (v[2] + v[3]); }
-PCNMPC_INLINE double hsum(v4p v) { return (v.lo[0] + v.lo[1]) + (v.hi[0] + v.hi[1]); }
 #else
 #error "pcnmpc's perception kernels need GCC or Clang vector extensions"
 #endif
@@ -236,14 +204,7 @@ __attribute__((target("avx2,fma"))) void bearing_sums_avx2(const double* R, cons
 
 bool g_force_generic = false;
 
-bool use_avx2() {
-#ifdef PCNMPC_PERC_SIMD
-  static const bool has_avx2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-  return has_avx2 && !g_force_generic;
-#else
-  return false;
-#endif
-}
+bool use_avx2() { return cpu_has_avx2_fma() && !g_force_generic; }
 
 }  // namespace
 
