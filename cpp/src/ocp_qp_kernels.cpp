@@ -21,7 +21,8 @@ namespace {
 // With constant sizes GCC reasons about the (dead) remainder loops and warns falsely.
 #pragma GCC diagnostic ignored "-Waggressive-loop-optimizations"
 constexpr double kOnes[4] = {1.0, 1.0, 1.0, 1.0};
-using namespace simd4;  // v4n, v4p, vload, vstore, hsum (simd4.hpp)
+// v4n, v4p, vload, vstore, hsum (simd4.hpp)
+using namespace simd4;
 // Lanes of the concatenation [a, b] (GCC's and Clang's spellings of the same shuffle).
 #if defined(__clang__)
 #define PCNMPC_SHUF4(a, b, i0, i1, i2, i3) __builtin_shufflevector(a, b, i0, i1, i2, i3)

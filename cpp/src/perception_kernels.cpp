@@ -12,7 +12,8 @@ namespace {
 #endif
 #if defined(__GNUC__) || defined(__clang__)
 #pragma GCC diagnostic ignored "-Wpsabi"  // 32-byte vectors only cross always-inline calls
-using namespace simd4;  // v4n, v4p, vload, vstore, hsum (simd4.hpp)
+// v4n, v4p, vload, vstore, hsum (simd4.hpp)
+using namespace simd4;
 template <class V>
 PCNMPC_INLINE V vset(double s);
 template <>
