@@ -1257,13 +1257,21 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
   bool exact = true;  // res holds the true residuals (not the (1 - alpha) estimate)
   int short_steps = 0;
   if (trivially_infeasible) status = QpStatus::Infeasible;
+  // The linear residuals times f (their estimate after a step of length 1 - f) within tolerance.
+  auto linear_within = [&](double f) {
+    return f * res.stat <= st.tol_stat && f * res.eq <= st.tol_eq && f * res.ineq <= st.tol_ineq;
+  };
+  auto converged = [&](const Residuals& r) {
+    return r.stat <= st.tol_stat && r.eq <= st.tol_eq && r.ineq <= st.tol_ineq &&
+           r.comp <= st.tol_comp;
+  };
+  const bool trials = st.trial_step && st.estimate_residuals;
   for (; !trivially_infeasible; ++it) {
 #ifdef PCNMPC_QP_DEBUG
     std::fprintf(stderr, "it %2d stat %.2e eq %.2e ineq %.2e comp %.2e mu %.2e y %.2e alpha %.3e\n",
                  it, res.stat, res.eq, res.ineq, res.comp, res.mu, res.ynorm, stats_.alpha);
 #endif
-    if (res.stat <= st.tol_stat && res.eq <= st.tol_eq && res.ineq <= st.tol_ineq &&
-        res.comp <= st.tol_comp) {
+    if (converged(res)) {
       status = QpStatus::Solved;
       break;
     }
@@ -1279,23 +1287,16 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
       status = QpStatus::NumericalError;
       break;
     }
-    auto converged = [&](const Residuals& r) {
-      return r.stat <= st.tol_stat && r.eq <= st.tol_eq && r.ineq <= st.tol_ineq &&
-             r.comp <= st.tol_comp;
-    };
     const double tau = std::min(std::max(st.tau, 1.0 - res.mu), 1.0 - 1e-10);
     auto step_length = [&](double a_max) { return w.m == 0 ? 1.0 : std::min(1.0, tau * a_max); };
-    const bool trials = st.trial_step && st.estimate_residuals;
     bool taken = false;
     double alpha = 1.0;
+    double a_max = -1.0;  // the step to the boundary of the current step, once known
     // A step that the (1 - alpha) estimate and the exact complementarity after it say converges is
     // tried: kept if the true residuals at the new iterate pass (they then end the solve), else
     // undone to the bit.
     auto try_step = [&](double a, bool predictor) {
-      const double f = 1.0 - a;
-      if (!(f * res.stat <= st.tol_stat && f * res.eq <= st.tol_eq && f * res.ineq <= st.tol_ineq &&
-            w.comp_after(a) <= st.tol_comp))
-        return false;
+      if (!(linear_within(1.0 - a) && w.comp_after(a) <= st.tol_comp)) return false;
       if (predictor) w.predictor_duals();  // (its sweep left dpi out)
       if (!w.step_finite()) return false;
       ++stats_.trials;
@@ -1315,9 +1316,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
     if (w.m > 0) {
       // When even the longest step (tau) could meet the linear tolerances, the affine step is
       // tried as it is: it may end the solve without a corrector.
-      const double f = 1.0 - tau;
-      const bool affine_trial = trials && f * res.stat <= st.tol_stat && f * res.eq <= st.tol_eq &&
-                                f * res.ineq <= st.tol_ineq;
+      const bool affine_trial = trials && linear_within(1.0 - tau);
       w.newton_fwd(false);
       const double a_aff = w.max_step();
       if (affine_trial) {
@@ -1350,6 +1349,7 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
           a = a_new;
           ++stats_.correctors;
         }
+        a_max = a;
       }
     } else {
       w.rc.setZero();
@@ -1360,7 +1360,8 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
     const bool refine = !taken && st.itref_max > 0 && res.mu < st.itref_mu;
     // A step that meets every tolerance needs no refinement (the last one, usually): tried first.
     if (refine && trials) {
-      alpha = step_length(w.max_step());
+      if (a_max < 0.0) a_max = w.max_step();
+      alpha = step_length(a_max);
       taken = try_step(alpha, false);
     }
     if (!taken) {
@@ -1373,9 +1374,10 @@ QpStatus OcpQpSolver::solve(const OcpQp& qp, OcpQpSolution& sol) {
           e = w.linear_residual();  // e + K correction
           w.add_saved_step();
           ++stats_.refinements;
+          a_max = -1.0;  // a refined step
         }
       }
-      alpha = step_length(w.max_step());
+      alpha = step_length(a_max >= 0.0 ? a_max : w.max_step());
       if (!w.step_finite()) {
         status = QpStatus::NumericalError;
         break;

@@ -1056,6 +1056,23 @@ PCNMPC_INLINE double scan_impl(int n, const double* x) {
   return hsum((a0 + a1) + (a2 + a3)) + sacc;
 }
 
+// The step of one block of the inequalities, l + a dl and t + a dt, floored at 1e-300 on the
+// present sides (m = 1) and at 0 on the absent ones: update_ineq and comp_after share it, so that
+// comp_after predicts update_ineq's products to the bit.
+template <class V>
+PCNMPC_INLINE void stepped(const double* l, const double* dl, const double* t, const double* dt,
+                           const double* m, double a, V& lv, V& tv) {
+  const V mv = vload<V>(m) * vbroadcast<V>(1e-300);
+  lv = vmax<V>(vload<V>(l) + vload<V>(dl) * a, mv);
+  tv = vmax<V>(vload<V>(t) + vload<V>(dt) * a, mv);
+}
+PCNMPC_INLINE void stepped1(double l, double dl, double t, double dt, double m, double a,
+                            double& lv, double& tv) {
+  const double mv = 1e-300 * m;
+  lv = std::max(l + a * dl, mv);
+  tv = std::max(t + a * dt, mv);
+}
+
 // The step on the inequalities and the quantities of the next iteration that follow from the new
 // l, t alone: l = max(l + a dl, 1e-300 m), t likewise; tinv = 1 / t, W = l tinv, rc = l t;
 // out = [max l t, sum l t, max l].
@@ -1064,12 +1081,11 @@ PCNMPC_INLINE void update_ineq_impl(int n, double a, const double* dl, const dou
                                     const double* m, double* l, double* t, double* tinv,
                                     double* W, double* rc, double* out) {
   V vmx = {}, vsum = {}, vlm = {};
-  const V tiny = vbroadcast<V>(1e-300), one = vbroadcast<V>(1.0);
+  const V one = vbroadcast<V>(1.0);
   int i = 0;
   for (; i + 4 <= n; i += 4) {
-    const V mv = vload<V>(m + i) * tiny;
-    const V lv = vmax<V>(vload<V>(l + i) + vload<V>(dl + i) * a, mv);
-    const V tv = vmax<V>(vload<V>(t + i) + vload<V>(dt + i) * a, mv);
+    V lv, tv;
+    stepped<V>(l + i, dl + i, t + i, dt + i, m + i, a, lv, tv);
     const V ti = one / tv, p = lv * tv;
     vstore(l + i, lv);
     vstore(t + i, tv);
@@ -1082,8 +1098,8 @@ PCNMPC_INLINE void update_ineq_impl(int n, double a, const double* dl, const dou
   }
   double mx = hmax(vmx), sum = hsum(vsum), lm = hmax(vlm);
   for (; i < n; ++i) {
-    const double mv = 1e-300 * m[i];
-    const double lv = std::max(l[i] + a * dl[i], mv), tv = std::max(t[i] + a * dt[i], mv);
+    double lv, tv;
+    stepped1(l[i], dl[i], t[i], dt[i], m[i], a, lv, tv);
     l[i] = lv;
     t[i] = tv;
     tinv[i] = 1.0 / tv;
@@ -1098,18 +1114,15 @@ PCNMPC_INLINE void update_ineq_impl(int n, double a, const double* dl, const dou
   out[2] = lm;
 }
 
-// update_ineq's max(l t) alone (the same arithmetic, two accumulators: a max is exact in any
-// order).
+// update_ineq's max(l t) alone (its step, two accumulators: a max is exact in any order).
 template <class V>
 PCNMPC_INLINE double comp_after_impl(int n, double a, const double* dl, const double* dt,
                                      const double* m, const double* l, const double* t) {
   V mx0 = {}, mx1 = {};
-  const V tiny = vbroadcast<V>(1e-300);
   int i = 0;
   auto prod = [&](int j) {
-    const V mv = vload<V>(m + j) * tiny;
-    const V lv = vmax<V>(vload<V>(l + j) + vload<V>(dl + j) * a, mv);
-    const V tv = vmax<V>(vload<V>(t + j) + vload<V>(dt + j) * a, mv);
+    V lv, tv;
+    stepped<V>(l + j, dl + j, t + j, dt + j, m + j, a, lv, tv);
     return lv * tv;
   };
   for (; i + 8 <= n; i += 8) {
@@ -1119,8 +1132,8 @@ PCNMPC_INLINE double comp_after_impl(int n, double a, const double* dl, const do
   for (; i + 4 <= n; i += 4) mx0 = vmax<V>(mx0, prod(i));
   double mx = hmax(vmax<V>(mx0, mx1));
   for (; i < n; ++i) {
-    const double mv = 1e-300 * m[i];
-    const double lv = std::max(l[i] + a * dl[i], mv), tv = std::max(t[i] + a * dt[i], mv);
+    double lv, tv;
+    stepped1(l[i], dl[i], t[i], dt[i], m[i], a, lv, tv);
     mx = std::max(mx, lv * tv);
   }
   return mx;
